@@ -1,0 +1,200 @@
+"""The batched step of an HMRCS env: world + intervention loop + bookkeeping.
+
+``hmrcs_v0`` runs one :class:`Engine` with one world; a vector env runs one with many. The
+intervention loop of DESIGN.md, per robot and step:
+
+1. the world's *decision information* (task tracking error ‖ρ_md − p̂‖);
+2. *distress*: the supervisor chose a help order (WT), or the decision information is at or
+   above ``decision.alert_level`` while a detected obstacle is within the activation radius,
+   or the operator is driving the robot;
+3. the operator sees the :class:`~hmrcs_marl.human_models.Situation` and answers (idle /
+   deciding / human / memory); a take-over imposes the HT (or KT) stack, the supervisor's
+   order otherwise; an answer of idle hands back;
+4. the world steps; counters (switches, interventions, reloads, waiting time, …) update.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from hmrcs_marl.human_models.base import HUMAN, MEMORY, HumanOperator, OperatorCommand, Situation
+
+from hmrcs_marl.config import Scenario
+from hmrcs_marl.metrics import EpisodeCounters
+from hmrcs_marl.world import World
+
+__all__ = ["Engine", "observation_layout"]
+
+
+def observation_layout(scenario: Scenario) -> list[tuple[str, int, str]]:
+    """``(name, size, description)`` of each observation block, in order."""
+    O, R, M = len(scenario.obstacles), len(scenario.robots), len(scenario.mode_names)
+    return [
+        ("position", 2, "estimated position P_i (m), eq 9"),
+        ("potential", 1, "potential field value V_i, eq 10"),
+        ("obstacle_distance", O, "distance to each obstacle D_i,o (m); undetected or beyond "
+         "sensor range → sensor range, eq 9"),
+        ("tracking_error", 2, "e_i = ρ_md − p̂ (m), eq 23"),
+        ("time", 1, "t / horizon"),
+        ("mode", M, "one-hot of the mode at the last step (" + ", ".join(scenario.mode_names)
+         + ")"),
+        ("robot_distance", R - 1, "distance to each other robot (m), clipped at sensor range"),
+    ]
+
+
+class Engine:
+    """One batched HMRCS simulation (W worlds) with its operator."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        operator: HumanOperator,
+        num_worlds: int = 1,
+        max_cycles: int | None = None,
+        filter_factory: Callable[..., Any] | None = None,
+    ):
+        self.scenario = sc = scenario
+        self.operator = operator
+        self.world = World(sc, num_worlds, filter_factory=filter_factory)
+        self.num_worlds, self.num_robots = num_worlds, self.world.num_robots
+        self.max_cycles = sc.num_steps if max_cycles is None else int(max_cycles)
+        names = sc.mode_names
+        self.ht, self.kt = names.index("HT"), names.index("KT")
+        self.help_mask = np.array([n in sc.help_orders for n in sc.order_names])  # [K]
+        self.num_orders = len(sc.order_names)
+        self.layout = observation_layout(sc)
+        self.obs_dim = sum(size for _, size, _ in self.layout)
+        self.counters = EpisodeCounters(num_worlds, self.num_robots)
+        self._other = ~np.eye(self.num_robots, dtype=bool)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seed: int | np.random.SeedSequence | None = None) -> None:
+        root = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        world_seq, operator_seq = root.spawn(2)
+        W, R = self.num_worlds, self.num_robots
+        rngs = [np.random.default_rng(s) for s in world_seq.spawn(W)]
+        self.world.reset(np.arange(W), rngs)
+        self.operator.reset(self.scenario, W, R, operator_seq)
+        self.prev_mode = np.full((W, R), -1, dtype=np.int64)
+        self.status = np.zeros((W, R), dtype=np.int8)
+        self.under_control = np.zeros((W, R), dtype=bool)
+        self.in_distress = np.zeros((W, R), dtype=bool)
+        self.help_requested = np.zeros((W, R), dtype=bool)
+        self.distress_since = np.full((W, R), np.nan)
+        self.last_wait = np.full((W, R), np.nan)
+        self.command_info: dict[str, np.ndarray] = {}
+        self.counters.reset(np.arange(W))
+        self._update_counters_after_step(first=True)
+
+    # ------------------------------------------------------------------ step
+    def situation(self, help_requested: np.ndarray) -> Situation:
+        w, sc = self.world, self.scenario
+        near = (w.obstacle_visible & (w.obstacle_distance < sc.safety.activation_radius)).any(-1)
+        alert = (w.decision_information >= sc.decision.alert_level) & near
+        self.in_distress = w.alive & (help_requested | alert | self.under_control)
+        return Situation(
+            time=w.time.astype(float), dt=w.dt, position=w.est_position,
+            velocity=w.est_velocity, desired_position=w.desired_position,
+            desired_velocity=w.desired_velocity, decision_information=w.decision_information,
+            in_distress=self.in_distress, help_requested=help_requested,
+            under_control=self.under_control, obstacle_positions=w.obstacles,
+            obstacle_visible=w.obstacle_visible, obstacle_distance=w.obstacle_distance,
+            potential=w.potential, alive=w.alive.copy(),
+        )
+
+    def _check_command(self, cmd: Any) -> OperatorCommand:
+        name = getattr(self.operator, "name", type(self.operator).__name__)
+        shape = (self.num_worlds, self.num_robots)
+        if not isinstance(cmd, OperatorCommand):
+            raise TypeError(f"operator {name!r}: step() must return an OperatorCommand, "
+                            f"got {type(cmd).__name__}")
+        for field, want in (("status", shape), ("reference_position", (*shape, 2)),
+                            ("reference_velocity", (*shape, 2))):
+            arr = np.asarray(getattr(cmd, field))
+            if arr.shape != want:
+                raise ValueError(f"operator {name!r}: {field} has shape {arr.shape}, "
+                                 f"expected {want}")
+        if not np.isin(cmd.status, (0, 1, 2, 3)).all():
+            raise ValueError(f"operator {name!r}: status values must be IDLE/DECIDING/HUMAN/"
+                             f"MEMORY (0-3), got {np.unique(cmd.status)}")
+        return cmd
+
+    def step(self, actions: np.ndarray) -> None:
+        """Advance all worlds one step with the supervisors' orders ``[W, R]``."""
+        w = self.world
+        actions = np.asarray(actions, dtype=np.int64)
+        self.help_requested = self.help_mask[actions] & w.alive
+        sit = self.situation(self.help_requested)
+        cmd = self._check_command(self.operator.step(sit))
+        self.command_info = cmd.info
+        status = np.asarray(cmd.status)
+        takes = (((status == HUMAN) | (status == MEMORY))
+                 & (self.in_distress | self.under_control) & w.alive)
+        mode = np.where(takes & (status == HUMAN), self.ht,
+                        np.where(takes & (status == MEMORY), self.kt, actions))
+        # decision waiting time: distress onset → take-over
+        t = w.time.astype(float)[:, None]  # [W, 1]
+        waiting = self.in_distress & ~takes
+        self.distress_since = np.where(waiting & np.isnan(self.distress_since), t,
+                                       self.distress_since)
+        started = takes & ~self.under_control
+        wait = np.where(started, t - np.where(np.isnan(self.distress_since), t,
+                                              self.distress_since), np.nan)
+        self.distress_since = np.where(waiting, self.distress_since, np.nan)
+        c = self.counters
+        entered = mode != self.prev_mode
+        c.switches += entered & (self.prev_mode >= 0) & w.alive
+        c.interventions += (mode == self.ht) & entered
+        c.reloads += (mode == self.kt) & entered
+        c.waiting_s += np.where(started, wait, 0.0)
+        for wi, ri in zip(*np.nonzero(started)):  # rare: one entry per take-over
+            c.waits[wi][ri].append(float(wait[wi, ri]))
+        self.last_wait = np.where(started, wait, self.last_wait)
+        self.status = np.where(takes, status, np.where(self.in_distress, status, 0)).astype(
+            np.int8)
+        self.under_control = takes
+        was_alive = w.alive.copy()
+        w.step(mode, np.asarray(cmd.reference_position, dtype=float),
+               np.asarray(cmd.reference_velocity, dtype=float))
+        self.prev_mode = np.where(was_alive, mode, self.prev_mode)
+        self._update_counters_after_step(alive=was_alive)
+
+    def _update_counters_after_step(self, first: bool = False, alive=None) -> None:
+        w, c = self.world, self.counters
+        alive = w.alive if alive is None else alive
+        c.min_obstacle_distance = np.minimum(c.min_obstacle_distance, w.min_obstacle_distance)
+        if first:
+            return
+        c.collisions += w.collided & alive
+        c.tracking_error_sum += np.where(alive, w.true_tracking_error, 0.0)
+        c.max_tracking_error = np.maximum(c.max_tracking_error,
+                                          np.where(alive, w.true_tracking_error, 0.0))
+        c.steps += alive
+        at_target = np.linalg.norm(w.position - w.target, axis=-1) < 0.5
+        c.time_to_target = np.where(np.isnan(c.time_to_target) & at_target,
+                                    w.time[:, None].astype(float), c.time_to_target)
+
+    # ------------------------------------------------------------------ outputs
+    def observations(self) -> np.ndarray:
+        """``[W, R, obs_dim]`` float32 observations (layout: :func:`observation_layout`)."""
+        w, sc = self.world, self.scenario
+        rng = sc.sensing.sensor_range
+        d_obs = np.where(w.obstacle_visible, np.minimum(w.obstacle_distance, rng), rng)
+        rr = np.minimum(w.robot_distance, rng)  # [W, R, R] (inf on the diagonal → rng)
+        R = self.num_robots
+        others = rr[:, self._other].reshape(self.num_worlds, R, R - 1)
+        mode = np.zeros((*self.prev_mode.shape, len(sc.mode_names)))
+        np.put_along_axis(mode, np.maximum(self.prev_mode, 0)[..., None], 1.0, axis=-1)
+        mode *= (self.prev_mode >= 0)[..., None]
+        tfrac = np.broadcast_to((w.time / sc.scenario.horizon)[:, None, None],
+                                (*w.alive.shape, 1))
+        obs = np.concatenate([w.est_position, w.potential[..., None], d_obs, w.tracking_error,
+                              np.minimum(tfrac, 1.0), mode, others], axis=-1)
+        return obs.astype(np.float32)
+
+    def nearest_detected_obstacle(self) -> np.ndarray:
+        w = self.world
+        d = np.where(w.detected, w.obstacle_distance, np.inf)
+        return d.min(axis=-1) if d.shape[-1] else np.full(w.alive.shape, np.inf)

@@ -1,0 +1,287 @@
+"""``hmrcs_v0``: three robots, a task supervisor per robot, and a human in the loop.
+
+Description
+-----------
+Planar robots follow motion tasks ρ_md(t) through obstacles under null-space-based behavioral
+control (Huang et al., FITEE 2022). Each agent is one robot's *task supervisor*: at every step
+it picks the robot's priority order (which elementary task has precedence). When a robot is in
+distress — it asks for help (WT), or its task tracking error passes the alert level near
+obstacles — the env asks its *operator* (a human model, possibly wrapped by a knowledge base),
+which may take over (HT: human ≻ obstacle avoidance, or KT: memory ≻ obstacle avoidance) and
+hands back when the danger is past. While the operator drives, the agent's action is ignored.
+
+Action Space
+------------
+``Discrete(K)`` per agent over the scenario's priority orders, in file order; by default
+``0 = MT`` (motion ≻ obstacle), ``1 = OT`` (obstacle ≻ motion), ``2 = WT`` (obstacle ≻ hold:
+stop and request help).
+
+Observation Space
+-----------------
+``Box(float32)`` per agent, ``3 + O + 3 + M + (R − 1)`` values (21 for the paper scenarios):
+
+=====================  ======  =========================================================
+block                  size    meaning
+=====================  ======  =========================================================
+position               2       estimated position P_i (m) — eq 9
+potential              1       potential field value V_i — eq 10
+obstacle_distance      O       distance to each obstacle D_i,o (m) — eq 9; an obstacle not
+                               detected or beyond the sensor range reads the sensor range
+tracking_error         2       e_i = ρ_md − p̂ (m) — eq 23 (extra: makes the state Markov)
+time                   1       t / horizon (extra)
+mode                   M       one-hot of the robot's mode at the last step (MT, OT, WT, HT,
+                               KT) (extra)
+robot_distance         R − 1   distance to each other robot, clipped at sensor range (extra)
+=====================  ======  =========================================================
+
+``env.unwrapped.observation_layout`` lists the blocks.
+
+Rewards
+-------
+Eq 24-26 per robot: ``r = −15 tanh(eᵀe Δt − k_r) − 12·[closer than d_safe to an obstacle]``,
+with the true tracking error.
+
+Starting State
+--------------
+The scenario's start positions, at rest; newly detected obstacles unknown. Noise (UWB,
+disturbances) is drawn from generators seeded through ``reset(seed=...)``.
+
+Episode End
+-----------
+Truncation after ``max_cycles`` steps (default: horizon · F = 2000). Termination of a robot
+that collides (closer than robot + obstacle radius, or 2 robot radii to another robot) when
+the scenario's ``episode.terminate_on_collision`` is true; a terminated robot stops and stays an
+obstacle for the others.
+
+Info
+----
+``infos[agent]``: ``mode``, ``position`` (true), ``estimated_position``, ``desired_position``,
+``tracking_error``, ``decision_information``, ``min_obstacle_distance`` (true),
+``nearest_detected_obstacle`` (estimated), ``help_requested``, ``in_distress``,
+``intervention`` (operator state: ``idle``/``deciding``/``human``/``memory``),
+``interventions``, ``reloads``, ``waiting_s``, ``last_waiting_s``, ``switches``, ``collided``.
+
+Arguments
+---------
+``scenario`` (name, path or :class:`~hmrcs_marl.config.Scenario`, default ``"paper_sim"``),
+``human`` (a built-in name or an operator object, default ``"scripted"``), ``max_cycles``,
+``render_mode`` (``"human"`` or ``"rgb_array"``), ``filter_factory`` (per-robot filterpy
+filters instead of the batched Kalman filter), and scenario overrides as
+``section__field=value`` (e.g. ``safety__d_safe=2.0``).
+
+Version History
+---------------
+* v0: initial release.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from hmrcs_marl.envs._engine import Engine
+from hmrcs_marl.human_models import STATUS_NAMES, HumanOperator, make_human
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
+
+from hmrcs_marl.config import Scenario, load_scenario
+
+__all__ = ["parallel_env", "env", "raw_env", "HMRCSParallelEnv"]
+
+
+class HMRCSParallelEnv(ParallelEnv):
+    """The PettingZoo ParallelEnv (see the module docstring for the full doc page)."""
+
+    metadata = {"name": "hmrcs_v0", "render_modes": ["human", "rgb_array"], "render_fps": 20,
+                "is_parallelizable": True}
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper_sim",
+        human: str | HumanOperator = "scripted",
+        max_cycles: int | None = None,
+        render_mode: str | None = None,
+        filter_factory: Callable[..., Any] | None = None,
+        **overrides: Any,
+    ):
+        sc = load_scenario(scenario)
+        if overrides:
+            sc = sc.replace(**overrides)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode: expected one of {self.metadata['render_modes']} "
+                             f"or None, got {render_mode!r}")
+        if max_cycles is not None and (not isinstance(max_cycles, (int, np.integer))
+                                       or max_cycles < 1):
+            raise ValueError(f"max_cycles: expected a positive integer, got {max_cycles!r}")
+        self.scenario = sc
+        self.metadata = {**self.metadata, "render_fps": sc.scenario.sampling_frequency}
+        self.render_mode = render_mode
+        self.human = make_human(human)
+        self.engine = Engine(sc, self.human, 1, max_cycles, filter_factory)
+        self.possible_agents = [f"robot_{i}" for i in range(len(sc.robots))]
+        self.agents: list[str] = []
+        self.observation_layout = self.engine.layout
+        low, high = self._obs_bounds()
+        # spaces built once and stored in dicts (a functools.cache would keep the env alive)
+        self._observation_spaces = {
+            a: spaces.Box(low, high, dtype=np.float32) for a in self.possible_agents}
+        self._action_spaces = {
+            a: spaces.Discrete(len(sc.order_names)) for a in self.possible_agents}
+        self._done = True
+        self._renderer = None
+
+    # ------------------------------------------------------------------ spaces
+    def _obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        rng = self.scenario.sensing.sensor_range
+        lows, highs = [], []
+        for name, size, _ in self.observation_layout:
+            lo, hi = {"position": (-np.inf, np.inf), "potential": (0.0, np.inf),
+                      "obstacle_distance": (0.0, rng), "tracking_error": (-np.inf, np.inf),
+                      "time": (0.0, 1.0), "mode": (0.0, 1.0),
+                      "robot_distance": (0.0, rng)}[name]
+            lows += [lo] * size
+            highs += [hi] * size
+        return np.array(lows, dtype=np.float32), np.array(highs, dtype=np.float32)
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return self._action_spaces[agent]
+
+    # ------------------------------------------------------------------ api
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        self.engine.reset(seed)
+        self.agents = list(self.possible_agents)
+        self._done = False
+        self._trail = [self.engine.world.position[0].copy()]
+        obs, infos = self._observations(), self._infos()
+        if self.render_mode == "human":
+            self.render()
+        return obs, infos
+
+    def step(self, actions: dict[str, Any]):
+        if self._done or not self.agents:
+            raise RuntimeError("hmrcs_v0: step() called after the episode ended; call reset()")
+        order = self._validate(actions)
+        eng = self.engine
+        eng.step(order[None, :])
+        w = eng.world
+        self._trail.append(w.position[0].copy())
+        rewards_all = w.reward()[0]
+        truncated = eng.world.step_count[0] >= eng.max_cycles
+        live = list(self.agents)
+        obs, infos = self._observations(live), self._infos(live)
+        rewards = {a: float(rewards_all[self._idx(a)]) for a in live}
+        terms = {a: bool(not w.alive[0, self._idx(a)]) for a in live}
+        truncs = {a: bool(truncated) for a in live}
+        self.agents = [a for a in live if not (terms[a] or truncs[a])]
+        self._done = not self.agents
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terms, truncs, infos
+
+    def _idx(self, agent: str) -> int:
+        return int(agent.rsplit("_", 1)[1])
+
+    def _validate(self, actions: dict[str, Any]) -> np.ndarray:
+        if not isinstance(actions, dict):
+            raise TypeError(f"hmrcs_v0: actions must be a dict {{agent: order}}, got "
+                            f"{type(actions).__name__}")
+        unknown = sorted(set(actions) - set(self.possible_agents))
+        if unknown:
+            raise KeyError(f"hmrcs_v0: unknown agent(s) {unknown}; agents are {self.agents}")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise KeyError(f"hmrcs_v0: no action for live agent(s) {missing}")
+        k = len(self.scenario.order_names)
+        order = np.zeros(len(self.possible_agents), dtype=np.int64)
+        for a in self.agents:
+            v = actions[a]
+            ok = isinstance(v, (int, np.integer)) or (
+                isinstance(v, np.ndarray) and v.shape == () and np.issubdtype(v.dtype, np.integer))
+            if not ok or not 0 <= int(v) < k:
+                raise ValueError(
+                    f"hmrcs_v0: action for {a} must be an integer in [0, {k}) "
+                    f"({', '.join(f'{i}={n}' for i, n in enumerate(self.scenario.order_names))}),"
+                    f" got {v!r}")
+            order[self._idx(a)] = int(v)
+        return order
+
+    def _observations(self, agents: list[str] | None = None) -> dict[str, np.ndarray]:
+        obs = self.engine.observations()[0]
+        return {a: obs[self._idx(a)] for a in (agents or self.agents)}
+
+    def _infos(self, agents: list[str] | None = None) -> dict[str, dict]:
+        eng, w = self.engine, self.engine.world
+        c = eng.counters
+        names = self.scenario.mode_names
+        nearest = eng.nearest_detected_obstacle()[0]
+        out = {}
+        for a in agents or self.agents:
+            i = self._idx(a)
+            m = eng.prev_mode[0, i]
+            out[a] = {
+                "mode": names[m] if m >= 0 else None,
+                "position": w.position[0, i].copy(),
+                "estimated_position": w.est_position[0, i].copy(),
+                "desired_position": w.desired_position[0, i].copy(),
+                "tracking_error": w.tracking_error[0, i].copy(),
+                "decision_information": float(w.decision_information[0, i]),
+                "min_obstacle_distance": float(w.min_obstacle_distance[0, i]),
+                "nearest_detected_obstacle": float(nearest[i]),
+                "help_requested": bool(eng.help_requested[0, i]),
+                "in_distress": bool(eng.in_distress[0, i]),
+                "intervention": STATUS_NAMES[int(eng.status[0, i])],
+                "interventions": int(c.interventions[0, i]),
+                "reloads": int(c.reloads[0, i]),
+                "waiting_s": float(c.waiting_s[0, i]),
+                "last_waiting_s": None if np.isnan(eng.last_wait[0, i])
+                else float(eng.last_wait[0, i]),
+                "switches": int(c.switches[0, i]),
+                "collided": bool(w.collided[0, i]),
+            }
+            for key, arr in eng.command_info.items():
+                out[a][key] = np.asarray(arr)[0, i].item()
+        return out
+
+    # ------------------------------------------------------------------ metrics
+    def episode_metrics(self) -> dict[str, dict]:
+        """Table 2 metrics so far, per robot (see :mod:`hmrcs_marl.metrics`)."""
+        c, dt = self.engine.counters, self.scenario.dt
+        return {a: c.robot_metrics(0, self._idx(a), dt) for a in self.possible_agents}
+
+    # ------------------------------------------------------------------ render
+    def render(self):
+        if self.render_mode is None:
+            import gymnasium
+            gymnasium.logger.warn("hmrcs_v0: render() called without a render_mode")
+            return None
+        from hmrcs_marl.envs.rendering import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.scenario, self.render_mode)
+        frame = self._renderer.draw(self.engine, np.array(self._trail))
+        return frame if self.render_mode == "rgb_array" else None
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def parallel_env(**kwargs: Any) -> HMRCSParallelEnv:
+    """The ParallelEnv (see the module docstring)."""
+    return HMRCSParallelEnv(**kwargs)
+
+
+def raw_env(**kwargs: Any):
+    """The AEC env without PettingZoo's order-enforcing wrapper."""
+    return parallel_to_aec_wrapper(parallel_env(**kwargs))
+
+
+def env(**kwargs: Any):
+    """The AEC env: ``parallel_to_aec`` of the ParallelEnv (order-enforcing)."""
+    return parallel_to_aec(parallel_env(**kwargs))

@@ -1,0 +1,504 @@
+"""Scenario configuration: frozen, validated dataclasses loaded from TOML.
+
+A scenario file has one table per section below. Every field is typed; loading rejects unknown
+keys, wrong types, non-positive gains or radii, unknown task names and empty priority orders with
+a :class:`ScenarioError` that names the file and the field (``paper_sim.toml: safety.d_safe: ...``).
+
+Two scenarios ship as package data (``hmrcs_marl/scenarios``): ``paper_sim`` (the paper's Table 1,
+sec 4) and ``paper_experiment`` (sec 5). Numbers from the paper carry a comment naming their
+source there; every other number is a documented default.
+
+>>> from hmrcs_marl.config import load_scenario
+>>> sc = load_scenario("paper_sim")
+>>> sc.safety.d_safe
+1.8
+>>> sc.replace(safety__d_safe=2.0).safety.d_safe
+2.0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = [
+    "ELEMENTARY_TASKS",
+    "ScenarioError",
+    "Scenario",
+    "load_scenario",
+    "available_scenarios",
+]
+
+#: Names of the elementary tasks a priority order may list (DESIGN.md, "The system").
+ELEMENTARY_TASKS = ("motion", "obstacle", "hold", "human", "memory")
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override is invalid; the message names the file and field."""
+
+
+def _pos(doc: str) -> dict:
+    return {"doc": doc, "positive": True}
+
+
+def _nonneg(doc: str) -> dict:
+    return {"doc": doc, "nonneg": True}
+
+
+def _prob(doc: str) -> dict:
+    return {"doc": doc, "probability": True}
+
+
+def _doc(doc: str) -> dict:
+    return {"doc": doc}
+
+
+@dataclass(frozen=True)
+class ScenarioInfo:
+    name: str = field(metadata=_doc("scenario name"))
+    description: str = field(default="", metadata=_doc("one-line description"))
+    sampling_frequency: float = field(default=20.0, metadata=_pos("F (Hz): control/sample rate"))
+    horizon: float = field(default=100.0, metadata=_pos("episode length (s)"))
+
+
+@dataclass(frozen=True)
+class Gains:
+    motion: float = field(default=0.4, metadata=_pos("Λ_m, motion task CLIK gain (eq 18)"))
+    obstacle: float = field(default=5.0, metadata=_pos("Λ_o, obstacle task gain (eq 20)"))
+    human: float = field(default=1.0, metadata=_pos("Λ_h, human task gain (eq 22)"))
+    memory: float = field(default=1.0, metadata=_pos("gain of the memory (KT) task"))
+    hold: float = field(default=1.0, metadata=_pos("gain of the hold task (WT)"))
+
+
+@dataclass(frozen=True)
+class Safety:
+    d_safe: float = field(default=1.8, metadata=_pos("safe distance to obstacles (m), eq 20"))
+    activation_radius: float = field(
+        default=2.5, metadata=_pos("an obstacle's avoidance task is active within this (m)")
+    )
+    robot_d_safe: float = field(default=0.8, metadata=_pos("safe distance between robots (m)"))
+    robot_activation_radius: float = field(
+        default=1.2, metadata=_pos("robot-robot avoidance active within this (m)")
+    )
+    max_obstacle_rows: int = field(
+        default=4, metadata=_pos("at most this many avoidance rows per robot, nearest first")
+    )
+    robot_radius: float = field(default=0.2, metadata=_pos("robot body radius (m)"))
+    obstacle_radius: float = field(default=0.3, metadata=_pos("obstacle body radius (m)"))
+
+
+@dataclass(frozen=True)
+class Potential:
+    gain: float = field(default=1.0, metadata=_pos("λ of eq 10"))
+    influence_radius: float = field(default=2.5, metadata=_pos("d_o of eq 10 (m)"))
+
+
+@dataclass(frozen=True)
+class Sensing:
+    sensor_range: float = field(
+        default=3.0, metadata=_pos("obstacles are seen (and newly detected) within this (m)")
+    )
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    max_speed: float = field(default=1.0, metadata=_pos("speed saturation (m/s)"))
+    speed_lag: float = field(
+        default=0.1, metadata=_pos("time constant of the on-board PID speed loop (s)")
+    )
+    disturbance_std: float = field(
+        default=0.0, metadata=_nonneg("std of the velocity disturbance (m/s)")
+    )
+
+
+@dataclass(frozen=True)
+class UWB:
+    enabled: bool = field(default=False, metadata=_doc("noisy positioning + Kalman filter"))
+    noise_std: float = field(default=0.05, metadata=_pos("measurement noise std (m)"))
+    outlier_rate: float = field(default=0.0, metadata=_prob("probability of an outlier"))
+    outlier_std: float = field(default=1.0, metadata=_pos("outlier offset std (m)"))
+    dropout_rate: float = field(default=0.0, metadata=_prob("probability of no measurement"))
+    process_var: float = field(
+        default=1.0, metadata=_pos("white-noise acceleration variance of the CV model")
+    )
+    gate: float = field(
+        default=13.8, metadata=_pos("innovation gate, Mahalanobis² (χ²₂ 99.9 %: 13.8)")
+    )
+
+
+@dataclass(frozen=True)
+class Reward:
+    k_r: float = field(default=0.4, metadata=_pos("k_r of eq 25 (Table 1)"))
+    tracking_scale: float = field(default=15.0, metadata=_pos("the 15 of eq 25"))
+    safety_penalty: float = field(default=12.0, metadata=_nonneg("the 12 of eq 26"))
+
+
+@dataclass(frozen=True)
+class Decision:
+    threshold: float = field(default=4.0, metadata=_pos("ξ, the decision threshold"))
+    alert_level: float = field(
+        default=2.0,
+        metadata=_pos("decision information above this near obstacles puts a robot in distress"),
+    )
+
+
+@dataclass(frozen=True)
+class HumanDefaults:
+    reaction_delay: float = field(
+        default=1.0, metadata=_nonneg("scripted human: delay above threshold before take-over (s)")
+    )
+    speed: float = field(default=0.6, metadata=_pos("speed the human drives at (m/s)"))
+    clearance: float = field(
+        default=0.8, metadata=_pos("distance the human keeps from obstacle centres (m)")
+    )
+
+
+@dataclass(frozen=True)
+class FSADefaults:
+    stall_time: float = field(default=3.0, metadata=_pos("window of the stall test (s)"))
+    stall_distance: float = field(
+        default=0.15, metadata=_pos("stalled: moved less than this within the window (m)")
+    )
+    stall_min_error: float = field(
+        default=0.5, metadata=_pos("stalled only while the tracking error exceeds this (m)")
+    )
+
+
+@dataclass(frozen=True)
+class Episode:
+    terminate_on_collision: bool = field(
+        default=True, metadata=_doc("a robot that collides is terminated (and stops)")
+    )
+
+
+@dataclass(frozen=True)
+class Robot:
+    start: tuple[float, float] = field(metadata=_doc("initial position (m)"))
+    target: tuple[float, float] = field(metadata=_doc("target position (m)"))
+    motion_offset: tuple[float, float] = field(metadata=_doc("ρ_md(0) (m)"))
+    motion_velocity: tuple[float, float] = field(metadata=_doc("ρ̇_md (m/s)"))
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    position: tuple[float, float] = field(metadata=_doc("centre (m)"))
+    newly_detected: bool = field(
+        default=False, metadata=_doc("unknown until a robot's sensor sees it")
+    )
+
+
+_SECTIONS = {
+    "scenario": ScenarioInfo,
+    "gains": Gains,
+    "safety": Safety,
+    "potential": Potential,
+    "sensing": Sensing,
+    "dynamics": Dynamics,
+    "uwb": UWB,
+    "reward": Reward,
+    "decision": Decision,
+    "human": HumanDefaults,
+    "fsa": FSADefaults,
+    "episode": Episode,
+}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole scenario: one frozen dataclass per TOML section.
+
+    ``orders`` maps each supervisor action name (the env's ``Discrete`` actions, in file order) to
+    its task stack, highest priority first; ``operator_stacks`` holds the stacks the operator
+    channel imposes (``HT`` while a human drives, ``KT`` while the knowledge base replays).
+    ``help_orders`` lists the orders that request help (WT).
+    """
+
+    scenario: ScenarioInfo
+    robots: tuple[Robot, ...]
+    obstacles: tuple[Obstacle, ...]
+    orders: tuple[tuple[str, tuple[str, ...]], ...]
+    operator_stacks: tuple[tuple[str, tuple[str, ...]], ...]
+    help_orders: tuple[str, ...] = ("WT",)
+    gains: Gains = Gains()
+    safety: Safety = Safety()
+    potential: Potential = Potential()
+    sensing: Sensing = Sensing()
+    dynamics: Dynamics = Dynamics()
+    uwb: UWB = UWB()
+    reward: Reward = Reward()
+    decision: Decision = Decision()
+    human: HumanDefaults = HumanDefaults()
+    fsa: FSADefaults = FSADefaults()
+    episode: Episode = Episode()
+    source: str = "<memory>"
+
+    # ----------------------------------------------------------------- derived, read-only
+    @property
+    def name(self) -> str:
+        return self.scenario.name
+
+    @property
+    def dt(self) -> float:
+        """Sampling interval Δt = 1/F (s)."""
+        return 1.0 / self.scenario.sampling_frequency
+
+    @property
+    def num_steps(self) -> int:
+        """Steps in one episode: horizon · F."""
+        return int(round(self.scenario.horizon * self.scenario.sampling_frequency))
+
+    @property
+    def order_names(self) -> tuple[str, ...]:
+        return tuple(n for n, _ in self.orders)
+
+    @property
+    def mode_names(self) -> tuple[str, ...]:
+        """Supervisor orders followed by operator stacks (MT, OT, WT, HT, KT by default)."""
+        return self.order_names + tuple(n for n, _ in self.operator_stacks)
+
+    @property
+    def mode_stacks(self) -> tuple[tuple[str, ...], ...]:
+        return tuple(s for _, s in self.orders) + tuple(s for _, s in self.operator_stacks)
+
+    # ----------------------------------------------------------------- overrides
+    def replace(self, **overrides: Any) -> Scenario:
+        """A new, re-validated scenario with some fields changed.
+
+        Keys are ``section__field`` (``safety__d_safe=2.0``), a whole section as a dict
+        (``safety={"d_safe": 2.0}``), or ``robots``/``obstacles``/``orders`` as in the TOML file.
+        """
+        raw = self.to_dict()
+        for key, value in overrides.items():
+            if "__" in key:
+                section, fname = key.split("__", 1)
+                if section not in _SECTIONS:
+                    raise ScenarioError(f"override {key!r}: unknown section {section!r}")
+                raw.setdefault(section, {})[fname] = value
+            elif key in _SECTIONS and isinstance(value, dict):
+                raw.setdefault(key, {}).update(value)
+            elif key in ("robots", "obstacles", "orders", "operator_stacks", "help_orders"):
+                raw[key] = value
+            else:
+                raise ScenarioError(
+                    f"override {key!r}: expected 'section__field', a section name "
+                    f"({', '.join(_SECTIONS)}) or robots/obstacles/orders"
+                )
+        return scenario_from_dict(raw, source=f"{self.source} (with overrides)")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scenario as plain TOML-like data (round-trips through ``scenario_from_dict``)."""
+        out: dict[str, Any] = {}
+        for section in _SECTIONS:
+            out[section] = dataclasses.asdict(getattr(self, section))
+        out["robots"] = [
+            {k: list(v) for k, v in dataclasses.asdict(r).items()} for r in self.robots
+        ]
+        out["obstacles"] = [
+            {"position": list(o.position), "newly_detected": o.newly_detected}
+            for o in self.obstacles
+        ]
+        out["orders"] = {n: list(s) for n, s in self.orders}
+        out["operator_stacks"] = {n: list(s) for n, s in self.operator_stacks}
+        out["help_orders"] = list(self.help_orders)
+        return out
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _check_value(where: str, ftype: Any, value: Any, meta: dict) -> Any:
+    origin = get_origin(ftype)
+    if ftype is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if ftype is str:
+        if not isinstance(value, str):
+            raise ScenarioError(f"{where}: expected a string, got {value!r}")
+        return value
+    if ftype is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{where}: expected an integer, got {value!r}")
+        out: Any = value
+    elif ftype is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(f"{where}: expected a number, got {value!r}")
+        out = float(value)
+        if not math.isfinite(out):
+            raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
+    elif origin is tuple:
+        args = get_args(ftype)
+        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+            raise ScenarioError(f"{where}: expected a list of {len(args)} numbers, got {value!r}")
+        return tuple(_check_value(f"{where}[{i}]", a, v, {}) for i, (a, v) in enumerate(
+            zip(args, value)))
+    else:  # pragma: no cover - a programming error in this module
+        raise TypeError(f"unsupported field type {ftype!r}")
+    if meta.get("positive") and not out > 0:
+        raise ScenarioError(f"{where}: must be > 0, got {value!r}")
+    if meta.get("nonneg") and not out >= 0:
+        raise ScenarioError(f"{where}: must be >= 0, got {value!r}")
+    if meta.get("probability") and not 0 <= out <= 1:
+        raise ScenarioError(f"{where}: must be a probability in [0, 1], got {value!r}")
+    return out
+
+
+def _build(cls: type, data: Any, where: str, src: str) -> Any:
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{src}: {where}: expected a table, got {data!r}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ScenarioError(
+            f"{src}: {where}: unknown key(s) {', '.join(unknown)} (expected: {', '.join(fields)})"
+        )
+    kwargs = {}
+    for name, f in fields.items():
+        if name not in data:
+            if f.default is dataclasses.MISSING:
+                raise ScenarioError(f"{src}: {where}.{name}: missing (required)")
+            continue
+        try:
+            kwargs[name] = _check_value(
+                f"{where}.{name}", hints[name], data[name], dict(f.metadata)
+            )
+        except ScenarioError as err:
+            raise ScenarioError(f"{src}: {err}") from None
+    return cls(**kwargs)
+
+
+def _stacks(data: Any, where: str, src: str) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    if not isinstance(data, dict) or not data:
+        raise ScenarioError(f"{src}: {where}: expected a non-empty table of name = [tasks]")
+    out = []
+    for name, tasks in data.items():
+        if not isinstance(tasks, list) or not tasks:
+            raise ScenarioError(f"{src}: {where}.{name}: expected a non-empty list of task names")
+        for t in tasks:
+            if t not in ELEMENTARY_TASKS:
+                raise ScenarioError(
+                    f"{src}: {where}.{name}: unknown task {t!r} "
+                    f"(expected one of {', '.join(ELEMENTARY_TASKS)})"
+                )
+        if len(set(tasks)) != len(tasks):
+            raise ScenarioError(f"{src}: {where}.{name}: a task is listed twice: {tasks}")
+        out.append((str(name), tuple(tasks)))
+    return tuple(out)
+
+
+def scenario_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Scenario:
+    """Validate TOML-like data and build a :class:`Scenario` (errors name ``source``)."""
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{source}: expected a table at top level")
+    known = set(_SECTIONS) | {"robots", "obstacles", "orders", "operator_stacks", "help_orders"}
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        raise ScenarioError(
+            f"{source}: unknown section(s) {', '.join(unknown)} "
+            f"(expected: {', '.join(sorted(known))})"
+        )
+    if "scenario" not in raw:
+        raise ScenarioError(f"{source}: scenario: missing section (needs at least name)")
+    sections = {
+        name: _build(cls, raw.get(name, {}), name, source) for name, cls in _SECTIONS.items()
+    }
+    robots_raw = raw.get("robots")
+    if not isinstance(robots_raw, list) or not robots_raw:
+        raise ScenarioError(f"{source}: robots: expected a non-empty array of [[robots]] tables")
+    robots = tuple(_build(Robot, r, f"robots[{i}]", source) for i, r in enumerate(robots_raw))
+    obstacles_raw = raw.get("obstacles", [])
+    if not isinstance(obstacles_raw, list):
+        raise ScenarioError(f"{source}: obstacles: expected an array of [[obstacles]] tables")
+    obstacles = tuple(
+        _build(Obstacle, o, f"obstacles[{i}]", source) for i, o in enumerate(obstacles_raw)
+    )
+    orders = _stacks(raw.get("orders"), "orders", source)
+    operator_stacks = _stacks(
+        raw.get("operator_stacks", {"HT": ["human", "obstacle"], "KT": ["memory", "obstacle"]}),
+        "operator_stacks",
+        source,
+    )
+    names = [n for n, _ in orders] + [n for n, _ in operator_stacks]
+    if len(set(names)) != len(names):
+        raise ScenarioError(f"{source}: orders/operator_stacks: duplicate mode names {names}")
+    for n, s in orders:
+        if "human" in s or "memory" in s:
+            raise ScenarioError(
+                f"{source}: orders.{n}: 'human'/'memory' are operator tasks; "
+                "put them in operator_stacks"
+            )
+    op = dict(operator_stacks)
+    for key, task in (("HT", "human"), ("KT", "memory")):
+        if key not in op or task not in op[key]:
+            raise ScenarioError(
+                f"{source}: operator_stacks.{key}: required, and must contain {task!r}"
+            )
+    help_orders = raw.get("help_orders", ["WT"])
+    if not isinstance(help_orders, list) or any(h not in dict(orders) for h in help_orders):
+        raise ScenarioError(
+            f"{source}: help_orders: expected a list of order names from orders "
+            f"({', '.join(dict(orders))}), got {help_orders!r}"
+        )
+    sc = Scenario(
+        robots=robots,
+        obstacles=obstacles,
+        orders=orders,
+        operator_stacks=operator_stacks,
+        help_orders=tuple(help_orders),
+        source=source,
+        **sections,
+    )
+    s = sc.safety
+    if s.activation_radius <= s.d_safe:
+        raise ScenarioError(
+            f"{source}: safety.activation_radius: must exceed safety.d_safe "
+            f"({s.activation_radius} <= {s.d_safe})"
+        )
+    if s.robot_activation_radius <= s.robot_d_safe:
+        raise ScenarioError(
+            f"{source}: safety.robot_activation_radius: must exceed safety.robot_d_safe"
+        )
+    return sc
+
+
+def available_scenarios() -> list[str]:
+    """Names of the scenarios shipped with the package."""
+    files = resources.files("hmrcs_marl.scenarios").iterdir()
+    return sorted(p.name[:-5] for p in files if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
+    """Load a shipped scenario by name (``"paper_sim"``) or any TOML file by path."""
+    if isinstance(name_or_path, Scenario):
+        return name_or_path
+    text: str
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ScenarioError(f"{p}: no such scenario file")
+        source, text = str(p), p.read_text(encoding="utf-8")
+    else:
+        name = str(name_or_path)
+        ref = resources.files("hmrcs_marl.scenarios") / f"{name}.toml"
+        if not ref.is_file():
+            raise ScenarioError(
+                f"unknown scenario {name!r}: expected a path to a .toml file or one of "
+                f"{', '.join(available_scenarios())}"
+            )
+        source, text = f"{name}.toml", ref.read_text(encoding="utf-8")
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{source}: not valid TOML: {err}") from None
+    return scenario_from_dict(raw, source=source)

@@ -1,0 +1,105 @@
+"""Null-space-based behavioral control: fusion of an ordered task stack (paper eq 7-8).
+
+The composite velocity of a stack of elementary tasks, highest priority first, is
+
+    v_d = v_1 + N_1 v_2 + N_{12} v_3 + ...                                    (eq 7)
+
+where ``v_k = J_k⁺ σ_k`` is task k's own reference velocity (eq 18, 20, 22) and ``N_{1..k}`` is
+the projector onto the null space of the *augmented* Jacobian ``[J_1; ...; J_k]`` (eq 8). It is
+built recursively, exactly:
+
+    N_{1..k} = N_{1..k-1} − (J_k N_{1..k-1})⁺ (J_k N_{1..k-1})
+
+Every array has leading batch axes (``[worlds, robots, ...]``); the only Python loop is over the
+stack's depth. An inactive task is a zero Jacobian row: it adds nothing and removes nothing.
+Near a singularity the pseudo-inverse and the projector are damped (singular values below
+``eps`` are shrunk smoothly to zero), so the output is continuous; away from it both are exact.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["damped_pinv", "row_space_projector", "task_velocity", "fuse"]
+
+#: Singular values at or above this are treated exactly.
+EPS = 1e-3
+#: Damping factor applied below EPS.
+DAMPING = 1e-2
+
+
+def _weights(eigvals: np.ndarray, eps: float, damping: float) -> tuple[np.ndarray, np.ndarray]:
+    """For eigenvalues s² of JᵀJ: pseudo-inverse weights 1/s² and projector weights (0..1)."""
+    s2 = np.maximum(eigvals, 0.0)
+    below = s2 < eps * eps
+    lam2 = np.where(below, damping * damping * (1.0 - s2 / (eps * eps)), 0.0)
+    denom = s2 + lam2
+    safe = np.where(denom > 0, denom, 1.0)
+    inv = np.where(denom > 0, 1.0 / safe, 0.0)  # damped 1/s²
+    proj = s2 * inv  # s²/(s²+λ²): 1 when exact, → 0 at a singularity
+    return inv, proj
+
+
+def _gram_eig(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigen-decomposition of symmetric PSD matrices ``[..., n, n]`` (closed form for n = 2)."""
+    n = g.shape[-1]
+    if n != 2:
+        return np.linalg.eigh(g)
+    a, b, c = g[..., 0, 0], g[..., 0, 1], g[..., 1, 1]
+    half_tr = 0.5 * (a + c)
+    disc = np.sqrt(np.maximum(0.25 * (a - c) ** 2 + b * b, 0.0))
+    lo, hi = half_tr - disc, half_tr + disc  # [...]
+    # eigenvector of `hi`: (b, hi - a) or (hi - c, b); pick the better-conditioned one
+    v1 = np.stack([b, hi - a], axis=-1)
+    v2 = np.stack([hi - c, b], axis=-1)
+    use2 = (np.abs(hi - c) + np.abs(b)) > (np.abs(hi - a) + np.abs(b))
+    u = np.where(use2[..., None], v2, v1)
+    norm = np.linalg.norm(u, axis=-1, keepdims=True)
+    degenerate = norm[..., 0] < 1e-300
+    u = np.where(degenerate[..., None], np.array([1.0, 0.0]), u / np.where(norm > 0, norm, 1.0))
+    w = np.stack([-u[..., 1], u[..., 0]], axis=-1)  # eigenvector of `lo`
+    vecs = np.stack([w, u], axis=-1)  # columns: [lo, hi]
+    return np.stack([lo, hi], axis=-1), vecs
+
+
+def damped_pinv(jac: np.ndarray, eps: float = EPS, damping: float = DAMPING) -> np.ndarray:
+    """Pseudo-inverse ``J⁺ = (JᵀJ)⁺Jᵀ`` of ``[..., m, n]`` Jacobians, damped near singularity."""
+    g = np.swapaxes(jac, -1, -2) @ jac
+    vals, vecs = _gram_eig(g)
+    inv, _ = _weights(vals, eps, damping)
+    gplus = (vecs * inv[..., None, :]) @ np.swapaxes(vecs, -1, -2)
+    return gplus @ np.swapaxes(jac, -1, -2)
+
+
+def row_space_projector(m: np.ndarray, eps: float = EPS, damping: float = DAMPING) -> np.ndarray:
+    """Projector ``M⁺M`` onto the row space of ``[..., m, n]`` matrices (damped near singular)."""
+    g = np.swapaxes(m, -1, -2) @ m
+    vals, vecs = _gram_eig(g)
+    _, proj = _weights(vals, eps, damping)
+    return (vecs * proj[..., None, :]) @ np.swapaxes(vecs, -1, -2)
+
+
+def task_velocity(jac: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """A task's own reference velocity ``v = J⁺ σ`` ([..., m, n], [..., m] → [..., n])."""
+    return (damped_pinv(jac) @ sigma[..., None])[..., 0]
+
+
+def fuse(jacobians: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+    """Composite velocity of an ordered stack (eq 7), exact null-space projection (eq 8).
+
+    Args:
+        jacobians: ``[..., L, m, n]`` task Jacobians, highest priority first (zero rows = inactive).
+        velocities: ``[..., L, n]`` each task's own reference velocity ``v_k = J_k⁺ σ_k``.
+
+    Returns:
+        ``[..., n]`` the composite reference velocity ``v_d``.
+    """
+    *batch, depth, _, n = jacobians.shape
+    null_proj = np.broadcast_to(np.eye(n), (*batch, n, n)).copy()  # N_{1..k}, [..., n, n]
+    v = np.zeros((*batch, n))
+    for k in range(depth):
+        v += (null_proj @ velocities[..., k, :, None])[..., 0]  # v += N_{1..k-1} v_k
+        if k + 1 < depth:
+            m = jacobians[..., k, :, :] @ null_proj  # J_k N_{1..k-1}
+            null_proj = null_proj - row_space_projector(m)
+    return v

@@ -1,0 +1,333 @@
+"""The batched HMRCS world: kinematics, sensing, elementary tasks and NSBC fusion.
+
+Every array carries the world axis first: ``[worlds, robots, ...]``. One :class:`World` steps
+all worlds at once; the PettingZoo env uses one world, the vector env many. Nothing here knows
+about supervisors or human models: :meth:`World.step` takes each robot's *mode* (an index into
+``scenario.mode_names``) and the operator's reference (used by the human and memory tasks).
+
+Elementary tasks (each gives a Jacobian J and its own velocity v = J⁺σ per robot):
+
+* ``motion`` — eq 17-18, CLIK: ``v = ρ̇_md + Λ_m (ρ_md − p̂)``, J = I.
+* ``obstacle`` — eq 19-20, one 1-D equality task per *detected* obstacle within the activation
+  radius, nearest first: ``J = (p̂ − p_o)ᵀ/‖p̂ − p_o‖``, ``σ = Λ_o (d_safe − ‖p̂ − p_o‖)``. Other
+  robots count as moving obstacles with ``robot_d_safe``. Two obstacles closer than 2·d_safe
+  leave the motion task no null space between them: the paper's local minimum.
+* ``hold`` — keep the position at which the hold began: ``v = Λ_hold (p_anchor − p̂)``, J = I.
+* ``human`` — eq 21-22: ``v = ρ̇_hd + Λ_h (ρ_hd − p̂)`` with the operator's reference, J = I.
+* ``memory`` — the same form with the knowledge base's reference (KT).
+
+Kinematics: single integrator, speed saturation, a first-order speed lag standing in for the
+on-board PID, optional velocity disturbance. Positioning: exact, or UWB fixes filtered by a
+constant-velocity Kalman filter (:mod:`hmrcs_marl.estimation`). Controllers and observations
+use the estimate ``p̂``; metrics and rewards use the truth.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from hmrcs_marl.config import Scenario
+from hmrcs_marl.estimation import BatchedKalmanFilter, FilterpyBank, measure_uwb
+from hmrcs_marl.nsbc import fuse
+
+__all__ = ["World", "potential_field", "BANK_TASKS"]
+
+# Task bank layout: slot 0 is the null task (zero Jacobian), then the 2-D tasks, then the
+# obstacle rows nearest first.
+BANK_TASKS = ("null", "motion", "hold", "human", "memory")
+_NULL, _MOTION, _HOLD, _HUMAN, _MEMORY = range(5)
+_FIRST_OBSTACLE = 5
+
+
+def potential_field(distance: np.ndarray, gain: float, influence_radius: float) -> np.ndarray:
+    """Repulsive potential of eq 10, summed over the last axis.
+
+    ``U = Σ_j ½ λ (1/d_j − 1/d_o)²`` for ``d_j ≤ d_o`` (``distance`` is ``[..., obstacles]``,
+    with ``inf`` for obstacles the robot has not detected).
+    """
+    d = np.maximum(distance, 1e-3)
+    u = 0.5 * gain * (1.0 / d - 1.0 / influence_radius) ** 2
+    return np.where(distance <= influence_radius, u, 0.0).sum(axis=-1)
+
+
+class _BlockNoise:
+    """Per-world random variates drawn in blocks, so world i's stream never depends on how many
+    worlds there are, while each step reads all worlds at once.
+
+    Each draw gives ``(normal [W, R, n], uniform [W, R, u])``.
+    """
+
+    def __init__(self, num_worlds: int, robots: int, n_normal: int, n_uniform: int,
+                 block: int = 200):
+        self.block, self.n_normal = block, n_normal
+        self.rngs: list[np.random.Generator | None] = [None] * num_worlds
+        self.buf = np.zeros((num_worlds, block, robots, n_normal + n_uniform))
+        self.cursor = np.full(num_worlds, block)
+
+    def reset(self, worlds: np.ndarray, rngs: list[np.random.Generator]) -> None:
+        for w, g in zip(worlds, rngs):
+            self.rngs[w] = g
+            self.cursor[w] = self.block
+
+    def next(self) -> tuple[np.ndarray, np.ndarray]:
+        n = self.n_normal
+        for w in np.flatnonzero(self.cursor >= self.block):  # refill once per block
+            g, shape = self.rngs[w], self.buf.shape[1:3]
+            self.buf[w, ..., :n] = g.standard_normal((*shape, n))
+            self.buf[w, ..., n:] = g.random((*shape, self.buf.shape[-1] - n))
+            self.cursor[w] = 0
+        out = self.buf[np.arange(len(self.cursor)), self.cursor]
+        self.cursor += 1
+        return out[..., :n], out[..., n:]
+
+
+class World:
+    """``num_worlds`` independent copies of one scenario, stepped together.
+
+    Args:
+        scenario: the validated scenario.
+        num_worlds: number of worlds W.
+        filter_factory: optional ``factory(world, robot, initial_position)`` returning a filterpy
+            filter per robot, used instead of the batched Kalman filter when UWB is enabled.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        num_worlds: int = 1,
+        filter_factory: Callable[..., Any] | None = None,
+    ):
+        sc = self.scenario = scenario
+        self.num_worlds = W = int(num_worlds)
+        self.num_robots = R = len(sc.robots)
+        self.num_obstacles = O = len(sc.obstacles)
+        self.dt = sc.dt
+        self.filter_factory = filter_factory
+        self.start = np.array([r.start for r in sc.robots], dtype=float)  # [R, 2]
+        self.target = np.array([r.target for r in sc.robots], dtype=float)  # [R, 2]
+        self.motion_offset = np.array([r.motion_offset for r in sc.robots], dtype=float)
+        self.motion_velocity = np.array([r.motion_velocity for r in sc.robots], dtype=float)
+        self.obstacles = np.array([o.position for o in sc.obstacles], dtype=float).reshape(O, 2)
+        self.newly_detected = np.array([o.newly_detected for o in sc.obstacles], dtype=bool)
+        self.collision_radius = sc.safety.robot_radius + sc.safety.obstacle_radius
+        self.speed_alpha = 1.0 - np.exp(-self.dt / sc.dynamics.speed_lag)
+        self._build_mode_table()
+        # per-step variates: UWB noise + outlier offset (4 normals) and an outlier/dropout draw
+        # (1 uniform) when UWB is on; a velocity disturbance (2 normals) when it is on
+        self._n_normal = (4 if sc.uwb.enabled else 0) + (2 if sc.dynamics.disturbance_std else 0)
+        self._noise = _BlockNoise(W, R, self._n_normal, 1 if sc.uwb.enabled else 0)
+        self._eye_other = ~np.eye(R, dtype=bool)  # [R, R]
+        self._alloc()
+
+    # ------------------------------------------------------------------ setup
+    def _build_mode_table(self) -> None:
+        """Each mode's stack as a row of task-bank slots, obstacle expanded to K rows."""
+        k = self.scenario.safety.max_obstacle_rows
+        named = {"motion": [_MOTION], "hold": [_HOLD], "human": [_HUMAN], "memory": [_MEMORY],
+                 "obstacle": list(range(_FIRST_OBSTACLE, _FIRST_OBSTACLE + k))}
+        rows = [[s for task in stack for s in named[task]] for stack in self.scenario.mode_stacks]
+        depth = max(len(r) for r in rows)
+        self.mode_table = np.array([r + [_NULL] * (depth - len(r)) for r in rows])  # [M, L]
+        self.bank_size = _FIRST_OBSTACLE + k
+        self.hold_modes = np.array(["hold" in s for s in self.scenario.mode_stacks])  # [M]
+
+    def _alloc(self) -> None:
+        W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
+        self.step_count = np.zeros(W, dtype=np.int64)  # [W]
+        self.position = np.zeros((W, R, 2))  # true
+        self.velocity = np.zeros((W, R, 2))  # true (after the speed loop)
+        self.est_position = np.zeros((W, R, 2))
+        self.est_velocity = np.zeros((W, R, 2))
+        self.detected = np.zeros((W, R, O), dtype=bool)
+        self.hold_anchor = np.zeros((W, R, 2))
+        self.alive = np.ones((W, R), dtype=bool)
+        self.collided = np.zeros((W, R), dtype=bool)
+        self.mode = np.zeros((W, R), dtype=np.int64)
+        self.fused_velocity = np.zeros((W, R, 2))
+        self.uwb_outlier = np.zeros((W, R), dtype=bool)
+        self.kf: BatchedKalmanFilter | FilterpyBank | None = None
+
+    def reset(self, worlds: np.ndarray | None = None, rngs: list | None = None) -> None:
+        """Reset the given worlds (all by default), each with its own ``np.random.Generator``."""
+        W = self.num_worlds
+        worlds = np.arange(W) if worlds is None else np.asarray(worlds)
+        if rngs is None:
+            rngs = [np.random.default_rng(np.random.SeedSequence(0).spawn(W)[w]) for w in worlds]
+        self.step_count[worlds] = 0
+        self.position[worlds] = self.start
+        self.velocity[worlds] = 0.0
+        self.detected[worlds] = ~self.newly_detected
+        self.hold_anchor[worlds] = self.start
+        self.alive[worlds] = True
+        self.collided[worlds] = False
+        self.mode[worlds] = 0
+        self.fused_velocity[worlds] = 0.0
+        self._noise.reset(worlds, rngs)
+        if self.scenario.uwb.enabled:
+            self._reset_filter(worlds)
+        else:
+            self.est_position[worlds] = self.position[worlds]
+            self.est_velocity[worlds] = 0.0
+        self._update_detection()
+        self.sense()
+
+    def _reset_filter(self, worlds: np.ndarray) -> None:
+        uwb = self.scenario.uwb
+        if self.filter_factory is not None:
+            if self.kf is None or len(worlds) == self.num_worlds:
+                self.kf = FilterpyBank(self.filter_factory, self.position.copy())
+            else:
+                fresh = FilterpyBank(self.filter_factory, self.position.copy())
+                for w in worlds:
+                    self.kf.filters[w] = fresh.filters[w]
+        else:
+            fresh = BatchedKalmanFilter(self.dt, uwb, self.position, uwb.noise_std)
+            if self.kf is None or len(worlds) == self.num_worlds:
+                self.kf = fresh
+            else:
+                self.kf.x[worlds], self.kf.P[worlds] = fresh.x[worlds], fresh.P[worlds]
+        self.est_position[worlds] = self.kf.position[worlds]
+        self.est_velocity[worlds] = self.kf.velocity[worlds]
+
+    # ------------------------------------------------------------------ sensing
+    @property
+    def time(self) -> np.ndarray:
+        """Simulation time of each world (s), ``[W]``."""
+        return self.step_count * self.dt
+
+    def _update_detection(self) -> None:
+        d = np.linalg.norm(self.position[:, :, None, :] - self.obstacles, axis=-1)  # [W, R, O]
+        self.detected |= d <= self.scenario.sensing.sensor_range
+
+    def sense(self) -> None:
+        """Recompute everything derived from the state (desired points, errors, distances)."""
+        sc = self.scenario
+        t = np.minimum(self.time, sc.scenario.horizon)[:, None, None]  # [W, 1, 1]
+        self.desired_position = self.motion_offset + self.motion_velocity * t  # [W, R, 2]
+        moving = (self.time < sc.scenario.horizon)[:, None, None]
+        self.desired_velocity = np.where(moving, self.motion_velocity, 0.0)  # [W, R, 2]
+        self.tracking_error = self.desired_position - self.est_position  # e = ρ_md − p̂ (eq 23)
+        self.decision_information = np.linalg.norm(self.tracking_error, axis=-1)  # [W, R]
+        self.true_tracking_error = np.linalg.norm(self.desired_position - self.position, axis=-1)
+        rel = self.est_position[:, :, None, :] - self.obstacles  # [W, R, O, 2]
+        self.obstacle_distance = np.linalg.norm(rel, axis=-1)  # [W, R, O] (estimated)
+        self.obstacle_visible = self.detected & (
+            self.obstacle_distance <= sc.sensing.sensor_range
+        )
+        known = np.where(self.detected, self.obstacle_distance, np.inf)
+        self.potential = potential_field(known, sc.potential.gain, sc.potential.influence_radius)
+        rr = self.est_position[:, :, None, :] - self.est_position[:, None, :, :]  # [W, R, R, 2]
+        self.robot_distance = np.where(self._eye_other, np.linalg.norm(rr, axis=-1), np.inf)
+        true_d = np.linalg.norm(self.position[:, :, None, :] - self.obstacles, axis=-1)
+        self.true_obstacle_distance = true_d  # [W, R, O]
+        self.min_obstacle_distance = true_d.min(axis=-1) if self.num_obstacles else np.full(
+            self.position.shape[:2], np.inf)
+        trr = np.linalg.norm(self.position[:, :, None, :] - self.position[:, None, :, :], axis=-1)
+        self.true_robot_distance = np.where(self._eye_other, trr, np.inf)  # [W, R, R]
+        self._rel_obstacle, self._rel_robot = rel, rr
+
+    # ------------------------------------------------------------------ tasks
+    def _task_bank(self, ref_pos: np.ndarray, ref_vel: np.ndarray):
+        """Jacobians ``[W, R, B, 2, 2]`` and velocities ``[W, R, B, 2]`` of every bank task."""
+        sc = self.scenario
+        W, R = self.num_worlds, self.num_robots
+        k = sc.safety.max_obstacle_rows
+        p = self.est_position
+        jac = np.zeros((W, R, self.bank_size, 2, 2))
+        vel = np.zeros((W, R, self.bank_size, 2))
+        eye = np.eye(2)
+        jac[:, :, _MOTION:_FIRST_OBSTACLE] = eye
+        vel[:, :, _MOTION] = self.desired_velocity + sc.gains.motion * self.tracking_error
+        vel[:, :, _HOLD] = sc.gains.hold * (self.hold_anchor - p)
+        vel[:, :, _HUMAN] = ref_vel + sc.gains.human * (ref_pos - p)
+        vel[:, :, _MEMORY] = ref_vel + sc.gains.memory * (ref_pos - p)
+        # obstacle candidates: detected static obstacles, then the other robots
+        d_obs = np.where(
+            self.detected & (self.obstacle_distance < sc.safety.activation_radius),
+            self.obstacle_distance, np.inf)
+        d_rob = np.where(self.robot_distance < sc.safety.robot_activation_radius,
+                         self.robot_distance, np.inf)
+        dist = np.concatenate([d_obs, d_rob], axis=-1)  # [W, R, O+R]
+        rel = np.concatenate([self._rel_obstacle, self._rel_robot], axis=2)  # [W, R, O+R, 2]
+        safe = np.concatenate([np.full(self.num_obstacles, sc.safety.d_safe),
+                               np.full(R, sc.safety.robot_d_safe)])  # [O+R]
+        n_cand = dist.shape[-1]
+        if n_cand:
+            order = np.argsort(dist, axis=-1, kind="stable")[..., :k]  # nearest first
+            d_k = np.take_along_axis(dist, order, axis=-1)  # [W, R, k']
+            active = np.isfinite(d_k)
+            rel_k = np.take_along_axis(rel, order[..., None], axis=2)
+            d_safe_k = safe[order]
+            d_pos = np.where(active, np.maximum(d_k, 1e-9), 1.0)
+            row = np.where(active[..., None], rel_k / d_pos[..., None], 0.0)  # unit, [W,R,k',2]
+            sigma = np.where(active, sc.gains.obstacle * (d_safe_k - d_pos), 0.0)  # eq 20
+            kk = order.shape[-1]
+            jac[:, :, _FIRST_OBSTACLE:_FIRST_OBSTACLE + kk, 0, :] = row
+            vel[:, :, _FIRST_OBSTACLE:_FIRST_OBSTACLE + kk] = row * sigma[..., None]  # J⁺σ
+        return jac, vel
+
+    def fused_reference(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray):
+        """The NSBC composite velocity ``[W, R, 2]`` for each robot's mode (eq 7-8)."""
+        jac, vel = self._task_bank(ref_pos, ref_vel)
+        slots = self.mode_table[mode]  # [W, R, L]
+        j = np.take_along_axis(jac, slots[..., None, None], axis=2)  # [W, R, L, 2, 2]
+        v = np.take_along_axis(vel, slots[..., None], axis=2)  # [W, R, L, 2]
+        return fuse(j, v)
+
+    # ------------------------------------------------------------------ step
+    def step(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray) -> None:
+        """Advance every world one sampling interval.
+
+        Args:
+            mode: ``[W, R]`` index into ``scenario.mode_names`` per robot.
+            ref_pos, ref_vel: ``[W, R, 2]`` the operator's reference (human / memory task).
+        """
+        sc = self.scenario
+        mode = np.asarray(mode, dtype=np.int64)
+        entering_hold = self.hold_modes[mode] & ~(self.hold_modes[self.mode] & (mode == self.mode))
+        self.hold_anchor = np.where(entering_hold[..., None], self.est_position, self.hold_anchor)
+        self.mode = mode
+        v_d = self.fused_reference(mode, ref_pos, ref_vel)  # [W, R, 2]
+        self.fused_velocity = v_d
+        speed = np.linalg.norm(v_d, axis=-1, keepdims=True)
+        v_cmd = v_d * np.minimum(1.0, sc.dynamics.max_speed / np.maximum(speed, 1e-12))
+        self.velocity += self.speed_alpha * (v_cmd - self.velocity)  # first-order speed loop
+        self.velocity[~self.alive] = 0.0
+        normal, uniform = self._noise.next() if self._n_normal else (None, None)
+        step = self.velocity
+        if sc.dynamics.disturbance_std > 0:
+            w = sc.dynamics.disturbance_std * normal[..., -2:]
+            step = step + np.where(self.alive[..., None], w, 0.0)
+        self.position = self.position + step * self.dt
+        self.step_count += 1
+        self._update_detection()
+        if sc.uwb.enabled:
+            z, self.uwb_outlier = measure_uwb(self.position, sc.uwb, uniform[..., 0],
+                                              normal[..., :4])
+            self.kf.predict()
+            self.kf.update(z)
+            self.est_position = self.kf.position
+            self.est_velocity = self.kf.velocity
+        else:
+            self.est_position = self.position.copy()
+            self.est_velocity = self.velocity.copy()
+        self.sense()
+        hit = (self.min_obstacle_distance < self.collision_radius) | (
+            self.true_robot_distance.min(axis=-1) < 2 * sc.safety.robot_radius)
+        self.collided |= hit & self.alive
+        if sc.episode.terminate_on_collision:
+            self.alive &= ~self.collided
+
+    # ------------------------------------------------------------------ reward
+    def reward(self) -> np.ndarray:
+        """Eq 24-26 per robot ``[W, R]``: ``−15 tanh(eᵀe Δt − k_r) − 12·[inside d_safe]``."""
+        rw = self.scenario.reward
+        e2 = self.true_tracking_error**2
+        r1 = -rw.tracking_scale * np.tanh(e2 * self.dt - rw.k_r)
+        r2 = np.where(self.min_obstacle_distance < self.scenario.safety.d_safe,
+                      -rw.safety_penalty, 0.0)
+        return r1 + r2
+

@@ -1,0 +1,84 @@
+"""PettingZoo compliance of hmrcs_v0 on both paper scenarios."""
+
+import warnings
+
+import numpy as np
+import pettingzoo
+import pytest
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    render_test,
+)
+from pettingzoo.utils.conversions import parallel_to_aec
+
+import hmrcs_marl  # noqa: F401  (registers the env)
+from hmrcs_marl.envs import hmrcs_v0
+
+SCENARIOS = ["paper_sim", "paper_experiment"]
+
+
+@pytest.fixture(autouse=True)
+def _quiet():
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*observation space value is.*infinity.*")
+        yield
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_parallel_api(scenario):
+    parallel_api_test(hmrcs_v0.parallel_env(scenario=scenario), num_cycles=300)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_parallel_seed(scenario):
+    parallel_seed_test(lambda: hmrcs_v0.parallel_env(scenario=scenario))
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_aec_api(scenario):
+    api_test(hmrcs_v0.env(scenario=scenario), num_cycles=300)
+    # parallel_api_test never checks that observations lie in the space: the AEC test does
+    api_test(parallel_to_aec(hmrcs_v0.parallel_env(scenario=scenario)), num_cycles=300)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_render(scenario):
+    render_test(lambda render_mode=None: hmrcs_v0.env(scenario=scenario, render_mode=render_mode))
+
+
+def test_max_cycles():
+    max_cycles_test(hmrcs_v0)
+
+
+def test_rgb_frame_shows_something():
+    env = hmrcs_v0.parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    env.close()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 5  # not a blank canvas
+
+
+def test_registry_make():
+    par = pettingzoo.make("parallel", "hmrcs_marl/HMRCS-v0", scenario="paper_experiment")
+    assert isinstance(par, hmrcs_v0.HMRCSParallelEnv)
+    assert par.scenario.name == "paper_experiment"
+    aec = pettingzoo.make("aec", "hmrcs_marl/HMRCS-v0")
+    aec.reset(seed=1)
+    assert aec.agents == ["robot_0", "robot_1", "robot_2"]
+
+
+def test_observations_in_space_over_an_episode():
+    env = hmrcs_v0.parallel_env(scenario="paper_experiment")
+    obs, _ = env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    steps = 0
+    while env.agents:
+        for a, o in obs.items():
+            assert env.observation_space(a).contains(o), (a, o)
+        obs, *_ = env.step({a: int(rng.integers(3)) for a in env.agents})
+        steps += 1
+    assert steps == env.scenario.num_steps
