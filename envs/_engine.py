@@ -19,9 +19,9 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from hmrcs_marl.human_models.base import HUMAN, MEMORY, HumanOperator, OperatorCommand, Situation
 
 from hmrcs_marl.config import Scenario
+from hmrcs_marl.human_models.base import HUMAN, MEMORY, HumanOperator, OperatorCommand, Situation
 from hmrcs_marl.metrics import EpisodeCounters
 from hmrcs_marl.world import World
 

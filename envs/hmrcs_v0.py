@@ -81,12 +81,12 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from hmrcs_marl.envs._engine import Engine
-from hmrcs_marl.human_models import STATUS_NAMES, HumanOperator, make_human
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
 
 from hmrcs_marl.config import Scenario, load_scenario
+from hmrcs_marl.envs._engine import Engine
+from hmrcs_marl.human_models import STATUS_NAMES, HumanOperator, make_human
 
 __all__ = ["parallel_env", "env", "raw_env", "HMRCSParallelEnv"]
 

@@ -40,43 +40,41 @@ def _weights(eigvals: np.ndarray, eps: float, damping: float) -> tuple[np.ndarra
     return inv, proj
 
 
-def _gram_eig(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eigen-decomposition of symmetric PSD matrices ``[..., n, n]`` (closed form for n = 2)."""
+def _gram_function(g: np.ndarray, which: int, eps: float, damping: float) -> np.ndarray:
+    """``V diag(f(λ)) Vᵀ`` for symmetric PSD ``g`` ``[..., n, n]``: ``which`` = 0 gives the damped
+    inverse (f = 1/λ), 1 the damped row-space projector (f = λ/(λ+δ²)).
+
+    For the planar case (n = 2) this is closed form, without eigenvectors: with eigenvalues
+    lo ≤ hi, ``f(G) = f(lo) I + (f(hi) − f(lo)) (G − lo I)/(hi − lo)``.
+    """
     n = g.shape[-1]
     if n != 2:
-        return np.linalg.eigh(g)
+        vals, vecs = np.linalg.eigh(g)
+        f = _weights(vals, eps, damping)[which]
+        return (vecs * f[..., None, :]) @ np.swapaxes(vecs, -1, -2)
     a, b, c = g[..., 0, 0], g[..., 0, 1], g[..., 1, 1]
     half_tr = 0.5 * (a + c)
-    disc = np.sqrt(np.maximum(0.25 * (a - c) ** 2 + b * b, 0.0))
+    disc = np.sqrt(0.25 * (a - c) ** 2 + b * b)
     lo, hi = half_tr - disc, half_tr + disc  # [...]
-    # eigenvector of `hi`: (b, hi - a) or (hi - c, b); pick the better-conditioned one
-    v1 = np.stack([b, hi - a], axis=-1)
-    v2 = np.stack([hi - c, b], axis=-1)
-    use2 = (np.abs(hi - c) + np.abs(b)) > (np.abs(hi - a) + np.abs(b))
-    u = np.where(use2[..., None], v2, v1)
-    norm = np.linalg.norm(u, axis=-1, keepdims=True)
-    degenerate = norm[..., 0] < 1e-300
-    u = np.where(degenerate[..., None], np.array([1.0, 0.0]), u / np.where(norm > 0, norm, 1.0))
-    w = np.stack([-u[..., 1], u[..., 0]], axis=-1)  # eigenvector of `lo`
-    vecs = np.stack([w, u], axis=-1)  # columns: [lo, hi]
-    return np.stack([lo, hi], axis=-1), vecs
+    f_lo, f_hi = _weights(np.stack([lo, hi]), eps, damping)[which]
+    gap = hi - lo
+    k = np.where(gap > 1e-14, (f_hi - f_lo) / np.where(gap > 1e-14, gap, 1.0), 0.0)
+    out = np.empty(g.shape)
+    out[..., 0, 0] = f_lo + k * (a - lo)
+    out[..., 1, 1] = f_lo + k * (c - lo)
+    out[..., 0, 1] = out[..., 1, 0] = k * b
+    return out
 
 
 def damped_pinv(jac: np.ndarray, eps: float = EPS, damping: float = DAMPING) -> np.ndarray:
     """Pseudo-inverse ``J⁺ = (JᵀJ)⁺Jᵀ`` of ``[..., m, n]`` Jacobians, damped near singularity."""
-    g = np.swapaxes(jac, -1, -2) @ jac
-    vals, vecs = _gram_eig(g)
-    inv, _ = _weights(vals, eps, damping)
-    gplus = (vecs * inv[..., None, :]) @ np.swapaxes(vecs, -1, -2)
-    return gplus @ np.swapaxes(jac, -1, -2)
+    jt = np.swapaxes(jac, -1, -2)
+    return _gram_function(jt @ jac, 0, eps, damping) @ jt
 
 
 def row_space_projector(m: np.ndarray, eps: float = EPS, damping: float = DAMPING) -> np.ndarray:
     """Projector ``M⁺M`` onto the row space of ``[..., m, n]`` matrices (damped near singular)."""
-    g = np.swapaxes(m, -1, -2) @ m
-    vals, vecs = _gram_eig(g)
-    _, proj = _weights(vals, eps, damping)
-    return (vecs * proj[..., None, :]) @ np.swapaxes(vecs, -1, -2)
+    return _gram_function(np.swapaxes(m, -1, -2) @ m, 1, eps, damping)
 
 
 def task_velocity(jac: np.ndarray, sigma: np.ndarray) -> np.ndarray:
@@ -95,7 +93,8 @@ def fuse(jacobians: np.ndarray, velocities: np.ndarray) -> np.ndarray:
         ``[..., n]`` the composite reference velocity ``v_d``.
     """
     *batch, depth, _, n = jacobians.shape
-    null_proj = np.broadcast_to(np.eye(n), (*batch, n, n)).copy()  # N_{1..k}, [..., n, n]
+    null_proj = np.zeros((*batch, n, n))  # N_{1..k}, [..., n, n]
+    null_proj[..., range(n), range(n)] = 1.0
     v = np.zeros((*batch, n))
     for k in range(depth):
         v += (null_proj @ velocities[..., k, :, None])[..., 0]  # v += N_{1..k-1} v_k

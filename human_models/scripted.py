@@ -27,6 +27,7 @@ clearance          distance kept from obstacle centres (m) — scenario ``human.
 from __future__ import annotations
 
 import numpy as np
+
 from hmrcs_marl.human_models.base import (
     DECIDING,
     HUMAN,

@@ -1,0 +1,82 @@
+"""Run a supervisor + human model on a scenario over seeds and collect Table 2 metrics."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from hmrcs_marl.agents.base import Supervisor
+from hmrcs_marl.agents.fsa import FSASupervisor
+from hmrcs_marl.config import Scenario, load_scenario
+from hmrcs_marl.envs import hmrcs_v0
+from hmrcs_marl.eval.metrics import episode_total, summarize
+
+__all__ = ["make_supervisor", "run_episode", "evaluate", "parse_seeds", "SUPERVISORS"]
+
+SUPERVISORS = ("fsa",)
+
+
+def make_supervisor(name: str | Supervisor, scenario: Scenario) -> Supervisor:
+    """A supervisor from a name (``"fsa"``) or a ready object."""
+    if not isinstance(name, str):
+        return name
+    if name == "fsa":
+        return FSASupervisor(scenario)
+    raise ValueError(f"supervisor: unknown {name!r} (expected one of {', '.join(SUPERVISORS)})")
+
+
+def run_episode(
+    scenario: str | Scenario = "paper_sim",
+    supervisor: str | Supervisor = "fsa",
+    human: Any = "scripted",
+    seed: int = 0,
+    **env_kwargs: Any,
+) -> dict[str, Any]:
+    """One episode; returns ``{"seed", "total", "robots", "waits"}``."""
+    sc = load_scenario(scenario)
+    env = hmrcs_v0.parallel_env(scenario=sc, human=human, **env_kwargs)
+    sup = make_supervisor(supervisor, env.scenario)
+    sup.reset()
+    obs, infos = env.reset(seed=seed)
+    while env.agents:
+        obs, _, _, _, infos = env.step(sup.act(obs, infos))
+    robots = env.episode_metrics()
+    counters = env.engine.counters
+    waits = {a: list(counters.waits[0][env._idx(a)]) for a in env.possible_agents}
+    duration = int(env.engine.world.step_count[0]) * env.scenario.dt
+    env.close()
+    return {"seed": seed, "total": episode_total(robots, duration), "robots": robots,
+            "waits": waits}
+
+
+def evaluate(
+    scenario: str | Scenario = "paper_sim",
+    supervisor: str = "fsa",
+    human: str = "scripted",
+    seeds: list[int] | range = range(10),
+    **env_kwargs: Any,
+) -> dict[str, Any]:
+    """The ``hmrcs eval --json`` object for these seeds."""
+    sc = load_scenario(scenario)
+    episodes = [run_episode(sc, supervisor, human, s, **env_kwargs) for s in seeds]
+    return {"scenario": sc.name, "supervisor": str(supervisor), "human": str(human),
+            "episodes": episodes, "summary": summarize(episodes)}
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-9"`` → 0..9, ``"1,3,5"`` → [1, 3, 5], ``"4"`` → [4]."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part:
+                lo, hi = (int(x) for x in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                seeds.extend(range(lo, hi + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise ValueError(f"--seeds: expected e.g. '0-9' or '1,3,5', got {text!r}") from None
+    if not seeds or min(seeds) < 0:
+        raise ValueError(f"--seeds: expected non-negative seeds, got {text!r}")
+    return seeds

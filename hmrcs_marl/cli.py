@@ -1,0 +1,117 @@
+"""The ``hmrcs`` command line.
+
+::
+
+    hmrcs eval --scenario paper_sim --supervisor fsa --human scripted --seeds 0-9 [--json]
+    hmrcs reproduce            # the FSA row on paper_sim beside the paper's Table 2
+    hmrcs bench env            # env steps/s against PettingZoo MPE simple_spread_v3
+    hmrcs scenarios            # list the shipped scenarios
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+__all__ = ["main"]
+
+_ROW_KEYS = ("switches", "switch_hz", "interventions", "reloads", "waiting_s", "collisions",
+             "min_obstacle_distance", "mean_tracking_error", "max_tracking_error")
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.2f}"
+    return str(v)
+
+
+def _table(result: dict) -> str:
+    head = f"{'seed':>4} {'robot':<8} " + " ".join(f"{k[:13]:>13}" for k in _ROW_KEYS)
+    lines = [f"scenario={result['scenario']} supervisor={result['supervisor']} "
+             f"human={result['human']}", head]
+    for ep in result["episodes"]:
+        for name, row in [*ep["robots"].items(), ("total", ep["total"])]:
+            lines.append(f"{ep['seed']:>4} {name:<8} "
+                         + " ".join(f"{_fmt(row[k]):>13}" for k in _ROW_KEYS))
+    lines.append(f"{'mean':>4} {'total':<8} "
+                 + " ".join(f"{_fmt(result['summary'][k]):>13}" for k in _ROW_KEYS))
+    return "\n".join(lines)
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from hmrcs_marl.eval.runner import evaluate, parse_seeds
+
+    result = evaluate(args.scenario, args.supervisor, args.human, parse_seeds(args.seeds))
+    print(json.dumps(result, indent=2) if args.json else _table(result))
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from hmrcs_marl.eval.metrics import PAPER_TABLE2
+    from hmrcs_marl.eval.runner import evaluate, parse_seeds
+
+    seeds = parse_seeds(args.seeds)
+    res = evaluate("paper_sim", "fsa", "scripted", seeds)
+    s = res["summary"]
+    r1 = [ep["robots"]["robot_1"] for ep in res["episodes"]]
+    print(f"Paper Table 2, FSA column, on paper_sim (FSA supervisor + scripted human, "
+          f"mean over seeds {args.seeds}):")
+    print(f"{'metric':<32} {'paper FSA':>10} {'hmrcs FSA':>10}")
+    rows = [("task-switch frequency (Hz)", "switch_hz"), ("number of task switches", "switches"),
+            ("human interventions (HT)", "interventions"),
+            ("knowledge-base reloads (KT)", "reloads"), ("decision waiting time (s)", "waiting_s")]
+    for label, key in rows:
+        print(f"{label:<32} {_fmt(PAPER_TABLE2['FSA'][key]):>10} {_fmt(s[key]):>10}")
+    print(f"{'collisions':<32} {'0':>10} {_fmt(s['collisions']):>10}")
+    hts = sorted({r["interventions"] for r in r1})
+    kts = sorted({r["reloads"] for r in r1})
+    print(f"robot_1 (the paper's robot 2): HT per seed {hts}, KT per seed {kts}")
+    print("switch_hz here is switches per second of the 100 s episode.")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from hmrcs_marl.eval import bench
+
+    return bench.main([args.what, *(["--steps", str(args.steps)] if args.steps else [])])
+
+
+def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from hmrcs_marl.config import available_scenarios
+
+    print("\n".join(available_scenarios()))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="hmrcs", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("eval", help="evaluate a supervisor and human model over seeds")
+    p.add_argument("--scenario", default="paper_sim", help="name or path of a scenario TOML")
+    p.add_argument("--supervisor", default="fsa", help="task supervisor (fsa)")
+    p.add_argument("--human", default="scripted", help="human model (scripted)")
+    p.add_argument("--seeds", default="0-9", help="e.g. 0-9 or 1,3,5")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_eval)
+    p = sub.add_parser("reproduce", help="the paper's Table 2 FSA column on paper_sim")
+    p.add_argument("--seeds", default="0-9")
+    p.set_defaults(func=_cmd_reproduce)
+    p = sub.add_parser("bench", help="benchmarks (ratios against a peer measured in the run)")
+    p.add_argument("what", choices=["env"])
+    p.add_argument("--steps", type=int, default=0, help="steps per measurement")
+    p.set_defaults(func=_cmd_bench)
+    p = sub.add_parser("scenarios", help="list the shipped scenarios")
+    p.set_defaults(func=_cmd_scenarios)
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, TypeError, KeyError) as err:  # bad input: one clear line, exit 2
+        print(f"hmrcs {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
