@@ -1,0 +1,39 @@
+"""The paper's FSA result on fixed seeds: robot_1 (the paper's robot 2) needs the human at both
+traps, the knowledge base is never used, nobody collides."""
+
+import pytest
+
+from hmrcs_marl.eval.runner import evaluate
+
+
+@pytest.fixture(scope="module")
+def sim_result():
+    return evaluate("paper_sim", "fsa", "scripted", range(10))
+
+
+def test_fsa_paper_sim_robot_1_needs_exactly_two_interventions(sim_result):
+    for ep in sim_result["episodes"]:
+        r1 = ep["robots"]["robot_1"]
+        assert r1["interventions"] == 2, ep["seed"]
+        assert r1["reloads"] == 0
+        assert len(ep["waits"]["robot_1"]) == 2
+        assert all(w > 0 for w in ep["waits"]["robot_1"])
+        assert ep["total"]["collisions"] == 0
+        # the other robots pass their single obstacles without help, as in the paper
+        assert ep["robots"]["robot_0"]["interventions"] == 0
+        assert ep["robots"]["robot_2"]["interventions"] == 0
+        assert ep["total"]["min_obstacle_distance"] > 0.5
+
+
+def test_fsa_chatters(sim_result):
+    # no hysteresis: the FSA switches far more often than the paper's RLTS (4 switches)
+    assert sim_result["summary"]["switches"] > 28
+
+
+@pytest.mark.slow
+def test_fsa_paper_experiment_robot_1_needs_exactly_two_interventions():
+    res = evaluate("paper_experiment", "fsa", "scripted", range(5))
+    for ep in res["episodes"]:
+        assert ep["robots"]["robot_1"]["interventions"] == 2, ep["seed"]
+        assert ep["robots"]["robot_1"]["reloads"] == 0
+        assert ep["total"]["collisions"] == 0
