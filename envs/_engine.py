@@ -116,7 +116,7 @@ class Engine:
             if arr.shape != want:
                 raise ValueError(f"operator {name!r}: {field} has shape {arr.shape}, "
                                  f"expected {want}")
-        if not np.isin(cmd.status, (0, 1, 2, 3)).all():
+        if cmd.status.min(initial=0) < 0 or cmd.status.max(initial=0) > 3:
             raise ValueError(f"operator {name!r}: status values must be IDLE/DECIDING/HUMAN/"
                              f"MEMORY (0-3), got {np.unique(cmd.status)}")
         return cmd

@@ -97,8 +97,12 @@ def fuse(jacobians: np.ndarray, velocities: np.ndarray) -> np.ndarray:
     null_proj[..., range(n), range(n)] = 1.0
     v = np.zeros((*batch, n))
     for k in range(depth):
+        jac_k = jacobians[..., k, :, :]
+        if not jac_k.any():  # inactive everywhere: adds nothing, removes nothing (exactly)
+            continue
         v += (null_proj @ velocities[..., k, :, None])[..., 0]  # v += N_{1..k-1} v_k
         if k + 1 < depth:
-            m = jacobians[..., k, :, :] @ null_proj  # J_k N_{1..k-1}
-            null_proj = null_proj - row_space_projector(m)
+            null_proj = null_proj - row_space_projector(jac_k @ null_proj)  # N_{1..k}
+            if not null_proj.any():  # no null space left anywhere: lower tasks get nothing
+                break
     return v

@@ -42,6 +42,11 @@ _NULL, _MOTION, _HOLD, _HUMAN, _MEMORY = range(5)
 _FIRST_OBSTACLE = 5
 
 
+def _norm(x: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis (cheaper than np.linalg.norm on small arrays)."""
+    return np.sqrt((x * x).sum(axis=-1))
+
+
 def potential_field(distance: np.ndarray, gain: float, influence_radius: float) -> np.ndarray:
     """Repulsive potential of eq 10, summed over the last axis.
 
@@ -120,6 +125,7 @@ class World:
         self._n_normal = (4 if sc.uwb.enabled else 0) + (2 if sc.dynamics.disturbance_std else 0)
         self._noise = _BlockNoise(W, R, self._n_normal, 1 if sc.uwb.enabled else 0)
         self._eye_other = ~np.eye(R, dtype=bool)  # [R, R]
+        self._grid = (np.arange(W)[:, None, None], np.arange(R)[None, :, None])
         self._alloc()
 
     # ------------------------------------------------------------------ setup
@@ -199,7 +205,7 @@ class World:
         return self.step_count * self.dt
 
     def _update_detection(self) -> None:
-        d = np.linalg.norm(self.position[:, :, None, :] - self.obstacles, axis=-1)  # [W, R, O]
+        d = _norm(self.position[:, :, None, :] - self.obstacles)  # [W, R, O]
         self.detected |= d <= self.scenario.sensing.sensor_range
 
     def sense(self) -> None:
@@ -210,22 +216,22 @@ class World:
         moving = (self.time < sc.scenario.horizon)[:, None, None]
         self.desired_velocity = np.where(moving, self.motion_velocity, 0.0)  # [W, R, 2]
         self.tracking_error = self.desired_position - self.est_position  # e = ρ_md − p̂ (eq 23)
-        self.decision_information = np.linalg.norm(self.tracking_error, axis=-1)  # [W, R]
-        self.true_tracking_error = np.linalg.norm(self.desired_position - self.position, axis=-1)
+        self.decision_information = _norm(self.tracking_error)  # [W, R]
+        self.true_tracking_error = _norm(self.desired_position - self.position)
         rel = self.est_position[:, :, None, :] - self.obstacles  # [W, R, O, 2]
-        self.obstacle_distance = np.linalg.norm(rel, axis=-1)  # [W, R, O] (estimated)
+        self.obstacle_distance = _norm(rel)  # [W, R, O] (estimated)
         self.obstacle_visible = self.detected & (
             self.obstacle_distance <= sc.sensing.sensor_range
         )
         known = np.where(self.detected, self.obstacle_distance, np.inf)
         self.potential = potential_field(known, sc.potential.gain, sc.potential.influence_radius)
         rr = self.est_position[:, :, None, :] - self.est_position[:, None, :, :]  # [W, R, R, 2]
-        self.robot_distance = np.where(self._eye_other, np.linalg.norm(rr, axis=-1), np.inf)
-        true_d = np.linalg.norm(self.position[:, :, None, :] - self.obstacles, axis=-1)
+        self.robot_distance = np.where(self._eye_other, _norm(rr), np.inf)
+        true_d = _norm(self.position[:, :, None, :] - self.obstacles)
         self.true_obstacle_distance = true_d  # [W, R, O]
         self.min_obstacle_distance = true_d.min(axis=-1) if self.num_obstacles else np.full(
             self.position.shape[:2], np.inf)
-        trr = np.linalg.norm(self.position[:, :, None, :] - self.position[:, None, :, :], axis=-1)
+        trr = _norm(self.position[:, :, None, :] - self.position[:, None, :, :])
         self.true_robot_distance = np.where(self._eye_other, trr, np.inf)  # [W, R, R]
         self._rel_obstacle, self._rel_robot = rel, rr
 
@@ -257,9 +263,10 @@ class World:
         n_cand = dist.shape[-1]
         if n_cand:
             order = np.argsort(dist, axis=-1, kind="stable")[..., :k]  # nearest first
-            d_k = np.take_along_axis(dist, order, axis=-1)  # [W, R, k']
+            wi, ri = self._grid  # [W, 1, 1], [1, R, 1]
+            d_k = dist[wi, ri, order]  # [W, R, k']
             active = np.isfinite(d_k)
-            rel_k = np.take_along_axis(rel, order[..., None], axis=2)
+            rel_k = rel[wi, ri, order]  # [W, R, k', 2]
             d_safe_k = safe[order]
             d_pos = np.where(active, np.maximum(d_k, 1e-9), 1.0)
             row = np.where(active[..., None], rel_k / d_pos[..., None], 0.0)  # unit, [W,R,k',2]
@@ -273,9 +280,8 @@ class World:
         """The NSBC composite velocity ``[W, R, 2]`` for each robot's mode (eq 7-8)."""
         jac, vel = self._task_bank(ref_pos, ref_vel)
         slots = self.mode_table[mode]  # [W, R, L]
-        j = np.take_along_axis(jac, slots[..., None, None], axis=2)  # [W, R, L, 2, 2]
-        v = np.take_along_axis(vel, slots[..., None], axis=2)  # [W, R, L, 2]
-        return fuse(j, v)
+        wi, ri = self._grid
+        return fuse(jac[wi, ri, slots], vel[wi, ri, slots])  # [W, R, L, 2, 2], [W, R, L, 2]
 
     # ------------------------------------------------------------------ step
     def step(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray) -> None:
@@ -292,7 +298,7 @@ class World:
         self.mode = mode
         v_d = self.fused_reference(mode, ref_pos, ref_vel)  # [W, R, 2]
         self.fused_velocity = v_d
-        speed = np.linalg.norm(v_d, axis=-1, keepdims=True)
+        speed = _norm(v_d)[..., None]
         v_cmd = v_d * np.minimum(1.0, sc.dynamics.max_speed / np.maximum(speed, 1e-12))
         self.velocity += self.speed_alpha * (v_cmd - self.velocity)  # first-order speed loop
         self.velocity[~self.alive] = 0.0

@@ -144,5 +144,6 @@ class ScriptedHuman(HumanModel):
         return OperatorCommand(
             status=status.astype(np.int8),
             reference_position=s.position.copy(),  # ρ_hd = p̂ and ρ̇_hd = v: eq 22 gives v_h = v
-            reference_velocity=np.where(self.driving[..., None], self.control.velocity(s), 0.0),
+            reference_velocity=(np.where(self.driving[..., None], self.control.velocity(s), 0.0)
+                                if self.driving.any() else np.zeros_like(s.position)),
         )
