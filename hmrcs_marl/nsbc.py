@@ -26,16 +26,25 @@ __all__ = ["damped_pinv", "row_space_projector", "task_velocity", "fuse"]
 EPS = 1e-3
 #: Damping factor applied below EPS.
 DAMPING = 1e-2
+#: Relative numerical-rank tolerance on s² (eigenvalues of JᵀJ).
+RANK_TOL = 1e-12
 
 
-def _weights(eigvals: np.ndarray, eps: float, damping: float) -> tuple[np.ndarray, np.ndarray]:
-    """For eigenvalues s² of JᵀJ: pseudo-inverse weights 1/s² and projector weights (0..1)."""
+def _weights(
+    eigvals: np.ndarray, eps: float, damping: float, largest: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """For eigenvalues s² of JᵀJ: pseudo-inverse weights 1/s² and projector weights (0..1).
+
+    Eigenvalues below ``RANK_TOL·largest`` are numerical zeros (rank deficiency, as numpy's
+    ``pinv`` rcond) and get weight 0 exactly; between that and ``eps²`` they are damped.
+    """
     s2 = np.maximum(eigvals, 0.0)
+    zero = s2 <= RANK_TOL * largest
     below = s2 < eps * eps
     lam2 = np.where(below, damping * damping * (1.0 - s2 / (eps * eps)), 0.0)
     denom = s2 + lam2
-    safe = np.where(denom > 0, denom, 1.0)
-    inv = np.where(denom > 0, 1.0 / safe, 0.0)  # damped 1/s²
+    safe = np.where(zero | (denom <= 0), 1.0, denom)
+    inv = np.where(zero, 0.0, 1.0 / safe)  # damped 1/s²
     proj = s2 * inv  # s²/(s²+λ²): 1 when exact, → 0 at a singularity
     return inv, proj
 
@@ -50,13 +59,13 @@ def _gram_function(g: np.ndarray, which: int, eps: float, damping: float) -> np.
     n = g.shape[-1]
     if n != 2:
         vals, vecs = np.linalg.eigh(g)
-        f = _weights(vals, eps, damping)[which]
+        f = _weights(vals, eps, damping, vals[..., -1:])[which]
         return (vecs * f[..., None, :]) @ np.swapaxes(vecs, -1, -2)
     a, b, c = g[..., 0, 0], g[..., 0, 1], g[..., 1, 1]
     half_tr = 0.5 * (a + c)
     disc = np.sqrt(0.25 * (a - c) ** 2 + b * b)
     lo, hi = half_tr - disc, half_tr + disc  # [...]
-    f_lo, f_hi = _weights(np.stack([lo, hi]), eps, damping)[which]
+    f_lo, f_hi = _weights(np.stack([lo, hi]), eps, damping, hi)[which]
     gap = hi - lo
     k = np.where(gap > 1e-14, (f_hi - f_lo) / np.where(gap > 1e-14, gap, 1.0), 0.0)
     out = np.empty(g.shape)

@@ -50,9 +50,11 @@ def test_top_task_is_executed_exactly(stack):
 @given(stacks(), st.data())
 def test_adding_a_lower_task_never_changes_the_higher_ones(stack, data):
     n, jacs, sigmas = stack
-    # the augmented Jacobian of the stack must be well conditioned for "exact" to apply
-    assume(all(_well_conditioned(np.vstack(jacs[: k + 1])) for k in range(len(jacs))
-               if np.vstack(jacs[: k + 1]).shape[0] <= n))
+    # away from singularities (where the projection is damped by design): every augmented
+    # Jacobian's singular values are either clearly non-zero or numerically zero
+    for k in range(len(jacs)):
+        sv = np.linalg.svd(np.vstack(jacs[: k + 1]), compute_uv=False)
+        assume(np.all((sv > 1e-2) | (sv < 1e-12 * max(sv.max(), 1.0))))
     m = data.draw(st.integers(1, n))
     extra_j = data.draw(arrays(float, (m, n), elements=finite))
     extra_s = data.draw(arrays(float, (m,), elements=finite))
