@@ -177,3 +177,57 @@ def test_fsa_dict_interface_survives_terminated_agents():
     assert set(acts) == set(env.agents)
     del obs["robot_1"]
     assert set(fsa.act(obs, infos)) == {"robot_0", "robot_2"}
+
+
+def _head_on(**overrides):
+    """One robot driven by MT straight through an obstacle."""
+    robots = [{"start": [0.0, 0.0], "target": [20.0, 0.0], "motion_offset": [0.0, 0.0],
+               "motion_velocity": [0.5, 0.0]},
+              {"start": [0.0, 10.0], "target": [20.0, 10.0], "motion_offset": [0.0, 10.0],
+               "motion_velocity": [0.5, 0.0]}]
+    return hmrcs_v0.parallel_env(robots=robots, obstacles=[{"position": [5.0, 0.0]}],
+                                 scenario__horizon=30.0, **overrides)
+
+
+def test_collision_terminates_the_robot_and_it_stops():
+    env = _head_on()
+    env.reset(seed=0)
+    terminated_at = None
+    for t in range(200):
+        _, _, terms, _, infos = env.step({a: 0 for a in env.agents})  # MT: motion ≻ obstacle
+        if terms.get("robot_0"):
+            terminated_at = t
+            assert infos["robot_0"]["collided"]
+            assert infos["robot_0"]["min_obstacle_distance"] < 0.5
+            break
+    assert terminated_at is not None
+    assert env.agents == ["robot_1"]
+    frozen = env.engine.world.position[0, 0].copy()
+    for _ in range(5):
+        env.step({"robot_1": 0})
+    np.testing.assert_array_equal(env.engine.world.position[0, 0], frozen)
+    assert env.episode_metrics()["robot_0"]["collisions"] == 1
+
+
+def test_collision_without_termination_is_counted():
+    env = _head_on(episode__terminate_on_collision=False)
+    env.reset(seed=0)
+    for _ in range(200):
+        _, _, terms, _, _ = env.step({a: 0 for a in env.agents})
+        assert not any(terms.values())
+    assert env.episode_metrics()["robot_0"]["collisions"] >= 1
+    assert env.agents == ["robot_0", "robot_1"]
+
+
+def test_reward_is_eq_24_to_26():
+    env = _head_on(episode__terminate_on_collision=False)
+    env.reset(seed=0)
+    sc = env.scenario
+    for _ in range(150):
+        _, rewards, _, _, infos = env.step({a: 0 for a in env.agents})
+        for a in env.agents:
+            e = np.asarray(infos[a]["desired_position"]) - infos[a]["position"]
+            expected = -15.0 * np.tanh(e @ e * sc.dt - sc.reward.k_r)
+            if infos[a]["min_obstacle_distance"] < sc.safety.d_safe:
+                expected -= 12.0
+            assert rewards[a] == pytest.approx(expected, abs=1e-12)
