@@ -39,14 +39,10 @@ def _weights(
     ``pinv`` rcond) and get weight 0 exactly; between that and ``eps²`` they are damped.
     """
     s2 = np.maximum(eigvals, 0.0)
-    zero = s2 <= RANK_TOL * largest
-    below = s2 < eps * eps
-    lam2 = np.where(below, damping * damping * (1.0 - s2 / (eps * eps)), 0.0)
-    denom = s2 + lam2
-    safe = np.where(zero | (denom <= 0), 1.0, denom)
-    inv = np.where(zero, 0.0, 1.0 / safe)  # damped 1/s²
-    proj = s2 * inv  # s²/(s²+λ²): 1 when exact, → 0 at a singularity
-    return inv, proj
+    lam2 = (damping * damping) * np.maximum(1.0 - s2 * (1.0 / (eps * eps)), 0.0)  # 0 if s ≥ eps
+    inv = 1.0 / (s2 + lam2)  # damped 1/s² (λ² > 0 wherever s² = 0, so never 1/0)
+    inv[s2 <= RANK_TOL * largest] = 0.0  # numerical zeros: exactly rank deficient
+    return inv, s2 * inv  # projector weight s²/(s²+λ²): 1 when exact, → 0 at a singularity
 
 
 def _gram_function(g: np.ndarray, which: int, eps: float, damping: float) -> np.ndarray:
@@ -64,13 +60,13 @@ def _gram_function(g: np.ndarray, which: int, eps: float, damping: float) -> np.
     a, b, c = g[..., 0, 0], g[..., 0, 1], g[..., 1, 1]
     half_tr = 0.5 * (a + c)
     disc = np.sqrt(0.25 * (a - c) ** 2 + b * b)
-    lo, hi = half_tr - disc, half_tr + disc  # [...]
-    f_lo, f_hi = _weights(np.stack([lo, hi]), eps, damping, hi)[which]
-    gap = hi - lo
-    k = np.where(gap > 1e-14, (f_hi - f_lo) / np.where(gap > 1e-14, gap, 1.0), 0.0)
+    lohi = np.stack([half_tr - disc, half_tr + disc])  # [2, ...] eigenvalues lo ≤ hi
+    f_lo, f_hi = _weights(lohi, eps, damping, lohi[1])[which]
+    gap = 2.0 * disc  # hi − lo
+    k = (f_hi - f_lo) / np.maximum(gap, 1e-300)  # 0 when lo = hi (then f(G) = f(lo) I)
     out = np.empty(g.shape)
-    out[..., 0, 0] = f_lo + k * (a - lo)
-    out[..., 1, 1] = f_lo + k * (c - lo)
+    out[..., 0, 0] = f_lo + k * (a - lohi[0])
+    out[..., 1, 1] = f_lo + k * (c - lohi[0])
     out[..., 0, 1] = out[..., 1, 0] = k * b
     return out
 
@@ -101,17 +97,30 @@ def fuse(jacobians: np.ndarray, velocities: np.ndarray) -> np.ndarray:
     Returns:
         ``[..., n]`` the composite reference velocity ``v_d``.
     """
-    *batch, depth, _, n = jacobians.shape
-    null_proj = np.zeros((*batch, n, n))  # N_{1..k}, [..., n, n]
-    null_proj[..., range(n), range(n)] = 1.0
+    *batch, depth, m, n = jacobians.shape
+    # slots whose rows are zero in every batch element add nothing and remove nothing: skip them
+    active = np.flatnonzero(jacobians.reshape(-1, depth, m * n).any(axis=(0, 2)))
+    gram = np.swapaxes(jacobians, -1, -2) @ jacobians  # JₖᵀJₖ of every slot, [..., L, n, n]
     v = np.zeros((*batch, n))
-    for k in range(depth):
-        jac_k = jacobians[..., k, :, :]
-        if not jac_k.any():  # inactive everywhere: adds nothing, removes nothing (exactly)
-            continue
-        v += (null_proj @ velocities[..., k, :, None])[..., 0]  # v += N_{1..k-1} v_k
-        if k + 1 < depth:
-            null_proj = null_proj - row_space_projector(jac_k @ null_proj)  # N_{1..k}
-            if not null_proj.any():  # no null space left anywhere: lower tasks get nothing
-                break
+    null_proj = None  # N_{1..k}; None = identity (nothing above yet)
+    for i, k in enumerate(active):
+        if null_proj is None:
+            v = v + velocities[..., k, :]
+        else:
+            v += (null_proj @ velocities[..., k, :, None])[..., 0]  # v += N_{1..k-1} v_k
+        if i + 1 == len(active):
+            break
+        g = gram[..., k, :, :]
+        if null_proj is not None:  # (J_k N)ᵀ(J_k N) = N J_kᵀJ_k N, N symmetric
+            g = null_proj @ g @ null_proj
+        proj = row_space_projector_from_gram(g)
+        null_proj = (np.eye(n) - proj) if null_proj is None else (null_proj - proj)  # N_{1..k}
+        if not null_proj.any():  # no null space left anywhere: lower tasks get nothing
+            break
     return v
+
+
+def row_space_projector_from_gram(g: np.ndarray, eps: float = EPS,
+                                  damping: float = DAMPING) -> np.ndarray:
+    """``M⁺M`` from the Gram matrix ``g = MᵀM`` ``[..., n, n]``."""
+    return _gram_function(g, 1, eps, damping)
