@@ -154,6 +154,9 @@ class Decision:
 
 @dataclass(frozen=True)
 class HumanDefaults:
+    model: str = field(
+        default="scripted", metadata=_doc("default human model of the env and `hmrcs eval`")
+    )
     reaction_delay: float = field(
         default=1.0, metadata=_nonneg("scripted human: delay above threshold before take-over (s)")
     )
@@ -161,6 +164,13 @@ class HumanDefaults:
     clearance: float = field(
         default=0.8, metadata=_pos("distance the human keeps from obstacle centres (m)")
     )
+    ddm_drift_gain: float = field(
+        default=1.0, metadata=_pos("DDM: drift A = gain · (decision information − baseline)")
+    )
+    ddm_baseline: float = field(
+        default=2.0, metadata=_nonneg("DDM: decision information with zero drift (m)")
+    )
+    ddm_noise: float = field(default=1.0, metadata=_pos("DDM: diffusion c of dx = A dt + c dW"))
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ import numpy as np
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.estimation import BatchedKalmanFilter, FilterpyBank, measure_uwb
 from hmrcs_marl.nsbc import fuse
+from hmrcs_marl.streams import WorldStreams
 
 __all__ = ["World", "potential_field", "BANK_TASKS"]
 
@@ -56,37 +57,6 @@ def potential_field(distance: np.ndarray, gain: float, influence_radius: float) 
     d = np.maximum(distance, 1e-3)
     u = 0.5 * gain * (1.0 / d - 1.0 / influence_radius) ** 2
     return np.where(distance <= influence_radius, u, 0.0).sum(axis=-1)
-
-
-class _BlockNoise:
-    """Per-world random variates drawn in blocks, so world i's stream never depends on how many
-    worlds there are, while each step reads all worlds at once.
-
-    Each draw gives ``(normal [W, R, n], uniform [W, R, u])``.
-    """
-
-    def __init__(self, num_worlds: int, robots: int, n_normal: int, n_uniform: int,
-                 block: int = 200):
-        self.block, self.n_normal = block, n_normal
-        self.rngs: list[np.random.Generator | None] = [None] * num_worlds
-        self.buf = np.zeros((num_worlds, block, robots, n_normal + n_uniform))
-        self.cursor = np.full(num_worlds, block)
-
-    def reset(self, worlds: np.ndarray, rngs: list[np.random.Generator]) -> None:
-        for w, g in zip(worlds, rngs):
-            self.rngs[w] = g
-            self.cursor[w] = self.block
-
-    def next(self) -> tuple[np.ndarray, np.ndarray]:
-        n = self.n_normal
-        for w in np.flatnonzero(self.cursor >= self.block):  # refill once per block
-            g, shape = self.rngs[w], self.buf.shape[1:3]
-            self.buf[w, ..., :n] = g.standard_normal((*shape, n))
-            self.buf[w, ..., n:] = g.random((*shape, self.buf.shape[-1] - n))
-            self.cursor[w] = 0
-        out = self.buf[np.arange(len(self.cursor)), self.cursor]
-        self.cursor += 1
-        return out[..., :n], out[..., n:]
 
 
 class World:
@@ -123,7 +93,7 @@ class World:
         # per-step variates: UWB noise + outlier offset (4 normals) and an outlier/dropout draw
         # (1 uniform) when UWB is on; a velocity disturbance (2 normals) when it is on
         self._n_normal = (4 if sc.uwb.enabled else 0) + (2 if sc.dynamics.disturbance_std else 0)
-        self._noise = _BlockNoise(W, R, self._n_normal, 1 if sc.uwb.enabled else 0)
+        self._noise = WorldStreams(W, R, self._n_normal, 1 if sc.uwb.enabled else 0)
         self._eye_other = ~np.eye(R, dtype=bool)  # [R, R]
         self._grid = (np.arange(W)[:, None, None], np.arange(R)[None, :, None])
         self._alloc()

@@ -19,7 +19,9 @@ from hmrcs_marl.human_models.base import (
     OperatorCommand,
     Situation,
 )
-from hmrcs_marl.human_models.scripted import DetourControl, ScriptedHuman
+from hmrcs_marl.human_models.composed import ComposedHuman, Control, TrapClearedHandBack, Trigger
+from hmrcs_marl.human_models.ddm import DDMHuman, DDMTrigger
+from hmrcs_marl.human_models.scripted import DetourControl, ReactionDelayTrigger, ScriptedHuman
 
 __all__ = [
     "IDLE",
@@ -33,11 +35,18 @@ __all__ = [
     "HumanModel",
     "ScriptedHuman",
     "DetourControl",
+    "ReactionDelayTrigger",
+    "DDMHuman",
+    "DDMTrigger",
+    "ComposedHuman",
+    "Trigger",
+    "Control",
+    "TrapClearedHandBack",
     "make_human",
     "BUILTIN_HUMANS",
 ]
 
-BUILTIN_HUMANS: dict[str, type] = {"scripted": ScriptedHuman}
+BUILTIN_HUMANS: dict[str, type] = {"scripted": ScriptedHuman, "ddm": DDMHuman}
 
 
 def make_human(spec: str | HumanOperator, **params: Any) -> HumanOperator:

@@ -113,7 +113,8 @@ class HumanModel:
     ) -> None:
         self.scenario = scenario
         self.num_worlds, self.num_robots = num_worlds, num_robots
-        self.rng = np.random.default_rng(seed)
+        self.seed = seed if isinstance(seed, np.random.SeedSequence) else (
+            np.random.SeedSequence(seed))
 
     def reset_worlds(self, worlds: np.ndarray, seeds: list[np.random.SeedSequence]) -> None:
         raise NotImplementedError(f"{type(self).__name__} does not support per-world resets")

@@ -1,0 +1,125 @@
+"""A human model = *when* (a trigger) × *how* (a control).
+
+A :class:`Trigger` decides when the human takes a robot over and when it hands back; a
+:class:`Control` decides what reference the human drives with. :class:`ComposedHuman` pairs any
+trigger with any control and implements the operator protocol of :mod:`.base`::
+
+    from hmrcs_marl.human_models import ComposedHuman, DDMTrigger, DetourControl
+    human = ComposedHuman(DDMTrigger(noise=0.5), DetourControl(speed=0.8))
+
+Both parts are batched over ``[worlds, robots]`` and reset with the scenario and a
+``np.random.SeedSequence`` (one generator per world is spawned from it).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from hmrcs_marl.human_models.base import (
+    DECIDING,
+    HUMAN,
+    IDLE,
+    HumanModel,
+    OperatorCommand,
+    Situation,
+)
+
+__all__ = ["Trigger", "Control", "ComposedHuman", "TrapClearedHandBack", "unit"]
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    """Unit vectors over the last axis (zero stays zero)."""
+    n = np.sqrt((v * v).sum(axis=-1, keepdims=True))
+    return np.where(n > 1e-12, v / np.where(n > 1e-12, n, 1.0), 0.0)
+
+
+@runtime_checkable
+class Trigger(Protocol):
+    """When to take over (``take_over``) and when to hand back (``hand_back``)."""
+
+    def reset(self, scenario: Any, num_worlds: int, num_robots: int,
+              seed: np.random.SeedSequence) -> None: ...
+
+    def take_over(self, s: Situation, driving: np.ndarray) -> np.ndarray: ...
+
+    def hand_back(self, s: Situation, driving: np.ndarray) -> np.ndarray: ...
+
+
+@runtime_checkable
+class Control(Protocol):
+    """The reference ``(ρ_hd [W, R, 2], ρ̇_hd [W, R, 2])`` the human drives with (eq 22)."""
+
+    def reset(self, scenario: Any, num_worlds: int, num_robots: int,
+              seed: np.random.SeedSequence) -> None: ...
+
+    def reference(self, s: Situation, driving: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class TrapClearedHandBack:
+    """Hand-back rule shared by the built-in triggers.
+
+    At take-over the obstacles visible to the robot (the trap) and the desired motion direction
+    are remembered; the human hands back once every one of those obstacles is behind the robot
+    (relative to that direction) and farther than the obstacle task's activation radius, so the
+    supervisor's orders are free of the trap again. A robot that stops running is handed back.
+    """
+
+    def _reset_hand_back(self, scenario: Any, num_worlds: int, num_robots: int) -> None:
+        self.release_radius = scenario.safety.activation_radius
+        self.trap = np.zeros((num_worlds, num_robots, len(scenario.obstacles)), dtype=bool)
+        self.direction = np.zeros((num_worlds, num_robots, 2))
+
+    def remember_trap(self, s: Situation, started: np.ndarray) -> None:
+        self.trap = np.where(started[..., None], s.obstacle_visible, self.trap)
+        moving = (s.desired_velocity ** 2).sum(-1, keepdims=True) > 1e-18
+        heading = unit(np.where(moving, s.desired_velocity, s.desired_position - s.position))
+        self.direction = np.where(started[..., None], heading, self.direction)
+
+    def hand_back(self, s: Situation, driving: np.ndarray) -> np.ndarray:
+        rel = s.position[:, :, None, :] - s.obstacle_positions  # [W, R, O, 2]
+        behind = (rel * self.direction[:, :, None, :]).sum(-1) > 0
+        far = s.obstacle_distance >= self.release_radius
+        cleared = np.all(~self.trap | (behind & far), axis=-1)
+        return driving & (cleared | ~s.alive)
+
+
+class ComposedHuman(HumanModel):
+    """A human model made of a trigger and a control (see the module docstring).
+
+    Per robot: idle → (distress) deciding → (trigger fires) human → (trigger hands back) idle.
+    """
+
+    name = "composed"
+
+    def __init__(self, trigger: Trigger, control: Control, name: str | None = None):
+        for obj, proto in ((trigger, Trigger), (control, Control)):
+            if not isinstance(obj, proto):
+                raise TypeError(f"ComposedHuman: {type(obj).__name__} does not implement "
+                                f"{proto.__name__}")
+        self.trigger, self.control = trigger, control
+        if name is not None:
+            self.name = name
+
+    def reset(self, scenario, num_worlds, num_robots, seed) -> None:
+        super().reset(scenario, num_worlds, num_robots, seed)
+        t_seed, c_seed = self.seed.spawn(2)
+        self.trigger.reset(scenario, num_worlds, num_robots, t_seed)
+        self.control.reset(scenario, num_worlds, num_robots, c_seed)
+        self.driving = np.zeros((num_worlds, num_robots), dtype=bool)
+
+    def step(self, s: Situation) -> OperatorCommand:
+        started = self.trigger.take_over(s, self.driving)
+        if hasattr(self.trigger, "remember_trap"):
+            self.trigger.remember_trap(s, started)
+        self.driving = self.driving | started
+        self.driving = self.driving & ~self.trigger.hand_back(s, self.driving)
+        if self.driving.any():
+            ref_pos, ref_vel = self.control.reference(s, self.driving)
+        else:
+            ref_pos, ref_vel = np.zeros_like(s.position), np.zeros_like(s.position)
+        status = np.where(self.driving, HUMAN, np.where(s.in_distress, DECIDING, IDLE))
+        info = getattr(self.trigger, "info", dict)()
+        return OperatorCommand(status=status.astype(np.int8), reference_position=ref_pos,
+                               reference_velocity=ref_vel, info=info)
