@@ -22,6 +22,7 @@ import numpy as np
 
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.human_models.base import HUMAN, MEMORY, HumanOperator, OperatorCommand, Situation
+from hmrcs_marl.human_models.recorded import DistressClock, InterventionRecorder
 from hmrcs_marl.metrics import EpisodeCounters
 from hmrcs_marl.world import World
 
@@ -54,8 +55,10 @@ class Engine:
         num_worlds: int = 1,
         max_cycles: int | None = None,
         filter_factory: Callable[..., Any] | None = None,
+        recorder: InterventionRecorder | None = None,
     ):
         self.scenario = sc = scenario
+        self.recorder = recorder
         self.operator = operator
         self.world = World(sc, num_worlds, filter_factory=filter_factory)
         self.num_worlds, self.num_robots = num_worlds, self.world.num_robots
@@ -82,11 +85,13 @@ class Engine:
         self.under_control = np.zeros((W, R), dtype=bool)
         self.in_distress = np.zeros((W, R), dtype=bool)
         self.help_requested = np.zeros((W, R), dtype=bool)
-        self.distress_since = np.full((W, R), np.nan)
+        self.clock = DistressClock((W, R))
         self.last_wait = np.full((W, R), np.nan)
         self.command_info: dict[str, np.ndarray] = {}
         self.counters.reset(np.arange(W))
         self._update_counters_after_step(first=True)
+        if self.recorder is not None:
+            self.recorder.reset()
 
     # ------------------------------------------------------------------ step
     def situation(self, help_requested: np.ndarray) -> Situation:
@@ -136,13 +141,8 @@ class Engine:
                         np.where(takes & (status == MEMORY), self.kt, actions))
         # decision waiting time: distress onset → take-over
         t = w.time.astype(float)[:, None]  # [W, 1]
-        waiting = self.in_distress & ~takes
-        self.distress_since = np.where(waiting & np.isnan(self.distress_since), t,
-                                       self.distress_since)
+        wait = self.clock.update(t, self.in_distress, takes, self.under_control)
         started = takes & ~self.under_control
-        wait = np.where(started, t - np.where(np.isnan(self.distress_since), t,
-                                              self.distress_since), np.nan)
-        self.distress_since = np.where(waiting, self.distress_since, np.nan)
         c = self.counters
         entered = mode != self.prev_mode
         c.switches += entered & (self.prev_mode >= 0) & w.alive
@@ -156,8 +156,13 @@ class Engine:
             np.int8)
         self.under_control = takes
         was_alive = w.alive.copy()
-        w.step(mode, np.asarray(cmd.reference_position, dtype=float),
-               np.asarray(cmd.reference_velocity, dtype=float))
+        ref_pos = np.asarray(cmd.reference_position, dtype=float)
+        ref_vel = np.asarray(cmd.reference_velocity, dtype=float)
+        if self.recorder is not None:
+            human = takes & (status == HUMAN)
+            self.recorder.step(float(t[0, 0]), human[0], started[0], wait[0], ref_pos[0],
+                               ref_vel[0])
+        w.step(mode, ref_pos, ref_vel)
         self.prev_mode = np.where(was_alive, mode, self.prev_mode)
         self._update_counters_after_step(alive=was_alive)
 

@@ -64,7 +64,9 @@ Info
 Arguments
 ---------
 ``scenario`` (name, path or :class:`~hmrcs_marl.config.Scenario`, default ``"paper_sim"``),
-``human`` (a built-in name or an operator object, default ``"scripted"``), ``max_cycles``,
+``human`` (``"scripted"``, ``"ddm"``, ``"recorded:FILE"``, a registered name, or an operator
+object; default: the scenario's ``human.model``), ``record_humans`` (a path: every human
+intervention is written there in the recorded-human format), ``max_cycles``,
 ``render_mode`` (``"human"`` or ``"rgb_array"``), ``filter_factory`` (per-robot filterpy
 filters instead of the batched Kalman filter), and scenario overrides as
 ``section__field=value`` (e.g. ``safety__d_safe=2.0``).
@@ -77,6 +79,7 @@ Version History
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -87,6 +90,7 @@ from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrappe
 from hmrcs_marl.config import Scenario, load_scenario
 from hmrcs_marl.envs._engine import Engine
 from hmrcs_marl.human_models import STATUS_NAMES, HumanOperator, make_human
+from hmrcs_marl.human_models.recorded import InterventionRecorder
 
 __all__ = ["parallel_env", "env", "raw_env", "HMRCSParallelEnv"]
 
@@ -100,10 +104,11 @@ class HMRCSParallelEnv(ParallelEnv):
     def __init__(
         self,
         scenario: str | Scenario = "paper_sim",
-        human: str | HumanOperator = "scripted",
+        human: str | HumanOperator | None = None,
         max_cycles: int | None = None,
         render_mode: str | None = None,
         filter_factory: Callable[..., Any] | None = None,
+        record_humans: str | Path | InterventionRecorder | None = None,
         **overrides: Any,
     ):
         sc = load_scenario(scenario)
@@ -118,8 +123,11 @@ class HMRCSParallelEnv(ParallelEnv):
         self.scenario = sc
         self.metadata = {**self.metadata, "render_fps": sc.scenario.sampling_frequency}
         self.render_mode = render_mode
-        self.human = make_human(human)
-        self.engine = Engine(sc, self.human, 1, max_cycles, filter_factory)
+        self.human = make_human(sc.human.model if human is None else human)
+        if record_humans is not None and not isinstance(record_humans, InterventionRecorder):
+            record_humans = InterventionRecorder(record_humans, sc)
+        self.recorder = record_humans
+        self.engine = Engine(sc, self.human, 1, max_cycles, filter_factory, record_humans)
         self.possible_agents = [f"robot_{i}" for i in range(len(sc.robots))]
         self.agents: list[str] = []
         self.observation_layout = self.engine.layout
@@ -179,6 +187,8 @@ class HMRCSParallelEnv(ParallelEnv):
         truncs = {a: bool(truncated) for a in live}
         self.agents = [a for a in live if not (terms[a] or truncs[a])]
         self._done = not self.agents
+        if self._done and self.recorder is not None:
+            self.recorder.save()  # atomic: the file always holds whole episodes
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terms, truncs, infos
@@ -267,6 +277,8 @@ class HMRCSParallelEnv(ParallelEnv):
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self):
+        if self.recorder is not None and self.recorder.open:
+            self.recorder.save()
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from hmrcs_marl.agents.base import Supervisor
@@ -9,6 +10,7 @@ from hmrcs_marl.agents.fsa import FSASupervisor
 from hmrcs_marl.config import Scenario, load_scenario
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.eval.metrics import episode_total, summarize
+from hmrcs_marl.human_models import InterventionRecorder, make_human
 
 __all__ = ["make_supervisor", "run_episode", "evaluate", "parse_seeds", "SUPERVISORS"]
 
@@ -27,11 +29,12 @@ def make_supervisor(name: str | Supervisor, scenario: Scenario) -> Supervisor:
 def run_episode(
     scenario: str | Scenario = "paper_sim",
     supervisor: str | Supervisor = "fsa",
-    human: Any = "scripted",
+    human: Any = None,
     seed: int = 0,
     **env_kwargs: Any,
 ) -> dict[str, Any]:
-    """One episode; returns ``{"seed", "total", "robots", "waits"}``."""
+    """One episode; returns ``{"seed", "total", "robots", "waits"}`` (``waits``: the decision
+    waiting time of each intervention, per robot)."""
     sc = load_scenario(scenario)
     env = hmrcs_v0.parallel_env(scenario=sc, human=human, **env_kwargs)
     sup = make_supervisor(supervisor, env.scenario)
@@ -51,14 +54,28 @@ def run_episode(
 def evaluate(
     scenario: str | Scenario = "paper_sim",
     supervisor: str = "fsa",
-    human: str = "scripted",
+    human: Any = None,
     seeds: list[int] | range = range(10),
+    record_humans: str | Path | None = None,
     **env_kwargs: Any,
 ) -> dict[str, Any]:
-    """The ``hmrcs eval --json`` object for these seeds."""
+    """The ``hmrcs eval --json`` object for these seeds.
+
+    ``human``: a name (``scripted``, ``ddm``, ``recorded:FILE``, a registered model), an
+    operator object, or ``None`` for the scenario's default. One model object serves all
+    seeds in order (a recorded human replays episode k at the k-th seed). ``record_humans``:
+    write every human intervention of the run to this file (recorded-human format).
+    """
     sc = load_scenario(scenario)
-    episodes = [run_episode(sc, supervisor, human, s, **env_kwargs) for s in seeds]
-    return {"scenario": sc.name, "supervisor": str(supervisor), "human": str(human),
+    name = sc.human.model if human is None else human
+    model = make_human(name)
+    recorder = None if record_humans is None else InterventionRecorder(record_humans, sc)
+    episodes = [run_episode(sc, supervisor, model, s, record_humans=recorder, **env_kwargs)
+                for s in seeds]
+    if recorder is not None:
+        recorder.save()
+    label = name if isinstance(name, str) else getattr(name, "name", type(name).__name__)
+    return {"scenario": sc.name, "supervisor": str(supervisor), "human": label,
             "episodes": episodes, "summary": summarize(episodes)}
 
 

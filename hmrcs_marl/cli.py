@@ -3,6 +3,7 @@
 ::
 
     hmrcs eval --scenario paper_sim --supervisor fsa --human scripted --seeds 0-9 [--json]
+    hmrcs eval --human ddm --record-humans run.jsonl ;  hmrcs eval --human recorded:run.jsonl
     hmrcs reproduce            # the FSA row on paper_sim beside the paper's Table 2
     hmrcs bench env            # env steps/s against PettingZoo MPE simple_spread_v3
     hmrcs scenarios            # list the shipped scenarios
@@ -44,7 +45,8 @@ def _table(result: dict) -> str:
 def _cmd_eval(args: argparse.Namespace) -> int:
     from hmrcs_marl.eval.runner import evaluate, parse_seeds
 
-    result = evaluate(args.scenario, args.supervisor, args.human, parse_seeds(args.seeds))
+    result = evaluate(args.scenario, args.supervisor, args.human, parse_seeds(args.seeds),
+                      record_humans=args.record_humans)
     print(json.dumps(result, indent=2) if args.json else _table(result))
     return 0
 
@@ -92,7 +94,12 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("eval", help="evaluate a supervisor and human model over seeds")
     p.add_argument("--scenario", default="paper_sim", help="name or path of a scenario TOML")
     p.add_argument("--supervisor", default="fsa", help="task supervisor (fsa)")
-    p.add_argument("--human", default="scripted", help="human model (scripted)")
+    p.add_argument("--human", default=None,
+                   help="human model: scripted | ddm | recorded:FILE | a registered name "
+                        "(default: the scenario's human.model)")
+    p.add_argument("--record-humans", metavar="FILE", default=None,
+                   help="write every human intervention to FILE (JSON Lines, replayable with "
+                        "--human recorded:FILE)")
     p.add_argument("--seeds", default="0-9", help="e.g. 0-9 or 1,3,5")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_eval)

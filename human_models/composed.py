@@ -114,7 +114,8 @@ class ComposedHuman(HumanModel):
         if hasattr(self.trigger, "remember_trap"):
             self.trigger.remember_trap(s, started)
         self.driving = self.driving | started
-        self.driving = self.driving & ~self.trigger.hand_back(s, self.driving)
+        # a take-over lasts at least the step it starts in
+        self.driving = self.driving & ~(self.trigger.hand_back(s, self.driving) & ~started)
         if self.driving.any():
             ref_pos, ref_vel = self.control.reference(s, self.driving)
         else:

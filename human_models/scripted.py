@@ -90,7 +90,8 @@ class ReactionDelayTrigger(TrapClearedHandBack):
     def take_over(self, s: Situation, driving: np.ndarray) -> np.ndarray:
         above = s.in_distress & s.alive & (s.decision_information >= self.threshold)
         self.above_steps = np.where(above & ~driving, self.above_steps + 1, 0)
-        return ~driving & above & (self.above_steps * s.dt >= self.reaction_delay - 1e-9)
+        held = (self.above_steps - 1) * s.dt  # seconds since it first went above (0 at first)
+        return ~driving & above & (held >= self.reaction_delay - 1e-9)
 
 
 class ScriptedHuman(ComposedHuman):

@@ -44,3 +44,22 @@ def test_console_script_is_installed():
     res = subprocess.run([sys.executable, "-m", "hmrcs_marl.cli", "scenarios"],
                          capture_output=True, text=True, check=True)
     assert res.stdout.split() == ["paper_experiment", "paper_sim"]
+
+
+def test_record_humans_then_replay_from_the_cli(tmp_path, capsys):
+    rec = tmp_path / "ops.jsonl"
+    assert main(["eval", "--human", "ddm", "--seeds", "0", "--json",
+                 "--record-humans", str(rec)]) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert main(["eval", "--human", f"recorded:{rec}", "--seeds", "0", "--json"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["human"] == f"recorded:{rec}"
+    assert again["episodes"][0]["robots"] == first["episodes"][0]["robots"]
+    assert again["episodes"][0]["waits"] == first["episodes"][0]["waits"]
+
+
+def test_a_bad_recording_is_one_clear_line(tmp_path, capsys):
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"format": "hmrcs-human-recording", "version": 9, "dt": 0.05}\n')
+    assert main(["eval", "--human", f"recorded:{bad}", "--seeds", "0"]) == 2
+    assert "bad.jsonl:1: version: expected 1" in capsys.readouterr().err

@@ -1,0 +1,320 @@
+"""Recorded human interventions: a file format, a recorder, and :class:`RecordedHuman`.
+
+File format: JSON Lines, version 1
+----------------------------------
+JSON Lines because every intervention carries a variable-length reference sequence (one sample
+per step): one self-contained JSON object per intervention keeps a file appendable, greppable,
+streamable and exact (Python writes floats with ``repr``, which reads back bit for bit), where
+CSV would need one row per sample and a grouping key.
+
+Line 1 is the header, a schema line naming every field and its unit::
+
+    {"format": "hmrcs-human-recording", "version": 1, "scenario": "paper_sim", "dt": 0.05,
+     "fields": {"episode": "...", "robot": "...", ...}}
+
+Every following line is one intervention, in the order they happened::
+
+    {"episode": 0, "robot": "robot_1", "time_s": 23.1, "onset_to_takeover_s": 11.5,
+     "handback_s": 6.6, "reference_position": [[x, y], ...], "reference_velocity": [[vx, vy], ...]}
+
+=======================  =====================================================================
+field                    meaning (unit)
+=======================  =====================================================================
+episode                  index of the episode (0 = first reset) in the recording run
+robot                    agent name, ``robot_<i>``
+time_s                   episode time of the take-over (s); increasing per robot and episode
+onset_to_takeover_s      decision waiting time: distress onset → take-over (s)
+handback_s               take-over → hand-back (s) = number of samples · dt
+reference_position       ρ_hd of eq 22 per step while the human drives (m)
+reference_velocity       ρ̇_hd of eq 22 per step (m/s)
+=======================  =====================================================================
+
+Replay (:class:`RecordedHuman`): on its k-th reset the model replays episode k's interventions,
+in order, per robot: it takes a robot over once it has been in distress for
+``onset_to_takeover_s``, drives the recorded references, and hands back after the last sample.
+A robot in distress with no recorded intervention left is not taken over, and
+``infos[agent]["recording_exhausted"]`` says so. Recording a run and replaying it on the same
+seed reproduces its trajectories bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, HumanModel, OperatorCommand
+
+__all__ = ["FORMAT", "VERSION", "RecordingError", "Intervention", "load_recording",
+           "save_recording", "InterventionRecorder", "RecordedHuman", "DistressClock"]
+
+FORMAT = "hmrcs-human-recording"
+VERSION = 1
+FIELDS = {
+    "episode": "index of the episode (0 = first reset) in the recording run",
+    "robot": "agent name, robot_<i>",
+    "time_s": "episode time of the take-over (s)",
+    "onset_to_takeover_s": "decision waiting time, distress onset to take-over (s)",
+    "handback_s": "take-over to hand-back (s) = samples * dt",
+    "reference_position": "rho_hd of eq 22, one [x, y] per step (m)",
+    "reference_velocity": "rho_hd dot of eq 22, one [vx, vy] per step (m/s)",
+}
+_ROBOT = re.compile(r"^robot_(\d+)$")
+
+
+class RecordingError(ValueError):
+    """A recording file is invalid; the message names the file, line and field."""
+
+
+class DistressClock:
+    """Decision waiting time bookkeeping, shared by the env, the recorder and the replay.
+
+    A robot starts waiting at the first step it is in distress and not driven by the operator;
+    a take-over ends the wait.
+    """
+
+    def __init__(self, shape: tuple[int, int]):
+        self.since = np.full(shape, np.nan)
+
+    def elapsed(self, t: np.ndarray, waiting: np.ndarray) -> np.ndarray:
+        """Seconds waited so far at time ``t`` ``[W, 1]`` (0 at onset; NaN when not waiting)."""
+        since = np.where(waiting & np.isnan(self.since), t, self.since)
+        return np.where(waiting, t - since, np.nan)
+
+    def update(self, t: np.ndarray, in_distress: np.ndarray, takes: np.ndarray,
+               under_control: np.ndarray) -> np.ndarray:
+        """Advance one step; returns the waiting time of each new take-over (NaN elsewhere)."""
+        waiting = in_distress & ~takes
+        started = takes & ~under_control
+        since = np.where(np.isnan(self.since), t, self.since)
+        wait = np.where(started, t - since, np.nan)
+        self.since = np.where(waiting & np.isnan(self.since), t, self.since)
+        self.since = np.where(waiting, self.since, np.nan)
+        return wait
+
+
+class Intervention(dict):
+    """One validated intervention (a dict with the fields above, arrays as numpy)."""
+
+
+def _num(path: str, line: int, field: str, value: Any, nonneg: bool = True) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise RecordingError(f"{path}:{line}: {field}: expected a finite number, got {value!r}")
+    if nonneg and value < 0:
+        raise RecordingError(f"{path}:{line}: {field}: must be >= 0, got {value!r}")
+    return float(value)
+
+
+def _series(path: str, line: int, field: str, value: Any) -> np.ndarray:
+    if not isinstance(value, list) or not value:
+        raise RecordingError(f"{path}:{line}: {field}: expected a non-empty list of [x, y]")
+    for i, row in enumerate(value):
+        if not isinstance(row, list) or len(row) != 2:
+            raise RecordingError(f"{path}:{line}: {field}[{i}]: expected [x, y], got {row!r}")
+        for v in row:
+            _num(path, line, f"{field}[{i}]", v, nonneg=False)
+    return np.array(value, dtype=float)
+
+
+def load_recording(path: str | Path) -> tuple[dict[str, Any], list[Intervention]]:
+    """Read and validate a recording. Returns ``(header, interventions)``."""
+    p = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise RecordingError(f"{p}: cannot read recording: {err.strerror}") from None
+    lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines()) if ln.strip()]
+    if not lines:
+        raise RecordingError(f"{p}: empty file (expected a header line)")
+    rows = []
+    for n, ln in lines:
+        try:
+            rows.append((n, json.loads(ln)))
+        except json.JSONDecodeError as err:
+            raise RecordingError(f"{p}:{n}: not valid JSON: {err.msg}") from None
+    n, header = rows[0]
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise RecordingError(f"{p}:{n}: format: expected a header with format {FORMAT!r}")
+    if header.get("version") != VERSION:
+        raise RecordingError(f"{p}:{n}: version: expected {VERSION}, got "
+                             f"{header.get('version')!r}")
+    dt = _num(p, n, "dt", header.get("dt"))
+    if dt <= 0:
+        raise RecordingError(f"{p}:{n}: dt: must be > 0")
+    out: list[Intervention] = []
+    last: dict[tuple[int, str], float] = {}
+    for n, row in rows[1:]:
+        if not isinstance(row, dict):
+            raise RecordingError(f"{p}:{n}: expected an object, got {type(row).__name__}")
+        missing = [f for f in FIELDS if f not in row]
+        if missing:
+            raise RecordingError(f"{p}:{n}: missing field(s) {', '.join(missing)}")
+        unknown = sorted(set(row) - set(FIELDS))
+        if unknown:
+            raise RecordingError(f"{p}:{n}: unknown field(s) {', '.join(unknown)}")
+        ep = row["episode"]
+        if isinstance(ep, bool) or not isinstance(ep, int) or ep < 0:
+            raise RecordingError(f"{p}:{n}: episode: expected an integer >= 0, got {ep!r}")
+        robot = row["robot"]
+        if not isinstance(robot, str) or not _ROBOT.match(robot):
+            raise RecordingError(f"{p}:{n}: robot: expected robot_<i>, got {robot!r}")
+        iv = Intervention(episode=ep, robot=robot, line=n)
+        for f in ("time_s", "onset_to_takeover_s", "handback_s"):
+            iv[f] = _num(p, n, f, row[f])
+        iv["reference_position"] = _series(p, n, "reference_position", row["reference_position"])
+        iv["reference_velocity"] = _series(p, n, "reference_velocity", row["reference_velocity"])
+        steps = len(iv["reference_position"])
+        if len(iv["reference_velocity"]) != steps:
+            raise RecordingError(f"{p}:{n}: reference_velocity: {len(iv['reference_velocity'])} "
+                                 f"samples, reference_position has {steps}")
+        if abs(iv["handback_s"] - steps * dt) > dt / 2:
+            raise RecordingError(f"{p}:{n}: handback_s: {iv['handback_s']} s does not match "
+                                 f"{steps} samples at dt = {dt} s")
+        key = (ep, robot)
+        if key in last and iv["time_s"] < last[key]:
+            raise RecordingError(f"{p}:{n}: time_s: {iv['time_s']} s is before the end of the "
+                                 f"previous intervention of {robot} ({last[key]} s): times must "
+                                 "increase")
+        if iv["onset_to_takeover_s"] > iv["time_s"] + 1e-9:
+            raise RecordingError(f"{p}:{n}: onset_to_takeover_s: longer than time_s")
+        last[key] = iv["time_s"] + iv["handback_s"]
+        out.append(iv)
+    return header, out
+
+
+def save_recording(path: str | Path, scenario: str, dt: float,
+                   interventions: list[dict[str, Any]]) -> None:
+    """Write a recording atomically (temp file in the same folder, then rename)."""
+    path = Path(path)
+    header = {"format": FORMAT, "version": VERSION, "scenario": scenario, "dt": dt,
+              "fields": FIELDS}
+    lines = [json.dumps(header)]
+    for iv in interventions:
+        lines.append(json.dumps({
+            "episode": int(iv["episode"]), "robot": iv["robot"], "time_s": float(iv["time_s"]),
+            "onset_to_takeover_s": float(iv["onset_to_takeover_s"]),
+            "handback_s": float(iv["handback_s"]),
+            "reference_position": np.asarray(iv["reference_position"]).tolist(),
+            "reference_velocity": np.asarray(iv["reference_velocity"]).tolist(),
+        }))
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write("\n".join(lines) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+class InterventionRecorder:
+    """Collects every human (HT) intervention of a run, as the env saw it (world 0)."""
+
+    def __init__(self, path: str | Path, scenario: Any):
+        self.path, self.scenario = Path(path), scenario
+        self.interventions: list[dict[str, Any]] = []
+        self.episode = -1
+        self.open: dict[int, dict[str, Any]] = {}
+
+    def reset(self) -> None:
+        self._close_all()
+        self.episode += 1
+
+    def step(self, t: float, human: np.ndarray, started: np.ndarray, wait: np.ndarray,
+             ref_pos: np.ndarray, ref_vel: np.ndarray) -> None:
+        """``human``, ``started``: [R] bool; ``wait``: [R]; refs [R, 2] (world 0)."""
+        for r in np.flatnonzero(human):
+            if started[r] or r not in self.open:
+                self.open[r] = {"episode": self.episode, "robot": f"robot_{r}", "time_s": t,
+                                "onset_to_takeover_s": float(wait[r]) if started[r] else 0.0,
+                                "reference_position": [], "reference_velocity": []}
+            self.open[r]["reference_position"].append(ref_pos[r].tolist())
+            self.open[r]["reference_velocity"].append(ref_vel[r].tolist())
+        for r in [r for r in self.open if not human[r]]:
+            self._close(r)
+
+    def _close(self, r: int) -> None:
+        iv = self.open.pop(r)
+        iv["handback_s"] = len(iv["reference_position"]) * self.scenario.dt
+        self.interventions.append(iv)
+
+    def _close_all(self) -> None:
+        for r in sorted(self.open):
+            self._close(r)
+
+    def save(self) -> None:
+        self._close_all()
+        ordered = sorted(self.interventions, key=lambda iv: (iv["episode"], iv["time_s"],
+                                                             iv["robot"]))
+        save_recording(self.path, self.scenario.name, self.scenario.dt, ordered)
+
+
+class RecordedHuman(HumanModel):
+    """Replays a recording (see the module docstring). ``RecordedHuman("run.jsonl")``."""
+
+    name = "recorded"
+
+    def __init__(self, path: str | Path):
+        self.path = str(path)
+        self.header, self.recording = load_recording(path)
+        self.episode = -1
+
+    def reset(self, scenario, num_worlds, num_robots, seed) -> None:
+        super().reset(scenario, num_worlds, num_robots, seed)
+        if num_worlds != 1:
+            raise ValueError("RecordedHuman replays one world at a time (num_worlds = 1)")
+        if abs(self.header["dt"] - scenario.dt) > 1e-12:
+            raise RecordingError(f"{self.path}:1: dt: recorded at {self.header['dt']} s, the "
+                                 f"scenario {scenario.name!r} samples at {scenario.dt} s")
+        for iv in self.recording:
+            if int(_ROBOT.match(iv["robot"]).group(1)) >= num_robots:
+                raise RecordingError(f"{self.path}:{iv['line']}: robot: unknown robot "
+                                     f"{iv['robot']!r} (scenario has robot_0..robot_"
+                                     f"{num_robots - 1})")
+        self.episode += 1
+        self.queue = {r: [iv for iv in self.recording if iv["episode"] == self.episode
+                          and iv["robot"] == f"robot_{r}"] for r in range(num_robots)}
+        self.current: dict[int, tuple[dict, int]] = {}
+        self.clock = DistressClock((1, num_robots))
+        self.driving = np.zeros((1, num_robots), dtype=bool)
+        self.exhausted = np.zeros((1, num_robots), dtype=bool)
+
+    def step(self, s) -> OperatorCommand:
+        R = self.num_robots
+        t = s.time[:, None]
+        elapsed = self.clock.elapsed(t, s.in_distress & ~self.driving)
+        started = np.zeros((1, R), dtype=bool)
+        for r in range(R):  # robots only; the replay is per robot by nature
+            if self.driving[0, r] or not (s.in_distress[0, r] and s.alive[0, r]):
+                continue
+            if not self.queue[r]:
+                self.exhausted[0, r] = True
+                continue
+            if elapsed[0, r] >= self.queue[r][0]["onset_to_takeover_s"] - 1e-9:
+                self.current[r] = (self.queue[r].pop(0), 0)
+                started[0, r] = True
+        ref_pos, ref_vel = np.zeros((1, R, 2)), np.zeros((1, R, 2))
+        driving = np.zeros((1, R), dtype=bool)
+        for r, (iv, k) in list(self.current.items()):
+            if k >= len(iv["reference_position"]) or not s.alive[0, r]:
+                del self.current[r]  # recording ran out: hand back
+                continue
+            ref_pos[0, r] = iv["reference_position"][k]
+            ref_vel[0, r] = iv["reference_velocity"][k]
+            driving[0, r] = True
+            self.current[r] = (iv, k + 1)
+        self.clock.update(t, s.in_distress, driving, self.driving)
+        self.driving = driving
+        status = np.where(driving, HUMAN, np.where(s.in_distress, DECIDING, IDLE))
+        return OperatorCommand(status=status.astype(np.int8), reference_position=ref_pos,
+                               reference_velocity=ref_vel,
+                               info={"recording_exhausted": self.exhausted.copy()})
