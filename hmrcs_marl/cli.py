@@ -56,21 +56,26 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from hmrcs_marl.eval.runner import evaluate, parse_seeds
 
     seeds = parse_seeds(args.seeds)
-    res = evaluate("paper_sim", "fsa", "scripted", seeds)
-    s = res["summary"]
-    r1 = [ep["robots"]["robot_1"] for ep in res["episodes"]]
-    print(f"Paper Table 2, FSA column, on paper_sim (FSA supervisor + scripted human, "
-          f"mean over seeds {args.seeds}):")
-    print(f"{'metric':<32} {'paper FSA':>10} {'hmrcs FSA':>10}")
+    humans = ("scripted", "ddm")
+    results = {h: evaluate("paper_sim", "fsa", h, seeds) for h in humans}
+    print(f"Paper Table 2, FSA column, on paper_sim (FSA supervisor; mean over seeds "
+          f"{args.seeds}):")
+    print(f"{'metric':<32} {'paper FSA':>10} " + " ".join(f"{'FSA+' + h:>13}" for h in humans))
     rows = [("task-switch frequency (Hz)", "switch_hz"), ("number of task switches", "switches"),
             ("human interventions (HT)", "interventions"),
             ("knowledge-base reloads (KT)", "reloads"), ("decision waiting time (s)", "waiting_s")]
     for label, key in rows:
-        print(f"{label:<32} {_fmt(PAPER_TABLE2['FSA'][key]):>10} {_fmt(s[key]):>10}")
-    print(f"{'collisions':<32} {'0':>10} {_fmt(s['collisions']):>10}")
-    hts = sorted({r["interventions"] for r in r1})
-    kts = sorted({r["reloads"] for r in r1})
-    print(f"robot_1 (the paper's robot 2): HT per seed {hts}, KT per seed {kts}")
+        print(f"{label:<32} {_fmt(PAPER_TABLE2['FSA'][key]):>10} "
+              + " ".join(f"{_fmt(results[h]['summary'][key]):>13}" for h in humans))
+    print(f"{'collisions':<32} {'0':>10} "
+          + " ".join(f"{_fmt(results[h]['summary']['collisions']):>13}" for h in humans))
+    for h in humans:
+        r1 = [ep["robots"]["robot_1"] for ep in results[h]["episodes"]]
+        waits = [w for ep in results[h]["episodes"] for w in ep["waits"]["robot_1"]]
+        print(f"FSA+{h}: robot_1 (the paper's robot 2) HT per seed "
+              f"{sorted({r['interventions'] for r in r1})}, KT per seed "
+              f"{sorted({r['reloads'] for r in r1})}, mean waiting per intervention "
+              f"{sum(waits) / max(len(waits), 1):.2f} s (paper: 17.26 s / 2 = 8.63 s)")
     print("switch_hz here is switches per second of the 100 s episode.")
     return 0
 
