@@ -59,7 +59,9 @@ Info
 ``tracking_error``, ``decision_information``, ``min_obstacle_distance`` (true),
 ``nearest_detected_obstacle`` (estimated), ``help_requested``, ``in_distress``,
 ``intervention`` (operator state: ``idle``/``deciding``/``human``/``memory``),
-``interventions``, ``reloads``, ``waiting_s``, ``last_waiting_s``, ``switches``, ``collided``.
+``interventions``, ``reloads``, ``waiting_s``, ``last_waiting_s`` (decision waiting time of
+the latest take-over), ``switches``, ``collided``; plus whatever the operator reports (e.g.
+``ddm_evidence``, ``recording_exhausted``, ``queued``).
 
 Arguments
 ---------

@@ -281,37 +281,48 @@ class RecordedHuman(HumanModel):
                                      f"{iv['robot']!r} (scenario has robot_0..robot_"
                                      f"{num_robots - 1})")
         self.episode += 1
-        self.queue = {r: [iv for iv in self.recording if iv["episode"] == self.episode
-                          and iv["robot"] == f"robot_{r}"] for r in range(num_robots)}
-        self.current: dict[int, tuple[dict, int]] = {}
+        # this episode's interventions per robot, padded: [R, K] and [R, K, T, 2]
+        per_robot = [[iv for iv in self.recording if iv["episode"] == self.episode
+                      and iv["robot"] == f"robot_{r}"] for r in range(num_robots)]
+        k = max(1, max(len(q) for q in per_robot))
+        t = max([1] + [len(iv["reference_position"]) for q in per_robot for iv in q])
+        self.count = np.array([len(q) for q in per_robot])  # [R]
+        self.wait = np.full((num_robots, k), np.inf)
+        self.length = np.zeros((num_robots, k), dtype=np.int64)
+        self.ref_pos = np.zeros((num_robots, k, t, 2))
+        self.ref_vel = np.zeros((num_robots, k, t, 2))
+        for r, q in enumerate(per_robot):
+            for i, iv in enumerate(q):
+                n = len(iv["reference_position"])
+                self.wait[r, i], self.length[r, i] = iv["onset_to_takeover_s"], n
+                self.ref_pos[r, i, :n] = iv["reference_position"]
+                self.ref_vel[r, i, :n] = iv["reference_velocity"]
+        self.next = np.zeros(num_robots, dtype=np.int64)  # next intervention per robot
+        self.current = np.zeros(num_robots, dtype=np.int64)  # the one being replayed
+        self.sample = np.zeros(num_robots, dtype=np.int64)  # next sample of it
         self.clock = DistressClock((1, num_robots))
         self.driving = np.zeros((1, num_robots), dtype=bool)
         self.exhausted = np.zeros((1, num_robots), dtype=bool)
 
     def step(self, s) -> OperatorCommand:
-        R = self.num_robots
+        robots = np.arange(self.num_robots)
         t = s.time[:, None]
-        elapsed = self.clock.elapsed(t, s.in_distress & ~self.driving)
-        started = np.zeros((1, R), dtype=bool)
-        for r in range(R):  # robots only; the replay is per robot by nature
-            if self.driving[0, r] or not (s.in_distress[0, r] and s.alive[0, r]):
-                continue
-            if not self.queue[r]:
-                self.exhausted[0, r] = True
-                continue
-            if elapsed[0, r] >= self.queue[r][0]["onset_to_takeover_s"] - 1e-9:
-                self.current[r] = (self.queue[r].pop(0), 0)
-                started[0, r] = True
-        ref_pos, ref_vel = np.zeros((1, R, 2)), np.zeros((1, R, 2))
-        driving = np.zeros((1, R), dtype=bool)
-        for r, (iv, k) in list(self.current.items()):
-            if k >= len(iv["reference_position"]) or not s.alive[0, r]:
-                del self.current[r]  # recording ran out: hand back
-                continue
-            ref_pos[0, r] = iv["reference_position"][k]
-            ref_vel[0, r] = iv["reference_velocity"][k]
-            driving[0, r] = True
-            self.current[r] = (iv, k + 1)
+        asking = (s.in_distress & s.alive)[0] & ~self.driving[0]  # [R]
+        elapsed = self.clock.elapsed(t, s.in_distress & ~self.driving)[0]
+        left = self.next < self.count
+        self.exhausted[0] |= asking & ~left
+        due = self.wait[robots, np.minimum(self.next, self.wait.shape[1] - 1)]
+        start = asking & left & (elapsed >= due - 1e-9)
+        self.current = np.where(start, self.next, self.current)
+        self.sample = np.where(start, 0, self.sample)
+        self.next = self.next + start
+        playing = (self.driving[0] | start) & s.alive[0]
+        playing &= self.sample < self.length[robots, self.current]  # ran out: hand back
+        k = np.minimum(self.sample, self.ref_pos.shape[2] - 1)
+        ref_pos = np.where(playing[:, None], self.ref_pos[robots, self.current, k], 0.0)[None]
+        ref_vel = np.where(playing[:, None], self.ref_vel[robots, self.current, k], 0.0)[None]
+        self.sample = self.sample + playing
+        driving = playing[None]
         self.clock.update(t, s.in_distress, driving, self.driving)
         self.driving = driving
         status = np.where(driving, HUMAN, np.where(s.in_distress, DECIDING, IDLE))
