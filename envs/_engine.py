@@ -73,13 +73,27 @@ class Engine:
         self._other = ~np.eye(self.num_robots, dtype=bool)
 
     # ------------------------------------------------------------------ reset
-    def reset(self, seed: int | np.random.SeedSequence | None = None) -> None:
-        root = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-        world_seq, operator_seq = root.spawn(2)
+    @staticmethod
+    def world_roots(seed: Any, num_worlds: int) -> list[np.random.SeedSequence]:
+        """One root SeedSequence per world: ``seed`` an int/None (one world: that seed; many:
+        its spawned children) or a list of per-world ints / SeedSequences."""
+        if seed is None or isinstance(seed, (int, np.integer, np.random.SeedSequence)):
+            root = seed if isinstance(seed, np.random.SeedSequence) else (
+                np.random.SeedSequence(seed))
+            return [root] if num_worlds == 1 else root.spawn(num_worlds)
+        seeds = list(seed)
+        if len(seeds) != num_worlds:
+            raise ValueError(f"seed: expected {num_worlds} per-world seeds, got {len(seeds)}")
+        return [s if isinstance(s, np.random.SeedSequence) else np.random.SeedSequence(int(s))
+                for s in seeds]
+
+    def reset(self, seed: Any = None) -> None:
+        """Reset all worlds. World w draws only from its own root (see :meth:`world_roots`):
+        its physics from ``root.spawn(2)[0]``, its operator from ``root.spawn(2)[1]``."""
         W, R = self.num_worlds, self.num_robots
-        rngs = [np.random.default_rng(s) for s in world_seq.spawn(W)]
-        self.world.reset(np.arange(W), rngs)
-        self.operator.reset(self.scenario, W, R, operator_seq)
+        world_seqs, operator_seqs = zip(*(r.spawn(2) for r in self.world_roots(seed, W)))
+        self.world.reset(np.arange(W), [np.random.default_rng(s) for s in world_seqs])
+        self.operator.reset(self.scenario, W, R, list(operator_seqs))
         self.prev_mode = np.full((W, R), -1, dtype=np.int64)
         self.status = np.zeros((W, R), dtype=np.int8)
         self.under_control = np.zeros((W, R), dtype=bool)

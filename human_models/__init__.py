@@ -89,7 +89,7 @@ def make_human(spec: str | HumanOperator, **params: Any) -> HumanOperator:
             raise TypeError(
                 f"human: expected a model name ({', '.join(registered_humans())}, "
                 "recorded:PATH) or an object with name, reset(scenario, num_worlds, num_robots,"
-                f" seed) and step(situation); got {type(spec).__name__}"
+                f" seeds) and step(situation); got {type(spec).__name__}"
             )
         if params:
             raise TypeError("human: parameters can only be given with a model name")

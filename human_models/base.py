@@ -21,11 +21,12 @@ an operator may keep driving a robot after its distress ends — it is the opera
 when to hand back. An operator answering HUMAN/MEMORY for a robot that is not in distress and
 that it was not already driving is ignored (the human only acts when asked).
 
-A model is reset with the scenario, the number of worlds and robots, and a
-``np.random.SeedSequence`` from which it must draw all its randomness. Models may be stateful;
-``reset`` clears all state. ``reset_worlds(worlds, seeds)`` resets some worlds only (vector envs
-with auto-reset); the default implementation provided by :class:`HumanModel` raises unless a
-model overrides it.
+A model is reset with the scenario, the number of worlds and robots, and one
+``np.random.SeedSequence`` per world, from which it must draw all its randomness (world w's
+draws must come from ``seeds[w]`` only, so a world behaves the same whatever the number of
+worlds). Models may be stateful; ``reset`` clears all state. ``reset_worlds(worlds, seeds)``
+resets some worlds only (the vector env's auto-reset); models that support many worlds
+implement it.
 """
 
 from __future__ import annotations
@@ -97,10 +98,29 @@ class HumanOperator(Protocol):
     name: str
 
     def reset(
-        self, scenario: Any, num_worlds: int, num_robots: int, seed: np.random.SeedSequence
+        self, scenario: Any, num_worlds: int, num_robots: int,
+        seeds: list[np.random.SeedSequence],
     ) -> None: ...
 
     def step(self, situation: Situation) -> OperatorCommand: ...
+
+
+def as_world_seeds(seeds: Any, num_worlds: int) -> list[np.random.SeedSequence]:
+    """Validate (or build, from an int or None) one SeedSequence per world."""
+    if seeds is None or isinstance(seeds, (int, np.integer)):
+        root = np.random.SeedSequence(seeds)
+        return [root] if num_worlds == 1 else root.spawn(num_worlds)
+    seeds = list(seeds)
+    if len(seeds) != num_worlds or not all(isinstance(s, np.random.SeedSequence) for s in seeds):
+        raise ValueError(f"expected {num_worlds} np.random.SeedSequence (one per world), got "
+                         f"{len(seeds)} seeds")
+    return seeds
+
+
+def spawn_each(seeds: list[np.random.SeedSequence], n: int) -> list[list[np.random.SeedSequence]]:
+    """``n`` lists of per-world children: ``out[k][w]`` is world w's k-th child."""
+    children = [s.spawn(n) for s in seeds]
+    return [[c[k] for c in children] for k in range(n)]
 
 
 class HumanModel:
@@ -109,12 +129,12 @@ class HumanModel:
     name = "human"
 
     def reset(
-        self, scenario: Any, num_worlds: int, num_robots: int, seed: np.random.SeedSequence
+        self, scenario: Any, num_worlds: int, num_robots: int,
+        seeds: list[np.random.SeedSequence],
     ) -> None:
         self.scenario = scenario
         self.num_worlds, self.num_robots = num_worlds, num_robots
-        self.seed = seed if isinstance(seed, np.random.SeedSequence) else (
-            np.random.SeedSequence(seed))
+        self.seeds = as_world_seeds(seeds, num_worlds)
 
     def reset_worlds(self, worlds: np.ndarray, seeds: list[np.random.SeedSequence]) -> None:
         raise NotImplementedError(f"{type(self).__name__} does not support per-world resets")

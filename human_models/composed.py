@@ -24,6 +24,7 @@ from hmrcs_marl.human_models.base import (
     HumanModel,
     OperatorCommand,
     Situation,
+    spawn_each,
 )
 
 __all__ = ["Trigger", "Control", "ComposedHuman", "TrapClearedHandBack", "unit"]
@@ -40,7 +41,9 @@ class Trigger(Protocol):
     """When to take over (``take_over``) and when to hand back (``hand_back``)."""
 
     def reset(self, scenario: Any, num_worlds: int, num_robots: int,
-              seed: np.random.SeedSequence) -> None: ...
+              seeds: list[np.random.SeedSequence]) -> None: ...
+
+    def reset_worlds(self, worlds: np.ndarray, seeds: list[np.random.SeedSequence]) -> None: ...
 
     def take_over(self, s: Situation, driving: np.ndarray) -> np.ndarray: ...
 
@@ -52,7 +55,9 @@ class Control(Protocol):
     """The reference ``(ρ_hd [W, R, 2], ρ̇_hd [W, R, 2])`` the human drives with (eq 22)."""
 
     def reset(self, scenario: Any, num_worlds: int, num_robots: int,
-              seed: np.random.SeedSequence) -> None: ...
+              seeds: list[np.random.SeedSequence]) -> None: ...
+
+    def reset_worlds(self, worlds: np.ndarray, seeds: list[np.random.SeedSequence]) -> None: ...
 
     def reference(self, s: Situation, driving: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -70,6 +75,10 @@ class TrapClearedHandBack:
         self.release_radius = scenario.safety.activation_radius
         self.trap = np.zeros((num_worlds, num_robots, len(scenario.obstacles)), dtype=bool)
         self.direction = np.zeros((num_worlds, num_robots, 2))
+
+    def _reset_hand_back_worlds(self, worlds: np.ndarray) -> None:
+        self.trap[worlds] = False
+        self.direction[worlds] = 0.0
 
     def remember_trap(self, s: Situation, started: np.ndarray) -> None:
         self.trap = np.where(started[..., None], s.obstacle_visible, self.trap)
@@ -102,12 +111,18 @@ class ComposedHuman(HumanModel):
         if name is not None:
             self.name = name
 
-    def reset(self, scenario, num_worlds, num_robots, seed) -> None:
-        super().reset(scenario, num_worlds, num_robots, seed)
-        t_seed, c_seed = self.seed.spawn(2)
-        self.trigger.reset(scenario, num_worlds, num_robots, t_seed)
-        self.control.reset(scenario, num_worlds, num_robots, c_seed)
+    def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
+        super().reset(scenario, num_worlds, num_robots, seeds)
+        t_seeds, c_seeds = spawn_each(self.seeds, 2)
+        self.trigger.reset(scenario, num_worlds, num_robots, t_seeds)
+        self.control.reset(scenario, num_worlds, num_robots, c_seeds)
         self.driving = np.zeros((num_worlds, num_robots), dtype=bool)
+
+    def reset_worlds(self, worlds, seeds) -> None:
+        t_seeds, c_seeds = spawn_each(list(seeds), 2)
+        self.trigger.reset_worlds(worlds, t_seeds)
+        self.control.reset_worlds(worlds, c_seeds)
+        self.driving[worlds] = False
 
     def step(self, s: Situation) -> OperatorCommand:
         started = self.trigger.take_over(s, self.driving)

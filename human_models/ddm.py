@@ -109,7 +109,7 @@ class DDMTrigger(TrapClearedHandBack):
             raise ValueError("DDMTrigger: noise must be > 0")
         self._params = (threshold, drift_gain, baseline, noise)
 
-    def reset(self, scenario, num_worlds, num_robots, seed) -> None:
+    def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
         threshold, gain, baseline, noise = self._params
         h = scenario.human
         self.threshold = scenario.decision.threshold if threshold is None else threshold
@@ -118,9 +118,13 @@ class DDMTrigger(TrapClearedHandBack):
         self.noise = h.ddm_noise if noise is None else noise
         self.evidence = np.zeros((num_worlds, num_robots))  # x, [W, R]
         self.streams = WorldStreams(num_worlds, num_robots, 1, 2)
-        self.streams.reset(np.arange(num_worlds),
-                           [np.random.default_rng(s) for s in seed.spawn(num_worlds)])
+        self.streams.reset(np.arange(num_worlds), [np.random.default_rng(s) for s in seeds])
         self._reset_hand_back(scenario, num_worlds, num_robots)
+
+    def reset_worlds(self, worlds, seeds) -> None:
+        self.evidence[worlds] = 0.0
+        self.streams.reset(np.asarray(worlds), [np.random.default_rng(s) for s in seeds])
+        self._reset_hand_back_worlds(worlds)
 
     def take_over(self, s: Situation, driving: np.ndarray) -> np.ndarray:
         normal, uniform = self.streams.next()  # drawn every step: streams stay aligned

@@ -15,7 +15,15 @@ from dataclasses import replace
 
 import numpy as np
 
-from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, MEMORY, HumanModel, OperatorCommand
+from hmrcs_marl.human_models.base import (
+    DECIDING,
+    HUMAN,
+    IDLE,
+    MEMORY,
+    HumanModel,
+    OperatorCommand,
+    spawn_each,
+)
 
 __all__ = ["PerRobotOperators", "SharedOperator"]
 
@@ -32,13 +40,17 @@ class PerRobotOperators(HumanModel):
             raise ValueError("PerRobotOperators: expected one model per robot, got none")
         self.models = [make_human(m) for m in models]
 
-    def reset(self, scenario, num_worlds, num_robots, seed) -> None:
-        super().reset(scenario, num_worlds, num_robots, seed)
+    def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
+        super().reset(scenario, num_worlds, num_robots, seeds)
         if len(self.models) != num_robots:
             raise ValueError(f"PerRobotOperators: {len(self.models)} models for "
                              f"{num_robots} robots in scenario {scenario.name!r}")
-        for m, s in zip(self.models, self.seed.spawn(num_robots)):
+        for m, s in zip(self.models, spawn_each(self.seeds, num_robots)):
             m.reset(scenario, num_worlds, num_robots, s)
+
+    def reset_worlds(self, worlds, seeds) -> None:
+        for m, s in zip(self.models, spawn_each(list(seeds), self.num_robots)):
+            m.reset_worlds(worlds, s)
 
     def step(self, s) -> OperatorCommand:
         out = OperatorCommand.idle(self.num_worlds, self.num_robots)
@@ -62,11 +74,16 @@ class SharedOperator(HumanModel):
 
         self.model = make_human(model)
 
-    def reset(self, scenario, num_worlds, num_robots, seed) -> None:
-        super().reset(scenario, num_worlds, num_robots, seed)
-        self.model.reset(scenario, num_worlds, num_robots, self.seed.spawn(1)[0])
+    def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
+        super().reset(scenario, num_worlds, num_robots, seeds)
+        self.model.reset(scenario, num_worlds, num_robots, spawn_each(self.seeds, 1)[0])
         self.attending = np.full(num_worlds, -1)  # robot index or -1, [W]
         self.queued_since = np.full((num_worlds, num_robots), np.inf)  # arrival order
+
+    def reset_worlds(self, worlds, seeds) -> None:
+        self.model.reset_worlds(worlds, spawn_each(list(seeds), 1)[0])
+        self.attending[worlds] = -1
+        self.queued_since[worlds] = np.inf
 
     def step(self, s) -> OperatorCommand:
         W, R = self.num_worlds, self.num_robots

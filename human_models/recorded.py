@@ -268,8 +268,8 @@ class RecordedHuman(HumanModel):
         self.header, self.recording = load_recording(path)
         self.episode = -1
 
-    def reset(self, scenario, num_worlds, num_robots, seed) -> None:
-        super().reset(scenario, num_worlds, num_robots, seed)
+    def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
+        super().reset(scenario, num_worlds, num_robots, seeds)
         if num_worlds != 1:
             raise ValueError("RecordedHuman replays one world at a time (num_worlds = 1)")
         if abs(self.header["dt"] - scenario.dt) > 1e-12:

@@ -47,9 +47,12 @@ class DetourControl:
         self._speed, self._clearance = speed, clearance
         self.band, self.push_gain = band, push_gain
 
-    def reset(self, scenario, num_worlds, num_robots, seed) -> None:
+    def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
         self.speed = scenario.human.speed if self._speed is None else self._speed
         self.clearance = scenario.human.clearance if self._clearance is None else self._clearance
+
+    def reset_worlds(self, worlds, seeds) -> None:  # stateless
+        pass
 
     def velocity(self, s: Situation) -> np.ndarray:
         """Human reference velocity ``[W, R, 2]`` for every robot."""
@@ -79,13 +82,17 @@ class ReactionDelayTrigger(TrapClearedHandBack):
         _check("ReactionDelayTrigger", threshold=threshold, reaction_delay=reaction_delay)
         self._threshold, self._delay = threshold, reaction_delay
 
-    def reset(self, scenario, num_worlds, num_robots, seed) -> None:
+    def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
         self.threshold = scenario.decision.threshold if self._threshold is None else (
             self._threshold)
         self.reaction_delay = scenario.human.reaction_delay if self._delay is None else (
             self._delay)
         self.above_steps = np.zeros((num_worlds, num_robots), dtype=np.int64)
         self._reset_hand_back(scenario, num_worlds, num_robots)
+
+    def reset_worlds(self, worlds, seeds) -> None:
+        self.above_steps[worlds] = 0
+        self._reset_hand_back_worlds(worlds)
 
     def take_over(self, s: Situation, driving: np.ndarray) -> np.ndarray:
         above = s.in_distress & s.alive & (s.decision_information >= self.threshold)

@@ -131,7 +131,7 @@ def test_bad_constructor_arguments():
 class _BrokenOperator:
     name = "broken"
 
-    def reset(self, scenario, num_worlds, num_robots, seed):
+    def reset(self, scenario, num_worlds, num_robots, seeds):
         self.shape = (num_worlds, num_robots)
 
     def step(self, situation):
@@ -152,7 +152,7 @@ class _EagerOperator:
 
     name = "eager"
 
-    def reset(self, scenario, num_worlds, num_robots, seed):
+    def reset(self, scenario, num_worlds, num_robots, seeds):
         self.shape = (num_worlds, num_robots)
 
     def step(self, situation):
