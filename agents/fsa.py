@@ -58,7 +58,13 @@ class FSASupervisor:
     def reset(self) -> None:
         self._history: np.ndarray | None = None  # [window + 1, W, R, 2] ring buffer
         self._count = 0
+        self._filled: np.ndarray | None = None  # [W] samples since each world's reset
         self._agents: list[str] | None = None
+
+    def reset_worlds(self, worlds: np.ndarray) -> None:
+        """Forget the stall history of some worlds (after their auto-reset)."""
+        if self._filled is not None:
+            self._filled[worlds] = 0
 
     def act_batch(
         self, position: np.ndarray, nearest_obstacle: np.ndarray, tracking_error: np.ndarray
@@ -67,14 +73,14 @@ class FSASupervisor:
         detected obstacle ``[W, R]`` and the tracking error norm ``[W, R]``."""
         if self._history is None:
             self._history = np.zeros((self.window + 1, *position.shape))
+            self._filled = np.zeros(position.shape[0], dtype=np.int64)
         self._history[self._count % (self.window + 1)] = position
         self._count += 1
-        if self._count > self.window:
-            oldest = self._history[self._count % (self.window + 1)]
-            moved = np.linalg.norm(position - oldest, axis=-1)
-            stalled = (moved < self.stall_distance) & (tracking_error > self.stall_min_error)
-        else:
-            stalled = np.zeros(position.shape[:-1], dtype=bool)
+        self._filled += 1
+        oldest = self._history[self._count % (self.window + 1)]  # window steps ago
+        moved = np.sqrt(((position - oldest) ** 2).sum(axis=-1))
+        stalled = ((self._filled > self.window)[:, None] & (moved < self.stall_distance)
+                   & (tracking_error > self.stall_min_error))
         action = np.where(nearest_obstacle < self.d_safe, self.OT, self.MT)
         return np.where(stalled, self.WT, action)
 

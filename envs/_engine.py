@@ -107,6 +107,21 @@ class Engine:
         if self.recorder is not None:
             self.recorder.reset()
 
+    def reset_worlds(self, worlds: np.ndarray, roots: list[np.random.SeedSequence]) -> None:
+        """Reset some worlds only (auto-reset), each from its own root SeedSequence."""
+        worlds = np.asarray(worlds)
+        world_seqs, operator_seqs = zip(*(r.spawn(2) for r in roots))
+        self.world.reset(worlds, [np.random.default_rng(s) for s in world_seqs])
+        self.operator.reset_worlds(worlds, list(operator_seqs))
+        self.prev_mode[worlds] = -1
+        self.status[worlds] = 0
+        for arr in (self.under_control, self.in_distress, self.help_requested):
+            arr[worlds] = False
+        self.clock.since[worlds] = np.nan
+        self.last_wait[worlds] = np.nan
+        self.counters.reset(worlds)
+        self._update_counters_after_step(first=True)
+
     # ------------------------------------------------------------------ step
     def situation(self, help_requested: np.ndarray) -> Situation:
         w, sc = self.world, self.scenario

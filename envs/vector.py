@@ -1,0 +1,145 @@
+"""``HMRCSVectorEnv``: B independent HMRCS worlds stepped in one numpy call.
+
+The same :class:`~hmrcs_marl.envs._engine.Engine` as ``hmrcs_v0`` (no second implementation
+of the physics), with arrays shaped ``(B, robots, ...)``:
+
+* ``reset(seed)`` → ``obs [B, R, D] float32, infos``; ``seed`` is an int (world w gets the
+  w-th child of ``SeedSequence(seed)``), or a list of B per-world ints. World w's first episode
+  with per-world seed s is the same, bit for bit, as ``hmrcs_v0`` reset with ``seed=s``.
+* ``step(actions [B, R] int)`` → ``obs, rewards [B, R], terminated [B, R], truncated [B, R],
+  infos``. Actions of terminated robots are ignored.
+* Auto-reset: a world whose robots are all terminated or truncated is reset at the end of the
+  step; ``infos["final_observation"]`` ``[B, R, D]`` holds its last observation and
+  ``infos["_final"]`` ``[B]`` marks such worlds. Its next episode uses the next child of its
+  root seed.
+
+Observation and action spaces are those of one robot in ``hmrcs_v0`` (``single_observation_space``,
+``single_action_space``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from hmrcs_marl.config import Scenario, load_scenario
+from hmrcs_marl.envs._engine import Engine
+from hmrcs_marl.human_models import HumanOperator, make_human
+
+__all__ = ["HMRCSVectorEnv"]
+
+
+class HMRCSVectorEnv:
+    """B worlds of one scenario (see the module docstring).
+
+    Args:
+        num_worlds: B.
+        scenario: name, path or Scenario; ``**overrides`` as in ``hmrcs_v0``.
+        human: human model (name or object supporting ``num_worlds`` = B and
+            ``reset_worlds``); default the scenario's ``human.model``.
+        max_cycles: steps per episode (default horizon · F).
+        auto_reset: reset finished worlds at the end of ``step``.
+    """
+
+    def __init__(
+        self,
+        num_worlds: int,
+        scenario: str | Scenario = "paper_sim",
+        human: str | HumanOperator | None = None,
+        max_cycles: int | None = None,
+        auto_reset: bool = True,
+        **overrides: Any,
+    ):
+        if not isinstance(num_worlds, (int, np.integer)) or num_worlds < 1:
+            raise ValueError(f"num_worlds: expected a positive integer, got {num_worlds!r}")
+        sc = load_scenario(scenario)
+        if overrides:
+            sc = sc.replace(**overrides)
+        self.scenario = sc
+        self.num_worlds = int(num_worlds)
+        self.human = make_human(sc.human.model if human is None else human)
+        self.engine = Engine(sc, self.human, self.num_worlds, max_cycles)
+        self.num_robots = self.engine.num_robots
+        self.auto_reset = auto_reset
+        self.possible_agents = [f"robot_{i}" for i in range(self.num_robots)]
+        from hmrcs_marl.envs.hmrcs_v0 import HMRCSParallelEnv
+
+        probe = HMRCSParallelEnv(scenario=sc, human="scripted", max_cycles=max_cycles)
+        self.single_observation_space: spaces.Box = probe.observation_space("robot_0")
+        self.single_action_space: spaces.Discrete = probe.action_space("robot_0")
+        self._roots: list[np.random.SeedSequence] | None = None
+
+    # ------------------------------------------------------------------ api
+    def reset(self, seed: int | list[int] | None = None) -> tuple[np.ndarray, dict]:
+        self._roots = Engine.world_roots(seed, self.num_worlds)
+        self._episode_roots = list(self._roots)
+        self.engine.reset(self._episode_roots)
+        return self.engine.observations(), self._infos()
+
+    def step(self, actions: np.ndarray):
+        if self._roots is None:
+            raise RuntimeError("HMRCSVectorEnv: call reset() before step()")
+        actions = self._validate(actions)
+        eng, w = self.engine, self.engine.world
+        alive_before = w.alive.copy()
+        eng.step(np.where(alive_before, actions, 0))
+        obs = eng.observations()
+        rewards = np.where(alive_before, w.reward(), 0.0).astype(np.float32)
+        terminated = ~w.alive
+        truncated = np.broadcast_to((w.step_count >= eng.max_cycles)[:, None],
+                                    terminated.shape).copy()
+        infos = self._infos()
+        done = (terminated | truncated).all(axis=1)  # [B]
+        infos["_final"] = done
+        if self.auto_reset and done.any():
+            infos["final_observation"] = obs.copy()
+            worlds = np.flatnonzero(done)
+            nxt = [self._episode_roots[i].spawn(1)[0] for i in worlds]
+            for i, r in zip(worlds, nxt):
+                self._episode_roots[i] = r
+            eng.reset_worlds(worlds, nxt)
+            obs = eng.observations()
+        return obs, rewards, terminated, truncated, infos
+
+    def _validate(self, actions: Any) -> np.ndarray:
+        a = np.asarray(actions)
+        shape = (self.num_worlds, self.num_robots)
+        if a.shape != shape or not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(f"HMRCSVectorEnv: actions must be an integer array of shape {shape},"
+                             f" got {a.dtype} {a.shape}")
+        k = self.single_action_space.n
+        if a.min() < 0 or a.max() >= k:
+            bad = np.argwhere((a < 0) | (a >= k))[0]
+            raise ValueError(f"HMRCSVectorEnv: action of world {bad[0]} robot_{bad[1]} must be "
+                             f"in [0, {k}), got {a[tuple(bad)]}")
+        return a.astype(np.int64)
+
+    def _infos(self) -> dict[str, np.ndarray]:
+        eng, w, c = self.engine, self.engine.world, self.engine.counters
+        out = {
+            "mode": eng.prev_mode.copy(),  # index into scenario.mode_names (-1 before a step)
+            "position": w.position.copy(),
+            "estimated_position": w.est_position.copy(),
+            "desired_position": w.desired_position.copy(),
+            "tracking_error": w.tracking_error.copy(),
+            "decision_information": w.decision_information.copy(),
+            "min_obstacle_distance": w.min_obstacle_distance.copy(),
+            "nearest_detected_obstacle": eng.nearest_detected_obstacle(),
+            "help_requested": eng.help_requested.copy(),
+            "in_distress": eng.in_distress.copy(),
+            "intervention": eng.status.copy(),  # STATUS_NAMES index
+            "interventions": c.interventions.copy(),
+            "reloads": c.reloads.copy(),
+            "waiting_s": c.waiting_s.copy(),
+            "last_waiting_s": eng.last_wait.copy(),
+            "switches": c.switches.copy(),
+            "collided": w.collided.copy(),
+        }
+        for key, arr in eng.command_info.items():
+            out[key] = np.asarray(arr).copy()
+        return out
+
+    def close(self) -> None:
+        pass
