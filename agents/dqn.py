@@ -1,0 +1,359 @@
+"""RLTS: independent dueling DQNs, one per robot, trained as one batched computation.
+
+The paper's Algorithm 1 for every robot i: a dueling Q-network over the priority orders,
+ε-greedy exploration decaying by γ_ε per step, prioritized replay of capacity N_D, and a target
+network hard-copied every N_C gradient steps. The K agents are independent — own weights, own
+replay, own ε — but their forward and backward passes run as one computation: the K networks'
+parameters are stacked (``torch.func.stack_module_state``) and evaluated with ``torch.vmap``.
+
+Dueling head. The paper writes ``q = V + A``. That sum is not identifiable (adding a constant to
+V and subtracting it from A gives the same q), so, as Wang et al. 2016 do, we subtract the mean
+advantage: ``q(s, b) = V(s) + A(s, b) − mean_b' A(s, b')``.
+
+TD target (Algorithm 1 line 12): ``y = r + γ (1 − done) max_b' q̂(s', b')`` with the target
+network q̂; with ``double_dqn=True`` the online network picks b' and q̂ evaluates it.
+The loss is the importance-weighted squared TD error (eq 3), averaged per agent and summed over
+agents (which keeps the agents' gradients separate).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from rsl_rl.modules import MLP, EmpiricalNormalization
+from torch import nn
+
+from hmrcs_marl.agents.replay import PrioritizedReplay
+
+__all__ = ["DQNConfig", "DuelingQNetwork", "DQNAgents", "CheckpointError"]
+
+CHECKPOINT_FORMAT = "hmrcs-rlts-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is invalid or does not fit the env; the message names the file and field."""
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """Every RLTS hyperparameter; defaults are the paper's Table 1 where it gives one."""
+
+    hidden_dims: tuple[int, ...] = (128, 128)
+    """Table 1: hidden layers h1, h2 = 128, 128."""
+    buffer_capacity: int = 5000
+    """Table 1: replay capacity N_D."""
+    target_update_interval: int = 50
+    """Table 1: N_C, gradient steps between hard target copies."""
+    epsilon_start: float = 0.8
+    """Table 1: ε0."""
+    epsilon_decay: float = 0.99985
+    """Table 1: γ_ε, per environment step."""
+    epsilon_min: float = 0.01
+    """Floor of ε (not in the paper)."""
+    gamma: float = 0.99
+    """Discount factor (not in the paper)."""
+    learning_rate: float = 1e-3
+    """Adam learning rate (not in the paper)."""
+    batch_size: int = 64
+    """Mini-batch n_m per agent (not in the paper)."""
+    per_alpha: float = 0.6
+    """PER priority exponent α (Schaul et al. 2016)."""
+    per_beta_start: float = 0.4
+    """PER importance exponent β at the start, annealed linearly to 1."""
+    per_beta_steps: int = 100_000
+    """Gradient steps over which β reaches 1."""
+    per_eps: float = 1e-6
+    """Added to |δ| so every transition keeps a non-zero priority."""
+    double_dqn: bool = False
+    """Double-DQN target (off, to match the paper)."""
+    activation: str = "relu"
+    """Activation of the hidden layers."""
+    learning_starts: int = 256
+    """Transitions per agent before the first gradient step."""
+    grad_clip: float = 10.0
+    """Per-agent gradient-norm clip."""
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
+        """Build from a dict, rejecting unknown keys (names them) and wrong types."""
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - set(names))
+        if unknown:
+            raise ValueError(f"DQNConfig: unknown key(s) {', '.join(unknown)} "
+                             f"(expected: {', '.join(names)})")
+        kwargs = {}
+        for key, value in data.items():
+            default = names[key].default
+            if isinstance(default, tuple):
+                value = tuple(int(v) for v in value)
+            elif isinstance(default, bool):
+                if not isinstance(value, bool):
+                    raise ValueError(f"DQNConfig: {key} must be true/false, got {value!r}")
+            elif isinstance(default, int):
+                if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                    raise ValueError(f"DQNConfig: {key} must be an integer, got {value!r}")
+                value = int(value)
+            elif isinstance(default, float):
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ValueError(f"DQNConfig: {key} must be a number, got {value!r}")
+                value = float(value)
+            kwargs[key] = value
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["hidden_dims"] = list(self.hidden_dims)
+        return d
+
+
+class DuelingQNetwork(nn.Module):
+    """``q = V + (A − mean A)`` on an rsl_rl MLP trunk."""
+
+    def __init__(self, obs_dim: int, num_actions: int, hidden_dims: tuple[int, ...],
+                 activation: str = "relu"):
+        super().__init__()
+        *trunk_hidden, width = hidden_dims
+        self.trunk = MLP(obs_dim, width, list(trunk_hidden), activation, last_activation=activation)
+        self.value = nn.Linear(width, 1)  # V(s; W_q, W_β)
+        self.advantage = nn.Linear(width, num_actions)  # A(s, b; W_q, W_α)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        h = self.trunk(obs)
+        a = self.advantage(h)
+        return self.value(h) + a - a.mean(dim=-1, keepdim=True)
+
+
+@dataclass
+class _Stats:
+    env_steps: int = 0
+    grad_steps: int = 0
+    losses: list[float] = field(default_factory=list)
+
+
+class DQNAgents:
+    """K independent dueling DQN agents (one per robot), batched.
+
+    Implements the supervisor protocol (``reset()``, ``act(observations, infos)``) for dict
+    observations, and ``act_batch(obs [W, K, D])`` for vector envs.
+
+    Args:
+        obs_dim: observation size D (a Box observation).
+        num_actions: number of priority orders (a Discrete action).
+        num_agents: K (robots).
+        config: hyperparameters.
+        seed: seeds weight init (in a forked torch RNG), exploration and replay sampling.
+        scenario: scenario name stored in checkpoints.
+    """
+
+    def __init__(self, obs_dim: int, num_actions: int, num_agents: int,
+                 config: DQNConfig | None = None, seed: int = 0, scenario: str = ""):
+        self.config = cfg = config or DQNConfig()
+        self.obs_dim, self.num_actions, self.num_agents = obs_dim, num_actions, num_agents
+        self.scenario = scenario
+        self.seed = seed
+        root = np.random.SeedSequence(seed)
+        init_seq, act_seq, replay_seq = root.spawn(3)
+        self.rng = np.random.default_rng(act_seq)
+        self.replay_rng = np.random.default_rng(replay_seq)
+        with torch.random.fork_rng(devices=[]):  # weight init without touching global RNG
+            torch.manual_seed(int(init_seq.generate_state(1)[0]))
+            nets = [DuelingQNetwork(obs_dim, num_actions, cfg.hidden_dims, cfg.activation)
+                    for _ in range(num_agents)]
+        self._base = copy.deepcopy(nets[0]).to("meta")
+        params, buffers = torch.func.stack_module_state(nets)
+        self.params = {k: v.detach().clone().requires_grad_(True) for k, v in params.items()}
+        self.buffers = buffers
+        self.target = {k: v.detach().clone() for k, v in self.params.items()}
+        self.normalizer = EmpiricalNormalization((num_agents, obs_dim))
+        self.optimizer = torch.optim.Adam(self.params.values(), lr=cfg.learning_rate)
+        self.replay = PrioritizedReplay(num_agents, cfg.buffer_capacity, obs_dim, cfg.per_alpha,
+                                        cfg.per_eps)
+        self.epsilon = np.full(num_agents, cfg.epsilon_start)
+        self.stats = _Stats()
+        self.explore = True
+
+    # ------------------------------------------------------------------ networks
+    def _q(self, params: dict, obs: torch.Tensor) -> torch.Tensor:
+        """Q values of every agent: ``obs [K, n, D]`` → ``[K, n, A]`` (one vmapped call)."""
+        def one(p, b, x):
+            return torch.func.functional_call(self._base, (p, b), (x,))
+
+        return torch.vmap(one)(params, self.buffers, obs)
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """Greedy Q values ``[W, K, A]`` for normalized-on-the-fly observations ``[W, K, D]``."""
+        with torch.no_grad():
+            x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+            x = self.normalizer(x)  # [W, K, D]
+            return self._q(self.params, x.transpose(0, 1)).transpose(0, 1).numpy()
+
+    # ------------------------------------------------------------------ acting
+    def reset(self) -> None:
+        """Supervisor protocol: nothing to clear between episodes."""
+
+    def act_batch(self, obs: np.ndarray) -> np.ndarray:
+        """Orders ``[W, K]``; ε-greedy per agent while ``explore`` is set, greedy otherwise."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.ndim != 3 or obs.shape[1:] != (self.num_agents, self.obs_dim):
+            raise ValueError(f"DQNAgents: observations must be [worlds, {self.num_agents}, "
+                             f"{self.obs_dim}], got {obs.shape}")
+        greedy = self.q_values(obs).argmax(axis=-1)
+        if not self.explore:
+            return greedy
+        w = obs.shape[0]
+        random = self.rng.integers(0, self.num_actions, (w, self.num_agents))
+        explore = self.rng.random((w, self.num_agents)) < self.epsilon
+        return np.where(explore, random, greedy)
+
+    def act(self, observations: dict[str, Any], infos: dict[str, dict]) -> dict[str, int]:
+        agents = sorted(observations, key=lambda a: int(a.rsplit("_", 1)[1]))
+        obs = np.zeros((1, self.num_agents, self.obs_dim), dtype=np.float32)
+        for a in agents:
+            obs[0, int(a.rsplit("_", 1)[1])] = observations[a]
+        out = self.act_batch(obs)[0]
+        return {a: int(out[int(a.rsplit("_", 1)[1])]) for a in agents}
+
+    # ------------------------------------------------------------------ learning
+    def decay_epsilon(self) -> None:
+        """One environment step of ε = max(ε_min, ε · γ_ε), per agent."""
+        cfg = self.config
+        self.epsilon = np.maximum(cfg.epsilon_min, self.epsilon * cfg.epsilon_decay)
+        self.stats.env_steps += 1
+
+    def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+                next_obs: np.ndarray, done: np.ndarray) -> None:
+        """Store one transition per agent (``obs [K, D]``, ``action [K]``, …) and update the
+        observation normaliser."""
+        self.replay.add(obs, action, reward, next_obs, done)
+        self.normalizer.update(torch.as_tensor(np.asarray(obs, dtype=np.float32))[None])
+
+    def beta(self) -> float:
+        cfg = self.config
+        frac = min(1.0, self.stats.grad_steps / max(1, cfg.per_beta_steps))
+        return cfg.per_beta_start + frac * (1.0 - cfg.per_beta_start)
+
+    def learn(self) -> float | None:
+        """One gradient step for every agent (None until ``learning_starts`` transitions)."""
+        cfg = self.config
+        if len(self.replay) < max(cfg.learning_starts, 1):
+            return None
+        slots, weights, (o, a, r, o2, d) = self.replay.sample(cfg.batch_size, self.beta(),
+                                                              self.replay_rng)
+        obs = self.normalizer(torch.as_tensor(o).transpose(0, 1)).transpose(0, 1)  # [K, n, D]
+        nxt = self.normalizer(torch.as_tensor(o2).transpose(0, 1)).transpose(0, 1)
+        act = torch.as_tensor(a)
+        with torch.no_grad():
+            q_next_target = self._q(self.target, nxt)  # q̂(s', ·), [K, n, A]
+            if cfg.double_dqn:
+                pick = self._q(self.params, nxt).argmax(-1, keepdim=True)
+                best = q_next_target.gather(-1, pick)[..., 0]
+            else:
+                best = q_next_target.max(-1).values
+            y = torch.as_tensor(r) + cfg.gamma * (1.0 - torch.as_tensor(d)) * best  # TD goal
+        q = self._q(self.params, obs).gather(-1, act[..., None])[..., 0]  # q(s, b), [K, n]
+        td = y - q
+        loss_per_agent = (torch.as_tensor(weights) * td.pow(2)).mean(dim=1)  # eq 3, weighted
+        self.optimizer.zero_grad(set_to_none=True)
+        loss_per_agent.sum().backward()
+        self._clip_per_agent(cfg.grad_clip)
+        self.optimizer.step()
+        self.replay.update_priorities(slots, td.detach().numpy())
+        self.stats.grad_steps += 1
+        if self.stats.grad_steps % cfg.target_update_interval == 0:
+            self.sync_target()
+        loss = float(loss_per_agent.mean().detach())
+        self.stats.losses.append(loss)
+        return loss
+
+    def _clip_per_agent(self, max_norm: float) -> None:
+        grads = [p.grad for p in self.params.values() if p.grad is not None]
+        if not grads:
+            return
+        sq = sum(g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads)  # [K]
+        scale = (max_norm / (sq.sqrt() + 1e-6)).clamp(max=1.0)
+        for g in grads:
+            g.mul_(scale.reshape(-1, *([1] * (g.dim() - 1))))
+
+    def sync_target(self) -> None:
+        """Hard copy q̂ ← q (Algorithm 1 line 15)."""
+        for k, v in self.params.items():
+            self.target[k].copy_(v.detach())
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        from hmrcs_marl import __version__
+
+        return {
+            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+            "package_version": __version__, "scenario": self.scenario,
+            "obs_dim": self.obs_dim, "num_actions": self.num_actions,
+            "num_agents": self.num_agents, "seed": self.seed, "config": self.config.to_dict(),
+            "params": {k: v.detach().clone() for k, v in self.params.items()},
+            "target": {k: v.clone() for k, v in self.target.items()},
+            "normalizer": self.normalizer.state_dict(),
+            "epsilon": torch.as_tensor(self.epsilon),
+            "env_steps": self.stats.env_steps, "grad_steps": self.stats.grad_steps,
+        }
+
+    def save(self, path: str | Path) -> None:
+        """Write a checkpoint atomically (temp file in the same folder, then rename)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        os.close(fd)
+        try:
+            torch.save(self.state_dict(), tmp)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path: str | Path, obs_dim: int | None = None,
+             num_actions: int | None = None, num_agents: int | None = None) -> DQNAgents:
+        """Load a checkpoint (``weights_only``); check it fits the given env layout."""
+        p = str(path)
+        try:
+            state = torch.load(p, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise CheckpointError(f"{p}: no such checkpoint") from None
+        except Exception as err:  # torch raises many kinds for a non-checkpoint file
+            raise CheckpointError(f"{p}: not a readable checkpoint ({type(err).__name__})") \
+                from None
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+            raise CheckpointError(f"{p}: format: not an {CHECKPOINT_FORMAT} file")
+        if state.get("version") != CHECKPOINT_VERSION:
+            raise CheckpointError(f"{p}: version: expected {CHECKPOINT_VERSION}, got "
+                                  f"{state.get('version')!r}")
+        for key, want in (("obs_dim", obs_dim), ("num_actions", num_actions),
+                          ("num_agents", num_agents)):
+            if want is not None and state[key] != want:
+                raise CheckpointError(f"{p}: {key}: the checkpoint was made for {state[key]}, "
+                                      f"the env has {want} (another observation layout, order "
+                                      "set or robot count)")
+        try:
+            config = DQNConfig.from_dict(state["config"])
+        except ValueError as err:
+            raise CheckpointError(f"{p}: config: {err}") from None
+        agent = cls(state["obs_dim"], state["num_actions"], state["num_agents"], config,
+                    seed=int(state["seed"]), scenario=state["scenario"])
+        with torch.no_grad():
+            for k, v in state["params"].items():
+                if k not in agent.params or agent.params[k].shape != v.shape:
+                    raise CheckpointError(f"{p}: params.{k}: does not fit the network")
+                agent.params[k].copy_(v)
+                agent.target[k].copy_(state["target"][k])
+        agent.normalizer.load_state_dict(state["normalizer"])
+        agent.epsilon = state["epsilon"].numpy().copy()
+        agent.stats.env_steps, agent.stats.grad_steps = state["env_steps"], state["grad_steps"]
+        return agent

@@ -1,0 +1,109 @@
+"""Prioritized experience replay (proportional, sum tree), one buffer per agent, batched.
+
+Schaul et al. 2016: transition i is sampled with probability ``P(i) = p_i^α / Σ_k p_k^α`` and
+weighted by ``w_i = (N · P(i))^(−β) / max_j w_j`` (β annealed to 1). New transitions get the
+largest priority seen so far. K agents' buffers live in one set of arrays ``[K, capacity, ...]``
+and one sum tree ``[K, 2 · capacity]``; sampling and priority updates are vectorized over
+agents and batch (the only loops run over the tree's depth).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["PrioritizedReplay"]
+
+
+class PrioritizedReplay:
+    """K independent proportional prioritized replay buffers.
+
+    Args:
+        num_agents: K.
+        capacity: N_D transitions per agent (Table 1: 5000); rounded up to a power of two
+            internally for the tree, but never more than ``capacity`` transitions are kept.
+        obs_dim: observation size.
+        alpha: priority exponent α.
+        eps: added to |TD error| so no transition has zero priority.
+    """
+
+    def __init__(self, num_agents: int, capacity: int, obs_dim: int, alpha: float = 0.6,
+                 eps: float = 1e-6):
+        if capacity < 1:
+            raise ValueError(f"PrioritizedReplay: capacity must be >= 1, got {capacity}")
+        self.k, self.capacity, self.alpha, self.eps = num_agents, capacity, alpha, eps
+        self.leaves = 1 << max(0, (capacity - 1).bit_length())  # power of two ≥ capacity
+        self.tree = np.zeros((num_agents, 2 * self.leaves))  # [K, 2L]; leaves at [L, 2L)
+        self.obs = np.zeros((num_agents, capacity, obs_dim), dtype=np.float32)
+        self.next_obs = np.zeros((num_agents, capacity, obs_dim), dtype=np.float32)
+        self.action = np.zeros((num_agents, capacity), dtype=np.int64)
+        self.reward = np.zeros((num_agents, capacity), dtype=np.float32)
+        self.done = np.zeros((num_agents, capacity), dtype=np.float32)
+        self.size = 0
+        self.cursor = 0
+        self.max_priority = 1.0
+        self._agents = np.arange(num_agents)[:, None]  # [K, 1]
+
+    def __len__(self) -> int:
+        return self.size
+
+    # ------------------------------------------------------------------ tree
+    def _set(self, slots: np.ndarray, priority: np.ndarray) -> None:
+        """Set leaf priorities ``[K, n]`` (already raised to α) and refresh their ancestors."""
+        node = slots + self.leaves  # [K, n]
+        self.tree[self._agents, node] = priority
+        while node.max() > 1:
+            node = node // 2
+            self.tree[self._agents, node] = (self.tree[self._agents, 2 * node]
+                                             + self.tree[self._agents, 2 * node + 1])
+
+    def _find(self, mass: np.ndarray) -> np.ndarray:
+        """Leaf slots ``[K, n]`` holding the prefix-sum positions ``mass`` ``[K, n]``."""
+        node = np.ones(mass.shape, dtype=np.int64)
+        while node[0, 0] < self.leaves:
+            left = 2 * node
+            left_mass = self.tree[self._agents, left]
+            go_right = mass > left_mass
+            mass = np.where(go_right, mass - left_mass, mass)
+            node = np.where(go_right, left + 1, left)
+        return np.minimum(node - self.leaves, self.size - 1)
+
+    # ------------------------------------------------------------------ api
+    def add(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+            next_obs: np.ndarray, done: np.ndarray) -> None:
+        """Add one transition per agent: ``obs [K, D]``, ``action [K]``, ... ."""
+        c = self.cursor
+        self.obs[:, c], self.next_obs[:, c] = obs, next_obs
+        self.action[:, c], self.reward[:, c], self.done[:, c] = action, reward, done
+        self._set(np.full((self.k, 1), c), np.full((self.k, 1), self.max_priority ** self.alpha))
+        self.cursor = (c + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int, beta: float, rng: np.random.Generator):
+        """Stratified proportional sample of ``batch_size`` per agent.
+
+        Returns ``(slots [K, n], weights [K, n], batch)`` with ``batch`` the arrays
+        ``obs [K, n, D], action [K, n], reward, next_obs, done``.
+        """
+        if self.size == 0:
+            raise RuntimeError("PrioritizedReplay: sample() from an empty buffer")
+        total = self.tree[:, 1:2]  # [K, 1]
+        edges = (np.arange(batch_size) + rng.random((self.k, batch_size))) / batch_size
+        slots = self._find(edges * total)
+        prob = self.tree[self._agents, slots + self.leaves] / total  # P(i)
+        weights = (self.size * prob) ** (-beta)
+        weights /= weights.max(axis=1, keepdims=True)
+        a = self._agents
+        batch = (self.obs[a, slots], self.action[a, slots], self.reward[a, slots],
+                 self.next_obs[a, slots], self.done[a, slots])
+        return slots, weights.astype(np.float32), batch
+
+    def update_priorities(self, slots: np.ndarray, td_error: np.ndarray) -> None:
+        """New priorities ``|δ| + eps`` for sampled slots ``[K, n]``."""
+        p = np.abs(td_error) + self.eps
+        self.max_priority = max(self.max_priority, float(p.max()))
+        self._set(slots, p ** self.alpha)
+
+    def probabilities(self) -> np.ndarray:
+        """``[K, size]`` the current sampling probabilities (for tests and diagnostics)."""
+        leaves = self.tree[:, self.leaves:self.leaves + self.size]
+        return leaves / leaves.sum(axis=1, keepdims=True)

@@ -1,0 +1,178 @@
+"""The RLTS agent: dueling DQN, prioritized replay, target sync, ε, checkpoints."""
+
+import numpy as np
+import pytest
+import torch
+
+from hmrcs_marl.agents.dqn import CheckpointError, DQNAgents, DQNConfig, DuelingQNetwork
+from hmrcs_marl.agents.replay import PrioritizedReplay
+
+
+def test_config_defaults_are_table_1_and_unknown_keys_are_rejected():
+    cfg = DQNConfig()
+    assert cfg.hidden_dims == (128, 128) and cfg.buffer_capacity == 5000
+    assert cfg.target_update_interval == 50
+    assert (cfg.epsilon_start, cfg.epsilon_decay) == (0.8, 0.99985)
+    assert not cfg.double_dqn
+    with pytest.raises(ValueError, match="unknown key.*learning_rat"):
+        DQNConfig.from_dict({"learning_rat": 1e-3})
+    with pytest.raises(ValueError, match="batch_size must be an integer"):
+        DQNConfig.from_dict({"batch_size": 1.5})
+    assert DQNConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_dueling_head_subtracts_the_mean_advantage():
+    net = DuelingQNetwork(4, 3, (16, 16))
+    x = torch.randn(5, 4)
+    h = net.trunk(x)
+    q = net(x)
+    torch.testing.assert_close(q.mean(-1, keepdim=True), net.value(h))
+
+
+def test_batched_forward_equals_separate_networks():
+    agents = DQNAgents(6, 3, 3, DQNConfig(hidden_dims=(32, 32)), seed=1)
+    obs = np.random.default_rng(0).normal(size=(4, 3, 6)).astype(np.float32)
+    batched = agents.q_values(obs)
+    for k in range(3):
+        net = DuelingQNetwork(6, 3, (32, 32))
+        net.load_state_dict({n: agents.params[n][k].detach() for n in agents.params})
+        x = agents.normalizer(torch.as_tensor(obs))[:, k]
+        np.testing.assert_allclose(batched[:, k], net(x).detach().numpy(), rtol=1e-5,
+                                   atol=1e-6)
+    assert not np.allclose(batched[:, 0], batched[:, 1])  # independent weights
+
+
+def test_seeded_init_is_deterministic_and_leaves_the_global_rng_alone():
+    torch.manual_seed(123)
+    before = torch.rand(1)
+    torch.manual_seed(123)
+    a = DQNAgents(4, 3, 2, seed=5)
+    after = torch.rand(1)
+    b = DQNAgents(4, 3, 2, seed=5)
+    assert before == after
+    for k in a.params:
+        torch.testing.assert_close(a.params[k], b.params[k])
+
+
+def test_per_sampling_follows_priorities():
+    rng = np.random.default_rng(0)
+    buf = PrioritizedReplay(2, 8, 1, alpha=0.7)
+    for i in range(8):
+        buf.add(np.full((2, 1), i), np.zeros(2, int), np.zeros(2), np.zeros((2, 1)), np.zeros(2))
+    td = np.array([[0.1, 0.5, 1, 2, 3, 4, 0.2, 1], [5, 1, 1, 1, 1, 1, 1, 0.05]])
+    buf.update_priorities(np.tile(np.arange(8), (2, 1)), td)
+    expect = (np.abs(td) + buf.eps) ** 0.7
+    expect /= expect.sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(buf.probabilities(), expect, rtol=1e-12)
+    n, draws = 64, 400
+    counts = np.zeros((2, 8))
+    for _ in range(draws):
+        slots, weights, _ = buf.sample(n, 1.0, rng)
+        np.add.at(counts, (np.repeat([[0], [1]], n, axis=1), slots), 1)
+    freq = counts / (n * draws)
+    se = np.sqrt(expect * (1 - expect) / (n * draws))
+    assert np.all(np.abs(freq - expect) < 4 * se), (freq, expect)
+    # importance weights: (N P)^-β normalised by the max
+    slots, weights, _ = buf.sample(n, 1.0, rng)
+    p = expect[np.arange(2)[:, None], slots]
+    w = (8 * p) ** -1.0
+    np.testing.assert_allclose(weights, w / w.max(axis=1, keepdims=True), rtol=1e-5)
+
+
+def test_replay_keeps_at_most_its_capacity():
+    buf = PrioritizedReplay(1, 5, 1)
+    for i in range(12):
+        buf.add(np.full((1, 1), i), np.zeros(1, int), np.zeros(1), np.zeros((1, 1)), np.zeros(1))
+    assert len(buf) == 5
+    assert sorted(buf.obs[0, :, 0].tolist()) == [7, 8, 9, 10, 11]
+
+
+def test_epsilon_schedule():
+    agents = DQNAgents(3, 2, 2, DQNConfig(epsilon_start=0.8, epsilon_decay=0.99, epsilon_min=0.3))
+    for _ in range(50):
+        agents.decay_epsilon()
+    np.testing.assert_allclose(agents.epsilon, 0.8 * 0.99**50)
+    for _ in range(500):
+        agents.decay_epsilon()
+    np.testing.assert_allclose(agents.epsilon, 0.3)
+
+
+def _fill(agents, rng, n):
+    for _ in range(n):
+        s = rng.integers(0, 2, agents.num_agents)
+        obs = np.eye(2, dtype=np.float32)[s]
+        a = rng.integers(0, 2, agents.num_agents)
+        agents.observe(obs, a, (a == s).astype(np.float32), obs, np.ones(agents.num_agents))
+
+
+def test_target_is_synced_every_n_c_gradient_steps():
+    cfg = DQNConfig(hidden_dims=(8, 8), target_update_interval=5, learning_starts=10,
+                    batch_size=8)
+    agents = DQNAgents(2, 2, 2, cfg, seed=0)
+    _fill(agents, np.random.default_rng(0), 20)
+    key = next(iter(agents.params))
+    for step in range(1, 11):
+        agents.learn()
+        same = torch.equal(agents.target[key], agents.params[key].detach())
+        assert same == (step % 5 == 0), step
+
+
+def test_dqn_learns_a_two_state_problem():
+    """State s ∈ {0, 1}, one step: reward 1 for action s, else 0. Optimal: pick a = s."""
+    cfg = DQNConfig(hidden_dims=(16, 16), learning_starts=32, batch_size=32,
+                    learning_rate=3e-3, epsilon_decay=0.99)
+    agents = DQNAgents(2, 2, 3, cfg, seed=2)
+    rng = np.random.default_rng(1)
+    for _ in range(600):
+        s = rng.integers(0, 2, 3)
+        obs = np.eye(2, dtype=np.float32)[s]
+        a = agents.act_batch(obs[None])[0]
+        agents.observe(obs, a, (a == s).astype(np.float32), obs, np.ones(3))
+        agents.decay_epsilon()
+        agents.learn()
+    agents.explore = False
+    greedy = agents.act_batch(np.stack([np.eye(2, dtype=np.float32)[[0, 0, 0]],
+                                        np.eye(2, dtype=np.float32)[[1, 1, 1]]]))
+    np.testing.assert_array_equal(greedy, [[0, 0, 0], [1, 1, 1]])
+    q = agents.q_values(np.eye(2, dtype=np.float32)[[0, 1, 0]][None])[0]
+    assert q[0, 0] == pytest.approx(1.0, abs=0.15) and q[0, 1] == pytest.approx(0.0, abs=0.15)
+
+
+def test_checkpoint_round_trip_and_bad_checkpoints(tmp_path):
+    agents = DQNAgents(5, 3, 3, DQNConfig(hidden_dims=(16, 16)), seed=4, scenario="paper_sim")
+    _fill_obs = np.random.default_rng(0).normal(size=(2, 3, 5)).astype(np.float32)
+    for o in _fill_obs:
+        agents.observe(o, np.zeros(3, int), np.zeros(3), o, np.zeros(3))
+    path = tmp_path / "rlts.pt"
+    agents.save(path)
+    assert [p.name for p in tmp_path.iterdir()] == ["rlts.pt"]
+    again = DQNAgents.load(path, obs_dim=5, num_actions=3, num_agents=3)
+    np.testing.assert_array_equal(again.q_values(_fill_obs), agents.q_values(_fill_obs))
+    assert again.config == agents.config and again.scenario == "paper_sim"
+    with pytest.raises(CheckpointError, match="obs_dim: the checkpoint was made for 5.*has 21"):
+        DQNAgents.load(path, obs_dim=21)
+    with pytest.raises(CheckpointError, match="num_actions: the checkpoint was made for 3"):
+        DQNAgents.load(path, num_actions=4)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="bad.pt: not a readable checkpoint"):
+        DQNAgents.load(bad)
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        DQNAgents.load(tmp_path / "missing.pt")
+    other = tmp_path / "other.pt"
+    torch.save({"format": "something-else"}, other)
+    with pytest.raises(CheckpointError, match="format: not an hmrcs-rlts-checkpoint"):
+        DQNAgents.load(other)
+
+
+def test_agent_plays_the_env_through_the_supervisor_protocol():
+    from hmrcs_marl.envs import hmrcs_v0
+
+    env = hmrcs_v0.parallel_env(max_cycles=20)
+    space = env.observation_space("robot_0")
+    agents = DQNAgents(space.shape[0], env.action_space("robot_0").n, 3, seed=0)
+    obs, infos = env.reset(seed=0)
+    while env.agents:
+        acts = agents.act(obs, infos)
+        assert set(acts) == set(env.agents) and all(0 <= v < 3 for v in acts.values())
+        obs, _, _, _, infos = env.step(acts)
