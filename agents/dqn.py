@@ -231,10 +231,11 @@ class DQNAgents:
 
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
                 next_obs: np.ndarray, done: np.ndarray) -> None:
-        """Store one transition per agent (``obs [K, D]``, ``action [K]``, …) and update the
-        observation normaliser."""
+        """Store transitions — one per agent (``obs [K, D]``, ``action [K]``, …) or n per agent
+        (``obs [K, n, D]``, …) — and update the observation normaliser."""
         self.replay.add(obs, action, reward, next_obs, done)
-        self.normalizer.update(torch.as_tensor(np.asarray(obs, dtype=np.float32))[None])
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        self.normalizer.update(x[None] if x.dim() == 2 else x.transpose(0, 1))  # [n, K, D]
 
     def beta(self) -> float:
         cfg = self.config

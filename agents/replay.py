@@ -70,13 +70,22 @@ class PrioritizedReplay:
     # ------------------------------------------------------------------ api
     def add(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
             next_obs: np.ndarray, done: np.ndarray) -> None:
-        """Add one transition per agent: ``obs [K, D]``, ``action [K]``, ... ."""
-        c = self.cursor
-        self.obs[:, c], self.next_obs[:, c] = obs, next_obs
-        self.action[:, c], self.reward[:, c], self.done[:, c] = action, reward, done
-        self._set(np.full((self.k, 1), c), np.full((self.k, 1), self.max_priority ** self.alpha))
-        self.cursor = (c + 1) % self.capacity
-        self.size = min(self.size + 1, self.capacity)
+        """Add one transition per agent (``obs [K, D]``, ``action [K]``, …) or n per agent
+        (``obs [K, n, D]``, ``action [K, n]``, …)."""
+        obs = np.asarray(obs)
+        if obs.ndim == 2:
+            obs, next_obs = obs[:, None], np.asarray(next_obs)[:, None]
+            action, reward, done = (np.asarray(x)[:, None] for x in (action, reward, done))
+        n = obs.shape[1]
+        if n > self.capacity:
+            raise ValueError(f"PrioritizedReplay: {n} transitions exceed capacity {self.capacity}")
+        slots = (self.cursor + np.arange(n)) % self.capacity  # [n]
+        self.obs[:, slots], self.next_obs[:, slots] = obs, next_obs
+        self.action[:, slots], self.reward[:, slots], self.done[:, slots] = action, reward, done
+        self._set(np.broadcast_to(slots, (self.k, n)),
+                  np.full((self.k, n), self.max_priority ** self.alpha))
+        self.cursor = int((self.cursor + n) % self.capacity)
+        self.size = min(self.size + n, self.capacity)
 
     def sample(self, batch_size: int, beta: float, rng: np.random.Generator):
         """Stratified proportional sample of ``batch_size`` per agent.

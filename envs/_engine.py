@@ -100,6 +100,7 @@ class Engine:
         self.in_distress = np.zeros((W, R), dtype=bool)
         self.help_requested = np.zeros((W, R), dtype=bool)
         self.clock = DistressClock((W, R))
+        self.switched = np.zeros((W, R), dtype=bool)
         self.last_wait = np.full((W, R), np.nan)
         self.command_info: dict[str, np.ndarray] = {}
         self.counters.reset(np.arange(W))
@@ -118,6 +119,7 @@ class Engine:
         for arr in (self.under_control, self.in_distress, self.help_requested):
             arr[worlds] = False
         self.clock.since[worlds] = np.nan
+        self.switched[worlds] = False
         self.last_wait[worlds] = np.nan
         self.counters.reset(worlds)
         self._update_counters_after_step(first=True)
@@ -174,6 +176,7 @@ class Engine:
         started = takes & ~self.under_control
         c = self.counters
         entered = mode != self.prev_mode
+        self.switched = entered & (self.prev_mode >= 0) & w.alive
         c.switches += entered & (self.prev_mode >= 0) & w.alive
         c.interventions += (mode == self.ht) & entered
         c.reloads += (mode == self.kt) & entered
@@ -211,6 +214,13 @@ class Engine:
                                     w.time[:, None].astype(float), c.time_to_target)
 
     # ------------------------------------------------------------------ outputs
+    def reward(self) -> np.ndarray:
+        """``[W, R]``: eq 24-26 (the world's), minus ``reward.switch_penalty`` on a mode change
+        (an extension; 0 by default)."""
+        penalty = self.scenario.reward.switch_penalty
+        r = self.world.reward()
+        return r - penalty * self.switched if penalty else r
+
     def observations(self) -> np.ndarray:
         """``[W, R, obs_dim]`` float32 observations (layout: :func:`observation_layout`)."""
         w, sc = self.world, self.scenario

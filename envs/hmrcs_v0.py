@@ -180,7 +180,7 @@ class HMRCSParallelEnv(ParallelEnv):
         eng.step(order[None, :])
         w = eng.world
         self._trail.append(w.position[0].copy())
-        rewards_all = w.reward()[0]
+        rewards_all = eng.reward()[0]
         truncated = eng.world.step_count[0] >= eng.max_cycles
         live = list(self.agents)
         obs, infos = self._observations(live), self._infos(live)

@@ -86,7 +86,7 @@ class HMRCSVectorEnv:
         alive_before = w.alive.copy()
         eng.step(np.where(alive_before, actions, 0))
         obs = eng.observations()
-        rewards = np.where(alive_before, w.reward(), 0.0).astype(np.float32)
+        rewards = np.where(alive_before, eng.reward(), 0.0).astype(np.float32)
         terminated = ~w.alive
         truncated = np.broadcast_to((w.step_count >= eng.max_cycles)[:, None],
                                     terminated.shape).copy()

@@ -141,6 +141,11 @@ class Reward:
     k_r: float = field(default=0.4, metadata=_pos("k_r of eq 25 (Table 1)"))
     tracking_scale: float = field(default=15.0, metadata=_pos("the 15 of eq 25"))
     safety_penalty: float = field(default=12.0, metadata=_nonneg("the 12 of eq 26"))
+    switch_penalty: float = field(
+        default=0.0,
+        metadata=_nonneg("extension, not in the paper: subtracted when a robot's mode changes "
+                         "(0 = eq 24-26 exactly)"),
+    )
 
 
 @dataclass(frozen=True)

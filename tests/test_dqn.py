@@ -176,3 +176,17 @@ def test_agent_plays_the_env_through_the_supervisor_protocol():
         acts = agents.act(obs, infos)
         assert set(acts) == set(env.agents) and all(0 <= v < 3 for v in acts.values())
         obs, _, _, _, infos = env.step(acts)
+
+
+def test_batched_add_wraps_like_single_adds():
+    one, many = PrioritizedReplay(2, 7, 1), PrioritizedReplay(2, 7, 1)
+    data = np.arange(20, dtype=np.float32)
+    for x in data:
+        one.add(np.full((2, 1), x), np.zeros(2, int), np.zeros(2), np.zeros((2, 1)), np.zeros(2))
+    for chunk in np.split(data, [3, 9, 13]):
+        n = len(chunk)
+        many.add(np.broadcast_to(chunk[None, :, None], (2, n, 1)), np.zeros((2, n), int),
+                 np.zeros((2, n)), np.zeros((2, n, 1)), np.zeros((2, n)))
+    np.testing.assert_array_equal(one.obs, many.obs)
+    np.testing.assert_allclose(one.probabilities(), many.probabilities())
+    assert one.cursor == many.cursor and len(one) == len(many) == 7

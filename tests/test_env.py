@@ -231,3 +231,15 @@ def test_reward_is_eq_24_to_26():
             if infos[a]["min_obstacle_distance"] < sc.safety.d_safe:
                 expected -= 12.0
             assert rewards[a] == pytest.approx(expected, abs=1e-12)
+
+
+def test_switch_penalty_extension_is_off_by_default_and_charges_mode_changes():
+    base = hmrcs_v0.parallel_env()
+    paid = hmrcs_v0.parallel_env(reward__switch_penalty=2.0)
+    for e in (base, paid):
+        e.reset(seed=0)
+        e.step({a: 0 for a in e.agents})
+    _, r0, *_ = base.step({"robot_0": 1, "robot_1": 0, "robot_2": 0})
+    _, r1, *_ = paid.step({"robot_0": 1, "robot_1": 0, "robot_2": 0})
+    assert r1["robot_0"] == pytest.approx(r0["robot_0"] - 2.0)
+    assert r1["robot_1"] == r0["robot_1"]
