@@ -157,7 +157,8 @@ class DQNAgents:
     def __init__(self, obs_dim: int, num_actions: int, num_agents: int,
                  config: DQNConfig | None = None, seed: int = 0, scenario: str = ""):
         self.config = cfg = config or DQNConfig()
-        self.obs_dim, self.num_actions, self.num_agents = obs_dim, num_actions, num_agents
+        self.obs_dim, self.num_actions = int(obs_dim), int(num_actions)
+        self.num_agents = int(num_agents)
         self.scenario = scenario
         self.seed = seed
         root = np.random.SeedSequence(seed)
@@ -297,7 +298,8 @@ class DQNAgents:
             "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
             "package_version": __version__, "scenario": self.scenario,
             "obs_dim": self.obs_dim, "num_actions": self.num_actions,
-            "num_agents": self.num_agents, "seed": self.seed, "config": self.config.to_dict(),
+            "num_agents": self.num_agents, "seed": int(self.seed),
+            "config": self.config.to_dict(),
             "params": {k: v.detach().clone() for k, v in self.params.items()},
             "target": {k: v.clone() for k, v in self.target.items()},
             "normalizer": self.normalizer.state_dict(),

@@ -14,15 +14,26 @@ from hmrcs_marl.human_models import InterventionRecorder, make_human
 
 __all__ = ["make_supervisor", "run_episode", "evaluate", "parse_seeds", "SUPERVISORS"]
 
-SUPERVISORS = ("fsa",)
+SUPERVISORS = ("fsa", "rlts:CHECKPOINT")
 
 
-def make_supervisor(name: str | Supervisor, scenario: Scenario) -> Supervisor:
-    """A supervisor from a name (``"fsa"``) or a ready object."""
+def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None) -> Supervisor:
+    """A supervisor from a name (``"fsa"``, ``"rlts:CHECKPOINT"``) or a ready object."""
     if not isinstance(name, str):
         return name
     if name == "fsa":
         return FSASupervisor(scenario)
+    if name.startswith("rlts:"):
+        from hmrcs_marl.agents.dqn import DQNAgents
+
+        if env is None:
+            env = hmrcs_v0.parallel_env(scenario=scenario)
+        space = env.observation_space(env.possible_agents[0])
+        agents = DQNAgents.load(name.split(":", 1)[1], space.shape[0],
+                                env.action_space(env.possible_agents[0]).n,
+                                len(env.possible_agents))
+        agents.explore = False
+        return agents
     raise ValueError(f"supervisor: unknown {name!r} (expected one of {', '.join(SUPERVISORS)})")
 
 
@@ -37,7 +48,7 @@ def run_episode(
     waiting time of each intervention, per robot)."""
     sc = load_scenario(scenario)
     env = hmrcs_v0.parallel_env(scenario=sc, human=human, **env_kwargs)
-    sup = make_supervisor(supervisor, env.scenario)
+    sup = make_supervisor(supervisor, env.scenario, env)
     sup.reset()
     obs, infos = env.reset(seed=seed)
     while env.agents:
@@ -67,6 +78,9 @@ def evaluate(
     write every human intervention of the run to this file (recorded-human format).
     """
     sc = load_scenario(scenario)
+    sup_label = supervisor if isinstance(supervisor, str) else type(supervisor).__name__
+    if isinstance(supervisor, str) and supervisor.startswith("rlts:"):
+        supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
     name = sc.human.model if human is None else human
     model = make_human(name)
     recorder = None if record_humans is None else InterventionRecorder(record_humans, sc)
@@ -75,7 +89,7 @@ def evaluate(
     if recorder is not None:
         recorder.save()
     label = name if isinstance(name, str) else getattr(name, "name", type(name).__name__)
-    return {"scenario": sc.name, "supervisor": str(supervisor), "human": label,
+    return {"scenario": sc.name, "supervisor": sup_label, "human": label,
             "episodes": episodes, "summary": summarize(episodes)}
 
 

@@ -86,6 +86,18 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return bench.main([args.what, *(["--steps", str(args.steps)] if args.steps else [])])
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from hmrcs_marl.agents.train import TrainConfig, train
+
+    cfg = TrainConfig(scenario=args.scenario, human=args.human, num_worlds=args.worlds,
+                      total_steps=args.steps, seed=args.seed,
+                      switch_penalty=args.switch_penalty,
+                      checkpoint_every=args.checkpoint_every)
+    train(cfg, args.out, resume=args.resume, progress=not args.quiet)
+    print(f"checkpoint: {args.out}/checkpoint.pt  loss curve: {args.out}/td_loss.png")
+    return 0
+
+
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     from hmrcs_marl.config import available_scenarios
 
@@ -98,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("eval", help="evaluate a supervisor and human model over seeds")
     p.add_argument("--scenario", default="paper_sim", help="name or path of a scenario TOML")
-    p.add_argument("--supervisor", default="fsa", help="task supervisor (fsa)")
+    p.add_argument("--supervisor", default="fsa", help="task supervisor: fsa | rlts:CHECKPOINT")
     p.add_argument("--human", default=None,
                    help="human model: scripted | ddm | recorded:FILE | a registered name "
                         "(default: the scenario's human.model)")
@@ -115,6 +127,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("what", choices=["env"])
     p.add_argument("--steps", type=int, default=0, help="steps per measurement")
     p.set_defaults(func=_cmd_bench)
+    p = sub.add_parser("train", help="train the RLTS (dueling DQN per robot)")
+    p.add_argument("--scenario", default="paper_sim")
+    p.add_argument("--human", default="scripted")
+    p.add_argument("--out", required=True, help="run folder (checkpoint, tb/, td_loss.*)")
+    p.add_argument("--steps", type=int, default=30_000, help="vector-env steps")
+    p.add_argument("--worlds", type=int, default=16, help="worlds stepped together")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--switch-penalty", type=float, default=1.0,
+                   help="training reward extension: cost of a mode change (0 = paper)")
+    p.add_argument("--checkpoint-every", type=int, default=5_000)
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_train)
     p = sub.add_parser("scenarios", help="list the shipped scenarios")
     p.set_defaults(func=_cmd_scenarios)
     args = parser.parse_args(argv)

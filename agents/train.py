@@ -1,0 +1,168 @@
+"""Training the RLTS (Algorithm 1) on the batched vector env — the loop in one place.
+
+``hmrcs train --scenario paper_sim --human scripted --out runs/NAME`` runs :func:`train`:
+B worlds step together; every robot of every world adds its transition to its own agent's
+prioritized replay; one gradient step for all agents per vector step; ε decays per step; the
+target network is copied every N_C gradient steps. It writes into ``out``:
+
+* ``checkpoint.pt`` — every ``checkpoint_every`` steps, at the end, and on Ctrl-C (atomic);
+* ``tb/`` — TensorBoard scalars (TD loss, ε, return, switches, interventions);
+* ``td_loss.csv`` and ``td_loss.png`` — the TD-loss curve (the paper's Fig. 12).
+
+``--resume`` continues from ``out/checkpoint.pt`` (weights, normaliser, ε, step counters; the
+replay buffer starts empty again).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig
+from hmrcs_marl.envs.vector import HMRCSVectorEnv
+
+__all__ = ["TrainConfig", "train"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How to train; ``dqn`` holds the agent's hyperparameters (Table 1 defaults)."""
+
+    scenario: str = "paper_sim"
+    """Scenario name or path (evaluation is always on the full scenario)."""
+    human: str = "scripted"
+    """Human model during training."""
+    num_worlds: int = 16
+    """Worlds stepped together."""
+    total_steps: int = 30_000
+    """Vector-env steps (each adds num_worlds transitions per agent)."""
+    max_cycles: int | None = None
+    """Episode length in steps (None: the scenario's horizon)."""
+    switch_penalty: float = 1.0
+    """reward.switch_penalty during training (an extension; 0 = the paper's reward)."""
+    checkpoint_every: int = 5_000
+    """Steps between checkpoints."""
+    seed: int = 0
+    """Seeds the worlds, the human model and the agents."""
+    dqn: DQNConfig = field(default_factory=DQNConfig)
+    """Agent hyperparameters."""
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"TrainConfig: unknown key(s) {', '.join(unknown)} "
+                             f"(expected: {', '.join(sorted(names))})")
+        data = dict(data)
+        if "dqn" in data and isinstance(data["dqn"], dict):
+            data["dqn"] = DQNConfig.from_dict(data["dqn"])
+        return cls(**data)
+
+
+def _save_loss_curve(out: Path, losses: list[float]) -> None:
+    with open(out / "td_loss.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["grad_step", "td_loss"])
+        w.writerows(enumerate(losses, start=1))
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 3.5), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    if losses:
+        y = np.asarray(losses)
+        k = max(1, len(y) // 200)
+        smooth = np.convolve(y, np.ones(k) / k, mode="valid")
+        ax.plot(np.arange(1, len(y) + 1), y, lw=0.3, alpha=0.4, label="TD loss")
+        ax.plot(np.arange(k, len(y) + 1), smooth, lw=1.2, label=f"mean of {k}")
+        ax.set_yscale("log")
+        ax.legend()
+    ax.set_xlabel("gradient step")
+    ax.set_ylabel("TD loss")
+    ax.set_title("RLTS training loss (paper Fig. 12)")
+    fig.tight_layout()
+    fig.savefig(out / "td_loss.png")
+
+
+def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
+          log_every: int = 100) -> DQNAgents:
+    """Train RLTS agents (see the module docstring); returns the trained agents."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "train_config.json").write_text(json.dumps(
+        {**dataclasses.asdict(cfg), "dqn": cfg.dqn.to_dict()}, indent=2))
+    venv = HMRCSVectorEnv(cfg.num_worlds, scenario=cfg.scenario, human=cfg.human,
+                          max_cycles=cfg.max_cycles, reward__switch_penalty=cfg.switch_penalty)
+    obs_dim, n_act = venv.single_observation_space.shape[0], venv.single_action_space.n
+    ckpt = out / "checkpoint.pt"
+    if resume:
+        agents = DQNAgents.load(ckpt, obs_dim, n_act, venv.num_robots)
+    else:
+        agents = DQNAgents(int(obs_dim), int(n_act), venv.num_robots, cfg.dqn, seed=cfg.seed,
+                           scenario=venv.scenario.name)
+    start = agents.stats.env_steps
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm import tqdm
+
+    writer = SummaryWriter(str(out / "tb"))
+    obs, infos = venv.reset(seed=[cfg.seed * 10_007 + start + w for w in range(cfg.num_worlds)])
+    ep_return = np.zeros(cfg.num_worlds)
+    recent_returns: list[float] = []
+    recent_switches: list[int] = []
+    recent_hts: list[int] = []
+    bar = tqdm(total=cfg.total_steps, initial=start, disable=not progress, unit="step")
+    t0, steps_done = time.perf_counter(), 0
+    try:
+        for step in range(start, cfg.total_steps):
+            actions = agents.act_batch(obs)  # [B, K], ε-greedy
+            next_obs, rewards, terminated, truncated, infos = venv.step(actions)
+            final = infos["_final"]
+            stored_next = np.where(final[:, None, None], infos.get("final_observation", next_obs),
+                                   next_obs)
+            # transitions of every world for every agent: [K, B, ...]; truncation bootstraps
+            agents.observe(obs.transpose(1, 0, 2), actions.T, rewards.T,
+                           stored_next.transpose(1, 0, 2), terminated.T.astype(np.float32))
+            agents.decay_epsilon()
+            loss = agents.learn()
+            ep_return += rewards.sum(axis=1)
+            for w in np.flatnonzero(final):
+                recent_returns.append(float(ep_return[w]))
+                recent_switches.append(int(infos["switches"][w].sum()))
+                recent_hts.append(int(infos["interventions"][w].sum()))
+                ep_return[w] = 0.0
+            obs = next_obs
+            steps_done += 1
+            bar.update(1)
+            if step % log_every == 0:
+                rate = steps_done / max(time.perf_counter() - t0, 1e-9)
+                ret = float(np.mean(recent_returns[-20:])) if recent_returns else float("nan")
+                sw = float(np.mean(recent_switches[-20:])) if recent_switches else float("nan")
+                bar.set_postfix(steps_s=f"{rate:.0f}", eps=f"{agents.epsilon.mean():.3f}",
+                                ret=f"{ret:.0f}", switches=f"{sw:.0f}")
+                writer.add_scalar("train/epsilon", float(agents.epsilon.mean()), step)
+                if loss is not None:
+                    writer.add_scalar("train/td_loss", loss, step)
+                if recent_returns:
+                    writer.add_scalar("episode/return", ret, step)
+                    writer.add_scalar("episode/switches", sw, step)
+                    writer.add_scalar("episode/interventions", float(np.mean(recent_hts[-20:])),
+                                      step)
+            if (step + 1) % cfg.checkpoint_every == 0:
+                agents.save(ckpt)
+    except KeyboardInterrupt:  # Ctrl-C: keep what was learned
+        bar.write(f"interrupted at step {agents.stats.env_steps}: saving {ckpt}")
+    finally:
+        bar.close()
+        agents.save(ckpt)
+        _save_loss_curve(out, agents.stats.losses)
+        writer.close()
+    return agents

@@ -1,0 +1,56 @@
+"""hmrcs train: a tiny run writes its checkpoint and loss curve, resumes, and evaluates."""
+
+import csv
+
+import pytest
+
+from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig
+from hmrcs_marl.agents.train import TrainConfig, train
+from hmrcs_marl.cli import main
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    cfg = TrainConfig(num_worlds=2, total_steps=60, max_cycles=40, checkpoint_every=30,
+                      dqn=DQNConfig(hidden_dims=(16, 16), learning_starts=8, batch_size=8))
+    agents = train(cfg, out, progress=False)
+    return out, cfg, agents
+
+
+def test_tiny_training_run_writes_its_outputs(tiny_run):
+    out, cfg, agents = tiny_run
+    # 2 worlds add 2 transitions a step: learning starts once 8 are stored (after step 4)
+    assert agents.stats.env_steps == 60 and agents.stats.grad_steps == 60 - 8 // 2 + 1
+    rows = list(csv.reader(open(out / "td_loss.csv")))
+    assert rows[0] == ["grad_step", "td_loss"] and len(rows) == 1 + agents.stats.grad_steps
+    assert (out / "td_loss.png").stat().st_size > 1000
+    assert any((out / "tb").iterdir())
+    again = DQNAgents.load(out / "checkpoint.pt")
+    assert again.stats.env_steps == 60
+
+
+def test_resume_continues_from_the_checkpoint(tiny_run):
+    out, cfg, _ = tiny_run
+    more = TrainConfig(**{**cfg.__dict__, "total_steps": 80})
+    agents = train(more, out, resume=True, progress=False)
+    assert agents.stats.env_steps == 80
+
+
+def test_eval_with_the_rlts_checkpoint(tiny_run, capsys):
+    out, _, _ = tiny_run
+    assert main(["eval", "--supervisor", f"rlts:{out / 'checkpoint.pt'}", "--seeds", "0",
+                 "--json"]) == 0
+    assert '"supervisor": "rlts:' in capsys.readouterr().out
+
+
+def test_eval_with_a_bad_checkpoint_is_one_clear_line(tmp_path, capsys):
+    bad = tmp_path / "x.pt"
+    bad.write_text("nope")
+    assert main(["eval", "--supervisor", f"rlts:{bad}", "--seeds", "0"]) == 2
+    assert "x.pt: not a readable checkpoint" in capsys.readouterr().err
+
+
+def test_train_config_rejects_unknown_keys():
+    with pytest.raises(ValueError, match="unknown key.*num_world"):
+        TrainConfig.from_dict({"num_world": 3})
