@@ -47,6 +47,8 @@ class TrainConfig:
     """Episode length in steps (None: the scenario's horizon)."""
     switch_penalty: float = 1.0
     """reward.switch_penalty during training (an extension; 0 = the paper's reward)."""
+    intervention_penalty: float = 0.0
+    """reward.intervention_penalty during training (an extension; 0 = the paper's reward)."""
     checkpoint_every: int = 5_000
     """Steps between checkpoints."""
     seed: int = 0
@@ -101,7 +103,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     (out / "train_config.json").write_text(json.dumps(
         {**dataclasses.asdict(cfg), "dqn": cfg.dqn.to_dict()}, indent=2))
     venv = HMRCSVectorEnv(cfg.num_worlds, scenario=cfg.scenario, human=cfg.human,
-                          max_cycles=cfg.max_cycles, reward__switch_penalty=cfg.switch_penalty)
+                          max_cycles=cfg.max_cycles, reward__switch_penalty=cfg.switch_penalty,
+                          reward__intervention_penalty=cfg.intervention_penalty)
     obs_dim, n_act = venv.single_observation_space.shape[0], venv.single_action_space.n
     ckpt = out / "checkpoint.pt"
     if resume:

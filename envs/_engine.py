@@ -101,6 +101,7 @@ class Engine:
         self.help_requested = np.zeros((W, R), dtype=bool)
         self.clock = DistressClock((W, R))
         self.switched = np.zeros((W, R), dtype=bool)
+        self.taken_over = np.zeros((W, R), dtype=bool)
         self.last_wait = np.full((W, R), np.nan)
         self.command_info: dict[str, np.ndarray] = {}
         self.counters.reset(np.arange(W))
@@ -120,6 +121,7 @@ class Engine:
             arr[worlds] = False
         self.clock.since[worlds] = np.nan
         self.switched[worlds] = False
+        self.taken_over[worlds] = False
         self.last_wait[worlds] = np.nan
         self.counters.reset(worlds)
         self._update_counters_after_step(first=True)
@@ -174,6 +176,7 @@ class Engine:
         t = w.time.astype(float)[:, None]  # [W, 1]
         wait = self.clock.update(t, self.in_distress, takes, self.under_control)
         started = takes & ~self.under_control
+        self.taken_over = started
         c = self.counters
         entered = mode != self.prev_mode
         self.switched = entered & (self.prev_mode >= 0) & w.alive
@@ -216,10 +219,14 @@ class Engine:
     # ------------------------------------------------------------------ outputs
     def reward(self) -> np.ndarray:
         """``[W, R]``: eq 24-26 (the world's), minus ``reward.switch_penalty`` on a mode change
-        (an extension; 0 by default)."""
-        penalty = self.scenario.reward.switch_penalty
+        and ``reward.intervention_penalty`` on a take-over (extensions; both 0 by default)."""
+        rw = self.scenario.reward
         r = self.world.reward()
-        return r - penalty * self.switched if penalty else r
+        if rw.switch_penalty:
+            r = r - rw.switch_penalty * self.switched
+        if rw.intervention_penalty:
+            r = r - rw.intervention_penalty * self.taken_over
+        return r
 
     def observations(self) -> np.ndarray:
         """``[W, R, obs_dim]`` float32 observations (layout: :func:`observation_layout`)."""

@@ -39,7 +39,9 @@ robot_distance         R − 1   distance to each other robot, clipped at sensor
 Rewards
 -------
 Eq 24-26 per robot: ``r = −15 tanh(eᵀe Δt − k_r) − 12·[closer than d_safe to an obstacle]``,
-with the true tracking error.
+with the true tracking error. Two extensions for training, 0 in the shipped scenarios (so the
+reward is exactly eq 24-26): ``reward.switch_penalty`` is subtracted when a robot's mode
+changes, ``reward.intervention_penalty`` when an operator takes it over.
 
 Starting State
 --------------

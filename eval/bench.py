@@ -1,5 +1,8 @@
 """Benchmarks; each prints ratios against a peer measured in the same run.
 
+``hmrcs bench dqn``: gradient steps/s of the three batched RLTS agents against three separate
+networks updated in a Python loop, and act() latency (p50/p99) for all robots.
+
 ``hmrcs bench env`` (or ``python -m hmrcs_marl.eval.bench env``): env steps/s and
 robot-steps/s of ``hmrcs_v0`` (paper_sim, uniformly random orders, scripted human) against
 PettingZoo MPE ``simple_spread_v3`` with 3 agents (the ``mpe2`` package), both through the
@@ -51,11 +54,77 @@ def bench_env(steps: int = 2000, rounds: int = 3) -> dict[str, float]:
             "mpe_steps_per_s": m, "mpe_agent_steps_per_s": 3 * m, "ratio": h / m}
 
 
+def bench_dqn(steps: int = 300, latency_calls: int = 2000) -> dict[str, float]:
+    """Gradient steps/s of the three batched agents against three separate networks updated
+    in a Python loop (same sizes, same batch), and act() latency for all robots."""
+    import torch
+
+    from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig, DuelingQNetwork
+
+    obs_dim, n_act, k, batch = 21, 3, 3, 64
+    cfg = DQNConfig(learning_starts=batch, batch_size=batch)
+    agents = DQNAgents(obs_dim, n_act, k, cfg, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(cfg.buffer_capacity // 10):
+        o = rng.normal(size=(k, 10, obs_dim)).astype(np.float32)
+        agents.observe(o, rng.integers(0, n_act, (k, 10)), rng.normal(size=(k, 10)), o,
+                       np.zeros((k, 10)))
+    agents.learn()
+    t = time.perf_counter()
+    for _ in range(steps):
+        agents.learn()
+    batched = steps / (time.perf_counter() - t)
+    # peer: three nn.Modules, three optimizers, the same replay and loss, updated in a loop
+    nets = [DuelingQNetwork(obs_dim, n_act, cfg.hidden_dims) for _ in range(k)]
+    targets = [DuelingQNetwork(obs_dim, n_act, cfg.hidden_dims) for _ in range(k)]
+    opts = [torch.optim.Adam(n.parameters(), lr=cfg.learning_rate) for n in nets]
+    t = time.perf_counter()
+    for _ in range(steps):
+        slots, w, (o, a, r, o2, d) = agents.replay.sample(batch, 0.4, rng)
+        tds = []
+        for i in range(k):
+            x, x2 = torch.as_tensor(o[i]), torch.as_tensor(o2[i])
+            with torch.no_grad():
+                y = torch.as_tensor(r[i]) + cfg.gamma * (1 - torch.as_tensor(d[i])) * (
+                    targets[i](x2).max(-1).values)
+            q = nets[i](x).gather(-1, torch.as_tensor(a[i])[:, None])[:, 0]
+            td = y - q
+            loss = (torch.as_tensor(w[i]) * td.pow(2)).mean()
+            opts[i].zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(nets[i].parameters(), cfg.grad_clip)
+            opts[i].step()
+            tds.append(td.detach().numpy())
+        agents.replay.update_priorities(slots, np.stack(tds))
+    looped = steps / (time.perf_counter() - t)
+    agents.explore = False
+    o = rng.normal(size=(1, k, obs_dim)).astype(np.float32)
+    lat = []
+    for _ in range(latency_calls):
+        t = time.perf_counter()
+        agents.act_batch(o)
+        lat.append(time.perf_counter() - t)
+    lat_ms = np.array(lat) * 1e3
+    return {"batched_grad_steps_per_s": batched, "looped_grad_steps_per_s": looped,
+            "ratio": batched / looped, "act_p50_ms": float(np.percentile(lat_ms, 50)),
+            "act_p99_ms": float(np.percentile(lat_ms, 99))}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hmrcs bench")
-    parser.add_argument("what", choices=["env"])
-    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("what", choices=["env", "dqn"])
+    parser.add_argument("--steps", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.what == "dqn":
+        res = bench_dqn(args.steps or 300)
+        print(f"batched dueling DQNs (3 agents): {res['batched_grad_steps_per_s']:8.1f} "
+              f"gradient steps/s")
+        print(f"3 separate networks in a loop:   {res['looped_grad_steps_per_s']:8.1f} "
+              f"gradient steps/s")
+        print(f"ratio batched / loop: {res['ratio']:.2f}x (goal >= 2x)")
+        print(f"act() for all robots: p50 {res['act_p50_ms']:.3f} ms, p99 "
+              f"{res['act_p99_ms']:.3f} ms (goal p99 < 1 ms)")
+        return 0
     res = bench_env(args.steps or 2000)
     print(f"hmrcs_v0 (paper_sim, 3 robots): {res['hmrcs_steps_per_s']:9.0f} steps/s  "
           f"{res['hmrcs_robot_steps_per_s']:9.0f} robot-steps/s")

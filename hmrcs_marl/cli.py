@@ -92,6 +92,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(scenario=args.scenario, human=args.human, num_worlds=args.worlds,
                       total_steps=args.steps, seed=args.seed,
                       switch_penalty=args.switch_penalty,
+                      intervention_penalty=args.intervention_penalty,
                       checkpoint_every=args.checkpoint_every)
     train(cfg, args.out, resume=args.resume, progress=not args.quiet)
     print(f"checkpoint: {args.out}/checkpoint.pt  loss curve: {args.out}/td_loss.png")
@@ -124,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", default="0-9")
     p.set_defaults(func=_cmd_reproduce)
     p = sub.add_parser("bench", help="benchmarks (ratios against a peer measured in the run)")
-    p.add_argument("what", choices=["env"])
+    p.add_argument("what", choices=["env", "dqn"])
     p.add_argument("--steps", type=int, default=0, help="steps per measurement")
     p.set_defaults(func=_cmd_bench)
     p = sub.add_parser("train", help="train the RLTS (dueling DQN per robot)")
@@ -136,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--switch-penalty", type=float, default=1.0,
                    help="training reward extension: cost of a mode change (0 = paper)")
+    p.add_argument("--intervention-penalty", type=float, default=0.0,
+                   help="training reward extension: cost of a take-over (0 = paper)")
     p.add_argument("--checkpoint-every", type=int, default=5_000)
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
