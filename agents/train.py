@@ -6,6 +6,8 @@ prioritized replay; one gradient step for all agents per vector step; ε decays 
 target network is copied every N_C gradient steps. It writes into ``out``:
 
 * ``checkpoint.pt`` — every ``checkpoint_every`` steps, at the end, and on Ctrl-C (atomic);
+* ``best.pt`` — the best of the greedy evaluations on the full scenario (every
+  ``eval_every`` steps), by collisions, extra interventions, switches and tracking error;
 * ``tb/`` — TensorBoard scalars (TD loss, ε, return, switches, interventions);
 * ``td_loss.csv`` and ``td_loss.png`` — the TD-loss curve (the paper's Fig. 12).
 
@@ -51,6 +53,11 @@ class TrainConfig:
     """reward.intervention_penalty during training (an extension; 0 = the paper's reward)."""
     checkpoint_every: int = 5_000
     """Steps between checkpoints."""
+    eval_every: int = 5_000
+    """Steps between greedy evaluations on the full scenario (0: never); the best one so far
+    is kept as ``best.pt``."""
+    eval_seeds: tuple[int, ...] = (0,)
+    """Seeds of those evaluations."""
     seed: int = 0
     """Seeds the worlds, the human model and the agents."""
     dqn: DQNConfig = field(default_factory=DQNConfig)
@@ -95,6 +102,31 @@ def _save_loss_curve(out: Path, losses: list[float]) -> None:
     fig.savefig(out / "td_loss.png")
 
 
+def evaluate_greedy(agents: DQNAgents, cfg: TrainConfig) -> dict[str, float]:
+    """Greedy episodes on the full scenario (paper reward, no extensions), one per eval seed,
+    all at once; returns mean totals and a selection ``score`` (lower is better)."""
+    venv = HMRCSVectorEnv(len(cfg.eval_seeds), scenario=cfg.scenario, human=cfg.human,
+                          auto_reset=False)
+    obs, infos = venv.reset(seed=list(cfg.eval_seeds))
+    explore, agents.explore = agents.explore, False
+    try:
+        while True:
+            obs, _, term, trunc, infos = venv.step(agents.act_batch(obs))
+            if (term | trunc).all():
+                break
+    finally:
+        agents.explore = explore
+    c = venv.engine.counters
+    res = {"switches": float(c.switches.sum(1).mean()),
+           "interventions": float(c.interventions.sum(1).mean()),
+           "collisions": float(c.collisions.sum(1).mean()),
+           "mean_tracking_error": float((c.tracking_error_sum / np.maximum(c.steps, 1)).mean())}
+    # collisions first, then extra interventions, then switches and tracking error
+    res["score"] = (1000 * res["collisions"] + 50 * max(0.0, res["interventions"] - 2)
+                    + res["switches"] + 20 * res["mean_tracking_error"])
+    return res
+
+
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
           log_every: int = 100) -> DQNAgents:
     """Train RLTS agents (see the module docstring); returns the trained agents."""
@@ -123,6 +155,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     recent_switches: list[int] = []
     recent_hts: list[int] = []
     bar = tqdm(total=cfg.total_steps, initial=start, disable=not progress, unit="step")
+    best = float("inf")
     t0, steps_done = time.perf_counter(), 0
     try:
         for step in range(start, cfg.total_steps):
@@ -161,6 +194,15 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
                                       step)
             if (step + 1) % cfg.checkpoint_every == 0:
                 agents.save(ckpt)
+            if cfg.eval_every and (step + 1) % cfg.eval_every == 0:
+                res = evaluate_greedy(agents, cfg)
+                for key, val in res.items():
+                    writer.add_scalar(f"eval/{key}", val, step)
+                bar.write(f"step {step + 1}: greedy eval " + ", ".join(
+                    f"{k} {v:.2f}" for k, v in res.items()))
+                if res["score"] < best:
+                    best = res["score"]
+                    agents.save(out / "best.pt")
     except KeyboardInterrupt:  # Ctrl-C: keep what was learned
         bar.write(f"interrupted at step {agents.stats.env_steps}: saving {ckpt}")
     finally:

@@ -87,13 +87,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
+    from hmrcs_marl.agents.dqn import DQNConfig
     from hmrcs_marl.agents.train import TrainConfig, train
 
     cfg = TrainConfig(scenario=args.scenario, human=args.human, num_worlds=args.worlds,
                       total_steps=args.steps, seed=args.seed,
                       switch_penalty=args.switch_penalty,
                       intervention_penalty=args.intervention_penalty,
-                      checkpoint_every=args.checkpoint_every)
+                      checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
+                      dqn=DQNConfig(double_dqn=args.double_dqn,
+                                    learning_rate=args.learning_rate))
     train(cfg, args.out, resume=args.resume, progress=not args.quiet)
     print(f"checkpoint: {args.out}/checkpoint.pt  loss curve: {args.out}/td_loss.png")
     return 0
@@ -140,6 +143,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--intervention-penalty", type=float, default=0.0,
                    help="training reward extension: cost of a take-over (0 = paper)")
     p.add_argument("--checkpoint-every", type=int, default=5_000)
+    p.add_argument("--eval-every", type=int, default=5_000,
+                   help="greedy evaluation on the full scenario; best kept as OUT/best.pt")
+    p.add_argument("--double-dqn", action="store_true", help="double-DQN target")
+    p.add_argument("--learning-rate", type=float, default=1e-3)
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)

@@ -13,6 +13,7 @@ from hmrcs_marl.cli import main
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
     cfg = TrainConfig(num_worlds=2, total_steps=60, max_cycles=40, checkpoint_every=30,
+                      eval_every=60, eval_seeds=(0,),
                       dqn=DQNConfig(hidden_dims=(16, 16), learning_starts=8, batch_size=8))
     agents = train(cfg, out, progress=False)
     return out, cfg, agents
@@ -28,6 +29,7 @@ def test_tiny_training_run_writes_its_outputs(tiny_run):
     assert any((out / "tb").iterdir())
     again = DQNAgents.load(out / "checkpoint.pt")
     assert again.stats.env_steps == 60
+    assert DQNAgents.load(out / "best.pt").stats.env_steps == 60  # the greedy eval's best
 
 
 def test_resume_continues_from_the_checkpoint(tiny_run):
