@@ -39,6 +39,12 @@ CHECKPOINT_FORMAT = "hmrcs-rlts-checkpoint"
 CHECKPOINT_VERSION = 1
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 class CheckpointError(ValueError):
     """A checkpoint is invalid or does not fit the env; the message names the file and field."""
 
@@ -315,6 +321,7 @@ class DQNAgents:
         os.close(fd)
         try:
             torch.save(self.state_dict(), tmp)
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
             os.replace(tmp, path)
         except BaseException:
             if os.path.exists(tmp):

@@ -1,5 +1,7 @@
 """The RLTS agent: dueling DQN, prioritized replay, target sync, ε, checkpoints."""
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -146,6 +148,9 @@ def test_checkpoint_round_trip_and_bad_checkpoints(tmp_path):
     path = tmp_path / "rlts.pt"
     agents.save(path)
     assert [p.name for p in tmp_path.iterdir()] == ["rlts.pt"]
+    mask = os.umask(0)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask  # not mkstemp's 0600
     again = DQNAgents.load(path, obs_dim=5, num_actions=3, num_agents=3)
     np.testing.assert_array_equal(again.q_values(_fill_obs), agents.q_values(_fill_obs))
     assert again.config == agents.config and again.scenario == "paper_sim"

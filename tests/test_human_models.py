@@ -1,6 +1,7 @@
 """Human models: DDM statistics, determinism, record/replay, bad recordings, pluggability."""
 
 import json
+import os
 import textwrap
 
 import numpy as np
@@ -157,6 +158,9 @@ def test_recording_writes_are_atomic_and_leave_no_temp_files(tmp_path):
     path = tmp_path / "run.jsonl"
     evaluate("paper_sim", "fsa", "scripted", [0], record_humans=path)
     assert [p.name for p in tmp_path.iterdir()] == ["run.jsonl"]
+    mask = os.umask(0)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask  # not mkstemp's 0600
 
 
 # ------------------------------------------------------------------ pluggability
