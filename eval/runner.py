@@ -14,15 +14,20 @@ from hmrcs_marl.human_models import InterventionRecorder, make_human
 
 __all__ = ["make_supervisor", "run_episode", "evaluate", "parse_seeds", "SUPERVISORS"]
 
-SUPERVISORS = ("fsa", "rlts:CHECKPOINT")
+SUPERVISORS = ("fsa", "rlts", "rlts:CHECKPOINT")
 
 
 def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None) -> Supervisor:
-    """A supervisor from a name (``"fsa"``, ``"rlts:CHECKPOINT"``) or a ready object."""
+    """A supervisor from a name (``"fsa"``, ``"rlts"`` = the shipped paper_sim checkpoint,
+    ``"rlts:CHECKPOINT"``) or a ready object."""
     if not isinstance(name, str):
         return name
     if name == "fsa":
         return FSASupervisor(scenario)
+    if name == "rlts":
+        from hmrcs_marl.checkpoints import shipped_checkpoint
+
+        name = f"rlts:{shipped_checkpoint()}"
     if name.startswith("rlts:"):
         from hmrcs_marl.agents.dqn import DQNAgents
 
@@ -79,7 +84,7 @@ def evaluate(
     """
     sc = load_scenario(scenario)
     sup_label = supervisor if isinstance(supervisor, str) else type(supervisor).__name__
-    if isinstance(supervisor, str) and supervisor.startswith("rlts:"):
+    if isinstance(supervisor, str) and supervisor.startswith("rlts"):
         supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
     name = sc.human.model if human is None else human
     model = make_human(name)

@@ -56,26 +56,33 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from hmrcs_marl.eval.runner import evaluate, parse_seeds
 
     seeds = parse_seeds(args.seeds)
-    humans = ("scripted", "ddm")
-    results = {h: evaluate("paper_sim", "fsa", h, seeds) for h in humans}
-    print(f"Paper Table 2, FSA column, on paper_sim (FSA supervisor; mean over seeds "
-          f"{args.seeds}):")
-    print(f"{'metric':<32} {'paper FSA':>10} " + " ".join(f"{'FSA+' + h:>13}" for h in humans))
+    runs = {"FSA+scripted": ("fsa", "scripted"), "FSA+ddm": ("fsa", "ddm"),
+            "RLTS+ddm": ("rlts", "ddm")}
+    results = {k: evaluate("paper_sim", sup, hum, seeds) for k, (sup, hum) in runs.items()}
+    print(f"Paper Table 2 on paper_sim (mean over seeds {args.seeds}; RLTS = the shipped "
+          "checkpoint, no knowledge base yet):")
+    cols = ["paper FSA", *[k for k in runs if k.startswith("FSA")], "paper RLTS",
+            *[k for k in runs if k.startswith("RLTS")]]
+    print(f"{'metric':<30} " + " ".join(f"{c:>12}" for c in cols))
     rows = [("task-switch frequency (Hz)", "switch_hz"), ("number of task switches", "switches"),
             ("human interventions (HT)", "interventions"),
-            ("knowledge-base reloads (KT)", "reloads"), ("decision waiting time (s)", "waiting_s")]
+            ("knowledge-base reloads (KT)", "reloads"), ("decision waiting time (s)", "waiting_s"),
+            ("collisions", "collisions"), ("mean tracking error (m)", "mean_tracking_error")]
     for label, key in rows:
-        print(f"{label:<32} {_fmt(PAPER_TABLE2['FSA'][key]):>10} "
-              + " ".join(f"{_fmt(results[h]['summary'][key]):>13}" for h in humans))
-    print(f"{'collisions':<32} {'0':>10} "
-          + " ".join(f"{_fmt(results[h]['summary']['collisions']):>13}" for h in humans))
-    for h in humans:
-        r1 = [ep["robots"]["robot_1"] for ep in results[h]["episodes"]]
-        waits = [w for ep in results[h]["episodes"] for w in ep["waits"]["robot_1"]]
-        print(f"FSA+{h}: robot_1 (the paper's robot 2) HT per seed "
-              f"{sorted({r['interventions'] for r in r1})}, KT per seed "
-              f"{sorted({r['reloads'] for r in r1})}, mean waiting per intervention "
-              f"{sum(waits) / max(len(waits), 1):.2f} s (paper: 17.26 s / 2 = 8.63 s)")
+        cells = []
+        for c in cols:
+            if c.startswith("paper"):
+                paper = PAPER_TABLE2[c.split()[1]]
+                cells.append(_fmt(paper.get(key, 0 if key == "collisions" else None)))
+            else:
+                cells.append(_fmt(results[c]["summary"][key]))
+        print(f"{label:<30} " + " ".join(f"{v:>12}" for v in cells))
+    for name, res in results.items():
+        r1 = [ep["robots"]["robot_1"] for ep in res["episodes"]]
+        waits = [w for ep in res["episodes"] for ws in ep["waits"].values() for w in ws]
+        print(f"{name}: robot_1 (the paper's robot 2) HT per seed "
+              f"{sorted({r['interventions'] for r in r1})}; mean waiting per intervention "
+              f"{sum(waits) / max(len(waits), 1):.2f} s (paper FSA: 17.26 s / 2 = 8.63 s)")
     print("switch_hz here is switches per second of the 100 s episode.")
     return 0
 
@@ -114,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("eval", help="evaluate a supervisor and human model over seeds")
     p.add_argument("--scenario", default="paper_sim", help="name or path of a scenario TOML")
-    p.add_argument("--supervisor", default="fsa", help="task supervisor: fsa | rlts:CHECKPOINT")
+    p.add_argument("--supervisor", default="fsa",
+                   help="task supervisor: fsa | rlts (the shipped checkpoint) | rlts:CHECKPOINT")
     p.add_argument("--human", default=None,
                    help="human model: scripted | ddm | recorded:FILE | a registered name "
                         "(default: the scenario's human.model)")

@@ -36,7 +36,7 @@ def test_bad_arguments_give_one_clear_line(capsys):
     assert "--seeds" in capsys.readouterr().err
     assert main(["eval", "--scenario", "nowhere", "--seeds", "0"]) == 2
     assert "unknown scenario 'nowhere'" in capsys.readouterr().err
-    assert main(["eval", "--supervisor", "rlts", "--seeds", "0"]) == 2
+    assert main(["eval", "--supervisor", "dqn", "--seeds", "0"]) == 2
     assert "supervisor" in capsys.readouterr().err
 
 

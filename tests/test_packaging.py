@@ -18,7 +18,9 @@ def test_wheel_contains_subpackages_and_data(tmp_path):
                    "hmrcs_marl/agents/fsa.py", "hmrcs_marl/envs/hmrcs_v0.py",
                    "hmrcs_marl/human_models/scripted.py", "hmrcs_marl/eval/runner.py",
                    "hmrcs_marl/scenarios/paper_sim.toml",
-                   "hmrcs_marl/scenarios/paper_experiment.toml"):
+                   "hmrcs_marl/scenarios/paper_experiment.toml",
+                   "hmrcs_marl/agents/dqn.py", "hmrcs_marl/envs/vector.py",
+                   "hmrcs_marl/checkpoints/rlts_paper_sim.pt"):
         assert module in names, module
     # no generic top-level names leak into site-packages
     tops = {n.split("/", 1)[0] for n in names}

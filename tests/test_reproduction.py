@@ -37,3 +37,17 @@ def test_fsa_paper_experiment_robot_1_needs_exactly_two_interventions():
         assert ep["robots"]["robot_1"]["interventions"] == 2, ep["seed"]
         assert ep["robots"]["robot_1"]["reloads"] == 0
         assert ep["total"]["collisions"] == 0
+
+
+@pytest.mark.slow
+def test_shipped_rlts_checkpoint_beats_the_fsa_on_three_seeds():
+    """Issue 4's result: far fewer switches (≤ ¼), no collision, tracking no worse, the same or
+    fewer human interventions — same DDM human for both supervisors."""
+    seeds = [0, 1, 2]
+    fsa = evaluate("paper_sim", "fsa", "ddm", seeds)
+    rlts = evaluate("paper_sim", "rlts", "ddm", seeds)
+    for f, r in zip(fsa["episodes"], rlts["episodes"]):
+        assert r["total"]["collisions"] == 0
+        assert r["total"]["switches"] <= f["total"]["switches"] / 4
+        assert r["total"]["mean_tracking_error"] <= f["total"]["mean_tracking_error"]
+        assert r["total"]["interventions"] <= f["total"]["interventions"]
