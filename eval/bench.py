@@ -1,5 +1,8 @@
 """Benchmarks; each prints ratios against a peer measured in the same run.
 
+``hmrcs bench train``: wall time of training the shipped checkpoint from scratch and its
+result against the FSA evaluated in the same run.
+
 ``hmrcs bench dqn``: gradient steps/s of the three batched RLTS agents against three separate
 networks updated in a Python loop, and act() latency (p50/p99) for all robots.
 
@@ -110,11 +113,56 @@ def bench_dqn(steps: int = 300, latency_calls: int = 2000) -> dict[str, float]:
             "act_p99_ms": float(np.percentile(lat_ms, 99))}
 
 
+#: The training command that regenerates the shipped checkpoint (see hmrcs_marl.checkpoints).
+SHIPPED_TRAINING = {"scenario": "paper_sim", "human": "scripted", "num_worlds": 16,
+                    "total_steps": 5000, "switch_penalty": 3.0, "intervention_penalty": 2000.0,
+                    "eval_every": 2500, "seed": 2,
+                    "dqn": {"double_dqn": True, "learning_rate": 3e-4}}
+
+
+def bench_train(seeds: tuple[int, ...] = (0, 1, 2)) -> dict[str, float]:
+    """Wall time of training from scratch (the shipped checkpoint's command) and whether the
+    result meets issue 4's goal against the FSA evaluated in the same run (DDM human)."""
+    import tempfile
+
+    from hmrcs_marl.agents.dqn import DQNAgents
+    from hmrcs_marl.agents.train import TrainConfig, train
+    from hmrcs_marl.eval.runner import evaluate
+
+    with tempfile.TemporaryDirectory() as out:
+        t = time.perf_counter()
+        train(TrainConfig.from_dict(SHIPPED_TRAINING), out, progress=False)
+        wall = time.perf_counter() - t
+        agents = DQNAgents.load(f"{out}/best.pt")
+        agents.explore = False
+        rlts = evaluate("paper_sim", agents, "ddm", list(seeds))["summary"]
+    fsa = evaluate("paper_sim", "fsa", "ddm", list(seeds))["summary"]
+    met = (rlts["collisions"] == 0 and rlts["switches"] <= fsa["switches"] / 4
+           and rlts["mean_tracking_error"] <= fsa["mean_tracking_error"]
+           and rlts["interventions"] <= fsa["interventions"])
+    return {"wall_s": wall, "goal_s": 600.0, "met": float(met),
+            "rlts_switches": rlts["switches"], "fsa_switches": fsa["switches"],
+            "rlts_tracking": rlts["mean_tracking_error"],
+            "fsa_tracking": fsa["mean_tracking_error"],
+            "rlts_interventions": rlts["interventions"], "fsa_interventions": fsa["interventions"]}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hmrcs bench")
-    parser.add_argument("what", choices=["env", "dqn"])
+    parser.add_argument("what", choices=["env", "dqn", "train"])
     parser.add_argument("--steps", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.what == "train":
+        res = bench_train()
+        print(f"training from scratch (the shipped checkpoint's command): {res['wall_s']:.0f} s "
+              f"wall, {res['wall_s'] / res['goal_s']:.2f} of the 600 s goal")
+        print(f"result vs FSA (same run, DDM human, seeds 0-2): switches "
+              f"{res['rlts_switches']:.0f} vs {res['fsa_switches']:.0f} "
+              f"(ratio {res['rlts_switches'] / res['fsa_switches']:.2f}, goal <= 0.25), "
+              f"tracking {res['rlts_tracking']:.2f} vs {res['fsa_tracking']:.2f} m, "
+              f"interventions {res['rlts_interventions']:.0f} vs {res['fsa_interventions']:.0f}: "
+              f"{'goal met' if res['met'] else 'goal NOT met'}")
+        return 0
     if args.what == "dqn":
         res = bench_dqn(args.steps or 300)
         print(f"batched dueling DQNs (3 agents): {res['batched_grad_steps_per_s']:8.1f} "
