@@ -1,5 +1,8 @@
 """Benchmarks; each prints ratios against a peer measured in the same run.
 
+``hmrcs bench env`` then also prints (``hmrcs bench vector`` alone) the world-robot-steps/s of the vector env at B = 1, 64, 1024 against VMAS
+(``navigation``, 3 agents, CPU, same B).
+
 ``hmrcs bench train``: wall time of training the shipped checkpoint from scratch and its
 result against the FSA evaluated in the same run.
 
@@ -55,6 +58,38 @@ def bench_env(steps: int = 2000, rounds: int = 3) -> dict[str, float]:
     h, m = float(np.median(ours)), float(np.median(mpe))
     return {"hmrcs_steps_per_s": h, "hmrcs_robot_steps_per_s": 3 * h,
             "mpe_steps_per_s": m, "mpe_agent_steps_per_s": 3 * m, "ratio": h / m}
+
+
+def bench_vector_env(batch_sizes: tuple[int, ...] = (1, 64, 1024)) -> list[dict[str, float]]:
+    """World-robot-steps/s of HMRCSVectorEnv (paper_sim, random orders, scripted human) against
+    VMAS ``navigation`` with 3 agents on CPU, same number of worlds, in the same run."""
+    import torch
+    import vmas
+
+    from hmrcs_marl.envs.vector import HMRCSVectorEnv
+
+    rows = []
+    for b in batch_sizes:
+        steps = max(20, 20_000 // b)
+        ours = HMRCSVectorEnv(b, scenario="paper_sim", human="scripted")
+        ours.reset(seed=0)
+        rng = np.random.default_rng(0)
+        acts = rng.integers(0, ours.single_action_space.n, (steps, b, ours.num_robots))
+        t = time.perf_counter()
+        for i in range(steps):
+            ours.step(acts[i])
+        ours_rate = steps * b * ours.num_robots / (time.perf_counter() - t)
+        peer = vmas.make_env("navigation", num_envs=b, device="cpu", continuous_actions=True,
+                             n_agents=3, seed=0)
+        peer.reset()
+        gen = torch.Generator().manual_seed(0)
+        t = time.perf_counter()
+        for _ in range(steps):
+            peer.step([torch.rand((b, 2), generator=gen) * 2 - 1 for _ in peer.agents])
+        peer_rate = steps * b * 3 / (time.perf_counter() - t)
+        rows.append({"worlds": b, "hmrcs": ours_rate, "vmas": peer_rate,
+                     "ratio": ours_rate / peer_rate})
+    return rows
 
 
 def bench_dqn(steps: int = 300, latency_calls: int = 2000) -> dict[str, float]:
@@ -149,9 +184,12 @@ def bench_train(seeds: tuple[int, ...] = (0, 1, 2)) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hmrcs bench")
-    parser.add_argument("what", choices=["env", "dqn", "train"])
+    parser.add_argument("what", choices=["env", "vector", "dqn", "train"])
     parser.add_argument("--steps", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.what == "vector":
+        _print_vector()
+        return 0
     if args.what == "train":
         res = bench_train()
         print(f"training from scratch (the shipped checkpoint's command): {res['wall_s']:.0f} s "
@@ -179,7 +217,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"MPE simple_spread_v3 (3 agents): {res['mpe_steps_per_s']:9.0f} steps/s  "
           f"{res['mpe_agent_steps_per_s']:9.0f} agent-steps/s")
     print(f"ratio hmrcs_v0 / MPE: {res['ratio']:.2f}x (goal >= 3x)")
+    _print_vector()
     return 0
+
+
+def _print_vector() -> None:
+    for row in bench_vector_env():
+        print(f"B = {row['worlds']:5d}: HMRCSVectorEnv {row['hmrcs']:10.0f} world-robot-steps/s  "
+              f"VMAS navigation {row['vmas']:10.0f} world-agent-steps/s  ratio "
+              f"{row['ratio']:.2f}x (goal at B = 1024: >= 10x)")
 
 
 if __name__ == "__main__":  # pragma: no cover

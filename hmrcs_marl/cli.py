@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", default="0-9")
     p.set_defaults(func=_cmd_reproduce)
     p = sub.add_parser("bench", help="benchmarks (ratios against a peer measured in the run)")
-    p.add_argument("what", choices=["env", "dqn", "train"])
+    p.add_argument("what", choices=["env", "vector", "dqn", "train"])
     p.add_argument("--steps", type=int, default=0, help="steps per measurement")
     p.set_defaults(func=_cmd_bench)
     p = sub.add_parser("train", help="train the RLTS (dueling DQN per robot)")
