@@ -1,7 +1,7 @@
 """Benchmarks; each prints ratios against a peer measured in the same run.
 
-``hmrcs bench env`` then also prints (``hmrcs bench vector`` alone) the world-robot-steps/s of the vector env at B = 1, 64, 1024 against VMAS
-(``navigation``, 3 agents, CPU, same B).
+``hmrcs bench env`` then also prints (``hmrcs bench vector`` alone) the world-robot-steps/s
+of the vector env at B = 1, 64, 1024 against VMAS (``navigation``, 3 agents, CPU, same B).
 
 ``hmrcs bench train``: wall time of training the shipped checkpoint from scratch and its
 result against the FSA evaluated in the same run.
