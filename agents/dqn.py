@@ -188,6 +188,29 @@ class DQNAgents:
         self.stats = _Stats()
         self.explore = True
 
+    @classmethod
+    def for_env(cls, env: Any, config: DQNConfig | None = None, seed: int = 0,
+                scenario: str = "") -> DQNAgents:
+        """Agents sized for an env with a Box observation and a Discrete action: a PettingZoo
+        env (one agent per ``possible_agents``), a gymnasium env (one agent), or a
+        ``HMRCSVectorEnv`` (one per robot)."""
+        from gymnasium import spaces
+
+        if hasattr(env, "single_observation_space"):  # HMRCSVectorEnv
+            obs_space, act_space, k = (env.single_observation_space, env.single_action_space,
+                                       env.num_robots)
+        elif callable(getattr(env, "observation_space", None)):  # PettingZoo
+            first = env.possible_agents[0]
+            obs_space, act_space = env.observation_space(first), env.action_space(first)
+            k = len(env.possible_agents)
+        else:  # gymnasium
+            obs_space, act_space, k = env.observation_space, env.action_space, 1
+        if not isinstance(obs_space, spaces.Box) or len(obs_space.shape) != 1:
+            raise TypeError(f"DQNAgents: needs a flat Box observation, got {obs_space}")
+        if not isinstance(act_space, spaces.Discrete):
+            raise TypeError(f"DQNAgents: needs a Discrete action, got {act_space}")
+        return cls(obs_space.shape[0], int(act_space.n), k, config, seed, scenario)
+
     # ------------------------------------------------------------------ networks
     def _q(self, params: dict, obs: torch.Tensor) -> torch.Tensor:
         """Q values of every agent: ``obs [K, n, D]`` → ``[K, n, A]`` (one vmapped call)."""

@@ -195,3 +195,27 @@ def test_batched_add_wraps_like_single_adds():
     np.testing.assert_array_equal(one.obs, many.obs)
     np.testing.assert_allclose(one.probabilities(), many.probabilities())
     assert one.cursor == many.cursor and len(one) == len(many) == 7
+
+
+def test_agents_for_a_gymnasium_env_and_a_pettingzoo_env():
+    import gymnasium as gym
+
+    from hmrcs_marl.envs import hmrcs_v0
+
+    env = gym.make("CartPole-v1")
+    agents = DQNAgents.for_env(env, DQNConfig(hidden_dims=(16, 16), learning_starts=16,
+                                              batch_size=16), seed=0)
+    assert (agents.obs_dim, agents.num_actions, agents.num_agents) == (4, 2, 1)
+    obs, _ = env.reset(seed=0)
+    for _ in range(40):
+        a = int(agents.act_batch(obs[None, None])[0, 0])
+        nxt, r, term, trunc, _ = env.step(a)
+        agents.observe(obs[None], [a], [r], nxt[None], [float(term)])
+        agents.decay_epsilon()
+        agents.learn()
+        obs = nxt if not (term or trunc) else env.reset()[0]
+    assert agents.stats.grad_steps > 0
+    par = DQNAgents.for_env(hmrcs_v0.parallel_env())
+    assert (par.obs_dim, par.num_actions, par.num_agents) == (21, 3, 3)
+    with pytest.raises(TypeError, match="Discrete action"):
+        DQNAgents.for_env(gym.make("Pendulum-v1"))

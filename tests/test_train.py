@@ -56,3 +56,22 @@ def test_eval_with_a_bad_checkpoint_is_one_clear_line(tmp_path, capsys):
 def test_train_config_rejects_unknown_keys():
     with pytest.raises(ValueError, match="unknown key.*num_world"):
         TrainConfig.from_dict({"num_world": 3})
+
+
+def test_ctrl_c_saves_a_checkpoint_and_returns(tmp_path, monkeypatch):
+    cfg = TrainConfig(num_worlds=2, total_steps=1000, max_cycles=40, eval_every=0,
+                      dqn=DQNConfig(hidden_dims=(16, 16), learning_starts=8, batch_size=8))
+    real = DQNAgents.learn
+    calls = {"n": 0}
+
+    def interrupted(self):
+        calls["n"] += 1
+        if calls["n"] == 25:
+            raise KeyboardInterrupt
+        return real(self)
+
+    monkeypatch.setattr(DQNAgents, "learn", interrupted)
+    agents = train(cfg, tmp_path, progress=False)
+    assert agents.stats.env_steps == 25  # stopped where it was interrupted
+    assert DQNAgents.load(tmp_path / "checkpoint.pt").stats.env_steps == 25
+    assert (tmp_path / "td_loss.csv").exists()
