@@ -131,7 +131,8 @@ class World:
         W = self.num_worlds
         worlds = np.arange(W) if worlds is None else np.asarray(worlds)
         if rngs is None:
-            rngs = [np.random.default_rng(np.random.SeedSequence(0).spawn(W)[w]) for w in worlds]
+            children = np.random.SeedSequence(0).spawn(W)
+            rngs = [np.random.default_rng(children[w]) for w in worlds]
         self.step_count[worlds] = 0
         self.position[worlds] = self.start
         self.velocity[worlds] = 0.0
@@ -147,7 +148,6 @@ class World:
         else:
             self.est_position[worlds] = self.position[worlds]
             self.est_velocity[worlds] = 0.0
-        self._update_detection()
         self.sense()
 
     def _reset_filter(self, worlds: np.ndarray) -> None:
@@ -174,13 +174,12 @@ class World:
         """Simulation time of each world (s), ``[W]``."""
         return self.step_count * self.dt
 
-    def _update_detection(self) -> None:
-        d = _norm(self.position[:, :, None, :] - self.obstacles)  # [W, R, O]
-        self.detected |= d <= self.scenario.sensing.sensor_range
-
     def sense(self) -> None:
-        """Recompute everything derived from the state (desired points, errors, distances)."""
+        """Recompute everything derived from the state (desired points, errors, distances) and
+        latch the obstacles now within sensor range (true distances) as detected."""
         sc = self.scenario
+        true_d = _norm(self.position[:, :, None, :] - self.obstacles)  # [W, R, O]
+        self.detected |= true_d <= sc.sensing.sensor_range
         t = np.minimum(self.time, sc.scenario.horizon)[:, None, None]  # [W, 1, 1]
         self.desired_position = self.motion_offset + self.motion_velocity * t  # [W, R, 2]
         moving = (self.time < sc.scenario.horizon)[:, None, None]
@@ -197,7 +196,6 @@ class World:
         self.potential = potential_field(known, sc.potential.gain, sc.potential.influence_radius)
         rr = self.est_position[:, :, None, :] - self.est_position[:, None, :, :]  # [W, R, R, 2]
         self.robot_distance = np.where(self._eye_other, _norm(rr), np.inf)
-        true_d = _norm(self.position[:, :, None, :] - self.obstacles)
         self.true_obstacle_distance = true_d  # [W, R, O]
         self.min_obstacle_distance = true_d.min(axis=-1) if self.num_obstacles else np.full(
             self.position.shape[:2], np.inf)
@@ -279,7 +277,6 @@ class World:
             step = step + np.where(self.alive[..., None], w, 0.0)
         self.position = self.position + step * self.dt
         self.step_count += 1
-        self._update_detection()
         if sc.uwb.enabled:
             z, self.uwb_outlier = measure_uwb(self.position, sc.uwb, uniform[..., 0],
                                               normal[..., :4])
