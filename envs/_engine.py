@@ -183,6 +183,8 @@ class Engine:
         c.switches += entered & (self.prev_mode >= 0) & w.alive
         c.interventions += (mode == self.ht) & entered
         c.reloads += (mode == self.kt) & entered
+        if "failed_reload" in cmd.info:  # a knowledge base aborted a reload to the human
+            c.failed_reloads += np.asarray(cmd.info["failed_reload"], dtype=bool) & w.alive
         c.waiting_s += np.where(started, wait, 0.0)
         for wi, ri in zip(*np.nonzero(started)):  # rare: one entry per take-over
             c.waits[wi][ri].append(float(wait[wi, ri]))

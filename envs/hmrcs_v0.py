@@ -61,9 +61,10 @@ Info
 ``tracking_error``, ``decision_information``, ``min_obstacle_distance`` (true),
 ``nearest_detected_obstacle`` (estimated), ``help_requested``, ``in_distress``,
 ``intervention`` (operator state: ``idle``/``deciding``/``human``/``memory``),
-``interventions``, ``reloads``, ``waiting_s``, ``last_waiting_s`` (decision waiting time of
-the latest take-over), ``switches``, ``collided``; plus whatever the operator reports (e.g.
-``ddm_evidence``, ``recording_exhausted``, ``queued``).
+``interventions``, ``reloads``, ``failed_reloads``, ``waiting_s``, ``last_waiting_s``
+(decision waiting time of the latest take-over), ``switches``, ``collided``; plus whatever the
+operator reports (e.g. ``ddm_evidence``, ``recording_exhausted``, ``queued``; a knowledge base:
+``kb_match_distance``, ``kb_confidence``, ``kb_memory``, ``failed_reload``).
 
 Arguments
 ---------
@@ -251,6 +252,7 @@ class HMRCSParallelEnv(ParallelEnv):
                 "intervention": STATUS_NAMES[int(eng.status[0, i])],
                 "interventions": int(c.interventions[0, i]),
                 "reloads": int(c.reloads[0, i]),
+                "failed_reloads": int(c.failed_reloads[0, i]),
                 "waiting_s": float(c.waiting_s[0, i]),
                 "last_waiting_s": None if np.isnan(eng.last_wait[0, i])
                 else float(eng.last_wait[0, i]),

@@ -132,6 +132,7 @@ class HMRCSVectorEnv:
             "intervention": eng.status.copy(),  # STATUS_NAMES index
             "interventions": c.interventions.copy(),
             "reloads": c.reloads.copy(),
+            "failed_reloads": c.failed_reloads.copy(),
             "waiting_s": c.waiting_s.copy(),
             "last_waiting_s": eng.last_wait.copy(),
             "switches": c.switches.copy(),

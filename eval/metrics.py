@@ -29,6 +29,7 @@ def episode_total(robots: dict[str, dict[str, Any]], duration_s: float) -> dict[
         "switch_hz": switches / duration_s if duration_s > 0 else 0.0,
         "interventions": sum(r["interventions"] for r in vals),
         "reloads": sum(r["reloads"] for r in vals),
+        "failed_reloads": sum(r["failed_reloads"] for r in vals),
         "waiting_s": float(sum(r["waiting_s"] for r in vals)),
         "collisions": sum(r["collisions"] for r in vals),
         "min_obstacle_distance": float(min(r["min_obstacle_distance"] for r in vals)),

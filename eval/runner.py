@@ -12,7 +12,8 @@ from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.eval.metrics import episode_total, summarize
 from hmrcs_marl.human_models import InterventionRecorder, make_human
 
-__all__ = ["make_supervisor", "run_episode", "evaluate", "parse_seeds", "SUPERVISORS"]
+__all__ = ["make_supervisor", "run_episode", "evaluate", "evaluate_memory", "parse_seeds",
+           "SUPERVISORS"]
 
 SUPERVISORS = ("fsa", "rlts", "rlts:CHECKPOINT")
 
@@ -62,9 +63,13 @@ def run_episode(
     counters = env.engine.counters
     waits = {a: list(counters.waits[0][env._idx(a)]) for a in env.possible_agents}
     duration = int(env.engine.world.step_count[0]) * env.scenario.dt
+    operator = env.engine.operator
     env.close()
-    return {"seed": seed, "total": episode_total(robots, duration), "robots": robots,
-            "waits": waits}
+    out = {"seed": seed, "total": episode_total(robots, duration), "robots": robots,
+           "waits": waits}
+    if hasattr(operator, "episode_events"):  # a knowledge base: its matches and reloads
+        out["knowledge_base"] = operator.episode_events(0)
+    return out
 
 
 def evaluate(
@@ -73,6 +78,7 @@ def evaluate(
     human: Any = None,
     seeds: list[int] | range = range(10),
     record_humans: str | Path | None = None,
+    kb: Any = None,
     **env_kwargs: Any,
 ) -> dict[str, Any]:
     """The ``hmrcs eval --json`` object for these seeds.
@@ -81,6 +87,9 @@ def evaluate(
     operator object, or ``None`` for the scenario's default. One model object serves all
     seeds in order (a recorded human replays episode k at the k-th seed). ``record_humans``:
     write every human intervention of the run to this file (recorded-human format).
+    ``kb``: a knowledge-base file (or an open store) wrapped around the human model
+    (:class:`~hmrcs_marl.agents.knowledge_base.KnowledgeBaseAgent`); it is shared by the
+    seeds in order, so what seed 0 memorizes is reloaded in seed 1.
     """
     sc = load_scenario(scenario)
     sup_label = supervisor if isinstance(supervisor, str) else type(supervisor).__name__
@@ -88,12 +97,20 @@ def evaluate(
         supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
     name = sc.human.model if human is None else human
     model = make_human(name)
+    if kb is not None:
+        from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+
+        model = KnowledgeBaseAgent(model, store=kb)
     recorder = None if record_humans is None else InterventionRecorder(record_humans, sc)
     episodes = [run_episode(sc, supervisor, model, s, record_humans=recorder, **env_kwargs)
                 for s in seeds]
     if recorder is not None:
         recorder.save()
+    if kb is not None:
+        model.close()
     label = name if isinstance(name, str) else getattr(name, "name", type(name).__name__)
+    if kb is not None:
+        label = f"kb+{label}"
     return {"scenario": sc.name, "supervisor": sup_label, "human": label,
             "episodes": episodes, "summary": summarize(episodes)}
 
@@ -116,3 +133,44 @@ def parse_seeds(text: str) -> list[int]:
     if not seeds or min(seeds) < 0:
         raise ValueError(f"--seeds: expected non-negative seeds, got {text!r}")
     return seeds
+
+
+def evaluate_memory(
+    scenario: str | Scenario = "paper_sim",
+    supervisor: str | Supervisor = "fsa",
+    human: Any = None,
+    seeds: list[int] | range = range(10),
+    kb_dir: str | Path = "runs/kb",
+    passes: int = 2,
+    **env_kwargs: Any,
+) -> list[dict[str, Any]]:
+    """The knowledge-base experiment of Table 2: every seed starts from its own empty
+    knowledge-base file ``kb_dir/kb_seed<N>.sqlite`` (an existing one is replaced), pass 2 (3,
+    …) runs the seed again on the same file. Returns one ``hmrcs eval --json`` object per
+    pass."""
+    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+
+    sc = load_scenario(scenario)
+    kb_dir = Path(kb_dir)
+    kb_dir.mkdir(parents=True, exist_ok=True)
+    sup_label = supervisor if isinstance(supervisor, str) else type(supervisor).__name__
+    if isinstance(supervisor, str) and supervisor.startswith("rlts"):
+        supervisor = make_supervisor(supervisor, sc)
+    name = sc.human.model if human is None else human
+    files = {}
+    for s in seeds:
+        files[s] = kb_dir / f"kb_seed{s}.sqlite"
+        for suffix in ("", "-wal", "-shm"):
+            Path(f"{files[s]}{suffix}").unlink(missing_ok=True)
+    results = []
+    for _ in range(passes):
+        episodes = []
+        for s in seeds:
+            model = KnowledgeBaseAgent(make_human(name), store=files[s])
+            episodes.append(run_episode(sc, supervisor, model, s, **env_kwargs))
+            model.close()
+        label = name if isinstance(name, str) else getattr(name, "name", type(name).__name__)
+        results.append({"scenario": sc.name, "supervisor": sup_label, "human": f"kb+{label}",
+                        "episodes": episodes, "summary": summarize(episodes),
+                        "kb_files": [str(files[s]) for s in seeds]})
+    return results

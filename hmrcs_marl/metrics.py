@@ -15,6 +15,7 @@ METRIC_KEYS = (
     "switch_hz",
     "interventions",
     "reloads",
+    "failed_reloads",
     "waiting_s",
     "collisions",
     "min_obstacle_distance",
@@ -33,6 +34,7 @@ class EpisodeCounters:
         self.switches = np.zeros(shape, dtype=np.int64)
         self.interventions = np.zeros(shape, dtype=np.int64)
         self.reloads = np.zeros(shape, dtype=np.int64)
+        self.failed_reloads = np.zeros(shape, dtype=np.int64)
         self.waiting_s = np.zeros(shape)
         self.waits: list[list[list[float]]] = [[[] for _ in range(num_robots)]
                                                for _ in range(num_worlds)]
@@ -44,8 +46,8 @@ class EpisodeCounters:
         self.time_to_target = np.full(shape, np.nan)
 
     def reset(self, worlds: np.ndarray) -> None:
-        for name in ("switches", "interventions", "reloads", "waiting_s", "collisions",
-                     "tracking_error_sum", "max_tracking_error", "steps"):
+        for name in ("switches", "interventions", "reloads", "failed_reloads", "waiting_s",
+                     "collisions", "tracking_error_sum", "max_tracking_error", "steps"):
             getattr(self, name)[worlds] = 0
         self.min_obstacle_distance[worlds] = np.inf
         self.time_to_target[worlds] = np.nan
@@ -63,6 +65,7 @@ class EpisodeCounters:
             "switch_hz": float(self.switches[w, r] / duration) if duration > 0 else 0.0,
             "interventions": int(self.interventions[w, r]),
             "reloads": int(self.reloads[w, r]),
+            "failed_reloads": int(self.failed_reloads[w, r]),
             "waiting_s": float(self.waiting_s[w, r]),
             "collisions": int(self.collisions[w, r]),
             "min_obstacle_distance": float(self.min_obstacle_distance[w, r]),

@@ -1,0 +1,400 @@
+"""The knowledge base's file: one SQLite database (stdlib ``sqlite3``) per knowledge base.
+
+What one file holds
+-------------------
+* ``meta`` — ``format = hmrcs-knowledge-base`` and ``schema_version`` (this package writes and
+  reads version :data:`SCHEMA_VERSION`);
+* ``interventions`` — one row per memorized human intervention (robot, scenario, episode, time,
+  decision waiting time, duration, hand-back rule, the situation frame and key, the Γ sequence
+  of eq 16, the control, the world-frame references, the envelope, the LSTM's confidence);
+* ``lstm`` — one row: the LSTM's weights, input/output normalisers and training state
+  (``torch.save`` bytes, read back with ``weights_only=True``);
+* ``training_loss`` — the loss of every epoch of every training run (the paper's Fig. 11).
+
+Arrays are stored as ``.npy`` bytes (``np.save``, read with ``allow_pickle=False``).
+
+Safety
+------
+The database runs in WAL mode with ``synchronous = FULL``, and every write is one transaction,
+so a process killed at any point (SIGKILL included) leaves a file that opens with every
+committed intervention in it (tested). Opening never creates tables in an existing file: an
+empty file, a file that is not SQLite, an SQLite file that is not a knowledge base, a corrupt
+file or one of a newer schema version raises :class:`KnowledgeBaseError` naming the file and
+what was expected, and the file is left untouched.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import sqlite3
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["FORMAT", "SCHEMA_VERSION", "KnowledgeBaseError", "Memory", "KnowledgeBaseStore",
+           "export_recording"]
+
+FORMAT = "hmrcs-knowledge-base"
+SCHEMA_VERSION = 1
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+
+_SCHEMA = """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE interventions (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    robot TEXT NOT NULL,
+    scenario TEXT NOT NULL,
+    episode INTEGER NOT NULL,
+    time_s REAL NOT NULL,
+    onset_to_takeover_s REAL NOT NULL,
+    duration_s REAL NOT NULL,
+    dt REAL NOT NULL,
+    handback TEXT NOT NULL,
+    origin BLOB NOT NULL,
+    heading BLOB NOT NULL,
+    key_obstacles BLOB NOT NULL,
+    key_error BLOB NOT NULL,
+    key_potential REAL NOT NULL,
+    gamma BLOB NOT NULL,
+    control BLOB NOT NULL,
+    reference_position BLOB NOT NULL,
+    reference_velocity BLOB NOT NULL,
+    path BLOB NOT NULL,
+    envelope_obstacles BLOB NOT NULL,
+    max_tracking_error REAL NOT NULL,
+    confidence REAL,
+    created_unix REAL NOT NULL
+);
+CREATE TABLE lstm (
+    id INTEGER PRIMARY KEY CHECK (id = 1),
+    state BLOB NOT NULL,
+    trained_on INTEGER NOT NULL,
+    runs INTEGER NOT NULL,
+    updated_unix REAL NOT NULL
+);
+CREATE TABLE training_loss (
+    run INTEGER NOT NULL,
+    epoch INTEGER NOT NULL,
+    loss REAL NOT NULL,
+    learning_rate REAL NOT NULL,
+    PRIMARY KEY (run, epoch)
+);
+"""
+
+#: array fields of a memory and the shape each must have (``None`` = any length)
+_ARRAYS = {
+    "origin": (2,), "heading": (2,), "key_obstacles": (None, 2), "key_error": (2,),
+    "gamma": (None, 5), "control": (None, 2), "reference_position": (None, 2),
+    "reference_velocity": (None, 2), "path": (None, 2), "envelope_obstacles": (None, 2),
+}
+
+
+class KnowledgeBaseError(ValueError):
+    """A knowledge-base file is invalid; the message names the file and what was expected."""
+
+
+@dataclass
+class Memory:
+    """One memorized human intervention, in the situation frame (see
+    :mod:`hmrcs_marl.agents.knowledge_base`). Arrays are float64."""
+
+    robot: str  #: agent name, ``robot_<i>``
+    scenario: str  #: scenario name it was recorded in
+    episode: int  #: episode index (0 = first reset) of the recording run
+    time_s: float  #: episode time of the human's take-over (s)
+    onset_to_takeover_s: float  #: decision waiting time (s)
+    duration_s: float  #: take-over → hand-back (s) = number of controls · dt
+    dt: float  #: sampling interval (s)
+    handback: str  #: the hand-back rule the replay uses ("trap_cleared")
+    origin: np.ndarray  #: [2] robot position at the take-over (world frame, m)
+    heading: np.ndarray  #: [2] unit desired motion direction there (world frame)
+    key_obstacles: np.ndarray  #: [k, 2] detected obstacles ahead, situation frame (m)
+    key_error: np.ndarray  #: [2] tracking error ρ_md − p̂ there, situation frame (m)
+    key_potential: float  #: eq 10 potential there
+    gamma: np.ndarray  #: [n + l_s − 1, 5] Γ = (P_x, P_y, V_x, V_y, U), situation frame
+    control: np.ndarray  #: [n, 2] the human's control velocity per step, situation frame
+    reference_position: np.ndarray  #: [n, 2] ρ_hd per step, world frame (for export)
+    reference_velocity: np.ndarray  #: [n, 2] ρ̇_hd per step, world frame (for export)
+    path: np.ndarray  #: [m, 2] positions from onset to hand-back, situation frame (envelope)
+    envelope_obstacles: np.ndarray  #: [j, 2] obstacles seen onset → hand-back, frame
+    max_tracking_error: float  #: largest tracking error onset → hand-back (m)
+    confidence: float = math.nan  #: the LSTM's confidence on this memory (NaN: untrained)
+    id: int | None = None  #: row id in the file
+    created_unix: float = field(default_factory=time.time)
+
+    @property
+    def steps(self) -> int:
+        return int(self.control.shape[0])
+
+
+def _to_blob(arr: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(arr, dtype="<f8"), allow_pickle=False)
+    return buf.getvalue()
+
+
+def _from_blob(path: str, row_id: int, name: str, blob: bytes) -> np.ndarray:
+    try:
+        arr = np.load(io.BytesIO(blob), allow_pickle=False)
+    except Exception as err:  # noqa: BLE001 - any decoding failure is a corrupt field
+        raise KnowledgeBaseError(f"{path}: intervention {row_id}: {name}: not a stored array "
+                                 f"({err})") from None
+    want = _ARRAYS[name]
+    if arr.ndim != len(want) or any(w is not None and s != w for s, w in zip(arr.shape, want)):
+        raise KnowledgeBaseError(f"{path}: intervention {row_id}: {name}: shape {arr.shape}, "
+                                 f"expected {tuple('n' if w is None else w for w in want)}")
+    if not np.isfinite(arr).all():
+        raise KnowledgeBaseError(f"{path}: intervention {row_id}: {name}: non-finite values")
+    return arr
+
+
+class KnowledgeBaseStore:
+    """A knowledge-base file (see the module docstring).
+
+    Args:
+        path: the SQLite file; created (with its tables) if it does not exist. ``":memory:"``
+            keeps the knowledge base in memory only.
+        readonly: open an existing file without writing to it (``hmrcs kb list|show|export``).
+    """
+
+    def __init__(self, path: str | Path, readonly: bool = False):
+        self.path = str(path)
+        self.readonly = readonly
+        memory = self.path == ":memory:"
+        p = Path(self.path)
+        exists = not memory and p.exists()
+        if not memory:
+            if p.is_dir():
+                raise KnowledgeBaseError(f"{self.path}: is a directory, expected a "
+                                         "knowledge-base file")
+            if exists:
+                self._check_header(p)
+            elif readonly:
+                raise KnowledgeBaseError(f"{self.path}: no such knowledge-base file")
+            elif not p.parent.exists():
+                raise KnowledgeBaseError(f"{self.path}: folder {p.parent} does not exist")
+        mode = "ro" if readonly else ("rw" if exists else "rwc")
+        uri = "file::memory:" if memory else f"{p.resolve().as_uri()}?mode={mode}"
+        try:
+            self.conn = sqlite3.connect(uri, uri=True, isolation_level=None)
+        except sqlite3.Error as err:
+            raise KnowledgeBaseError(f"{self.path}: cannot open: {err}") from None
+        try:
+            if exists:
+                self._check_database()
+            if not readonly:
+                self.conn.execute("PRAGMA journal_mode=WAL")
+                self.conn.execute("PRAGMA synchronous=FULL")
+            if not exists:
+                self._create()
+        except sqlite3.DatabaseError as err:
+            self.conn.close()
+            raise KnowledgeBaseError(f"{self.path}: corrupt or not a knowledge base: {err}"
+                                     ) from None
+        except KnowledgeBaseError:
+            self.conn.close()
+            raise
+
+    # ------------------------------------------------------------------ open / validate
+    def _check_header(self, p: Path) -> None:
+        try:
+            with p.open("rb") as f:
+                head = f.read(len(_SQLITE_MAGIC))
+        except OSError as err:
+            raise KnowledgeBaseError(f"{self.path}: cannot read: {err.strerror}") from None
+        if not head:
+            raise KnowledgeBaseError(f"{self.path}: empty file, not a knowledge base "
+                                     "(remove it to start a new one)")
+        if head != _SQLITE_MAGIC:
+            raise KnowledgeBaseError(f"{self.path}: not a knowledge base (not an SQLite "
+                                     "database)")
+
+    def _check_database(self) -> None:
+        tables = {r[0] for r in self.conn.execute(
+            "SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if "meta" not in tables:
+            raise KnowledgeBaseError(f"{self.path}: an SQLite database but not an hmrcs "
+                                     "knowledge base (no meta table)")
+        meta = dict(self.conn.execute("SELECT key, value FROM meta"))
+        if meta.get("format") != FORMAT:
+            raise KnowledgeBaseError(f"{self.path}: meta.format is {meta.get('format')!r}, "
+                                     f"expected {FORMAT!r}")
+        try:
+            version = int(meta.get("schema_version", ""))
+        except ValueError:
+            raise KnowledgeBaseError(f"{self.path}: meta.schema_version: expected an integer, "
+                                     f"got {meta.get('schema_version')!r}") from None
+        if version > SCHEMA_VERSION:
+            raise KnowledgeBaseError(
+                f"{self.path}: schema version {version} is newer than this package reads "
+                f"({SCHEMA_VERSION}); upgrade hmrcs-marl")
+        if version < 1:
+            raise KnowledgeBaseError(f"{self.path}: meta.schema_version {version} is invalid")
+        missing = {"interventions", "lstm", "training_loss"} - tables
+        if missing:
+            raise KnowledgeBaseError(f"{self.path}: missing table(s) {', '.join(sorted(missing))}")
+        check = self.conn.execute("PRAGMA quick_check").fetchone()[0]
+        if check != "ok":
+            raise KnowledgeBaseError(f"{self.path}: corrupt database ({check})")
+
+    def _create(self) -> None:
+        with self._transaction():
+            for stmt in _SCHEMA.strip().split(";"):
+                if stmt.strip():
+                    self.conn.execute(stmt)
+            self.conn.executemany("INSERT INTO meta VALUES (?, ?)",
+                                  [("format", FORMAT), ("schema_version", str(SCHEMA_VERSION))])
+
+    def _transaction(self):
+        if self.readonly:
+            raise KnowledgeBaseError(f"{self.path}: opened read-only")
+        return _Transaction(self.conn)
+
+    # ------------------------------------------------------------------ interventions
+    def add(self, memory: Memory) -> int:
+        """Store one intervention (one transaction); sets and returns ``memory.id``."""
+        cols = ["robot", "scenario", "episode", "time_s", "onset_to_takeover_s", "duration_s",
+                "dt", "handback", *_ARRAYS, "key_potential", "max_tracking_error",
+                "confidence", "created_unix"]
+        vals = [memory.robot, memory.scenario, int(memory.episode), float(memory.time_s),
+                float(memory.onset_to_takeover_s), float(memory.duration_s), float(memory.dt),
+                memory.handback, *(_to_blob(getattr(memory, a)) for a in _ARRAYS),
+                float(memory.key_potential), float(memory.max_tracking_error),
+                None if math.isnan(memory.confidence) else float(memory.confidence),
+                float(memory.created_unix)]
+        with self._transaction():
+            cur = self.conn.execute(
+                f"INSERT INTO interventions ({', '.join(cols)}) VALUES "
+                f"({', '.join('?' * len(cols))})", vals)
+        memory.id = int(cur.lastrowid)
+        return memory.id
+
+    def count(self) -> int:
+        return int(self.conn.execute("SELECT COUNT(*) FROM interventions").fetchone()[0])
+
+    def memories(self) -> list[Memory]:
+        """Every stored intervention, oldest first (validated)."""
+        cur = self.conn.execute("SELECT * FROM interventions ORDER BY id")
+        names = [d[0] for d in cur.description]
+        out = []
+        for row in cur:
+            rec = dict(zip(names, row))
+            rid = rec["id"]
+            for a in _ARRAYS:
+                rec[a] = _from_blob(self.path, rid, a, rec[a])
+            if rec["confidence"] is None:
+                rec["confidence"] = math.nan
+            out.append(Memory(**rec))
+        return out
+
+    def set_confidences(self, confidences: dict[int, float]) -> None:
+        with self._transaction():
+            self.conn.executemany("UPDATE interventions SET confidence = ? WHERE id = ?",
+                                  [(float(c), int(i)) for i, c in confidences.items()])
+
+    # ------------------------------------------------------------------ LSTM
+    def save_lstm(self, state: bytes, trained_on: int, losses: list[float],
+                  learning_rates: list[float], confidences: dict[int, float]) -> int:
+        """Store the LSTM after a training run, its loss curve and the memories' confidences,
+        all in one transaction. Returns the run number."""
+        with self._transaction():
+            run = int(self.conn.execute(
+                "SELECT COALESCE(MAX(run), 0) + 1 FROM training_loss").fetchone()[0])
+            self.conn.execute(
+                "INSERT OR REPLACE INTO lstm (id, state, trained_on, runs, updated_unix) "
+                "VALUES (1, ?, ?, ?, ?)", (state, int(trained_on), run, time.time()))
+            self.conn.executemany("INSERT INTO training_loss VALUES (?, ?, ?, ?)",
+                                  [(run, e, float(v), float(lr))
+                                   for e, (v, lr) in enumerate(zip(losses, learning_rates))])
+            self.conn.executemany("UPDATE interventions SET confidence = ? WHERE id = ?",
+                                  [(float(c), int(i)) for i, c in confidences.items()])
+        return run
+
+    def load_lstm(self) -> tuple[bytes, int] | None:
+        """``(state bytes, number of memories it was trained on)`` or None if untrained."""
+        row = self.conn.execute("SELECT state, trained_on FROM lstm WHERE id = 1").fetchone()
+        return None if row is None else (bytes(row[0]), int(row[1]))
+
+    def training_losses(self) -> dict[int, list[tuple[int, float, float]]]:
+        """``{run: [(epoch, loss, learning_rate), ...]}``."""
+        out: dict[int, list[tuple[int, float, float]]] = {}
+        for run, epoch, loss, lr in self.conn.execute(
+                "SELECT run, epoch, loss, learning_rate FROM training_loss ORDER BY run, epoch"):
+            out.setdefault(int(run), []).append((int(epoch), float(loss), float(lr)))
+        return out
+
+    # ------------------------------------------------------------------ housekeeping
+    def clear(self) -> int:
+        """Forget everything (interventions, LSTM, losses) in one transaction; returns how
+        many interventions were removed."""
+        n = self.count()
+        with self._transaction():
+            for table in ("interventions", "lstm", "training_loss"):
+                self.conn.execute(f"DELETE FROM {table}")
+        return n
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self) -> KnowledgeBaseStore:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class _Transaction:
+    """``BEGIN IMMEDIATE`` … ``COMMIT`` (``ROLLBACK`` on error) on an autocommit connection."""
+
+    def __init__(self, conn: sqlite3.Connection):
+        self.conn = conn
+
+    def __enter__(self) -> sqlite3.Connection:
+        self.conn.execute("BEGIN IMMEDIATE")
+        return self.conn
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.conn.execute("COMMIT")
+        else:
+            self.conn.execute("ROLLBACK")
+
+
+def export_recording(store: KnowledgeBaseStore, out: str | Path,
+                     scenario: str | None = None) -> int:
+    """Write the stored interventions in the recorded-human format (JSON Lines v1, see
+    :mod:`hmrcs_marl.human_models.recorded`), so a memory can be replayed with
+    ``--human recorded:OUT``. Episodes are renumbered in order of recording (a new episode
+    starts where a robot's times go back). Returns the number of interventions written."""
+    from hmrcs_marl.human_models.recorded import save_recording
+
+    mems = store.memories()
+    names = sorted({m.scenario for m in mems})
+    if scenario is not None:
+        mems = [m for m in mems if m.scenario == scenario]
+        if not mems:
+            raise KnowledgeBaseError(f"{store.path}: no interventions of scenario {scenario!r} "
+                                     f"(stored: {', '.join(names) or 'none'})")
+    elif len(names) > 1:
+        raise KnowledgeBaseError(f"{store.path}: interventions of several scenarios "
+                                 f"({', '.join(names)}); choose one with --scenario")
+    if not mems:
+        raise KnowledgeBaseError(f"{store.path}: no interventions to export")
+    rows, episode, prev_episode = [], 0, mems[0].episode
+    end: dict[str, float] = {}
+    for m in mems:
+        if m.episode != prev_episode or m.time_s < end.get(m.robot, -math.inf):
+            episode += 1
+            end = {}
+        prev_episode = m.episode
+        end[m.robot] = m.time_s + m.duration_s
+        rows.append({"episode": episode, "robot": m.robot, "time_s": m.time_s,
+                     "onset_to_takeover_s": m.onset_to_takeover_s, "handback_s": m.duration_s,
+                     "reference_position": m.reference_position,
+                     "reference_velocity": m.reference_velocity})
+    save_recording(out, mems[0].scenario, mems[0].dt, rows)
+    return len(rows)

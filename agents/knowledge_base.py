@@ -1,0 +1,750 @@
+"""The knowledge base (paper sec 3.1, 3.3.2, eq 11-16): memorize human interventions, reload them.
+
+:class:`KnowledgeBaseAgent` wraps any human model and implements the same operator protocol
+(:mod:`hmrcs_marl.human_models.base`), so the env does not change::
+
+    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.human_models import make_human
+    human = KnowledgeBaseAgent(make_human("ddm"), store="kb.sqlite")
+    env = hmrcs_v0.parallel_env(scenario="paper_sim", human=human)
+
+(``hmrcs eval --kb kb.sqlite`` does the same.) Per robot, every step:
+
+Situation frame
+    Origin at the robot's estimated position, x-axis along the desired motion direction ρ̇_md
+    (or towards ρ_md when the motion task stands still). A memory's frame is fixed where the
+    human took the robot over (after its distress onset: in the paper's traps the robot has
+    stopped there and asked for help); a reload's frame where the match is made. Everything
+    stored is expressed in it, so the same geometry met at another place or heading is the
+    same memory.
+
+Recognise (the situation key)
+    The key is the set of obstacles the robot detects within sensor range *in its way* — in the
+    corridor of half-width d_safe + ``corridor_margin`` (2 m) along its motion direction, from
+    ``behind`` (0.5 m) behind it on — in the situation frame, and the potential value U
+    (eq 10). It is invariant to translating and rotating the whole scene. The distance
+    between two keys is ::
+
+        D = max( H(shape) / shape_tolerance, ‖Δcentroid‖ / offset_tolerance,
+                 |ΔU| / potential_tolerance )
+
+    with H(shape) the Hausdorff distance between the two obstacle sets, each centred on its
+    centroid (the trap's shape: tight, 0.25 m), Δcentroid where the trap lies relative to the
+    robot (loose, 0.8 m: two robots rarely stop at the same spot before a trap), ∞ when the
+    sets' sizes differ; keys without obstacles never match. A memory matches when ``D ≤ 1``
+    *and* the LSTM's confidence on it — ``1 − RMSE / RMS`` of its predicted controls over the
+    stored sequence — is at least ``min_confidence``. A single obstacle, three obstacles
+    instead of two, or a gap widened by more than ``2 · shape_tolerance`` (3 m → 3.5 m, where
+    2 d_safe = 3.6 m) therefore never reloads a two-obstacle trap.
+    The knowledge base looks for a match every step a robot is in distress and nobody drives
+    it, from its distress onset on. The tracking error is deliberately not in the key: it
+    grows while a robot waits for its human, so a key holding it would make the reload wait as
+    long as the human did (it is stored, and bounds the reload's envelope). Obstacles beside
+    or behind the robot are left out for the same reason the paper's second trap is "the same
+    situation": what blocks the robot lies ahead.
+
+Memorize
+    While the wrapped human drives (HT), the data vector Γ = (P_x, P_y, V_x, V_y, U) (eq 16) is
+    kept every step in the situation frame, with the l_s − 1 samples before the take-over as
+    context, together with the human's control velocity ``v_h = ρ̇_hd + Λ_h (ρ_hd − p̂)``
+    (eq 22) in the same frame. At hand-back the intervention is written to the store (one
+    transaction) and the LSTM (:mod:`.memory_lstm`) is fine-tuned on every stored memory
+    (200 epochs), its loss per epoch kept (the paper's Fig. 11).
+
+Reload (KT)
+    When a robot in distress matches, the knowledge base answers at once (MEMORY, no waiting for
+    the human). The reload's frame is the robot's, moved by Δcentroid so that the trap lies
+    where it lay in the memory (the robot then starts where it is relative to the trap). Each
+    step the LSTM, fed the robot's last l_s actual samples in the situation frame,
+    gives the control (clipped to the memory's largest speed), driven as the memory task's
+    reference (ρ_kd = p̂, ρ̇_kd = control). It hands back on the human's condition (the trap —
+    the obstacles visible at the match — is behind the robot and beyond the activation radius,
+    :class:`~hmrcs_marl.human_models.TrapClearedHandBack`). It aborts and forwards the robot
+    to the human — a *failed reload*, counted, then normally an HT — when the robot leaves the
+    memory's envelope: an obstacle appears that the memory never saw, the robot strays more
+    than ``path_tolerance`` from the memorized path, the tracking error exceeds the memory's
+    largest by ``error_margin``, an obstacle comes closer than the collision distance plus
+    ``collision_margin``, or the reload lasts longer than ``duration_factor`` × the stored
+    duration.
+
+The wrapped human keeps running every step (its random streams stay aligned) but does not see
+the robots the knowledge base drives. ``infos`` carry ``kb_match_distance``,
+``kb_confidence`` (of the nearest memory at the last look-up; NaN if none), ``kb_memory`` (id of
+the memory replayed, −1) and ``failed_reload`` (this step); :meth:`episode_events` lists the
+episode's matches, reloads, failures and memorizations (``hmrcs eval --json`` reports them).
+
+One store is shared by all worlds of a vector env: a memory made in one world is used in the
+others from the next step on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hmrcs_marl import __version__
+from hmrcs_marl.agents.kb_store import KnowledgeBaseError, KnowledgeBaseStore, Memory
+from hmrcs_marl.agents.memory_lstm import PeepholeBiLSTM, single_thread, train_lstm
+from hmrcs_marl.human_models.base import (
+    HUMAN,
+    MEMORY,
+    HumanOperator,
+    OperatorCommand,
+    Situation,
+)
+from hmrcs_marl.human_models.composed import TrapClearedHandBack
+
+__all__ = ["KnowledgeBaseConfig", "KnowledgeBaseAgent", "MemoryIndex", "situation_frame",
+           "situation_key", "to_frame", "from_frame", "KnowledgeBaseError"]
+
+LSTM_STATE_FORMAT = "hmrcs-kb-lstm"
+
+
+@dataclass(frozen=True)
+class KnowledgeBaseConfig:
+    """Every knowledge-base parameter; the LSTM's defaults are the paper's Table 1."""
+
+    window: int = 6
+    """Table 1: sequence input of the LSTM, l_s = 6 samples of Γ."""
+    hidden_units: int = 100
+    """Table 1: hidden units of the bidirectional LSTM, h_b = 100 (per direction)."""
+    learning_rate: float = 1e-3
+    """Table 1: LSTM learning rate Ω = 0.001 (Adam)."""
+    drop_period: int = 125
+    """Table 1: learning-rate drop period T_dp = 125 epochs."""
+    drop_factor: float = 0.2
+    """Table 1: learning-rate drop factor F_dr = 0.2."""
+    epochs: int = 200
+    """Sec 4.3.2 / Fig. 11: 200 training epochs after each human intervention."""
+    batch_size: int = 128
+    """Minibatch size (windows)."""
+    max_training_windows: int = 20_000
+    """Cap on windows per training run: the newest memory's all, the rest sampled."""
+    behind: float = 0.5
+    """Key: obstacles more than this far behind the robot do not count (m)."""
+    corridor_margin: float = 0.2
+    """Key: only obstacles within d_safe + this of the robot's line of motion count (m)."""
+    shape_tolerance: float = 0.25
+    """Key match: largest Hausdorff distance between the obstacle sets, each centred on its
+    centroid — the trap's shape (m)."""
+    offset_tolerance: float = 0.8
+    """Key match: largest distance between the two sets' centroids — where the trap lies
+    relative to the robot (m)."""
+    obstacle_tolerance: float = 0.4
+    """Envelope: an obstacle farther than this from every obstacle the memory saw is new (m)."""
+    potential_tolerance: float = 0.02
+    """Key match: largest difference of the potential values (eq 10 units)."""
+    min_confidence: float = 0.6
+    """Key match: smallest LSTM confidence on the memory (1 − RMSE / RMS control)."""
+    path_tolerance: float = 1.0
+    """Envelope: largest distance from the memorized path (m)."""
+    error_margin: float = 1.0
+    """Envelope: allowed tracking error above the memory's largest (m)."""
+    collision_margin: float = 0.2
+    """Envelope: abort when an obstacle is closer than the collision distance + this (m)."""
+    duration_factor: float = 1.5
+    """Envelope: abort a reload lasting longer than this × the stored duration."""
+    path_spacing: float = 0.1
+    """Memorized path (envelope) points are kept at least this far apart (m)."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"KnowledgeBaseConfig: {f.name} must be a finite number, "
+                                 f"got {v!r}")
+            if isinstance(f.default, int) and not isinstance(v, int):
+                raise ValueError(f"KnowledgeBaseConfig: {f.name} must be an integer, got {v!r}")
+            if v <= 0 and f.name != "min_confidence" or v < 0:
+                raise ValueError(f"KnowledgeBaseConfig: {f.name} must be > 0, got {v!r}")
+        if self.window < 2:
+            raise ValueError("KnowledgeBaseConfig: window must be >= 2")
+        if self.min_confidence > 1:
+            raise ValueError("KnowledgeBaseConfig: min_confidence must be in [0, 1]")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> KnowledgeBaseConfig:
+        """Build from a dict, rejecting unknown keys (names them)."""
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(data) - set(names))
+        if unknown:
+            raise ValueError(f"KnowledgeBaseConfig: unknown key(s) {', '.join(unknown)} "
+                             f"(expected: {', '.join(names)})")
+        return cls(**data)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+# ---------------------------------------------------------------------- the situation frame
+def situation_frame(s: Situation) -> np.ndarray:
+    """Unit x-axis ``[W, R, 2]`` of every robot's situation frame (desired motion direction)."""
+    d = s.desired_velocity
+    moving = (d * d).sum(-1, keepdims=True) > 1e-18
+    d = np.where(moving, d, s.desired_position - s.position)
+    n = np.sqrt((d * d).sum(-1, keepdims=True))
+    return np.where(n > 1e-12, d / np.where(n > 1e-12, n, 1.0), np.array([1.0, 0.0]))
+
+
+def situation_key(s: Situation, heading: np.ndarray, behind: float, half_width: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The key's obstacles in the frames with x-axis ``heading`` ``[W, R, 2]`` and origin at
+    each robot: ``(positions [W, R, O, 2], in_key [W, R, O])`` — in the key are the obstacles
+    the robot detects within sensor range in its way: in the corridor ``|y| ≤ half_width``
+    along its motion direction, from ``behind`` metres behind it on."""
+    rel = s.obstacle_positions[None, None] - s.position[:, :, None, :]  # [W, R, O, 2]
+    obstacles = to_frame(rel, heading[:, :, None, :])
+    in_way = (obstacles[..., 0] >= -behind) & (np.abs(obstacles[..., 1]) <= half_width)
+    return obstacles, s.obstacle_visible & in_way
+
+
+def to_frame(vec: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """World vectors ``[..., 2]`` into the frame with x-axis ``heading`` ``[..., 2]``."""
+    hx, hy = heading[..., 0], heading[..., 1]
+    return np.stack([vec[..., 0] * hx + vec[..., 1] * hy,
+                     -vec[..., 0] * hy + vec[..., 1] * hx], axis=-1)
+
+
+def from_frame(vec: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """Frame vectors ``[..., 2]`` back into the world frame."""
+    hx, hy = heading[..., 0], heading[..., 1]
+    return np.stack([vec[..., 0] * hx - vec[..., 1] * hy,
+                     vec[..., 0] * hy + vec[..., 1] * hx], axis=-1)
+
+
+# ---------------------------------------------------------------------- the memory index
+class MemoryIndex:
+    """The stored memories as padded arrays, for vectorized matching and envelope checks."""
+
+    def __init__(self, memories: list[Memory]):
+        self.memories = list(memories)
+        self.ids = np.array([m.id if m.id is not None else -1 for m in self.memories],
+                            dtype=np.int64)
+        self.count = np.array([len(m.key_obstacles) for m in self.memories], dtype=np.int64)
+        self.key_potential = np.array([m.key_potential for m in self.memories], dtype=float)
+        self.confidence = np.array([m.confidence for m in self.memories], dtype=float)
+        self.steps = np.array([m.steps for m in self.memories], dtype=np.int64)
+        self.max_error = np.array([m.max_tracking_error for m in self.memories], dtype=float)
+        self.max_speed = np.array([np.sqrt((m.control ** 2).sum(-1)).max(initial=0.0)
+                                   for m in self.memories], dtype=float)
+        self.path = self._pad([m.path for m in self.memories])  # [N, P, 2] NaN padded
+        self.envelope = self._pad([m.envelope_obstacles for m in self.memories])  # [N, E, 2]
+        # obstacle sets grouped by size: k → (rows [N_k], points [N_k, k, 2])
+        self.by_count: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for k in np.unique(self.count):
+            rows = np.flatnonzero(self.count == k)
+            pts = np.array([self.memories[i].key_obstacles for i in rows]).reshape(-1, k, 2)
+            self.by_count[int(k)] = (rows, pts)
+
+    @staticmethod
+    def _pad(arrays: list[np.ndarray]) -> np.ndarray:
+        n = max((len(a) for a in arrays), default=0)
+        out = np.full((len(arrays), max(n, 1), 2), np.nan)
+        for i, a in enumerate(arrays):
+            out[i, :len(a)] = a
+        return out
+
+    def __len__(self) -> int:
+        return len(self.memories)
+
+    def distances(self, obstacles: np.ndarray, potential: float, config: KnowledgeBaseConfig,
+                  rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Key distance D of one query (``obstacles [k, 2]`` in its frame, ``potential``) to
+        the memories with k obstacles (or to those of them in ``rows``, positions within the
+        size group). Returns ``(index rows [n], D [n])``."""
+        k = len(obstacles)
+        if k == 0 or k not in self.by_count:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        group, pts = self.by_count[k]
+        if rows is not None:
+            group, pts = group[rows], pts[rows]
+        centre = pts.mean(axis=1)  # [n, 2]
+        offset = obstacles.mean(axis=0) - centre  # [n, 2]
+        # the shapes, each about its centroid: [n, k, k, 2]
+        diff = (obstacles - obstacles.mean(axis=0))[None, :, None, :] - (
+            pts - centre[:, None, :])[:, None, :, :]
+        d2 = (diff * diff).sum(-1)  # squared distances; sqrt only of the result
+        shape = np.sqrt(np.maximum(d2.min(axis=2).max(axis=1), d2.min(axis=1).max(axis=1)))
+        where = np.sqrt((offset * offset).sum(-1))
+        return group, np.maximum(np.maximum(shape / config.shape_tolerance,
+                                            where / config.offset_tolerance),
+                                 self._potential_distance(group, potential, config))
+
+    def offset(self, row: int, obstacles: np.ndarray) -> np.ndarray:
+        """Centroid of ``obstacles`` minus that of memory ``row``'s key (frame, m)."""
+        return obstacles.mean(axis=0) - self.memories[row].key_obstacles.mean(axis=0)
+
+    def _potential_distance(self, group: np.ndarray, potential: float,
+                            config: KnowledgeBaseConfig) -> np.ndarray:
+        return np.abs(self.key_potential[group] - potential) / config.potential_tolerance
+
+    def match(self, obstacles: np.ndarray, potential: float, config: KnowledgeBaseConfig
+              ) -> tuple[int, float, float]:
+        """Best memory for one key: ``(row or −1, distance D, confidence)``; D/confidence of
+        the nearest candidate (NaN if there is none) even when it does not match.
+
+        The potential part of D is cheap: the obstacle sets are compared only for memories
+        within tolerance on it first (a match must be), and for the whole size group only
+        when none of those matches (to report the nearest)."""
+        k = len(obstacles)
+        if k == 0 or k not in self.by_count:
+            return -1, math.nan, math.nan
+        group = self.by_count[k][0]
+        near = np.flatnonzero(self._potential_distance(group, potential, config) <= 1.0)
+        for subset in (near, None):
+            rows, D = self.distances(obstacles, potential, config, subset)
+            if rows.size == 0:
+                continue
+            conf = np.nan_to_num(self.confidence[rows], nan=-1.0)
+            ok = (D <= 1.0) & (conf >= config.min_confidence)
+            if ok.any():
+                i = int(np.flatnonzero(ok)[np.argmin(D[ok])])
+                return int(rows[i]), float(D[i]), float(self.confidence[rows[i]])
+            if subset is None:
+                i = int(np.argmin(D))
+                return -1, float(D[i]), float(self.confidence[rows[i]])
+        return -1, math.nan, math.nan  # pragma: no cover - the full group is never empty
+
+
+def _windows(memory: Memory, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """Training pairs of one memory: ``Γ[j : j + l_s] → control[j]``."""
+    n = memory.steps
+    idx = np.arange(n)[:, None] + np.arange(window)[None, :]  # [n, l_s]
+    return memory.gamma[idx], memory.control
+
+
+# ---------------------------------------------------------------------- the agent
+class KnowledgeBaseAgent:
+    """A knowledge base wrapped around a human model (see the module docstring).
+
+    Args:
+        human: the wrapped human model (any operator).
+        store: the knowledge-base file (created if missing), an open
+            :class:`~hmrcs_marl.agents.kb_store.KnowledgeBaseStore`, or None for a knowledge
+            base kept in memory only.
+        config: :class:`KnowledgeBaseConfig` (or a dict of its fields).
+        seed: seeds the LSTM's initial weights and its minibatch order.
+        learn: memorize new interventions and train (False: only reload what is stored).
+    """
+
+    def __init__(self, human: HumanOperator, store: str | Path | KnowledgeBaseStore | None = None,
+                 config: KnowledgeBaseConfig | dict | None = None, seed: int = 0,
+                 learn: bool = True):
+        if not isinstance(human, HumanOperator):
+            raise TypeError(f"KnowledgeBaseAgent: {type(human).__name__} does not implement "
+                            "the operator protocol")
+        if isinstance(config, dict):
+            config = KnowledgeBaseConfig.from_dict(config)
+        self.config = cfg = config or KnowledgeBaseConfig()
+        self.human = human
+        self.name = f"kb+{getattr(human, 'name', type(human).__name__)}"
+        self.seed = int(seed)
+        self.learn = learn
+        if isinstance(store, KnowledgeBaseStore):
+            self.store, self._owns_store = store, False
+        else:
+            self.store = KnowledgeBaseStore(":memory:" if store is None else store)
+            self._owns_store = True
+        self.model = PeepholeBiLSTM(cfg.hidden_units, generator=self._generator(0))
+        self.model.eval()
+        self.training_runs = 0
+        saved = self.store.load_lstm()
+        if saved is not None:
+            self._load_lstm_state(saved[0])
+        self.index = MemoryIndex(self.store.memories())
+        self.loss_history: list[list[float]] = []
+        self.events: list[dict[str, Any]] = []
+        self.episode = -1
+
+    # ------------------------------------------------------------------ LSTM state
+    def _generator(self, run: int) -> torch.Generator:
+        seed = int(np.random.SeedSequence([self.seed, run]).generate_state(1, np.uint64)[0])
+        return torch.Generator().manual_seed(seed)
+
+    def _lstm_state(self, optimizer_state: dict | None) -> bytes:
+        buf = io.BytesIO()
+        torch.save({"format": LSTM_STATE_FORMAT, "package_version": __version__,
+                    "config": self.config.to_dict(), "runs": self.training_runs,
+                    "model": self.model.state_dict(), "optimizer": optimizer_state}, buf)
+        return buf.getvalue()
+
+    def _load_lstm_state(self, blob: bytes) -> None:
+        path = self.store.path
+        try:
+            state = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
+        except Exception as err:  # noqa: BLE001 - a corrupt blob
+            raise KnowledgeBaseError(f"{path}: lstm.state: not a stored LSTM ({err})") from None
+        if not isinstance(state, dict) or state.get("format") != LSTM_STATE_FORMAT:
+            raise KnowledgeBaseError(f"{path}: lstm.state: expected format "
+                                     f"{LSTM_STATE_FORMAT!r}")
+        hidden = state.get("config", {}).get("hidden_units")
+        if hidden != self.config.hidden_units:
+            raise KnowledgeBaseError(f"{path}: lstm.state: the stored LSTM has {hidden} hidden "
+                                     f"units, this config {self.config.hidden_units}")
+        try:
+            self.model.load_state_dict(state["model"])
+        except (RuntimeError, KeyError) as err:
+            raise KnowledgeBaseError(f"{path}: lstm.state: weights do not fit: {err}") from None
+        self.training_runs = int(state.get("runs", 0))
+
+    # ------------------------------------------------------------------ training
+    def train(self) -> list[float]:
+        """Fine-tune the LSTM on the stored memories (the newest in full, the others sampled
+        up to ``max_training_windows``), store it with its loss curve and the memories'
+        confidences (one transaction). Returns the loss per epoch."""
+        cfg = self.config
+        mems = self.index.memories
+        if not mems:
+            raise ValueError("KnowledgeBaseAgent.train: no memories to train on")
+        pairs = [_windows(m, cfg.window) for m in mems]
+        newest_x, newest_y = pairs[-1]
+        rest_x = [p[0] for p in pairs[:-1]]
+        rest_y = [p[1] for p in pairs[:-1]]
+        x, y = newest_x, newest_y
+        if rest_x:
+            rx, ry = np.concatenate(rest_x), np.concatenate(rest_y)
+            room = max(cfg.max_training_windows - len(x), 0)
+            if len(rx) > room:
+                rng = np.random.default_rng(np.random.SeedSequence([self.seed, len(mems)]))
+                keep = np.sort(rng.choice(len(rx), room, replace=False))
+                rx, ry = rx[keep], ry[keep]
+            x, y = np.concatenate([rx, x]), np.concatenate([ry, y])
+        self.training_runs += 1
+        gen = self._generator(self.training_runs)
+        xt = torch.as_tensor(x, dtype=torch.float32)
+        yt = torch.as_tensor(y, dtype=torch.float32)
+        optimizer_state: dict = {}
+        losses, rates = train_lstm(self.model, xt, yt, gen, epochs=cfg.epochs,
+                                   learning_rate=cfg.learning_rate,
+                                   drop_period=cfg.drop_period, drop_factor=cfg.drop_factor,
+                                   batch_size=cfg.batch_size, optimizer_state=optimizer_state)
+        confidences = {}
+        for m, (mx, my) in zip(mems, pairs):
+            m.confidence = self.confidence_on(mx, my)
+            confidences[m.id] = m.confidence
+        self.store.save_lstm(self._lstm_state(optimizer_state), len(mems), losses, rates,
+                             confidences)
+        self.index = MemoryIndex(mems)
+        self.loss_history.append(losses)
+        return losses
+
+    def confidence_on(self, windows: np.ndarray, targets: np.ndarray) -> float:
+        """``1 − RMSE / RMS(target)`` of the LSTM's controls on a stored sequence, in [0, 1]."""
+        with torch.inference_mode(), single_thread():
+            pred = self.model(torch.as_tensor(windows, dtype=torch.float32)).double().numpy()
+        rmse = np.sqrt(((pred - targets) ** 2).sum(-1).mean())
+        rms = np.sqrt((targets ** 2).sum(-1).mean())
+        return float(np.clip(1.0 - rmse / max(rms, 1e-9), 0.0, 1.0))
+
+    def control(self, windows: np.ndarray) -> np.ndarray:
+        """The LSTM's controls ``[n, 2]`` (situation frame) for Γ windows ``[n, l_s, 5]``."""
+        with torch.inference_mode(), single_thread():
+            return self.model(torch.as_tensor(windows, dtype=torch.float32)).double().numpy()
+
+    # ------------------------------------------------------------------ protocol
+    def reset(self, scenario: Any, num_worlds: int, num_robots: int,
+              seeds: list[np.random.SeedSequence]) -> None:
+        self.human.reset(scenario, num_worlds, num_robots, seeds)
+        self.scenario = scenario
+        self.num_worlds, self.num_robots = num_worlds, num_robots
+        self.episode += 1
+        self.num_obstacles = O = len(scenario.obstacles)
+        self.collision_distance = scenario.safety.robot_radius + scenario.safety.obstacle_radius
+        self.human_gain = scenario.gains.human
+        self.corridor = scenario.safety.d_safe + self.config.corridor_margin
+        W, R, L = num_worlds, num_robots, self.config.window
+        self.history = np.zeros((W, R, L, 5))  # last l_s raw samples (p̂, v̂, U), world frame
+        self.history_filled = np.zeros((W, R), dtype=bool)
+        self.prev_distress = np.zeros((W, R), dtype=bool)
+        self.onset_time = np.full((W, R), np.nan)
+        self.origin = np.zeros((W, R, 2))  # situation frame of the reload / recording
+        self.heading = np.tile([1.0, 0.0], (W, R, 1))
+        # since onset: path (spaced points, world frame), obstacles seen, largest error
+        self.path_cap = 512
+        self.path = np.zeros((W, R, self.path_cap, 2))
+        self.path_len = np.zeros((W, R), dtype=np.int64)
+        self.seen = np.zeros((W, R, O), dtype=bool)
+        self.max_error = np.zeros((W, R))
+        # reloads in progress
+        self.reloading = np.zeros((W, R), dtype=bool)
+        self.reload_row = np.full((W, R), -1, dtype=np.int64)
+        self.reload_steps = np.zeros((W, R), dtype=np.int64)
+        self.release = TrapClearedHandBack()
+        self.release._reset_hand_back(scenario, W, R)
+        # human interventions being recorded: (w, r) → dict of lists
+        self.human_driving = np.zeros((W, R), dtype=bool)
+        self.recordings: dict[tuple[int, int], dict[str, Any]] = {}
+        self.match_distance = np.full((W, R), np.nan)
+        self.match_confidence = np.full((W, R), np.nan)
+
+    def reset_worlds(self, worlds: np.ndarray, seeds: list[np.random.SeedSequence]) -> None:
+        worlds = np.asarray(worlds)
+        self.human.reset_worlds(worlds, seeds)
+        for arr in (self.history_filled, self.prev_distress, self.reloading, self.seen,
+                    self.human_driving):
+            arr[worlds] = False
+        self.onset_time[worlds] = np.nan
+        self.path_len[worlds] = 0
+        self.max_error[worlds] = 0.0
+        self.reload_row[worlds] = -1
+        self.reload_steps[worlds] = 0
+        self.match_distance[worlds] = np.nan
+        self.match_confidence[worlds] = np.nan
+        self.release._reset_hand_back_worlds(worlds)
+        gone = set(int(w) for w in np.atleast_1d(worlds))
+        self.recordings = {k: v for k, v in self.recordings.items() if k[0] not in gone}
+
+    def close(self) -> None:
+        if self._owns_store:
+            self.store.close()
+
+    def episode_events(self, world: int = 0) -> list[dict[str, Any]]:
+        """The current episode's events of one world (matches, reloads, failures, memories)."""
+        return [e for e in self.events if e["episode"] == self.episode and e["world"] == world]
+
+    # ------------------------------------------------------------------ step
+    def _frame_samples(self, history: np.ndarray, origin: np.ndarray,
+                       heading: np.ndarray) -> np.ndarray:
+        """Raw samples ``[..., L, 5]`` → Γ in the situation frame ``[..., L, 5]``."""
+        h = heading[..., None, :]
+        pos = to_frame(history[..., 0:2] - origin[..., None, :], h)
+        vel = to_frame(history[..., 2:4], h)
+        return np.concatenate([pos, vel, history[..., 4:5]], axis=-1)
+
+    def _event(self, kind: str, w: int, r: int, t: float, **data: Any) -> None:
+        self.events.append({"episode": self.episode, "world": int(w), "robot": f"robot_{r}",
+                            "time_s": round(float(t), 10), "event": kind, **data})
+
+    def step(self, s: Situation) -> OperatorCommand:
+        cfg, W, R = self.config, self.num_worlds, self.num_robots
+        alive = s.alive
+        # 1. the newest sample of every robot into its history window  # [W, R, L, 5]
+        sample = np.concatenate([s.position, s.velocity, s.potential[..., None]], axis=-1)
+        fresh = ~self.history_filled
+        self.history[fresh] = sample[fresh][:, None, :]  # first sample fills the window
+        self.history_filled[:] = True
+        self.history[:, :, :-1] = self.history[:, :, 1:]
+        self.history[:, :, -1] = sample
+
+        # 2. distress onsets start the bookkeeping of a possible intervention
+        onset = s.in_distress & ~self.prev_distress & ~s.under_control & alive
+        self.prev_distress = s.in_distress.copy()
+        if onset.any():
+            self.onset_time = np.where(onset, s.time[:, None], self.onset_time)
+            self.path_len[onset] = 0
+            self.seen[onset] = False
+            self.max_error[onset] = 0.0
+        # 3. since onset: spaced path points, obstacles seen, largest tracking error
+        tracking = s.in_distress & alive
+        last = np.take_along_axis(self.path, np.maximum(self.path_len - 1, 0)[..., None, None],
+                                  axis=2)[:, :, 0]  # [W, R, 2]
+        step_away = np.sqrt(((s.position - last) ** 2).sum(-1))
+        add = tracking & ((self.path_len == 0) | (step_away >= cfg.path_spacing)) & (
+            self.path_len < self.path_cap)
+        if add.any():
+            w_i, r_i = np.nonzero(add)
+            self.path[w_i, r_i, self.path_len[w_i, r_i]] = s.position[w_i, r_i]
+            self.path_len[w_i, r_i] += 1
+        self.seen |= tracking[..., None] & s.obstacle_visible
+        self.max_error = np.where(tracking, np.maximum(self.max_error, s.decision_information),
+                                  self.max_error)
+
+        # 4. recognise: every step, the robots in distress that nobody drives (events: rare)
+        failed = np.zeros((W, R), dtype=bool)
+        ask = s.in_distress & alive & ~self.reloading & ~self.human_driving & ~s.under_control
+        heading = None
+        if ask.any():
+            heading = situation_frame(s)  # [W, R, 2]
+            # [W, R, O, 2], [W, R, O]
+            obstacles, ahead = situation_key(s, heading, cfg.behind, self.corridor)
+            started = np.zeros((W, R), dtype=bool)
+            shift = np.zeros((W, R, 2))
+            for w, r in zip(*np.nonzero(ask)):
+                row, dist, conf = self.index.match(obstacles[w, r][ahead[w, r]],
+                                                   float(s.potential[w, r]), cfg)
+                if row >= 0:
+                    shift[w, r] = self.index.offset(row, obstacles[w, r][ahead[w, r]])
+                self.match_distance[w, r], self.match_confidence[w, r] = dist, conf
+                if row < 0 and not onset[w, r]:
+                    continue  # one no_match event per distress onset
+                self._event("reload" if row >= 0 else "no_match", w, r, s.time[w],
+                            distance=None if math.isnan(dist) else dist,
+                            confidence=None if math.isnan(conf) else conf,
+                            memory=int(self.index.ids[row]) if row >= 0 else None)
+                if row >= 0:
+                    started[w, r] = True
+                    self.reload_row[w, r] = row
+                    self.reload_steps[w, r] = 0
+            if started.any():  # the reload's situation frame: here and now, its origin moved
+                m = started[..., None]  # so that the trap sits where it sat in the memory
+                self.origin = np.where(m, s.position + from_frame(shift, heading), self.origin)
+                self.heading = np.where(m, heading, self.heading)
+                self.reloading |= started
+                self.release.remember_trap(s, started)
+
+        # 5. reloads in progress: hand back, or abort on leaving the envelope
+        ref_pos = np.zeros((W, R, 2))
+        ref_vel = np.zeros((W, R, 2))
+        if self.reloading.any():
+            failed = self._reload_checks(s)
+            idx = np.nonzero(self.reloading)
+            if idx[0].size:
+                rows = self.reload_row[idx]
+                windows = self._frame_samples(self.history[idx], self.origin[idx],
+                                              self.heading[idx])  # [n, L, 5]
+                v = self.control(windows)  # [n, 2] situation frame
+                speed = np.sqrt((v * v).sum(-1))
+                limit = self.index.max_speed[rows]
+                v = v * np.minimum(1.0, limit / np.maximum(speed, 1e-12))[:, None]
+                ref_pos[idx] = s.position[idx]  # ρ_kd = p̂, ρ̇_kd = v: memory task gives v
+                ref_vel[idx] = from_frame(v, self.heading[idx])
+                self.reload_steps[idx] += 1
+
+        # 6. the human, blind to the robots the knowledge base drives
+        human_view = dataclasses.replace(
+            s, in_distress=s.in_distress & ~self.reloading,
+            under_control=s.under_control & self.human_driving)
+        cmd = self.human.step(human_view)
+        h_status = np.asarray(cmd.status)
+        h_status = np.where(self.reloading, 0, h_status)
+
+        # 7. memorize what the human does
+        if self.learn:
+            self._record(s, h_status, np.asarray(cmd.reference_position, dtype=float),
+                         np.asarray(cmd.reference_velocity, dtype=float))
+        self.human_driving = h_status == HUMAN
+
+        status = np.where(self.reloading, MEMORY, h_status).astype(np.int8)
+        m = self.reloading[..., None]
+        info = dict(cmd.info)
+        info.update({
+            "kb_match_distance": self.match_distance.copy(),
+            "kb_confidence": self.match_confidence.copy(),
+            "kb_memory": np.where(self.reloading, self.index.ids[np.maximum(self.reload_row, 0)]
+                                  if len(self.index) else -1, -1),
+            "failed_reload": failed,
+        })
+        return OperatorCommand(
+            status=status,
+            reference_position=np.where(m, ref_pos, cmd.reference_position),
+            reference_velocity=np.where(m, ref_vel, cmd.reference_velocity),
+            info=info)
+
+    def _reload_checks(self, s: Situation) -> np.ndarray:
+        """Hand back finished reloads; abort (→ the human) those out of their envelope.
+        Returns the ``[W, R]`` mask of aborted (failed) reloads."""
+        cfg, ix = self.config, self.index
+        W, R = self.num_worlds, self.num_robots
+        failed = np.zeros((W, R), dtype=bool)
+        first = self.reloading & (self.reload_steps == 0)
+        # the human's hand-back condition (not on the step the reload starts)
+        done = self.release.hand_back(s, self.reloading) & ~first
+        idx = np.nonzero(self.reloading & ~done)
+        if idx[0].size:
+            rows = self.reload_row[idx]
+            heading, origin = self.heading[idx], self.origin[idx]
+            pos_f = to_frame(s.position[idx] - origin, heading)  # [n, 2]
+            # strays from the memorized path
+            dp = ix.path[rows] - pos_f[:, None, :]  # [n, P, 2]
+            d_path = np.sqrt((dp * dp).sum(-1))
+            off_path = np.where(np.isnan(d_path), np.inf, d_path).min(1) > cfg.path_tolerance
+            # an obstacle the memory never saw
+            vis = s.obstacle_visible[idx]  # [n, O]
+            obs_f = to_frame(s.obstacle_positions[None] - origin[:, None, :],
+                             heading[:, None, :])  # [n, O, 2]
+            de = obs_f[:, :, None, :] - ix.envelope[rows][:, None, :, :]  # [n, O, E, 2]
+            d_known = np.sqrt((de * de).sum(-1))
+            nearest_known = np.where(np.isnan(d_known), np.inf, d_known).min(2)
+            new_obstacle = (vis & (nearest_known > cfg.obstacle_tolerance)).any(-1)
+            # growing error, a collision about to happen, too long
+            error = s.decision_information[idx] > ix.max_error[rows] + cfg.error_margin
+            d_obs = np.where(vis, s.obstacle_distance[idx], np.inf).min(-1, initial=np.inf)
+            close = d_obs < self.collision_distance + cfg.collision_margin
+            too_long = self.reload_steps[idx] > cfg.duration_factor * ix.steps[rows]
+            abort = (off_path | new_obstacle | error | close | too_long) & ~first[idx]
+            abort |= ~s.alive[idx]
+            failed[idx] = abort & s.alive[idx]
+            for j in np.flatnonzero(failed[idx]):  # events: rare
+                w, r = idx[0][j], idx[1][j]
+                why = [n for n, f in (("off_path", off_path), ("new_obstacle", new_obstacle),
+                                      ("error", error), ("too_close", close),
+                                      ("too_long", too_long)) if f[j]]
+                self._event("failed_reload", w, r, s.time[w], reasons=why,
+                            memory=int(ix.ids[rows[j]]))
+            self.reloading[idx] &= ~abort
+        for w, r in zip(*np.nonzero(done)):
+            self._event("handed_back", w, r, s.time[w], memory=int(ix.ids[self.reload_row[w, r]]),
+                        steps=int(self.reload_steps[w, r]))
+        self.reloading &= ~done
+        return failed
+
+    def _record(self, s: Situation, h_status: np.ndarray, ref_pos: np.ndarray,
+                ref_vel: np.ndarray) -> None:
+        """Keep Γ and the control of every human intervention; store it at hand-back."""
+        driving = (h_status == HUMAN) & s.alive
+        started = driving & ~self.human_driving
+        ended = self.human_driving & ~driving
+        if not (driving.any() or ended.any()):
+            return
+        # the human's control velocity v_h = ρ̇_hd + Λ_h (ρ_hd − p̂) (eq 22)
+        v_h = ref_vel + self.human_gain * (ref_pos - s.position)
+        if started.any():  # the memory's situation frame and key: at the take-over
+            heading = situation_frame(s)
+            obstacles, in_key = situation_key(s, heading, self.config.behind, self.corridor)
+        for w, r in zip(*np.nonzero(started)):
+            if np.isnan(self.onset_time[w, r]):  # taken over without an onset seen
+                self.onset_time[w, r] = s.time[w]
+            self.origin[w, r], self.heading[w, r] = s.position[w, r], heading[w, r]
+            context = self._frame_samples(self.history[w, r], self.origin[w, r],
+                                          self.heading[w, r])  # [L, 5], ends with Γ now
+            self.recordings[(w, r)] = {
+                "gamma": list(context), "control": [], "ref_pos": [], "ref_vel": [],
+                "time": float(s.time[w]), "key_obstacles": obstacles[w, r][in_key[w, r]],
+                "key_error": to_frame(s.desired_position[w, r] - s.position[w, r],
+                                      heading[w, r]),
+                "key_potential": float(s.potential[w, r])}
+        for w, r in zip(*np.nonzero(driving)):
+            rec = self.recordings.get((w, r))
+            if rec is None:
+                continue
+            if not started[w, r]:
+                rec["gamma"].append(self._frame_samples(
+                    self.history[w, r, -1:], self.origin[w, r], self.heading[w, r])[0])
+            rec["control"].append(to_frame(v_h[w, r], self.heading[w, r]))
+            rec["ref_pos"].append(ref_pos[w, r].copy())
+            rec["ref_vel"].append(ref_vel[w, r].copy())
+        for w, r in zip(*np.nonzero(ended)):
+            rec = self.recordings.pop((w, r), None)
+            if rec is not None and s.alive[w, r] and rec["control"]:
+                self._memorize(s, w, r, rec)
+
+    def _memorize(self, s: Situation, w: int, r: int, rec: dict[str, Any]) -> None:
+        origin, heading = self.origin[w, r].copy(), self.heading[w, r].copy()
+        path_world = self.path[w, r, :max(int(self.path_len[w, r]), 1)]
+        seen = self.seen[w, r] | s.obstacle_visible[w, r]
+        envelope = to_frame(s.obstacle_positions[seen] - origin, heading)
+        memory = Memory(
+            robot=f"robot_{r}", scenario=self.scenario.name, episode=self.episode,
+            time_s=rec["time"], onset_to_takeover_s=rec["time"] - float(self.onset_time[w, r]),
+            duration_s=len(rec["control"]) * s.dt, dt=s.dt, handback="trap_cleared",
+            origin=origin, heading=heading, key_obstacles=rec["key_obstacles"],
+            key_error=rec["key_error"], key_potential=rec["key_potential"],
+            gamma=np.array(rec["gamma"]), control=np.array(rec["control"]),
+            reference_position=np.array(rec["ref_pos"]),
+            reference_velocity=np.array(rec["ref_vel"]),
+            path=to_frame(path_world - origin, heading).reshape(-1, 2),
+            envelope_obstacles=envelope.reshape(-1, 2),
+            max_tracking_error=float(max(self.max_error[w, r], s.decision_information[w, r])),
+        )
+        self.store.add(memory)
+        self.index = MemoryIndex([*self.index.memories, memory])
+        losses = self.train()
+        self._event("memorized", w, r, s.time[w], memory=memory.id, steps=memory.steps,
+                    final_loss=losses[-1], confidence=memory.confidence)

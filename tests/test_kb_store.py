@@ -1,0 +1,256 @@
+"""The knowledge-base file: persistence across processes, crash safety, bad files, the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from hmrcs_marl.agents.kb_store import (
+    SCHEMA_VERSION,
+    KnowledgeBaseError,
+    KnowledgeBaseStore,
+    Memory,
+    export_recording,
+)
+from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+from hmrcs_marl.cli import main
+from hmrcs_marl.human_models import load_recording, make_human
+
+# A synthetic intervention (the child processes build the same one).
+MEMORY_SRC = textwrap.dedent("""
+    import numpy as np
+    from hmrcs_marl.agents.kb_store import Memory
+
+    def memory(i, n=40):
+        t = np.arange(n + 5) * 0.05
+        gamma = np.stack([0.6 * t, 0.1 * np.sin(t + i), np.full_like(t, 0.6),
+                          0.1 * np.cos(t + i), np.full_like(t, 0.01)], axis=-1)
+        control = gamma[5:, 2:4].copy()
+        return Memory(robot=f"robot_{i % 3}", scenario="paper_sim", episode=i, time_s=10.0 + i,
+                      onset_to_takeover_s=2.5, duration_s=n * 0.05, dt=0.05,
+                      handback="trap_cleared", origin=np.array([7.8, 7.7]),
+                      heading=np.array([0.857, 0.514]),
+                      key_obstacles=np.array([[0.08, -1.8], [1.63, 0.77 + 0.01 * i]]),
+                      key_error=np.array([0.9, -0.53]), key_potential=0.01, gamma=gamma,
+                      control=control, reference_position=gamma[5:, :2].copy(),
+                      reference_velocity=control.copy(), path=gamma[:, :2].copy(),
+                      envelope_obstacles=np.array([[0.08, -1.8], [1.63, 0.77]]),
+                      max_tracking_error=4.2)
+""")
+_ns: dict = {}
+exec(MEMORY_SRC, _ns)  # noqa: S102 - our own source, shared with the child processes
+memory = _ns["memory"]
+
+
+def _child(code: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", MEMORY_SRC + textwrap.dedent(code)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+# ---------------------------------------------------------------------- round trip
+def test_round_trip_and_wal(tmp_path):
+    path = tmp_path / "kb.sqlite"
+    with KnowledgeBaseStore(path) as store:
+        ids = [store.add(memory(i)) for i in range(3)]
+        assert store.conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    with KnowledgeBaseStore(path, readonly=True) as store:
+        back = store.memories()
+    assert [m.id for m in back] == ids
+    want = memory(1)
+    got = back[1]
+    for name in ("gamma", "control", "key_obstacles", "path", "reference_position"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+    assert (got.robot, got.episode, got.time_s) == (want.robot, want.episode, want.time_s)
+    assert np.isnan(got.confidence)
+
+
+def test_a_second_process_starts_with_what_the_first_learned(tmp_path):
+    """Process 1 memorizes and trains; process 2 (this one) loads the same LSTM."""
+    path = tmp_path / "kb.sqlite"
+    child = _child(f"""
+        import json, numpy as np
+        from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent, MemoryIndex
+        from hmrcs_marl.human_models import make_human
+        kb = KnowledgeBaseAgent(make_human("scripted"), store={str(path)!r},
+                                config={{"epochs": 30}})
+        m = memory(0)
+        kb.store.add(m)
+        kb.index = MemoryIndex([m])
+        kb.train()
+        print(json.dumps(kb.control(m.gamma[None, :6]).tolist()))
+    """)
+    out, err = child.communicate(timeout=300)
+    assert child.returncode == 0, err
+    kb = KnowledgeBaseAgent(make_human("scripted"), store=path, config={"epochs": 30})
+    assert len(kb.index) == 1 and 0.0 <= kb.index.confidence[0] <= 1.0
+    np.testing.assert_array_equal(kb.control(memory(0).gamma[None, :6]),
+                                  np.array(json.loads(out)))
+    kb.close()
+
+
+# ---------------------------------------------------------------------- SIGKILL
+@pytest.mark.slow
+@pytest.mark.parametrize("delay", [0.0, 0.07, 0.31])
+def test_sigkill_during_recording_and_training_loses_no_committed_intervention(tmp_path,
+                                                                               delay):
+    path = tmp_path / "kb.sqlite"
+    child = _child(f"""
+        from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent, MemoryIndex
+        from hmrcs_marl.human_models import make_human
+        kb = KnowledgeBaseAgent(make_human("scripted"), store={str(path)!r},
+                                config={{"epochs": 3}})
+        for i in range(100000):
+            m = memory(i)
+            kb.store.add(m)  # one transaction
+            print("committed", m.id, flush=True)
+            kb.index = MemoryIndex([*kb.index.memories, m])
+            kb.train()  # writes the LSTM, its losses and the confidences: one transaction
+    """)
+    committed = []
+    try:
+        while len(committed) < 3:
+            line = child.stdout.readline()
+            assert line, child.stderr.read()
+            committed.append(int(line.split()[1]))
+        time.sleep(delay)
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(timeout=60)
+        committed += [int(ln.split()[1]) for ln in child.stdout.read().splitlines()]
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert child.returncode == -signal.SIGKILL
+    with KnowledgeBaseStore(path) as store:  # opens (and checks) after the crash
+        ids = [m.id for m in store.memories()]
+        assert store.conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    assert set(committed) <= set(ids)
+    kb = KnowledgeBaseAgent(make_human("scripted"), store=path)  # the LSTM loads too
+    assert len(kb.index) == len(ids)
+    kb.close()
+
+
+# ---------------------------------------------------------------------- bad files
+def _unchanged(path, action):
+    before = path.read_bytes()
+    with pytest.raises(KnowledgeBaseError) as err:
+        action()
+    assert path.read_bytes() == before
+    return str(err.value)
+
+
+def test_not_a_knowledge_base_is_never_overwritten(tmp_path):
+    empty = tmp_path / "empty.sqlite"
+    empty.write_bytes(b"")
+    assert "empty file" in _unchanged(empty, lambda: KnowledgeBaseStore(empty))
+    text = tmp_path / "notes.txt"
+    text.write_text("my precious notes\n")
+    msg = _unchanged(text, lambda: KnowledgeBaseStore(text))
+    assert "notes.txt" in msg and "not an SQLite database" in msg
+    other = tmp_path / "other.sqlite"
+    con = sqlite3.connect(other)
+    con.execute("CREATE TABLE t (x)")
+    con.commit()
+    con.close()
+    assert "not an hmrcs knowledge base" in _unchanged(other, lambda: KnowledgeBaseStore(other))
+    with pytest.raises(KnowledgeBaseError, match="is a directory"):
+        KnowledgeBaseStore(tmp_path)
+    with pytest.raises(KnowledgeBaseError, match="does not exist"):
+        KnowledgeBaseStore(tmp_path / "no" / "kb.sqlite")
+    with pytest.raises(KnowledgeBaseError, match="no such knowledge-base file"):
+        KnowledgeBaseStore(tmp_path / "missing.sqlite", readonly=True)
+
+
+def test_newer_schema_version_is_refused(tmp_path):
+    path = tmp_path / "kb.sqlite"
+    with KnowledgeBaseStore(path) as store:
+        store.add(memory(0))
+        store.conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'",
+                           (str(SCHEMA_VERSION + 1),))
+    msg = _unchanged(path, lambda: KnowledgeBaseStore(path))
+    assert f"schema version {SCHEMA_VERSION + 1} is newer" in msg
+
+
+def test_corrupt_file_is_refused(tmp_path):
+    path = tmp_path / "kb.sqlite"
+    with KnowledgeBaseStore(path) as store:
+        for i in range(20):
+            store.add(memory(i))
+    with sqlite3.connect(path) as con:
+        con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    data = bytearray(path.read_bytes())
+    page = 4096
+    data[2 * page: 4 * page] = os.urandom(2 * page)  # garble two pages past the header
+    path.write_bytes(bytes(data))
+    msg = _unchanged(path, lambda: KnowledgeBaseStore(path).memories())
+    assert "kb.sqlite" in msg and ("corrupt" in msg or "not a stored array" in msg)
+
+
+def test_a_bad_field_names_the_intervention(tmp_path):
+    path = tmp_path / "kb.sqlite"
+    with KnowledgeBaseStore(path) as store:
+        store.add(memory(0))
+        store.conn.execute("UPDATE interventions SET control = ? WHERE id = 1",
+                           (b"\x93NUMPY garbage",))
+    with KnowledgeBaseStore(path) as store, pytest.raises(
+            KnowledgeBaseError, match="intervention 1: control"):
+        store.memories()
+
+
+# ---------------------------------------------------------------------- CLI
+def test_cli_list_show_export_clear(tmp_path, capsys):
+    path = tmp_path / "kb.sqlite"
+    with KnowledgeBaseStore(path) as store:
+        for i in range(2):
+            store.add(memory(i))
+    assert main(["kb", "list", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "2 intervention(s)" in out and "robot_1" in out
+    assert main(["kb", "show", str(path), "2"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["id"] == 2 and shown["steps"] == 40
+    assert main(["kb", "show", str(path), "7"]) == 2
+    assert "no intervention 7" in capsys.readouterr().err
+    rec = tmp_path / "memory.jsonl"
+    assert main(["kb", "export", str(path), str(rec)]) == 0
+    header, interventions = load_recording(rec)  # the recorded-human format, validated
+    assert header["scenario"] == "paper_sim" and len(interventions) == 2
+    np.testing.assert_array_equal(interventions[1]["reference_velocity"],
+                                  memory(1).reference_velocity)
+    assert main(["kb", "clear", str(path)]) == 2
+    assert "without --yes" in capsys.readouterr().err
+    assert main(["kb", "clear", str(path), "--yes"]) == 0
+    with KnowledgeBaseStore(path) as store:
+        assert store.count() == 0
+    bad = tmp_path / "bad.sqlite"
+    bad.write_text("x")
+    assert main(["kb", "list", str(bad)]) == 2
+    assert "not an SQLite database" in capsys.readouterr().err
+    assert main(["eval", "--kb", str(bad), "--seeds", "0"]) == 2  # refused before running
+    assert "bad.sqlite: not a knowledge base" in capsys.readouterr().err
+    assert bad.read_text() == "x"
+
+
+def test_export_refuses_mixed_scenarios(tmp_path):
+    path = tmp_path / "kb.sqlite"
+    with KnowledgeBaseStore(path) as store:
+        store.add(memory(0))
+        m = memory(1)
+        m.scenario = "paper_experiment"
+        store.add(m)
+        with pytest.raises(KnowledgeBaseError, match="several scenarios"):
+            export_recording(store, tmp_path / "x.jsonl")
+        assert export_recording(store, tmp_path / "x.jsonl", "paper_experiment") == 1
+
+
+def test_memory_dataclass_steps():
+    m = memory(0, n=12)
+    assert isinstance(m, Memory) and m.steps == 12 and m.gamma.shape == (17, 5)
