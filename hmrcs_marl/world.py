@@ -48,6 +48,17 @@ def _norm(x: np.ndarray) -> np.ndarray:
     return np.sqrt((x * x).sum(axis=-1))
 
 
+def _min_last(x: np.ndarray) -> np.ndarray:
+    """Minimum over the (short) last axis, ``inf`` if it is empty; one pass per entry, much
+    cheaper than a reduction over a short contiguous axis."""
+    if x.shape[-1] == 0:
+        return np.full(x.shape[:-1], np.inf)
+    out = x[..., 0].copy()
+    for j in range(1, x.shape[-1]):
+        np.minimum(out, x[..., j], out=out)
+    return out
+
+
 def potential_field(distance: np.ndarray, gain: float, influence_radius: float) -> np.ndarray:
     """Repulsive potential of eq 10, summed over the last axis.
 
@@ -96,6 +107,10 @@ class World:
         self._noise = WorldStreams(W, R, self._n_normal, 1 if sc.uwb.enabled else 0)
         self._eye_other = ~np.eye(R, dtype=bool)  # [R, R]
         self._grid = (np.arange(W)[:, None, None], np.arange(R)[None, :, None])
+        self._obs_x, self._obs_y = self.obstacles[:, 0].copy(), self.obstacles[:, 1].copy()  # [O]
+        # d_safe of each obstacle candidate: the static obstacles, then the robots  [O + R]
+        self._cand_safe = np.concatenate([np.full(O, sc.safety.d_safe),
+                                          np.full(R, sc.safety.robot_d_safe)])
         self._alloc()
 
     # ------------------------------------------------------------------ setup
@@ -109,6 +124,12 @@ class World:
         self.mode_table = np.array([r + [_NULL] * (depth - len(r)) for r in rows])  # [M, L]
         self.bank_size = _FIRST_OBSTACLE + k
         self.hold_modes = np.array(["hold" in s for s in self.scenario.mode_stacks])  # [M]
+        # per mode: its first 2-D task (a bank slot, _NULL if none) and whether the stack
+        # starts with it. A 2-D task has J = I: nothing below it gets any null space, and
+        # nothing above it but (possibly inactive) obstacle rows.
+        two_d = [next((s for s in r if _NULL < s < _FIRST_OBSTACLE), _NULL) for r in rows]
+        self.mode_first_2d = np.array(two_d)  # [M]
+        self.mode_leads_2d = np.array([r[0] == t != _NULL for r, t in zip(rows, two_d)])  # [M]
 
     def _alloc(self) -> None:
         W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
@@ -178,78 +199,137 @@ class World:
         """Recompute everything derived from the state (desired points, errors, distances) and
         latch the obstacles now within sensor range (true distances) as detected."""
         sc = self.scenario
-        true_d = _norm(self.position[:, :, None, :] - self.obstacles)  # [W, R, O]
+        exact = not sc.uwb.enabled  # then p̂ = p: the estimated geometry is the true one
+        px, py = self.position[..., 0], self.position[..., 1]  # [W, R]
+        tdx, tdy = px[..., None] - self._obs_x, py[..., None] - self._obs_y  # [W, R, O]
+        true_d = np.sqrt(tdx * tdx + tdy * tdy)  # [W, R, O]
         self.detected |= true_d <= sc.sensing.sensor_range
-        t = np.minimum(self.time, sc.scenario.horizon)[:, None, None]  # [W, 1, 1]
+        time = self.time  # [W]
+        t = np.minimum(time, sc.scenario.horizon)[:, None, None]  # [W, 1, 1]
         self.desired_position = self.motion_offset + self.motion_velocity * t  # [W, R, 2]
-        moving = (self.time < sc.scenario.horizon)[:, None, None]
+        moving = (time < sc.scenario.horizon)[:, None, None]
         self.desired_velocity = np.where(moving, self.motion_velocity, 0.0)  # [W, R, 2]
-        self.tracking_error = self.desired_position - self.est_position  # e = ρ_md − p̂ (eq 23)
-        self.decision_information = _norm(self.tracking_error)  # [W, R]
-        self.true_tracking_error = _norm(self.desired_position - self.position)
-        rel = self.est_position[:, :, None, :] - self.obstacles  # [W, R, O, 2]
-        self.obstacle_distance = _norm(rel)  # [W, R, O] (estimated)
+        self.tracking_error = e = self.desired_position - self.est_position  # ρ_md − p̂ (eq 23)
+        self.decision_information = np.sqrt(e[..., 0] * e[..., 0] + e[..., 1] * e[..., 1])
+        if exact:
+            self.true_tracking_error = self.decision_information  # [W, R]
+            dx, dy, self.obstacle_distance = tdx, tdy, true_d
+        else:
+            te = self.desired_position - self.position
+            self.true_tracking_error = np.sqrt(te[..., 0] * te[..., 0] + te[..., 1] * te[..., 1])
+            ex, ey = self.est_position[..., 0], self.est_position[..., 1]
+            dx, dy = ex[..., None] - self._obs_x, ey[..., None] - self._obs_y  # [W, R, O]
+            self.obstacle_distance = np.sqrt(dx * dx + dy * dy)  # [W, R, O] (estimated)
         self.obstacle_visible = self.detected & (
             self.obstacle_distance <= sc.sensing.sensor_range
         )
         known = np.where(self.detected, self.obstacle_distance, np.inf)
         self.potential = potential_field(known, sc.potential.gain, sc.potential.influence_radius)
-        rr = self.est_position[:, :, None, :] - self.est_position[:, None, :, :]  # [W, R, R, 2]
-        self.robot_distance = np.where(self._eye_other, _norm(rr), np.inf)
+        ex, ey = self.est_position[..., 0], self.est_position[..., 1]  # [W, R]
+        rx, ry = ex[:, :, None] - ex[:, None, :], ey[:, :, None] - ey[:, None, :]  # [W, R, R]
+        rd = np.sqrt(rx * rx + ry * ry)
+        rd[:, ~self._eye_other] = np.inf
+        self.robot_distance = rd  # [W, R, R], inf on the diagonal
         self.true_obstacle_distance = true_d  # [W, R, O]
-        self.min_obstacle_distance = true_d.min(axis=-1) if self.num_obstacles else np.full(
-            self.position.shape[:2], np.inf)
-        trr = _norm(self.position[:, :, None, :] - self.position[:, None, :, :])
-        self.true_robot_distance = np.where(self._eye_other, trr, np.inf)  # [W, R, R]
-        self._rel_obstacle, self._rel_robot = rel, rr
+        self.min_obstacle_distance = _min_last(true_d)  # [W, R]
+        if exact:
+            self.true_robot_distance = rd
+        else:
+            tx, ty = px[:, :, None] - px[:, None, :], py[:, :, None] - py[:, None, :]
+            trd = np.sqrt(tx * tx + ty * ty)
+            trd[:, ~self._eye_other] = np.inf
+            self.true_robot_distance = trd  # [W, R, R]
+        self._rel_obstacle, self._rel_robot = (dx, dy), (rx, ry)
 
     # ------------------------------------------------------------------ tasks
-    def _task_bank(self, ref_pos: np.ndarray, ref_vel: np.ndarray):
-        """Jacobians ``[W, R, B, 2, 2]`` and velocities ``[W, R, B, 2]`` of every bank task."""
+    def _velocity_2d(self, slot: int, idx, ref_pos: np.ndarray, ref_vel: np.ndarray):
+        """Own velocity ``[..., 2]`` of the 2-D bank task ``slot`` (J = I) for robots ``idx``
+        (an index into the ``[W, R]`` axes; ``...`` for all)."""
+        g = self.scenario.gains
+        if slot == _MOTION:
+            return self.desired_velocity[idx] + g.motion * self.tracking_error[idx]
+        p = self.est_position[idx]
+        if slot == _HOLD:
+            return g.hold * (self.hold_anchor[idx] - p)
+        gain = g.human if slot == _HUMAN else g.memory
+        return ref_vel[idx] + gain * (ref_pos[idx] - p)
+
+    def _obstacle_rows(self, needs: np.ndarray):
+        """The active obstacle rows (eq 19-20) of the robots ``needs`` ``[W, R]`` marks.
+
+        Candidates: the detected static obstacles within the activation radius, then the other
+        robots within theirs; the ``k`` nearest, nearest first (ties by candidate index).
+        Returns ``(w, r, rows [n, k, 2], vel [n, k, 2])`` for the n robots with at least one
+        active row: unit rows ``(p̂ − p_o)ᵀ/‖p̂ − p_o‖`` (zero when inactive) and ``J⁺σ``.
+        """
         sc = self.scenario
-        W, R = self.num_worlds, self.num_robots
-        k = sc.safety.max_obstacle_rows
-        p = self.est_position
-        jac = np.zeros((W, R, self.bank_size, 2, 2))
-        vel = np.zeros((W, R, self.bank_size, 2))
-        eye = np.eye(2)
-        jac[:, :, _MOTION:_FIRST_OBSTACLE] = eye
-        vel[:, :, _MOTION] = self.desired_velocity + sc.gains.motion * self.tracking_error
-        vel[:, :, _HOLD] = sc.gains.hold * (self.hold_anchor - p)
-        vel[:, :, _HUMAN] = ref_vel + sc.gains.human * (ref_pos - p)
-        vel[:, :, _MEMORY] = ref_vel + sc.gains.memory * (ref_pos - p)
-        # obstacle candidates: detected static obstacles, then the other robots
-        d_obs = np.where(
-            self.detected & (self.obstacle_distance < sc.safety.activation_radius),
-            self.obstacle_distance, np.inf)
-        d_rob = np.where(self.robot_distance < sc.safety.robot_activation_radius,
-                         self.robot_distance, np.inf)
-        dist = np.concatenate([d_obs, d_rob], axis=-1)  # [W, R, O+R]
-        rel = np.concatenate([self._rel_obstacle, self._rel_robot], axis=2)  # [W, R, O+R, 2]
-        safe = np.concatenate([np.full(self.num_obstacles, sc.safety.d_safe),
-                               np.full(R, sc.safety.robot_d_safe)])  # [O+R]
-        n_cand = dist.shape[-1]
-        if n_cand:
-            order = np.argsort(dist, axis=-1, kind="stable")[..., :k]  # nearest first
-            wi, ri = self._grid  # [W, 1, 1], [1, R, 1]
-            d_k = dist[wi, ri, order]  # [W, R, k']
-            active = np.isfinite(d_k)
-            rel_k = rel[wi, ri, order]  # [W, R, k', 2]
-            d_safe_k = safe[order]
-            d_pos = np.where(active, np.maximum(d_k, 1e-9), 1.0)
-            row = np.where(active[..., None], rel_k / d_pos[..., None], 0.0)  # unit, [W,R,k',2]
-            sigma = np.where(active, sc.gains.obstacle * (d_safe_k - d_pos), 0.0)  # eq 20
-            kk = order.shape[-1]
-            jac[:, :, _FIRST_OBSTACLE:_FIRST_OBSTACLE + kk, 0, :] = row
-            vel[:, :, _FIRST_OBSTACLE:_FIRST_OBSTACLE + kk] = row * sigma[..., None]  # J⁺σ
-        return jac, vel
+        k, O = sc.safety.max_obstacle_rows, self.num_obstacles
+        dist = np.concatenate([self.obstacle_distance, self.robot_distance], axis=-1)  # [W,R,O+R]
+        near = self.detected & (self.obstacle_distance < sc.safety.activation_radius)
+        cand = np.concatenate([near, self.robot_distance < sc.safety.robot_activation_radius],
+                              axis=-1)  # [W, R, O + R]
+        cand &= needs[..., None]
+        wi, ri, ci = np.nonzero(cand)  # the few active candidates, [c]
+        if not len(wi):
+            return wi, ri, None, None
+        d = dist[wi, ri, ci]
+        flat = wi * self.num_robots + ri
+        order = np.lexsort((ci, d, flat))  # per robot, nearest first, ties by index
+        flat, wi, ri, ci, d = flat[order], wi[order], ri[order], ci[order], d[order]
+        new = np.empty(len(flat), dtype=bool)
+        new[0], new[1:] = True, flat[1:] != flat[:-1]
+        group = np.cumsum(new) - 1  # robot number of each candidate, [c]
+        start = np.flatnonzero(new)
+        rank = np.arange(len(flat)) - start[group]
+        keep = rank < k
+        group, rank, wi, ri, ci, d = (a[keep] for a in (group, rank, wi, ri, ci, d))
+        is_obs = ci < O
+        co, cr = np.where(is_obs, ci, 0), np.where(is_obs, 0, ci - O)
+        (dx, dy), (rx, ry) = self._rel_obstacle, self._rel_robot
+        rel = np.stack([np.where(is_obs, dx[wi, ri, co], rx[wi, ri, cr]),
+                        np.where(is_obs, dy[wi, ri, co], ry[wi, ri, cr])], axis=-1)  # [c, 2]
+        d_pos = np.maximum(d, 1e-9)
+        row = rel / d_pos[:, None]  # unit, [c, 2]
+        sigma = sc.gains.obstacle * (self._cand_safe[ci] - d_pos)  # eq 20, [c]
+        n = len(start)
+        rows, vel = np.zeros((n, k, 2)), np.zeros((n, k, 2))
+        rows[group, rank] = row
+        vel[group, rank] = row * sigma[:, None]  # J⁺σ
+        return wi[new[keep]], ri[new[keep]], rows, vel
 
     def fused_reference(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray):
-        """The NSBC composite velocity ``[W, R, 2]`` for each robot's mode (eq 7-8)."""
-        jac, vel = self._task_bank(ref_pos, ref_vel)
-        slots = self.mode_table[mode]  # [W, R, L]
-        wi, ri = self._grid
-        return fuse(jac[wi, ri, slots], vel[wi, ri, slots])  # [W, R, L, 2, 2], [W, R, L, 2]
+        """The NSBC composite velocity ``[W, R, 2]`` for each robot's mode (eq 7-8).
+
+        A stack whose first non-zero task is 2-D (J = I, full rank) executes that task alone:
+        its projector is exactly I, so nothing below it gets any null space (``v = v_2d``). Only
+        the robots with active obstacle rows above their first 2-D task go through
+        :func:`~hmrcs_marl.nsbc.fuse`, with their task bank (slot 0 null, then the 2-D tasks,
+        then the obstacle rows nearest first) gathered along their mode's stack.
+        """
+        first = self.mode_first_2d[mode]  # [W, R] bank slot of each robot's first 2-D task
+        v = np.zeros((*mode.shape, 2))  # [W, R, 2]
+        for slot in range(_MOTION, _FIRST_OBSTACLE):
+            sel = first == slot
+            if sel.any():
+                np.copyto(v, self._velocity_2d(slot, ..., ref_pos, ref_vel), where=sel[..., None])
+        v += 0.0  # as fuse's 0 + v (−0 → +0)
+        wi, ri, rows, vel = self._obstacle_rows(~self.mode_leads_2d[mode])
+        if rows is None:
+            return v
+        n, k = rows.shape[:2]
+        jac = np.zeros((n, self.bank_size, 2, 2))  # [n, B, 2, 2]
+        bank_v = np.zeros((n, self.bank_size, 2))  # [n, B, 2]
+        jac[:, _MOTION:_FIRST_OBSTACLE] = np.eye(2)
+        sub_mode = mode[wi, ri]  # [n]
+        for slot in range(_MOTION, _FIRST_OBSTACLE):
+            if (self.mode_table[sub_mode] == slot).any():
+                bank_v[:, slot] = self._velocity_2d(slot, (wi, ri), ref_pos, ref_vel)
+        jac[:, _FIRST_OBSTACLE:_FIRST_OBSTACLE + k, 0, :] = rows
+        bank_v[:, _FIRST_OBSTACLE:_FIRST_OBSTACLE + k] = vel
+        slots = self.mode_table[sub_mode]  # [n, L]
+        i = np.arange(n)[:, None]
+        v[wi, ri] = fuse(jac[i, slots], bank_v[i, slots])  # [n, L, 2, 2], [n, L, 2]
+        return v
 
     # ------------------------------------------------------------------ step
     def step(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray) -> None:
