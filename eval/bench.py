@@ -60,35 +60,57 @@ def bench_env(steps: int = 2000, rounds: int = 3) -> dict[str, float]:
             "mpe_steps_per_s": m, "mpe_agent_steps_per_s": 3 * m, "ratio": h / m}
 
 
-def bench_vector_env(batch_sizes: tuple[int, ...] = (1, 64, 1024)) -> list[dict[str, float]]:
+def bench_vector_env(batch_sizes: tuple[int, ...] = (1, 64, 1024), steps: int | None = None,
+                     chunks: int = 4) -> list[dict[str, float]]:
     """World-robot-steps/s of HMRCSVectorEnv (paper_sim, random orders, scripted human) against
-    VMAS ``navigation`` with 3 agents on CPU, same number of worlds, in the same run."""
+    VMAS ``navigation`` with 3 agents on CPU, same number of worlds, in the same run.
+
+    Both run the same number of steps (default: one whole paper_sim episode, so the state-
+    dependent cost of obstacle avoidance and human take-overs is covered, not only the start)
+    with uniformly random actions drawn before timing, in ``chunks`` interleaved segments so
+    machine noise hits both alike. Both run single-threaded (numpy is; torch is limited to
+    one thread here, which on a shared machine also keeps its thread pool from spinning).
+    Also reports CPU-time rates (``*_cpu``), less sensitive to other load on the machine.
+    """
     import torch
     import vmas
 
     from hmrcs_marl.envs.vector import HMRCSVectorEnv
 
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     rows = []
-    for b in batch_sizes:
-        steps = max(20, 20_000 // b)
-        ours = HMRCSVectorEnv(b, scenario="paper_sim", human="scripted")
-        ours.reset(seed=0)
-        rng = np.random.default_rng(0)
-        acts = rng.integers(0, ours.single_action_space.n, (steps, b, ours.num_robots))
-        t = time.perf_counter()
-        for i in range(steps):
-            ours.step(acts[i])
-        ours_rate = steps * b * ours.num_robots / (time.perf_counter() - t)
-        peer = vmas.make_env("navigation", num_envs=b, device="cpu", continuous_actions=True,
-                             n_agents=3, seed=0)
-        peer.reset()
-        gen = torch.Generator().manual_seed(0)
-        t = time.perf_counter()
-        for _ in range(steps):
-            peer.step([torch.rand((b, 2), generator=gen) * 2 - 1 for _ in peer.agents])
-        peer_rate = steps * b * 3 / (time.perf_counter() - t)
-        rows.append({"worlds": b, "hmrcs": ours_rate, "vmas": peer_rate,
-                     "ratio": ours_rate / peer_rate})
+    try:
+        for b in batch_sizes:
+            ours = HMRCSVectorEnv(b, scenario="paper_sim", human="scripted")
+            n = steps or ours.engine.max_cycles
+            ours.reset(seed=0)
+            rng = np.random.default_rng(0)
+            acts = rng.integers(0, ours.single_action_space.n, (n, b, ours.num_robots))
+            peer = vmas.make_env("navigation", num_envs=b, device="cpu",
+                                 continuous_actions=True, n_agents=3, seed=0)
+            peer.reset()
+            gen = torch.Generator().manual_seed(0)
+            peer_acts = torch.rand((n, len(peer.agents), b, 2), generator=gen) * 2 - 1
+            wall, cpu = np.zeros(2), np.zeros(2)
+            for part in np.array_split(np.arange(n), chunks):
+                t, c = time.perf_counter(), time.process_time()
+                for i in part:
+                    ours.step(acts[i])
+                wall[0] += time.perf_counter() - t
+                cpu[0] += time.process_time() - c
+                t, c = time.perf_counter(), time.process_time()
+                for i in part:
+                    peer.step(list(peer_acts[i]))
+                wall[1] += time.perf_counter() - t
+                cpu[1] += time.process_time() - c
+            work = n * b * 3
+            rows.append({"worlds": b, "steps": n, "hmrcs": work / wall[0],
+                         "vmas": work / wall[1], "ratio": wall[1] / wall[0],
+                         "hmrcs_cpu": work / cpu[0], "vmas_cpu": work / cpu[1],
+                         "ratio_cpu": cpu[1] / cpu[0]})
+    finally:
+        torch.set_num_threads(threads)
     return rows
 
 
@@ -225,7 +247,8 @@ def _print_vector() -> None:
     for row in bench_vector_env():
         print(f"B = {row['worlds']:5d}: HMRCSVectorEnv {row['hmrcs']:10.0f} world-robot-steps/s  "
               f"VMAS navigation {row['vmas']:10.0f} world-agent-steps/s  ratio "
-              f"{row['ratio']:.2f}x (goal at B = 1024: >= 10x)")
+              f"{row['ratio']:.2f}x (CPU time {row['ratio_cpu']:.2f}x; goal at B = 1024: >= 10x)")
+    print(f"(both single-threaded, {row['steps']} steps each, interleaved)")
 
 
 if __name__ == "__main__":  # pragma: no cover

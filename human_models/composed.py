@@ -81,17 +81,26 @@ class TrapClearedHandBack:
         self.direction[worlds] = 0.0
 
     def remember_trap(self, s: Situation, started: np.ndarray) -> None:
+        if not started.any():  # nothing to remember (the common case)
+            return
         self.trap = np.where(started[..., None], s.obstacle_visible, self.trap)
         moving = (s.desired_velocity ** 2).sum(-1, keepdims=True) > 1e-18
         heading = unit(np.where(moving, s.desired_velocity, s.desired_position - s.position))
         self.direction = np.where(started[..., None], heading, self.direction)
 
     def hand_back(self, s: Situation, driving: np.ndarray) -> np.ndarray:
-        rel = s.position[:, :, None, :] - s.obstacle_positions  # [W, R, O, 2]
-        behind = (rel * self.direction[:, :, None, :]).sum(-1) > 0
-        far = s.obstacle_distance >= self.release_radius
-        cleared = np.all(~self.trap | (behind & far), axis=-1)
-        return driving & (cleared | ~s.alive)
+        out = np.zeros(driving.shape, dtype=bool)  # [W, R]
+        wi, ri = np.nonzero(driving)  # only the robots being driven can be handed back, [n]
+        if not len(wi):
+            return out
+        p, d = s.position[wi, ri], self.direction[wi, ri]  # [n, 2]
+        o = s.obstacle_positions  # [O, 2]
+        behind = ((p[:, 0, None] - o[:, 0]) * d[:, 0, None]
+                  + (p[:, 1, None] - o[:, 1]) * d[:, 1, None]) > 0  # [n, O]
+        far = s.obstacle_distance[wi, ri] >= self.release_radius
+        cleared = np.all(~self.trap[wi, ri] | (behind & far), axis=-1)
+        out[wi, ri] = cleared | ~s.alive[wi, ri]
+        return out
 
 
 class ComposedHuman(HumanModel):

@@ -56,23 +56,49 @@ class DetourControl:
 
     def velocity(self, s: Situation) -> np.ndarray:
         """Human reference velocity ``[W, R, 2]`` for every robot."""
-        v = self.speed * unit(s.desired_position - s.position)  # [W, R, 2]
-        rel = s.position[:, :, None, :] - s.obstacle_positions  # [W, R, O, 2]
-        d = np.sqrt((rel * rel).sum(-1))  # [W, R, O]
-        n = rel / np.maximum(d, 1e-9)[..., None]  # outward normals
-        near = s.obstacle_visible & (d < self.clearance + self.band)
+        return self._velocity(s.position, s.desired_position, s.obstacle_visible,
+                              s.obstacle_positions)
+
+    def _velocity(self, position: np.ndarray, desired: np.ndarray, visible: np.ndarray,
+                  obstacles: np.ndarray) -> np.ndarray:
+        """:meth:`velocity` of robots given by ``position``, ``desired`` ``[..., 2]`` and
+        ``visible`` ``[..., O]``."""
+        v = self.speed * unit(desired - position)  # [..., 2]
+        rx = position[..., 0, None] - obstacles[:, 0]  # [..., O]
+        ry = position[..., 1, None] - obstacles[:, 1]
+        d = np.sqrt(rx * rx + ry * ry)  # [..., O]
+        d_pos = np.maximum(d, 1e-9)
+        nx, ny = rx / d_pos, ry / d_pos  # outward normals
+        near = visible & (d < self.clearance + self.band)
         # weight 1 inside the clearance, fading to 0 at clearance + band
         w = np.where(near, np.clip((self.clearance + self.band - d) / self.band, 0.0, 1.0), 0.0)
-        inward = np.minimum((v[:, :, None, :] * n).sum(-1), 0.0)  # [W, R, O] (≤ 0)
-        v = v - ((w * inward)[..., None] * n).sum(axis=2)  # slide: drop the inward part
+        inward = np.minimum(v[..., 0, None] * nx + v[..., 1, None] * ny, 0.0)  # [..., O] (≤ 0)
+        wi = w * inward
         push = np.where(near & (d < self.clearance), self.push_gain * (self.clearance - d), 0.0)
-        v = v + (push[..., None] * n).sum(axis=2)
+        # slide (drop the inward part), then push out; sums over the obstacles in order
+        v = v - np.stack([_sum_last(wi * nx), _sum_last(wi * ny)], axis=-1)
+        v = v + np.stack([_sum_last(push * nx), _sum_last(push * ny)], axis=-1)
         speed = np.sqrt((v * v).sum(-1, keepdims=True))
         return v * np.minimum(1.0, self.speed / np.maximum(speed, 1e-12))
 
     def reference(self, s: Situation, driving: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # ρ_hd = p̂ and ρ̇_hd = v: eq 22 then gives exactly v_h = v
-        return s.position.copy(), np.where(driving[..., None], self.velocity(s), 0.0)
+        # ρ_hd = p̂ and ρ̇_hd = v: eq 22 then gives exactly v_h = v; computed for the driven
+        # robots only
+        vel = np.zeros(s.position.shape)  # [W, R, 2]
+        idx = np.nonzero(driving)
+        if len(idx[0]):
+            vel[idx] = self._velocity(s.position[idx], s.desired_position[idx],
+                                      s.obstacle_visible[idx], s.obstacle_positions)
+        return s.position.copy(), vel
+
+
+def _sum_last(x: np.ndarray) -> np.ndarray:
+    """Sum over the last axis in index order, x[..., 0] + x[..., 1] + ... (as numpy sums a
+    non-last axis; a last-axis reduction sums pairwise)."""
+    out = x[..., 0].copy() if x.shape[-1] else np.zeros(x.shape[:-1])
+    for j in range(1, x.shape[-1]):
+        out += x[..., j]
+    return out
 
 
 class ReactionDelayTrigger(TrapClearedHandBack):
