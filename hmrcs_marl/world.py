@@ -130,6 +130,11 @@ class World:
         two_d = [next((s for s in r if _NULL < s < _FIRST_OBSTACLE), _NULL) for r in rows]
         self.mode_first_2d = np.array(two_d)  # [M]
         self.mode_leads_2d = np.array([r[0] == t != _NULL for r, t in zip(rows, two_d)])  # [M]
+        # per mode: the stack above its first 2-D task is the obstacle rows alone (OT, WT, ...)
+        obstacle_rows = list(range(_FIRST_OBSTACLE, _FIRST_OBSTACLE + k))
+        self.mode_rows_first = np.array(  # [M]
+            [r[:r.index(t) if t != _NULL else len(r)] in ([], obstacle_rows)
+             for r, t in zip(rows, two_d)])
 
     def _alloc(self) -> None:
         W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
@@ -259,43 +264,51 @@ class World:
 
         Candidates: the detected static obstacles within the activation radius, then the other
         robots within theirs; the ``k`` nearest, nearest first (ties by candidate index).
-        Returns ``(w, r, rows [n, k, 2], vel [n, k, 2])`` for the n robots with at least one
-        active row: unit rows ``(p̂ − p_o)ᵀ/‖p̂ − p_o‖`` (zero when inactive) and ``J⁺σ``.
+        Returns ``(w, r, rows [n, k, 2], vel [n, k, 2], m [n])`` for the n robots with at least
+        one active row: unit rows ``(p̂ − p_o)ᵀ/‖p̂ − p_o‖`` (zero when inactive), ``J⁺σ`` and
+        the number of active rows.
         """
         sc = self.scenario
-        k, O = sc.safety.max_obstacle_rows, self.num_obstacles
-        dist = np.concatenate([self.obstacle_distance, self.robot_distance], axis=-1)  # [W,R,O+R]
-        near = self.detected & (self.obstacle_distance < sc.safety.activation_radius)
-        cand = np.concatenate([near, self.robot_distance < sc.safety.robot_activation_radius],
-                              axis=-1)  # [W, R, O + R]
+        k, O, R = sc.safety.max_obstacle_rows, self.num_obstacles, self.num_robots
+        C = O + R
+        cand = np.empty((*needs.shape, C), dtype=bool)  # [W, R, O + R]
+        np.less(self.obstacle_distance, sc.safety.activation_radius, out=cand[..., :O])
+        cand[..., :O] &= self.detected
+        np.less(self.robot_distance, sc.safety.robot_activation_radius, out=cand[..., O:])
         cand &= needs[..., None]
-        wi, ri, ci = np.nonzero(cand)  # the few active candidates, [c]
-        if not len(wi):
-            return wi, ri, None, None
-        d = dist[wi, ri, ci]
-        flat = wi * self.num_robots + ri
-        order = np.lexsort((ci, d, flat))  # per robot, nearest first, ties by index
-        flat, wi, ri, ci, d = flat[order], wi[order], ri[order], ci[order], d[order]
+        idx = np.flatnonzero(cand)  # the few active candidates, by robot then candidate, [c]
+        if not len(idx):
+            return idx, idx, None, None, None
+        flat, ci = np.divmod(idx, C)  # robot (w·R + r) and candidate of each
+        is_obs = ci < O
+        (dx, dy), (rx, ry) = self._rel_obstacle, self._rel_robot  # [W, R, O], [W, R, R]
+        io, ir = np.where(is_obs, flat * O + ci, 0), np.where(is_obs, 0, flat * R + ci - O)
+        ex = np.where(is_obs, dx.reshape(-1)[io], rx.reshape(-1)[ir])  # p̂ − p_o, [c]
+        ey = np.where(is_obs, dy.reshape(-1)[io], ry.reshape(-1)[ir])
+        d = np.sqrt(ex * ex + ey * ey)  # = the distance sense() computed, [c]
+        # rank of each candidate among its robot's, nearest first, ties by candidate index
         new = np.empty(len(flat), dtype=bool)
         new[0], new[1:] = True, flat[1:] != flat[:-1]
-        group = np.cumsum(new) - 1  # robot number of each candidate, [c]
         start = np.flatnonzero(new)
-        rank = np.arange(len(flat)) - start[group]
+        size = np.diff(np.append(start, len(flat)))  # candidates per robot, [n]
+        rank = np.zeros(len(flat), dtype=np.int64)
+        for s in range(1, int(size.max())):  # pairs s apart within a robot's candidates
+            same = flat[s:] == flat[:-s]
+            lo, hi = d[:-s], d[s:]  # the earlier (lower index) and the later candidate
+            rank[s:] += same & (lo <= hi)
+            rank[:-s] += same & (hi < lo)
         keep = rank < k
-        group, rank, wi, ri, ci, d = (a[keep] for a in (group, rank, wi, ri, ci, d))
-        is_obs = ci < O
-        co, cr = np.where(is_obs, ci, 0), np.where(is_obs, 0, ci - O)
-        (dx, dy), (rx, ry) = self._rel_obstacle, self._rel_robot
-        rel = np.stack([np.where(is_obs, dx[wi, ri, co], rx[wi, ri, cr]),
-                        np.where(is_obs, dy[wi, ri, co], ry[wi, ri, cr])], axis=-1)  # [c, 2]
+        group = (np.cumsum(new) - 1)[keep]  # robot number of each kept candidate
+        rank, ci, ex, ey, d = rank[keep], ci[keep], ex[keep], ey[keep], d[keep]
         d_pos = np.maximum(d, 1e-9)
-        row = rel / d_pos[:, None]  # unit, [c, 2]
+        row_x, row_y = ex / d_pos, ey / d_pos  # unit rows, [c]
         sigma = sc.gains.obstacle * (self._cand_safe[ci] - d_pos)  # eq 20, [c]
         n = len(start)
         rows, vel = np.zeros((n, k, 2)), np.zeros((n, k, 2))
-        rows[group, rank] = row
-        vel[group, rank] = row * sigma[:, None]  # J⁺σ
-        return wi[new[keep]], ri[new[keep]], rows, vel
+        rows[group, rank, 0], rows[group, rank, 1] = row_x, row_y
+        vel[group, rank, 0], vel[group, rank, 1] = row_x * sigma, row_y * sigma  # J⁺σ
+        w_r = np.divmod(flat[start], R)
+        return w_r[0], w_r[1], rows, vel, np.minimum(size, k)
 
     def fused_reference(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray):
         """The NSBC composite velocity ``[W, R, 2]`` for each robot's mode (eq 7-8).
@@ -303,8 +316,10 @@ class World:
         A stack whose first non-zero task is 2-D (J = I, full rank) executes that task alone:
         its projector is exactly I, so nothing below it gets any null space (``v = v_2d``). Only
         the robots with active obstacle rows above their first 2-D task go through
-        :func:`~hmrcs_marl.nsbc.fuse`, with their task bank (slot 0 null, then the 2-D tasks,
-        then the obstacle rows nearest first) gathered along their mode's stack.
+        :func:`~hmrcs_marl.nsbc.fuse`: their m active rows, nearest first, then that task
+        (inactive, zero rows add and remove nothing); robots with the same m go together.
+        Stacks of other shapes are fused whole, from the task bank (slot 0 null, the 2-D tasks,
+        the obstacle rows).
         """
         first = self.mode_first_2d[mode]  # [W, R] bank slot of each robot's first 2-D task
         v = np.zeros((*mode.shape, 2))  # [W, R, 2]
@@ -313,22 +328,37 @@ class World:
             if sel.any():
                 np.copyto(v, self._velocity_2d(slot, ..., ref_pos, ref_vel), where=sel[..., None])
         v += 0.0  # as fuse's 0 + v (−0 → +0)
-        wi, ri, rows, vel = self._obstacle_rows(~self.mode_leads_2d[mode])
+        wi, ri, rows, vel, count = self._obstacle_rows(~self.mode_leads_2d[mode])
         if rows is None:
             return v
         n, k = rows.shape[:2]
-        jac = np.zeros((n, self.bank_size, 2, 2))  # [n, B, 2, 2]
-        bank_v = np.zeros((n, self.bank_size, 2))  # [n, B, 2]
-        jac[:, _MOTION:_FIRST_OBSTACLE] = np.eye(2)
-        sub_mode = mode[wi, ri]  # [n]
+        sub_mode, sub_first = mode[wi, ri], first[wi, ri]  # [n]
+        v_2d = np.zeros((n, 2))  # each robot's first 2-D task's velocity
         for slot in range(_MOTION, _FIRST_OBSTACLE):
-            if (self.mode_table[sub_mode] == slot).any():
-                bank_v[:, slot] = self._velocity_2d(slot, (wi, ri), ref_pos, ref_vel)
-        jac[:, _FIRST_OBSTACLE:_FIRST_OBSTACLE + k, 0, :] = rows
-        bank_v[:, _FIRST_OBSTACLE:_FIRST_OBSTACLE + k] = vel
-        slots = self.mode_table[sub_mode]  # [n, L]
-        i = np.arange(n)[:, None]
-        v[wi, ri] = fuse(jac[i, slots], bank_v[i, slots])  # [n, L, 2, 2], [n, L, 2]
+            sel = sub_first == slot
+            if sel.any():
+                v_2d[sel] = self._velocity_2d(slot, (wi[sel], ri[sel]), ref_pos, ref_vel)
+        simple = self.mode_rows_first[sub_mode]  # [n]
+        for m in range(1, k + 1):
+            sel = np.flatnonzero(simple & (count == m))
+            if not len(sel):
+                continue
+            jac = np.zeros((len(sel), m + 1, 2, 2))  # m rows, then the 2-D task (J = I)
+            jac[:, :m, 0, :] = rows[sel, :m]
+            has_2d = sub_first[sel] != _NULL
+            jac[:, m, 0, 0] = jac[:, m, 1, 1] = has_2d
+            v[wi[sel], ri[sel]] = fuse(jac, np.concatenate([vel[sel, :m], v_2d[sel, None]], 1))
+        if not simple.all():  # other stack shapes: the whole stack from the task bank
+            sel = np.flatnonzero(~simple)
+            jac = np.zeros((len(sel), self.bank_size, 2, 2))  # [n', B, 2, 2]
+            bank_v = np.zeros((len(sel), self.bank_size, 2))  # [n', B, 2]
+            jac[:, _MOTION:_FIRST_OBSTACLE] = np.eye(2)
+            for slot in range(_MOTION, _FIRST_OBSTACLE):
+                bank_v[:, slot] = self._velocity_2d(slot, (wi[sel], ri[sel]), ref_pos, ref_vel)
+            jac[:, _FIRST_OBSTACLE:, 0, :] = rows[sel]
+            bank_v[:, _FIRST_OBSTACLE:] = vel[sel]
+            slots, i = self.mode_table[sub_mode[sel]], np.arange(len(sel))[:, None]
+            v[wi[sel], ri[sel]] = fuse(jac[i, slots], bank_v[i, slots])
         return v
 
     # ------------------------------------------------------------------ step
