@@ -48,6 +48,17 @@ def _norm(x: np.ndarray) -> np.ndarray:
     return np.sqrt((x * x).sum(axis=-1))
 
 
+def _min_last(x: np.ndarray) -> np.ndarray:
+    """Minimum over the (short) last axis, ``inf`` if it is empty; one pass per entry, much
+    cheaper than a reduction over a short contiguous axis."""
+    if x.shape[-1] == 0:
+        return np.full(x.shape[:-1], np.inf)
+    out = x[..., 0].copy()
+    for j in range(1, x.shape[-1]):
+        np.minimum(out, x[..., j], out=out)
+    return out
+
+
 def potential_field(distance: np.ndarray, gain: float, influence_radius: float) -> np.ndarray:
     """Repulsive potential of eq 10, summed over the last axis.
 
@@ -96,6 +107,10 @@ class World:
         self._noise = WorldStreams(W, R, self._n_normal, 1 if sc.uwb.enabled else 0)
         self._eye_other = ~np.eye(R, dtype=bool)  # [R, R]
         self._grid = (np.arange(W)[:, None, None], np.arange(R)[None, :, None])
+        self._obs_x, self._obs_y = self.obstacles[:, 0].copy(), self.obstacles[:, 1].copy()  # [O]
+        # d_safe of each obstacle candidate: the static obstacles, then the robots  [O + R]
+        self._cand_safe = np.concatenate([np.full(O, sc.safety.d_safe),
+                                          np.full(R, sc.safety.robot_d_safe)])
         self._alloc()
 
     # ------------------------------------------------------------------ setup
@@ -109,6 +124,17 @@ class World:
         self.mode_table = np.array([r + [_NULL] * (depth - len(r)) for r in rows])  # [M, L]
         self.bank_size = _FIRST_OBSTACLE + k
         self.hold_modes = np.array(["hold" in s for s in self.scenario.mode_stacks])  # [M]
+        # per mode: its first 2-D task (a bank slot, _NULL if none) and whether the stack
+        # starts with it. A 2-D task has J = I: nothing below it gets any null space, and
+        # nothing above it but (possibly inactive) obstacle rows.
+        two_d = [next((s for s in r if _NULL < s < _FIRST_OBSTACLE), _NULL) for r in rows]
+        self.mode_first_2d = np.array(two_d)  # [M]
+        self.mode_leads_2d = np.array([r[0] == t != _NULL for r, t in zip(rows, two_d)])  # [M]
+        # per mode: the stack above its first 2-D task is the obstacle rows alone (OT, WT, ...)
+        obstacle_rows = list(range(_FIRST_OBSTACLE, _FIRST_OBSTACLE + k))
+        self.mode_rows_first = np.array(  # [M]
+            [r[:r.index(t) if t != _NULL else len(r)] in ([], obstacle_rows)
+             for r, t in zip(rows, two_d)])
 
     def _alloc(self) -> None:
         W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
@@ -178,78 +204,162 @@ class World:
         """Recompute everything derived from the state (desired points, errors, distances) and
         latch the obstacles now within sensor range (true distances) as detected."""
         sc = self.scenario
-        true_d = _norm(self.position[:, :, None, :] - self.obstacles)  # [W, R, O]
+        exact = not sc.uwb.enabled  # then p̂ = p: the estimated geometry is the true one
+        px, py = self.position[..., 0], self.position[..., 1]  # [W, R]
+        tdx, tdy = px[..., None] - self._obs_x, py[..., None] - self._obs_y  # [W, R, O]
+        true_d = np.sqrt(tdx * tdx + tdy * tdy)  # [W, R, O]
         self.detected |= true_d <= sc.sensing.sensor_range
-        t = np.minimum(self.time, sc.scenario.horizon)[:, None, None]  # [W, 1, 1]
+        time = self.time  # [W]
+        t = np.minimum(time, sc.scenario.horizon)[:, None, None]  # [W, 1, 1]
         self.desired_position = self.motion_offset + self.motion_velocity * t  # [W, R, 2]
-        moving = (self.time < sc.scenario.horizon)[:, None, None]
+        moving = (time < sc.scenario.horizon)[:, None, None]
         self.desired_velocity = np.where(moving, self.motion_velocity, 0.0)  # [W, R, 2]
-        self.tracking_error = self.desired_position - self.est_position  # e = ρ_md − p̂ (eq 23)
-        self.decision_information = _norm(self.tracking_error)  # [W, R]
-        self.true_tracking_error = _norm(self.desired_position - self.position)
-        rel = self.est_position[:, :, None, :] - self.obstacles  # [W, R, O, 2]
-        self.obstacle_distance = _norm(rel)  # [W, R, O] (estimated)
+        self.tracking_error = e = self.desired_position - self.est_position  # ρ_md − p̂ (eq 23)
+        self.decision_information = np.sqrt(e[..., 0] * e[..., 0] + e[..., 1] * e[..., 1])
+        if exact:
+            self.true_tracking_error = self.decision_information  # [W, R]
+            dx, dy, self.obstacle_distance = tdx, tdy, true_d
+        else:
+            te = self.desired_position - self.position
+            self.true_tracking_error = np.sqrt(te[..., 0] * te[..., 0] + te[..., 1] * te[..., 1])
+            ex, ey = self.est_position[..., 0], self.est_position[..., 1]
+            dx, dy = ex[..., None] - self._obs_x, ey[..., None] - self._obs_y  # [W, R, O]
+            self.obstacle_distance = np.sqrt(dx * dx + dy * dy)  # [W, R, O] (estimated)
         self.obstacle_visible = self.detected & (
             self.obstacle_distance <= sc.sensing.sensor_range
         )
         known = np.where(self.detected, self.obstacle_distance, np.inf)
         self.potential = potential_field(known, sc.potential.gain, sc.potential.influence_radius)
-        rr = self.est_position[:, :, None, :] - self.est_position[:, None, :, :]  # [W, R, R, 2]
-        self.robot_distance = np.where(self._eye_other, _norm(rr), np.inf)
+        ex, ey = self.est_position[..., 0], self.est_position[..., 1]  # [W, R]
+        rx, ry = ex[:, :, None] - ex[:, None, :], ey[:, :, None] - ey[:, None, :]  # [W, R, R]
+        rd = np.sqrt(rx * rx + ry * ry)
+        rd[:, ~self._eye_other] = np.inf
+        self.robot_distance = rd  # [W, R, R], inf on the diagonal
         self.true_obstacle_distance = true_d  # [W, R, O]
-        self.min_obstacle_distance = true_d.min(axis=-1) if self.num_obstacles else np.full(
-            self.position.shape[:2], np.inf)
-        trr = _norm(self.position[:, :, None, :] - self.position[:, None, :, :])
-        self.true_robot_distance = np.where(self._eye_other, trr, np.inf)  # [W, R, R]
-        self._rel_obstacle, self._rel_robot = rel, rr
+        self.min_obstacle_distance = _min_last(true_d)  # [W, R]
+        if exact:
+            self.true_robot_distance = rd
+        else:
+            tx, ty = px[:, :, None] - px[:, None, :], py[:, :, None] - py[:, None, :]
+            trd = np.sqrt(tx * tx + ty * ty)
+            trd[:, ~self._eye_other] = np.inf
+            self.true_robot_distance = trd  # [W, R, R]
+        self._rel_obstacle, self._rel_robot = (dx, dy), (rx, ry)
 
     # ------------------------------------------------------------------ tasks
-    def _task_bank(self, ref_pos: np.ndarray, ref_vel: np.ndarray):
-        """Jacobians ``[W, R, B, 2, 2]`` and velocities ``[W, R, B, 2]`` of every bank task."""
+    def _velocity_2d(self, slot: int, idx, ref_pos: np.ndarray, ref_vel: np.ndarray):
+        """Own velocity ``[..., 2]`` of the 2-D bank task ``slot`` (J = I) for robots ``idx``
+        (an index into the ``[W, R]`` axes; ``...`` for all)."""
+        g = self.scenario.gains
+        if slot == _MOTION:
+            return self.desired_velocity[idx] + g.motion * self.tracking_error[idx]
+        p = self.est_position[idx]
+        if slot == _HOLD:
+            return g.hold * (self.hold_anchor[idx] - p)
+        gain = g.human if slot == _HUMAN else g.memory
+        return ref_vel[idx] + gain * (ref_pos[idx] - p)
+
+    def _obstacle_rows(self, needs: np.ndarray):
+        """The active obstacle rows (eq 19-20) of the robots ``needs`` ``[W, R]`` marks.
+
+        Candidates: the detected static obstacles within the activation radius, then the other
+        robots within theirs; the ``k`` nearest, nearest first (ties by candidate index).
+        Returns ``(w, r, rows [n, k, 2], vel [n, k, 2], m [n])`` for the n robots with at least
+        one active row: unit rows ``(p̂ − p_o)ᵀ/‖p̂ − p_o‖`` (zero when inactive), ``J⁺σ`` and
+        the number of active rows.
+        """
         sc = self.scenario
-        W, R = self.num_worlds, self.num_robots
-        k = sc.safety.max_obstacle_rows
-        p = self.est_position
-        jac = np.zeros((W, R, self.bank_size, 2, 2))
-        vel = np.zeros((W, R, self.bank_size, 2))
-        eye = np.eye(2)
-        jac[:, :, _MOTION:_FIRST_OBSTACLE] = eye
-        vel[:, :, _MOTION] = self.desired_velocity + sc.gains.motion * self.tracking_error
-        vel[:, :, _HOLD] = sc.gains.hold * (self.hold_anchor - p)
-        vel[:, :, _HUMAN] = ref_vel + sc.gains.human * (ref_pos - p)
-        vel[:, :, _MEMORY] = ref_vel + sc.gains.memory * (ref_pos - p)
-        # obstacle candidates: detected static obstacles, then the other robots
-        d_obs = np.where(
-            self.detected & (self.obstacle_distance < sc.safety.activation_radius),
-            self.obstacle_distance, np.inf)
-        d_rob = np.where(self.robot_distance < sc.safety.robot_activation_radius,
-                         self.robot_distance, np.inf)
-        dist = np.concatenate([d_obs, d_rob], axis=-1)  # [W, R, O+R]
-        rel = np.concatenate([self._rel_obstacle, self._rel_robot], axis=2)  # [W, R, O+R, 2]
-        safe = np.concatenate([np.full(self.num_obstacles, sc.safety.d_safe),
-                               np.full(R, sc.safety.robot_d_safe)])  # [O+R]
-        n_cand = dist.shape[-1]
-        if n_cand:
-            order = np.argsort(dist, axis=-1, kind="stable")[..., :k]  # nearest first
-            wi, ri = self._grid  # [W, 1, 1], [1, R, 1]
-            d_k = dist[wi, ri, order]  # [W, R, k']
-            active = np.isfinite(d_k)
-            rel_k = rel[wi, ri, order]  # [W, R, k', 2]
-            d_safe_k = safe[order]
-            d_pos = np.where(active, np.maximum(d_k, 1e-9), 1.0)
-            row = np.where(active[..., None], rel_k / d_pos[..., None], 0.0)  # unit, [W,R,k',2]
-            sigma = np.where(active, sc.gains.obstacle * (d_safe_k - d_pos), 0.0)  # eq 20
-            kk = order.shape[-1]
-            jac[:, :, _FIRST_OBSTACLE:_FIRST_OBSTACLE + kk, 0, :] = row
-            vel[:, :, _FIRST_OBSTACLE:_FIRST_OBSTACLE + kk] = row * sigma[..., None]  # J⁺σ
-        return jac, vel
+        k, O, R = sc.safety.max_obstacle_rows, self.num_obstacles, self.num_robots
+        C = O + R
+        cand = np.empty((*needs.shape, C), dtype=bool)  # [W, R, O + R]
+        np.less(self.obstacle_distance, sc.safety.activation_radius, out=cand[..., :O])
+        cand[..., :O] &= self.detected
+        np.less(self.robot_distance, sc.safety.robot_activation_radius, out=cand[..., O:])
+        cand &= needs[..., None]
+        idx = np.flatnonzero(cand)  # the few active candidates, by robot then candidate, [c]
+        if not len(idx):
+            return idx, idx, None, None, None
+        flat, ci = np.divmod(idx, C)  # robot (w·R + r) and candidate of each
+        is_obs = ci < O
+        (dx, dy), (rx, ry) = self._rel_obstacle, self._rel_robot  # [W, R, O], [W, R, R]
+        io, ir = np.where(is_obs, flat * O + ci, 0), np.where(is_obs, 0, flat * R + ci - O)
+        ex = np.where(is_obs, dx.reshape(-1)[io], rx.reshape(-1)[ir])  # p̂ − p_o, [c]
+        ey = np.where(is_obs, dy.reshape(-1)[io], ry.reshape(-1)[ir])
+        d = np.sqrt(ex * ex + ey * ey)  # = the distance sense() computed, [c]
+        # rank of each candidate among its robot's, nearest first, ties by candidate index
+        new = np.empty(len(flat), dtype=bool)
+        new[0], new[1:] = True, flat[1:] != flat[:-1]
+        start = np.flatnonzero(new)
+        size = np.diff(np.append(start, len(flat)))  # candidates per robot, [n]
+        rank = np.zeros(len(flat), dtype=np.int64)
+        for s in range(1, int(size.max())):  # pairs s apart within a robot's candidates
+            same = flat[s:] == flat[:-s]
+            lo, hi = d[:-s], d[s:]  # the earlier (lower index) and the later candidate
+            rank[s:] += same & (lo <= hi)
+            rank[:-s] += same & (hi < lo)
+        keep = rank < k
+        group = (np.cumsum(new) - 1)[keep]  # robot number of each kept candidate
+        rank, ci, ex, ey, d = rank[keep], ci[keep], ex[keep], ey[keep], d[keep]
+        d_pos = np.maximum(d, 1e-9)
+        row_x, row_y = ex / d_pos, ey / d_pos  # unit rows, [c]
+        sigma = sc.gains.obstacle * (self._cand_safe[ci] - d_pos)  # eq 20, [c]
+        n = len(start)
+        rows, vel = np.zeros((n, k, 2)), np.zeros((n, k, 2))
+        rows[group, rank, 0], rows[group, rank, 1] = row_x, row_y
+        vel[group, rank, 0], vel[group, rank, 1] = row_x * sigma, row_y * sigma  # J⁺σ
+        w_r = np.divmod(flat[start], R)
+        return w_r[0], w_r[1], rows, vel, np.minimum(size, k)
 
     def fused_reference(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray):
-        """The NSBC composite velocity ``[W, R, 2]`` for each robot's mode (eq 7-8)."""
-        jac, vel = self._task_bank(ref_pos, ref_vel)
-        slots = self.mode_table[mode]  # [W, R, L]
-        wi, ri = self._grid
-        return fuse(jac[wi, ri, slots], vel[wi, ri, slots])  # [W, R, L, 2, 2], [W, R, L, 2]
+        """The NSBC composite velocity ``[W, R, 2]`` for each robot's mode (eq 7-8).
+
+        A stack whose first non-zero task is 2-D (J = I, full rank) executes that task alone:
+        its projector is exactly I, so nothing below it gets any null space (``v = v_2d``). Only
+        the robots with active obstacle rows above their first 2-D task go through
+        :func:`~hmrcs_marl.nsbc.fuse`: their m active rows, nearest first, then that task
+        (inactive, zero rows add and remove nothing); robots with the same m go together.
+        Stacks of other shapes are fused whole, from the task bank (slot 0 null, the 2-D tasks,
+        the obstacle rows).
+        """
+        first = self.mode_first_2d[mode]  # [W, R] bank slot of each robot's first 2-D task
+        v = np.zeros((*mode.shape, 2))  # [W, R, 2]
+        for slot in range(_MOTION, _FIRST_OBSTACLE):
+            sel = first == slot
+            if sel.any():
+                np.copyto(v, self._velocity_2d(slot, ..., ref_pos, ref_vel), where=sel[..., None])
+        v += 0.0  # as fuse's 0 + v (−0 → +0)
+        wi, ri, rows, vel, count = self._obstacle_rows(~self.mode_leads_2d[mode])
+        if rows is None:
+            return v
+        n, k = rows.shape[:2]
+        sub_mode, sub_first = mode[wi, ri], first[wi, ri]  # [n]
+        v_2d = np.zeros((n, 2))  # each robot's first 2-D task's velocity
+        for slot in range(_MOTION, _FIRST_OBSTACLE):
+            sel = sub_first == slot
+            if sel.any():
+                v_2d[sel] = self._velocity_2d(slot, (wi[sel], ri[sel]), ref_pos, ref_vel)
+        simple = self.mode_rows_first[sub_mode]  # [n]
+        for m in range(1, k + 1):
+            sel = np.flatnonzero(simple & (count == m))
+            if not len(sel):
+                continue
+            jac = np.zeros((len(sel), m + 1, 2, 2))  # m rows, then the 2-D task (J = I)
+            jac[:, :m, 0, :] = rows[sel, :m]
+            has_2d = sub_first[sel] != _NULL
+            jac[:, m, 0, 0] = jac[:, m, 1, 1] = has_2d
+            v[wi[sel], ri[sel]] = fuse(jac, np.concatenate([vel[sel, :m], v_2d[sel, None]], 1))
+        if not simple.all():  # other stack shapes: the whole stack from the task bank
+            sel = np.flatnonzero(~simple)
+            jac = np.zeros((len(sel), self.bank_size, 2, 2))  # [n', B, 2, 2]
+            bank_v = np.zeros((len(sel), self.bank_size, 2))  # [n', B, 2]
+            jac[:, _MOTION:_FIRST_OBSTACLE] = np.eye(2)
+            for slot in range(_MOTION, _FIRST_OBSTACLE):
+                bank_v[:, slot] = self._velocity_2d(slot, (wi[sel], ri[sel]), ref_pos, ref_vel)
+            jac[:, _FIRST_OBSTACLE:, 0, :] = rows[sel]
+            bank_v[:, _FIRST_OBSTACLE:] = vel[sel]
+            slots, i = self.mode_table[sub_mode[sel]], np.arange(len(sel))[:, None]
+            v[wi[sel], ri[sel]] = fuse(jac[i, slots], bank_v[i, slots])
+        return v
 
     # ------------------------------------------------------------------ step
     def step(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray) -> None:
