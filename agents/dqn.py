@@ -3,8 +3,13 @@
 The paper's Algorithm 1 for every robot i: a dueling Q-network over the priority orders,
 ε-greedy exploration decaying by γ_ε per step, prioritized replay of capacity N_D, and a target
 network hard-copied every N_C gradient steps. The K agents are independent — own weights, own
-replay, own ε — but their forward and backward passes run as one computation: the K networks'
-parameters are stacked (``torch.func.stack_module_state``) and evaluated with ``torch.vmap``.
+replay, own ε — but their forward and backward passes run as one computation: each agent's
+network is built (and initialised) as a :class:`DuelingQNetwork` on an rsl_rl ``MLP`` trunk, the
+K networks' parameters are stacked (``torch.func.stack_module_state``: one ``[K, ...]`` tensor per
+parameter) and every layer of all K networks is one batched matmul (``torch.bmm``). These are the
+same kernels ``torch.vmap(functional_call)`` dispatches to — bit for bit the same numbers — without
+its per-call pytree and module-swapping overhead. One Adam (``foreach``; elementwise, so it is K
+independent Adams) updates the stacked tensors; gradients are clipped per agent.
 
 Dueling head. The paper writes ``q = V + A``. That sum is not identifiable (adding a constant to
 V and subtracting it from A gives the same q), so, as Wang et al. 2016 do, we subtract the mean
@@ -18,7 +23,6 @@ agents (which keeps the agents' gradients separate).
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import os
 import tempfile
@@ -138,6 +142,19 @@ class DuelingQNetwork(nn.Module):
         return self.value(h) + a - a.mean(dim=-1, keepdim=True)
 
 
+def _trunk_plan(net: DuelingQNetwork) -> list[tuple[str, str, nn.Module | None]]:
+    """``(weight name, bias name, activation or None)`` per linear layer of the rsl_rl trunk."""
+    plan: list[tuple[str, str, nn.Module | None]] = []
+    for name, module in net.trunk.named_children():
+        if isinstance(module, nn.Linear):
+            plan.append((f"trunk.{name}.weight", f"trunk.{name}.bias", None))
+        elif plan and plan[-1][2] is None and not any(True for _ in module.parameters()):
+            plan[-1] = (plan[-1][0], plan[-1][1], module)  # elementwise activation
+        else:
+            raise TypeError(f"DQNAgents: unsupported trunk layer {module!r}")
+    return plan
+
+
 @dataclass
 class _Stats:
     env_steps: int = 0
@@ -175,13 +192,14 @@ class DQNAgents:
             torch.manual_seed(int(init_seq.generate_state(1)[0]))
             nets = [DuelingQNetwork(obs_dim, num_actions, cfg.hidden_dims, cfg.activation)
                     for _ in range(num_agents)]
-        self._base = copy.deepcopy(nets[0]).to("meta")
-        params, buffers = torch.func.stack_module_state(nets)
+        self._trunk_plan = _trunk_plan(nets[0])
+        params, _ = torch.func.stack_module_state(nets)
         self.params = {k: v.detach().clone().requires_grad_(True) for k, v in params.items()}
-        self.buffers = buffers
         self.target = {k: v.detach().clone() for k, v in self.params.items()}
         self.normalizer = EmpiricalNormalization((num_agents, obs_dim))
-        self.optimizer = torch.optim.Adam(self.params.values(), lr=cfg.learning_rate)
+        # foreach: the same elementwise updates as the default single-tensor Adam, in fewer calls
+        self.optimizer = torch.optim.Adam(self.params.values(), lr=cfg.learning_rate,
+                                          foreach=True)
         self.replay = PrioritizedReplay(num_agents, cfg.buffer_capacity, obs_dim, cfg.per_alpha,
                                         cfg.per_eps)
         self.epsilon = np.full(num_agents, cfg.epsilon_start)
@@ -212,16 +230,29 @@ class DQNAgents:
         return cls(obs_space.shape[0], int(act_space.n), k, config, seed, scenario)
 
     # ------------------------------------------------------------------ networks
-    def _q(self, params: dict, obs: torch.Tensor) -> torch.Tensor:
-        """Q values of every agent: ``obs [K, n, D]`` → ``[K, n, A]`` (one vmapped call)."""
-        def one(p, b, x):
-            return torch.func.functional_call(self._base, (p, b), (x,))
+    def _q(self, params: dict[str, torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
+        """Q values of every agent: ``obs [K, n, D]`` → ``[K, n, A]``.
 
-        return torch.vmap(one)(params, self.buffers, obs)
+        Layer by layer ``x W_kᵀ + b_k`` for all K agents in one ``bmm`` — the same operations,
+        in the same order, as ``vmap(functional_call(DuelingQNetwork))``."""
+        x = obs
+        for weight, bias, act in self._trunk_plan:
+            x = torch.bmm(x, params[weight].mT) + params[bias][:, None]
+            if act is not None:
+                x = act(x)
+        v = torch.bmm(x, params["value.weight"].mT) + params["value.bias"][:, None]
+        a = torch.bmm(x, params["advantage.weight"].mT) + params["advantage.bias"][:, None]
+        return v + a - a.mean(dim=-1, keepdim=True)
+
+    def _normalize(self, x: torch.Tensor) -> torch.Tensor:
+        """The normaliser applied to per-agent batches ``[K, n, D]`` (no transposes): the same
+        elementwise ``(x − mean) / (std + eps)`` as ``EmpiricalNormalization.forward``."""
+        nz = self.normalizer
+        return (x - nz._mean[0, :, None]) / (nz._std[0, :, None] + nz.eps)
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Greedy Q values ``[W, K, A]`` for normalized-on-the-fly observations ``[W, K, D]``."""
-        with torch.no_grad():
+        with torch.inference_mode():
             x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
             x = self.normalizer(x)  # [W, K, D]
             return self._q(self.params, x.transpose(0, 1)).transpose(0, 1).numpy()
@@ -279,8 +310,8 @@ class DQNAgents:
             return None
         slots, weights, (o, a, r, o2, d) = self.replay.sample(cfg.batch_size, self.beta(),
                                                               self.replay_rng)
-        obs = self.normalizer(torch.as_tensor(o).transpose(0, 1)).transpose(0, 1)  # [K, n, D]
-        nxt = self.normalizer(torch.as_tensor(o2).transpose(0, 1)).transpose(0, 1)
+        obs = self._normalize(torch.as_tensor(o))  # [K, n, D]
+        nxt = self._normalize(torch.as_tensor(o2))
         act = torch.as_tensor(a)
         with torch.no_grad():
             q_next_target = self._q(self.target, nxt)  # q̂(s', ·), [K, n, A]
@@ -306,13 +337,15 @@ class DQNAgents:
         return loss
 
     def _clip_per_agent(self, max_norm: float) -> None:
+        """Scale each agent's gradient (all its parameters together) to norm ≤ ``max_norm``."""
         grads = [p.grad for p in self.params.values() if p.grad is not None]
         if not grads:
             return
         sq = sum(g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads)  # [K]
         scale = (max_norm / (sq.sqrt() + 1e-6)).clamp(max=1.0)
-        for g in grads:
-            g.mul_(scale.reshape(-1, *([1] * (g.dim() - 1))))
+        if bool((scale < 1.0).any()):  # scaling by exactly 1 would change nothing
+            torch._foreach_mul_(grads, [scale.reshape(-1, *([1] * (g.dim() - 1)))
+                                        for g in grads])
 
     def sync_target(self) -> None:
         """Hard copy q̂ ← q (Algorithm 1 line 15)."""
