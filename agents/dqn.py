@@ -26,6 +26,8 @@ from __future__ import annotations
 import dataclasses
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,6 +49,20 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+@contextmanager
+def _intra_op_threads(n: int | None) -> Iterator[None]:
+    """Run the block with ``n`` torch intra-op threads, then restore the caller's setting."""
+    old = torch.get_num_threads()
+    if n is None or n == old:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
 
 
 class CheckpointError(ValueError):
@@ -175,7 +191,15 @@ class DQNAgents:
         config: hyperparameters.
         seed: seeds weight init (in a forked torch RNG), exploration and replay sampling.
         scenario: scenario name stored in checkpoints.
+
+    ``num_threads`` (default 1): torch intra-op threads while acting and learning (the
+    caller's setting is restored afterwards; None leaves it alone). These networks are far too
+    small for intra-op parallelism to pay, and on a busy machine every parallel kernel waits for
+    a descheduled thread — milliseconds for a microsecond operation. The results do not depend
+    on it (tested).
     """
+
+    num_threads: int | None = 1
 
     def __init__(self, obs_dim: int, num_actions: int, num_agents: int,
                  config: DQNConfig | None = None, seed: int = 0, scenario: str = ""):
@@ -252,7 +276,7 @@ class DQNAgents:
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Greedy Q values ``[W, K, A]`` for normalized-on-the-fly observations ``[W, K, D]``."""
-        with torch.inference_mode():
+        with torch.inference_mode(), _intra_op_threads(self.num_threads):
             x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
             x = self.normalizer(x)  # [W, K, D]
             return self._q(self.params, x.transpose(0, 1)).transpose(0, 1).numpy()
@@ -305,9 +329,13 @@ class DQNAgents:
 
     def learn(self) -> float | None:
         """One gradient step for every agent (None until ``learning_starts`` transitions)."""
-        cfg = self.config
-        if len(self.replay) < max(cfg.learning_starts, 1):
+        if len(self.replay) < max(self.config.learning_starts, 1):
             return None
+        with _intra_op_threads(self.num_threads):
+            return self._learn()
+
+    def _learn(self) -> float:
+        cfg = self.config
         slots, weights, (o, a, r, o2, d) = self.replay.sample(cfg.batch_size, self.beta(),
                                                               self.replay_rng)
         obs = self._normalize(torch.as_tensor(o))  # [K, n, D]

@@ -42,6 +42,11 @@ class PrioritizedReplay:
         self.cursor = 0
         self.max_priority = 1.0
         self._agents = np.arange(num_agents)[:, None]  # [K, 1]
+        # flat (1-D) indexing is much cheaper than [K, n] fancy indexing of a 2-D array
+        self._flat_tree = self.tree.reshape(-1)  # a view
+        self._tree_offset = self._agents * (2 * self.leaves)  # [K, 1]
+        self._row_offset = self._agents * capacity  # [K, 1]
+        self._depth = self.leaves.bit_length() - 1  # every leaf is this many levels down
 
     def __len__(self) -> int:
         return self.size
@@ -49,22 +54,24 @@ class PrioritizedReplay:
     # ------------------------------------------------------------------ tree
     def _set(self, slots: np.ndarray, priority: np.ndarray) -> None:
         """Set leaf priorities ``[K, n]`` (already raised to α) and refresh their ancestors."""
+        tree, off = self._flat_tree, self._tree_offset
         node = slots + self.leaves  # [K, n]
-        self.tree[self._agents, node] = priority
-        while node.max() > 1:
+        tree[node + off] = priority
+        for _ in range(self._depth):
             node = node // 2
-            self.tree[self._agents, node] = (self.tree[self._agents, 2 * node]
-                                             + self.tree[self._agents, 2 * node + 1])
+            left = 2 * node + off
+            tree[node + off] = tree[left] + tree[left + 1]
 
     def _find(self, mass: np.ndarray) -> np.ndarray:
         """Leaf slots ``[K, n]`` holding the prefix-sum positions ``mass`` ``[K, n]``."""
+        tree, off = self._flat_tree, self._tree_offset
         node = np.ones(mass.shape, dtype=np.int64)
-        while node[0, 0] < self.leaves:
+        for _ in range(self._depth):
             left = 2 * node
-            left_mass = self.tree[self._agents, left]
+            left_mass = tree[left + off]
             go_right = mass > left_mass
             mass = np.where(go_right, mass - left_mass, mass)
-            node = np.where(go_right, left + 1, left)
+            node = left + go_right
         return np.minimum(node - self.leaves, self.size - 1)
 
     # ------------------------------------------------------------------ api
@@ -98,12 +105,14 @@ class PrioritizedReplay:
         total = self.tree[:, 1:2]  # [K, 1]
         edges = (np.arange(batch_size) + rng.random((self.k, batch_size))) / batch_size
         slots = self._find(edges * total)
-        prob = self.tree[self._agents, slots + self.leaves] / total  # P(i)
+        prob = self._flat_tree[slots + self.leaves + self._tree_offset] / total  # P(i)
         weights = (self.size * prob) ** (-beta)
         weights /= weights.max(axis=1, keepdims=True)
-        a = self._agents
-        batch = (self.obs[a, slots], self.action[a, slots], self.reward[a, slots],
-                 self.next_obs[a, slots], self.done[a, slots])
+        rows = slots + self._row_offset  # [K, n] into the [K · capacity] flattened buffers
+        k, cap = self.k, self.capacity
+        batch = (self.obs.reshape(k * cap, -1)[rows], self.action.reshape(-1)[rows],
+                 self.reward.reshape(-1)[rows], self.next_obs.reshape(k * cap, -1)[rows],
+                 self.done.reshape(-1)[rows])
         return slots, weights.astype(np.float32), batch
 
     def update_priorities(self, slots: np.ndarray, td_error: np.ndarray) -> None:
