@@ -268,11 +268,11 @@ class DQNAgents:
         a = torch.bmm(x, params["advantage.weight"].mT) + params["advantage.bias"][:, None]
         return v + a - a.mean(dim=-1, keepdim=True)
 
-    def _normalize(self, x: torch.Tensor) -> torch.Tensor:
-        """The normaliser applied to per-agent batches ``[K, n, D]`` (no transposes): the same
-        elementwise ``(x − mean) / (std + eps)`` as ``EmpiricalNormalization.forward``."""
+    def _normalizer_stats(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``mean [K, 1, D]`` and ``std + eps [K, 1, D]`` of the normaliser: ``(x − mean) / that``
+        is ``EmpiricalNormalization.forward`` for per-agent batches ``[K, n, D]``."""
         nz = self.normalizer
-        return (x - nz._mean[0, :, None]) / (nz._std[0, :, None] + nz.eps)
+        return nz._mean[0, :, None], nz._std[0, :, None] + nz.eps
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Greedy Q values ``[W, K, A]`` for normalized-on-the-fly observations ``[W, K, D]``."""
@@ -338,8 +338,9 @@ class DQNAgents:
         cfg = self.config
         slots, weights, (o, a, r, o2, d) = self.replay.sample(cfg.batch_size, self.beta(),
                                                               self.replay_rng)
-        obs = self._normalize(torch.as_tensor(o))  # [K, n, D]
-        nxt = self._normalize(torch.as_tensor(o2))
+        mean, scale = self._normalizer_stats()
+        obs = (torch.as_tensor(o) - mean) / scale  # [K, n, D], normalised
+        nxt = (torch.as_tensor(o2) - mean) / scale
         act = torch.as_tensor(a)
         with torch.no_grad():
             q_next_target = self._q(self.target, nxt)  # q̂(s', ·), [K, n, A]
@@ -368,6 +369,11 @@ class DQNAgents:
         """Scale each agent's gradient (all its parameters together) to norm ≤ ``max_norm``."""
         grads = [p.grad for p in self.params.values() if p.grad is not None]
         if not grads:
+            return
+        # Cheap exit: every agent's norm is at most the norm over all agents; below the
+        # threshold (with a margin for rounding) every scale below would be exactly 1.
+        total = float(torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads))))
+        if total * (1 + 1e-4) + 1e-6 < max_norm:
             return
         sq = sum(g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads)  # [K]
         scale = (max_norm / (sq.sqrt() + 1e-6)).clamp(max=1.0)

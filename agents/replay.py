@@ -53,14 +53,19 @@ class PrioritizedReplay:
 
     # ------------------------------------------------------------------ tree
     def _set(self, slots: np.ndarray, priority: np.ndarray) -> None:
-        """Set leaf priorities ``[K, n]`` (already raised to α) and refresh their ancestors."""
-        tree, off = self._flat_tree, self._tree_offset
-        node = slots + self.leaves  # [K, n]
-        tree[node + off] = priority
-        for _ in range(self._depth):
-            node = node // 2
-            left = 2 * node + off
-            tree[node + off] = tree[left] + tree[left + 1]
+        """Set leaf priorities ``[K, n]`` (already raised to α) and refresh the sums above.
+
+        Every inner node is re-summed level by level (``tree[i] = tree[2i] + tree[2i+1]``,
+        one vectorized add per level): the same values as walking up from the changed
+        leaves, since that invariant holds for every node, but ~14 array operations instead
+        of ~10 per level for the walk."""
+        tree = self.tree
+        self._flat_tree[slots + self.leaves + self._tree_offset] = priority
+        lo = self.leaves
+        while lo > 1:
+            half = lo // 2
+            np.add(tree[:, lo:2 * lo:2], tree[:, lo + 1:2 * lo:2], out=tree[:, half:lo])
+            lo = half
 
     def _find(self, mass: np.ndarray) -> np.ndarray:
         """Leaf slots ``[K, n]`` holding the prefix-sum positions ``mass`` ``[K, n]``."""

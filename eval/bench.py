@@ -92,12 +92,19 @@ def bench_vector_env(batch_sizes: tuple[int, ...] = (1, 64, 1024)) -> list[dict[
     return rows
 
 
-def bench_dqn(steps: int = 300, latency_calls: int = 2000) -> dict[str, float]:
+def bench_dqn(steps: int = 300, latency_calls: int = 2000,
+              rounds: int = 5) -> dict[str, float]:
     """Gradient steps/s of the three batched agents against three separate networks updated
-    in a Python loop (same sizes, same batch), and act() latency for all robots."""
+    in a Python loop, and act() latency for all robots.
+
+    The peer is three ``DuelingQNetwork`` (rsl_rl MLP trunk, same sizes), each with its own
+    target network and its own Adam (the same ``foreach`` implementation the agents use),
+    trained on the same replay with the same batch size, loss and per-network gradient clip,
+    under the same torch intra-op thread count as the agents. Both are timed in ``rounds``
+    interleaved rounds so machine noise hits both alike."""
     import torch
 
-    from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig, DuelingQNetwork
+    from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig, DuelingQNetwork, _intra_op_threads
 
     obs_dim, n_act, k, batch = 21, 3, 3, 64
     cfg = DQNConfig(learning_starts=batch, batch_size=batch)
@@ -107,17 +114,12 @@ def bench_dqn(steps: int = 300, latency_calls: int = 2000) -> dict[str, float]:
         o = rng.normal(size=(k, 10, obs_dim)).astype(np.float32)
         agents.observe(o, rng.integers(0, n_act, (k, 10)), rng.normal(size=(k, 10)), o,
                        np.zeros((k, 10)))
-    agents.learn()
-    t = time.perf_counter()
-    for _ in range(steps):
-        agents.learn()
-    batched = steps / (time.perf_counter() - t)
     # peer: three nn.Modules, three optimizers, the same replay and loss, updated in a loop
     nets = [DuelingQNetwork(obs_dim, n_act, cfg.hidden_dims) for _ in range(k)]
     targets = [DuelingQNetwork(obs_dim, n_act, cfg.hidden_dims) for _ in range(k)]
-    opts = [torch.optim.Adam(n.parameters(), lr=cfg.learning_rate) for n in nets]
-    t = time.perf_counter()
-    for _ in range(steps):
+    opts = [torch.optim.Adam(n.parameters(), lr=cfg.learning_rate, foreach=True) for n in nets]
+
+    def looped_step() -> None:
         slots, w, (o, a, r, o2, d) = agents.replay.sample(batch, 0.4, rng)
         tds = []
         for i in range(k):
@@ -134,9 +136,28 @@ def bench_dqn(steps: int = 300, latency_calls: int = 2000) -> dict[str, float]:
             opts[i].step()
             tds.append(td.detach().numpy())
         agents.replay.update_priorities(slots, np.stack(tds))
-    looped = steps / (time.perf_counter() - t)
+
+    agents.learn()  # warm-up, both
+    with _intra_op_threads(agents.num_threads):
+        looped_step()
+    per_round = max(1, steps // rounds)
+    t_batched = t_looped = 0.0
+    for _ in range(rounds):
+        t = time.perf_counter()
+        for _ in range(per_round):
+            agents.learn()
+        t_batched += time.perf_counter() - t
+        t = time.perf_counter()
+        with _intra_op_threads(agents.num_threads):
+            for _ in range(per_round):
+                looped_step()
+        t_looped += time.perf_counter() - t
+    batched = rounds * per_round / t_batched
+    looped = rounds * per_round / t_looped
     agents.explore = False
     o = rng.normal(size=(1, k, obs_dim)).astype(np.float32)
+    for _ in range(50):
+        agents.act_batch(o)
     lat = []
     for _ in range(latency_calls):
         t = time.perf_counter()
