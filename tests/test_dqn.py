@@ -219,3 +219,100 @@ def test_agents_for_a_gymnasium_env_and_a_pettingzoo_env():
     assert (par.obs_dim, par.num_actions, par.num_agents) == (21, 3, 3)
     with pytest.raises(TypeError, match="Discrete action"):
         DQNAgents.for_env(gym.make("Pendulum-v1"))
+
+
+def test_one_learn_step_equals_k_separate_rsl_rl_networks_with_their_own_adam():
+    """learn() on the stacked agents = K separate DuelingQNetwork (rsl_rl MLP trunk) each with
+    its own target net, torch Adam and gradient clip, on the same sampled batch."""
+    cfg = DQNConfig(hidden_dims=(32, 32), learning_starts=16, batch_size=16, grad_clip=0.05,
+                    double_dqn=True, learning_rate=1e-2)
+    agents = DQNAgents(5, 3, 3, cfg, seed=7)
+    rng = np.random.default_rng(3)
+    for _ in range(8):
+        o = rng.normal(size=(3, 4, 5)).astype(np.float32) * 2 + 1
+        agents.observe(o, rng.integers(0, 3, (3, 4)), rng.normal(size=(3, 4)), o[:, ::-1],
+                       (rng.random((3, 4)) < 0.2).astype(np.float32))
+    nets, targets = [], []
+    for k in range(3):
+        net, tgt = DuelingQNetwork(5, 3, (32, 32)), DuelingQNetwork(5, 3, (32, 32))
+        net.load_state_dict({n: agents.params[n][k].detach().clone() for n in agents.params})
+        tgt.load_state_dict({n: agents.target[n][k].clone() for n in agents.target})
+        nets.append(net)
+        targets.append(tgt)
+    sampled = {}
+    real_sample = agents.replay.sample
+
+    def spy(*args):
+        sampled["batch"] = out = real_sample(*args)
+        return out
+
+    agents.replay.sample = spy
+    mean, std = agents.normalizer._mean[0], agents.normalizer._std[0]
+    agents.learn()
+    _, w, (o, a, r, o2, d) = sampled["batch"]
+    for k, net in enumerate(nets):
+        opt = torch.optim.Adam(net.parameters(), lr=cfg.learning_rate)
+        x = (torch.as_tensor(o[k]) - mean[k]) / (std[k] + agents.normalizer.eps)
+        x2 = (torch.as_tensor(o2[k]) - mean[k]) / (std[k] + agents.normalizer.eps)
+        with torch.no_grad():
+            best = targets[k](x2).gather(-1, net(x2).argmax(-1, keepdim=True))[:, 0]
+            y = torch.as_tensor(r[k]) + cfg.gamma * (1 - torch.as_tensor(d[k])) * best
+        q = net(x).gather(-1, torch.as_tensor(a[k])[:, None])[:, 0]
+        loss = (torch.as_tensor(w[k]) * (y - q).pow(2)).mean()
+        loss.backward()
+        norm = torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
+        assert norm > cfg.grad_clip  # the clip is exercised
+        opt.step()
+        for n, p in net.named_parameters():
+            torch.testing.assert_close(agents.params[n][k].detach(), p.detach(), rtol=1e-5,
+                                       atol=1e-6, msg=f"agent {k} {n}")
+
+
+def test_acting_and_learning_restore_the_callers_thread_count():
+    agents = DQNAgents(2, 2, 2, DQNConfig(hidden_dims=(8, 8), learning_starts=4, batch_size=4))
+    _fill(agents, np.random.default_rng(0), 8)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        agents.act_batch(np.zeros((1, 2, 2), np.float32))
+        agents.learn()
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_learning_does_not_depend_on_the_thread_count():
+    def run(threads):
+        agents = DQNAgents(4, 3, 3, DQNConfig(hidden_dims=(256, 256), learning_starts=64,
+                                              batch_size=64, grad_clip=0.1), seed=1)
+        agents.num_threads = threads
+        rng = np.random.default_rng(0)
+        for _ in range(80):
+            o = rng.normal(size=(3, 4, 4)).astype(np.float32)
+            agents.observe(o, rng.integers(0, 3, (3, 4)), rng.normal(size=(3, 4)), o,
+                           np.zeros((3, 4), np.float32))
+            agents.learn()
+        return agents
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        one, two = run(1), run(None)
+    finally:
+        torch.set_num_threads(before)
+    for k in one.params:
+        assert torch.equal(one.params[k], two.params[k]), k
+
+
+def test_sum_tree_nodes_are_the_sums_of_their_children():
+    buf = PrioritizedReplay(2, 13, 1)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        n = 3
+        buf.add(np.zeros((2, n, 1)), np.zeros((2, n), int), np.zeros((2, n)),
+                np.zeros((2, n, 1)), np.zeros((2, n)))
+        slots, _, _ = buf.sample(6, 0.5, rng)
+        buf.update_priorities(slots, rng.normal(size=(2, 6)))
+    inner = np.arange(1, buf.leaves)
+    np.testing.assert_array_equal(buf.tree[:, inner], buf.tree[:, 2 * inner]
+                                  + buf.tree[:, 2 * inner + 1])
