@@ -276,9 +276,10 @@ class DQNAgents:
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Greedy Q values ``[W, K, A]`` for normalized-on-the-fly observations ``[W, K, D]``."""
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        nz = self.normalizer
         with torch.inference_mode(), _intra_op_threads(self.num_threads):
-            x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
-            x = self.normalizer(x)  # [W, K, D]
+            x = (x - nz._mean) / (nz._std + nz.eps)  # EmpiricalNormalization.forward, [W, K, D]
             return self._q(self.params, x.transpose(0, 1)).transpose(0, 1).numpy()
 
     # ------------------------------------------------------------------ acting
