@@ -75,3 +75,36 @@ def test_ctrl_c_saves_a_checkpoint_and_returns(tmp_path, monkeypatch):
     assert agents.stats.env_steps == 25  # stopped where it was interrupted
     assert DQNAgents.load(tmp_path / "checkpoint.pt").stats.env_steps == 25
     assert (tmp_path / "td_loss.csv").exists()
+
+
+def test_safety_penalty_reaches_the_training_reward_only(tmp_path, monkeypatch):
+    import hmrcs_marl.agents.train as train_mod
+
+    made = []
+
+    class Recording(train_mod.HMRCSVectorEnv):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(train_mod, "HMRCSVectorEnv", Recording)
+    cfg = TrainConfig(num_worlds=2, total_steps=10, max_cycles=10, eval_every=10,
+                      eval_seeds=(0,), safety_penalty=60.0,
+                      dqn=DQNConfig(hidden_dims=(16, 16), learning_starts=8, batch_size=8))
+    train(cfg, tmp_path, progress=False)
+    trained, evaluated = made  # the training env, then the greedy evaluation's
+    assert trained.scenario.reward.safety_penalty == 60.0
+    assert trained.engine.scenario.reward.safety_penalty == 60.0
+    assert evaluated.scenario.reward.safety_penalty == 12.0  # eq 26, the unmodified scenario
+    # by default the scenario's penalty is kept
+    assert TrainConfig().safety_penalty is None
+
+
+def test_cli_safety_penalty_flag(tmp_path, monkeypatch):
+    import hmrcs_marl.agents.train as train_mod
+
+    seen = []
+    monkeypatch.setattr(train_mod, "train", lambda cfg, out, **kw: seen.append(cfg))
+    assert main(["train", "--out", str(tmp_path), "--safety-penalty", "40", "--quiet"]) == 0
+    assert main(["train", "--out", str(tmp_path), "--quiet"]) == 0
+    assert [c.safety_penalty for c in seen] == [40.0, None]
