@@ -65,7 +65,8 @@ Reload (KT)
     than ``path_tolerance`` from the memorized path, the tracking error exceeds the memory's
     largest by ``error_margin``, an obstacle comes closer than the collision distance plus
     ``collision_margin``, or the reload lasts longer than ``duration_factor`` × the stored
-    duration.
+    duration. After a failed reload the robot is not reloaded again before the human has
+    handed it back or it has been out of distress for ``retry_after`` seconds.
 
 The wrapped human keeps running every step (its random streams stay aligned) but does not see
 the robots the knowledge base drives. ``infos`` carry ``kb_match_distance``,
@@ -151,6 +152,9 @@ class KnowledgeBaseConfig:
     """Envelope: abort when an obstacle is closer than the collision distance + this (m)."""
     duration_factor: float = 1.5
     """Envelope: abort a reload lasting longer than this × the stored duration."""
+    retry_after: float = 5.0
+    """After a failed reload: seconds out of distress before the robot may be reloaded again
+    (or the human's hand-back)."""
     path_spacing: float = 0.1
     """Memorized path (envelope) points are kept at least this far apart (m)."""
 
@@ -238,7 +242,7 @@ class MemoryIndex:
         self.envelope = self._pad([m.envelope_obstacles for m in self.memories])  # [N, E, 2]
         # obstacle sets grouped by size: k → (rows [N_k], points [N_k, k, 2])
         self.by_count: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        for k in np.unique(self.count):
+        for k in np.unique(self.count[self.count > 0]):  # keys without obstacles never match
             rows = np.flatnonzero(self.count == k)
             pts = np.array([self.memories[i].key_obstacles for i in rows]).reshape(-1, k, 2)
             self.by_count[int(k)] = (rows, pts)
@@ -472,8 +476,10 @@ class KnowledgeBaseAgent:
         self.path_len = np.zeros((W, R), dtype=np.int64)
         self.seen = np.zeros((W, R, O), dtype=bool)
         self.max_error = np.zeros((W, R))
-        # reloads in progress
+        # reloads in progress; a failed one blocks reloading until the distress ends
         self.reloading = np.zeros((W, R), dtype=bool)
+        self.blocked = np.zeros((W, R), dtype=bool)
+        self.calm_steps = np.zeros((W, R), dtype=np.int64)  # steps out of distress
         self.reload_row = np.full((W, R), -1, dtype=np.int64)
         self.reload_steps = np.zeros((W, R), dtype=np.int64)
         self.release = TrapClearedHandBack()
@@ -487,14 +493,15 @@ class KnowledgeBaseAgent:
     def reset_worlds(self, worlds: np.ndarray, seeds: list[np.random.SeedSequence]) -> None:
         worlds = np.asarray(worlds)
         self.human.reset_worlds(worlds, seeds)
-        for arr in (self.history_filled, self.prev_distress, self.reloading, self.seen,
-                    self.human_driving):
+        for arr in (self.history_filled, self.prev_distress, self.reloading, self.blocked,
+                    self.seen, self.human_driving):
             arr[worlds] = False
         self.onset_time[worlds] = np.nan
         self.path_len[worlds] = 0
         self.max_error[worlds] = 0.0
         self.reload_row[worlds] = -1
         self.reload_steps[worlds] = 0
+        self.calm_steps[worlds] = 0
         self.match_distance[worlds] = np.nan
         self.match_confidence[worlds] = np.nan
         self.release._reset_hand_back_worlds(worlds)
@@ -558,7 +565,10 @@ class KnowledgeBaseAgent:
 
         # 4. recognise: every step, the robots in distress that nobody drives (events: rare)
         failed = np.zeros((W, R), dtype=bool)
-        ask = s.in_distress & alive & ~self.reloading & ~self.human_driving & ~s.under_control
+        self.calm_steps = np.where(s.in_distress, 0, self.calm_steps + 1)
+        self.blocked &= self.calm_steps * s.dt < cfg.retry_after
+        ask = (s.in_distress & alive & ~self.reloading & ~self.human_driving & ~s.under_control
+               & ~self.blocked)
         heading = None
         if ask.any():
             heading = situation_frame(s)  # [W, R, 2]
@@ -594,6 +604,7 @@ class KnowledgeBaseAgent:
         ref_vel = np.zeros((W, R, 2))
         if self.reloading.any():
             failed = self._reload_checks(s)
+            self.blocked |= failed
             idx = np.nonzero(self.reloading)
             if idx[0].size:
                 rows = self.reload_row[idx]
@@ -619,6 +630,7 @@ class KnowledgeBaseAgent:
         if self.learn:
             self._record(s, h_status, np.asarray(cmd.reference_position, dtype=float),
                          np.asarray(cmd.reference_velocity, dtype=float))
+        self.blocked &= ~(self.human_driving & (h_status != HUMAN))  # the human handed back
         self.human_driving = h_status == HUMAN
 
         status = np.where(self.reloading, MEMORY, h_status).astype(np.int8)

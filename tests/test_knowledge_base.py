@@ -174,6 +174,15 @@ def test_a_different_situation_does_not_match(case):
     assert math.isnan(dist) or dist > 1.0
 
 
+def test_a_memory_without_obstacles_in_its_key_is_kept_but_never_matches():
+    far = _situation(STALL, DIRECTION, [(STALL[0] - 2.0, STALL[1])])  # one obstacle, behind
+    index = MemoryIndex([*_index_of(far).memories, *_index_of(
+        _situation(STALL, DIRECTION, _trap())).memories])
+    assert len(index) == 2 and index.count.tolist() == [0, 2]
+    assert index.match(*_key(far), KnowledgeBaseConfig())[0] == -1
+    assert index.match(*_key(_situation(STALL, DIRECTION, _trap())), KnowledgeBaseConfig())[0] == 1
+
+
 def test_low_confidence_memory_is_not_reloaded():
     index = _index_of(_situation(STALL, DIRECTION, _trap()))
     index.confidence[:] = 0.2
@@ -229,10 +238,13 @@ def test_paper_experiment_traps_differ_so_nothing_is_reloaded(tmp_path):
     """In paper_experiment the human takes robot_1 over at its first trap with o1 (2.5, 7)
     beside it, 1.8 m from its line of motion; its second trap has no third obstacle. The
     knowledge base must not call that the same situation: no reload, no failed reload."""
-    result = evaluate("paper_experiment", "fsa", "ddm", [0], kb=tmp_path / "kb.sqlite")
+    kb = KnowledgeBaseAgent(make_human("ddm"), store=tmp_path / "kb.sqlite",
+                            config={"epochs": 20})  # the keys decide here, not the training
+    result = evaluate("paper_experiment", "fsa", kb, [0])
     r1 = _robot(result, 0)
     assert (r1["interventions"], r1["reloads"], r1["failed_reloads"]) == (2, 0, 0)
     assert result["summary"]["collisions"] == 0
+    kb.close()
     with KnowledgeBaseStore(tmp_path / "kb.sqlite", readonly=True) as store:
         keys = {m.robot: len(m.key_obstacles) for m in store.memories() if m.time_s < 30}
     assert keys["robot_1"] == 3
@@ -257,6 +269,7 @@ def test_a_reload_that_leaves_its_envelope_aborts_to_the_human(tmp_path):
                 if e["event"] == "failed_reload"]
     assert failures and "new_obstacle" in failures[0]["reasons"]
     assert r1["interventions"] >= 2  # the human takes the robot after the failed reload
+    assert result["summary"]["collisions"] == 0
 
 
 @pytest.mark.slow
