@@ -92,7 +92,12 @@ import torch
 
 from hmrcs_marl import __version__
 from hmrcs_marl.agents.kb_store import KnowledgeBaseError, KnowledgeBaseStore, Memory
-from hmrcs_marl.agents.memory_lstm import PeepholeBiLSTM, single_thread, train_lstm
+from hmrcs_marl.agents.memory_lstm import (
+    PeepholeBiLSTM,
+    numpy_forward,
+    single_thread,
+    train_lstm,
+)
 from hmrcs_marl.human_models.base import (
     HUMAN,
     MEMORY,
@@ -246,6 +251,9 @@ class MemoryIndex:
             rows = np.flatnonzero(self.count == k)
             pts = np.array([self.memories[i].key_obstacles for i in rows]).reshape(-1, k, 2)
             self.by_count[int(k)] = (rows, pts)
+        self.centroid = np.zeros((len(self.memories), 2))  # [N, 2] of each key's obstacles
+        for rows, pts in self.by_count.values():
+            self.centroid[rows] = pts.mean(axis=1)
 
     @staticmethod
     def _pad(arrays: list[np.ndarray]) -> np.ndarray:
@@ -269,7 +277,7 @@ class MemoryIndex:
         group, pts = self.by_count[k]
         if rows is not None:
             group, pts = group[rows], pts[rows]
-        centre = pts.mean(axis=1)  # [n, 2]
+        centre = self.centroid[group]  # [n, 2]
         offset = obstacles.mean(axis=0) - centre  # [n, 2]
         # the shapes, each about its centroid: [n, k, k, 2]
         diff = (obstacles - obstacles.mean(axis=0))[None, :, None, :] - (
@@ -281,6 +289,13 @@ class MemoryIndex:
                                             where / config.offset_tolerance),
                                  self._potential_distance(group, potential, config))
 
+    def _cheap_distance(self, group: np.ndarray, obstacles: np.ndarray, potential: float,
+                        config: KnowledgeBaseConfig) -> np.ndarray:
+        """The parts of D that need no pairing: the centroid offset and the potential."""
+        offset = obstacles.mean(axis=0) - self.centroid[group]
+        where = np.sqrt((offset * offset).sum(-1)) / config.offset_tolerance
+        return np.maximum(where, self._potential_distance(group, potential, config))
+
     def offset(self, row: int, obstacles: np.ndarray) -> np.ndarray:
         """Centroid of ``obstacles`` minus that of memory ``row``'s key (frame, m)."""
         return obstacles.mean(axis=0) - self.memories[row].key_obstacles.mean(axis=0)
@@ -291,30 +306,29 @@ class MemoryIndex:
 
     def match(self, obstacles: np.ndarray, potential: float, config: KnowledgeBaseConfig
               ) -> tuple[int, float, float]:
-        """Best memory for one key: ``(row or −1, distance D, confidence)``; D/confidence of
-        the nearest candidate (NaN if there is none) even when it does not match.
+        """Best memory for one key: ``(row or −1, distance D, confidence)``; when nothing
+        matches, D/confidence of the nearest candidate (NaN if no memory has as many
+        obstacles).
 
-        The potential part of D is cheap: the obstacle sets are compared only for memories
-        within tolerance on it first (a match must be), and for the whole size group only
-        when none of those matches (to report the nearest)."""
+        The centroid and potential parts of D are cheap: the shapes are compared only for
+        the memories within tolerance on those (a match must be); when there is none, the
+        nearest by those parts is reported."""
         k = len(obstacles)
         if k == 0 or k not in self.by_count:
             return -1, math.nan, math.nan
         group = self.by_count[k][0]
-        near = np.flatnonzero(self._potential_distance(group, potential, config) <= 1.0)
-        for subset in (near, None):
-            rows, D = self.distances(obstacles, potential, config, subset)
-            if rows.size == 0:
-                continue
-            conf = np.nan_to_num(self.confidence[rows], nan=-1.0)
-            ok = (D <= 1.0) & (conf >= config.min_confidence)
-            if ok.any():
-                i = int(np.flatnonzero(ok)[np.argmin(D[ok])])
-                return int(rows[i]), float(D[i]), float(self.confidence[rows[i]])
-            if subset is None:
-                i = int(np.argmin(D))
-                return -1, float(D[i]), float(self.confidence[rows[i]])
-        return -1, math.nan, math.nan  # pragma: no cover - the full group is never empty
+        cheap = self._cheap_distance(group, obstacles, potential, config)
+        near = np.flatnonzero(cheap <= 1.0)
+        rows, D = self.distances(obstacles, potential, config, near)
+        conf = np.nan_to_num(self.confidence[rows], nan=-1.0)
+        ok = (D <= 1.0) & (conf >= config.min_confidence)
+        if ok.any():
+            i = int(np.flatnonzero(ok)[np.argmin(D[ok])])
+            return int(rows[i]), float(D[i]), float(self.confidence[rows[i]])
+        if rows.size == 0:  # report the memory nearest by centroid and potential
+            rows, D = self.distances(obstacles, potential, config, np.array([np.argmin(cheap)]))
+        i = int(np.argmin(D))
+        return -1, float(D[i]), float(self.confidence[rows[i]])
 
 
 def _windows(memory: Memory, window: int) -> tuple[np.ndarray, np.ndarray]:
@@ -358,6 +372,7 @@ class KnowledgeBaseAgent:
             self._owns_store = True
         self.model = PeepholeBiLSTM(cfg.hidden_units, generator=self._generator(0))
         self.model.eval()
+        self._weights: dict[str, np.ndarray] | None = None  # numpy copy for control()
         self.training_runs = 0
         saved = self.store.load_lstm()
         if saved is not None:
@@ -392,6 +407,7 @@ class KnowledgeBaseAgent:
         if hidden != self.config.hidden_units:
             raise KnowledgeBaseError(f"{path}: lstm.state: the stored LSTM has {hidden} hidden "
                                      f"units, this config {self.config.hidden_units}")
+        self._weights = None
         try:
             self.model.load_state_dict(state["model"])
         except (RuntimeError, KeyError) as err:
@@ -425,6 +441,7 @@ class KnowledgeBaseAgent:
         xt = torch.as_tensor(x, dtype=torch.float32)
         yt = torch.as_tensor(y, dtype=torch.float32)
         optimizer_state: dict = {}
+        self._weights = None
         losses, rates = train_lstm(self.model, xt, yt, gen, epochs=cfg.epochs,
                                    learning_rate=cfg.learning_rate,
                                    drop_period=cfg.drop_period, drop_factor=cfg.drop_factor,
@@ -448,9 +465,11 @@ class KnowledgeBaseAgent:
         return float(np.clip(1.0 - rmse / max(rms, 1e-9), 0.0, 1.0))
 
     def control(self, windows: np.ndarray) -> np.ndarray:
-        """The LSTM's controls ``[n, 2]`` (situation frame) for Γ windows ``[n, l_s, 5]``."""
-        with torch.inference_mode(), single_thread():
-            return self.model(torch.as_tensor(windows, dtype=torch.float32)).double().numpy()
+        """The LSTM's controls ``[n, 2]`` (situation frame) for Γ windows ``[n, l_s, 5]``
+        (the numpy forward of the same weights: per step, torch's dispatch would dominate)."""
+        if self._weights is None:
+            self._weights = self.model.numpy_weights()
+        return numpy_forward(self._weights, windows)
 
     # ------------------------------------------------------------------ protocol
     def reset(self, scenario: Any, num_worlds: int, num_robots: int,

@@ -28,10 +28,12 @@ import contextlib
 import math
 from collections.abc import Iterator
 
+import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["PeepholeBiLSTM", "train_lstm", "INPUT_SIZE", "OUTPUT_SIZE"]
+__all__ = ["PeepholeBiLSTM", "train_lstm", "numpy_forward", "single_thread", "INPUT_SIZE",
+           "OUTPUT_SIZE"]
 
 INPUT_SIZE = 5  # Γ = (P_x, P_y, V_x, V_y, U), eq 16
 OUTPUT_SIZE = 2  # the control (V_x, V_y)
@@ -97,6 +99,13 @@ class PeepholeBiLSTM(nn.Module):
         """``[B, l_s, 5]`` raw Γ windows (situation frame) → ``[B, 2]`` controls (m/s)."""
         z = (windows - self.input_mean) / self.input_std
         return self.forward_normalized(z) * self.output_std + self.output_mean
+
+    def numpy_weights(self) -> dict[str, np.ndarray]:
+        """The weights as float64 numpy arrays, for :func:`numpy_forward` (take them again
+        after training or loading)."""
+        with torch.no_grad():
+            return {name: t.detach().double().numpy().copy()
+                    for name, t in [*self.named_parameters(), *self.named_buffers()]}
 
     def set_normalization(self, windows: torch.Tensor, targets: torch.Tensor) -> None:
         """Standardisation statistics from training data (std floored at 1e-3)."""
@@ -164,3 +173,29 @@ def train_lstm(
     if optimizer_state is not None:
         optimizer_state.update(optimizer.state_dict())
     return losses, rates
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
+def numpy_forward(weights: dict[str, np.ndarray], windows: np.ndarray) -> np.ndarray:
+    """:meth:`PeepholeBiLSTM.forward` in numpy (float64), for the per-step reload: a torch
+    call costs a few µs of dispatch per operation, which for one 6-sample window is most of
+    the time. ``weights`` from :meth:`PeepholeBiLSTM.numpy_weights`; a test checks both agree.
+    """
+    w = weights
+    H = w["weight_hidden"].shape[1]
+    z = (windows - w["input_mean"]) / w["input_std"]  # [B, T, 5]
+    x = np.stack([z, z[:, ::-1]])  # [2, B, T, 5]
+    xw = x @ w["weight_input"][:, None] + w["bias"][:, :, None]  # [2, B, T, 4H]
+    p_in_forget, p_out = w["peephole"][..., :2 * H], w["peephole"][..., 2 * H:]
+    B, T = z.shape[:2]
+    h = c = np.zeros((2, B, H))
+    for t in range(T):
+        g = xw[:, :, t] + h @ w["weight_hidden"]  # [2, B, 4H]
+        gates = _sigmoid(g[..., :2 * H] + p_in_forget * np.concatenate([c, c], -1))  # eq 11-12
+        c = gates[..., H:] * c + gates[..., :H] * np.tanh(g[..., 2 * H:3 * H])  # eq 13
+        h = _sigmoid(g[..., 3 * H:] + p_out * c) * np.tanh(c)  # eq 14-15
+    out = np.concatenate([h[0], h[1]], -1) @ w["output.weight"].T + w["output.bias"]
+    return out * w["output_std"] + w["output_mean"]

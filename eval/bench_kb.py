@@ -133,6 +133,7 @@ def bench_reload(seed: int = 0) -> dict[str, float]:
     """The knowledge base's own cost per reload step on paper_sim (a memorized first trap
     replayed at both traps), against a ``torch.nn.LSTM`` forward on one window."""
     from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.agents.memory_lstm import single_thread
     from hmrcs_marl.eval.runner import run_episode
     from hmrcs_marl.human_models import make_human
 
@@ -173,7 +174,7 @@ def bench_reload(seed: int = 0) -> dict[str, float]:
     peer = torch.nn.LSTM(5, 100, batch_first=True, bidirectional=True)
     w = torch.randn(1, 6, 5)
     times = []
-    with torch.inference_mode():
+    with torch.inference_mode(), single_thread():  # as ours
         for _ in range(300):
             t = time.perf_counter()
             peer(w)

@@ -66,6 +66,19 @@ def test_without_peepholes_each_direction_equals_torch_lstm():
         torch.testing.assert_close(model.hidden(x), h_n, rtol=1e-5, atol=1e-6)
 
 
+def test_numpy_forward_equals_the_torch_forward():
+    from hmrcs_marl.agents.memory_lstm import numpy_forward
+
+    g = torch.Generator().manual_seed(3)
+    model = PeepholeBiLSTM(100, generator=g)
+    x, y = torch.randn(40, 6, 5, generator=g), torch.randn(40, 2, generator=g)
+    train_lstm(model, x, y, g, epochs=3)  # non-trivial normalisation and weights
+    with torch.no_grad():
+        want = model(x).double().numpy()
+    np.testing.assert_allclose(numpy_forward(model.numpy_weights(), x.double().numpy()), want,
+                               rtol=1e-4, atol=1e-5)
+
+
 def test_peepholes_change_the_output():
     model = PeepholeBiLSTM(16, generator=torch.Generator().manual_seed(1))
     x = torch.randn(4, 6, 5, generator=torch.Generator().manual_seed(2))
