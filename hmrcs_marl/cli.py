@@ -102,7 +102,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         pairs = sorted({(r["interventions"], r["reloads"]) for r in r1})
         waits = [w for ep in res["episodes"] for ws in ep["waits"].values() for w in ws]
         print(f"{name}: robot_1 (the paper's robot 2) (HT, KT) per seed {pairs}; mean waiting "
-              f"per human intervention {sum(waits) / max(len(waits), 1):.2f} s")
+              f"per take-over (HT or KT) {sum(waits) / max(len(waits), 1):.2f} s")
     print("switch_hz here is switches per second of the 100 s episode; paper FSA waiting: "
           "17.26 s / 2 = 8.63 s per intervention.")
     for label, res in memory.items():
