@@ -53,6 +53,9 @@ class TrainConfig:
     """reward.intervention_penalty during training (an extension; 0 = the paper's reward)."""
     safety_penalty: float | None = None
     """reward.safety_penalty (eq 26) during training only; None = the scenario's (12)."""
+    collision_penalty: float = 0.0
+    """reward.collision_penalty during training (an extension, charged on the step a robot
+    collides; 0 = the paper's reward)."""
     checkpoint_every: int = 5_000
     """Steps between checkpoints."""
     eval_every: int = 5_000
@@ -139,6 +142,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     venv = HMRCSVectorEnv(cfg.num_worlds, scenario=cfg.scenario, human=cfg.human,
                           max_cycles=cfg.max_cycles, reward__switch_penalty=cfg.switch_penalty,
                           reward__intervention_penalty=cfg.intervention_penalty,
+                          reward__collision_penalty=cfg.collision_penalty,
                           **({} if cfg.safety_penalty is None
                              else {"reward__safety_penalty": cfg.safety_penalty}))
     obs_dim, n_act = venv.single_observation_space.shape[0], venv.single_action_space.n

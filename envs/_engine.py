@@ -102,6 +102,7 @@ class Engine:
         self.clock = DistressClock((W, R))
         self.switched = np.zeros((W, R), dtype=bool)
         self.taken_over = np.zeros((W, R), dtype=bool)
+        self.crashed = np.zeros((W, R), dtype=bool)
         self.last_wait = np.full((W, R), np.nan)
         self.command_info: dict[str, np.ndarray] = {}
         self.counters.reset(np.arange(W))
@@ -122,6 +123,7 @@ class Engine:
         self.clock.since[worlds] = np.nan
         self.switched[worlds] = False
         self.taken_over[worlds] = False
+        self.crashed[worlds] = False
         self.last_wait[worlds] = np.nan
         self.counters.reset(worlds)
         self._update_counters_after_step(first=True)
@@ -193,6 +195,7 @@ class Engine:
             np.int8)
         self.under_control = takes
         was_alive = w.alive.copy()
+        was_collided = w.collided.copy()
         ref_pos = np.asarray(cmd.reference_position, dtype=float)
         ref_vel = np.asarray(cmd.reference_velocity, dtype=float)
         if self.recorder is not None:
@@ -200,6 +203,7 @@ class Engine:
             self.recorder.step(float(t[0, 0]), human[0], started[0], wait[0], ref_pos[0],
                                ref_vel[0])
         w.step(mode, ref_pos, ref_vel)
+        self.crashed = w.collided & ~was_collided  # the step a robot collides
         self.prev_mode = np.where(was_alive, mode, self.prev_mode)
         self._update_counters_after_step(alive=was_alive)
 
@@ -220,14 +224,17 @@ class Engine:
 
     # ------------------------------------------------------------------ outputs
     def reward(self) -> np.ndarray:
-        """``[W, R]``: eq 24-26 (the world's), minus ``reward.switch_penalty`` on a mode change
-        and ``reward.intervention_penalty`` on a take-over (extensions; both 0 by default)."""
+        """``[W, R]``: eq 24-26 (the world's), minus ``reward.switch_penalty`` on a mode change,
+        ``reward.intervention_penalty`` on a take-over and ``reward.collision_penalty`` on the
+        step a robot collides (extensions; all 0 by default)."""
         rw = self.scenario.reward
         r = self.world.reward()
         if rw.switch_penalty:
             r = r - rw.switch_penalty * self.switched
         if rw.intervention_penalty:
             r = r - rw.intervention_penalty * self.taken_over
+        if rw.collision_penalty:
+            r = r - rw.collision_penalty * self.crashed
         return r
 
     def observations(self) -> np.ndarray:

@@ -193,6 +193,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
                       switch_penalty=args.switch_penalty,
                       intervention_penalty=args.intervention_penalty,
                       safety_penalty=args.safety_penalty,
+                      collision_penalty=args.collision_penalty,
                       checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
                       dqn=DQNConfig(double_dqn=args.double_dqn,
                                     learning_rate=args.learning_rate))
@@ -259,6 +260,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--safety-penalty", type=float, default=None,
                    help="training reward: eq 26 penalty per step inside d_safe (default: the "
                         "scenario's; evaluation keeps the scenario's)")
+    p.add_argument("--collision-penalty", type=float, default=0.0,
+                   help="training reward extension: cost charged on the step a robot collides "
+                        "(0 = paper)")
     p.add_argument("--checkpoint-every", type=int, default=5_000)
     p.add_argument("--eval-every", type=int, default=5_000,
                    help="greedy evaluation on the full scenario; best kept as OUT/best.pt")

@@ -151,6 +151,11 @@ class Reward:
         metadata=_nonneg("extension, not in the paper: subtracted when an operator takes a "
                          "robot over (0 = eq 24-26 exactly)"),
     )
+    collision_penalty: float = field(
+        default=0.0,
+        metadata=_nonneg("extension, not in the paper: subtracted on the step a robot collides "
+                         "(0 = eq 24-26 exactly)"),
+    )
 
 
 @dataclass(frozen=True)

@@ -243,3 +243,25 @@ def test_switch_penalty_extension_is_off_by_default_and_charges_mode_changes():
     _, r1, *_ = paid.step({"robot_0": 1, "robot_1": 0, "robot_2": 0})
     assert r1["robot_0"] == pytest.approx(r0["robot_0"] - 2.0)
     assert r1["robot_1"] == r0["robot_1"]
+
+
+def test_collision_penalty_extension_is_off_by_default_and_hits_the_colliding_step():
+    for terminate in (True, False):
+        base = _head_on(episode__terminate_on_collision=terminate)
+        paid = _head_on(episode__terminate_on_collision=terminate,
+                        reward__collision_penalty=500.0)
+        assert base.scenario.reward.collision_penalty == 0.0
+        base.reset(seed=0)
+        paid.reset(seed=0)
+        charged = []
+        for t in range(200):
+            acts = {a: 0 for a in base.agents}
+            _, r0, _, _, i0 = base.step(acts)
+            _, r1, *_ = paid.step(acts)
+            assert set(r0) == set(r1)
+            for a in r0:
+                if r1[a] != r0[a]:
+                    assert r1[a] == pytest.approx(r0[a] - 500.0)
+                    charged.append((t, a, i0[a]["collided"]))
+        assert len(charged) == 1  # once, on the step robot_0 collides
+        assert charged[0][1:] == ("robot_0", True)

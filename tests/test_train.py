@@ -108,3 +108,34 @@ def test_cli_safety_penalty_flag(tmp_path, monkeypatch):
     assert main(["train", "--out", str(tmp_path), "--safety-penalty", "40", "--quiet"]) == 0
     assert main(["train", "--out", str(tmp_path), "--quiet"]) == 0
     assert [c.safety_penalty for c in seen] == [40.0, None]
+
+
+def test_collision_penalty_reaches_the_training_reward_only(tmp_path, monkeypatch):
+    import hmrcs_marl.agents.train as train_mod
+
+    made = []
+
+    class Recording(train_mod.HMRCSVectorEnv):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(train_mod, "HMRCSVectorEnv", Recording)
+    cfg = TrainConfig(num_worlds=2, total_steps=10, max_cycles=10, eval_every=10,
+                      eval_seeds=(0,), collision_penalty=700.0,
+                      dqn=DQNConfig(hidden_dims=(16, 16), learning_starts=8, batch_size=8))
+    train(cfg, tmp_path, progress=False)
+    trained, evaluated = made
+    assert trained.engine.scenario.reward.collision_penalty == 700.0
+    assert evaluated.engine.scenario.reward.collision_penalty == 0.0  # the unmodified scenario
+    assert TrainConfig().collision_penalty == 0.0
+
+
+def test_cli_collision_penalty_flag(tmp_path, monkeypatch):
+    import hmrcs_marl.agents.train as train_mod
+
+    seen = []
+    monkeypatch.setattr(train_mod, "train", lambda cfg, out, **kw: seen.append(cfg))
+    assert main(["train", "--out", str(tmp_path), "--collision-penalty", "900", "--quiet"]) == 0
+    assert main(["train", "--out", str(tmp_path), "--quiet"]) == 0
+    assert [c.collision_penalty for c in seen] == [900.0, 0.0]
