@@ -196,7 +196,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                       collision_penalty=args.collision_penalty,
                       checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
                       dqn=DQNConfig(double_dqn=args.double_dqn,
-                                    learning_rate=args.learning_rate))
+                                    learning_rate=args.learning_rate,
+                                    epsilon_decay=args.epsilon_decay))
     train(cfg, args.out, resume=args.resume, progress=not args.quiet)
     print(f"checkpoint: {args.out}/checkpoint.pt  loss curve: {args.out}/td_loss.png")
     return 0
@@ -268,6 +269,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="greedy evaluation on the full scenario; best kept as OUT/best.pt")
     p.add_argument("--double-dqn", action="store_true", help="double-DQN target")
     p.add_argument("--learning-rate", type=float, default=1e-3)
+    p.add_argument("--epsilon-decay", type=float, default=0.99985,
+                   help="per-step factor on the exploration rate epsilon (from 0.8, floor 0.01)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)

@@ -139,3 +139,13 @@ def test_cli_collision_penalty_flag(tmp_path, monkeypatch):
     assert main(["train", "--out", str(tmp_path), "--collision-penalty", "900", "--quiet"]) == 0
     assert main(["train", "--out", str(tmp_path), "--quiet"]) == 0
     assert [c.collision_penalty for c in seen] == [900.0, 0.0]
+
+
+def test_cli_epsilon_decay_flag(tmp_path, monkeypatch):
+    import hmrcs_marl.agents.train as train_mod
+
+    seen = []
+    monkeypatch.setattr(train_mod, "train", lambda cfg, out, **kw: seen.append(cfg))
+    assert main(["train", "--out", str(tmp_path), "--epsilon-decay", "0.999", "--quiet"]) == 0
+    assert main(["train", "--out", str(tmp_path), "--quiet"]) == 0
+    assert [c.dqn.epsilon_decay for c in seen] == [0.999, DQNConfig().epsilon_decay]
