@@ -291,11 +291,6 @@ class KnowledgeBaseStore:
             out.append(Memory(**rec))
         return out
 
-    def set_confidences(self, confidences: dict[int, float]) -> None:
-        with self._transaction():
-            self.conn.executemany("UPDATE interventions SET confidence = ? WHERE id = ?",
-                                  [(float(c), int(i)) for i, c in confidences.items()])
-
     # ------------------------------------------------------------------ LSTM
     def save_lstm(self, state: bytes, trained_on: int, losses: list[float],
                   learning_rates: list[float], confidences: dict[int, float]) -> int:

@@ -105,7 +105,7 @@ from hmrcs_marl.human_models.base import (
     OperatorCommand,
     Situation,
 )
-from hmrcs_marl.human_models.composed import TrapClearedHandBack
+from hmrcs_marl.human_models.composed import TrapClearedHandBack, motion_direction
 
 __all__ = ["KnowledgeBaseConfig", "KnowledgeBaseAgent", "MemoryIndex", "situation_frame",
            "situation_key", "to_frame", "from_frame", "KnowledgeBaseError"]
@@ -171,11 +171,11 @@ class KnowledgeBaseConfig:
                                  f"got {v!r}")
             if isinstance(f.default, int) and not isinstance(v, int):
                 raise ValueError(f"KnowledgeBaseConfig: {f.name} must be an integer, got {v!r}")
-            if v <= 0 and f.name != "min_confidence" or v < 0:
+            if f.name != "min_confidence" and v <= 0:
                 raise ValueError(f"KnowledgeBaseConfig: {f.name} must be > 0, got {v!r}")
         if self.window < 2:
             raise ValueError("KnowledgeBaseConfig: window must be >= 2")
-        if self.min_confidence > 1:
+        if not 0 <= self.min_confidence <= 1:
             raise ValueError("KnowledgeBaseConfig: min_confidence must be in [0, 1]")
 
     @classmethod
@@ -194,12 +194,10 @@ class KnowledgeBaseConfig:
 
 # ---------------------------------------------------------------------- the situation frame
 def situation_frame(s: Situation) -> np.ndarray:
-    """Unit x-axis ``[W, R, 2]`` of every robot's situation frame (desired motion direction)."""
-    d = s.desired_velocity
-    moving = (d * d).sum(-1, keepdims=True) > 1e-18
-    d = np.where(moving, d, s.desired_position - s.position)
-    n = np.sqrt((d * d).sum(-1, keepdims=True))
-    return np.where(n > 1e-12, d / np.where(n > 1e-12, n, 1.0), np.array([1.0, 0.0]))
+    """Unit x-axis ``[W, R, 2]`` of every robot's situation frame: the desired motion
+    direction (the world's x-axis where there is none)."""
+    d = motion_direction(s)
+    return np.where((d == 0.0).all(-1, keepdims=True), np.array([1.0, 0.0]), d)
 
 
 def situation_key(s: Situation, heading: np.ndarray, behind: float, half_width: float
@@ -267,16 +265,12 @@ class MemoryIndex:
         return len(self.memories)
 
     def distances(self, obstacles: np.ndarray, potential: float, config: KnowledgeBaseConfig,
-                  rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Key distance D of one query (``obstacles [k, 2]`` in its frame, ``potential``) to
-        the memories with k obstacles (or to those of them in ``rows``, positions within the
-        size group). Returns ``(index rows [n], D [n])``."""
-        k = len(obstacles)
-        if k == 0 or k not in self.by_count:
-            return np.zeros(0, dtype=np.int64), np.zeros(0)
-        group, pts = self.by_count[k]
-        if rows is not None:
-            group, pts = group[rows], pts[rows]
+        the memories ``rows`` (positions within the group of memories with k obstacles).
+        Returns ``(index rows [n], D [n])``."""
+        group, pts = self.by_count[len(obstacles)]
+        group, pts = group[rows], pts[rows]
         centre = self.centroid[group]  # [n, 2]
         offset = obstacles.mean(axis=0) - centre  # [n, 2]
         # the shapes, each about its centroid: [n, k, k, 2]
@@ -378,7 +372,6 @@ class KnowledgeBaseAgent:
         if saved is not None:
             self._load_lstm_state(saved[0])
         self.index = MemoryIndex(self.store.memories())
-        self.loss_history: list[list[float]] = []
         self.events: list[dict[str, Any]] = []
         self.episode = -1
 
@@ -453,7 +446,6 @@ class KnowledgeBaseAgent:
         self.store.save_lstm(self._lstm_state(optimizer_state), len(mems), losses, rates,
                              confidences)
         self.index = MemoryIndex(mems)
-        self.loss_history.append(losses)
         return losses
 
     def confidence_on(self, windows: np.ndarray, targets: np.ndarray) -> float:
@@ -569,18 +561,18 @@ class KnowledgeBaseAgent:
             self.max_error[onset] = 0.0
         # 3. since onset: spaced path points, obstacles seen, largest tracking error
         tracking = s.in_distress & alive
-        last = np.take_along_axis(self.path, np.maximum(self.path_len - 1, 0)[..., None, None],
-                                  axis=2)[:, :, 0]  # [W, R, 2]
-        step_away = np.sqrt(((s.position - last) ** 2).sum(-1))
-        add = tracking & ((self.path_len == 0) | (step_away >= cfg.path_spacing)) & (
-            self.path_len < self.path_cap)
-        if add.any():
-            w_i, r_i = np.nonzero(add)
-            self.path[w_i, r_i, self.path_len[w_i, r_i]] = s.position[w_i, r_i]
-            self.path_len[w_i, r_i] += 1
-        self.seen |= tracking[..., None] & s.obstacle_visible
-        self.max_error = np.where(tracking, np.maximum(self.max_error, s.decision_information),
-                                  self.max_error)
+        if tracking.any():
+            w_i, r_i = np.nonzero(tracking)  # [n]
+            n_pts = self.path_len[w_i, r_i]
+            last = self.path[w_i, r_i, np.maximum(n_pts - 1, 0)]  # [n, 2]
+            step_away = np.sqrt(((s.position[w_i, r_i] - last) ** 2).sum(-1))
+            add = ((n_pts == 0) | (step_away >= cfg.path_spacing)) & (n_pts < self.path_cap)
+            w_a, r_a = w_i[add], r_i[add]
+            self.path[w_a, r_a, n_pts[add]] = s.position[w_a, r_a]
+            self.path_len[w_a, r_a] += 1
+            self.seen[w_i, r_i] |= s.obstacle_visible[w_i, r_i]
+            self.max_error[w_i, r_i] = np.maximum(self.max_error[w_i, r_i],
+                                                  s.decision_information[w_i, r_i])
 
         # 4. recognise: every step, the robots in distress that nobody drives (events: rare)
         failed = np.zeros((W, R), dtype=bool)

@@ -27,13 +27,21 @@ from hmrcs_marl.human_models.base import (
     spawn_each,
 )
 
-__all__ = ["Trigger", "Control", "ComposedHuman", "TrapClearedHandBack", "unit"]
+__all__ = ["Trigger", "Control", "ComposedHuman", "TrapClearedHandBack", "unit",
+           "motion_direction"]
 
 
 def unit(v: np.ndarray) -> np.ndarray:
     """Unit vectors over the last axis (zero stays zero)."""
     n = np.sqrt((v * v).sum(axis=-1, keepdims=True))
     return np.where(n > 1e-12, v / np.where(n > 1e-12, n, 1.0), 0.0)
+
+
+def motion_direction(s: Situation) -> np.ndarray:
+    """Unit desired motion direction ``[W, R, 2]``: along ρ̇_md, or towards ρ_md when the
+    motion task stands still (zero where both are zero)."""
+    moving = (s.desired_velocity ** 2).sum(-1, keepdims=True) > 1e-18
+    return unit(np.where(moving, s.desired_velocity, s.desired_position - s.position))
 
 
 @runtime_checkable
@@ -84,9 +92,7 @@ class TrapClearedHandBack:
         if not started.any():  # nothing to remember (the common case)
             return
         self.trap = np.where(started[..., None], s.obstacle_visible, self.trap)
-        moving = (s.desired_velocity ** 2).sum(-1, keepdims=True) > 1e-18
-        heading = unit(np.where(moving, s.desired_velocity, s.desired_position - s.position))
-        self.direction = np.where(started[..., None], heading, self.direction)
+        self.direction = np.where(started[..., None], motion_direction(s), self.direction)
 
     def hand_back(self, s: Situation, driving: np.ndarray) -> np.ndarray:
         out = np.zeros(driving.shape, dtype=bool)  # [W, R]

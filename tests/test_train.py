@@ -77,7 +77,9 @@ def test_ctrl_c_saves_a_checkpoint_and_returns(tmp_path, monkeypatch):
     assert (tmp_path / "td_loss.csv").exists()
 
 
-def test_safety_penalty_reaches_the_training_reward_only(tmp_path, monkeypatch):
+def _training_and_evaluation_envs(tmp_path, monkeypatch, **train_fields):
+    """Train briefly; return the vector envs ``train`` made: the training env, then the
+    greedy evaluation's."""
     import hmrcs_marl.agents.train as train_mod
 
     made = []
@@ -89,10 +91,26 @@ def test_safety_penalty_reaches_the_training_reward_only(tmp_path, monkeypatch):
 
     monkeypatch.setattr(train_mod, "HMRCSVectorEnv", Recording)
     cfg = TrainConfig(num_worlds=2, total_steps=10, max_cycles=10, eval_every=10,
-                      eval_seeds=(0,), safety_penalty=60.0,
+                      eval_seeds=(0,), **train_fields,
                       dqn=DQNConfig(hidden_dims=(16, 16), learning_starts=8, batch_size=8))
     train(cfg, tmp_path, progress=False)
-    trained, evaluated = made  # the training env, then the greedy evaluation's
+    return made
+
+
+def _cli_train_configs(tmp_path, monkeypatch, *extra_args):
+    """The TrainConfig `hmrcs train` builds with each of ``extra_args`` (lists of flags)."""
+    import hmrcs_marl.agents.train as train_mod
+
+    seen = []
+    monkeypatch.setattr(train_mod, "train", lambda cfg, out, **kw: seen.append(cfg))
+    for args in extra_args:
+        assert main(["train", "--out", str(tmp_path), *args, "--quiet"]) == 0
+    return seen
+
+
+def test_safety_penalty_reaches_the_training_reward_only(tmp_path, monkeypatch):
+    trained, evaluated = _training_and_evaluation_envs(tmp_path, monkeypatch,
+                                                       safety_penalty=60.0)
     assert trained.scenario.reward.safety_penalty == 60.0
     assert trained.engine.scenario.reward.safety_penalty == 60.0
     assert evaluated.scenario.reward.safety_penalty == 12.0  # eq 26, the unmodified scenario
@@ -101,51 +119,23 @@ def test_safety_penalty_reaches_the_training_reward_only(tmp_path, monkeypatch):
 
 
 def test_cli_safety_penalty_flag(tmp_path, monkeypatch):
-    import hmrcs_marl.agents.train as train_mod
-
-    seen = []
-    monkeypatch.setattr(train_mod, "train", lambda cfg, out, **kw: seen.append(cfg))
-    assert main(["train", "--out", str(tmp_path), "--safety-penalty", "40", "--quiet"]) == 0
-    assert main(["train", "--out", str(tmp_path), "--quiet"]) == 0
+    seen = _cli_train_configs(tmp_path, monkeypatch, ["--safety-penalty", "40"], [])
     assert [c.safety_penalty for c in seen] == [40.0, None]
 
 
 def test_collision_penalty_reaches_the_training_reward_only(tmp_path, monkeypatch):
-    import hmrcs_marl.agents.train as train_mod
-
-    made = []
-
-    class Recording(train_mod.HMRCSVectorEnv):
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, **kwargs)
-            made.append(self)
-
-    monkeypatch.setattr(train_mod, "HMRCSVectorEnv", Recording)
-    cfg = TrainConfig(num_worlds=2, total_steps=10, max_cycles=10, eval_every=10,
-                      eval_seeds=(0,), collision_penalty=700.0,
-                      dqn=DQNConfig(hidden_dims=(16, 16), learning_starts=8, batch_size=8))
-    train(cfg, tmp_path, progress=False)
-    trained, evaluated = made
+    trained, evaluated = _training_and_evaluation_envs(tmp_path, monkeypatch,
+                                                       collision_penalty=700.0)
     assert trained.engine.scenario.reward.collision_penalty == 700.0
     assert evaluated.engine.scenario.reward.collision_penalty == 0.0  # the unmodified scenario
     assert TrainConfig().collision_penalty == 0.0
 
 
 def test_cli_collision_penalty_flag(tmp_path, monkeypatch):
-    import hmrcs_marl.agents.train as train_mod
-
-    seen = []
-    monkeypatch.setattr(train_mod, "train", lambda cfg, out, **kw: seen.append(cfg))
-    assert main(["train", "--out", str(tmp_path), "--collision-penalty", "900", "--quiet"]) == 0
-    assert main(["train", "--out", str(tmp_path), "--quiet"]) == 0
+    seen = _cli_train_configs(tmp_path, monkeypatch, ["--collision-penalty", "900"], [])
     assert [c.collision_penalty for c in seen] == [900.0, 0.0]
 
 
 def test_cli_epsilon_decay_flag(tmp_path, monkeypatch):
-    import hmrcs_marl.agents.train as train_mod
-
-    seen = []
-    monkeypatch.setattr(train_mod, "train", lambda cfg, out, **kw: seen.append(cfg))
-    assert main(["train", "--out", str(tmp_path), "--epsilon-decay", "0.999", "--quiet"]) == 0
-    assert main(["train", "--out", str(tmp_path), "--quiet"]) == 0
+    seen = _cli_train_configs(tmp_path, monkeypatch, ["--epsilon-decay", "0.999"], [])
     assert [c.dqn.epsilon_decay for c in seen] == [0.999, DQNConfig().epsilon_decay]
