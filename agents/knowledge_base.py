@@ -19,11 +19,12 @@ Situation frame
     same memory.
 
 Recognise (the situation key)
-    The key is the set of obstacles the robot detects within sensor range *in its way* — in the
-    corridor of half-width d_safe + ``corridor_margin`` (2 m) along its motion direction, from
-    ``behind`` (0.5 m) behind it on — in the situation frame, and the potential value U
-    (eq 10). It is invariant to translating and rotating the whole scene. The distance
-    between two keys is ::
+    The key is the set of obstacles the robot detects within sensor range *in its way* —
+    within d_safe + ``corridor_margin`` (1.8 m) of the motion task's path (the line through
+    ρ_md along the desired motion direction: what the robot is trying to follow, wherever
+    the trap has pushed it), from ``behind`` (0.5 m) behind the robot on — in the situation
+    frame, and the potential value U (eq 10). It is invariant to translating and rotating the
+    whole scene. The distance between two keys is ::
 
         D = max( H(shape) / shape_tolerance, ‖Δcentroid‖ / offset_tolerance,
                  |ΔU| / potential_tolerance )
@@ -34,14 +35,17 @@ Recognise (the situation key)
     sets' sizes differ; keys without obstacles never match. A memory matches when ``D ≤ 1``
     *and* the LSTM's confidence on it — ``1 − RMSE / RMS`` of its predicted controls over the
     stored sequence — is at least ``min_confidence``. A single obstacle, three obstacles
-    instead of two, or a gap widened by more than ``2 · shape_tolerance`` (3 m → 3.5 m, where
-    2 d_safe = 3.6 m) therefore never reloads a two-obstacle trap.
+    instead of two, or a gap widened by more than ``2 · shape_tolerance`` (3 m → more than
+    3.5 m; at 3.6 m = 2 d_safe it is passable) therefore never reloads a two-obstacle trap.
     The knowledge base looks for a match every step a robot is in distress and nobody drives
     it, from its distress onset on. The tracking error is deliberately not in the key: it
     grows while a robot waits for its human, so a key holding it would make the reload wait as
-    long as the human did (it is stored, and bounds the reload's envelope). Obstacles beside
-    or behind the robot are left out for the same reason the paper's second trap is "the same
-    situation": what blocks the robot lies ahead.
+    long as the human did (it is stored, and bounds the reload's envelope). Obstacles behind
+    the robot, or farther than d_safe from its path (the path passes them safely), are left
+    out for the same reason the paper's second trap is "the same situation": what blocks the
+    robot lies on its way ahead. (In paper_experiment the first trap has o1 and o5 2 m beside
+    robot_1's path, its second trap nothing there: by this rule both are the pair across the
+    path.)
 
 Memorize
     While the wrapped human drives (HT), the data vector Γ = (P_x, P_y, V_x, V_y, U) (eq 16) is
@@ -61,7 +65,8 @@ Reload (KT)
     the obstacles visible at the match — is behind the robot and beyond the activation radius,
     :class:`~hmrcs_marl.human_models.TrapClearedHandBack`). It aborts and forwards the robot
     to the human — a *failed reload*, counted, then normally an HT — when the robot leaves the
-    memory's envelope: an obstacle appears that the memory never saw, the robot strays more
+    memory's envelope: an obstacle the memory never saw comes within the obstacle task's
+    activation radius (one farther off cannot act on the robot yet), the robot strays more
     than ``path_tolerance`` from the memorized path, the tracking error exceeds the memory's
     largest by ``error_margin``, an obstacle comes closer than the collision distance plus
     ``collision_margin``, or the reload lasts longer than ``duration_factor`` × the stored
@@ -93,8 +98,8 @@ import torch
 from hmrcs_marl import __version__
 from hmrcs_marl.agents.kb_store import KnowledgeBaseError, KnowledgeBaseStore, Memory
 from hmrcs_marl.agents.memory_lstm import (
+    NumpyBiLSTM,
     PeepholeBiLSTM,
-    numpy_forward,
     single_thread,
     train_lstm,
 )
@@ -135,8 +140,8 @@ class KnowledgeBaseConfig:
     """Cap on windows per training run: the newest memory's all, the rest sampled."""
     behind: float = 0.5
     """Key: obstacles more than this far behind the robot do not count (m)."""
-    corridor_margin: float = 0.2
-    """Key: only obstacles within d_safe + this of the robot's line of motion count (m)."""
+    corridor_margin: float = 0.0
+    """Key: only obstacles within d_safe + this of the motion task's path count (m, ≥ 0)."""
     shape_tolerance: float = 0.25
     """Key match: largest Hausdorff distance between the obstacle sets, each centred on its
     centroid — the trap's shape (m)."""
@@ -171,7 +176,10 @@ class KnowledgeBaseConfig:
                                  f"got {v!r}")
             if isinstance(f.default, int) and not isinstance(v, int):
                 raise ValueError(f"KnowledgeBaseConfig: {f.name} must be an integer, got {v!r}")
-            if f.name != "min_confidence" and v <= 0:
+            if f.name in ("min_confidence", "corridor_margin"):
+                if v < 0:
+                    raise ValueError(f"KnowledgeBaseConfig: {f.name} must be >= 0, got {v!r}")
+            elif v <= 0:
                 raise ValueError(f"KnowledgeBaseConfig: {f.name} must be > 0, got {v!r}")
         if self.window < 2:
             raise ValueError("KnowledgeBaseConfig: window must be >= 2")
@@ -204,11 +212,14 @@ def situation_key(s: Situation, heading: np.ndarray, behind: float, half_width: 
                   ) -> tuple[np.ndarray, np.ndarray]:
     """The key's obstacles in the frames with x-axis ``heading`` ``[W, R, 2]`` and origin at
     each robot: ``(positions [W, R, O, 2], in_key [W, R, O])`` — in the key are the obstacles
-    the robot detects within sensor range in its way: in the corridor ``|y| ≤ half_width``
-    along its motion direction, from ``behind`` metres behind it on."""
+    the robot detects within sensor range in its way: within ``half_width`` of the motion
+    task's path (the line through ρ_md along the frame's x-axis), from ``behind`` metres
+    behind the robot on."""
     rel = s.obstacle_positions[None, None] - s.position[:, :, None, :]  # [W, R, O, 2]
     obstacles = to_frame(rel, heading[:, :, None, :])
-    in_way = (obstacles[..., 0] >= -behind) & (np.abs(obstacles[..., 1]) <= half_width)
+    path_y = to_frame(s.desired_position - s.position, heading)[..., 1]  # [W, R]
+    in_way = ((obstacles[..., 0] >= -behind)
+              & (np.abs(obstacles[..., 1] - path_y[..., None]) <= half_width))
     return obstacles, s.obstacle_visible & in_way
 
 
@@ -366,7 +377,7 @@ class KnowledgeBaseAgent:
             self._owns_store = True
         self.model = PeepholeBiLSTM(cfg.hidden_units, generator=self._generator(0))
         self.model.eval()
-        self._weights: dict[str, np.ndarray] | None = None  # numpy copy for control()
+        self._numpy_lstm: NumpyBiLSTM | None = None  # numpy copy for control()
         self.training_runs = 0
         saved = self.store.load_lstm()
         if saved is not None:
@@ -400,7 +411,7 @@ class KnowledgeBaseAgent:
         if hidden != self.config.hidden_units:
             raise KnowledgeBaseError(f"{path}: lstm.state: the stored LSTM has {hidden} hidden "
                                      f"units, this config {self.config.hidden_units}")
-        self._weights = None
+        self._numpy_lstm = None
         try:
             self.model.load_state_dict(state["model"])
         except (RuntimeError, KeyError) as err:
@@ -434,7 +445,7 @@ class KnowledgeBaseAgent:
         xt = torch.as_tensor(x, dtype=torch.float32)
         yt = torch.as_tensor(y, dtype=torch.float32)
         optimizer_state: dict = {}
-        self._weights = None
+        self._numpy_lstm = None
         losses, rates = train_lstm(self.model, xt, yt, gen, epochs=cfg.epochs,
                                    learning_rate=cfg.learning_rate,
                                    drop_period=cfg.drop_period, drop_factor=cfg.drop_factor,
@@ -459,9 +470,9 @@ class KnowledgeBaseAgent:
     def control(self, windows: np.ndarray) -> np.ndarray:
         """The LSTM's controls ``[n, 2]`` (situation frame) for Γ windows ``[n, l_s, 5]``
         (the numpy forward of the same weights: per step, torch's dispatch would dominate)."""
-        if self._weights is None:
-            self._weights = self.model.numpy_weights()
-        return numpy_forward(self._weights, windows)
+        if self._numpy_lstm is None:
+            self._numpy_lstm = NumpyBiLSTM(self.model.numpy_weights())
+        return self._numpy_lstm(windows)
 
     # ------------------------------------------------------------------ protocol
     def reset(self, scenario: Any, num_worlds: int, num_robots: int,
@@ -474,6 +485,7 @@ class KnowledgeBaseAgent:
         self.collision_distance = scenario.safety.robot_radius + scenario.safety.obstacle_radius
         self.human_gain = scenario.gains.human
         self.corridor = scenario.safety.d_safe + self.config.corridor_margin
+        self.activation_radius = scenario.safety.activation_radius
         W, R, L = num_worlds, num_robots, self.config.window
         self.history = np.zeros((W, R, L, 5))  # last l_s raw samples (p̂, v̂, U), world frame
         self.history_filled = np.zeros((W, R), dtype=bool)
@@ -493,6 +505,11 @@ class KnowledgeBaseAgent:
         self.calm_steps = np.zeros((W, R), dtype=np.int64)  # steps out of distress
         self.reload_row = np.full((W, R), -1, dtype=np.int64)
         self.reload_steps = np.zeros((W, R), dtype=np.int64)
+        # fixed at a reload's match: raw sample → Γ map, and its envelope (world frame)
+        self.reload_gamma_map = np.zeros((W, R, 5, 5))
+        self.reload_gamma_origin = np.zeros((W, R, 5))
+        self.reload_path = np.full((W, R, 1, 2), np.inf)
+        self.reload_unknown = np.zeros((W, R, O), dtype=bool)
         self.release = TrapClearedHandBack()
         self.release._reset_hand_back(scenario, W, R)
         # human interventions being recorded: (w, r) → dict of lists
@@ -546,8 +563,9 @@ class KnowledgeBaseAgent:
         # 1. the newest sample of every robot into its history window  # [W, R, L, 5]
         sample = np.concatenate([s.position, s.velocity, s.potential[..., None]], axis=-1)
         fresh = ~self.history_filled
-        self.history[fresh] = sample[fresh][:, None, :]  # first sample fills the window
-        self.history_filled[:] = True
+        if fresh.any():
+            self.history[fresh] = sample[fresh][:, None, :]  # first sample fills the window
+            self.history_filled[:] = True
         self.history[:, :, :-1] = self.history[:, :, 1:]
         self.history[:, :, -1] = sample
 
@@ -609,6 +627,7 @@ class KnowledgeBaseAgent:
                 self.heading = np.where(m, heading, self.heading)
                 self.reloading |= started
                 self.release.remember_trap(s, started)
+                self._fix_reload_frame(s, started)
 
         # 5. reloads in progress: hand back, or abort on leaving the envelope
         ref_pos = np.zeros((W, R, 2))
@@ -619,14 +638,15 @@ class KnowledgeBaseAgent:
             idx = np.nonzero(self.reloading)
             if idx[0].size:
                 rows = self.reload_row[idx]
-                windows = self._frame_samples(self.history[idx], self.origin[idx],
-                                              self.heading[idx])  # [n, L, 5]
+                gamma_map = self.reload_gamma_map[idx]  # [n, 5, 5]
+                windows = (self.history[idx] - self.reload_gamma_origin[idx][:, None, :]
+                           ) @ gamma_map  # [n, L, 5]: Γ in the situation frame
                 v = self.control(windows)  # [n, 2] situation frame
                 speed = np.sqrt((v * v).sum(-1))
                 limit = self.index.max_speed[rows]
                 v = v * np.minimum(1.0, limit / np.maximum(speed, 1e-12))[:, None]
                 ref_pos[idx] = s.position[idx]  # ρ_kd = p̂, ρ̇_kd = v: memory task gives v
-                ref_vel[idx] = from_frame(v, self.heading[idx])
+                ref_vel[idx] = (v[:, None, :] @ np.swapaxes(gamma_map[:, :2, :2], 1, 2))[:, 0]
                 self.reload_steps[idx] += 1
 
         # 6. the human, blind to the robots the knowledge base drives
@@ -660,6 +680,39 @@ class KnowledgeBaseAgent:
             reference_velocity=np.where(m, ref_vel, cmd.reference_velocity),
             info=info)
 
+    def _fix_reload_frame(self, s: Situation, started: np.ndarray) -> None:
+        """What the reloads that start need per step, fixed at their match: the map of raw
+        samples to Γ in their situation frame, Γ = (sample − origin) · M with
+        M = diag(T, T, 1) and T the world → frame rotation; and their envelope in the world
+        frame — the memorized path (∞ padded) and which obstacles the memory never saw
+        (obstacles are static) — so the per-step checks need no frame change."""
+        ix, cfg = self.index, self.config
+        rows = self.reload_row[started]
+        hx, hy = self.heading[started, 0], self.heading[started, 1]  # [n]
+        gamma_map = np.zeros((len(rows), 5, 5))
+        gamma_map[:, [0, 2], [0, 2]] = hx[:, None]  # to_frame: (x·h, −x_0 h_y + x_1 h_x)
+        gamma_map[:, [1, 3], [1, 3]] = hx[:, None]
+        gamma_map[:, [1, 3], [0, 2]] = hy[:, None]
+        gamma_map[:, [0, 2], [1, 3]] = -hy[:, None]
+        gamma_map[:, 4, 4] = 1.0
+        self.reload_gamma_map[started] = gamma_map
+        self.reload_gamma_origin[started] = 0.0
+        self.reload_gamma_origin[started, :2] = self.origin[started]
+        heading, origin = self.heading[started][:, None, :], self.origin[started][:, None, :]
+        path = from_frame(ix.path[rows], heading) + origin  # [n, P, 2], NaN padded
+        P = path.shape[1]
+        if self.reload_path.shape[2] < P:  # the index grew: room for longer paths
+            grown = np.full((*self.reload_path.shape[:2], P, 2), np.inf)
+            grown[:, :, :self.reload_path.shape[2]] = self.reload_path
+            self.reload_path = grown
+        self.reload_path[started] = np.inf
+        self.reload_path[started, :P] = np.where(np.isnan(path), np.inf, path)
+        envelope = from_frame(ix.envelope[rows], heading) + origin  # [n, E, 2], NaN padded
+        de = s.obstacle_positions[None, :, None, :] - envelope[:, None, :, :]  # [n, O, E, 2]
+        d_known = np.sqrt((de * de).sum(-1))
+        nearest_known = np.where(np.isnan(d_known), np.inf, d_known).min(2)  # [n, O]
+        self.reload_unknown[started] = nearest_known > cfg.obstacle_tolerance
+
     def _reload_checks(self, s: Situation) -> np.ndarray:
         """Hand back finished reloads; abort (→ the human) those out of their envelope.
         Returns the ``[W, R]`` mask of aborted (failed) reloads."""
@@ -672,20 +725,14 @@ class KnowledgeBaseAgent:
         idx = np.nonzero(self.reloading & ~done)
         if idx[0].size:
             rows = self.reload_row[idx]
-            heading, origin = self.heading[idx], self.origin[idx]
-            pos_f = to_frame(s.position[idx] - origin, heading)  # [n, 2]
-            # strays from the memorized path
-            dp = ix.path[rows] - pos_f[:, None, :]  # [n, P, 2]
-            d_path = np.sqrt((dp * dp).sum(-1))
-            off_path = np.where(np.isnan(d_path), np.inf, d_path).min(1) > cfg.path_tolerance
-            # an obstacle the memory never saw
+            # strays from the memorized path (world frame, fixed at the match; ∞ padded)
+            dp = self.reload_path[idx] - s.position[idx][:, None, :]  # [n, P, 2]
+            off_path = (dp * dp).sum(-1).min(1) > cfg.path_tolerance ** 2
+            # an obstacle the memory never saw (obstacles are static: decided at the match),
+            # near enough to act on the robot
             vis = s.obstacle_visible[idx]  # [n, O]
-            obs_f = to_frame(s.obstacle_positions[None] - origin[:, None, :],
-                             heading[:, None, :])  # [n, O, 2]
-            de = obs_f[:, :, None, :] - ix.envelope[rows][:, None, :, :]  # [n, O, E, 2]
-            d_known = np.sqrt((de * de).sum(-1))
-            nearest_known = np.where(np.isnan(d_known), np.inf, d_known).min(2)
-            new_obstacle = (vis & (nearest_known > cfg.obstacle_tolerance)).any(-1)
+            acting = s.obstacle_distance[idx] < self.activation_radius
+            new_obstacle = (vis & acting & self.reload_unknown[idx]).any(-1)
             # growing error, a collision about to happen, too long
             error = s.decision_information[idx] > ix.max_error[rows] + cfg.error_margin
             d_obs = np.where(vis, s.obstacle_distance[idx], np.inf).min(-1, initial=np.inf)

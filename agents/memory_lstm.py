@@ -32,8 +32,8 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["PeepholeBiLSTM", "train_lstm", "numpy_forward", "single_thread", "INPUT_SIZE",
-           "OUTPUT_SIZE"]
+__all__ = ["PeepholeBiLSTM", "train_lstm", "NumpyBiLSTM", "numpy_forward", "single_thread",
+           "INPUT_SIZE", "OUTPUT_SIZE"]
 
 INPUT_SIZE = 5  # Γ = (P_x, P_y, V_x, V_y, U), eq 16
 OUTPUT_SIZE = 2  # the control (V_x, V_y)
@@ -101,7 +101,7 @@ class PeepholeBiLSTM(nn.Module):
         return self.forward_normalized(z) * self.output_std + self.output_mean
 
     def numpy_weights(self) -> dict[str, np.ndarray]:
-        """The weights as float64 numpy arrays, for :func:`numpy_forward` (take them again
+        """The weights as float64 numpy arrays, for :class:`NumpyBiLSTM` (take them again
         after training or loading)."""
         with torch.no_grad():
             return {name: t.detach().double().numpy().copy()
@@ -175,27 +175,66 @@ def train_lstm(
     return losses, rates
 
 
-def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return 0.5 * (1.0 + np.tanh(0.5 * x))
+class NumpyBiLSTM:
+    """:meth:`PeepholeBiLSTM.forward` in numpy, for the per-step reload: a torch call costs a
+    few µs of dispatch per operation, which for one 6-sample window is most of the time.
+    Built once from :meth:`PeepholeBiLSTM.numpy_weights` (build it again after training or
+    loading); a test checks it agrees with the torch forward.
+
+    float32 like the torch model (the recurrent product is memory-bound: float64 doubles it);
+    both directions batched ``[2, n, ...]``; σ(x) = (1 + tanh(x/2)) / 2 with the ½ folded
+    into the weights of the σ gates (exact: a power of two), so one ``tanh`` call covers the
+    gates φ, f and c̃ of a step.
+    """
+
+    def __init__(self, weights: dict[str, np.ndarray]):
+        w = {k: np.asarray(v, dtype=np.float32) for k, v in weights.items()}
+        H = self.hidden_units = w["weight_hidden"].shape[1]
+        # ½ for the σ gates (φ, f, ϰ), 1 for c̃; gates in the order (φ, f, c̃, ϰ)
+        scale = np.repeat(np.array([0.5, 0.5, 1.0, 0.5], dtype=np.float32), H)  # [4H]
+        self.weight_input = (w["weight_input"] * scale)[:, None]  # [2, 1, 5, 4H]
+        self.weight_hidden = w["weight_hidden"] * scale  # [2, H, 4H]
+        self.bias = (w["bias"] * scale)[:, :, None]  # [2, 1, 1, 4H]
+        p = w["peephole"] * 0.5  # [2, 1, 3H] (θ_cφ, θ_cf, θ_cϰ), all on σ gates
+        self.peephole_in_forget = p[..., :2 * H].reshape(2, 1, 2, H)  # [2, 1, 2, H]
+        self.peephole_out = p[..., 2 * H:]  # [2, 1, H]
+        self.output_weight = np.ascontiguousarray(w["output.weight"].T)  # [2H, 2]
+        self.output_bias = w["output.bias"]
+        self.input_mean, self.input_scale = w["input_mean"], 1.0 / w["input_std"]
+        self.output_mean, self.output_std = w["output_mean"], w["output_std"]
+
+    def __call__(self, windows: np.ndarray) -> np.ndarray:
+        """``[n, l_s, 5]`` raw Γ windows (situation frame) → ``[n, 2]`` controls (m/s)."""
+        H = self.hidden_units
+        n, T = windows.shape[:2]
+        z = ((windows - self.input_mean) * self.input_scale).astype(np.float32)  # [n, T, 5]
+        x = np.stack([z, z[:, ::-1]])  # [2, n, T, 5]: forward, backward
+        xw = x @ self.weight_input + self.bias  # [2, n, T, 4H]
+        h = c = np.zeros((2, n, H), dtype=np.float32)
+        for t in range(T):
+            if t == 0:  # h_0 = c_0 = 0: no recurrent or peephole terms
+                g = xw[:, :, 0].copy()
+            else:
+                g = h @ self.weight_hidden  # [2, n, 4H]
+                g += xw[:, :, t]
+            gates = g.reshape(2, n, 4, H)  # (φ, f, c̃, ϰ)
+            if t:
+                # eq 11-12: the peepholes θ_c ∘ c_{t−1}
+                gates[:, :, :2] += self.peephole_in_forget * c[:, :, None]
+            np.tanh(gates[:, :, :3], out=gates[:, :, :3])
+            sig = gates[:, :, :2]
+            sig *= 0.5
+            sig += 0.5  # φ_t, f_t
+            c = gates[:, :, 1] * c + gates[:, :, 0] * gates[:, :, 2]  # eq 13
+            out = gates[:, :, 3] + self.peephole_out * c  # eq 14, on c_t
+            np.tanh(out, out=out)
+            out *= 0.5
+            out += 0.5
+            h = out * np.tanh(c)  # eq 15
+        y = np.concatenate([h[0], h[1]], axis=-1) @ self.output_weight + self.output_bias
+        return (y * self.output_std + self.output_mean).astype(np.float64)  # [n, 2]
 
 
 def numpy_forward(weights: dict[str, np.ndarray], windows: np.ndarray) -> np.ndarray:
-    """:meth:`PeepholeBiLSTM.forward` in numpy (float64), for the per-step reload: a torch
-    call costs a few µs of dispatch per operation, which for one 6-sample window is most of
-    the time. ``weights`` from :meth:`PeepholeBiLSTM.numpy_weights`; a test checks both agree.
-    """
-    w = weights
-    H = w["weight_hidden"].shape[1]
-    z = (windows - w["input_mean"]) / w["input_std"]  # [B, T, 5]
-    x = np.stack([z, z[:, ::-1]])  # [2, B, T, 5]
-    xw = x @ w["weight_input"][:, None] + w["bias"][:, :, None]  # [2, B, T, 4H]
-    p_in_forget, p_out = w["peephole"][..., :2 * H], w["peephole"][..., 2 * H:]
-    B, T = z.shape[:2]
-    h = c = np.zeros((2, B, H))
-    for t in range(T):
-        g = xw[:, :, t] + h @ w["weight_hidden"]  # [2, B, 4H]
-        gates = _sigmoid(g[..., :2 * H] + p_in_forget * np.concatenate([c, c], -1))  # eq 11-12
-        c = gates[..., H:] * c + gates[..., :H] * np.tanh(g[..., 2 * H:3 * H])  # eq 13
-        h = _sigmoid(g[..., 3 * H:] + p_out * c) * np.tanh(c)  # eq 14-15
-    out = np.concatenate([h[0], h[1]], -1) @ w["output.weight"].T + w["output.bias"]
-    return out * w["output_std"] + w["output_mean"]
+    """One-off :class:`NumpyBiLSTM` forward (build the class once where it runs per step)."""
+    return NumpyBiLSTM(weights)(windows)

@@ -101,16 +101,19 @@ def test_learning_rate_drops_by_0_2_every_125_epochs_and_loss_falls():
 
 
 # ---------------------------------------------------------------------- situation keys
-def _situation(robot, direction, obstacles, error_along=2.0) -> Situation:
-    """One robot at ``robot`` moving along ``direction`` among ``obstacles`` (all detected)."""
+def _situation(robot, direction, obstacles, error_along=2.0, path_offset=-0.53) -> Situation:
+    """One robot at ``robot`` moving along ``direction`` among ``obstacles`` (all detected),
+    its motion task's path ``path_offset`` to its left (paper_sim's first trap: robot_1
+    stalls 0.53 m left of its path)."""
     robot = np.asarray(robot, float)
     u = np.asarray(direction, float) / np.linalg.norm(direction)
+    left = np.array([-u[1], u[0]])
     obs = np.asarray(obstacles, float).reshape(-1, 2)
     d = np.linalg.norm(obs - robot, axis=-1)[None, None]  # [1, 1, O]
     visible = d <= SC.sensing.sensor_range
     return Situation(
         time=np.zeros(1), dt=SC.dt, position=robot[None, None], velocity=np.zeros((1, 1, 2)),
-        desired_position=(robot + error_along * u)[None, None],
+        desired_position=(robot + error_along * u + path_offset * left)[None, None],
         desired_velocity=(0.29 * u)[None, None], decision_information=np.full((1, 1), 2.0),
         in_distress=np.ones((1, 1), bool), help_requested=np.ones((1, 1), bool),
         under_control=np.zeros((1, 1), bool), obstacle_positions=obs,
@@ -140,6 +143,13 @@ def _trap(gap=3.0, centre=(8.8, 7.7)):
     return [c + (0, -gap / 2), c + (0, gap / 2)]
 
 
+def _flank(side: int) -> np.ndarray:
+    """An obstacle beside the stalled robot, 2.1 m to the ``side`` of its path."""
+    u = np.asarray(DIRECTION) / np.linalg.norm(DIRECTION)
+    left = np.array([-u[1], u[0]])
+    return np.asarray(STALL) + 0.2 * u + (-0.53 + side * 2.1) * left
+
+
 def _index_of(s: Situation) -> MemoryIndex:
     obstacles, potential = _key(s)
     z = np.zeros((1, 2))
@@ -167,16 +177,20 @@ def test_the_same_trap_translated_and_rotated_matches(shift, angle):
 
 
 @pytest.mark.parametrize("case", ["wide_gap", "single", "three", "shifted_sideways",
-                                  "three_behind_is_the_same", "a_bit_off_is_the_same"])
+                                  "three_behind_is_the_same", "a_bit_off_is_the_same",
+                                  "flanked_is_the_same"])
 def test_a_different_situation_does_not_match(case):
     index = _index_of(_situation(STALL, DIRECTION, _trap()))
     obstacles = {
-        "wide_gap": _trap(gap=3.5),  # 2 d_safe = 3.6 m: nearly passable
+        "wide_gap": _trap(gap=3.7),  # > 2 d_safe = 3.6 m: passable
         "single": _trap()[:1],
         "three": [*_trap(), (9.6, 7.0)],
         "three_behind_is_the_same": [*_trap(), (6.0, 7.0)],  # behind: not in the key
         "a_bit_off_is_the_same": [o + (0.3, 0.4) for o in _trap()],  # robot 0.5 m off
         "shifted_sideways": [o + (0.0, 1.2) for o in _trap()],  # robot not at the gap
+        # two more 2.1 m either side of the path, beside the robot (paper_experiment's o1,
+        # o5): the path passes them beyond d_safe, they are not in the key
+        "flanked_is_the_same": [*_trap(), *(_flank(s) for s in (-1, 1))],
     }[case]
     row, dist, _ = index.match(*_key(_situation(STALL, DIRECTION, obstacles)),
                                KnowledgeBaseConfig())
@@ -247,20 +261,21 @@ def test_fsa_with_memory_one_human_one_reload_then_two_reloads(tmp_path, scenari
 
 
 @pytest.mark.slow
-def test_paper_experiment_traps_differ_so_nothing_is_reloaded(tmp_path):
-    """In paper_experiment the human takes robot_1 over at its first trap with o1 (2.5, 7)
-    beside it, 1.8 m from its line of motion; its second trap has no third obstacle. The
-    knowledge base must not call that the same situation: no reload, no failed reload."""
-    kb = KnowledgeBaseAgent(make_human("ddm"), store=tmp_path / "kb.sqlite",
-                            config={"epochs": 20})  # the keys decide here, not the training
-    result = evaluate("paper_experiment", "fsa", kb, [0])
+def test_paper_experiment_with_memory_one_human_one_reload(tmp_path):
+    """paper_experiment (UWB noise, disturbances): robot_1's first trap has o1 and o5 2 m
+    beside its path, its second trap nothing there; both keys are the pair across the path,
+    so the second trap is reloaded — and the robot gets through it without a failure."""
+    plain = evaluate("paper_experiment", "fsa", "ddm", [0])
+    kb = tmp_path / "kb.sqlite"
+    result = evaluate("paper_experiment", "fsa", "ddm", [0], kb=kb)
     r1 = _robot(result, 0)
-    assert (r1["interventions"], r1["reloads"], r1["failed_reloads"]) == (2, 0, 0)
+    assert (r1["interventions"], r1["reloads"], r1["failed_reloads"]) == (1, 1, 0)
+    assert _robot(plain, 0)["interventions"] == 2
     assert result["summary"]["collisions"] == 0
-    kb.close()
-    with KnowledgeBaseStore(tmp_path / "kb.sqlite", readonly=True) as store:
+    assert result["summary"]["waiting_s"] < plain["summary"]["waiting_s"]
+    with KnowledgeBaseStore(kb, readonly=True) as store:
         keys = {m.robot: len(m.key_obstacles) for m in store.memories() if m.time_s < 30}
-    assert keys["robot_1"] == 3
+    assert keys["robot_1"] == 2
 
 
 @pytest.mark.slow
