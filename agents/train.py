@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig
+from hmrcs_marl.agents.fsa import FSASupervisor
 from hmrcs_marl.envs.vector import HMRCSVectorEnv
 
 __all__ = ["TrainConfig", "train"]
@@ -56,6 +57,26 @@ class TrainConfig:
     collision_penalty: float = 0.0
     """reward.collision_penalty during training (an extension, charged on the step a robot
     collides; 0 = the paper's reward)."""
+    safety_depth_penalty: float = 0.0
+    """reward.safety_depth_penalty during training (an extension: per step and per metre inside
+    d_safe while the supervisor's order drives the robot, so a slight brush costs little and
+    squeezing through a gap much; 0 = the paper's reward)."""
+    help_penalty: float = 0.0
+    """reward.help_penalty during training (an extension: per step the supervisor's order
+    requests help, so asking where the robot is not stuck costs; 0 = the paper's reward)."""
+    tracking_penalty: float = 0.0
+    """reward.tracking_penalty during training (an extension: per step and per metre of
+    tracking error while the supervisor's order drives the robot; eq 25's tanh hardly tells
+    0.5 m from 1.5 m; 0 = the paper's reward)."""
+    stagger_starts: bool = False
+    """Cut world w's first episode after (w+1)/B of its length, so that the B worlds run at
+    spread-out times of the episode afterwards (else they all meet the same obstacle at the
+    same step and a small replay buffer holds one stretch of the episode only)."""
+    fsa_guidance: float = 0.0
+    """Guided exploration: on a step where an agent explores (probability ε) it takes the FSA
+    baseline's order with this probability instead of a uniformly random one, so the replay
+    holds the rule supervisor's way around obstacles as well; 0 = plain ε-greedy (Algorithm 1).
+    Evaluation and the trained policy are greedy in the agents' Q-values only."""
     checkpoint_every: int = 5_000
     """Steps between checkpoints."""
     eval_every: int = 5_000
@@ -143,6 +164,9 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
                           max_cycles=cfg.max_cycles, reward__switch_penalty=cfg.switch_penalty,
                           reward__intervention_penalty=cfg.intervention_penalty,
                           reward__collision_penalty=cfg.collision_penalty,
+                          reward__safety_depth_penalty=cfg.safety_depth_penalty,
+                          reward__help_penalty=cfg.help_penalty,
+                          reward__tracking_penalty=cfg.tracking_penalty,
                           **({} if cfg.safety_penalty is None
                              else {"reward__safety_penalty": cfg.safety_penalty}))
     obs_dim, n_act = venv.single_observation_space.shape[0], venv.single_action_space.n
@@ -158,6 +182,12 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
 
     writer = SummaryWriter(str(out / "tb"))
     obs, infos = venv.reset(seed=[cfg.seed * 10_007 + start + w for w in range(cfg.num_worlds)])
+    fsa = FSASupervisor(venv.scenario) if cfg.fsa_guidance else None
+    guide_rng = np.random.default_rng([cfg.seed, start, 0x65A])
+    full_length = venv.engine.max_cycles
+    if cfg.stagger_starts:  # per-world episode lengths until each world's first reset
+        venv.engine.max_cycles = np.array([max(1, (w + 1) * full_length // cfg.num_worlds)
+                                           for w in range(cfg.num_worlds)])
     ep_return = np.zeros(cfg.num_worlds)
     recent_returns: list[float] = []
     recent_switches: list[int] = []
@@ -168,6 +198,12 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     try:
         for step in range(start, cfg.total_steps):
             actions = agents.act_batch(obs)  # [B, K], ε-greedy
+            if fsa is not None:  # guided exploration: the FSA's order with probability g·ε
+                guided = fsa.act_batch(infos["estimated_position"],
+                                       infos["nearest_detected_obstacle"],
+                                       infos["decision_information"])
+                take = guide_rng.random(actions.shape) < cfg.fsa_guidance * agents.epsilon
+                actions = np.where(take, guided, actions)
             next_obs, rewards, terminated, truncated, infos = venv.step(actions)
             final = infos["_final"]
             stored_next = np.where(final[:, None, None], infos.get("final_observation", next_obs),
@@ -183,6 +219,10 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
                 recent_switches.append(int(infos["switches"][w].sum()))
                 recent_hts.append(int(infos["interventions"][w].sum()))
                 ep_return[w] = 0.0
+                if cfg.stagger_starts:
+                    venv.engine.max_cycles[w] = full_length
+            if fsa is not None and final.any():
+                fsa.reset_worlds(np.flatnonzero(final))
             obs = next_obs
             steps_done += 1
             bar.update(1)

@@ -225,8 +225,12 @@ class Engine:
     # ------------------------------------------------------------------ outputs
     def reward(self) -> np.ndarray:
         """``[W, R]``: eq 24-26 (the world's), minus ``reward.switch_penalty`` on a mode change,
-        ``reward.intervention_penalty`` on a take-over and ``reward.collision_penalty`` on the
-        step a robot collides (extensions; all 0 by default)."""
+        ``reward.intervention_penalty`` on a take-over, ``reward.collision_penalty`` on the
+        step a robot collides, ``reward.safety_depth_penalty`` per metre inside d_safe on the
+        steps the supervisor's order (not the operator) drove the robot,
+        ``reward.tracking_penalty`` per metre of tracking error on those steps and
+        ``reward.help_penalty`` on the steps its order requested help (extensions; all 0 by
+        default)."""
         rw = self.scenario.reward
         r = self.world.reward()
         if rw.switch_penalty:
@@ -235,6 +239,13 @@ class Engine:
             r = r - rw.intervention_penalty * self.taken_over
         if rw.collision_penalty:
             r = r - rw.collision_penalty * self.crashed
+        if rw.safety_depth_penalty:
+            depth = np.maximum(0.0, self.scenario.safety.d_safe - self.world.min_obstacle_distance)
+            r = r - rw.safety_depth_penalty * depth * ~self.under_control
+        if rw.tracking_penalty:
+            r = r - rw.tracking_penalty * self.world.true_tracking_error * ~self.under_control
+        if rw.help_penalty:
+            r = r - rw.help_penalty * self.help_requested
         return r
 
     def observations(self) -> np.ndarray:

@@ -194,10 +194,17 @@ def _cmd_train(args: argparse.Namespace) -> int:
                       intervention_penalty=args.intervention_penalty,
                       safety_penalty=args.safety_penalty,
                       collision_penalty=args.collision_penalty,
+                      safety_depth_penalty=args.safety_depth_penalty,
+                      help_penalty=args.help_penalty,
+                      tracking_penalty=args.tracking_penalty,
                       checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
+                      stagger_starts=args.stagger_starts,
+                      fsa_guidance=args.fsa_guidance,
                       dqn=DQNConfig(double_dqn=args.double_dqn,
                                     learning_rate=args.learning_rate,
-                                    epsilon_decay=args.epsilon_decay))
+                                    epsilon_decay=args.epsilon_decay,
+                                    buffer_capacity=args.buffer_capacity,
+                                    batch_size=args.batch_size))
     train(cfg, args.out, resume=args.resume, progress=not args.quiet)
     print(f"checkpoint: {args.out}/checkpoint.pt  loss curve: {args.out}/td_loss.png")
     return 0
@@ -264,13 +271,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--collision-penalty", type=float, default=0.0,
                    help="training reward extension: cost charged on the step a robot collides "
                         "(0 = paper)")
+    p.add_argument("--safety-depth-penalty", type=float, default=0.0,
+                   help="training reward extension: cost per step and metre inside d_safe "
+                        "under the supervisor's order (0 = paper)")
     p.add_argument("--checkpoint-every", type=int, default=5_000)
+    p.add_argument("--fsa-guidance", type=float, default=0.0,
+                   help="exploring steps take the FSA's order with this probability (0-1)")
+    p.add_argument("--help-penalty", type=float, default=0.0,
+                   help="training reward extension: cost per step of a help order (0 = paper)")
+    p.add_argument("--tracking-penalty", type=float, default=0.0,
+                   help="training reward extension: cost per step and metre of tracking error "
+                        "under the supervisor's order (0 = paper)")
+    p.add_argument("--stagger-starts", action="store_true",
+                   help="cut world w's first episode at (w+1)/B of its length (spread phases)")
     p.add_argument("--eval-every", type=int, default=5_000,
                    help="greedy evaluation on the full scenario; best kept as OUT/best.pt")
     p.add_argument("--double-dqn", action="store_true", help="double-DQN target")
     p.add_argument("--learning-rate", type=float, default=1e-3)
     p.add_argument("--epsilon-decay", type=float, default=0.99985,
                    help="per-step factor on the exploration rate epsilon (from 0.8, floor 0.01)")
+    p.add_argument("--buffer-capacity", type=int, default=5000,
+                   help="replay capacity per agent (Table 1: N_D = 5000)")
+    p.add_argument("--batch-size", type=int, default=64, help="mini-batch per agent")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)

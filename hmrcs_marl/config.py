@@ -156,6 +156,23 @@ class Reward:
         metadata=_nonneg("extension, not in the paper: subtracted on the step a robot collides "
                          "(0 = eq 24-26 exactly)"),
     )
+    tracking_penalty: float = field(
+        default=0.0,
+        metadata=_nonneg("extension, not in the paper: subtracted per step and per metre of "
+                         "tracking error while the supervisor's own order drives the robot, not "
+                         "during HT/KT (0 = eq 24-26 exactly)"),
+    )
+    help_penalty: float = field(
+        default=0.0,
+        metadata=_nonneg("extension, not in the paper: subtracted per step the supervisor's "
+                         "order requests help (a help order such as WT) (0 = eq 24-26 exactly)"),
+    )
+    safety_depth_penalty: float = field(
+        default=0.0,
+        metadata=_nonneg("extension, not in the paper: subtracted per step and per metre inside "
+                         "d_safe (d_safe − nearest obstacle distance) while the supervisor's own "
+                         "order drives the robot, not during HT/KT (0 = eq 24-26 exactly)"),
+    )
 
 
 @dataclass(frozen=True)

@@ -51,3 +51,26 @@ def test_shipped_rlts_checkpoint_beats_the_fsa_on_three_seeds():
         assert r["total"]["switches"] <= f["total"]["switches"] / 4
         assert r["total"]["mean_tracking_error"] <= f["total"]["mean_tracking_error"]
         assert r["total"]["interventions"] <= f["total"]["interventions"]
+
+
+@pytest.mark.slow
+def test_shipped_rlts_waits_at_robot_1_traps_and_the_knowledge_base_reloads_the_second(
+        tmp_path):
+    """The shipped RLTS keeps d_safe at robot_1's two traps and asks for help there, as the FSA
+    does (HT per robot (0, 2, 0), no collision); with the knowledge base robot_1 gets one HT
+    (first trap) and one KT (second trap), and a second run on the same file reloads both."""
+    from hmrcs_marl.eval.runner import evaluate_memory
+
+    seeds = [0, 1]
+    for human in ("ddm", "scripted"):
+        res = evaluate("paper_sim", "rlts", human, seeds)
+        for ep in res["episodes"]:
+            robots = ep["robots"]
+            assert [robots[f"robot_{i}"]["interventions"] for i in range(3)] == [0, 2, 0]
+            assert ep["total"]["collisions"] == 0
+    first, second = evaluate_memory("paper_sim", "rlts", "ddm", seeds, kb_dir=tmp_path)
+    for ep1, ep2 in zip(first["episodes"], second["episodes"]):
+        r1, r2 = ep1["robots"]["robot_1"], ep2["robots"]["robot_1"]
+        assert (r1["interventions"], r1["reloads"], r1["failed_reloads"]) == (1, 1, 0)
+        assert (r2["interventions"], r2["reloads"], r2["failed_reloads"]) == (0, 2, 0)
+        assert ep1["total"]["collisions"] == 0 and ep2["total"]["collisions"] == 0

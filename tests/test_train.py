@@ -139,3 +139,101 @@ def test_cli_collision_penalty_flag(tmp_path, monkeypatch):
 def test_cli_epsilon_decay_flag(tmp_path, monkeypatch):
     seen = _cli_train_configs(tmp_path, monkeypatch, ["--epsilon-decay", "0.999"], [])
     assert [c.dqn.epsilon_decay for c in seen] == [0.999, DQNConfig().epsilon_decay]
+
+
+def _depth(eng):
+    import numpy as np
+
+    return np.maximum(0.0, eng.scenario.safety.d_safe - eng.world.min_obstacle_distance)
+
+
+@pytest.mark.parametrize("key, charge", [
+    # metres inside d_safe, on the steps the supervisor's order (not the operator) drove
+    ("safety_depth_penalty", lambda eng: _depth(eng) * ~eng.under_control),
+    # metres of tracking error, on the same steps
+    ("tracking_penalty", lambda eng: eng.world.true_tracking_error * ~eng.under_control),
+    # steps whose order requested help (WT)
+    ("help_penalty", lambda eng: eng.help_requested.astype(float)),
+])
+def test_training_reward_extensions_charge_what_they_say(key, charge):
+    """reward.<key> = k · charge per step (0 by default: eq 24-26); the orders drive robot_1
+    into the o3/o7 gap (MT) and request help on the way (WT every 10th step)."""
+    import numpy as np
+
+    from hmrcs_marl.envs.vector import HMRCSVectorEnv
+
+    paper = HMRCSVectorEnv(1, scenario="paper_sim", human="scripted", max_cycles=500)
+    extended = HMRCSVectorEnv(1, scenario="paper_sim", human="scripted", max_cycles=500,
+                              **{f"reward__{key}": 100.0})
+    assert getattr(paper.scenario.reward, key) == 0.0
+    paper.reset(seed=0)
+    extended.reset(seed=0)
+    wt = paper.scenario.order_names.index("WT")
+    charged = 0
+    for t in range(400):
+        orders = np.full((1, 3), wt if t % 10 == 9 else 0, dtype=np.int64)
+        _, r0, *_ = paper.step(orders)
+        _, r1, *_ = extended.step(orders)
+        eng = extended.engine
+        want = 100.0 * charge(eng) * eng.world.alive
+        np.testing.assert_allclose(r0 - r1, want, atol=1e-2)
+        charged += int((want > 0).sum())
+    assert charged > 0
+
+
+def test_stagger_starts_spreads_the_worlds_over_the_episode(tmp_path, monkeypatch):
+    """World w's first episode is cut after (w+1)/B of max_cycles; later ones are full."""
+    import hmrcs_marl.agents.train as train_mod
+
+    made = []
+
+    class Recording(train_mod.HMRCSVectorEnv):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(train_mod, "HMRCSVectorEnv", Recording)
+    cfg = TrainConfig(num_worlds=4, total_steps=10, max_cycles=8, eval_every=0,
+                      stagger_starts=True,
+                      dqn=DQNConfig(hidden_dims=(16, 16), learning_starts=8, batch_size=8))
+    train(cfg, tmp_path, progress=False)
+    trained = made[0]
+    # first episodes end at steps 2, 4, 6, 8; then 8-step episodes: world 0 again at step 10
+    assert trained.engine.world.step_count.tolist() == [0, 6, 4, 2]
+    assert list(trained.engine.max_cycles) == [8, 8, 8, 8]
+    assert TrainConfig().stagger_starts is False
+
+
+def test_fsa_guidance_explores_with_the_fsa_orders(tmp_path, monkeypatch):
+    """With guidance 1 and ε = 1 every stored action is the FSA's; off by default."""
+    import numpy as np
+
+    import hmrcs_marl.agents.train as train_mod
+
+    monkeypatch.setattr(train_mod.FSASupervisor, "act_batch",
+                        lambda self, pos, near, err: np.full(near.shape, 2))
+    cfg = TrainConfig(num_worlds=2, total_steps=12, max_cycles=6, eval_every=0,
+                      fsa_guidance=1.0,
+                      dqn=DQNConfig(hidden_dims=(16, 16), learning_starts=8, batch_size=8,
+                                    epsilon_start=1.0, epsilon_decay=1.0, epsilon_min=1.0))
+    agents = train(cfg, tmp_path, progress=False)
+    stored = agents.replay.action[:, :agents.replay.size]
+    assert stored.shape[1] == 24 and (stored == 2).all()
+    assert TrainConfig().fsa_guidance == 0.0
+
+
+def test_cli_training_option_flags(tmp_path, monkeypatch):
+    seen = _cli_train_configs(
+        tmp_path, monkeypatch,
+        ["--safety-depth-penalty", "150", "--help-penalty", "6", "--tracking-penalty", "2",
+         "--stagger-starts", "--fsa-guidance", "0.7", "--buffer-capacity", "20000",
+         "--batch-size", "128"], [])
+
+    def picked(c):
+        return (c.safety_depth_penalty, c.help_penalty, c.tracking_penalty, c.stagger_starts,
+                c.fsa_guidance, c.dqn.buffer_capacity, c.dqn.batch_size)
+
+    default = DQNConfig()
+    assert picked(seen[0]) == (150.0, 6.0, 2.0, True, 0.7, 20000, 128)
+    assert picked(seen[1]) == (0.0, 0.0, 0.0, False, 0.0, default.buffer_capacity,
+                               default.batch_size)
