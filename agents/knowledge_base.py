@@ -254,15 +254,20 @@ class MemoryIndex:
                                    for m in self.memories], dtype=float)
         self.path = self._pad([m.path for m in self.memories])  # [N, P, 2] NaN padded
         self.envelope = self._pad([m.envelope_obstacles for m in self.memories])  # [N, E, 2]
-        # obstacle sets grouped by size: k → (rows [N_k], points [N_k, k, 2])
-        self.by_count: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        # obstacle sets grouped by size k, memories on the last axis (so the reductions of a
+        # match run over short leading axes, vectorized along the memories): rows [N_k],
+        # each set's centroid [2, N_k], the set about its centroid [2, k, N_k] (the trap's
+        # shape), the key potential [N_k]
+        self.by_count: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.centroid = np.zeros((len(self.memories), 2))  # [N, 2] of each key's obstacles
         for k in np.unique(self.count[self.count > 0]):  # keys without obstacles never match
             rows = np.flatnonzero(self.count == k)
             pts = np.array([self.memories[i].key_obstacles for i in rows]).reshape(-1, k, 2)
-            self.by_count[int(k)] = (rows, pts)
-        self.centroid = np.zeros((len(self.memories), 2))  # [N, 2] of each key's obstacles
-        for rows, pts in self.by_count.values():
-            self.centroid[rows] = pts.mean(axis=1)
+            centre = pts.mean(axis=1)  # [N_k, 2]
+            self.centroid[rows] = centre
+            shape = np.ascontiguousarray((pts - centre[:, None, :]).transpose(2, 1, 0))
+            self.by_count[int(k)] = (rows, np.ascontiguousarray(centre.T), shape,
+                                     self.key_potential[rows])
 
     @staticmethod
     def _pad(arrays: list[np.ndarray]) -> np.ndarray:
@@ -280,34 +285,24 @@ class MemoryIndex:
         """Key distance D of one query (``obstacles [k, 2]`` in its frame, ``potential``) to
         the memories ``rows`` (positions within the group of memories with k obstacles).
         Returns ``(index rows [n], D [n])``."""
-        group, pts = self.by_count[len(obstacles)]
-        group, pts = group[rows], pts[rows]
-        centre = self.centroid[group]  # [n, 2]
-        offset = obstacles.mean(axis=0) - centre  # [n, 2]
-        # the shapes, each about its centroid: [n, k, k, 2]
-        diff = (obstacles - obstacles.mean(axis=0))[None, :, None, :] - (
-            pts - centre[:, None, :])[:, None, :, :]
-        d2 = (diff * diff).sum(-1)  # squared distances; sqrt only of the result
-        shape = np.sqrt(np.maximum(d2.min(axis=2).max(axis=1), d2.min(axis=1).max(axis=1)))
-        where = np.sqrt((offset * offset).sum(-1))
-        return group, np.maximum(np.maximum(shape / config.shape_tolerance,
-                                            where / config.offset_tolerance),
-                                 self._potential_distance(group, potential, config))
-
-    def _cheap_distance(self, group: np.ndarray, obstacles: np.ndarray, potential: float,
-                        config: KnowledgeBaseConfig) -> np.ndarray:
-        """The parts of D that need no pairing: the centroid offset and the potential."""
-        offset = obstacles.mean(axis=0) - self.centroid[group]
-        where = np.sqrt((offset * offset).sum(-1)) / config.offset_tolerance
-        return np.maximum(where, self._potential_distance(group, potential, config))
+        group, centre, shapes, potentials = self.by_count[len(obstacles)]
+        centroid = obstacles.mean(axis=0)
+        q = (obstacles - centroid).T  # [2, k] the query's shape
+        m = shapes[:, :, rows]  # [2, k, n]
+        # squared distances query point i → memory point j: [k, k, n]
+        dx = q[0][:, None, None] - m[0][None]
+        dy = q[1][:, None, None] - m[1][None]
+        d2 = dx * dx + dy * dy
+        shape = np.sqrt(np.maximum(d2.min(axis=1).max(axis=0), d2.min(axis=0).max(axis=0)))
+        ox, oy = centroid[0] - centre[0, rows], centroid[1] - centre[1, rows]  # [n]
+        where = np.sqrt(ox * ox + oy * oy)
+        return group[rows], np.maximum(
+            np.maximum(shape / config.shape_tolerance, where / config.offset_tolerance),
+            np.abs(potentials[rows] - potential) / config.potential_tolerance)
 
     def offset(self, row: int, obstacles: np.ndarray) -> np.ndarray:
         """Centroid of ``obstacles`` minus that of memory ``row``'s key (frame, m)."""
-        return obstacles.mean(axis=0) - self.memories[row].key_obstacles.mean(axis=0)
-
-    def _potential_distance(self, group: np.ndarray, potential: float,
-                            config: KnowledgeBaseConfig) -> np.ndarray:
-        return np.abs(self.key_potential[group] - potential) / config.potential_tolerance
+        return obstacles.mean(axis=0) - self.centroid[row]
 
     def match(self, obstacles: np.ndarray, potential: float, config: KnowledgeBaseConfig
               ) -> tuple[int, float, float]:
@@ -321,9 +316,13 @@ class MemoryIndex:
         k = len(obstacles)
         if k == 0 or k not in self.by_count:
             return -1, math.nan, math.nan
-        group = self.by_count[k][0]
-        cheap = self._cheap_distance(group, obstacles, potential, config)
-        near = np.flatnonzero(cheap <= 1.0)
+        _, centre, _, potentials = self.by_count[k]
+        cx, cy = obstacles.mean(axis=0)
+        ox, oy = cx - centre[0], cy - centre[1]  # [N_k]
+        du = potentials - potential
+        cheap = np.maximum((ox * ox + oy * oy) * (1.0 / config.offset_tolerance ** 2),
+                           du * du * (1.0 / config.potential_tolerance ** 2))
+        near = np.flatnonzero(cheap <= 1.0)  # D² ≤ 1 on these parts
         rows, D = self.distances(obstacles, potential, config, near)
         conf = np.nan_to_num(self.confidence[rows], nan=-1.0)
         ok = (D <= 1.0) & (conf >= config.min_confidence)
