@@ -628,25 +628,12 @@ class KnowledgeBaseAgent:
                 self.release.remember_trap(s, started)
                 self._fix_reload_frame(s, started)
 
-        # 5. reloads in progress: hand back, or abort on leaving the envelope
+        # 5. reloads in progress: hand back, or abort on leaving the envelope; the control
         ref_pos = np.zeros((W, R, 2))
         ref_vel = np.zeros((W, R, 2))
         if self.reloading.any():
-            failed = self._reload_checks(s)
+            failed = self._reload_control(s, ref_pos, ref_vel)
             self.blocked |= failed
-            idx = np.nonzero(self.reloading)
-            if idx[0].size:
-                rows = self.reload_row[idx]
-                gamma_map = self.reload_gamma_map[idx]  # [n, 5, 5]
-                windows = (self.history[idx] - self.reload_gamma_origin[idx][:, None, :]
-                           ) @ gamma_map  # [n, L, 5]: Γ in the situation frame
-                v = self.control(windows)  # [n, 2] situation frame
-                speed = np.sqrt((v * v).sum(-1))
-                limit = self.index.max_speed[rows]
-                v = v * np.minimum(1.0, limit / np.maximum(speed, 1e-12))[:, None]
-                ref_pos[idx] = s.position[idx]  # ρ_kd = p̂, ρ̇_kd = v: memory task gives v
-                ref_vel[idx] = (v[:, None, :] @ np.swapaxes(gamma_map[:, :2, :2], 1, 2))[:, 0]
-                self.reload_steps[idx] += 1
 
         # 6. the human, blind to the robots the knowledge base drives
         human_view = dataclasses.replace(
@@ -711,6 +698,28 @@ class KnowledgeBaseAgent:
         d_known = np.sqrt((de * de).sum(-1))
         nearest_known = np.where(np.isnan(d_known), np.inf, d_known).min(2)  # [n, O]
         self.reload_unknown[started] = nearest_known > cfg.obstacle_tolerance
+
+    def _reload_control(self, s: Situation, ref_pos: np.ndarray, ref_vel: np.ndarray
+                        ) -> np.ndarray:
+        """One step of the reloads in progress: hand back or abort them
+        (:meth:`_reload_checks`), and write the memory task's reference of the others into
+        ``ref_pos``/``ref_vel`` ``[W, R, 2]``: ρ_kd = p̂, ρ̇_kd = the LSTM's control (clipped to
+        the memory's largest speed). Returns the ``[W, R]`` mask of failed reloads."""
+        failed = self._reload_checks(s)
+        idx = np.nonzero(self.reloading)
+        if idx[0].size:
+            rows = self.reload_row[idx]
+            gamma_map = self.reload_gamma_map[idx]  # [n, 5, 5]
+            windows = (self.history[idx] - self.reload_gamma_origin[idx][:, None, :]
+                       ) @ gamma_map  # [n, L, 5]: Γ in the situation frame
+            v = self.control(windows)  # [n, 2] situation frame
+            speed = np.sqrt((v * v).sum(-1))
+            limit = self.index.max_speed[rows]
+            v = v * np.minimum(1.0, limit / np.maximum(speed, 1e-12))[:, None]
+            ref_pos[idx] = s.position[idx]
+            ref_vel[idx] = (v[:, None, :] @ np.swapaxes(gamma_map[:, :2, :2], 1, 2))[:, 0]
+            self.reload_steps[idx] += 1
+        return failed
 
     def _reload_checks(self, s: Situation) -> np.ndarray:
         """Hand back finished reloads; abort (→ the human) those out of their envelope.

@@ -193,9 +193,13 @@ def bench_dqn(steps: int = 300, latency_calls: int = 2000,
 
 #: The training command that regenerates the shipped checkpoint (see hmrcs_marl.checkpoints).
 SHIPPED_TRAINING = {"scenario": "paper_sim", "human": "scripted", "num_worlds": 16,
-                    "total_steps": 5000, "switch_penalty": 3.0, "intervention_penalty": 2000.0,
-                    "eval_every": 2500, "seed": 2,
+                    "total_steps": 3500, "switch_penalty": 3.0, "intervention_penalty": 0.0,
+                    "eval_every": 250, "seed": 2, "stagger_starts": True, "fsa_guidance": 0.8,
+                    "safety_depth_penalty": 100.0, "help_penalty": 6.0,
+                    "tracking_penalty": 3.0,
                     "dqn": {"double_dqn": True, "learning_rate": 3e-4}}
+"""The shipped checkpoint's ``hmrcs train`` command (``hmrcs_marl/checkpoints``); its model is
+the final ``checkpoint.pt``."""
 
 
 def bench_train(seeds: tuple[int, ...] = (0, 1, 2)) -> dict[str, float]:
@@ -211,7 +215,7 @@ def bench_train(seeds: tuple[int, ...] = (0, 1, 2)) -> dict[str, float]:
         t = time.perf_counter()
         train(TrainConfig.from_dict(SHIPPED_TRAINING), out, progress=False)
         wall = time.perf_counter() - t
-        agents = DQNAgents.load(f"{out}/best.pt")
+        agents = DQNAgents.load(f"{out}/checkpoint.pt")
         agents.explore = False
         rlts = evaluate("paper_sim", agents, "ddm", list(seeds))["summary"]
     fsa = evaluate("paper_sim", "fsa", "ddm", list(seeds))["summary"]

@@ -6,9 +6,11 @@
 * **train** — wall time of the LSTM's 200 epochs after one intervention (~120 windows),
   against ``torch.nn.LSTM`` (bidirectional, same size, no peepholes) trained the same way, both
   on one torch thread (goal: < 10 s);
-* **reload** — the knowledge base's own cost per step while it reloads (its ``step`` minus the
-  wrapped human's), measured on paper_sim during the replay of a memorized trap, against one
-  ``torch.nn.LSTM`` forward on the same window (goal: p99 < 0.5 ms).
+* **reload** — measured on paper_sim during the replay of a memorized trap: the reload control
+  per step (``KnowledgeBaseAgent._reload_control``: hand-back and envelope checks, the LSTM on
+  the robot's last 6 samples, clipping; goal: < 0.5 ms) and the knowledge base's whole step
+  while reloading (its ``step`` minus the wrapped human's: also the per-step bookkeeping that
+  runs whether it reloads or not), against one ``torch.nn.LSTM`` forward on the same window.
 """
 
 from __future__ import annotations
@@ -140,7 +142,14 @@ def bench_reload(seed: int = 0) -> dict[str, float]:
     class Timed(KnowledgeBaseAgent):
         def __init__(self, *a, **k):
             super().__init__(*a, **k)
-            self.samples: list[float] = []
+            self.samples: list[float] = []  # the knowledge base's whole step, less the human's
+            self.control_samples: list[float] = []  # its reload control alone
+
+        def _reload_control(self, s, ref_pos, ref_vel):
+            t = time.perf_counter()
+            out = super()._reload_control(s, ref_pos, ref_vel)
+            self.control_samples.append(time.perf_counter() - t)
+            return out
 
         def step(self, s):
             reloading = self.reloading.any()
@@ -154,12 +163,15 @@ def bench_reload(seed: int = 0) -> dict[str, float]:
                 return out
 
             self.human.step = timed_human
+            n = len(self.control_samples)
             t = time.perf_counter()
             out = super().step(s)
             total = time.perf_counter() - t
             self.human.step = inner
             if reloading and self.reloading.any():
                 self.samples.append(total - spent[0])
+            elif len(self.control_samples) > n:  # a reload's last step: keep the pairs aligned
+                self.control_samples.pop()
             return out
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -171,6 +183,7 @@ def bench_reload(seed: int = 0) -> dict[str, float]:
         run_episode("paper_sim", "fsa", timed, seed)  # reloads it at both traps
         timed.close()
     ours = np.array(timed.samples) * 1e3
+    control = np.array(timed.control_samples) * 1e3
     peer = torch.nn.LSTM(5, 100, batch_first=True, bidirectional=True)
     w = torch.randn(1, 6, 5)
     times = []
@@ -182,6 +195,8 @@ def bench_reload(seed: int = 0) -> dict[str, float]:
     p = np.array(times) * 1e3
     return {"reload_steps": int(ours.size), "reload_p50_ms": float(np.percentile(ours, 50)),
             "reload_p99_ms": float(np.percentile(ours, 99)),
+            "control_p50_ms": float(np.percentile(control, 50)),
+            "control_p99_ms": float(np.percentile(control, 99)),
             "peer_lstm_forward_p50_ms": float(np.percentile(p, 50)),
             "ratio": float(np.percentile(p, 50) / np.percentile(ours, 50))}
 
@@ -200,9 +215,12 @@ def main(argv: list[str] | None = None) -> int:
           f"epochs): {t['train_s']:.2f} s (goal < 10 s); peer torch.nn.LSTM "
           f"{t['peer_train_s']:.2f} s → ratio {t['ratio']:.2f}")
     r = bench_reload()
-    print(f"reload control per step ({r['reload_steps']} steps): p50 {r['reload_p50_ms']:.3f} "
-          f"ms, p99 {r['reload_p99_ms']:.3f} ms (goal < 0.5 ms); peer torch.nn.LSTM forward "
-          f"p50 {r['peer_lstm_forward_p50_ms']:.3f} ms → ratio {r['ratio']:.2f}")
+    print(f"reload control per step ({r['reload_steps']} steps: envelope checks, LSTM, "
+          f"clipping): p50 {r['control_p50_ms']:.3f} ms, p99 {r['control_p99_ms']:.3f} ms "
+          f"(goal < 0.5 ms); the knowledge base's whole step while reloading: p50 "
+          f"{r['reload_p50_ms']:.3f} ms, p99 {r['reload_p99_ms']:.3f} ms; peer torch.nn.LSTM "
+          f"forward p50 {r['peer_lstm_forward_p50_ms']:.3f} ms → ratio {r['ratio']:.2f} "
+          f"(peer / our whole step)")
     return 0
 
 

@@ -100,9 +100,8 @@ class TrapClearedHandBack:
         if not len(wi):
             return out
         p, d = s.position[wi, ri], self.direction[wi, ri]  # [n, 2]
-        o = s.obstacle_positions  # [O, 2]
-        behind = ((p[:, 0, None] - o[:, 0]) * d[:, 0, None]
-                  + (p[:, 1, None] - o[:, 1]) * d[:, 1, None]) > 0  # [n, O]
+        # behind: (p − o)·d > 0, i.e. p·d > o·d, for every obstacle o  # [n, O]
+        behind = np.einsum("ij,ij->i", p, d)[:, None] > d @ s.obstacle_positions.T
         far = s.obstacle_distance[wi, ri] >= self.release_radius
         cleared = np.all(~self.trap[wi, ri] | (behind & far), axis=-1)
         out[wi, ri] = cleared | ~s.alive[wi, ri]
