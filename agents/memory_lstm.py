@@ -177,27 +177,43 @@ def train_lstm(
 
 class NumpyBiLSTM:
     """:meth:`PeepholeBiLSTM.forward` in numpy, for the per-step reload: a torch call costs a
-    few µs of dispatch per operation, which for one 6-sample window is most of the time.
-    Built once from :meth:`PeepholeBiLSTM.numpy_weights` (build it again after training or
-    loading); a test checks it agrees with the torch forward.
+    few µs of dispatch per operation, which for one 6-sample window is most of the time (so
+    does a numpy call on a strided many-dimensional view: the layout below keeps the arrays of
+    a step 2-D and contiguous). Built once from :meth:`PeepholeBiLSTM.numpy_weights` (build it
+    again after training or loading); a test checks it agrees with the torch forward.
 
-    float32 like the torch model (the recurrent product is memory-bound: float64 doubles it);
-    both directions batched ``[2, n, ...]``; σ(x) = (1 + tanh(x/2)) / 2 with the ½ folded
-    into the weights of the σ gates (exact: a power of two), so one ``tanh`` call covers the
-    gates φ, f and c̃ of a step.
+    * float32 like the torch model (the recurrent product is memory-bound: float64 doubles it).
+    * Both directions in one state ``h, c [n, 2H]`` = (forward, backward), the gates of both in
+      one row ``[n, 4, 2H]`` in the order (φ, f, c̃, ϰ): one product with the block-diagonal
+      ``[2H, 8H]`` recurrent weights per step.
+    * σ(x) = (1 + tanh(x/2)) / 2 with the ½ folded into the σ gates' weights (exact: a power of
+      two), so one ``tanh`` covers φ, f and c̃.
     """
 
     def __init__(self, weights: dict[str, np.ndarray]):
         w = {k: np.asarray(v, dtype=np.float32) for k, v in weights.items()}
         H = self.hidden_units = w["weight_hidden"].shape[1]
-        # ½ for the σ gates (φ, f, ϰ), 1 for c̃; gates in the order (φ, f, c̃, ϰ)
+        # ½ for the σ gates (φ, f, ϰ), 1 for c̃
         scale = np.repeat(np.array([0.5, 0.5, 1.0, 0.5], dtype=np.float32), H)  # [4H]
-        self.weight_input = (w["weight_input"] * scale)[:, None]  # [2, 1, 5, 4H]
-        self.weight_hidden = w["weight_hidden"] * scale  # [2, H, 4H]
-        self.bias = (w["bias"] * scale)[:, :, None]  # [2, 1, 1, 4H]
-        p = w["peephole"] * 0.5  # [2, 1, 3H] (θ_cφ, θ_cf, θ_cϰ), all on σ gates
-        self.peephole_in_forget = p[..., :2 * H].reshape(2, 1, 2, H)  # [2, 1, 2, H]
-        self.peephole_out = p[..., 2 * H:]  # [2, 1, H]
+
+        def columns(a: np.ndarray) -> np.ndarray:
+            """Per direction ``[2, rows, 4H]`` → ``[rows, 8H]`` ordered (gate, direction, H)."""
+            a = (a * scale).reshape(2, a.shape[1], 4, H)
+            return np.ascontiguousarray(a.transpose(1, 2, 0, 3)).reshape(a.shape[1], 8 * H)
+
+        def block(a: np.ndarray) -> np.ndarray:
+            """``[2, rows, 4H]`` → ``[2·rows, 8H]``: direction d's rows feed its gates only."""
+            zero = np.zeros_like(a[0])
+            return np.concatenate([columns(np.stack([a[0], zero])),
+                                   columns(np.stack([zero, a[1]]))])
+
+        self.weight_hidden = block(w["weight_hidden"])  # [2H, 8H]
+        self.weight_input = block(w["weight_input"])  # [2·5, 8H]: rows (Γ_t, Γ_{T−1−t})
+        self.bias = columns(w["bias"])[0]  # [8H]
+        p = w["peephole"][:, 0] * 0.5  # [2, 3H] (θ_cφ, θ_cf, θ_cϰ), all on σ gates
+        self.peephole_in_forget = np.stack([p[:, :H].reshape(-1),
+                                            p[:, H:2 * H].reshape(-1)])  # [2, 2H]
+        self.peephole_out = p[:, 2 * H:].reshape(-1)  # [2H]
         self.output_weight = np.ascontiguousarray(w["output.weight"].T)  # [2H, 2]
         self.output_bias = w["output.bias"]
         self.input_mean, self.input_scale = w["input_mean"], 1.0 / w["input_std"]
@@ -205,33 +221,32 @@ class NumpyBiLSTM:
 
     def __call__(self, windows: np.ndarray) -> np.ndarray:
         """``[n, l_s, 5]`` raw Γ windows (situation frame) → ``[n, 2]`` controls (m/s)."""
-        H = self.hidden_units
+        H2 = 2 * self.hidden_units
         n, T = windows.shape[:2]
         z = ((windows - self.input_mean) * self.input_scale).astype(np.float32)  # [n, T, 5]
-        x = np.stack([z, z[:, ::-1]])  # [2, n, T, 5]: forward, backward
-        xw = x @ self.weight_input + self.bias  # [2, n, T, 4H]
-        h = c = np.zeros((2, n, H), dtype=np.float32)
+        z = np.concatenate([z, z[:, ::-1]], axis=-1)  # [n, T, 10]: forward, backward reads
+        xw = np.ascontiguousarray((z @ self.weight_input + self.bias).transpose(1, 0, 2))
+        h = c = np.zeros((n, H2), dtype=np.float32)  # [n, 2H]; xw: [T, n, 8H]
         for t in range(T):
             if t == 0:  # h_0 = c_0 = 0: no recurrent or peephole terms
-                g = xw[:, :, 0].copy()
+                gates = xw[0].reshape(n, 4, H2)
             else:
-                g = h @ self.weight_hidden  # [2, n, 4H]
-                g += xw[:, :, t]
-            gates = g.reshape(2, n, 4, H)  # (φ, f, c̃, ϰ)
-            if t:
-                # eq 11-12: the peepholes θ_c ∘ c_{t−1}
-                gates[:, :, :2] += self.peephole_in_forget * c[:, :, None]
-            np.tanh(gates[:, :, :3], out=gates[:, :, :3])
-            sig = gates[:, :, :2]
+                g = h @ self.weight_hidden  # [n, 8H]
+                g += xw[t]
+                gates = g.reshape(n, 4, H2)  # (φ, f, c̃, ϰ)
+                gates[:, :2] += self.peephole_in_forget * c[:, None]  # eq 11-12: θ_c ∘ c_{t−1}
+            np.tanh(gates[:, :3], out=gates[:, :3])
+            sig = gates[:, :2]
             sig *= 0.5
             sig += 0.5  # φ_t, f_t
-            c = gates[:, :, 1] * c + gates[:, :, 0] * gates[:, :, 2]  # eq 13
-            out = gates[:, :, 3] + self.peephole_out * c  # eq 14, on c_t
+            c = gates[:, 1] * c + gates[:, 0] * gates[:, 2]  # eq 13
+            out = gates[:, 3]
+            out += self.peephole_out * c  # eq 14, on c_t
             np.tanh(out, out=out)
             out *= 0.5
             out += 0.5
             h = out * np.tanh(c)  # eq 15
-        y = np.concatenate([h[0], h[1]], axis=-1) @ self.output_weight + self.output_bias
+        y = h @ self.output_weight + self.output_bias  # h = (forward, backward) last states
         return (y * self.output_std + self.output_mean).astype(np.float64)  # [n, 2]
 
 

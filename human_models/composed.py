@@ -101,7 +101,7 @@ class TrapClearedHandBack:
             return out
         p, d = s.position[wi, ri], self.direction[wi, ri]  # [n, 2]
         # behind: (p − o)·d > 0, i.e. p·d > o·d, for every obstacle o  # [n, O]
-        behind = np.einsum("ij,ij->i", p, d)[:, None] > d @ s.obstacle_positions.T
+        behind = (p[:, :1] * d[:, :1] + p[:, 1:] * d[:, 1:]) > d @ s.obstacle_positions.T
         far = s.obstacle_distance[wi, ri] >= self.release_radius
         cleared = np.all(~self.trap[wi, ri] | (behind & far), axis=-1)
         out[wi, ri] = cleared | ~s.alive[wi, ri]
