@@ -66,7 +66,8 @@ Reload (KT)
     :class:`~hmrcs_marl.human_models.TrapClearedHandBack`). It aborts and forwards the robot
     to the human — a *failed reload*, counted, then normally an HT — when the robot leaves the
     memory's envelope: an obstacle the memory never saw comes within the obstacle task's
-    activation radius (one farther off cannot act on the robot yet), the robot strays more
+    activation radius, not behind the robot (one farther off cannot act on the robot yet, one
+    it has passed does not block the way), the robot strays more
     than ``path_tolerance`` from the memorized path, the tracking error exceeds the memory's
     largest by ``error_margin``, an obstacle comes closer than the collision distance plus
     ``collision_margin``, or the reload lasts longer than ``duration_factor`` × the stored
@@ -737,10 +738,13 @@ class KnowledgeBaseAgent:
             dp = self.reload_path[idx] - s.position[idx][:, None, :]  # [n, P, 2]
             off_path = (dp * dp).sum(-1).min(1) > cfg.path_tolerance ** 2
             # an obstacle the memory never saw (obstacles are static: decided at the match),
-            # near enough to act on the robot
+            # near enough to act on the robot, and not behind it
             vis = s.obstacle_visible[idx]  # [n, O]
             acting = s.obstacle_distance[idx] < self.activation_radius
-            new_obstacle = (vis & acting & self.reload_unknown[idx]).any(-1)
+            rel = s.obstacle_positions[None] - s.position[idx][:, None, :]  # [n, O, 2]
+            h = self.heading[idx]  # [n, 2] the reload's frame
+            ahead = rel[..., 0] * h[:, :1] + rel[..., 1] * h[:, 1:] >= -cfg.behind  # [n, O]
+            new_obstacle = (vis & acting & ahead & self.reload_unknown[idx]).any(-1)
             # growing error, a collision about to happen, too long
             error = s.decision_information[idx] > ix.max_error[rows] + cfg.error_margin
             d_obs = np.where(vis, s.obstacle_distance[idx], np.inf).min(-1, initial=np.inf)
