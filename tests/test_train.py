@@ -78,8 +78,8 @@ def test_ctrl_c_saves_a_checkpoint_and_returns(tmp_path, monkeypatch):
 
 
 def _training_and_evaluation_envs(tmp_path, monkeypatch, **train_fields):
-    """Train briefly; return the vector envs ``train`` made: the training env, then the
-    greedy evaluation's."""
+    """Train briefly (``train_fields`` override the small defaults); return the vector envs
+    ``train`` made: the training env, then the greedy evaluation's (if any)."""
     import hmrcs_marl.agents.train as train_mod
 
     made = []
@@ -90,8 +90,9 @@ def _training_and_evaluation_envs(tmp_path, monkeypatch, **train_fields):
             made.append(self)
 
     monkeypatch.setattr(train_mod, "HMRCSVectorEnv", Recording)
-    cfg = TrainConfig(num_worlds=2, total_steps=10, max_cycles=10, eval_every=10,
-                      eval_seeds=(0,), **train_fields,
+    fields = {"num_worlds": 2, "total_steps": 10, "max_cycles": 10, "eval_every": 10,
+              "eval_seeds": (0,), **train_fields}
+    cfg = TrainConfig(**fields,
                       dqn=DQNConfig(hidden_dims=(16, 16), learning_starts=8, batch_size=8))
     train(cfg, tmp_path, progress=False)
     return made
@@ -183,21 +184,8 @@ def test_training_reward_extensions_charge_what_they_say(key, charge):
 
 def test_stagger_starts_spreads_the_worlds_over_the_episode(tmp_path, monkeypatch):
     """World w's first episode is cut after (w+1)/B of max_cycles; later ones are full."""
-    import hmrcs_marl.agents.train as train_mod
-
-    made = []
-
-    class Recording(train_mod.HMRCSVectorEnv):
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, **kwargs)
-            made.append(self)
-
-    monkeypatch.setattr(train_mod, "HMRCSVectorEnv", Recording)
-    cfg = TrainConfig(num_worlds=4, total_steps=10, max_cycles=8, eval_every=0,
-                      stagger_starts=True,
-                      dqn=DQNConfig(hidden_dims=(16, 16), learning_starts=8, batch_size=8))
-    train(cfg, tmp_path, progress=False)
-    trained = made[0]
+    [trained] = _training_and_evaluation_envs(tmp_path, monkeypatch, num_worlds=4,
+                                              max_cycles=8, eval_every=0, stagger_starts=True)
     # first episodes end at steps 2, 4, 6, 8; then 8-step episodes: world 0 again at step 10
     assert trained.engine.world.step_count.tolist() == [0, 6, 4, 2]
     assert list(trained.engine.max_cycles) == [8, 8, 8, 8]
