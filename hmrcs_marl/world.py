@@ -31,7 +31,7 @@ import numpy as np
 
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.estimation import BatchedKalmanFilter, FilterpyBank, measure_uwb
-from hmrcs_marl.nsbc import fuse
+from hmrcs_marl.nsbc import fuse, fuse_planar
 from hmrcs_marl.streams import WorldStreams
 
 __all__ = ["World", "potential_field", "BANK_TASKS"]
@@ -264,51 +264,38 @@ class World:
 
         Candidates: the detected static obstacles within the activation radius, then the other
         robots within theirs; the ``k`` nearest, nearest first (ties by candidate index).
-        Returns ``(w, r, rows [n, k, 2], vel [n, k, 2], m [n])`` for the n robots with at least
-        one active row: unit rows ``(p̂ − p_o)ᵀ/‖p̂ − p_o‖`` (zero when inactive), ``J⁺σ`` and
-        the number of active rows.
+        Returns ``(w, r, row_x, row_y, vel_x, vel_y)`` for the n robots with at least one
+        active row, the components ``[n, j]`` of their j ≤ k nearest rows (j the most any of
+        them has): unit rows ``(p̂ − p_o)ᵀ/‖p̂ − p_o‖`` and ``J⁺σ``, both zero when inactive.
         """
         sc = self.scenario
-        k, O, R = sc.safety.max_obstacle_rows, self.num_obstacles, self.num_robots
-        C = O + R
-        cand = np.empty((*needs.shape, C), dtype=bool)  # [W, R, O + R]
-        np.less(self.obstacle_distance, sc.safety.activation_radius, out=cand[..., :O])
-        cand[..., :O] &= self.detected
-        np.less(self.robot_distance, sc.safety.robot_activation_radius, out=cand[..., O:])
-        cand &= needs[..., None]
-        idx = np.flatnonzero(cand)  # the few active candidates, by robot then candidate, [c]
-        if not len(idx):
-            return idx, idx, None, None, None
-        flat, ci = np.divmod(idx, C)  # robot (w·R + r) and candidate of each
-        is_obs = ci < O
+        k, O = sc.safety.max_obstacle_rows, self.num_obstacles
+        near_obs = self.detected & (self.obstacle_distance < sc.safety.activation_radius)
+        near_rob = self.robot_distance < sc.safety.robot_activation_radius  # [W, R, R]
+        wi, ri = np.nonzero(needs & (near_obs.any(-1) | near_rob.any(-1)))  # [n]
+        if not len(wi):
+            return wi, ri, None, None, None, None
+        # the candidates' distances (= those sense() computed), inf where not a candidate
+        dist = np.concatenate([self.obstacle_distance[wi, ri], self.robot_distance[wi, ri]],
+                              axis=1)  # [n, O + R]
+        dist[~np.concatenate([near_obs[wi, ri], near_rob[wi, ri]], axis=1)] = np.inf
         (dx, dy), (rx, ry) = self._rel_obstacle, self._rel_robot  # [W, R, O], [W, R, R]
-        io, ir = np.where(is_obs, flat * O + ci, 0), np.where(is_obs, 0, flat * R + ci - O)
-        ex = np.where(is_obs, dx.reshape(-1)[io], rx.reshape(-1)[ir])  # p̂ − p_o, [c]
-        ey = np.where(is_obs, dy.reshape(-1)[io], ry.reshape(-1)[ir])
-        d = np.sqrt(ex * ex + ey * ey)  # = the distance sense() computed, [c]
-        # rank of each candidate among its robot's, nearest first, ties by candidate index
-        new = np.empty(len(flat), dtype=bool)
-        new[0], new[1:] = True, flat[1:] != flat[:-1]
-        start = np.flatnonzero(new)
-        size = np.diff(np.append(start, len(flat)))  # candidates per robot, [n]
-        rank = np.zeros(len(flat), dtype=np.int64)
-        for s in range(1, int(size.max())):  # pairs s apart within a robot's candidates
-            same = flat[s:] == flat[:-s]
-            lo, hi = d[:-s], d[s:]  # the earlier (lower index) and the later candidate
-            rank[s:] += same & (lo <= hi)
-            rank[:-s] += same & (hi < lo)
-        keep = rank < k
-        group = (np.cumsum(new) - 1)[keep]  # robot number of each kept candidate
-        rank, ci, ex, ey, d = rank[keep], ci[keep], ex[keep], ey[keep], d[keep]
-        d_pos = np.maximum(d, 1e-9)
-        row_x, row_y = ex / d_pos, ey / d_pos  # unit rows, [c]
-        sigma = sc.gains.obstacle * (self._cand_safe[ci] - d_pos)  # eq 20, [c]
-        n = len(start)
-        rows, vel = np.zeros((n, k, 2)), np.zeros((n, k, 2))
-        rows[group, rank, 0], rows[group, rank, 1] = row_x, row_y
-        vel[group, rank, 0], vel[group, rank, 1] = row_x * sigma, row_y * sigma  # J⁺σ
-        w_r = np.divmod(flat[start], R)
-        return w_r[0], w_r[1], rows, vel, np.minimum(size, k)
+        j = min(k, dist.shape[1])
+        order = np.argsort(dist, axis=1, kind="stable")[:, :j]  # nearest first, ties by index
+        d = np.take_along_axis(dist, order, axis=1)  # [n, j]
+        active = d < np.inf
+        j = int(active.sum(axis=1).max())  # the most rows any robot has
+        order, d, active = order[:, :j], d[:, :j], active[:, :j]
+        is_obs = order < O
+        io, ir = np.minimum(order, O - 1), np.maximum(order - O, 0)
+        ex = np.where(is_obs, np.take_along_axis(dx[wi, ri], io, 1),
+                      np.take_along_axis(rx[wi, ri], ir, 1))  # p̂ − p_o, [n, j]
+        ey = np.where(is_obs, np.take_along_axis(dy[wi, ri], io, 1),
+                      np.take_along_axis(ry[wi, ri], ir, 1))
+        d_pos = np.where(active, np.maximum(d, 1e-9), 1.0)
+        row_x, row_y = np.where(active, ex, 0.0) / d_pos, np.where(active, ey, 0.0) / d_pos
+        sigma = sc.gains.obstacle * (self._cand_safe[order] - d_pos)  # eq 20, [n, j]
+        return wi, ri, row_x, row_y, row_x * sigma, row_y * sigma  # J⁺σ
 
     def fused_reference(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray):
         """The NSBC composite velocity ``[W, R, 2]`` for each robot's mode (eq 7-8).
@@ -316,10 +303,9 @@ class World:
         A stack whose first non-zero task is 2-D (J = I, full rank) executes that task alone:
         its projector is exactly I, so nothing below it gets any null space (``v = v_2d``). Only
         the robots with active obstacle rows above their first 2-D task go through
-        :func:`~hmrcs_marl.nsbc.fuse`: their m active rows, nearest first, then that task
-        (inactive, zero rows add and remove nothing); robots with the same m go together.
-        Stacks of other shapes are fused whole, from the task bank (slot 0 null, the 2-D tasks,
-        the obstacle rows).
+        :func:`~hmrcs_marl.nsbc.fuse_planar`: their active rows, nearest first, then that task
+        (inactive, zero rows add and remove nothing). Stacks of other shapes are fused whole,
+        from the task bank (slot 0 null, the 2-D tasks, the obstacle rows).
         """
         first = self.mode_first_2d[mode]  # [W, R] bank slot of each robot's first 2-D task
         v = np.zeros((*mode.shape, 2))  # [W, R, 2]
@@ -328,35 +314,38 @@ class World:
             if sel.any():
                 np.copyto(v, self._velocity_2d(slot, ..., ref_pos, ref_vel), where=sel[..., None])
         v += 0.0  # as fuse's 0 + v (−0 → +0)
-        wi, ri, rows, vel, count = self._obstacle_rows(~self.mode_leads_2d[mode])
-        if rows is None:
+        wi, ri, row_x, row_y, vel_x, vel_y = self._obstacle_rows(~self.mode_leads_2d[mode])
+        if row_x is None:
             return v
-        n, k = rows.shape[:2]
-        sub_mode, sub_first = mode[wi, ri], first[wi, ri]  # [n]
-        v_2d = np.zeros((n, 2))  # each robot's first 2-D task's velocity
-        for slot in range(_MOTION, _FIRST_OBSTACLE):
-            sel = sub_first == slot
-            if sel.any():
-                v_2d[sel] = self._velocity_2d(slot, (wi[sel], ri[sel]), ref_pos, ref_vel)
+        n, j = row_x.shape
+        sub_mode = mode[wi, ri]  # [n]
         simple = self.mode_rows_first[sub_mode]  # [n]
-        for m in range(1, k + 1):
-            sel = np.flatnonzero(simple & (count == m))
-            if not len(sel):
-                continue
-            jac = np.zeros((len(sel), m + 1, 2, 2))  # m rows, then the 2-D task (J = I)
-            jac[:, :m, 0, :] = rows[sel, :m]
-            has_2d = sub_first[sel] != _NULL
-            jac[:, m, 0, 0] = jac[:, m, 1, 1] = has_2d
-            v[wi[sel], ri[sel]] = fuse(jac, np.concatenate([vel[sel, :m], v_2d[sel, None]], 1))
+        if simple.all():
+            sel = slice(None)
+        else:
+            sel = np.flatnonzero(simple)
+        if simple.any():  # the active rows (J = row, JᵀJ = row rowᵀ), then the 2-D task (J = I)
+            has_2d = first[wi[sel], ri[sel]] != _NULL  # [n]
+            ga, gb, gc = (np.empty((len(has_2d), j + 1)) for _ in range(3))  # [n, j + 1]
+            vx, vy = np.empty((len(has_2d), j + 1)), np.empty((len(has_2d), j + 1))
+            rx, ry = row_x[sel], row_y[sel]
+            ga[:, :j], gb[:, :j], gc[:, :j] = rx * rx, rx * ry, ry * ry
+            ga[:, j], gb[:, j], gc[:, j] = has_2d, 0.0, has_2d
+            vx[:, :j], vy[:, :j] = vel_x[sel], vel_y[sel]
+            vx[:, j], vy[:, j] = v[wi[sel], ri[sel], 0], v[wi[sel], ri[sel], 1]  # v_2d
+            out_x, out_y = fuse_planar((ga, gb, gc), (vx, vy))
+            v[wi[sel], ri[sel], 0], v[wi[sel], ri[sel], 1] = out_x, out_y
         if not simple.all():  # other stack shapes: the whole stack from the task bank
             sel = np.flatnonzero(~simple)
+            k = self.scenario.safety.max_obstacle_rows
             jac = np.zeros((len(sel), self.bank_size, 2, 2))  # [n', B, 2, 2]
             bank_v = np.zeros((len(sel), self.bank_size, 2))  # [n', B, 2]
             jac[:, _MOTION:_FIRST_OBSTACLE] = np.eye(2)
             for slot in range(_MOTION, _FIRST_OBSTACLE):
                 bank_v[:, slot] = self._velocity_2d(slot, (wi[sel], ri[sel]), ref_pos, ref_vel)
-            jac[:, _FIRST_OBSTACLE:, 0, :] = rows[sel]
-            bank_v[:, _FIRST_OBSTACLE:] = vel[sel]
+            obstacle = slice(_FIRST_OBSTACLE, _FIRST_OBSTACLE + min(j, k))
+            jac[:, obstacle, 0, 0], jac[:, obstacle, 0, 1] = row_x[sel], row_y[sel]
+            bank_v[:, obstacle, 0], bank_v[:, obstacle, 1] = vel_x[sel], vel_y[sel]
             slots, i = self.mode_table[sub_mode[sel]], np.arange(len(sel))[:, None]
             v[wi[sel], ri[sel]] = fuse(jac[i, slots], bank_v[i, slots])
         return v
