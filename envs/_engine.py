@@ -69,6 +69,8 @@ class Engine:
         self.num_orders = len(sc.order_names)
         self.layout = observation_layout(sc)
         self.obs_dim = sum(size for _, size, _ in self.layout)
+        ends = np.cumsum([size for _, size, _ in self.layout])
+        self._block = {name: slice(e - size, e) for (name, size, _), e in zip(self.layout, ends)}
         self.counters = EpisodeCounters(num_worlds, self.num_robots)
         self._other = ~np.eye(self.num_robots, dtype=bool)
 
@@ -218,7 +220,9 @@ class Engine:
         c.max_tracking_error = np.maximum(c.max_tracking_error,
                                           np.where(alive, w.true_tracking_error, 0.0))
         c.steps += alive
-        at_target = np.linalg.norm(w.position - w.target, axis=-1) < 0.5
+        to_target = w.position - w.target  # [W, R, 2]
+        tx, ty = to_target[..., 0], to_target[..., 1]
+        at_target = np.sqrt(tx * tx + ty * ty) < 0.5
         c.time_to_target = np.where(np.isnan(c.time_to_target) & at_target,
                                     w.time[:, None].astype(float), c.time_to_target)
 
@@ -250,20 +254,22 @@ class Engine:
 
     def observations(self) -> np.ndarray:
         """``[W, R, obs_dim]`` float32 observations (layout: :func:`observation_layout`)."""
-        w, sc = self.world, self.scenario
+        w, sc, blk = self.world, self.scenario, self._block
         rng = sc.sensing.sensor_range
-        d_obs = np.where(w.obstacle_visible, np.minimum(w.obstacle_distance, rng), rng)
-        rr = np.minimum(w.robot_distance, rng)  # [W, R, R] (inf on the diagonal → rng)
+        obs = np.empty((*w.alive.shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
+        obs[..., blk["position"]] = w.est_position
+        obs[..., blk["potential"].start] = w.potential
+        # undetected or beyond sensor range → sensor range (a visible obstacle is within it)
+        obs[..., blk["obstacle_distance"]] = np.minimum(
+            w.obstacle_distance + rng * ~w.obstacle_visible, rng)
+        obs[..., blk["tracking_error"]] = w.tracking_error
+        obs[..., blk["time"].start] = np.minimum(w.time / sc.scenario.horizon, 1.0)[:, None]
+        for m, col in enumerate(range(blk["mode"].start, blk["mode"].stop)):  # one-hot
+            obs[..., col] = self.prev_mode == m  # (none before the first step)
         R = self.num_robots
-        others = rr[:, self._other].reshape(self.num_worlds, R, R - 1)
-        mode = np.zeros((*self.prev_mode.shape, len(sc.mode_names)))
-        np.put_along_axis(mode, np.maximum(self.prev_mode, 0)[..., None], 1.0, axis=-1)
-        mode *= (self.prev_mode >= 0)[..., None]
-        tfrac = np.broadcast_to((w.time / sc.scenario.horizon)[:, None, None],
-                                (*w.alive.shape, 1))
-        obs = np.concatenate([w.est_position, w.potential[..., None], d_obs, w.tracking_error,
-                              np.minimum(tfrac, 1.0), mode, others], axis=-1)
-        return obs.astype(np.float32)
+        others = np.minimum(w.robot_distance, rng)[:, self._other]  # inf diagonal left out
+        obs[..., blk["robot_distance"]] = others.reshape(self.num_worlds, R, R - 1)
+        return obs
 
     def nearest_detected_obstacle(self) -> np.ndarray:
         w = self.world

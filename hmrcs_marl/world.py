@@ -49,25 +49,49 @@ def _norm(x: np.ndarray) -> np.ndarray:
 
 
 def _min_last(x: np.ndarray) -> np.ndarray:
-    """Minimum over the (short) last axis, ``inf`` if it is empty; one pass per entry, much
-    cheaper than a reduction over a short contiguous axis."""
-    if x.shape[-1] == 0:
-        return np.full(x.shape[:-1], np.inf)
-    out = x[..., 0].copy()
-    for j in range(1, x.shape[-1]):
-        np.minimum(out, x[..., j], out=out)
+    """Minimum over the (short) last axis, ``inf`` if it is empty. On an obstacle-major array
+    (see :meth:`World.sense`) the reduction runs over contiguous ``[W, R]`` slabs."""
+    return x.min(axis=-1, initial=np.inf)
+
+
+def _sum_last(x: np.ndarray) -> np.ndarray:
+    """Sum over the (short) last axis in numpy's order for a contiguous last axis (sequential
+    below 8 terms, then 8 running sums added pairwise), whatever the memory layout of ``x``:
+    the same result, bit for bit, as ``np.ascontiguousarray(x).sum(-1)``."""
+    n = x.shape[-1]
+    if n == 0 or n > 128:  # (numpy splits longer sums in halves)
+        return np.ascontiguousarray(x).sum(axis=-1)
+    if n < 8:
+        out = x[..., 0] + 0.0  # numpy starts from 0
+        for j in range(1, n):
+            out += x[..., j]
+        return out
+    r = [x[..., j].copy() for j in range(8)]
+    i = 8
+    while i < n - n % 8:
+        for j in range(8):
+            r[j] += x[..., i + j]
+        i += 8
+    out = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    for j in range(i, n):
+        out += x[..., j]
     return out
 
 
-def potential_field(distance: np.ndarray, gain: float, influence_radius: float) -> np.ndarray:
+def potential_field(distance: np.ndarray, gain: float, influence_radius: float,
+                    known: np.ndarray | None = None) -> np.ndarray:
     """Repulsive potential of eq 10, summed over the last axis.
 
     ``U = Σ_j ½ λ (1/d_j − 1/d_o)²`` for ``d_j ≤ d_o`` (``distance`` is ``[..., obstacles]``,
-    with ``inf`` for obstacles the robot has not detected).
+    with ``inf`` for obstacles the robot has not detected, or ``known`` marks the detected).
     """
     d = np.maximum(distance, 1e-3)
     u = 0.5 * gain * (1.0 / d - 1.0 / influence_radius) ** 2
-    return np.where(distance <= influence_radius, u, 0.0).sum(axis=-1)
+    inside = distance <= influence_radius
+    if known is not None:
+        inside &= known
+    u *= inside  # 0 beyond d_o (u is finite)
+    return _sum_last(u)
 
 
 class World:
@@ -143,7 +167,7 @@ class World:
         self.velocity = np.zeros((W, R, 2))  # true (after the speed loop)
         self.est_position = np.zeros((W, R, 2))
         self.est_velocity = np.zeros((W, R, 2))
-        self.detected = np.zeros((W, R, O), dtype=bool)
+        self.detected = np.zeros((O, W, R), dtype=bool).transpose(1, 2, 0)  # [W, R, O]
         self.hold_anchor = np.zeros((W, R, 2))
         self.alive = np.ones((W, R), dtype=bool)
         self.collided = np.zeros((W, R), dtype=bool)
@@ -202,49 +226,62 @@ class World:
 
     def sense(self) -> None:
         """Recompute everything derived from the state (desired points, errors, distances) and
-        latch the obstacles now within sensor range (true distances) as detected."""
+        latch the obstacles now within sensor range (true distances) as detected.
+
+        The ``[W, R, O]`` obstacle arrays (and the ``[W, R, R]`` robot ones) are stored
+        obstacle-major, as views of ``[O, W, R]`` buffers: their elementwise work and their
+        reductions over obstacles run on contiguous ``[W, R]`` slabs, not on short rows."""
         sc = self.scenario
         exact = not sc.uwb.enabled  # then p̂ = p: the estimated geometry is the true one
+        ox, oy = self._obs_x[:, None, None], self._obs_y[:, None, None]  # [O, 1, 1]
+        # p̂ − p_c of every obstacle candidate c (the obstacles, then the robots) and ‖p̂ − p_c‖,
+        # [C, W, R] buffers; the obstacle and robot arrays are [W, R, O] / [W, R, R] views
+        W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
+        ex, ey = self.est_position[..., 0], self.est_position[..., 1]  # [W, R]
+        cx, cy = np.empty((O + R, W, R)), np.empty((O + R, W, R))
+        np.subtract(ex, ox, out=cx[:O]), np.subtract(ey, oy, out=cy[:O])
+        np.subtract(ex, ex.T[:, :, None], out=cx[O:])  # p̂_i − p̂_j at [O + j, w, i]
+        np.subtract(ey, ey.T[:, :, None], out=cy[O:])
+        cd = np.sqrt(cx * cx + cy * cy)  # [C, W, R]
+        cd[O + np.arange(R), :, np.arange(R)] = np.inf  # a robot is no obstacle to itself
+        self._candidates = cx, cy, cd
+        self.obstacle_distance = cd[:O].transpose(1, 2, 0)  # [W, R, O] (estimated)
+        self.robot_distance = rd = cd[O:].transpose(1, 2, 0)  # [W, R, R], inf on the diagonal
         px, py = self.position[..., 0], self.position[..., 1]  # [W, R]
-        tdx, tdy = px[..., None] - self._obs_x, py[..., None] - self._obs_y  # [W, R, O]
-        true_d = np.sqrt(tdx * tdx + tdy * tdy)  # [W, R, O]
+        if exact:
+            true_d = self.obstacle_distance
+        else:
+            tdx, tdy = (px - ox).transpose(1, 2, 0), (py - oy).transpose(1, 2, 0)  # [W, R, O]
+            true_d = np.sqrt(tdx * tdx + tdy * tdy)  # [W, R, O]
         self.detected |= true_d <= sc.sensing.sensor_range
         time = self.time  # [W]
         t = np.minimum(time, sc.scenario.horizon)[:, None, None]  # [W, 1, 1]
         self.desired_position = self.motion_offset + self.motion_velocity * t  # [W, R, 2]
         moving = (time < sc.scenario.horizon)[:, None, None]
-        self.desired_velocity = np.where(moving, self.motion_velocity, 0.0)  # [W, R, 2]
+        self.desired_velocity = self.motion_velocity * moving  # [W, R, 2] (0 once stopped)
         self.tracking_error = e = self.desired_position - self.est_position  # ρ_md − p̂ (eq 23)
         self.decision_information = np.sqrt(e[..., 0] * e[..., 0] + e[..., 1] * e[..., 1])
         if exact:
             self.true_tracking_error = self.decision_information  # [W, R]
-            dx, dy, self.obstacle_distance = tdx, tdy, true_d
         else:
             te = self.desired_position - self.position
             self.true_tracking_error = np.sqrt(te[..., 0] * te[..., 0] + te[..., 1] * te[..., 1])
-            ex, ey = self.est_position[..., 0], self.est_position[..., 1]
-            dx, dy = ex[..., None] - self._obs_x, ey[..., None] - self._obs_y  # [W, R, O]
-            self.obstacle_distance = np.sqrt(dx * dx + dy * dy)  # [W, R, O] (estimated)
         self.obstacle_visible = self.detected & (
             self.obstacle_distance <= sc.sensing.sensor_range
         )
-        known = np.where(self.detected, self.obstacle_distance, np.inf)
-        self.potential = potential_field(known, sc.potential.gain, sc.potential.influence_radius)
-        ex, ey = self.est_position[..., 0], self.est_position[..., 1]  # [W, R]
-        rx, ry = ex[:, :, None] - ex[:, None, :], ey[:, :, None] - ey[:, None, :]  # [W, R, R]
-        rd = np.sqrt(rx * rx + ry * ry)
-        rd[:, ~self._eye_other] = np.inf
-        self.robot_distance = rd  # [W, R, R], inf on the diagonal
+        # eq 10 over the detected obstacles (undetected ones count as infinitely far: 0)
+        self.potential = potential_field(self.obstacle_distance, sc.potential.gain,
+                                         sc.potential.influence_radius, known=self.detected)
         self.true_obstacle_distance = true_d  # [W, R, O]
         self.min_obstacle_distance = _min_last(true_d)  # [W, R]
         if exact:
             self.true_robot_distance = rd
         else:
-            tx, ty = px[:, :, None] - px[:, None, :], py[:, :, None] - py[:, None, :]
+            tx = (px - px.T[:, :, None]).transpose(1, 2, 0)  # [W, R, R]
+            ty = (py - py.T[:, :, None]).transpose(1, 2, 0)
             trd = np.sqrt(tx * tx + ty * ty)
             trd[:, ~self._eye_other] = np.inf
             self.true_robot_distance = trd  # [W, R, R]
-        self._rel_obstacle, self._rel_robot = (dx, dy), (rx, ry)
 
     # ------------------------------------------------------------------ tasks
     def _velocity_2d(self, slot: int, idx, ref_pos: np.ndarray, ref_vel: np.ndarray):
@@ -269,32 +306,33 @@ class World:
         them has): unit rows ``(p̂ − p_o)ᵀ/‖p̂ − p_o‖`` and ``J⁺σ``, both zero when inactive.
         """
         sc = self.scenario
-        k, O = sc.safety.max_obstacle_rows, self.num_obstacles
-        near_obs = self.detected & (self.obstacle_distance < sc.safety.activation_radius)
-        near_rob = self.robot_distance < sc.safety.robot_activation_radius  # [W, R, R]
-        wi, ri = np.nonzero(needs & (near_obs.any(-1) | near_rob.any(-1)))  # [n]
-        if not len(wi):
-            return wi, ri, None, None, None, None
-        # the candidates' distances (= those sense() computed), inf where not a candidate
-        dist = np.concatenate([self.obstacle_distance[wi, ri], self.robot_distance[wi, ri]],
-                              axis=1)  # [n, O + R]
-        dist[~np.concatenate([near_obs[wi, ri], near_rob[wi, ri]], axis=1)] = np.inf
-        (dx, dy), (rx, ry) = self._rel_obstacle, self._rel_robot  # [W, R, O], [W, R, R]
-        j = min(k, dist.shape[1])
+        k, R = sc.safety.max_obstacle_rows, self.num_robots
+        cx, cy, cd = self._candidates  # [C, W, R]: p̂ − p_c and ‖p̂ − p_c‖ (see sense)
+        C, O = cd.shape[0], self.num_obstacles
+        near = np.empty(cd.shape, dtype=bool)  # [C, W, R] within the activation radius
+        np.less(cd[:O], sc.safety.activation_radius, out=near[:O])
+        near[:O] &= self.detected.transpose(2, 0, 1)  # (obstacle-major: a contiguous view)
+        np.less(cd[O:], sc.safety.robot_activation_radius, out=near[O:])
+        flat = np.flatnonzero(needs & near.any(axis=0))  # w·R + r, [n]
+        if not len(flat):
+            return flat, flat, None, None, None, None
+        n, WR = len(flat), needs.size
+        # the candidates' distances, inf where not a candidate  [n, C]
+        dist = np.where(near.reshape(C, WR).take(flat, axis=1), cd.reshape(C, WR).take(
+            flat, axis=1), np.inf).T.copy()
+        j = min(k, C)
         order = np.argsort(dist, axis=1, kind="stable")[:, :j]  # nearest first, ties by index
-        d = np.take_along_axis(dist, order, axis=1)  # [n, j]
+        d = np.take(dist, order + C * np.arange(n)[:, None])  # [n, j]
         active = d < np.inf
         j = int(active.sum(axis=1).max())  # the most rows any robot has
         order, d, active = order[:, :j], d[:, :j], active[:, :j]
-        is_obs = order < O
-        io, ir = np.minimum(order, O - 1), np.maximum(order - O, 0)
-        ex = np.where(is_obs, np.take_along_axis(dx[wi, ri], io, 1),
-                      np.take_along_axis(rx[wi, ri], ir, 1))  # p̂ − p_o, [n, j]
-        ey = np.where(is_obs, np.take_along_axis(dy[wi, ri], io, 1),
-                      np.take_along_axis(ry[wi, ri], ir, 1))
-        d_pos = np.where(active, np.maximum(d, 1e-9), 1.0)
-        row_x, row_y = np.where(active, ex, 0.0) / d_pos, np.where(active, ey, 0.0) / d_pos
+        pick = order * WR + flat[:, None]  # flat index into the [C, W, R] buffers
+        ex, ey = cx.reshape(-1).take(pick), cy.reshape(-1).take(pick)  # p̂ − p_o, [n, j]
+        d_pos = np.maximum(d, 1e-9)
+        d_pos[~active] = 1.0
+        row_x, row_y = ex * active / d_pos, ey * active / d_pos  # unit rows (0: inactive)
         sigma = sc.gains.obstacle * (self._cand_safe[order] - d_pos)  # eq 20, [n, j]
+        wi, ri = np.divmod(flat, R)
         return wi, ri, row_x, row_y, row_x * sigma, row_y * sigma  # J⁺σ
 
     def fused_reference(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray):
@@ -388,7 +426,7 @@ class World:
             self.est_velocity = self.velocity.copy()
         self.sense()
         hit = (self.min_obstacle_distance < self.collision_radius) | (
-            self.true_robot_distance.min(axis=-1) < 2 * sc.safety.robot_radius)
+            _min_last(self.true_robot_distance) < 2 * sc.safety.robot_radius)
         self.collided |= hit & self.alive
         if sc.episode.terminate_on_collision:
             self.alive &= ~self.collided
