@@ -66,11 +66,10 @@ def _sum_last(x: np.ndarray) -> np.ndarray:
         for j in range(1, n):
             out += x[..., j]
         return out
-    r = [x[..., j].copy() for j in range(8)]
+    r = [x[..., j] for j in range(8)]
     i = 8
     while i < n - n % 8:
-        for j in range(8):
-            r[j] += x[..., i + j]
+        r = [r[j] + x[..., i + j] for j in range(8)]
         i += 8
     out = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
     for j in range(i, n):
@@ -242,7 +241,9 @@ class World:
         np.subtract(ex, ox, out=cx[:O]), np.subtract(ey, oy, out=cy[:O])
         np.subtract(ex, ex.T[:, :, None], out=cx[O:])  # p̂_i − p̂_j at [O + j, w, i]
         np.subtract(ey, ey.T[:, :, None], out=cy[O:])
-        cd = np.sqrt(cx * cx + cy * cy)  # [C, W, R]
+        cd = cx * cx
+        cd += cy * cy
+        np.sqrt(cd, out=cd)  # [C, W, R]
         cd[O + np.arange(R), :, np.arange(R)] = np.inf  # a robot is no obstacle to itself
         self._candidates = cx, cy, cd
         self.obstacle_distance = cd[:O].transpose(1, 2, 0)  # [W, R, O] (estimated)
