@@ -6,10 +6,12 @@ What one file holds
   reads version :data:`SCHEMA_VERSION`);
 * ``interventions`` — one row per memorized human intervention (robot, scenario, episode, time,
   decision waiting time, duration, hand-back rule, the situation frame and key, the Γ sequence
-  of eq 16, the control, the world-frame references, the envelope, the LSTM's confidence);
-* ``lstm`` — one row: the LSTM's weights, input/output normalisers and training state
-  (``torch.save`` bytes, read back with ``weights_only=True``);
-* ``training_loss`` — the loss of every epoch of every training run (the paper's Fig. 11).
+  of eq 16, the control, the world-frame references, the envelope, the LSTM's confidence, and
+  the *situation* it is an instance of: interventions whose keys match share one);
+* ``lstm`` — one row per situation: its LSTM's weights, input/output normalisers and training
+  state (``torch.save`` bytes, read back with ``weights_only=True``);
+* ``training_loss`` — the loss of every epoch of every training run, with the situation it
+  trained (the paper's Fig. 11).
 
 Arrays are stored as ``.npy`` bytes (``np.save``, read with ``allow_pickle=False``).
 
@@ -21,6 +23,11 @@ committed intervention in it (tested). Opening never creates tables in an existi
 empty file, a file that is not SQLite, an SQLite file that is not a knowledge base, a corrupt
 file or one of a newer schema version raises :class:`KnowledgeBaseError` naming the file and
 what was expected, and the file is left untouched.
+
+Schema version 1 (hmrcs-marl 0.x files before situations) had one LSTM for all interventions.
+Opening such a file for writing upgrades it in one transaction: its interventions and its LSTM
+become situation 0 (so they replay as before), new situations are numbered from 1. Opened
+read-only it is read as that, unchanged.
 """
 
 from __future__ import annotations
@@ -39,7 +46,7 @@ __all__ = ["FORMAT", "SCHEMA_VERSION", "KnowledgeBaseError", "Memory", "Knowledg
            "export_recording"]
 
 FORMAT = "hmrcs-knowledge-base"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 
 _SCHEMA = """
@@ -67,10 +74,11 @@ CREATE TABLE interventions (
     envelope_obstacles BLOB NOT NULL,
     max_tracking_error REAL NOT NULL,
     confidence REAL,
-    created_unix REAL NOT NULL
+    created_unix REAL NOT NULL,
+    situation INTEGER NOT NULL DEFAULT 0
 );
 CREATE TABLE lstm (
-    id INTEGER PRIMARY KEY CHECK (id = 1),
+    situation INTEGER PRIMARY KEY,
     state BLOB NOT NULL,
     trained_on INTEGER NOT NULL,
     runs INTEGER NOT NULL,
@@ -81,6 +89,7 @@ CREATE TABLE training_loss (
     epoch INTEGER NOT NULL,
     loss REAL NOT NULL,
     learning_rate REAL NOT NULL,
+    situation INTEGER NOT NULL DEFAULT 0,
     PRIMARY KEY (run, epoch)
 );
 """
@@ -123,6 +132,7 @@ class Memory:
     envelope_obstacles: np.ndarray  #: [j, 2] obstacles seen onset → hand-back, frame
     max_tracking_error: float  #: largest tracking error onset → hand-back (m)
     confidence: float = math.nan  #: the LSTM's confidence on this memory (NaN: untrained)
+    situation: int = 0  #: the situation (one LSTM each) this intervention is an instance of
     id: int | None = None  #: row id in the file
     created_unix: float = field(default_factory=time.time)
 
@@ -183,14 +193,17 @@ class KnowledgeBaseStore:
             self.conn = sqlite3.connect(uri, uri=True, isolation_level=None)
         except sqlite3.Error as err:
             raise KnowledgeBaseError(f"{self.path}: cannot open: {err}") from None
+        self.version = SCHEMA_VERSION
         try:
             if exists:
-                self._check_database()
+                self.version = self._check_database()
             if not readonly:
                 self.conn.execute("PRAGMA journal_mode=WAL")
                 self.conn.execute("PRAGMA synchronous=FULL")
             if not exists:
                 self._create()
+            elif self.version < SCHEMA_VERSION and not readonly:
+                self._upgrade()
         except sqlite3.DatabaseError as err:
             self.conn.close()
             raise KnowledgeBaseError(f"{self.path}: corrupt or not a knowledge base: {err}"
@@ -213,7 +226,7 @@ class KnowledgeBaseStore:
             raise KnowledgeBaseError(f"{self.path}: not a knowledge base (not an SQLite "
                                      "database)")
 
-    def _check_database(self) -> None:
+    def _check_database(self) -> int:
         tables = {r[0] for r in self.conn.execute(
             "SELECT name FROM sqlite_master WHERE type = 'table'")}
         if "meta" not in tables:
@@ -240,6 +253,25 @@ class KnowledgeBaseStore:
         check = self.conn.execute("PRAGMA quick_check").fetchone()[0]
         if check != "ok":
             raise KnowledgeBaseError(f"{self.path}: corrupt database ({check})")
+        return version
+
+    def _upgrade(self) -> None:
+        """Schema 1 → 2, one transaction: the interventions and the one LSTM of a version-1
+        file become situation 0."""
+        with self._transaction():
+            self.conn.execute("ALTER TABLE interventions ADD COLUMN situation INTEGER NOT NULL "
+                              "DEFAULT 0")
+            self.conn.execute("ALTER TABLE training_loss ADD COLUMN situation INTEGER NOT NULL "
+                              "DEFAULT 0")
+            self.conn.execute("ALTER TABLE lstm RENAME TO lstm_v1")
+            lstm = next(stmt for stmt in _SCHEMA.split(";") if "CREATE TABLE lstm" in stmt)
+            self.conn.execute(lstm)
+            self.conn.execute("INSERT INTO lstm SELECT 0, state, trained_on, runs, updated_unix "
+                              "FROM lstm_v1")
+            self.conn.execute("DROP TABLE lstm_v1")
+            self.conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'",
+                              (str(SCHEMA_VERSION),))
+        self.version = SCHEMA_VERSION
 
     def _create(self) -> None:
         with self._transaction():
@@ -259,13 +291,13 @@ class KnowledgeBaseStore:
         """Store one intervention (one transaction); sets and returns ``memory.id``."""
         cols = ["robot", "scenario", "episode", "time_s", "onset_to_takeover_s", "duration_s",
                 "dt", "handback", *_ARRAYS, "key_potential", "max_tracking_error",
-                "confidence", "created_unix"]
+                "confidence", "created_unix", "situation"]
         vals = [memory.robot, memory.scenario, int(memory.episode), float(memory.time_s),
                 float(memory.onset_to_takeover_s), float(memory.duration_s), float(memory.dt),
                 memory.handback, *(_to_blob(getattr(memory, a)) for a in _ARRAYS),
                 float(memory.key_potential), float(memory.max_tracking_error),
                 None if math.isnan(memory.confidence) else float(memory.confidence),
-                float(memory.created_unix)]
+                float(memory.created_unix), int(memory.situation)]
         with self._transaction():
             cur = self.conn.execute(
                 f"INSERT INTO interventions ({', '.join(cols)}) VALUES "
@@ -275,6 +307,13 @@ class KnowledgeBaseStore:
 
     def count(self) -> int:
         return int(self.conn.execute("SELECT COUNT(*) FROM interventions").fetchone()[0])
+
+    def new_situation(self) -> int:
+        """A situation number no stored intervention has (the next after the largest)."""
+        if self.version < 2:
+            return 1
+        return int(self.conn.execute(
+            "SELECT COALESCE(MAX(situation), 0) + 1 FROM interventions").fetchone()[0])
 
     def memories(self) -> list[Memory]:
         """Every stored intervention, oldest first (validated)."""
@@ -292,27 +331,30 @@ class KnowledgeBaseStore:
         return out
 
     # ------------------------------------------------------------------ LSTM
-    def save_lstm(self, state: bytes, trained_on: int, losses: list[float],
+    def save_lstm(self, situation: int, state: bytes, trained_on: int, losses: list[float],
                   learning_rates: list[float], confidences: dict[int, float]) -> int:
-        """Store the LSTM after a training run, its loss curve and the memories' confidences,
-        all in one transaction. Returns the run number."""
+        """Store one situation's LSTM after a training run, its loss curve and its memories'
+        confidences, all in one transaction. Returns the run number."""
         with self._transaction():
             run = int(self.conn.execute(
                 "SELECT COALESCE(MAX(run), 0) + 1 FROM training_loss").fetchone()[0])
             self.conn.execute(
-                "INSERT OR REPLACE INTO lstm (id, state, trained_on, runs, updated_unix) "
-                "VALUES (1, ?, ?, ?, ?)", (state, int(trained_on), run, time.time()))
-            self.conn.executemany("INSERT INTO training_loss VALUES (?, ?, ?, ?)",
-                                  [(run, e, float(v), float(lr))
+                "INSERT OR REPLACE INTO lstm (situation, state, trained_on, runs, updated_unix) "
+                "VALUES (?, ?, ?, ?, ?)", (int(situation), state, int(trained_on), run,
+                                           time.time()))
+            self.conn.executemany("INSERT INTO training_loss VALUES (?, ?, ?, ?, ?)",
+                                  [(run, e, float(v), float(lr), int(situation))
                                    for e, (v, lr) in enumerate(zip(losses, learning_rates))])
             self.conn.executemany("UPDATE interventions SET confidence = ? WHERE id = ?",
                                   [(float(c), int(i)) for i, c in confidences.items()])
         return run
 
-    def load_lstm(self) -> tuple[bytes, int] | None:
-        """``(state bytes, number of memories it was trained on)`` or None if untrained."""
-        row = self.conn.execute("SELECT state, trained_on FROM lstm WHERE id = 1").fetchone()
-        return None if row is None else (bytes(row[0]), int(row[1]))
+    def load_lstms(self) -> dict[int, tuple[bytes, int]]:
+        """``{situation: (state bytes, number of memories it was trained on)}`` of the
+        trained situations."""
+        key = "situation" if self.version >= 2 else "0"
+        return {int(sit): (bytes(state), int(n)) for sit, state, n in self.conn.execute(
+            f"SELECT {key}, state, trained_on FROM lstm ORDER BY 1")}
 
     def training_losses(self) -> dict[int, list[tuple[int, float, float]]]:
         """``{run: [(epoch, loss, learning_rate), ...]}``."""
@@ -321,6 +363,12 @@ class KnowledgeBaseStore:
                 "SELECT run, epoch, loss, learning_rate FROM training_loss ORDER BY run, epoch"):
             out.setdefault(int(run), []).append((int(epoch), float(loss), float(lr)))
         return out
+
+    def training_situations(self) -> dict[int, int]:
+        """``{run: the situation it trained}``."""
+        key = "situation" if self.version >= 2 else "0"
+        return {int(run): int(sit) for run, sit in self.conn.execute(
+            f"SELECT DISTINCT run, {key} FROM training_loss ORDER BY run")}
 
     # ------------------------------------------------------------------ housekeeping
     def clear(self) -> int:

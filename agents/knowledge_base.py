@@ -51,9 +51,15 @@ Memorize
     While the wrapped human drives (HT), the data vector Γ = (P_x, P_y, V_x, V_y, U) (eq 16) is
     kept every step in the situation frame, with the l_s − 1 samples before the take-over as
     context, together with the human's control velocity ``v_h = ρ̇_hd + Λ_h (ρ_hd − p̂)``
-    (eq 22) in the same frame. At hand-back the intervention is written to the store (one
-    transaction) and the LSTM (:mod:`.memory_lstm`) is fine-tuned on every stored memory
-    (200 epochs), its loss per epoch kept (the paper's Fig. 11).
+    (eq 22) in the same frame. At hand-back the intervention is labelled with its *situation*
+    ("the knowledge base needs to label processing history data according to different
+    situations", sec 3.3.2): that of the nearest stored memory whose key matches it (D ≤ 1),
+    or a new one. It is written to the store (one transaction), and that situation's LSTM
+    (:mod:`.memory_lstm`; one per situation, new ones from seeded initial weights) is
+    fine-tuned on the situation's memories (200 epochs), its loss per epoch kept (the paper's
+    Fig. 11). One LSTM per situation keeps what it learned of one trap from being pulled
+    towards another (with one LSTM for all, a robot's replay of its own trap drifted towards
+    the gaps other robots had passed, and came too close to an obstacle).
 
 Reload (KT)
     When a robot in distress matches, the knowledge base answers at once (MEMORY, no waiting for
@@ -61,8 +67,15 @@ Reload (KT)
     where it lay in the memory (the robot then starts where it is relative to the trap). Each
     step the LSTM, fed the robot's last l_s actual samples in the situation frame,
     gives the control (clipped to the memory's largest speed), driven as the memory task's
-    reference (ρ_kd = p̂, ρ̇_kd = control). It hands back on the human's condition (the trap —
-    the obstacles visible at the match — is behind the robot and beyond the activation radius,
+    reference (ρ_kd = p̂, ρ̇_kd = control). The reload keeps the motion task's pace: along
+    the path its control is no faster than the motion task's own CLIK velocity
+    ρ̇_md + Λ_m (ρ_md − p̂) (eq 18), and never backwards. (The human aims at ρ_md, which the
+    LSTM does not see: a memory recorded after the human's decision wait starts with a
+    catch-up at the human's speed, and replayed from the onset, with no lag to make up, it
+    would run ahead of the motion task, out of the formation, and at hand-back the motion
+    task would pull the robot back into the trap.) A reload replays its memory's situation's
+    LSTM. It hands back on the human's condition (the trap — the obstacles visible at the
+    match — is behind the robot and beyond the activation radius,
     :class:`~hmrcs_marl.human_models.TrapClearedHandBack`). It aborts and forwards the robot
     to the human — a *failed reload*, counted, then normally an HT — when the robot leaves the
     memory's envelope: an obstacle the memory never saw comes within the obstacle task's
@@ -71,7 +84,8 @@ Reload (KT)
     than ``path_tolerance`` from the memorized path, the tracking error exceeds the memory's
     largest by ``error_margin``, an obstacle comes closer than the collision distance plus
     ``collision_margin``, or the reload lasts longer than ``duration_factor`` × the stored
-    duration. After a failed reload the robot is not reloaded again before the human has
+    decision wait and duration (a reload starts at the onset, where the human started to
+    decide). After a failed reload the robot is not reloaded again before the human has
     handed it back or it has been out of distress for ``retry_after`` seconds.
 
 The wrapped human keeps running every step (its random streams stay aligned) but does not see
@@ -162,7 +176,8 @@ class KnowledgeBaseConfig:
     collision_margin: float = 0.2
     """Envelope: abort when an obstacle is closer than the collision distance + this (m)."""
     duration_factor: float = 1.5
-    """Envelope: abort a reload lasting longer than this × the stored duration."""
+    """Envelope: abort a reload lasting longer than this × the stored decision wait +
+    duration."""
     retry_after: float = 5.0
     """After a failed reload: seconds out of distress before the robot may be reloaded again
     (or the human's hand-back)."""
@@ -250,6 +265,11 @@ class MemoryIndex:
         self.key_potential = np.array([m.key_potential for m in self.memories], dtype=float)
         self.confidence = np.array([m.confidence for m in self.memories], dtype=float)
         self.steps = np.array([m.steps for m in self.memories], dtype=np.int64)
+        self.situation = np.array([m.situation for m in self.memories], dtype=np.int64)
+        # a reload starts at the distress onset, where the human started deciding: its time
+        # bound counts the human's decision wait and take-over, in steps
+        self.onset_steps = np.array([m.steps + m.onset_to_takeover_s / m.dt
+                                     for m in self.memories], dtype=float)
         self.max_error = np.array([m.max_tracking_error for m in self.memories], dtype=float)
         self.max_speed = np.array([np.sqrt((m.control ** 2).sum(-1)).max(initial=0.0)
                                    for m in self.memories], dtype=float)
@@ -305,11 +325,12 @@ class MemoryIndex:
         """Centroid of ``obstacles`` minus that of memory ``row``'s key (frame, m)."""
         return obstacles.mean(axis=0) - self.centroid[row]
 
-    def match(self, obstacles: np.ndarray, potential: float, config: KnowledgeBaseConfig
-              ) -> tuple[int, float, float]:
+    def match(self, obstacles: np.ndarray, potential: float, config: KnowledgeBaseConfig,
+              need_confidence: bool = True) -> tuple[int, float, float]:
         """Best memory for one key: ``(row or −1, distance D, confidence)``; when nothing
         matches, D/confidence of the nearest candidate (NaN if no memory has as many
-        obstacles).
+        obstacles). ``need_confidence=False``: the key alone decides (D ≤ 1), the LSTM's
+        confidence is not asked for (the situation a new memory belongs to).
 
         The centroid and potential parts of D are cheap: the shapes are compared only for
         the memories within tolerance on those (a match must be); when there is none, the
@@ -326,7 +347,7 @@ class MemoryIndex:
         near = np.flatnonzero(cheap <= 1.0)  # D² ≤ 1 on these parts
         rows, D = self.distances(obstacles, potential, config, near)
         conf = np.nan_to_num(self.confidence[rows], nan=-1.0)
-        ok = (D <= 1.0) & (conf >= config.min_confidence)
+        ok = (D <= 1.0) & ((conf >= config.min_confidence) | (not need_confidence))
         if ok.any():
             i = int(np.flatnonzero(ok)[np.argmin(D[ok])])
             return int(rows[i]), float(D[i]), float(self.confidence[rows[i]])
@@ -365,7 +386,7 @@ class KnowledgeBaseAgent:
                             "the operator protocol")
         if isinstance(config, dict):
             config = KnowledgeBaseConfig.from_dict(config)
-        self.config = cfg = config or KnowledgeBaseConfig()
+        self.config = config or KnowledgeBaseConfig()
         self.human = human
         self.name = f"kb+{getattr(human, 'name', type(human).__name__)}"
         self.seed = int(seed)
@@ -375,58 +396,66 @@ class KnowledgeBaseAgent:
         else:
             self.store = KnowledgeBaseStore(":memory:" if store is None else store)
             self._owns_store = True
-        self.model = PeepholeBiLSTM(cfg.hidden_units, generator=self._generator(0))
-        self.model.eval()
-        self._numpy_lstm: NumpyBiLSTM | None = None  # numpy copy for control()
+        # one LSTM per situation (its numpy copy for control() built on first use)
+        self.models: dict[int, PeepholeBiLSTM] = {}
+        self._numpy_lstms: dict[int, NumpyBiLSTM] = {}
         self.training_runs = 0
-        saved = self.store.load_lstm()
-        if saved is not None:
-            self._load_lstm_state(saved[0])
+        for situation, (blob, _) in self.store.load_lstms().items():
+            self._load_lstm_state(situation, blob)
         self.index = MemoryIndex(self.store.memories())
         self.events: list[dict[str, Any]] = []
         self.episode = -1
 
     # ------------------------------------------------------------------ LSTM state
-    def _generator(self, run: int) -> torch.Generator:
-        seed = int(np.random.SeedSequence([self.seed, run]).generate_state(1, np.uint64)[0])
+    def _generator(self, run: int, situation: int = 0) -> torch.Generator:
+        entropy = [self.seed, run] if situation == 0 else [self.seed, run, situation]
+        seed = int(np.random.SeedSequence(entropy).generate_state(1, np.uint64)[0])
         return torch.Generator().manual_seed(seed)
 
-    def _lstm_state(self, optimizer_state: dict | None) -> bytes:
+    def model(self, situation: int) -> PeepholeBiLSTM:
+        """The LSTM of one situation (new, with seeded initial weights, if untrained)."""
+        if situation not in self.models:
+            model = PeepholeBiLSTM(self.config.hidden_units,
+                                   generator=self._generator(0, situation))
+            self.models[situation] = model.eval()
+        return self.models[situation]
+
+    def _lstm_state(self, situation: int, optimizer_state: dict | None) -> bytes:
         buf = io.BytesIO()
         torch.save({"format": LSTM_STATE_FORMAT, "package_version": __version__,
                     "config": self.config.to_dict(), "runs": self.training_runs,
-                    "model": self.model.state_dict(), "optimizer": optimizer_state}, buf)
+                    "situation": situation, "model": self.model(situation).state_dict(),
+                    "optimizer": optimizer_state}, buf)
         return buf.getvalue()
 
-    def _load_lstm_state(self, blob: bytes) -> None:
-        path = self.store.path
+    def _load_lstm_state(self, situation: int, blob: bytes) -> None:
+        path = f"{self.store.path}: lstm.state of situation {situation}"
         try:
             state = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
         except Exception as err:  # noqa: BLE001 - a corrupt blob
-            raise KnowledgeBaseError(f"{path}: lstm.state: not a stored LSTM ({err})") from None
+            raise KnowledgeBaseError(f"{path}: not a stored LSTM ({err})") from None
         if not isinstance(state, dict) or state.get("format") != LSTM_STATE_FORMAT:
-            raise KnowledgeBaseError(f"{path}: lstm.state: expected format "
-                                     f"{LSTM_STATE_FORMAT!r}")
+            raise KnowledgeBaseError(f"{path}: expected format {LSTM_STATE_FORMAT!r}")
         hidden = state.get("config", {}).get("hidden_units")
         if hidden != self.config.hidden_units:
-            raise KnowledgeBaseError(f"{path}: lstm.state: the stored LSTM has {hidden} hidden "
-                                     f"units, this config {self.config.hidden_units}")
-        self._numpy_lstm = None
+            raise KnowledgeBaseError(f"{path}: the stored LSTM has {hidden} hidden units, this "
+                                     f"config {self.config.hidden_units}")
+        self._numpy_lstms.pop(situation, None)
         try:
-            self.model.load_state_dict(state["model"])
+            self.model(situation).load_state_dict(state["model"])
         except (RuntimeError, KeyError) as err:
-            raise KnowledgeBaseError(f"{path}: lstm.state: weights do not fit: {err}") from None
-        self.training_runs = int(state.get("runs", 0))
+            raise KnowledgeBaseError(f"{path}: weights do not fit: {err}") from None
+        self.training_runs = max(self.training_runs, int(state.get("runs", 0)))
 
     # ------------------------------------------------------------------ training
-    def train(self) -> list[float]:
-        """Fine-tune the LSTM on the stored memories (the newest in full, the others sampled
-        up to ``max_training_windows``), store it with its loss curve and the memories'
-        confidences (one transaction). Returns the loss per epoch."""
+    def train(self, situation: int) -> list[float]:
+        """Fine-tune one situation's LSTM on its memories (the newest in full, the others
+        sampled up to ``max_training_windows``), store it with its loss curve and the
+        memories' confidences (one transaction). Returns the loss per epoch."""
         cfg = self.config
-        mems = self.index.memories
+        mems = [m for m in self.index.memories if m.situation == situation]
         if not mems:
-            raise ValueError("KnowledgeBaseAgent.train: no memories to train on")
+            raise ValueError(f"KnowledgeBaseAgent.train: no memories of situation {situation}")
         pairs = [_windows(m, cfg.window) for m in mems]
         newest_x, newest_y = pairs[-1]
         rest_x = [p[0] for p in pairs[:-1]]
@@ -445,34 +474,40 @@ class KnowledgeBaseAgent:
         xt = torch.as_tensor(x, dtype=torch.float32)
         yt = torch.as_tensor(y, dtype=torch.float32)
         optimizer_state: dict = {}
-        self._numpy_lstm = None
-        losses, rates = train_lstm(self.model, xt, yt, gen, epochs=cfg.epochs,
+        self._numpy_lstms.pop(situation, None)
+        model = self.model(situation)
+        losses, rates = train_lstm(model, xt, yt, gen, epochs=cfg.epochs,
                                    learning_rate=cfg.learning_rate,
                                    drop_period=cfg.drop_period, drop_factor=cfg.drop_factor,
                                    batch_size=cfg.batch_size, optimizer_state=optimizer_state)
         confidences = {}
         for m, (mx, my) in zip(mems, pairs):
-            m.confidence = self.confidence_on(mx, my)
+            m.confidence = self.confidence_on(model, mx, my)
             confidences[m.id] = m.confidence
-        self.store.save_lstm(self._lstm_state(optimizer_state), len(mems), losses, rates,
-                             confidences)
-        self.index = MemoryIndex(mems)
+        self.store.save_lstm(situation, self._lstm_state(situation, optimizer_state), len(mems),
+                             losses, rates, confidences)
+        self.index = MemoryIndex(self.index.memories)
         return losses
 
-    def confidence_on(self, windows: np.ndarray, targets: np.ndarray) -> float:
-        """``1 − RMSE / RMS(target)`` of the LSTM's controls on a stored sequence, in [0, 1]."""
+    @staticmethod
+    def confidence_on(model: PeepholeBiLSTM, windows: np.ndarray, targets: np.ndarray
+                      ) -> float:
+        """``1 − RMSE / RMS(target)`` of an LSTM's controls on a stored sequence, in [0, 1]."""
         with torch.inference_mode(), single_thread():
-            pred = self.model(torch.as_tensor(windows, dtype=torch.float32)).double().numpy()
+            pred = model(torch.as_tensor(windows, dtype=torch.float32)).double().numpy()
         rmse = np.sqrt(((pred - targets) ** 2).sum(-1).mean())
         rms = np.sqrt((targets ** 2).sum(-1).mean())
         return float(np.clip(1.0 - rmse / max(rms, 1e-9), 0.0, 1.0))
 
-    def control(self, windows: np.ndarray) -> np.ndarray:
-        """The LSTM's controls ``[n, 2]`` (situation frame) for Γ windows ``[n, l_s, 5]``
-        (the numpy forward of the same weights: per step, torch's dispatch would dominate)."""
-        if self._numpy_lstm is None:
-            self._numpy_lstm = NumpyBiLSTM(self.model.numpy_weights())
-        return self._numpy_lstm(windows)
+    def control(self, windows: np.ndarray, situation: int) -> np.ndarray:
+        """One situation's LSTM controls ``[n, 2]`` (situation frame) for Γ windows
+        ``[n, l_s, 5]`` (the numpy forward of the same weights: per step, torch's dispatch
+        would dominate)."""
+        lstm = self._numpy_lstms.get(situation)
+        if lstm is None:
+            lstm = self._numpy_lstms[situation] = NumpyBiLSTM(
+                self.model(situation).numpy_weights())
+        return lstm(windows)
 
     # ------------------------------------------------------------------ protocol
     def reset(self, scenario: Any, num_worlds: int, num_robots: int,
@@ -484,6 +519,7 @@ class KnowledgeBaseAgent:
         self.num_obstacles = O = len(scenario.obstacles)
         self.collision_distance = scenario.safety.robot_radius + scenario.safety.obstacle_radius
         self.human_gain = scenario.gains.human
+        self.motion_gain = scenario.gains.motion
         self.corridor = scenario.safety.d_safe + self.config.corridor_margin
         self.activation_radius = scenario.safety.activation_radius
         W, R, L = num_worlds, num_robots, self.config.window
@@ -713,10 +749,23 @@ class KnowledgeBaseAgent:
             gamma_map = self.reload_gamma_map[idx]  # [n, 5, 5]
             windows = (self.history[idx] - self.reload_gamma_origin[idx][:, None, :]
                        ) @ gamma_map  # [n, L, 5]: Γ in the situation frame
-            v = self.control(windows)  # [n, 2] situation frame
+            situations = self.index.situation[rows]
+            if (situations == situations[0]).all():  # the usual case: one situation replayed
+                v = self.control(windows, int(situations[0]))  # [n, 2] situation frame
+            else:  # one batched forward per situation replayed
+                v = np.empty((len(rows), 2))
+                for situation in np.unique(situations):
+                    of = situations == situation
+                    v[of] = self.control(windows[of], int(situation))
             speed = np.sqrt((v * v).sum(-1))
             limit = self.index.max_speed[rows]
             v = v * np.minimum(1.0, limit / np.maximum(speed, 1e-12))[:, None]
+            # keep the motion task's pace: along the path no faster than the motion task's
+            # own CLIK velocity ρ̇_md + Λ_m (ρ_md − p̂) (eq 18) would drive, never backwards
+            h = self.heading[idx]  # [n, 2] the reload frame's x-axis
+            e = s.desired_position[idx] - s.position[idx]
+            pace = ((s.desired_velocity[idx] + self.motion_gain * e) * h).sum(-1)  # [n]
+            v[:, 0] = np.minimum(v[:, 0], np.maximum(pace, 0.0))
             ref_pos[idx] = s.position[idx]
             ref_vel[idx] = (v[:, None, :] @ np.swapaxes(gamma_map[:, :2, :2], 1, 2))[:, 0]
             self.reload_steps[idx] += 1
@@ -749,7 +798,7 @@ class KnowledgeBaseAgent:
             error = s.decision_information[idx] > ix.max_error[rows] + cfg.error_margin
             d_obs = np.where(vis, s.obstacle_distance[idx], np.inf).min(-1, initial=np.inf)
             close = d_obs < self.collision_distance + cfg.collision_margin
-            too_long = self.reload_steps[idx] > cfg.duration_factor * ix.steps[rows]
+            too_long = self.reload_steps[idx] > cfg.duration_factor * ix.onset_steps[rows]
             abort = (off_path | new_obstacle | error | close | too_long) & ~first[idx]
             abort |= ~s.alive[idx]
             failed[idx] = abort & s.alive[idx]
@@ -807,6 +856,13 @@ class KnowledgeBaseAgent:
             if rec is not None and s.alive[w, r] and rec["control"]:
                 self._memorize(s, w, r, rec)
 
+    def situation_of(self, memory: Memory) -> int:
+        """The situation a new memory is an instance of: that of the nearest stored memory
+        whose key matches its key (D ≤ 1, whatever the LSTM's confidence), else a new one."""
+        row, _, _ = self.index.match(memory.key_obstacles, memory.key_potential, self.config,
+                                     need_confidence=False)
+        return int(self.index.situation[row]) if row >= 0 else self.store.new_situation()
+
     def _memorize(self, s: Situation, w: int, r: int, rec: dict[str, Any]) -> None:
         origin, heading = self.origin[w, r].copy(), self.heading[w, r].copy()
         path_world = self.path[w, r, :max(int(self.path_len[w, r]), 1)]
@@ -825,8 +881,10 @@ class KnowledgeBaseAgent:
             envelope_obstacles=envelope.reshape(-1, 2),
             max_tracking_error=float(max(self.max_error[w, r], s.decision_information[w, r])),
         )
+        memory.situation = self.situation_of(memory)
         self.store.add(memory)
         self.index = MemoryIndex([*self.index.memories, memory])
-        losses = self.train()
+        losses = self.train(memory.situation)
         self._event("memorized", w, r, s.time[w], memory=memory.id, steps=memory.steps,
-                    final_loss=losses[-1], confidence=memory.confidence)
+                    situation=memory.situation, final_loss=losses[-1],
+                    confidence=memory.confidence)

@@ -124,7 +124,7 @@ def _cmd_kb(args: argparse.Namespace) -> int:
             raise ValueError(f"kb clear: refusing to empty {args.file} without --yes")
         with KnowledgeBaseStore(args.file) as store:
             n = store.clear()
-        print(f"{args.file}: removed {n} intervention(s), the LSTM and its loss curves")
+        print(f"{args.file}: removed {n} intervention(s), the LSTMs and their loss curves")
         return 0
     with KnowledgeBaseStore(args.file, readonly=True) as store:
         if args.action == "export":
@@ -137,15 +137,17 @@ def _cmd_kb(args: argparse.Namespace) -> int:
             return 0
         mems = store.memories()
         if args.action == "list":
-            lstm = store.load_lstm()
-            print(f"{args.file}: {len(mems)} intervention(s); LSTM "
-                  + (f"trained on {lstm[1]}" if lstm else "untrained"))
+            lstms = store.load_lstms()
+            situations = sorted({m.situation for m in mems})
+            print(f"{args.file}: {len(mems)} intervention(s) in {len(situations)} "
+                  f"situation(s); {len(lstms)} LSTM(s) trained")
             print(f"{'id':>4} {'robot':<8} {'scenario':<17} {'episode':>7} {'time_s':>7} "
-                  f"{'wait_s':>7} {'dur_s':>6} {'obstacles':>9} {'confidence':>10}")
+                  f"{'wait_s':>7} {'dur_s':>6} {'obstacles':>9} {'situation':>9} "
+                  f"{'confidence':>10}")
             for m in mems:
                 print(f"{m.id:>4} {m.robot:<8} {m.scenario:<17} {m.episode:>7} "
                       f"{m.time_s:>7.2f} {m.onset_to_takeover_s:>7.2f} {m.duration_s:>6.2f} "
-                      f"{len(m.key_obstacles):>9} {_fmt(m.confidence):>10}")
+                      f"{len(m.key_obstacles):>9} {m.situation:>9} {_fmt(m.confidence):>10}")
             return 0
         # show
         try:
@@ -162,7 +164,7 @@ def _cmd_kb(args: argparse.Namespace) -> int:
             "id": m.id, "robot": m.robot, "scenario": m.scenario, "episode": m.episode,
             "time_s": m.time_s, "onset_to_takeover_s": m.onset_to_takeover_s,
             "duration_s": m.duration_s, "steps": m.steps, "handback": m.handback,
-            "confidence": m.confidence, "origin": m.origin.tolist(),
+            "situation": m.situation, "confidence": m.confidence, "origin": m.origin.tolist(),
             "heading": m.heading.tolist(),
             "key": {"obstacles": m.key_obstacles.tolist(), "tracking_error": m.key_error.tolist(),
                     "potential": m.key_potential},

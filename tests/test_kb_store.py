@@ -85,14 +85,14 @@ def test_a_second_process_starts_with_what_the_first_learned(tmp_path):
         m = memory(0)
         kb.store.add(m)
         kb.index = MemoryIndex([m])
-        kb.train()
-        print(json.dumps(kb.control(m.gamma[None, :6]).tolist()))
+        kb.train(0)
+        print(json.dumps(kb.control(m.gamma[None, :6], 0).tolist()))
     """)
     out, err = child.communicate(timeout=300)
     assert child.returncode == 0, err
     kb = KnowledgeBaseAgent(make_human("scripted"), store=path, config={"epochs": 30})
     assert len(kb.index) == 1 and 0.0 <= kb.index.confidence[0] <= 1.0
-    np.testing.assert_array_equal(kb.control(memory(0).gamma[None, :6]),
+    np.testing.assert_array_equal(kb.control(memory(0).gamma[None, :6], 0),
                                   np.array(json.loads(out)))
     kb.close()
 
@@ -113,7 +113,7 @@ def test_sigkill_during_recording_and_training_loses_no_committed_intervention(t
             kb.store.add(m)  # one transaction
             print("committed", m.id, flush=True)
             kb.index = MemoryIndex([*kb.index.memories, m])
-            kb.train()  # writes the LSTM, its losses and the confidences: one transaction
+            kb.train(0)  # writes the LSTM, its losses and the confidences: one transaction
     """)
     committed = []
     try:
@@ -177,6 +177,63 @@ def test_newer_schema_version_is_refused(tmp_path):
                            (str(SCHEMA_VERSION + 1),))
     msg = _unchanged(path, lambda: KnowledgeBaseStore(path))
     assert f"schema version {SCHEMA_VERSION + 1} is newer" in msg
+
+
+# the version-1 schema (one LSTM for every intervention), as files made before situations hold
+_SCHEMA_V1_CHANGES = [("    situation INTEGER NOT NULL DEFAULT 0\n", ""),
+                      ("created_unix REAL NOT NULL,\n", "created_unix REAL NOT NULL\n"),
+                      ("situation INTEGER PRIMARY KEY", "id INTEGER PRIMARY KEY CHECK (id = 1)"),
+                      ("    learning_rate REAL NOT NULL,\n    situation INTEGER NOT NULL "
+                       "DEFAULT 0,\n", "    learning_rate REAL NOT NULL,\n")]
+
+
+def _version_1_file(path):
+    from hmrcs_marl.agents import kb_store
+
+    schema = kb_store._SCHEMA
+    for old, new in _SCHEMA_V1_CHANGES:
+        assert old in schema
+        schema = schema.replace(old, new)
+    con = sqlite3.connect(path)
+    con.executescript(schema)
+    con.executemany("INSERT INTO meta VALUES (?, ?)",
+                    [("format", "hmrcs-knowledge-base"), ("schema_version", "1")])
+    blobs = {a: kb_store._to_blob(getattr(memory(0), a)) for a in kb_store._ARRAYS}
+    con.execute(f"INSERT INTO interventions (robot, scenario, episode, time_s, "
+                f"onset_to_takeover_s, duration_s, dt, handback, {', '.join(blobs)}, "
+                f"key_potential, max_tracking_error, confidence, created_unix) VALUES "
+                f"('robot_1', 'paper_sim', 0, 10, 2.5, 2, 0.05, 'trap_cleared', "
+                f"{', '.join('?' * len(blobs))}, 0.01, 4.2, 0.9, 0)", list(blobs.values()))
+    con.execute("INSERT INTO lstm VALUES (1, ?, 1, 1, 0)", (b"the one lstm",))
+    con.execute("INSERT INTO training_loss VALUES (1, 0, 0.5, 0.001)")
+    con.commit()
+    con.close()
+
+
+def test_a_version_1_file_reads_as_situation_0_and_upgrades_in_place(tmp_path):
+    path = tmp_path / "kb.sqlite"
+    _version_1_file(path)
+    before = path.read_bytes()
+    with KnowledgeBaseStore(path, readonly=True) as store:  # read-only: read as is
+        assert store.version == 1 and [m.situation for m in store.memories()] == [0]
+        assert store.load_lstms() == {0: (b"the one lstm", 1)}
+        assert store.training_situations() == {1: 0}
+    assert path.read_bytes() == before
+    with KnowledgeBaseStore(path) as store:  # for writing: upgraded, one transaction
+        assert store.version == SCHEMA_VERSION == 2
+        assert [m.situation for m in store.memories()] == [0]
+        assert store.load_lstms() == {0: (b"the one lstm", 1)}
+        assert store.new_situation() == 1
+        m = memory(1)
+        m.situation = 1
+        store.add(m)
+        store.save_lstm(1, b"lstm of situation 1", 1, [0.4], [0.001], {m.id: 0.8})
+    with KnowledgeBaseStore(path) as store:
+        assert dict(store.conn.execute("SELECT key, value FROM meta"))["schema_version"] == "2"
+        assert [(m.situation, m.confidence) for m in store.memories()] == [(0, 0.9), (1, 0.8)]
+        assert store.load_lstms() == {0: (b"the one lstm", 1), 1: (b"lstm of situation 1", 1)}
+        assert store.training_situations() == {1: 0, 2: 1}
+        assert store.new_situation() == 2
 
 
 def test_corrupt_file_is_refused(tmp_path):

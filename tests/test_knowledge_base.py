@@ -218,6 +218,31 @@ def test_low_confidence_memory_is_not_reloaded():
     assert row == -1 and dist == 0.0 and conf == 0.2
 
 
+def test_interventions_are_labelled_by_situation_and_each_situation_has_its_own_lstm():
+    """A memory whose key matches a stored one joins its situation; another trap starts a new
+    situation, with its own LSTM: training one leaves the other's weights alone."""
+    kb = KnowledgeBaseAgent(make_human("scripted"), config={"epochs": 2})
+    trap = _index_of(_situation(STALL, DIRECTION, _trap())).memories[0]
+    moved = _index_of(_situation(np.add(STALL, 3.0), DIRECTION,
+                                 _trap(centre=(11.8, 10.7)))).memories[0]
+    other = _index_of(_situation(STALL, DIRECTION, _trap(gap=1.9))).memories[0]
+    labels = []
+    for m in (trap, moved, other):
+        m.situation = kb.situation_of(m)
+        kb.store.add(m)
+        kb.index = MemoryIndex([*kb.index.memories, m])
+        labels.append(m.situation)
+        before = {k: v.detach().clone() for k, v in kb.model(labels[0]).state_dict().items()}
+        kb.train(m.situation)
+    assert labels == [1, 1, 2]
+    assert sorted(kb.store.load_lstms()) == [1, 2]
+    after = kb.model(1).state_dict()  # situation 2's training did not touch situation 1
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    assert not torch.equal(kb.model(1).weight_input, kb.model(2).weight_input)
+    assert kb.store.training_situations() == {1: 1, 2: 1, 3: 2}
+    kb.close()
+
+
 def test_frame_round_trip():
     rng = np.random.default_rng(0)
     v = rng.normal(size=(50, 2))
@@ -261,10 +286,12 @@ def test_fsa_with_memory_one_human_one_reload_then_two_reloads(tmp_path, scenari
 
 
 @pytest.mark.slow
-def test_paper_experiment_with_memory_one_human_one_reload(tmp_path):
+def test_paper_experiment_with_memory_one_human_one_reload_then_two_reloads(tmp_path):
     """paper_experiment (UWB noise, disturbances): robot_1's first trap has o1 and o5 2 m
     beside its path, its second trap nothing there; both keys are the pair across the path,
-    so the second trap is reloaded — and the robot gets through it without a failure."""
+    so the second trap is reloaded — and the robot gets through it without a failure. On the
+    second run both traps are reloaded, with robot_1's own situation's LSTM (the file by then
+    also holds robot_0's and robot_2's traps)."""
     plain = evaluate("paper_experiment", "fsa", "ddm", [0])
     kb = tmp_path / "kb.sqlite"
     result = evaluate("paper_experiment", "fsa", "ddm", [0], kb=kb)
@@ -276,6 +303,11 @@ def test_paper_experiment_with_memory_one_human_one_reload(tmp_path):
     with KnowledgeBaseStore(kb, readonly=True) as store:
         keys = {m.robot: len(m.key_obstacles) for m in store.memories() if m.time_s < 30}
     assert keys["robot_1"] == 2
+    second = evaluate("paper_experiment", "fsa", "ddm", [0], kb=kb)
+    r1 = _robot(second, 0)
+    assert (r1["interventions"], r1["reloads"], r1["failed_reloads"]) == (0, 2, 0)
+    assert second["summary"]["collisions"] == 0
+    assert second["summary"]["waiting_s"] < result["summary"]["waiting_s"]
 
 
 @pytest.mark.slow
