@@ -24,10 +24,10 @@ empty file, a file that is not SQLite, an SQLite file that is not a knowledge ba
 file or one of a newer schema version raises :class:`KnowledgeBaseError` naming the file and
 what was expected, and the file is left untouched.
 
-Schema version 1 (hmrcs-marl 0.x files before situations) had one LSTM for all interventions.
-Opening such a file for writing upgrades it in one transaction: its interventions and its LSTM
-become situation 0 (so they replay as before), new situations are numbered from 1. Opened
-read-only it is read as that, unchanged.
+Schema version 1 (files written before situations were introduced) had one LSTM for all
+interventions. Opening such a file for writing upgrades it in one transaction: its
+interventions and its LSTM become situation 0 (so they replay as before), new situations are
+numbered from 1. Opened read-only it is read as that, unchanged.
 """
 
 from __future__ import annotations
