@@ -73,6 +73,8 @@ class Engine:
         self._block = {name: slice(e - size, e) for (name, size, _), e in zip(self.layout, ends)}
         self.counters = EpisodeCounters(num_worlds, self.num_robots)
         self._other = ~np.eye(self.num_robots, dtype=bool)
+        M = len(names)
+        self._one_hot = np.eye(M + 1, M, dtype=np.float32)  # [M + 1, M]: row M (= −1) zeros
 
     # ------------------------------------------------------------------ reset
     @staticmethod
@@ -172,10 +174,11 @@ class Engine:
         cmd = self._check_command(self.operator.step(sit))
         self.command_info = cmd.info
         status = np.asarray(cmd.status)
-        takes = (((status == HUMAN) | (status == MEMORY))
-                 & (self.in_distress | self.under_control) & w.alive)
-        mode = np.where(takes & (status == HUMAN), self.ht,
-                        np.where(takes & (status == MEMORY), self.kt, actions))
+        human, memory = status == HUMAN, status == MEMORY  # [W, R]
+        takes = (human | memory) & (self.in_distress | self.under_control) & w.alive
+        mode = actions.copy()  # (the world keeps it: not the caller's array)
+        if takes.any():  # the operator imposes HT (human) or KT (memory)
+            mode = np.where(takes & human, self.ht, np.where(takes & memory, self.kt, actions))
         # decision waiting time: distress onset → take-over
         t = w.time.astype(float)[:, None]  # [W, 1]
         wait = self.clock.update(t, self.in_distress, takes, self.under_control)
@@ -193,15 +196,14 @@ class Engine:
         for wi, ri in zip(*np.nonzero(started)):  # rare: one entry per take-over
             c.waits[wi][ri].append(float(wait[wi, ri]))
         self.last_wait = np.where(started, wait, self.last_wait)
-        self.status = np.where(takes, status, np.where(self.in_distress, status, 0)).astype(
-            np.int8)
+        self.status = (status * (takes | self.in_distress)).astype(np.int8)
         self.under_control = takes
         was_alive = w.alive.copy()
         was_collided = w.collided.copy()
         ref_pos = np.asarray(cmd.reference_position, dtype=float)
         ref_vel = np.asarray(cmd.reference_velocity, dtype=float)
         if self.recorder is not None:
-            human = takes & (status == HUMAN)
+            human = takes & human
             self.recorder.step(float(t[0, 0]), human[0], started[0], wait[0], ref_pos[0],
                                ref_vel[0])
         w.step(mode, ref_pos, ref_vel)
@@ -259,19 +261,26 @@ class Engine:
         obs = np.empty((*w.alive.shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
         obs[..., blk["position"]] = w.est_position
         obs[..., blk["potential"].start] = w.potential
-        # undetected or beyond sensor range → sensor range (a visible obstacle is within it)
-        obs[..., blk["obstacle_distance"]] = np.minimum(
-            w.obstacle_distance + rng * ~w.obstacle_visible, rng)
+        # undetected or beyond sensor range → sensor range (a visible obstacle is within it,
+        # so min(D + range·[not visible], range) is D where visible, the range elsewhere)
+        dist = obs[..., blk["obstacle_distance"]]  # [W, R, O] view
+        dist[...] = rng
+        np.copyto(dist, w.obstacle_distance, where=w.obstacle_visible)
         obs[..., blk["tracking_error"]] = w.tracking_error
         obs[..., blk["time"].start] = np.minimum(w.time / sc.scenario.horizon, 1.0)[:, None]
-        for m, col in enumerate(range(blk["mode"].start, blk["mode"].stop)):  # one-hot
-            obs[..., col] = self.prev_mode == m  # (none before the first step)
+        # one-hot of the mode (row −1 of the table is zeros: none before the first step)
+        obs[..., blk["mode"]] = self._one_hot[self.prev_mode]
         R = self.num_robots
-        others = np.minimum(w.robot_distance, rng)[:, self._other]  # inf diagonal left out
+        others = w.robot_distance[:, self._other]  # inf diagonal left out, [W, R·(R − 1)]
+        np.minimum(others, rng, out=others)
         obs[..., blk["robot_distance"]] = others.reshape(self.num_worlds, R, R - 1)
         return obs
 
     def nearest_detected_obstacle(self) -> np.ndarray:
         w = self.world
-        d = np.where(w.detected, w.obstacle_distance, np.inf)
-        return d.min(axis=-1) if d.shape[-1] else np.full(w.alive.shape, np.inf)
+        if not w.num_obstacles:
+            return np.full(w.alive.shape, np.inf)
+        # on the obstacle-major [O, W, R] layouts (contiguous), reduced over obstacles
+        d = np.where(w.detected.transpose(2, 0, 1), w.obstacle_distance.transpose(2, 0, 1),
+                     np.inf)
+        return d.min(axis=0)

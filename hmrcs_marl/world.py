@@ -84,8 +84,11 @@ def potential_field(distance: np.ndarray, gain: float, influence_radius: float,
     ``U = Σ_j ½ λ (1/d_j − 1/d_o)²`` for ``d_j ≤ d_o`` (``distance`` is ``[..., obstacles]``,
     with ``inf`` for obstacles the robot has not detected, or ``known`` marks the detected).
     """
-    d = np.maximum(distance, 1e-3)
-    u = 0.5 * gain * (1.0 / d - 1.0 / influence_radius) ** 2
+    u = np.maximum(distance, 1e-3)  # d
+    np.divide(1.0, u, out=u)
+    u -= 1.0 / influence_radius
+    np.square(u, out=u)
+    u *= 0.5 * gain  # ½ λ (1/d − 1/d_o)²
     inside = distance <= influence_radius
     if known is not None:
         inside &= known
@@ -404,10 +407,17 @@ class World:
         self.mode = mode
         v_d = self.fused_reference(mode, ref_pos, ref_vel)  # [W, R, 2]
         self.fused_velocity = v_d
-        speed = _norm(v_d)[..., None]
-        v_cmd = v_d * np.minimum(1.0, sc.dynamics.max_speed / np.maximum(speed, 1e-12))
+        vx, vy = v_d[..., 0], v_d[..., 1]  # [W, R]
+        speed = vx * vx
+        speed += vy * vy
+        np.sqrt(speed, out=speed)  # ‖v_d‖ (as _norm)
+        np.maximum(speed, 1e-12, out=speed)
+        scale = np.divide(sc.dynamics.max_speed, speed, out=speed)
+        np.minimum(scale, 1.0, out=scale)  # speed saturation
+        v_cmd = v_d * scale[..., None]
         self.velocity += self.speed_alpha * (v_cmd - self.velocity)  # first-order speed loop
-        self.velocity[~self.alive] = 0.0
+        if not self.alive.all():
+            self.velocity[~self.alive] = 0.0
         normal, uniform = self._noise.next() if self._n_normal else (None, None)
         step = self.velocity
         if sc.dynamics.disturbance_std > 0:

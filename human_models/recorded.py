@@ -92,10 +92,9 @@ class DistressClock:
         """Advance one step; returns the waiting time of each new take-over (NaN elsewhere)."""
         waiting = in_distress & ~takes
         started = takes & ~under_control
-        since = np.where(np.isnan(self.since), t, self.since)
+        since = np.where(np.isnan(self.since), t, self.since)  # onset now if not waiting yet
         wait = np.where(started, t - since, np.nan)
-        self.since = np.where(waiting & np.isnan(self.since), t, self.since)
-        self.since = np.where(waiting, self.since, np.nan)
+        self.since = np.where(waiting, since, np.nan)  # kept (or started) while waiting
         return wait
 
 
