@@ -187,15 +187,16 @@ class Engine:
         c = self.counters
         entered = mode != self.prev_mode
         self.switched = entered & (self.prev_mode >= 0) & w.alive
-        c.switches += entered & (self.prev_mode >= 0) & w.alive
+        c.switches += self.switched
         c.interventions += (mode == self.ht) & entered
         c.reloads += (mode == self.kt) & entered
         if "failed_reload" in cmd.info:  # a knowledge base aborted a reload to the human
             c.failed_reloads += np.asarray(cmd.info["failed_reload"], dtype=bool) & w.alive
-        c.waiting_s += np.where(started, wait, 0.0)
-        for wi, ri in zip(*np.nonzero(started)):  # rare: one entry per take-over
-            c.waits[wi][ri].append(float(wait[wi, ri]))
-        self.last_wait = np.where(started, wait, self.last_wait)
+        if started.any():  # rare: one entry per take-over
+            c.waiting_s += np.where(started, wait, 0.0)
+            for wi, ri in zip(*np.nonzero(started)):
+                c.waits[wi][ri].append(float(wait[wi, ri]))
+            self.last_wait = np.where(started, wait, self.last_wait)
         self.status = (status * (takes | self.in_distress)).astype(np.int8)
         self.under_control = takes
         was_alive = w.alive.copy()
@@ -218,15 +219,17 @@ class Engine:
         if first:
             return
         c.collisions += w.collided & alive
-        c.tracking_error_sum += np.where(alive, w.true_tracking_error, 0.0)
-        c.max_tracking_error = np.maximum(c.max_tracking_error,
-                                          np.where(alive, w.true_tracking_error, 0.0))
+        error = np.where(alive, w.true_tracking_error, 0.0)  # [W, R]
+        c.tracking_error_sum += error
+        np.maximum(c.max_tracking_error, error, out=c.max_tracking_error)
         c.steps += alive
         to_target = w.position - w.target  # [W, R, 2]
         tx, ty = to_target[..., 0], to_target[..., 1]
         at_target = np.sqrt(tx * tx + ty * ty) < 0.5
-        c.time_to_target = np.where(np.isnan(c.time_to_target) & at_target,
-                                    w.time[:, None].astype(float), c.time_to_target)
+        arrived = np.isnan(c.time_to_target) & at_target  # [W, R] first step at the target
+        if arrived.any():
+            c.time_to_target = np.where(arrived, w.time[:, None].astype(float),
+                                        c.time_to_target)
 
     # ------------------------------------------------------------------ outputs
     def reward(self) -> np.ndarray:

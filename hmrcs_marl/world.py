@@ -317,7 +317,8 @@ class World:
         np.less(cd[:O], sc.safety.activation_radius, out=near[:O])
         near[:O] &= self.detected.transpose(2, 0, 1)  # (obstacle-major: a contiguous view)
         np.less(cd[O:], sc.safety.robot_activation_radius, out=near[O:])
-        flat = np.flatnonzero(needs & near.any(axis=0))  # w·R + r, [n]
+        count = near.sum(axis=0)  # [W, R] candidates of each robot
+        flat = np.flatnonzero(needs & (count > 0))  # w·R + r, [n]
         if not len(flat):
             return flat, flat, None, None, None, None
         n, WR = len(flat), needs.size
@@ -328,7 +329,7 @@ class World:
         order = np.argsort(dist, axis=1, kind="stable")[:, :j]  # nearest first, ties by index
         d = np.take(dist, order + C * np.arange(n)[:, None])  # [n, j]
         active = d < np.inf
-        j = int(active.sum(axis=1).max())  # the most rows any robot has
+        j = int(min(j, count.reshape(-1).take(flat).max()))  # the most rows any robot has
         order, d, active = order[:, :j], d[:, :j], active[:, :j]
         pick = order * WR + flat[:, None]  # flat index into the [C, W, R] buffers
         ex, ey = cx.reshape(-1).take(pick), cy.reshape(-1).take(pick)  # p̂ − p_o, [n, j]
@@ -403,7 +404,9 @@ class World:
         sc = self.scenario
         mode = np.asarray(mode, dtype=np.int64)
         entering_hold = self.hold_modes[mode] & ~(self.hold_modes[self.mode] & (mode == self.mode))
-        self.hold_anchor = np.where(entering_hold[..., None], self.est_position, self.hold_anchor)
+        if entering_hold.any():
+            self.hold_anchor = np.where(entering_hold[..., None], self.est_position,
+                                        self.hold_anchor)
         self.mode = mode
         v_d = self.fused_reference(mode, ref_pos, ref_vel)  # [W, R, 2]
         self.fused_velocity = v_d
