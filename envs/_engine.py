@@ -73,8 +73,9 @@ class Engine:
         self._block = {name: slice(e - size, e) for (name, size, _), e in zip(self.layout, ends)}
         self.counters = EpisodeCounters(num_worlds, self.num_robots)
         self._other = ~np.eye(self.num_robots, dtype=bool)
-        M = len(names)
-        self._one_hot = np.eye(M + 1, M, dtype=np.float32)  # [M + 1, M]: row M (= −1) zeros
+        # flat index into [W, R, D] observations of each robot's first mode column  [W, R]
+        self._mode_col = (np.arange(num_worlds * self.num_robots).reshape(num_worlds, -1)
+                          * self.obs_dim + self._block["mode"].start)
 
     # ------------------------------------------------------------------ reset
     @staticmethod
@@ -271,8 +272,10 @@ class Engine:
         np.copyto(dist, w.obstacle_distance, where=w.obstacle_visible)
         obs[..., blk["tracking_error"]] = w.tracking_error
         obs[..., blk["time"].start] = np.minimum(w.time / sc.scenario.horizon, 1.0)[:, None]
-        # one-hot of the mode (row −1 of the table is zeros: none before the first step)
-        obs[..., blk["mode"]] = self._one_hot[self.prev_mode]
+        # one-hot of the mode (none before the first step): zeros, then a 1 at each robot's
+        obs[..., blk["mode"]] = 0.0
+        some = self.prev_mode >= 0  # [W, R]
+        obs.reshape(-1)[(self._mode_col + self.prev_mode)[some]] = 1.0
         R = self.num_robots
         others = w.robot_distance[:, self._other]  # inf diagonal left out, [W, R·(R − 1)]
         np.minimum(others, rng, out=others)

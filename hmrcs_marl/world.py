@@ -351,11 +351,14 @@ class World:
         from the task bank (slot 0 null, the 2-D tasks, the obstacle rows).
         """
         first = self.mode_first_2d[mode]  # [W, R] bank slot of each robot's first 2-D task
-        v = np.zeros((*mode.shape, 2))  # [W, R, 2]
-        for slot in range(_MOTION, _FIRST_OBSTACLE):
-            sel = first == slot
-            if sel.any():
-                np.copyto(v, self._velocity_2d(slot, ..., ref_pos, ref_vel), where=sel[..., None])
+        v = self._velocity_2d(_MOTION, ..., ref_pos, ref_vel)  # [W, R, 2] (a new array)
+        if not (first == _MOTION).all():  # the other robots' first 2-D task (0 if none)
+            for slot in (_NULL, *range(_MOTION + 1, _FIRST_OBSTACLE)):
+                sel = first == slot
+                if sel.any():
+                    value = 0.0 if slot == _NULL else self._velocity_2d(slot, ..., ref_pos,
+                                                                        ref_vel)
+                    np.copyto(v, value, where=sel[..., None])
         v += 0.0  # as fuse's 0 + v (−0 → +0)
         wi, ri, row_x, row_y, vel_x, vel_y = self._obstacle_rows(~self.mode_leads_2d[mode])
         if row_x is None:
