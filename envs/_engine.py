@@ -73,6 +73,9 @@ class Engine:
         self._block = {name: slice(e - size, e) for (name, size, _), e in zip(self.layout, ends)}
         self.counters = EpisodeCounters(num_worlds, self.num_robots)
         self._other = ~np.eye(self.num_robots, dtype=bool)
+        # flat index into [W, R, D] observations of each robot's first mode column  [W, R]
+        self._mode_col = (np.arange(num_worlds * self.num_robots).reshape(num_worlds, -1)
+                          * self.obs_dim + self._block["mode"].start)
 
     # ------------------------------------------------------------------ reset
     @staticmethod
@@ -172,10 +175,11 @@ class Engine:
         cmd = self._check_command(self.operator.step(sit))
         self.command_info = cmd.info
         status = np.asarray(cmd.status)
-        takes = (((status == HUMAN) | (status == MEMORY))
-                 & (self.in_distress | self.under_control) & w.alive)
-        mode = np.where(takes & (status == HUMAN), self.ht,
-                        np.where(takes & (status == MEMORY), self.kt, actions))
+        human, memory = status == HUMAN, status == MEMORY  # [W, R]
+        takes = (human | memory) & (self.in_distress | self.under_control) & w.alive
+        mode = actions.copy()  # (the world keeps it: not the caller's array)
+        if takes.any():  # the operator imposes HT (human) or KT (memory)
+            mode = np.where(takes & human, self.ht, np.where(takes & memory, self.kt, actions))
         # decision waiting time: distress onset → take-over
         t = w.time.astype(float)[:, None]  # [W, 1]
         wait = self.clock.update(t, self.in_distress, takes, self.under_control)
@@ -184,24 +188,24 @@ class Engine:
         c = self.counters
         entered = mode != self.prev_mode
         self.switched = entered & (self.prev_mode >= 0) & w.alive
-        c.switches += entered & (self.prev_mode >= 0) & w.alive
+        c.switches += self.switched
         c.interventions += (mode == self.ht) & entered
         c.reloads += (mode == self.kt) & entered
         if "failed_reload" in cmd.info:  # a knowledge base aborted a reload to the human
             c.failed_reloads += np.asarray(cmd.info["failed_reload"], dtype=bool) & w.alive
-        c.waiting_s += np.where(started, wait, 0.0)
-        for wi, ri in zip(*np.nonzero(started)):  # rare: one entry per take-over
-            c.waits[wi][ri].append(float(wait[wi, ri]))
-        self.last_wait = np.where(started, wait, self.last_wait)
-        self.status = np.where(takes, status, np.where(self.in_distress, status, 0)).astype(
-            np.int8)
+        if started.any():  # rare: one entry per take-over
+            c.waiting_s += np.where(started, wait, 0.0)
+            for wi, ri in zip(*np.nonzero(started)):
+                c.waits[wi][ri].append(float(wait[wi, ri]))
+            self.last_wait = np.where(started, wait, self.last_wait)
+        self.status = (status * (takes | self.in_distress)).astype(np.int8)
         self.under_control = takes
         was_alive = w.alive.copy()
         was_collided = w.collided.copy()
         ref_pos = np.asarray(cmd.reference_position, dtype=float)
         ref_vel = np.asarray(cmd.reference_velocity, dtype=float)
         if self.recorder is not None:
-            human = takes & (status == HUMAN)
+            human = takes & human
             self.recorder.step(float(t[0, 0]), human[0], started[0], wait[0], ref_pos[0],
                                ref_vel[0])
         w.step(mode, ref_pos, ref_vel)
@@ -216,15 +220,17 @@ class Engine:
         if first:
             return
         c.collisions += w.collided & alive
-        c.tracking_error_sum += np.where(alive, w.true_tracking_error, 0.0)
-        c.max_tracking_error = np.maximum(c.max_tracking_error,
-                                          np.where(alive, w.true_tracking_error, 0.0))
+        error = np.where(alive, w.true_tracking_error, 0.0)  # [W, R]
+        c.tracking_error_sum += error
+        np.maximum(c.max_tracking_error, error, out=c.max_tracking_error)
         c.steps += alive
         to_target = w.position - w.target  # [W, R, 2]
         tx, ty = to_target[..., 0], to_target[..., 1]
         at_target = np.sqrt(tx * tx + ty * ty) < 0.5
-        c.time_to_target = np.where(np.isnan(c.time_to_target) & at_target,
-                                    w.time[:, None].astype(float), c.time_to_target)
+        arrived = np.isnan(c.time_to_target) & at_target  # [W, R] first step at the target
+        if arrived.any():
+            c.time_to_target = np.where(arrived, w.time[:, None].astype(float),
+                                        c.time_to_target)
 
     # ------------------------------------------------------------------ outputs
     def reward(self) -> np.ndarray:
@@ -259,19 +265,28 @@ class Engine:
         obs = np.empty((*w.alive.shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
         obs[..., blk["position"]] = w.est_position
         obs[..., blk["potential"].start] = w.potential
-        # undetected or beyond sensor range → sensor range (a visible obstacle is within it)
-        obs[..., blk["obstacle_distance"]] = np.minimum(
-            w.obstacle_distance + rng * ~w.obstacle_visible, rng)
+        # undetected or beyond sensor range → sensor range (a visible obstacle is within it,
+        # so min(D + range·[not visible], range) is D where visible, the range elsewhere)
+        dist = obs[..., blk["obstacle_distance"]]  # [W, R, O] view
+        dist[...] = rng
+        np.copyto(dist, w.obstacle_distance, where=w.obstacle_visible)
         obs[..., blk["tracking_error"]] = w.tracking_error
         obs[..., blk["time"].start] = np.minimum(w.time / sc.scenario.horizon, 1.0)[:, None]
-        for m, col in enumerate(range(blk["mode"].start, blk["mode"].stop)):  # one-hot
-            obs[..., col] = self.prev_mode == m  # (none before the first step)
+        # one-hot of the mode (none before the first step): zeros, then a 1 at each robot's
+        obs[..., blk["mode"]] = 0.0
+        some = self.prev_mode >= 0  # [W, R]
+        obs.reshape(-1)[(self._mode_col + self.prev_mode)[some]] = 1.0
         R = self.num_robots
-        others = np.minimum(w.robot_distance, rng)[:, self._other]  # inf diagonal left out
+        others = w.robot_distance[:, self._other]  # inf diagonal left out, [W, R·(R − 1)]
+        np.minimum(others, rng, out=others)
         obs[..., blk["robot_distance"]] = others.reshape(self.num_worlds, R, R - 1)
         return obs
 
     def nearest_detected_obstacle(self) -> np.ndarray:
         w = self.world
-        d = np.where(w.detected, w.obstacle_distance, np.inf)
-        return d.min(axis=-1) if d.shape[-1] else np.full(w.alive.shape, np.inf)
+        if not w.num_obstacles:
+            return np.full(w.alive.shape, np.inf)
+        # on the obstacle-major [O, W, R] layouts (contiguous), reduced over obstacles
+        d = np.where(w.detected.transpose(2, 0, 1), w.obstacle_distance.transpose(2, 0, 1),
+                     np.inf)
+        return d.min(axis=0)

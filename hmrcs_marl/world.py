@@ -84,8 +84,11 @@ def potential_field(distance: np.ndarray, gain: float, influence_radius: float,
     ``U = Σ_j ½ λ (1/d_j − 1/d_o)²`` for ``d_j ≤ d_o`` (``distance`` is ``[..., obstacles]``,
     with ``inf`` for obstacles the robot has not detected, or ``known`` marks the detected).
     """
-    d = np.maximum(distance, 1e-3)
-    u = 0.5 * gain * (1.0 / d - 1.0 / influence_radius) ** 2
+    u = np.maximum(distance, 1e-3)  # d
+    np.divide(1.0, u, out=u)
+    u -= 1.0 / influence_radius
+    np.square(u, out=u)
+    u *= 0.5 * gain  # ½ λ (1/d − 1/d_o)²
     inside = distance <= influence_radius
     if known is not None:
         inside &= known
@@ -314,7 +317,8 @@ class World:
         np.less(cd[:O], sc.safety.activation_radius, out=near[:O])
         near[:O] &= self.detected.transpose(2, 0, 1)  # (obstacle-major: a contiguous view)
         np.less(cd[O:], sc.safety.robot_activation_radius, out=near[O:])
-        flat = np.flatnonzero(needs & near.any(axis=0))  # w·R + r, [n]
+        count = near.sum(axis=0)  # [W, R] candidates of each robot
+        flat = np.flatnonzero(needs & (count > 0))  # w·R + r, [n]
         if not len(flat):
             return flat, flat, None, None, None, None
         n, WR = len(flat), needs.size
@@ -325,7 +329,7 @@ class World:
         order = np.argsort(dist, axis=1, kind="stable")[:, :j]  # nearest first, ties by index
         d = np.take(dist, order + C * np.arange(n)[:, None])  # [n, j]
         active = d < np.inf
-        j = int(active.sum(axis=1).max())  # the most rows any robot has
+        j = int(min(j, count.reshape(-1).take(flat).max()))  # the most rows any robot has
         order, d, active = order[:, :j], d[:, :j], active[:, :j]
         pick = order * WR + flat[:, None]  # flat index into the [C, W, R] buffers
         ex, ey = cx.reshape(-1).take(pick), cy.reshape(-1).take(pick)  # p̂ − p_o, [n, j]
@@ -347,11 +351,14 @@ class World:
         from the task bank (slot 0 null, the 2-D tasks, the obstacle rows).
         """
         first = self.mode_first_2d[mode]  # [W, R] bank slot of each robot's first 2-D task
-        v = np.zeros((*mode.shape, 2))  # [W, R, 2]
-        for slot in range(_MOTION, _FIRST_OBSTACLE):
-            sel = first == slot
-            if sel.any():
-                np.copyto(v, self._velocity_2d(slot, ..., ref_pos, ref_vel), where=sel[..., None])
+        v = self._velocity_2d(_MOTION, ..., ref_pos, ref_vel)  # [W, R, 2] (a new array)
+        if not (first == _MOTION).all():  # the other robots' first 2-D task (0 if none)
+            for slot in (_NULL, *range(_MOTION + 1, _FIRST_OBSTACLE)):
+                sel = first == slot
+                if sel.any():
+                    value = 0.0 if slot == _NULL else self._velocity_2d(slot, ..., ref_pos,
+                                                                        ref_vel)
+                    np.copyto(v, value, where=sel[..., None])
         v += 0.0  # as fuse's 0 + v (−0 → +0)
         wi, ri, row_x, row_y, vel_x, vel_y = self._obstacle_rows(~self.mode_leads_2d[mode])
         if row_x is None:
@@ -400,14 +407,23 @@ class World:
         sc = self.scenario
         mode = np.asarray(mode, dtype=np.int64)
         entering_hold = self.hold_modes[mode] & ~(self.hold_modes[self.mode] & (mode == self.mode))
-        self.hold_anchor = np.where(entering_hold[..., None], self.est_position, self.hold_anchor)
+        if entering_hold.any():
+            self.hold_anchor = np.where(entering_hold[..., None], self.est_position,
+                                        self.hold_anchor)
         self.mode = mode
         v_d = self.fused_reference(mode, ref_pos, ref_vel)  # [W, R, 2]
         self.fused_velocity = v_d
-        speed = _norm(v_d)[..., None]
-        v_cmd = v_d * np.minimum(1.0, sc.dynamics.max_speed / np.maximum(speed, 1e-12))
+        vx, vy = v_d[..., 0], v_d[..., 1]  # [W, R]
+        speed = vx * vx
+        speed += vy * vy
+        np.sqrt(speed, out=speed)  # ‖v_d‖ (as _norm)
+        np.maximum(speed, 1e-12, out=speed)
+        scale = np.divide(sc.dynamics.max_speed, speed, out=speed)
+        np.minimum(scale, 1.0, out=scale)  # speed saturation
+        v_cmd = v_d * scale[..., None]
         self.velocity += self.speed_alpha * (v_cmd - self.velocity)  # first-order speed loop
-        self.velocity[~self.alive] = 0.0
+        if not self.alive.all():
+            self.velocity[~self.alive] = 0.0
         normal, uniform = self._noise.next() if self._n_normal else (None, None)
         step = self.velocity
         if sc.dynamics.disturbance_std > 0:
