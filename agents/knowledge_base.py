@@ -264,7 +264,6 @@ class MemoryIndex:
         self.count = np.array([len(m.key_obstacles) for m in self.memories], dtype=np.int64)
         self.key_potential = np.array([m.key_potential for m in self.memories], dtype=float)
         self.confidence = np.array([m.confidence for m in self.memories], dtype=float)
-        self.steps = np.array([m.steps for m in self.memories], dtype=np.int64)
         self.situation = np.array([m.situation for m in self.memories], dtype=np.int64)
         # a reload starts at the distress onset, where the human started deciding: its time
         # bound counts the human's decision wait and take-over, in steps
@@ -453,7 +452,8 @@ class KnowledgeBaseAgent:
         sampled up to ``max_training_windows``), store it with its loss curve and the
         memories' confidences (one transaction). Returns the loss per epoch."""
         cfg = self.config
-        mems = [m for m in self.index.memories if m.situation == situation]
+        rows = np.flatnonzero(self.index.situation == situation)
+        mems = [self.index.memories[i] for i in rows]
         if not mems:
             raise ValueError(f"KnowledgeBaseAgent.train: no memories of situation {situation}")
         pairs = [_windows(m, cfg.window) for m in mems]
@@ -486,7 +486,7 @@ class KnowledgeBaseAgent:
             confidences[m.id] = m.confidence
         self.store.save_lstm(situation, self._lstm_state(situation, optimizer_state), len(mems),
                              losses, rates, confidences)
-        self.index = MemoryIndex(self.index.memories)
+        self.index.confidence[rows] = [m.confidence for m in mems]
         return losses
 
     @staticmethod
@@ -740,8 +740,9 @@ class KnowledgeBaseAgent:
                         ) -> np.ndarray:
         """One step of the reloads in progress: hand back or abort them
         (:meth:`_reload_checks`), and write the memory task's reference of the others into
-        ``ref_pos``/``ref_vel`` ``[W, R, 2]``: ρ_kd = p̂, ρ̇_kd = the LSTM's control (clipped to
-        the memory's largest speed). Returns the ``[W, R]`` mask of failed reloads."""
+        ``ref_pos``/``ref_vel`` ``[W, R, 2]``: ρ_kd = p̂, ρ̇_kd = the control of the memory's
+        situation's LSTM, clipped to the memory's largest speed and, along the path, to the
+        motion task's pace. Returns the ``[W, R]`` mask of failed reloads."""
         failed = self._reload_checks(s)
         idx = np.nonzero(self.reloading)
         if idx[0].size:

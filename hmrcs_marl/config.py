@@ -55,6 +55,11 @@ def _nonneg(doc: str) -> dict:
     return {"doc": doc, "nonneg": True}
 
 
+def _extension(doc: str) -> dict:
+    """A reward term not in the paper (≥ 0; 0 = eq 24-26 exactly)."""
+    return _nonneg(f"extension, not in the paper: {doc} (0 = eq 24-26 exactly)")
+
+
 def _prob(doc: str) -> dict:
     return {"doc": doc, "probability": True}
 
@@ -142,37 +147,24 @@ class Reward:
     tracking_scale: float = field(default=15.0, metadata=_pos("the 15 of eq 25"))
     safety_penalty: float = field(default=12.0, metadata=_nonneg("the 12 of eq 26"))
     switch_penalty: float = field(
-        default=0.0,
-        metadata=_nonneg("extension, not in the paper: subtracted when a robot's mode changes "
-                         "(0 = eq 24-26 exactly)"),
-    )
+        default=0.0, metadata=_extension("subtracted when a robot's mode changes"))
     intervention_penalty: float = field(
-        default=0.0,
-        metadata=_nonneg("extension, not in the paper: subtracted when an operator takes a "
-                         "robot over (0 = eq 24-26 exactly)"),
-    )
+        default=0.0, metadata=_extension("subtracted when an operator takes a robot over"))
     collision_penalty: float = field(
-        default=0.0,
-        metadata=_nonneg("extension, not in the paper: subtracted on the step a robot collides "
-                         "(0 = eq 24-26 exactly)"),
-    )
+        default=0.0, metadata=_extension("subtracted on the step a robot collides"))
     tracking_penalty: float = field(
         default=0.0,
-        metadata=_nonneg("extension, not in the paper: subtracted per step and per metre of "
-                         "tracking error while the supervisor's own order drives the robot, not "
-                         "during HT/KT (0 = eq 24-26 exactly)"),
-    )
+        metadata=_extension("subtracted per step and per metre of tracking error while the "
+                            "supervisor's own order drives the robot, not during HT/KT"))
     help_penalty: float = field(
         default=0.0,
-        metadata=_nonneg("extension, not in the paper: subtracted per step the supervisor's "
-                         "order requests help (a help order such as WT) (0 = eq 24-26 exactly)"),
-    )
+        metadata=_extension("subtracted per step the supervisor's order requests help (a help "
+                            "order such as WT)"))
     safety_depth_penalty: float = field(
         default=0.0,
-        metadata=_nonneg("extension, not in the paper: subtracted per step and per metre inside "
-                         "d_safe (d_safe − nearest obstacle distance) while the supervisor's own "
-                         "order drives the robot, not during HT/KT (0 = eq 24-26 exactly)"),
-    )
+        metadata=_extension("subtracted per step and per metre inside d_safe (d_safe − nearest "
+                            "obstacle distance) while the supervisor's own order drives the "
+                            "robot, not during HT/KT"))
 
 
 @dataclass(frozen=True)
