@@ -28,6 +28,7 @@ import contextlib
 import math
 from collections.abc import Iterator
 
+import numba
 import numpy as np
 import torch
 from torch import nn
@@ -176,78 +177,92 @@ def train_lstm(
 
 
 class NumpyBiLSTM:
-    """:meth:`PeepholeBiLSTM.forward` in numpy, for the per-step reload: a torch call costs a
-    few µs of dispatch per operation, which for one 6-sample window is most of the time (so
-    does a numpy call on a strided many-dimensional view: the layout below keeps the arrays of
-    a step 2-D and contiguous). Built once from :meth:`PeepholeBiLSTM.numpy_weights` (build it
-    again after training or loading); a test checks it agrees with the torch forward.
+    """:meth:`PeepholeBiLSTM.forward` on numpy arrays, for the per-step reload: one compiled
+    kernel (numba) runs the whole bidirectional recurrence. A torch call costs a few µs of
+    dispatch per operation, and so does a numpy call: for one 6-sample window that overhead
+    was most of the time (~100 calls, measured 0.15–0.25 ms; the kernel takes ~0.03 ms). Built
+    once from :meth:`PeepholeBiLSTM.numpy_weights` (build it again after training or loading);
+    a test checks it agrees with the torch forward.
 
-    * float32 like the torch model (the recurrent product is memory-bound: float64 doubles it).
-    * Both directions in one state ``h, c [n, 2H]`` = (forward, backward), the gates of both in
-      one row ``[n, 4, 2H]`` in the order (φ, f, c̃, ϰ): one product with the block-diagonal
-      ``[2H, 8H]`` recurrent weights per step.
-    * σ(x) = (1 + tanh(x/2)) / 2 with the ½ folded into the σ gates' weights (exact: a power of
-      two), so one ``tanh`` covers φ, f and c̃.
+    float32 like the torch model, summed in a fixed order (no fast-math reassociation), so the
+    same weights and window give the same control bit for bit on a given machine.
     """
 
     def __init__(self, weights: dict[str, np.ndarray]):
         w = {k: np.asarray(v, dtype=np.float32) for k, v in weights.items()}
-        H = self.hidden_units = w["weight_hidden"].shape[1]
-        # ½ for the σ gates (φ, f, ϰ), 1 for c̃
-        scale = np.repeat(np.array([0.5, 0.5, 1.0, 0.5], dtype=np.float32), H)  # [4H]
-
-        def columns(a: np.ndarray) -> np.ndarray:
-            """Per direction ``[2, rows, 4H]`` → ``[rows, 8H]`` ordered (gate, direction, H)."""
-            a = (a * scale).reshape(2, a.shape[1], 4, H)
-            return np.ascontiguousarray(a.transpose(1, 2, 0, 3)).reshape(a.shape[1], 8 * H)
-
-        def block(a: np.ndarray) -> np.ndarray:
-            """``[2, rows, 4H]`` → ``[2·rows, 8H]``: direction d's rows feed its gates only."""
-            zero = np.zeros_like(a[0])
-            return np.concatenate([columns(np.stack([a[0], zero])),
-                                   columns(np.stack([zero, a[1]]))])
-
-        self.weight_hidden = block(w["weight_hidden"])  # [2H, 8H]
-        self.weight_input = block(w["weight_input"])  # [2·5, 8H]: rows (Γ_t, Γ_{T−1−t})
-        self.bias = columns(w["bias"])[0]  # [8H]
-        p = w["peephole"][:, 0] * 0.5  # [2, 3H] (θ_cφ, θ_cf, θ_cϰ), all on σ gates
-        self.peephole_in_forget = np.stack([p[:, :H].reshape(-1),
-                                            p[:, H:2 * H].reshape(-1)])  # [2, 2H]
-        self.peephole_out = p[:, 2 * H:].reshape(-1)  # [2H]
-        self.output_weight = np.ascontiguousarray(w["output.weight"].T)  # [2H, 2]
-        self.output_bias = w["output.bias"]
+        self.hidden_units = w["weight_hidden"].shape[1]
+        self.weight_input = np.ascontiguousarray(w["weight_input"])  # [2, 5, 4H] θ_l·
+        self.weight_hidden = np.ascontiguousarray(w["weight_hidden"])  # [2, H, 4H] θ_h·
+        self.bias = np.ascontiguousarray(w["bias"][:, 0])  # [2, 4H] b_·
+        self.peephole = np.ascontiguousarray(w["peephole"][:, 0])  # [2, 3H] θ_cφ, θ_cf, θ_cϰ
+        self.output_weight = np.ascontiguousarray(w["output.weight"])  # [2, 2H]
+        self.output_bias = np.ascontiguousarray(w["output.bias"])  # [2]
         self.input_mean, self.input_scale = w["input_mean"], 1.0 / w["input_std"]
         self.output_mean, self.output_std = w["output_mean"], w["output_std"]
 
     def __call__(self, windows: np.ndarray) -> np.ndarray:
         """``[n, l_s, 5]`` raw Γ windows (situation frame) → ``[n, 2]`` controls (m/s)."""
-        H2 = 2 * self.hidden_units
-        n, T = windows.shape[:2]
         z = ((windows - self.input_mean) * self.input_scale).astype(np.float32)  # [n, T, 5]
-        z = np.concatenate([z, z[:, ::-1]], axis=-1)  # [n, T, 10]: forward, backward reads
-        xw = np.ascontiguousarray((z @ self.weight_input + self.bias).transpose(1, 0, 2))
-        h = c = np.zeros((n, H2), dtype=np.float32)  # [n, 2H]; xw: [T, n, 8H]
-        for t in range(T):
-            if t == 0:  # h_0 = c_0 = 0: no recurrent or peephole terms
-                gates = xw[0].reshape(n, 4, H2)
-            else:
-                g = h @ self.weight_hidden  # [n, 8H]
-                g += xw[t]
-                gates = g.reshape(n, 4, H2)  # (φ, f, c̃, ϰ)
-                gates[:, :2] += self.peephole_in_forget * c[:, None]  # eq 11-12: θ_c ∘ c_{t−1}
-            np.tanh(gates[:, :3], out=gates[:, :3])
-            sig = gates[:, :2]
-            sig *= 0.5
-            sig += 0.5  # φ_t, f_t
-            c = gates[:, 1] * c + gates[:, 0] * gates[:, 2]  # eq 13
-            out = gates[:, 3]
-            out += self.peephole_out * c  # eq 14, on c_t
-            np.tanh(out, out=out)
-            out *= 0.5
-            out += 0.5
-            h = out * np.tanh(c)  # eq 15
-        y = h @ self.output_weight + self.output_bias  # h = (forward, backward) last states
-        return (y * self.output_std + self.output_mean).astype(np.float64)  # [n, 2]
+        y = _bilstm_forward(z, self.weight_input, self.weight_hidden, self.bias,
+                            self.peephole, self.output_weight, self.output_bias)  # [n, 2]
+        return (y * self.output_std + self.output_mean).astype(np.float64)
+
+
+@numba.njit(cache=True, nogil=True)
+def _sigmoid(x):  # pragma: no cover - compiled
+    return np.float32(1.0) / (np.float32(1.0) + np.exp(-x))
+
+
+@numba.njit(cache=True, nogil=True)
+def _tanh(x):  # pragma: no cover - compiled
+    # tanh x = 2 σ(2x) − 1: libm's expf is ~3× faster than its tanhf (measured)
+    return np.float32(2.0) * _sigmoid(np.float32(2.0) * x) - np.float32(1.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _bilstm_forward(z, weight_input, weight_hidden, bias, peephole, output_weight,
+                    output_bias):  # pragma: no cover - compiled (tested against torch)
+    """Standardised windows ``z [n, T, 5]`` → standardised controls ``[n, 2]`` (eq 11-15 per
+    direction, then the output layer on the two last hidden vectors)."""
+    n, T, L = z.shape
+    H = weight_hidden.shape[1]
+    y = np.empty((n, 2), dtype=np.float32)
+    g = np.empty(4 * H, dtype=np.float32)  # gate pre-activations (φ, f, c̃, ϰ)
+    h = np.empty(H, dtype=np.float32)
+    c = np.empty(H, dtype=np.float32)
+    for i in range(n):
+        for j in range(2):
+            y[i, j] = output_bias[j]
+        for d in range(2):  # 0: forward, 1: backward (the window reversed)
+            h[:] = 0.0
+            c[:] = 0.0
+            for step in range(T):
+                t = step if d == 0 else T - 1 - step
+                for m in range(4 * H):
+                    g[m] = bias[d, m]
+                for k in range(L):  # θ_l· l_t
+                    x = z[i, t, k]
+                    for m in range(4 * H):
+                        g[m] += x * weight_input[d, k, m]
+                if step > 0:  # θ_h· h_{t−1} (h_0 = 0)
+                    for k in range(H):
+                        hk = h[k]
+                        for m in range(4 * H):
+                            g[m] += hk * weight_hidden[d, k, m]
+                for u in range(H):
+                    c_prev = c[u]
+                    phi = _sigmoid(g[u] + peephole[d, u] * c_prev)  # eq 11
+                    f = _sigmoid(g[H + u] + peephole[d, H + u] * c_prev)  # eq 12
+                    c_new = f * c_prev + phi * _tanh(g[2 * H + u])  # eq 13
+                    out = _sigmoid(g[3 * H + u] + peephole[d, 2 * H + u] * c_new)  # eq 14
+                    c[u] = c_new
+                    h[u] = out * _tanh(c_new)  # eq 15
+            for j in range(2):  # the output layer's share of this direction's h_T
+                acc = np.float32(0.0)
+                for u in range(H):
+                    acc += output_weight[j, d * H + u] * h[u]
+                y[i, j] += acc
+    return y
 
 
 def numpy_forward(weights: dict[str, np.ndarray], windows: np.ndarray) -> np.ndarray:

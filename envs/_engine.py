@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from hmrcs_marl._kernels import write_observations
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.human_models.base import HUMAN, MEMORY, HumanOperator, OperatorCommand, Situation
 from hmrcs_marl.human_models.recorded import DistressClock, InterventionRecorder
@@ -136,7 +137,7 @@ class Engine:
     # ------------------------------------------------------------------ step
     def situation(self, help_requested: np.ndarray) -> Situation:
         w, sc = self.world, self.scenario
-        near = (w.obstacle_visible & (w.obstacle_distance < sc.safety.activation_radius)).any(-1)
+        near = w.near_obstacle  # a visible obstacle within the activation radius, [W, R]
         alert = (w.decision_information >= sc.decision.alert_level) & near
         self.in_distress = w.alive & (help_requested | alert | self.under_control)
         return Situation(
@@ -259,34 +260,20 @@ class Engine:
         return r
 
     def observations(self) -> np.ndarray:
-        """``[W, R, obs_dim]`` float32 observations (layout: :func:`observation_layout`)."""
-        w, sc, blk = self.world, self.scenario, self._block
-        rng = sc.sensing.sensor_range
+        """``[W, R, obs_dim]`` float32 observations (layout: :func:`observation_layout`), in
+        one compiled pass (:func:`hmrcs_marl._kernels.write_observations`): an obstacle
+        undetected or beyond sensor range reads as the sensor range, the other robots'
+        distances are clipped at it, the mode is one-hot (none before the first step)."""
+        w, sc = self.world, self.scenario
         obs = np.empty((*w.alive.shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
-        obs[..., blk["position"]] = w.est_position
-        obs[..., blk["potential"].start] = w.potential
-        # undetected or beyond sensor range → sensor range (a visible obstacle is within it,
-        # so min(D + range·[not visible], range) is D where visible, the range elsewhere)
-        dist = obs[..., blk["obstacle_distance"]]  # [W, R, O] view
-        dist[...] = rng
-        np.copyto(dist, w.obstacle_distance, where=w.obstacle_visible)
-        obs[..., blk["tracking_error"]] = w.tracking_error
-        obs[..., blk["time"].start] = np.minimum(w.time / sc.scenario.horizon, 1.0)[:, None]
-        # one-hot of the mode (none before the first step): zeros, then a 1 at each robot's
-        obs[..., blk["mode"]] = 0.0
-        some = self.prev_mode >= 0  # [W, R]
-        obs.reshape(-1)[(self._mode_col + self.prev_mode)[some]] = 1.0
-        R = self.num_robots
-        others = w.robot_distance[:, self._other]  # inf diagonal left out, [W, R·(R − 1)]
-        np.minimum(others, rng, out=others)
-        obs[..., blk["robot_distance"]] = others.reshape(self.num_worlds, R, R - 1)
+        cx, cy, cd = w._candidates  # [O + R, W, R]
+        O, WR = w.num_obstacles, w.alive.size
+        write_observations(w.est_position, w.potential, cd.reshape(-1, WR),
+                           w.obstacle_visible.transpose(2, 0, 1).reshape(O, WR),
+                           w.tracking_error, np.minimum(w.time / sc.scenario.horizon, 1.0),
+                           self.prev_mode, sc.sensing.sensor_range, obs)
         return obs
 
     def nearest_detected_obstacle(self) -> np.ndarray:
-        w = self.world
-        if not w.num_obstacles:
-            return np.full(w.alive.shape, np.inf)
-        # on the obstacle-major [O, W, R] layouts (contiguous), reduced over obstacles
-        d = np.where(w.detected.transpose(2, 0, 1), w.obstacle_distance.transpose(2, 0, 1),
-                     np.inf)
-        return d.min(axis=0)
+        """``[W, R]`` the nearest detected obstacle's estimated distance (``inf`` if none)."""
+        return self.world.nearest_detected_distance

@@ -29,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
+from hmrcs_marl._kernels import fuse_rows_then_2d, obstacle_rows, sense_geometry
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.estimation import BatchedKalmanFilter, FilterpyBank, measure_uwb
-from hmrcs_marl.nsbc import fuse, fuse_planar
+from hmrcs_marl.nsbc import fuse
 from hmrcs_marl.streams import WorldStreams
 
 __all__ = ["World", "potential_field", "BANK_TASKS"]
@@ -235,29 +236,35 @@ class World:
         reductions over obstacles run on contiguous ``[W, R]`` slabs, not on short rows."""
         sc = self.scenario
         exact = not sc.uwb.enabled  # then p̂ = p: the estimated geometry is the true one
-        ox, oy = self._obs_x[:, None, None], self._obs_y[:, None, None]  # [O, 1, 1]
         # p̂ − p_c of every obstacle candidate c (the obstacles, then the robots) and ‖p̂ − p_c‖,
-        # [C, W, R] buffers; the obstacle and robot arrays are [W, R, O] / [W, R, R] views
+        # [C, W, R] buffers; the obstacle and robot arrays are [W, R, O] / [W, R, R] views.
+        # One compiled pass (see hmrcs_marl._kernels) also latches the detections, and gives
+        # the visible obstacles, the potential of eq 10 and the nearest obstacle's distance.
         W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
-        ex, ey = self.est_position[..., 0], self.est_position[..., 1]  # [W, R]
-        cx, cy = np.empty((O + R, W, R)), np.empty((O + R, W, R))
-        np.subtract(ex, ox, out=cx[:O]), np.subtract(ey, oy, out=cy[:O])
-        np.subtract(ex, ex.T[:, :, None], out=cx[O:])  # p̂_i − p̂_j at [O + j, w, i]
-        np.subtract(ey, ey.T[:, :, None], out=cy[O:])
-        cd = cx * cx
-        cd += cy * cy
-        np.sqrt(cd, out=cd)  # [C, W, R]
-        cd[O + np.arange(R), :, np.arange(R)] = np.inf  # a robot is no obstacle to itself
+        cx, cy, cd = np.empty((O + R, W, R)), np.empty((O + R, W, R)), np.empty((O + R, W, R))
+        true_d = cd[:O] if exact else np.empty((O, W, R))  # [O, W, R]
+        visible = np.empty((O, W, R), dtype=bool)
+        self.potential, self.min_obstacle_distance = np.empty((W, R)), np.empty((W, R))
+        self.nearest_detected_distance = np.empty((W, R))  # [W, R] inf if none detected
+        self.near_obstacle = np.empty((W, R), dtype=bool)  # a visible one within activation
+        WR, C = W * R, O + R
+        ex, ey = np.ascontiguousarray(self.est_position.reshape(WR, 2).T)  # [WR] each
+        px, py = (ex, ey) if exact else np.ascontiguousarray(self.position.reshape(WR, 2).T)
+        sense_geometry(ex, ey, px, py, self._obs_x, self._obs_y,
+                       self.detected.transpose(2, 0, 1).reshape(O, WR),  # (a contiguous view)
+                       sc.sensing.sensor_range, sc.potential.gain,
+                       sc.potential.influence_radius, sc.safety.activation_radius, exact,
+                       cx.reshape(C, WR), cy.reshape(C, WR), cd.reshape(C, WR),
+                       true_d.reshape(O, WR), visible.reshape(O, WR),
+                       self.potential.reshape(WR), self.min_obstacle_distance.reshape(WR),
+                       self.nearest_detected_distance.reshape(WR),
+                       self.near_obstacle.reshape(WR))
         self._candidates = cx, cy, cd
         self.obstacle_distance = cd[:O].transpose(1, 2, 0)  # [W, R, O] (estimated)
         self.robot_distance = rd = cd[O:].transpose(1, 2, 0)  # [W, R, R], inf on the diagonal
+        self.true_obstacle_distance = true_d.transpose(1, 2, 0)  # [W, R, O]
+        self.obstacle_visible = visible.transpose(1, 2, 0)  # [W, R, O]
         px, py = self.position[..., 0], self.position[..., 1]  # [W, R]
-        if exact:
-            true_d = self.obstacle_distance
-        else:
-            tdx, tdy = (px - ox).transpose(1, 2, 0), (py - oy).transpose(1, 2, 0)  # [W, R, O]
-            true_d = np.sqrt(tdx * tdx + tdy * tdy)  # [W, R, O]
-        self.detected |= true_d <= sc.sensing.sensor_range
         time = self.time  # [W]
         t = np.minimum(time, sc.scenario.horizon)[:, None, None]  # [W, 1, 1]
         self.desired_position = self.motion_offset + self.motion_velocity * t  # [W, R, 2]
@@ -270,14 +277,6 @@ class World:
         else:
             te = self.desired_position - self.position
             self.true_tracking_error = np.sqrt(te[..., 0] * te[..., 0] + te[..., 1] * te[..., 1])
-        self.obstacle_visible = self.detected & (
-            self.obstacle_distance <= sc.sensing.sensor_range
-        )
-        # eq 10 over the detected obstacles (undetected ones count as infinitely far: 0)
-        self.potential = potential_field(self.obstacle_distance, sc.potential.gain,
-                                         sc.potential.influence_radius, known=self.detected)
-        self.true_obstacle_distance = true_d  # [W, R, O]
-        self.min_obstacle_distance = _min_last(true_d)  # [W, R]
         if exact:
             self.true_robot_distance = rd
         else:
@@ -305,49 +304,29 @@ class World:
 
         Candidates: the detected static obstacles within the activation radius, then the other
         robots within theirs; the ``k`` nearest, nearest first (ties by candidate index).
-        Returns ``(w, r, row_x, row_y, vel_x, vel_y)`` for the n robots with at least one
-        active row, the components ``[n, j]`` of their j ≤ k nearest rows (j the most any of
-        them has): unit rows ``(p̂ − p_o)ᵀ/‖p̂ − p_o‖`` and ``J⁺σ``, both zero when inactive.
+        Returns ``(count, row_x, row_y, vel_x, vel_y)``: the ``[W, R]`` number of active rows
+        (0 where not marked) and the components ``[W, R, k]`` of the unit rows
+        ``(p̂ − p_o)ᵀ/‖p̂ − p_o‖`` and of ``J⁺σ``, zero beyond ``count`` (undefined where not
+        marked). One compiled pass: :func:`hmrcs_marl._kernels.obstacle_rows`.
         """
         sc = self.scenario
-        k, R = sc.safety.max_obstacle_rows, self.num_robots
         cx, cy, cd = self._candidates  # [C, W, R]: p̂ − p_c and ‖p̂ − p_c‖ (see sense)
-        C, O = cd.shape[0], self.num_obstacles
-        near = np.empty(cd.shape, dtype=bool)  # [C, W, R] within the activation radius
-        np.less(cd[:O], sc.safety.activation_radius, out=near[:O])
-        near[:O] &= self.detected.transpose(2, 0, 1)  # (obstacle-major: a contiguous view)
-        np.less(cd[O:], sc.safety.robot_activation_radius, out=near[O:])
-        count = near.sum(axis=0)  # [W, R] candidates of each robot
-        flat = np.flatnonzero(needs & (count > 0))  # w·R + r, [n]
-        if not len(flat):
-            return flat, flat, None, None, None, None
-        n, WR = len(flat), needs.size
-        # the candidates' distances, inf where not a candidate  [n, C]
-        dist = np.where(near.reshape(C, WR).take(flat, axis=1), cd.reshape(C, WR).take(
-            flat, axis=1), np.inf).T.copy()
-        j = min(k, C)
-        order = np.argsort(dist, axis=1, kind="stable")[:, :j]  # nearest first, ties by index
-        d = np.take(dist, order + C * np.arange(n)[:, None])  # [n, j]
-        active = d < np.inf
-        j = int(min(j, count.reshape(-1).take(flat).max()))  # the most rows any robot has
-        order, d, active = order[:, :j], d[:, :j], active[:, :j]
-        pick = order * WR + flat[:, None]  # flat index into the [C, W, R] buffers
-        ex, ey = cx.reshape(-1).take(pick), cy.reshape(-1).take(pick)  # p̂ − p_o, [n, j]
-        d_pos = np.maximum(d, 1e-9)
-        d_pos[~active] = 1.0
-        row_x, row_y = ex * active / d_pos, ey * active / d_pos  # unit rows (0: inactive)
-        sigma = sc.gains.obstacle * (self._cand_safe[order] - d_pos)  # eq 20, [n, j]
-        wi, ri = np.divmod(flat, R)
-        return wi, ri, row_x, row_y, row_x * sigma, row_y * sigma  # J⁺σ
+        k = min(sc.safety.max_obstacle_rows, cd.shape[0])
+        row_x, row_y, vel_x, vel_y = np.empty((4, self.num_worlds, self.num_robots, k))
+        count = obstacle_rows(cx, cy, cd, self.detected.transpose(2, 0, 1), needs,
+                              sc.safety.activation_radius, sc.safety.robot_activation_radius,
+                              self._cand_safe, sc.gains.obstacle, row_x, row_y, vel_x, vel_y)
+        return count, row_x, row_y, vel_x, vel_y
 
     def fused_reference(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray):
         """The NSBC composite velocity ``[W, R, 2]`` for each robot's mode (eq 7-8).
 
         A stack whose first non-zero task is 2-D (J = I, full rank) executes that task alone:
         its projector is exactly I, so nothing below it gets any null space (``v = v_2d``). Only
-        the robots with active obstacle rows above their first 2-D task go through
-        :func:`~hmrcs_marl.nsbc.fuse_planar`: their active rows, nearest first, then that task
-        (inactive, zero rows add and remove nothing). Stacks of other shapes are fused whole,
+        the robots with active obstacle rows above their first 2-D task are fused: their active
+        rows, nearest first, then that task (inactive, zero rows add and remove nothing), in
+        one compiled pass (:func:`hmrcs_marl._kernels.fuse_rows_then_2d`, which is
+        :func:`~hmrcs_marl.nsbc.fuse_planar` per robot). Stacks of other shapes are fused whole,
         from the task bank (slot 0 null, the 2-D tasks, the obstacle rows).
         """
         first = self.mode_first_2d[mode]  # [W, R] bank slot of each robot's first 2-D task
@@ -360,40 +339,24 @@ class World:
                                                                         ref_vel)
                     np.copyto(v, value, where=sel[..., None])
         v += 0.0  # as fuse's 0 + v (−0 → +0)
-        wi, ri, row_x, row_y, vel_x, vel_y = self._obstacle_rows(~self.mode_leads_2d[mode])
-        if row_x is None:
-            return v
-        n, j = row_x.shape
-        sub_mode = mode[wi, ri]  # [n]
-        simple = self.mode_rows_first[sub_mode]  # [n]
-        if simple.all():
-            sel = slice(None)
-        else:
-            sel = np.flatnonzero(simple)
-        if simple.any():  # the active rows (J = row, JᵀJ = row rowᵀ), then the 2-D task (J = I)
-            has_2d = first[wi[sel], ri[sel]] != _NULL  # [n]
-            ga, gb, gc = (np.empty((len(has_2d), j + 1)) for _ in range(3))  # [n, j + 1]
-            vx, vy = np.empty((len(has_2d), j + 1)), np.empty((len(has_2d), j + 1))
-            rx, ry = row_x[sel], row_y[sel]
-            ga[:, :j], gb[:, :j], gc[:, :j] = rx * rx, rx * ry, ry * ry
-            ga[:, j], gb[:, j], gc[:, j] = has_2d, 0.0, has_2d
-            vx[:, :j], vy[:, :j] = vel_x[sel], vel_y[sel]
-            vx[:, j], vy[:, j] = v[wi[sel], ri[sel], 0], v[wi[sel], ri[sel], 1]  # v_2d
-            out_x, out_y = fuse_planar((ga, gb, gc), (vx, vy))
-            v[wi[sel], ri[sel], 0], v[wi[sel], ri[sel], 1] = out_x, out_y
-        if not simple.all():  # other stack shapes: the whole stack from the task bank
-            sel = np.flatnonzero(~simple)
+        count, row_x, row_y, vel_x, vel_y = self._obstacle_rows(~self.mode_leads_2d[mode])
+        has_rows = count > 0  # [W, R]
+        simple = self.mode_rows_first[mode] & has_rows  # rows, then the first 2-D task
+        fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, simple, first != _NULL, v)
+        other = has_rows & ~simple
+        if other.any():  # other stack shapes: the whole stack from the task bank
+            wi, ri = np.nonzero(other)  # [n']
             k = self.scenario.safety.max_obstacle_rows
-            jac = np.zeros((len(sel), self.bank_size, 2, 2))  # [n', B, 2, 2]
-            bank_v = np.zeros((len(sel), self.bank_size, 2))  # [n', B, 2]
+            jac = np.zeros((len(wi), self.bank_size, 2, 2))  # [n', B, 2, 2]
+            bank_v = np.zeros((len(wi), self.bank_size, 2))  # [n', B, 2]
             jac[:, _MOTION:_FIRST_OBSTACLE] = np.eye(2)
             for slot in range(_MOTION, _FIRST_OBSTACLE):
-                bank_v[:, slot] = self._velocity_2d(slot, (wi[sel], ri[sel]), ref_pos, ref_vel)
-            obstacle = slice(_FIRST_OBSTACLE, _FIRST_OBSTACLE + min(j, k))
-            jac[:, obstacle, 0, 0], jac[:, obstacle, 0, 1] = row_x[sel], row_y[sel]
-            bank_v[:, obstacle, 0], bank_v[:, obstacle, 1] = vel_x[sel], vel_y[sel]
-            slots, i = self.mode_table[sub_mode[sel]], np.arange(len(sel))[:, None]
-            v[wi[sel], ri[sel]] = fuse(jac[i, slots], bank_v[i, slots])
+                bank_v[:, slot] = self._velocity_2d(slot, (wi, ri), ref_pos, ref_vel)
+            obstacle = slice(_FIRST_OBSTACLE, _FIRST_OBSTACLE + min(row_x.shape[-1], k))
+            jac[:, obstacle, 0, 0], jac[:, obstacle, 0, 1] = row_x[wi, ri], row_y[wi, ri]
+            bank_v[:, obstacle, 0], bank_v[:, obstacle, 1] = vel_x[wi, ri], vel_y[wi, ri]
+            slots, i = self.mode_table[mode[wi, ri]], np.arange(len(wi))[:, None]
+            v[wi, ri] = fuse(jac[i, slots], bank_v[i, slots])
         return v
 
     # ------------------------------------------------------------------ step

@@ -75,8 +75,11 @@ def test_numpy_forward_equals_the_torch_forward():
     train_lstm(model, x, y, g, epochs=3)  # non-trivial normalisation and weights
     with torch.no_grad():
         want = model(x).double().numpy()
-    np.testing.assert_allclose(numpy_forward(model.numpy_weights(), x.double().numpy()), want,
-                               rtol=1e-4, atol=1e-5)
+    got = numpy_forward(model.numpy_weights(), x.double().numpy())
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    # the compiled kernel treats each window alone: one window gives its batch row bit for bit
+    one = numpy_forward(model.numpy_weights(), x[7:8].double().numpy())
+    assert np.array_equal(one, got[7:8])
 
 
 def test_peepholes_change_the_output():

@@ -1,0 +1,267 @@
+"""Compiled (numba) kernels of the world's per-step geometry and NSBC fusion.
+
+:class:`~hmrcs_marl.world.World` is batched numpy everywhere except in three places where a
+step of many worlds was ~100 numpy calls over short axes: the obstacle geometry of
+:meth:`~hmrcs_marl.world.World.sense`, the selection of each robot's active obstacle rows
+(eq 19-20) and the fusion (eq 7-8) of those rows with the 2-D task below them. Each kernel is
+one pass over ``[candidates, worlds, robots]`` (obstacle-major, as the world stores its
+geometry), and computes exactly what the numpy formulas it replaces computed, in the same
+order of operations, so results are the same bit for bit (no fast-math: no reassociation, no
+fused multiply-add). The numpy references stay: :func:`hmrcs_marl.world.potential_field` and
+:func:`hmrcs_marl.nsbc.fuse_planar`, and the tests check the kernels against them.
+
+Loops run over worlds and robots *inside* compiled code; nothing here is called per robot
+from Python.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from hmrcs_marl.nsbc import DAMPING, EPS, RANK_TOL
+
+__all__ = ["sense_geometry", "obstacle_rows", "fuse_rows_then_2d", "write_observations"]
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
+                   influence_radius, activation_radius, exact, cx, cy, cd, true_d, visible,
+                   potential, min_distance, nearest_detected,
+                   near_obstacle):  # pragma: no cover - compiled (tested against numpy)
+    """The obstacle geometry of one sensing pass, in place, over the flattened world-robot
+    axis (``WR = W·R``; every inner loop runs over it, contiguous, so it vectorizes).
+
+    Inputs p̂ ``ex, ey`` and p ``px, py`` ``[WR]``, the obstacles ``obs_x, obs_y [O]``, and
+    ``detected [O, WR]`` (latched here: ``|= true distance ≤ sensor range``). Writes
+    ``cx, cy, cd [O + R, WR]`` (p̂ − p_c and its norm for every obstacle candidate c: the
+    obstacles, then the robots; 0, 0, ``inf`` for a robot and itself), ``true_d [O, WR]``
+    (true distances; not written when ``exact``, where they are ``cd[:O]``), ``visible
+    [O, WR]`` (detected and within sensor range of p̂), ``potential [WR]`` (eq 10 over the
+    detected obstacles, summed in numpy's order, as :func:`hmrcs_marl.world.potential_field`)
+    ``min_distance [WR]`` (the nearest obstacle's true distance, ``inf`` if none),
+    ``nearest_detected [WR]`` (the nearest detected obstacle's estimated distance, ``inf`` if
+    none) and ``near_obstacle [WR]`` (a visible obstacle within ``activation_radius``).
+    """
+    O, WR = detected.shape
+    R = cx.shape[0] - O
+    half_gain = 0.5 * gain
+    inv_influence = 1.0 / influence_radius
+    u = np.empty((O, WR))  # eq 10's term of each obstacle
+    for i in range(WR):
+        min_distance[i] = nearest_detected[i] = np.inf
+        near_obstacle[i] = False
+    for o in range(O):
+        ox, oy = obs_x[o], obs_y[o]
+        for i in range(WR):
+            dx, dy = ex[i] - ox, ey[i] - oy
+            cx[o, i], cy[o, i] = dx, dy
+            cd[o, i] = np.sqrt(dx * dx + dy * dy)
+        if not exact:
+            for i in range(WR):
+                tx, ty = px[i] - ox, py[i] - oy
+                true_d[o, i] = np.sqrt(tx * tx + ty * ty)
+        t = cd[o] if exact else true_d[o]
+        for i in range(WR):
+            d = cd[o, i]
+            known = detected[o, i] | (t[i] <= sensor_range)
+            detected[o, i] = known
+            visible[o, i] = known & (d <= sensor_range)
+            q = 1.0 / max(d, 1e-3) - inv_influence  # ½ λ (1/d − 1/d_o)², within d_o
+            u[o, i] = q * q * half_gain if known & (d <= influence_radius) else 0.0
+            min_distance[i] = min(min_distance[i], t[i])
+            nearest_detected[i] = min(nearest_detected[i], d if known else np.inf)
+            near_obstacle[i] |= known & (d <= sensor_range) & (d < activation_radius)
+    # Σ_o in numpy's order for a contiguous row (as hmrcs_marl.world._sum_last): sequential
+    # below 8 terms, else 8 running sums added pairwise, then the rest
+    if O < 8:
+        for i in range(WR):
+            potential[i] = 0.0
+        for o in range(O):
+            for i in range(WR):
+                potential[i] = potential[i] + u[o, i]
+    else:
+        acc = u[:8].copy()  # [8, WR]
+        o = 8
+        while o < O - O % 8:
+            for j in range(8):
+                for i in range(WR):
+                    acc[j, i] = acc[j, i] + u[o + j, i]
+            o += 8
+        for i in range(WR):
+            potential[i] = (((acc[0, i] + acc[1, i]) + (acc[2, i] + acc[3, i]))
+                            + ((acc[4, i] + acc[5, i]) + (acc[6, i] + acc[7, i])))
+        while o < O:
+            for i in range(WR):
+                potential[i] = potential[i] + u[o, i]
+            o += 1
+    for j in range(R):  # the other robots as candidates O + j: p̂_i − p̂_j
+        for base in range(0, WR, R):
+            for r in range(R):
+                i = base + r
+                if r == j:
+                    cx[O + j, i], cy[O + j, i], cd[O + j, i] = 0.0, 0.0, np.inf
+                else:
+                    dx, dy = ex[i] - ex[base + j], ey[i] - ey[base + j]
+                    cx[O + j, i], cy[O + j, i] = dx, dy
+                    cd[O + j, i] = np.sqrt(dx * dx + dy * dy)
+
+
+@_jit
+def obstacle_rows(cx, cy, cd, detected, needs, activation_radius, robot_activation_radius,
+                  candidate_d_safe, obstacle_gain, row_x, row_y, vel_x,
+                  vel_y):  # pragma: no cover - compiled (tested against numpy)
+    """Each marked robot's active obstacle rows (eq 19-20), nearest first, in place.
+
+    Candidates: the detected obstacles within ``activation_radius``, then the other robots
+    within ``robot_activation_radius`` (``cx, cy, cd [C, W, R]`` from :func:`sense_geometry`,
+    ``detected [O, W, R]``); the ``k`` nearest (``row_x.shape[-1]``), ties by candidate index.
+    For the robots ``needs [W, R]`` marks, writes ``row_x, row_y [W, R, k]`` (unit rows
+    ``(p̂ − p_c)ᵀ/‖p̂ − p_c‖``) and ``vel_x, vel_y`` (``J⁺σ = row · Λ_o (d_safe − d)``, eq 20),
+    zero beyond the robot's candidates. Returns the ``[W, R]`` count of active rows (0 where
+    not marked).
+    """
+    C, W, R = cd.shape
+    O = detected.shape[0]
+    k = row_x.shape[-1]
+    count = np.zeros((W, R), dtype=np.int64)
+    pick = np.empty(k, dtype=np.int64)
+    pick_d = np.empty(k)
+    for w in range(W):
+        for r in range(R):
+            if not needs[w, r]:
+                continue
+            n = 0  # insertion into the k nearest so far (stable: a tie keeps the lower index)
+            for c in range(C):
+                d = cd[c, w, r]
+                if c < O:
+                    if not (d < activation_radius and detected[c, w, r]):
+                        continue
+                elif not d < robot_activation_radius:
+                    continue
+                if n == k and not d < pick_d[k - 1]:
+                    continue
+                i = min(n, k - 1)
+                while i > 0 and d < pick_d[i - 1]:
+                    pick_d[i], pick[i] = pick_d[i - 1], pick[i - 1]
+                    i -= 1
+                pick_d[i], pick[i] = d, c
+                n = min(n + 1, k)
+            count[w, r] = n
+            for i in range(k):
+                if i < n:
+                    c, d = pick[i], max(pick_d[i], 1e-9)
+                    rx, ry = cx[c, w, r] / d, cy[c, w, r] / d
+                    sigma = obstacle_gain * (candidate_d_safe[c] - d)  # eq 20
+                    row_x[w, r, i], row_y[w, r, i] = rx, ry
+                    vel_x[w, r, i], vel_y[w, r, i] = rx * sigma, ry * sigma
+                else:
+                    row_x[w, r, i] = row_y[w, r, i] = vel_x[w, r, i] = vel_y[w, r, i] = 0.0
+    return count
+
+
+@_jit
+def _projector_weight(x, largest, eps, damping):  # pragma: no cover - compiled
+    """:func:`hmrcs_marl.nsbc._weights`' projector weight s²/(s² + λ²) of one eigenvalue."""
+    s2 = x if x >= 0.0 else 0.0
+    lam2 = (damping * damping) * max(1.0 - s2 * (1.0 / (eps * eps)), 0.0)
+    inv = 1.0 / (s2 + lam2)
+    inv *= 1.0 if s2 > RANK_TOL * largest else 0.0
+    return s2 * inv
+
+
+@_jit
+def _row_space_projector(a, b, c, eps, damping):  # pragma: no cover - compiled
+    """:func:`hmrcs_marl.nsbc._planar_function` (``which`` = 1) of ``[[a, b], [b, c]]``."""
+    half_tr = 0.5 * (a + c)
+    q = a - c
+    disc = np.sqrt(0.25 * (q * q) + b * b)
+    lo, hi = half_tr - disc, half_tr + disc
+    f_lo = _projector_weight(lo, hi, eps, damping)
+    f_hi = _projector_weight(hi, hi, eps, damping)
+    k = (f_hi - f_lo) / max(2.0 * disc, 1e-300)
+    return f_lo + k * (a - lo), k * b, f_lo + k * (c - lo)
+
+
+@_jit
+def fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, fused, has_2d,
+                      v):  # pragma: no cover - compiled (tested against fuse_planar)
+    """NSBC fusion (eq 7-8) of the stacks "active obstacle rows, then a 2-D task", in place.
+
+    For each robot ``fused [W, R]`` marks: its ``count [W, R]`` rows from
+    :func:`obstacle_rows` (JᵀJ = row rowᵀ, own velocity ``vel``), then, if ``has_2d [W, R]``,
+    the 2-D task (J = I) whose own velocity is ``v [W, R, 2]`` on entry; ``v`` receives the
+    composite velocity. :func:`hmrcs_marl.nsbc.fuse_planar` on one robot's slots.
+    """
+    W, R = count.shape
+    eps, damping = EPS, DAMPING
+    for w in range(W):
+        for r in range(R):
+            if not fused[w, r]:
+                continue
+            n = count[w, r]
+            slots = n + 1 if has_2d[w, r] else n
+            out_x = out_y = 0.0
+            n00 = n01 = n11 = 0.0
+            for s in range(slots):
+                if s < n:
+                    wx, wy = vel_x[w, r, s], vel_y[w, r, s]
+                    rx, ry = row_x[w, r, s], row_y[w, r, s]
+                    ga, gb, gc = rx * rx, rx * ry, ry * ry
+                else:  # the 2-D task
+                    wx, wy = v[w, r, 0], v[w, r, 1]
+                    ga, gb, gc = 1.0, 0.0, 1.0
+                if s == 0:
+                    out_x, out_y = 0.0 + wx, 0.0 + wy
+                else:  # v += N_{1..k-1} v_k
+                    out_x += n00 * wx + n01 * wy
+                    out_y += n01 * wx + n11 * wy
+                if s + 1 == slots:
+                    break
+                if s > 0:  # (J_k N)ᵀ(J_k N) = N J_kᵀJ_k N
+                    t00, t01 = n00 * ga + n01 * gb, n00 * gb + n01 * gc
+                    t10, t11 = n01 * ga + n11 * gb, n01 * gb + n11 * gc
+                    ga, gb, gc = (t00 * n00 + t01 * n01, t00 * n01 + t01 * n11,
+                                  t10 * n01 + t11 * n11)
+                p00, p01, p11 = _row_space_projector(ga, gb, gc, eps, damping)
+                if s == 0:  # N_{1..k} = N_{1..k-1} − (J_k N)⁺(J_k N)
+                    n00, n01, n11 = 1.0 - p00, -p01, 1.0 - p11
+                else:
+                    n00, n01, n11 = n00 - p00, n01 - p01, n11 - p11
+            v[w, r, 0], v[w, r, 1] = out_x, out_y
+
+
+@_jit
+def write_observations(position, potential, cd, visible, tracking_error, time_fraction,
+                       prev_mode, sensor_range, obs):  # pragma: no cover - compiled (tested)
+    """The observation rows ``obs [W, R, D]`` (float32) in the layout of
+    :func:`hmrcs_marl.envs._engine.observation_layout`, in one pass: p̂ ``position [W, R, 2]``,
+    ``potential [W, R]``, the obstacle distances ``cd[:O]`` (sensor range where not
+    ``visible [O, W·R]``), ``tracking_error [W, R, 2]``, ``time_fraction [W]``, the one-hot
+    of ``prev_mode [W, R]`` (none where < 0), the other robots' distances ``cd[O:]`` clipped
+    at the sensor range."""
+    W, R, D = obs.shape
+    O = visible.shape[0]
+    M = D - 6 - O - (R - 1)
+    rng32 = np.float32(sensor_range)
+    for w in range(W):
+        for r in range(R):
+            i = w * R + r
+            row = obs[w, r]
+            row[0], row[1] = position[w, r, 0], position[w, r, 1]
+            row[2] = potential[w, r]
+            for o in range(O):
+                row[3 + o] = cd[o, i] if visible[o, i] else rng32
+            row[3 + O], row[4 + O] = tracking_error[w, r, 0], tracking_error[w, r, 1]
+            row[5 + O] = time_fraction[w]
+            for m in range(M):
+                row[6 + O + m] = 0.0
+            if prev_mode[w, r] >= 0:
+                row[6 + O + prev_mode[w, r]] = 1.0
+            col = 6 + O + M
+            for j in range(R):
+                if j != r:
+                    row[col] = min(cd[O + j, i], sensor_range)
+                    col += 1

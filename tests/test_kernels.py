@@ -1,0 +1,168 @@
+"""The compiled kernels of the world's step equal the numpy formulas they replace, bit for bit
+(values; the sign of a zero aside)."""
+
+import numpy as np
+import pytest
+
+from hmrcs_marl._kernels import fuse_rows_then_2d, obstacle_rows, sense_geometry
+from hmrcs_marl.nsbc import fuse_planar
+from hmrcs_marl.world import potential_field
+
+
+def _geometry(W, R, O, seed, exact):
+    rng = np.random.default_rng(seed)
+    est = rng.uniform(-4, 4, (W, R, 2))
+    true = est if exact else est + rng.normal(0, 0.3, (W, R, 2))
+    obstacles = rng.uniform(-4, 4, (O, 2))
+    obstacles[0] = est[0, 0]  # an obstacle at a robot's estimate: d = 0 (the 1e-3 floor)
+    detected = rng.random((O, W, R)) < 0.5
+    return est, true, obstacles, detected
+
+
+def _sense(est, true, obstacles, detected, exact, sensor_range=3.0, gain=1.5, influence=2.0,
+           activation=1.5):
+    W, R, _ = est.shape
+    O, WR, C = len(obstacles), W * R, len(obstacles) + R
+    cx, cy, cd = np.empty((3, C, WR))
+    true_d = cd[:O] if exact else np.empty((O, WR))
+    visible = np.empty((O, WR), dtype=bool)
+    potential, nearest, nearest_detected = np.empty(WR), np.empty(WR), np.empty(WR)
+    near = np.empty(WR, dtype=bool)
+    det = detected.reshape(O, WR).copy()
+    ex, ey = np.ascontiguousarray(est.reshape(WR, 2).T)
+    px, py = np.ascontiguousarray(true.reshape(WR, 2).T)
+    sense_geometry(ex, ey, px, py, obstacles[:, 0].copy(), obstacles[:, 1].copy(), det,
+                   sensor_range, gain, influence, activation, exact, cx, cy, cd, true_d,
+                   visible, potential, nearest, nearest_detected, near)
+    return cx, cy, cd, true_d, visible, potential, nearest, det, nearest_detected, near
+
+
+@pytest.mark.parametrize("O", [3, 8, 13, 21])  # sequential sum; 8 running sums; + the rest
+@pytest.mark.parametrize("exact", [True, False])
+def test_sense_geometry_equals_numpy(O, exact):
+    W, R = 5, 3
+    est, true, obstacles, detected = _geometry(W, R, O, O, exact)
+    cx, cy, cd, true_d, visible, potential, nearest, det, nearest_detected, near = _sense(
+        est, true, obstacles, detected, exact)
+    d_est = est[:, :, None, :] - obstacles  # [W, R, O, 2]
+    want_cd = np.sqrt(d_est[..., 0] * d_est[..., 0] + d_est[..., 1] * d_est[..., 1])
+    d_true = true[:, :, None, :] - obstacles
+    want_true = np.sqrt(d_true[..., 0] * d_true[..., 0] + d_true[..., 1] * d_true[..., 1])
+    want_det = detected.transpose(1, 2, 0) | (want_true <= 3.0)
+    om = lambda a: a.reshape(-1, W, R).transpose(1, 2, 0)  # noqa: E731  [O, WR] → [W, R, O]
+    assert np.array_equal(om(cx[:O]), d_est[..., 0]) and np.array_equal(om(cy[:O]), d_est[..., 1])
+    assert np.array_equal(om(cd[:O]), want_cd)
+    assert np.array_equal(om(true_d), want_true)
+    assert np.array_equal(om(det), want_det)
+    assert np.array_equal(om(visible), want_det & (want_cd <= 3.0))
+    assert np.array_equal(nearest.reshape(W, R), want_true.min(-1))
+    assert np.array_equal(nearest_detected.reshape(W, R),
+                          np.where(want_det, want_cd, np.inf).min(-1))
+    want_near = (want_det & (want_cd <= 3.0) & (want_cd < 1.5)).any(-1)
+    assert np.array_equal(near.reshape(W, R), want_near) and want_near.any()
+    assert not want_near.all()
+    # eq 10 in numpy's order, bit for bit (the reference sums a contiguous row)
+    want_u = potential_field(np.ascontiguousarray(want_cd), 1.5, 2.0, known=want_det)
+    assert np.array_equal(potential.reshape(W, R), want_u)
+    assert want_u.any()
+    # the robots as candidates: p̂_i − p̂_j, inf for a robot and itself
+    rd = om(cd[O:])  # [W, R, R]: [w, i, j]
+    diff = est[:, :, None, :] - est[:, None, :, :]
+    want_rd = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
+    want_rd[:, np.arange(R), np.arange(R)] = np.inf
+    assert np.array_equal(rd, want_rd)
+
+
+def _rows_reference(cx, cy, cd, detected, needs, act, robot_act, d_safe, gain, k):
+    """The numpy selection the kernel replaced (stable argsort, nearest first)."""
+    C, W, R = cd.shape
+    O = detected.shape[0]
+    near = np.empty(cd.shape, dtype=bool)
+    near[:O] = (cd[:O] < act) & detected
+    near[O:] = cd[O:] < robot_act
+    dist = np.where(near, cd, np.inf).transpose(1, 2, 0)  # [W, R, C]
+    order = np.argsort(dist, axis=-1, kind="stable")[..., :k]
+    d = np.take_along_axis(dist, order, -1)
+    active = d < np.inf
+    d_pos = np.maximum(d, 1e-9)
+    d_pos[~active] = 1.0
+    ex = np.take_along_axis(cx.transpose(1, 2, 0), order, -1)
+    ey = np.take_along_axis(cy.transpose(1, 2, 0), order, -1)
+    row_x, row_y = ex * active / d_pos, ey * active / d_pos
+    sigma = gain * (d_safe[order] - d_pos)
+    count = np.where(needs, active.sum(-1), 0)
+    return count, row_x, row_y, row_x * sigma, row_y * sigma
+
+
+@pytest.mark.parametrize("k", [1, 3, 12])
+def test_obstacle_rows_equal_the_stable_numpy_selection(k):
+    W, R, O = 40, 3, 8
+    est, true, obstacles, detected = _geometry(W, R, O, 7, True)
+    cx, cy, cd, *_ = _sense(est, true, obstacles, detected, True)
+    C = O + R
+    cx, cy, cd = (a.reshape(C, W, R) for a in (cx, cy, cd))
+    cd[2, :20] = cd[5, :20] = 1.0  # ties, broken by candidate index
+    det = detected | (np.arange(O)[:, None, None] % 2 == 0)
+    needs = np.random.default_rng(1).random((W, R)) < 0.8
+    d_safe = np.concatenate([np.full(O, 1.0), np.full(R, 0.6)])
+    kk = min(k, C)
+    out = np.full((4, W, R, kk), np.nan)
+    count = obstacle_rows(cx, cy, cd, det, needs, 2.5, 1.2, d_safe, 0.7, *out)
+    want = _rows_reference(cx, cy, cd, det, needs, 2.5, 1.2, d_safe, 0.7, kk)
+    assert np.array_equal(count, want[0]) and count.max() >= min(kk, 2) and not count[~needs].any()
+    for got, ref in zip(out, want[1:]):
+        assert np.array_equal(got[needs], ref[needs])
+
+
+def test_fuse_rows_then_2d_equals_fuse_planar():
+    rng = np.random.default_rng(4)
+    W, R, k = 50, 3, 3
+    angle = rng.uniform(-np.pi, np.pi, (W, R, k))
+    angle[:10, :, 1] = angle[:10, :, 0]  # parallel rows: a singular stack
+    angle[10:20, :, 1] = angle[10:20, :, 0] + 1e-4  # nearly parallel: damped
+    row_x, row_y = np.cos(angle), np.sin(angle)
+    sigma = rng.normal(0, 0.5, (W, R, k))
+    vel_x, vel_y = row_x * sigma, row_y * sigma
+    count = rng.integers(1, k + 1, (W, R))
+    for a in (row_x, row_y, vel_x, vel_y):
+        a[np.arange(k) >= count[..., None]] = 0.0  # inactive rows are zero
+    has_2d = rng.random((W, R)) < 0.8
+    v2d = rng.normal(0, 0.3, (W, R, 2)) * has_2d[..., None]
+    fused = rng.random((W, R)) < 0.9
+    v = v2d.copy()
+    fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, fused, has_2d, v)
+    # reference: fuse_planar on [W, R, k + 1] slots (rows, then the 2-D task)
+    ga = np.concatenate([row_x * row_x, has_2d[..., None] * 1.0], -1)
+    gb = np.concatenate([row_x * row_y, np.zeros((W, R, 1))], -1)
+    gc = np.concatenate([row_y * row_y, has_2d[..., None] * 1.0], -1)
+    vx = np.concatenate([vel_x, v2d[..., :1]], -1)
+    vy = np.concatenate([vel_y, v2d[..., 1:]], -1)
+    want_x, want_y = fuse_planar((ga, gb, gc), (vx, vy))
+    assert np.array_equal(v[fused], np.stack([want_x, want_y], -1)[fused])
+    assert np.array_equal(v[~fused], v2d[~fused])  # unmarked robots untouched
+    assert not np.array_equal(v[fused], v2d[fused])
+
+
+def test_observations_equal_the_numpy_layout():
+    from hmrcs_marl.envs.vector import HMRCSVectorEnv
+
+    env = HMRCSVectorEnv(6, scenario="paper_sim", human="scripted")
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(400):  # near the first obstacles: some visible, some not
+        obs, *_ = env.step(rng.integers(0, env.single_action_space.n, (6, env.num_robots)))
+    eng, w = env.engine, env.engine.world
+    blk, rng_s = eng._block, eng.scenario.sensing.sensor_range
+    want = np.empty_like(obs)
+    want[..., blk["position"]] = w.est_position
+    want[..., blk["potential"].start] = w.potential
+    want[..., blk["obstacle_distance"]] = np.where(w.obstacle_visible, w.obstacle_distance,
+                                                   rng_s)
+    want[..., blk["tracking_error"]] = w.tracking_error
+    want[..., blk["time"].start] = np.minimum(w.time / eng.scenario.scenario.horizon, 1.0)[:, None]
+    want[..., blk["mode"]] = np.eye(len(eng.scenario.mode_names))[eng.prev_mode]
+    R = env.num_robots
+    others = np.minimum(w.robot_distance[:, ~np.eye(R, dtype=bool)], rng_s)
+    want[..., blk["robot_distance"]] = others.reshape(6, R, R - 1)
+    assert np.array_equal(eng.observations(), want)
+    assert w.obstacle_visible.any() and not w.obstacle_visible.all()
