@@ -21,7 +21,8 @@ import numpy as np
 
 from hmrcs_marl.nsbc import DAMPING, EPS, RANK_TOL
 
-__all__ = ["sense_geometry", "obstacle_rows", "fuse_rows_then_2d", "write_observations"]
+__all__ = ["sense_geometry", "obstacle_rows", "fuse_rows_then_2d", "task_velocity_2d",
+           "integrate", "write_observations"]
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -231,6 +232,58 @@ def fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, fused, has_2d,
                 else:
                     n00, n01, n11 = n00 - p00, n01 - p01, n11 - p11
             v[w, r, 0], v[w, r, 1] = out_x, out_y
+
+
+@_jit
+def task_velocity_2d(slot, desired_velocity, tracking_error, position, hold_anchor, ref_pos,
+                     ref_vel, motion_gain, hold_gain, human_gain, memory_gain,
+                     v):  # pragma: no cover - compiled (tested against World._velocity_2d)
+    """Each robot's own velocity ``v [W, R, 2]`` of the 2-D task in bank ``slot [W, R]``
+    (J = I): 0 (null), motion ``ρ̇_md + Λ_m (ρ_md − p̂)`` (eq 18), hold ``Λ_hold (p_anchor −
+    p̂)``, human / memory ``ρ̇ + Λ (ρ − p̂)`` with the operator's reference (eq 22); as
+    :meth:`hmrcs_marl.world.World._velocity_2d`, then ``+ 0.0`` (−0 → +0, as the fusion's)."""
+    W, R = slot.shape
+    for w in range(W):
+        for r in range(R):
+            s = slot[w, r]
+            for a in range(2):
+                if s == 1:
+                    x = desired_velocity[w, r, a] + motion_gain * tracking_error[w, r, a]
+                elif s == 2:
+                    x = hold_gain * (hold_anchor[w, r, a] - position[w, r, a])
+                elif s == 3:
+                    x = ref_vel[w, r, a] + human_gain * (ref_pos[w, r, a] - position[w, r, a])
+                elif s == 4:
+                    x = ref_vel[w, r, a] + memory_gain * (ref_pos[w, r, a] - position[w, r, a])
+                else:
+                    x = 0.0
+                v[w, r, a] = x + 0.0
+
+
+@_jit
+def integrate(v_d, alive, disturbance, max_speed, alpha, dt, velocity, position,
+              new_position):  # pragma: no cover - compiled (tested against numpy)
+    """One step of the kinematics: saturate ``v_d [W, R, 2]`` to ``max_speed``, the first-order
+    speed loop ``v += α (v_cmd − v)`` on ``velocity`` (in place; 0 for dead robots), then
+    ``new_position = position + (v + disturbance) Δt`` (``disturbance [W, R, 2]`` or an empty
+    array for none; dead robots get none)."""
+    W, R, _ = v_d.shape
+    disturbed = disturbance.size > 0
+    for w in range(W):
+        for r in range(R):
+            vx, vy = v_d[w, r, 0], v_d[w, r, 1]
+            speed = max(np.sqrt(vx * vx + vy * vy), 1e-12)
+            scale = min(max_speed / speed, 1.0)  # speed saturation
+            for a in range(2):
+                if alive[w, r]:
+                    u = velocity[w, r, a]
+                    u += alpha * (v_d[w, r, a] * scale - u)
+                    velocity[w, r, a] = u
+                    step = u + disturbance[w, r, a] if disturbed else u
+                else:
+                    velocity[w, r, a] = 0.0
+                    step = 0.0
+                new_position[w, r, a] = position[w, r, a] + step * dt
 
 
 @_jit

@@ -29,7 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from hmrcs_marl._kernels import fuse_rows_then_2d, obstacle_rows, sense_geometry
+from hmrcs_marl._kernels import (
+    fuse_rows_then_2d,
+    integrate,
+    obstacle_rows,
+    sense_geometry,
+    task_velocity_2d,
+)
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.estimation import BatchedKalmanFilter, FilterpyBank, measure_uwb
 from hmrcs_marl.nsbc import fuse
@@ -330,15 +336,11 @@ class World:
         from the task bank (slot 0 null, the 2-D tasks, the obstacle rows).
         """
         first = self.mode_first_2d[mode]  # [W, R] bank slot of each robot's first 2-D task
-        v = self._velocity_2d(_MOTION, ..., ref_pos, ref_vel)  # [W, R, 2] (a new array)
-        if not (first == _MOTION).all():  # the other robots' first 2-D task (0 if none)
-            for slot in (_NULL, *range(_MOTION + 1, _FIRST_OBSTACLE)):
-                sel = first == slot
-                if sel.any():
-                    value = 0.0 if slot == _NULL else self._velocity_2d(slot, ..., ref_pos,
-                                                                        ref_vel)
-                    np.copyto(v, value, where=sel[..., None])
-        v += 0.0  # as fuse's 0 + v (−0 → +0)
+        g = self.scenario.gains
+        v = np.empty(self.est_position.shape)  # [W, R, 2] that task's own velocity (0 if none)
+        task_velocity_2d(first, self.desired_velocity, self.tracking_error, self.est_position,
+                         self.hold_anchor, ref_pos, ref_vel, g.motion, g.hold, g.human,
+                         g.memory, v)
         count, row_x, row_y, vel_x, vel_y = self._obstacle_rows(~self.mode_leads_2d[mode])
         has_rows = count > 0  # [W, R]
         simple = self.mode_rows_first[mode] & has_rows  # rows, then the first 2-D task
@@ -376,23 +378,14 @@ class World:
         self.mode = mode
         v_d = self.fused_reference(mode, ref_pos, ref_vel)  # [W, R, 2]
         self.fused_velocity = v_d
-        vx, vy = v_d[..., 0], v_d[..., 1]  # [W, R]
-        speed = vx * vx
-        speed += vy * vy
-        np.sqrt(speed, out=speed)  # ‖v_d‖ (as _norm)
-        np.maximum(speed, 1e-12, out=speed)
-        scale = np.divide(sc.dynamics.max_speed, speed, out=speed)
-        np.minimum(scale, 1.0, out=scale)  # speed saturation
-        v_cmd = v_d * scale[..., None]
-        self.velocity += self.speed_alpha * (v_cmd - self.velocity)  # first-order speed loop
-        if not self.alive.all():
-            self.velocity[~self.alive] = 0.0
         normal, uniform = self._noise.next() if self._n_normal else (None, None)
-        step = self.velocity
-        if sc.dynamics.disturbance_std > 0:
-            w = sc.dynamics.disturbance_std * normal[..., -2:]
-            step = step + np.where(self.alive[..., None], w, 0.0)
-        self.position = self.position + step * self.dt
+        disturbance = (sc.dynamics.disturbance_std * normal[..., -2:]
+                       if sc.dynamics.disturbance_std > 0 else np.empty((0, 0, 2)))
+        # speed saturation, the first-order speed loop (the on-board PID), p += (v + w) Δt
+        position = np.empty(self.position.shape)  # [W, R, 2]
+        integrate(v_d, self.alive, disturbance, sc.dynamics.max_speed, self.speed_alpha,
+                  self.dt, self.velocity, self.position, position)
+        self.position = position
         self.step_count += 1
         if sc.uwb.enabled:
             z, self.uwb_outlier = measure_uwb(self.position, sc.uwb, uniform[..., 0],

@@ -166,3 +166,47 @@ def test_observations_equal_the_numpy_layout():
     want[..., blk["robot_distance"]] = others.reshape(6, R, R - 1)
     assert np.array_equal(eng.observations(), want)
     assert w.obstacle_visible.any() and not w.obstacle_visible.all()
+
+
+def test_task_velocity_2d_equals_the_world_formula():
+    from hmrcs_marl._kernels import task_velocity_2d
+    from hmrcs_marl.config import load_scenario
+    from hmrcs_marl.world import World
+
+    world = World(load_scenario("paper_sim"), 8)
+    world.reset()
+    rng = np.random.default_rng(5)
+    world.hold_anchor = rng.normal(size=(8, 3, 2))
+    ref_pos, ref_vel = rng.normal(size=(8, 3, 2)), rng.normal(size=(8, 3, 2))
+    slot = rng.integers(0, 5, (8, 3))
+    g = world.scenario.gains
+    v = np.full((8, 3, 2), np.nan)
+    task_velocity_2d(slot, world.desired_velocity, world.tracking_error, world.est_position,
+                     world.hold_anchor, ref_pos, ref_vel, g.motion, g.hold, g.human, g.memory, v)
+    for s in range(5):
+        want = 0.0 if s == 0 else world._velocity_2d(s, ..., ref_pos, ref_vel)
+        want = np.broadcast_to(want, v.shape)
+        assert np.array_equal(v[slot == s], want[slot == s])
+    assert len(np.unique(slot)) == 5
+
+
+@pytest.mark.parametrize("disturbed", [False, True])
+def test_integrate_equals_numpy(disturbed):
+    from hmrcs_marl._kernels import integrate
+
+    rng = np.random.default_rng(6)
+    W, R, max_speed, alpha, dt = 10, 3, 0.5, 0.3, 0.05
+    v_d = rng.normal(0, 0.6, (W, R, 2))  # some above the speed limit
+    v_d[0, 0] = 0.0
+    velocity, position = rng.normal(0, 0.3, (W, R, 2)), rng.normal(size=(W, R, 2))
+    alive = rng.random((W, R)) < 0.8
+    w = rng.normal(0, 0.02, (W, R, 2)) if disturbed else np.empty((0, 0, 2))
+    speed = np.maximum(np.sqrt(v_d[..., 0] ** 2 + v_d[..., 1] ** 2), 1e-12)
+    want_v = velocity + alpha * (v_d * np.minimum(max_speed / speed, 1.0)[..., None] - velocity)
+    want_v[~alive] = 0.0
+    step = want_v + np.where(alive[..., None], w, 0.0) if disturbed else want_v
+    want_p = position + step * dt
+    new_position = np.empty_like(position)
+    integrate(v_d, alive, w, max_speed, alpha, dt, velocity, position, new_position)
+    assert np.array_equal(velocity, want_v) and np.array_equal(new_position, want_p)
+    assert (speed > max_speed).any() and not alive.all()
