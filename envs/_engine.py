@@ -276,4 +276,4 @@ class Engine:
 
     def nearest_detected_obstacle(self) -> np.ndarray:
         """``[W, R]`` the nearest detected obstacle's estimated distance (``inf`` if none)."""
-        return self.world.nearest_detected_distance
+        return self.world.nearest_detected_distance.copy()

@@ -29,9 +29,9 @@ _jit = numba.njit(cache=True, nogil=True)
 
 @_jit
 def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
-                   influence_radius, activation_radius, exact, cx, cy, cd, true_d, visible,
-                   potential, min_distance, nearest_detected,
-                   near_obstacle):  # pragma: no cover - compiled (tested against numpy)
+                   influence_radius, activation_radius, robot_activation_radius, exact, cx, cy,
+                   cd, true_d, visible, potential, min_distance, nearest_detected,
+                   near_obstacle, candidates):  # pragma: no cover - compiled (tested)
     """The obstacle geometry of one sensing pass, in place, over the flattened world-robot
     axis (``WR = W·R``; every inner loop runs over it, contiguous, so it vectorizes).
 
@@ -44,7 +44,10 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
     detected obstacles, summed in numpy's order, as :func:`hmrcs_marl.world.potential_field`)
     ``min_distance [WR]`` (the nearest obstacle's true distance, ``inf`` if none),
     ``nearest_detected [WR]`` (the nearest detected obstacle's estimated distance, ``inf`` if
-    none) and ``near_obstacle [WR]`` (a visible obstacle within ``activation_radius``).
+    none), ``near_obstacle [WR]`` (a visible obstacle within ``activation_radius``) and
+    ``candidates [WR]`` (the number of obstacle-row candidates: detected obstacles within
+    ``activation_radius``, other robots within ``robot_activation_radius``; see
+    :func:`obstacle_rows`).
     """
     O, WR = detected.shape
     R = cx.shape[0] - O
@@ -54,6 +57,7 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
     for i in range(WR):
         min_distance[i] = nearest_detected[i] = np.inf
         near_obstacle[i] = False
+        candidates[i] = 0
     for o in range(O):
         ox, oy = obs_x[o], obs_y[o]
         for i in range(WR):
@@ -75,6 +79,7 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
             min_distance[i] = min(min_distance[i], t[i])
             nearest_detected[i] = min(nearest_detected[i], d if known else np.inf)
             near_obstacle[i] |= known & (d <= sensor_range) & (d < activation_radius)
+            candidates[i] += known & (d < activation_radius)
     # Σ_o in numpy's order for a contiguous row (as hmrcs_marl.world._sum_last): sequential
     # below 8 terms, else 8 running sums added pairwise, then the rest
     if O < 8:
@@ -107,22 +112,25 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
                 else:
                     dx, dy = ex[i] - ex[base + j], ey[i] - ey[base + j]
                     cx[O + j, i], cy[O + j, i] = dx, dy
-                    cd[O + j, i] = np.sqrt(dx * dx + dy * dy)
+                    d = np.sqrt(dx * dx + dy * dy)
+                    cd[O + j, i] = d
+                    candidates[i] += d < robot_activation_radius
 
 
 @_jit
-def obstacle_rows(cx, cy, cd, detected, needs, activation_radius, robot_activation_radius,
-                  candidate_d_safe, obstacle_gain, row_x, row_y, vel_x,
+def obstacle_rows(cx, cy, cd, detected, candidates, needs, activation_radius,
+                  robot_activation_radius, candidate_d_safe, obstacle_gain, row_x, row_y, vel_x,
                   vel_y):  # pragma: no cover - compiled (tested against numpy)
     """Each marked robot's active obstacle rows (eq 19-20), nearest first, in place.
 
     Candidates: the detected obstacles within ``activation_radius``, then the other robots
     within ``robot_activation_radius`` (``cx, cy, cd [C, W, R]`` from :func:`sense_geometry`,
-    ``detected [O, W, R]``); the ``k`` nearest (``row_x.shape[-1]``), ties by candidate index.
-    For the robots ``needs [W, R]`` marks, writes ``row_x, row_y [W, R, k]`` (unit rows
+    ``detected [O, W, R]``, their number ``candidates [W, R]`` from the same pass); the ``k``
+    nearest (``row_x.shape[-1]``), ties by candidate index. For the robots ``needs [W, R]``
+    marks and that have candidates, writes ``row_x, row_y [W, R, k]`` (unit rows
     ``(p̂ − p_c)ᵀ/‖p̂ − p_c‖``) and ``vel_x, vel_y`` (``J⁺σ = row · Λ_o (d_safe − d)``, eq 20),
-    zero beyond the robot's candidates. Returns the ``[W, R]`` count of active rows (0 where
-    not marked).
+    zero beyond the robot's candidates (left undefined for the others). Returns the
+    ``[W, R]`` count of active rows (0 where not marked or without candidates).
     """
     C, W, R = cd.shape
     O = detected.shape[0]
@@ -132,7 +140,7 @@ def obstacle_rows(cx, cy, cd, detected, needs, activation_radius, robot_activati
     pick_d = np.empty(k)
     for w in range(W):
         for r in range(R):
-            if not needs[w, r]:
+            if not needs[w, r] or candidates[w, r] == 0:
                 continue
             n = 0  # insertion into the k nearest so far (stable: a tie keeps the lower index)
             for c in range(C):

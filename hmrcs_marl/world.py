@@ -253,18 +253,20 @@ class World:
         self.potential, self.min_obstacle_distance = np.empty((W, R)), np.empty((W, R))
         self.nearest_detected_distance = np.empty((W, R))  # [W, R] inf if none detected
         self.near_obstacle = np.empty((W, R), dtype=bool)  # a visible one within activation
+        self._row_candidates = np.empty((W, R), dtype=np.int64)  # (see _obstacle_rows)
         WR, C = W * R, O + R
         ex, ey = np.ascontiguousarray(self.est_position.reshape(WR, 2).T)  # [WR] each
         px, py = (ex, ey) if exact else np.ascontiguousarray(self.position.reshape(WR, 2).T)
         sense_geometry(ex, ey, px, py, self._obs_x, self._obs_y,
                        self.detected.transpose(2, 0, 1).reshape(O, WR),  # (a contiguous view)
                        sc.sensing.sensor_range, sc.potential.gain,
-                       sc.potential.influence_radius, sc.safety.activation_radius, exact,
+                       sc.potential.influence_radius, sc.safety.activation_radius,
+                       sc.safety.robot_activation_radius, exact,
                        cx.reshape(C, WR), cy.reshape(C, WR), cd.reshape(C, WR),
                        true_d.reshape(O, WR), visible.reshape(O, WR),
                        self.potential.reshape(WR), self.min_obstacle_distance.reshape(WR),
                        self.nearest_detected_distance.reshape(WR),
-                       self.near_obstacle.reshape(WR))
+                       self.near_obstacle.reshape(WR), self._row_candidates.reshape(WR))
         self._candidates = cx, cy, cd
         self.obstacle_distance = cd[:O].transpose(1, 2, 0)  # [W, R, O] (estimated)
         self.robot_distance = rd = cd[O:].transpose(1, 2, 0)  # [W, R, R], inf on the diagonal
@@ -319,7 +321,8 @@ class World:
         cx, cy, cd = self._candidates  # [C, W, R]: p̂ − p_c and ‖p̂ − p_c‖ (see sense)
         k = min(sc.safety.max_obstacle_rows, cd.shape[0])
         row_x, row_y, vel_x, vel_y = np.empty((4, self.num_worlds, self.num_robots, k))
-        count = obstacle_rows(cx, cy, cd, self.detected.transpose(2, 0, 1), needs,
+        count = obstacle_rows(cx, cy, cd, self.detected.transpose(2, 0, 1),
+                              self._row_candidates, needs,
                               sc.safety.activation_radius, sc.safety.robot_activation_radius,
                               self._cand_safe, sc.gains.obstacle, row_x, row_y, vel_x, vel_y)
         return count, row_x, row_y, vel_x, vel_y

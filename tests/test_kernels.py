@@ -20,21 +20,21 @@ def _geometry(W, R, O, seed, exact):
 
 
 def _sense(est, true, obstacles, detected, exact, sensor_range=3.0, gain=1.5, influence=2.0,
-           activation=1.5):
+           activation=1.5, robot_activation=1.2):
     W, R, _ = est.shape
     O, WR, C = len(obstacles), W * R, len(obstacles) + R
     cx, cy, cd = np.empty((3, C, WR))
     true_d = cd[:O] if exact else np.empty((O, WR))
     visible = np.empty((O, WR), dtype=bool)
     potential, nearest, nearest_detected = np.empty(WR), np.empty(WR), np.empty(WR)
-    near = np.empty(WR, dtype=bool)
+    near, candidates = np.empty(WR, dtype=bool), np.empty(WR, dtype=np.int64)
     det = detected.reshape(O, WR).copy()
     ex, ey = np.ascontiguousarray(est.reshape(WR, 2).T)
     px, py = np.ascontiguousarray(true.reshape(WR, 2).T)
     sense_geometry(ex, ey, px, py, obstacles[:, 0].copy(), obstacles[:, 1].copy(), det,
-                   sensor_range, gain, influence, activation, exact, cx, cy, cd, true_d,
-                   visible, potential, nearest, nearest_detected, near)
-    return cx, cy, cd, true_d, visible, potential, nearest, det, nearest_detected, near
+                   sensor_range, gain, influence, activation, robot_activation, exact, cx, cy,
+                   cd, true_d, visible, potential, nearest, nearest_detected, near, candidates)
+    return cx, cy, cd, true_d, visible, potential, nearest, det, nearest_detected, near, candidates
 
 
 @pytest.mark.parametrize("O", [3, 8, 13, 21])  # sequential sum; 8 running sums; + the rest
@@ -42,8 +42,8 @@ def _sense(est, true, obstacles, detected, exact, sensor_range=3.0, gain=1.5, in
 def test_sense_geometry_equals_numpy(O, exact):
     W, R = 5, 3
     est, true, obstacles, detected = _geometry(W, R, O, O, exact)
-    cx, cy, cd, true_d, visible, potential, nearest, det, nearest_detected, near = _sense(
-        est, true, obstacles, detected, exact)
+    (cx, cy, cd, true_d, visible, potential, nearest, det, nearest_detected, near,
+     candidates) = _sense(est, true, obstacles, detected, exact)
     d_est = est[:, :, None, :] - obstacles  # [W, R, O, 2]
     want_cd = np.sqrt(d_est[..., 0] * d_est[..., 0] + d_est[..., 1] * d_est[..., 1])
     d_true = true[:, :, None, :] - obstacles
@@ -71,6 +71,8 @@ def test_sense_geometry_equals_numpy(O, exact):
     want_rd = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
     want_rd[:, np.arange(R), np.arange(R)] = np.inf
     assert np.array_equal(rd, want_rd)
+    want_candidates = ((want_det & (want_cd < 1.5)).sum(-1) + (want_rd < 1.2).sum(-1))
+    assert np.array_equal(candidates.reshape(W, R), want_candidates) and want_candidates.any()
 
 
 def _rows_reference(cx, cy, cd, detected, needs, act, robot_act, d_safe, gain, k):
@@ -107,11 +109,14 @@ def test_obstacle_rows_equal_the_stable_numpy_selection(k):
     d_safe = np.concatenate([np.full(O, 1.0), np.full(R, 0.6)])
     kk = min(k, C)
     out = np.full((4, W, R, kk), np.nan)
-    count = obstacle_rows(cx, cy, cd, det, needs, 2.5, 1.2, d_safe, 0.7, *out)
+    candidates = ((cd[:O] < 2.5) & det).sum(0) + (cd[O:] < 1.2).sum(0)  # as sense_geometry's
+    assert (candidates == 0).any()
+    count = obstacle_rows(cx, cy, cd, det, candidates, needs, 2.5, 1.2, d_safe, 0.7, *out)
     want = _rows_reference(cx, cy, cd, det, needs, 2.5, 1.2, d_safe, 0.7, kk)
     assert np.array_equal(count, want[0]) and count.max() >= min(kk, 2) and not count[~needs].any()
+    rows = count > 0  # (undefined elsewhere)
     for got, ref in zip(out, want[1:]):
-        assert np.array_equal(got[needs], ref[needs])
+        assert np.array_equal(got[rows], ref[rows])
 
 
 def test_fuse_rows_then_2d_equals_fuse_planar():
