@@ -21,17 +21,45 @@ import numpy as np
 
 from hmrcs_marl.nsbc import DAMPING, EPS, RANK_TOL
 
-__all__ = ["sense_geometry", "obstacle_rows", "fuse_rows_then_2d", "task_velocity_2d",
-           "integrate", "write_observations"]
+__all__ = ["motion_reference", "sense_geometry", "obstacle_rows", "fuse_rows_then_2d",
+           "task_velocity_2d", "integrate", "write_observations"]
 
 _jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def motion_reference(time, horizon, motion_offset, motion_velocity, est_position, position,
+                     exact, desired_position, desired_velocity, tracking_error,
+                     decision_information,
+                     true_tracking_error):  # pragma: no cover - compiled (tested against numpy)
+    """The motion task's reference and error, in place: ``ρ_md = offset + velocity · min(t,
+    horizon)`` and ``ρ̇_md`` (0 from the horizon on) ``[W, R, 2]``, ``e = ρ_md − p̂`` (eq 23),
+    the decision information ``‖e‖`` and the true tracking error ``‖ρ_md − p‖`` ``[W, R]``
+    (not written when ``exact``, where it is the decision information). ``time [W]``."""
+    W, R, _ = est_position.shape
+    for w in range(W):
+        t = min(time[w], horizon)
+        moving = 1.0 if time[w] < horizon else 0.0
+        for r in range(R):
+            ex = motion_offset[r, 0] + motion_velocity[r, 0] * t
+            ey = motion_offset[r, 1] + motion_velocity[r, 1] * t
+            desired_position[w, r, 0], desired_position[w, r, 1] = ex, ey
+            desired_velocity[w, r, 0] = motion_velocity[r, 0] * moving
+            desired_velocity[w, r, 1] = motion_velocity[r, 1] * moving
+            e0, e1 = ex - est_position[w, r, 0], ey - est_position[w, r, 1]
+            tracking_error[w, r, 0], tracking_error[w, r, 1] = e0, e1
+            decision_information[w, r] = np.sqrt(e0 * e0 + e1 * e1)
+            if not exact:
+                f0, f1 = ex - position[w, r, 0], ey - position[w, r, 1]
+                true_tracking_error[w, r] = np.sqrt(f0 * f0 + f1 * f1)
 
 
 @_jit
 def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
                    influence_radius, activation_radius, robot_activation_radius, exact, cx, cy,
                    cd, true_d, visible, potential, min_distance, nearest_detected,
-                   near_obstacle, candidates):  # pragma: no cover - compiled (tested)
+                   near_obstacle, candidates,
+                   nearest_robot):  # pragma: no cover - compiled (tested against numpy)
     """The obstacle geometry of one sensing pass, in place, over the flattened world-robot
     axis (``WR = W·R``; every inner loop runs over it, contiguous, so it vectorizes).
 
@@ -47,7 +75,8 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
     none), ``near_obstacle [WR]`` (a visible obstacle within ``activation_radius``) and
     ``candidates [WR]`` (the number of obstacle-row candidates: detected obstacles within
     ``activation_radius``, other robots within ``robot_activation_radius``; see
-    :func:`obstacle_rows`).
+    :func:`obstacle_rows`) and ``nearest_robot [WR]`` (the nearest other robot's estimated
+    distance).
     """
     O, WR = detected.shape
     R = cx.shape[0] - O
@@ -58,6 +87,7 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
         min_distance[i] = nearest_detected[i] = np.inf
         near_obstacle[i] = False
         candidates[i] = 0
+        nearest_robot[i] = np.inf
     for o in range(O):
         ox, oy = obs_x[o], obs_y[o]
         for i in range(WR):
@@ -115,6 +145,7 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
                     d = np.sqrt(dx * dx + dy * dy)
                     cd[O + j, i] = d
                     candidates[i] += d < robot_activation_radius
+                    nearest_robot[i] = min(nearest_robot[i], d)
 
 
 @_jit

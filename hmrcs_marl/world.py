@@ -32,6 +32,7 @@ import numpy as np
 from hmrcs_marl._kernels import (
     fuse_rows_then_2d,
     integrate,
+    motion_reference,
     obstacle_rows,
     sense_geometry,
     task_velocity_2d,
@@ -254,6 +255,7 @@ class World:
         self.nearest_detected_distance = np.empty((W, R))  # [W, R] inf if none detected
         self.near_obstacle = np.empty((W, R), dtype=bool)  # a visible one within activation
         self._row_candidates = np.empty((W, R), dtype=np.int64)  # (see _obstacle_rows)
+        nearest_robot = np.empty((W, R))  # [W, R] the nearest other robot (estimated)
         WR, C = W * R, O + R
         ex, ey = np.ascontiguousarray(self.est_position.reshape(WR, 2).T)  # [WR] each
         px, py = (ex, ey) if exact else np.ascontiguousarray(self.position.reshape(WR, 2).T)
@@ -266,33 +268,33 @@ class World:
                        true_d.reshape(O, WR), visible.reshape(O, WR),
                        self.potential.reshape(WR), self.min_obstacle_distance.reshape(WR),
                        self.nearest_detected_distance.reshape(WR),
-                       self.near_obstacle.reshape(WR), self._row_candidates.reshape(WR))
+                       self.near_obstacle.reshape(WR), self._row_candidates.reshape(WR),
+                       nearest_robot.reshape(WR))
         self._candidates = cx, cy, cd
         self.obstacle_distance = cd[:O].transpose(1, 2, 0)  # [W, R, O] (estimated)
         self.robot_distance = rd = cd[O:].transpose(1, 2, 0)  # [W, R, R], inf on the diagonal
         self.true_obstacle_distance = true_d.transpose(1, 2, 0)  # [W, R, O]
         self.obstacle_visible = visible.transpose(1, 2, 0)  # [W, R, O]
-        px, py = self.position[..., 0], self.position[..., 1]  # [W, R]
-        time = self.time  # [W]
-        t = np.minimum(time, sc.scenario.horizon)[:, None, None]  # [W, 1, 1]
-        self.desired_position = self.motion_offset + self.motion_velocity * t  # [W, R, 2]
-        moving = (time < sc.scenario.horizon)[:, None, None]
-        self.desired_velocity = self.motion_velocity * moving  # [W, R, 2] (0 once stopped)
-        self.tracking_error = e = self.desired_position - self.est_position  # ρ_md − p̂ (eq 23)
-        self.decision_information = np.sqrt(e[..., 0] * e[..., 0] + e[..., 1] * e[..., 1])
-        if exact:
-            self.true_tracking_error = self.decision_information  # [W, R]
-        else:
-            te = self.desired_position - self.position
-            self.true_tracking_error = np.sqrt(te[..., 0] * te[..., 0] + te[..., 1] * te[..., 1])
+        # the motion task's ρ_md, ρ̇_md (eq 17-18) and the tracking error ρ_md − p̂ (eq 23)
+        self.desired_position, self.desired_velocity, self.tracking_error = np.empty(
+            (3, W, R, 2))
+        self.decision_information = np.empty((W, R))  # ‖ρ_md − p̂‖
+        self.true_tracking_error = self.decision_information if exact else np.empty((W, R))
+        motion_reference(self.time, sc.scenario.horizon, self.motion_offset,
+                         self.motion_velocity, self.est_position, self.position, exact,
+                         self.desired_position, self.desired_velocity, self.tracking_error,
+                         self.decision_information, self.true_tracking_error)
         if exact:
             self.true_robot_distance = rd
+            self.nearest_robot_distance = nearest_robot  # [W, R] (true)
         else:
+            px, py = self.position[..., 0], self.position[..., 1]  # [W, R]
             tx = (px - px.T[:, :, None]).transpose(1, 2, 0)  # [W, R, R]
             ty = (py - py.T[:, :, None]).transpose(1, 2, 0)
             trd = np.sqrt(tx * tx + ty * ty)
             trd[:, ~self._eye_other] = np.inf
             self.true_robot_distance = trd  # [W, R, R]
+            self.nearest_robot_distance = _min_last(trd)  # [W, R] (true)
 
     # ------------------------------------------------------------------ tasks
     def _velocity_2d(self, slot: int, idx, ref_pos: np.ndarray, ref_vel: np.ndarray):
@@ -402,7 +404,7 @@ class World:
             self.est_velocity = self.velocity.copy()
         self.sense()
         hit = (self.min_obstacle_distance < self.collision_radius) | (
-            _min_last(self.true_robot_distance) < 2 * sc.safety.robot_radius)
+            self.nearest_robot_distance < 2 * sc.safety.robot_radius)
         self.collided |= hit & self.alive
         if sc.episode.terminate_on_collision:
             self.alive &= ~self.collided

@@ -28,13 +28,16 @@ def _sense(est, true, obstacles, detected, exact, sensor_range=3.0, gain=1.5, in
     visible = np.empty((O, WR), dtype=bool)
     potential, nearest, nearest_detected = np.empty(WR), np.empty(WR), np.empty(WR)
     near, candidates = np.empty(WR, dtype=bool), np.empty(WR, dtype=np.int64)
+    nearest_robot = np.empty(WR)
     det = detected.reshape(O, WR).copy()
     ex, ey = np.ascontiguousarray(est.reshape(WR, 2).T)
     px, py = np.ascontiguousarray(true.reshape(WR, 2).T)
     sense_geometry(ex, ey, px, py, obstacles[:, 0].copy(), obstacles[:, 1].copy(), det,
                    sensor_range, gain, influence, activation, robot_activation, exact, cx, cy,
-                   cd, true_d, visible, potential, nearest, nearest_detected, near, candidates)
-    return cx, cy, cd, true_d, visible, potential, nearest, det, nearest_detected, near, candidates
+                   cd, true_d, visible, potential, nearest, nearest_detected, near, candidates,
+                   nearest_robot)
+    return (cx, cy, cd, true_d, visible, potential, nearest, det, nearest_detected, near,
+            candidates, nearest_robot)
 
 
 @pytest.mark.parametrize("O", [3, 8, 13, 21])  # sequential sum; 8 running sums; + the rest
@@ -43,7 +46,7 @@ def test_sense_geometry_equals_numpy(O, exact):
     W, R = 5, 3
     est, true, obstacles, detected = _geometry(W, R, O, O, exact)
     (cx, cy, cd, true_d, visible, potential, nearest, det, nearest_detected, near,
-     candidates) = _sense(est, true, obstacles, detected, exact)
+     candidates, nearest_robot) = _sense(est, true, obstacles, detected, exact)
     d_est = est[:, :, None, :] - obstacles  # [W, R, O, 2]
     want_cd = np.sqrt(d_est[..., 0] * d_est[..., 0] + d_est[..., 1] * d_est[..., 1])
     d_true = true[:, :, None, :] - obstacles
@@ -71,6 +74,7 @@ def test_sense_geometry_equals_numpy(O, exact):
     want_rd = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
     want_rd[:, np.arange(R), np.arange(R)] = np.inf
     assert np.array_equal(rd, want_rd)
+    assert np.array_equal(nearest_robot.reshape(W, R), want_rd.min(-1))
     want_candidates = ((want_det & (want_cd < 1.5)).sum(-1) + (want_rd < 1.2).sum(-1))
     assert np.array_equal(candidates.reshape(W, R), want_candidates) and want_candidates.any()
 
@@ -215,3 +219,26 @@ def test_integrate_equals_numpy(disturbed):
     integrate(v_d, alive, w, max_speed, alpha, dt, velocity, position, new_position)
     assert np.array_equal(velocity, want_v) and np.array_equal(new_position, want_p)
     assert (speed > max_speed).any() and not alive.all()
+
+
+@pytest.mark.parametrize("exact", [True, False])
+def test_motion_reference_equals_numpy(exact):
+    from hmrcs_marl._kernels import motion_reference
+
+    rng = np.random.default_rng(8)
+    W, R, horizon = 7, 3, 10.0
+    time = np.linspace(8.0, 12.0, W)  # before, at and after the horizon
+    offset, velocity = rng.normal(size=(R, 2)), rng.normal(size=(R, 2))
+    est, true = rng.normal(size=(W, R, 2)), rng.normal(size=(W, R, 2))
+    dp, dv, te = np.empty((3, W, R, 2))
+    di, tte = np.empty((W, R)), np.full((W, R), np.nan)
+    motion_reference(time, horizon, offset, velocity, est, true, exact, dp, dv, te, di, tte)
+    want_dp = offset + velocity * np.minimum(time, horizon)[:, None, None]
+    want_dv = velocity * (time < horizon)[:, None, None]
+    want_te = want_dp - est
+    assert np.array_equal(dp, want_dp) and np.array_equal(dv, want_dv)
+    assert np.array_equal(te, want_te) and (dv[-1] == 0).all() and (dv[0] != 0).all()
+    assert np.array_equal(di, np.sqrt(want_te[..., 0] ** 2 + want_te[..., 1] ** 2))
+    f = want_dp - true
+    assert np.isnan(tte).all() if exact else np.array_equal(tte, np.sqrt(f[..., 0] ** 2
+                                                                        + f[..., 1] ** 2))
