@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from hmrcs_marl._kernels import write_observations
+from hmrcs_marl._kernels import update_counters, write_observations
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.human_models.base import HUMAN, MEMORY, HumanOperator, OperatorCommand, Situation
 from hmrcs_marl.human_models.recorded import DistressClock, InterventionRecorder
@@ -220,18 +220,11 @@ class Engine:
         c.min_obstacle_distance = np.minimum(c.min_obstacle_distance, w.min_obstacle_distance)
         if first:
             return
-        c.collisions += w.collided & alive
-        error = np.where(alive, w.true_tracking_error, 0.0)  # [W, R]
-        c.tracking_error_sum += error
-        np.maximum(c.max_tracking_error, error, out=c.max_tracking_error)
-        c.steps += alive
-        to_target = w.position - w.target  # [W, R, 2]
-        tx, ty = to_target[..., 0], to_target[..., 1]
-        at_target = np.sqrt(tx * tx + ty * ty) < 0.5
-        arrived = np.isnan(c.time_to_target) & at_target  # [W, R] first step at the target
-        if arrived.any():
-            c.time_to_target = np.where(arrived, w.time[:, None].astype(float),
-                                        c.time_to_target)
+        # collisions, Σ / max tracking error, steps and the first arrival within 0.5 m of the
+        # target, for the robots alive before the step (one compiled pass)
+        update_counters(alive, w.collided, w.true_tracking_error, w.position, w.target,
+                        w.time.astype(float), c.collisions,
+                        c.tracking_error_sum, c.max_tracking_error, c.steps, c.time_to_target)
 
     # ------------------------------------------------------------------ outputs
     def reward(self) -> np.ndarray:

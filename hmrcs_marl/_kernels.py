@@ -22,7 +22,8 @@ import numpy as np
 from hmrcs_marl.nsbc import DAMPING, EPS, RANK_TOL
 
 __all__ = ["motion_reference", "sense_geometry", "obstacle_rows", "fuse_rows_then_2d",
-           "task_velocity_2d", "integrate", "write_observations"]
+           "task_velocity_2d", "integrate", "write_observations", "update_counters",
+           "distress_clock"]
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -357,3 +358,39 @@ def write_observations(position, potential, cd, visible, tracking_error, time_fr
                 if j != r:
                     row[col] = min(cd[O + j, i], sensor_range)
                     col += 1
+
+
+@_jit
+def update_counters(alive, collided, true_tracking_error, position, target, time, collisions,
+                    tracking_error_sum, max_tracking_error, steps,
+                    time_to_target):  # pragma: no cover - compiled (tested against numpy)
+    """The episode counters after a step, in place, for the robots ``alive [W, R]`` before
+    it: collisions, Σ and max of the true tracking error, steps; and the time ``time [W]`` a
+    robot first came within 0.5 m of its ``target [R, 2]``."""
+    W, R = alive.shape
+    for w in range(W):
+        for r in range(R):
+            a = alive[w, r]
+            collisions[w, r] += collided[w, r] & a
+            error = true_tracking_error[w, r] if a else 0.0
+            tracking_error_sum[w, r] += error
+            max_tracking_error[w, r] = max(max_tracking_error[w, r], error)
+            steps[w, r] += a
+            tx, ty = position[w, r, 0] - target[r, 0], position[w, r, 1] - target[r, 1]
+            if np.isnan(time_to_target[w, r]) and np.sqrt(tx * tx + ty * ty) < 0.5:
+                time_to_target[w, r] = time[w]
+
+
+@_jit
+def distress_clock(t, in_distress, takes, under_control, since,
+                   wait):  # pragma: no cover - compiled (tested against numpy)
+    """:class:`hmrcs_marl.human_models.recorded.DistressClock`'s step, in place: a robot waits
+    from the first step it is in distress and not taken over (``since [W, R]``, NaN when not
+    waiting); ``wait [W, R]`` receives the waiting time of each new take-over (``takes`` and
+    not ``under_control`` before), NaN elsewhere. ``t [W]``."""
+    W, R = since.shape
+    for w in range(W):
+        for r in range(R):
+            onset = t[w] if np.isnan(since[w, r]) else since[w, r]  # onset now if not waiting
+            wait[w, r] = t[w] - onset if takes[w, r] and not under_control[w, r] else np.nan
+            since[w, r] = onset if in_distress[w, r] and not takes[w, r] else np.nan

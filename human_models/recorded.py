@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from hmrcs_marl._kernels import distress_clock
 from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, HumanModel, OperatorCommand
 
 __all__ = ["FORMAT", "VERSION", "RecordingError", "Intervention", "load_recording",
@@ -90,11 +91,11 @@ class DistressClock:
     def update(self, t: np.ndarray, in_distress: np.ndarray, takes: np.ndarray,
                under_control: np.ndarray) -> np.ndarray:
         """Advance one step; returns the waiting time of each new take-over (NaN elsewhere)."""
-        waiting = in_distress & ~takes
-        started = takes & ~under_control
-        since = np.where(np.isnan(self.since), t, self.since)  # onset now if not waiting yet
-        wait = np.where(started, t - since, np.nan)
-        self.since = np.where(waiting, since, np.nan)  # kept (or started) while waiting
+        # waiting: in distress and not taken over; a new take-over (taken over now, not
+        # before) ends the wait and reports it. One compiled pass over [W, R].
+        wait = np.empty(self.since.shape)
+        distress_clock(np.asarray(t, dtype=float)[:, 0], in_distress, takes, under_control,
+                       self.since, wait)
         return wait
 
 

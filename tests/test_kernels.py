@@ -242,3 +242,39 @@ def test_motion_reference_equals_numpy(exact):
     f = want_dp - true
     assert np.isnan(tte).all() if exact else np.array_equal(tte, np.sqrt(f[..., 0] ** 2
                                                                         + f[..., 1] ** 2))
+
+
+def test_update_counters_and_distress_clock_equal_numpy():
+    from hmrcs_marl._kernels import distress_clock, update_counters
+
+    rng = np.random.default_rng(9)
+    W, R = 12, 3
+    alive, collided = rng.random((W, R)) < 0.8, rng.random((W, R)) < 0.3
+    error, position = rng.random((W, R)), rng.normal(0, 0.4, (W, R, 2))
+    target, time = np.zeros((R, 2)), np.arange(W) * 0.05
+    ttt = np.where(rng.random((W, R)) < 0.5, 1.0, np.nan)
+    counts = [np.zeros((W, R), np.int64), rng.random((W, R)), rng.random((W, R)),
+              np.zeros((W, R), np.int64), ttt.copy()]
+    before_sum, before_max = counts[1].copy(), counts[2].copy()
+    update_counters(alive, collided, error, position, target, time, *counts)
+    e = np.where(alive, error, 0.0)
+    at = np.sqrt(position[..., 0] ** 2 + position[..., 1] ** 2) < 0.5
+    assert np.array_equal(counts[0], collided & alive)
+    assert np.array_equal(counts[1], before_sum + e)
+    assert np.array_equal(counts[2], np.maximum(before_max, e)) and (e > before_max).any()
+    assert np.array_equal(counts[3], alive.astype(np.int64))
+    want_ttt = np.where(np.isnan(ttt) & at, time[:, None], ttt)
+    assert np.array_equal(counts[4], want_ttt, equal_nan=True)
+    assert (np.isnan(ttt) & at).any()
+    # the clock
+    t = time
+    since = np.where(rng.random((W, R)) < 0.5, 0.2, np.nan)
+    in_distress, takes, under = (rng.random((W, R)) < p for p in (0.6, 0.3, 0.3))
+    onset = np.where(np.isnan(since), t[:, None], since)
+    want_wait = np.where(takes & ~under, t[:, None] - onset, np.nan)
+    want_since = np.where(in_distress & ~takes, onset, np.nan)
+    wait = np.empty((W, R))
+    distress_clock(t, in_distress, takes, under, since, wait)
+    assert np.array_equal(wait, want_wait, equal_nan=True)
+    assert np.array_equal(since, want_since, equal_nan=True)
+    assert not np.isnan(want_wait).all() and not np.isnan(want_since).all()
