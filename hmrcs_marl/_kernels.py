@@ -339,25 +339,25 @@ def write_observations(position, potential, cd, visible, tracking_error, time_fr
     O = visible.shape[0]
     M = D - 6 - O - (R - 1)
     rng32 = np.float32(sensor_range)
-    for w in range(W):
+    for w in range(W):  # the per-robot columns
         for r in range(R):
-            i = w * R + r
-            row = obs[w, r]
-            row[0], row[1] = position[w, r, 0], position[w, r, 1]
-            row[2] = potential[w, r]
-            for o in range(O):
-                row[3 + o] = cd[o, i] if visible[o, i] else rng32
-            row[3 + O], row[4 + O] = tracking_error[w, r, 0], tracking_error[w, r, 1]
-            row[5 + O] = time_fraction[w]
+            obs[w, r, 0], obs[w, r, 1] = position[w, r, 0], position[w, r, 1]
+            obs[w, r, 2] = potential[w, r]
+            obs[w, r, 3 + O], obs[w, r, 4 + O] = tracking_error[w, r, 0], tracking_error[w, r, 1]
+            obs[w, r, 5 + O] = time_fraction[w]
             for m in range(M):
-                row[6 + O + m] = 0.0
+                obs[w, r, 6 + O + m] = 0.0
             if prev_mode[w, r] >= 0:
-                row[6 + O + prev_mode[w, r]] = 1.0
-            col = 6 + O + M
-            for j in range(R):
-                if j != r:
-                    row[col] = min(cd[O + j, i], sensor_range)
-                    col += 1
+                obs[w, r, 6 + O + prev_mode[w, r]] = 1.0
+    rows = obs.reshape(W * R, D)  # (2-D indexing: measured 2x faster than obs[w, r, k])
+    for o in range(O):  # the obstacle columns, one contiguous [W·R] row of cd at a time
+        for i in range(W * R):
+            rows[i, 3 + o] = cd[o, i] if visible[o, i] else rng32
+    for j in range(R):  # the other robots' columns
+        for i in range(W * R):
+            r = i % R
+            if j != r:
+                rows[i, 6 + O + M + (j if j < r else j - 1)] = min(cd[O + j, i], sensor_range)
 
 
 @_jit
