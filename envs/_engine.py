@@ -141,7 +141,7 @@ class Engine:
         alert = (w.decision_information >= sc.decision.alert_level) & near
         self.in_distress = w.alive & (help_requested | alert | self.under_control)
         return Situation(
-            time=w.time.astype(float), dt=w.dt, position=w.est_position,
+            time=w.time.copy(), dt=w.dt, position=w.est_position,
             velocity=w.est_velocity, desired_position=w.desired_position,
             desired_velocity=w.desired_velocity, decision_information=w.decision_information,
             in_distress=self.in_distress, help_requested=help_requested,
@@ -182,7 +182,7 @@ class Engine:
         if takes.any():  # the operator imposes HT (human) or KT (memory)
             mode = np.where(takes & human, self.ht, np.where(takes & memory, self.kt, actions))
         # decision waiting time: distress onset → take-over
-        t = w.time.astype(float)[:, None]  # [W, 1]
+        t = w.time[:, None]  # [W, 1]
         wait = self.clock.update(t, self.in_distress, takes, self.under_control)
         started = takes & ~self.under_control
         self.taken_over = started
@@ -223,7 +223,7 @@ class Engine:
         # collisions, Σ / max tracking error, steps and the first arrival within 0.5 m of the
         # target, for the robots alive before the step (one compiled pass)
         update_counters(alive, w.collided, w.true_tracking_error, w.position, w.target,
-                        w.time.astype(float), c.collisions,
+                        w.time, c.collisions,
                         c.tracking_error_sum, c.max_tracking_error, c.steps, c.time_to_target)
 
     # ------------------------------------------------------------------ outputs

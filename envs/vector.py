@@ -88,8 +88,8 @@ class HMRCSVectorEnv:
         obs = eng.observations()
         rewards = np.where(alive_before, eng.reward(), 0.0).astype(np.float32)
         terminated = ~w.alive
-        truncated = np.broadcast_to((w.step_count >= eng.max_cycles)[:, None],
-                                    terminated.shape).copy()
+        truncated = np.empty(terminated.shape, dtype=bool)
+        truncated[:] = (w.step_count >= eng.max_cycles)[:, None]
         infos = self._infos()
         done = (terminated | truncated).all(axis=1)  # [B]
         infos["_final"] = done

@@ -173,6 +173,7 @@ class World:
     def _alloc(self) -> None:
         W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
         self.step_count = np.zeros(W, dtype=np.int64)  # [W]
+        self._time = np.zeros(W)  # [W] step_count · dt (see time)
         self.position = np.zeros((W, R, 2))  # true
         self.velocity = np.zeros((W, R, 2))  # true (after the speed loop)
         self.est_position = np.zeros((W, R, 2))
@@ -231,8 +232,9 @@ class World:
     # ------------------------------------------------------------------ sensing
     @property
     def time(self) -> np.ndarray:
-        """Simulation time of each world (s), ``[W]``."""
-        return self.step_count * self.dt
+        """Simulation time of each world (s), ``[W]`` (``step_count · dt``, updated by
+        :meth:`sense`; do not modify)."""
+        return self._time
 
     def sense(self) -> None:
         """Recompute everything derived from the state (desired points, errors, distances) and
@@ -242,6 +244,7 @@ class World:
         obstacle-major, as views of ``[O, W, R]`` buffers: their elementwise work and their
         reductions over obstacles run on contiguous ``[W, R]`` slabs, not on short rows."""
         sc = self.scenario
+        self._time = self.step_count * self.dt  # [W]
         exact = not sc.uwb.enabled  # then p̂ = p: the estimated geometry is the true one
         # p̂ − p_c of every obstacle candidate c (the obstacles, then the robots) and ‖p̂ − p_c‖,
         # [C, W, R] buffers; the obstacle and robot arrays are [W, R, O] / [W, R, R] views.
@@ -378,8 +381,7 @@ class World:
         mode = np.asarray(mode, dtype=np.int64)
         entering_hold = self.hold_modes[mode] & ~(self.hold_modes[self.mode] & (mode == self.mode))
         if entering_hold.any():
-            self.hold_anchor = np.where(entering_hold[..., None], self.est_position,
-                                        self.hold_anchor)
+            self.hold_anchor[entering_hold] = self.est_position[entering_hold]
         self.mode = mode
         v_d = self.fused_reference(mode, ref_pos, ref_vel)  # [W, R, 2]
         self.fused_velocity = v_d

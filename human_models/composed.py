@@ -37,11 +37,13 @@ def unit(v: np.ndarray) -> np.ndarray:
     return np.where(n > 1e-12, v / np.where(n > 1e-12, n, 1.0), 0.0)
 
 
-def motion_direction(s: Situation) -> np.ndarray:
-    """Unit desired motion direction ``[W, R, 2]``: along ρ̇_md, or towards ρ_md when the
-    motion task stands still (zero where both are zero)."""
-    moving = (s.desired_velocity ** 2).sum(-1, keepdims=True) > 1e-18
-    return unit(np.where(moving, s.desired_velocity, s.desired_position - s.position))
+def motion_direction(s: Situation, idx: Any = ...) -> np.ndarray:
+    """Unit desired motion direction ``[W, R, 2]`` (or of the robots ``idx``, an index into
+    the ``[W, R]`` axes: ``[n, 2]``): along ρ̇_md, or towards ρ_md when the motion task stands
+    still (zero where both are zero)."""
+    desired_velocity = s.desired_velocity[idx]
+    moving = (desired_velocity ** 2).sum(-1, keepdims=True) > 1e-18
+    return unit(np.where(moving, desired_velocity, s.desired_position[idx] - s.position[idx]))
 
 
 @runtime_checkable
@@ -91,8 +93,9 @@ class TrapClearedHandBack:
     def remember_trap(self, s: Situation, started: np.ndarray) -> None:
         if not started.any():  # nothing to remember (the common case)
             return
-        self.trap = np.where(started[..., None], s.obstacle_visible, self.trap)
-        self.direction = np.where(started[..., None], motion_direction(s), self.direction)
+        idx = np.nonzero(started)
+        self.trap[idx] = s.obstacle_visible[idx]  # [n, O]
+        self.direction[idx] = motion_direction(s, idx)  # [n, 2]
 
     def hand_back(self, s: Situation, driving: np.ndarray) -> np.ndarray:
         out = np.zeros(driving.shape, dtype=bool)  # [W, R]
