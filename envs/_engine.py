@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from hmrcs_marl._kernels import update_counters, write_observations
+from hmrcs_marl._kernels import rows, update_counters, write_observations
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.human_models.base import HUMAN, MEMORY, HumanOperator, OperatorCommand, Situation
 from hmrcs_marl.human_models.recorded import DistressClock, InterventionRecorder
@@ -222,9 +222,10 @@ class Engine:
             return
         # collisions, Σ / max tracking error, steps and the first arrival within 0.5 m of the
         # target, for the robots alive before the step (one compiled pass)
-        update_counters(alive, w.collided, w.true_tracking_error, w.position, w.target,
-                        w.time, c.collisions,
-                        c.tracking_error_sum, c.max_tracking_error, c.steps, c.time_to_target)
+        update_counters(alive.reshape(-1), w.collided.reshape(-1),
+                        w.true_tracking_error.reshape(-1), w.position.reshape(-1, 2), w.target,
+                        w.time, rows(c.collisions), rows(c.tracking_error_sum),
+                        rows(c.max_tracking_error), rows(c.steps), rows(c.time_to_target))
 
     # ------------------------------------------------------------------ outputs
     def reward(self) -> np.ndarray:
@@ -261,10 +262,12 @@ class Engine:
         obs = np.empty((*w.alive.shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
         cx, cy, cd = w._candidates  # [O + R, W, R]
         O, WR = w.num_obstacles, w.alive.size
-        write_observations(w.est_position, w.potential, cd.reshape(-1, WR),
+        write_observations(w.est_position.reshape(WR, 2), w.potential.reshape(WR),
+                           cd.reshape(-1, WR),
                            w.obstacle_visible.transpose(2, 0, 1).reshape(O, WR),
-                           w.tracking_error, np.minimum(w.time / sc.scenario.horizon, 1.0),
-                           self.prev_mode, sc.sensing.sensor_range, obs)
+                           w.tracking_error.reshape(WR, 2),
+                           np.minimum(w.time / sc.scenario.horizon, 1.0),
+                           self.prev_mode.reshape(WR), sc.sensing.sensor_range, obs)
         return obs
 
     def nearest_detected_obstacle(self) -> np.ndarray:

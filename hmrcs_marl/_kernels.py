@@ -11,7 +11,8 @@ fused multiply-add). The numpy references stay: :func:`hmrcs_marl.world.potentia
 :func:`hmrcs_marl.nsbc.fuse_planar`, and the tests check the kernels against them.
 
 Loops run over worlds and robots *inside* compiled code; nothing here is called per robot
-from Python.
+from Python. Per-robot arrays are passed with the world and robot axes merged (``WR = W·R``,
+row ``w·R + r``; see :func:`rows`): numba indexes 2-D arrays measurably faster than 3-D ones.
 """
 
 from __future__ import annotations
@@ -21,11 +22,23 @@ import numpy as np
 
 from hmrcs_marl.nsbc import DAMPING, EPS, RANK_TOL
 
-__all__ = ["motion_reference", "sense_geometry", "obstacle_rows", "fuse_rows_then_2d",
+__all__ = ["rows", "motion_reference", "sense_geometry", "obstacle_rows", "fuse_rows_then_2d",
            "task_velocity_2d", "integrate", "write_observations", "update_counters",
            "distress_clock"]
 
 _jit = numba.njit(cache=True, nogil=True)
+
+
+def rows(a: np.ndarray) -> np.ndarray:
+    """``a [W, R, ...]`` with its world and robot axes merged, ``[W·R, ...]``: a view (the
+    kernels write through it), or a ``ValueError`` if ``a``'s layout allows none."""
+    v = a.view()
+    try:
+        v.shape = (-1, *a.shape[2:])
+    except AttributeError:  # numpy's way of saying it would need a copy
+        raise ValueError(f"rows: an array of shape {a.shape} and strides {a.strides} has no "
+                         "view with its first two axes merged") from None
+    return v
 
 
 @_jit
@@ -34,25 +47,27 @@ def motion_reference(time, horizon, motion_offset, motion_velocity, est_position
                      decision_information,
                      true_tracking_error):  # pragma: no cover - compiled (tested against numpy)
     """The motion task's reference and error, in place: ``ρ_md = offset + velocity · min(t,
-    horizon)`` and ``ρ̇_md`` (0 from the horizon on) ``[W, R, 2]``, ``e = ρ_md − p̂`` (eq 23),
-    the decision information ``‖e‖`` and the true tracking error ``‖ρ_md − p‖`` ``[W, R]``
+    horizon)`` and ``ρ̇_md`` (0 from the horizon on) ``[WR, 2]``, ``e = ρ_md − p̂`` (eq 23),
+    the decision information ``‖e‖`` and the true tracking error ``‖ρ_md − p‖`` ``[WR]``
     (not written when ``exact``, where it is the decision information). ``time [W]``."""
-    W, R, _ = est_position.shape
+    W = time.size
+    R = motion_offset.shape[0]
     for w in range(W):
         t = min(time[w], horizon)
         moving = 1.0 if time[w] < horizon else 0.0
         for r in range(R):
+            i = w * R + r
             ex = motion_offset[r, 0] + motion_velocity[r, 0] * t
             ey = motion_offset[r, 1] + motion_velocity[r, 1] * t
-            desired_position[w, r, 0], desired_position[w, r, 1] = ex, ey
-            desired_velocity[w, r, 0] = motion_velocity[r, 0] * moving
-            desired_velocity[w, r, 1] = motion_velocity[r, 1] * moving
-            e0, e1 = ex - est_position[w, r, 0], ey - est_position[w, r, 1]
-            tracking_error[w, r, 0], tracking_error[w, r, 1] = e0, e1
-            decision_information[w, r] = np.sqrt(e0 * e0 + e1 * e1)
+            desired_position[i, 0], desired_position[i, 1] = ex, ey
+            desired_velocity[i, 0] = motion_velocity[r, 0] * moving
+            desired_velocity[i, 1] = motion_velocity[r, 1] * moving
+            e0, e1 = ex - est_position[i, 0], ey - est_position[i, 1]
+            tracking_error[i, 0], tracking_error[i, 1] = e0, e1
+            decision_information[i] = np.sqrt(e0 * e0 + e1 * e1)
             if not exact:
-                f0, f1 = ex - position[w, r, 0], ey - position[w, r, 1]
-                true_tracking_error[w, r] = np.sqrt(f0 * f0 + f1 * f1)
+                f0, f1 = ex - position[i, 0], ey - position[i, 1]
+                true_tracking_error[i] = np.sqrt(f0 * f0 + f1 * f1)
 
 
 @_jit
@@ -155,51 +170,51 @@ def obstacle_rows(cx, cy, cd, detected, candidates, needs, activation_radius,
                   vel_y):  # pragma: no cover - compiled (tested against numpy)
     """Each marked robot's active obstacle rows (eq 19-20), nearest first, in place.
 
-    Candidates: the detected obstacles within ``activation_radius``, then the other robots
-    within ``robot_activation_radius`` (``cx, cy, cd [C, W, R]`` from :func:`sense_geometry`,
-    ``detected [O, W, R]``, their number ``candidates [W, R]`` from the same pass); the ``k``
-    nearest (``row_x.shape[-1]``), ties by candidate index. For the robots ``needs [W, R]``
-    marks and that have candidates, writes ``row_x, row_y [W, R, k]`` (unit rows
-    ``(p̂ − p_c)ᵀ/‖p̂ − p_c‖``) and ``vel_x, vel_y`` (``J⁺σ = row · Λ_o (d_safe − d)``, eq 20),
-    zero beyond the robot's candidates (left undefined for the others). Returns the
-    ``[W, R]`` count of active rows (0 where not marked or without candidates).
+    On the flattened world-robot axis (``WR = W·R``; 2-D indexing, measured faster than
+    3-D in numba). Candidates: the detected obstacles within ``activation_radius``, then the
+    other robots within ``robot_activation_radius`` (``cx, cy, cd [C, WR]`` from
+    :func:`sense_geometry`, ``detected [O, WR]``, their number ``candidates [WR]`` from the
+    same pass); the ``k`` nearest (``row_x.shape[-1]``), ties by candidate index. For the
+    robots ``needs [WR]`` marks and that have candidates, writes ``row_x, row_y [WR, k]``
+    (unit rows ``(p̂ − p_c)ᵀ/‖p̂ − p_c‖``) and ``vel_x, vel_y`` (``J⁺σ = row · Λ_o (d_safe −
+    d)``, eq 20), zero beyond the robot's candidates (left undefined for the others).
+    Returns the ``[WR]`` count of active rows (0 where not marked or without candidates).
     """
-    C, W, R = cd.shape
+    C, WR = cd.shape
     O = detected.shape[0]
     k = row_x.shape[-1]
-    count = np.zeros((W, R), dtype=np.int64)
+    count = np.zeros(WR, dtype=np.int64)
     pick = np.empty(k, dtype=np.int64)
     pick_d = np.empty(k)
-    for w in range(W):
-        for r in range(R):
-            if not needs[w, r] or candidates[w, r] == 0:
+    for i in range(WR):
+        if not needs[i] or candidates[i] == 0:
+            continue
+        n = 0  # insertion into the k nearest so far (stable: a tie keeps the lower index)
+        for c in range(C):
+            d = cd[c, i]
+            if c < O:
+                if not (d < activation_radius and detected[c, i]):
+                    continue
+            elif not d < robot_activation_radius:
                 continue
-            n = 0  # insertion into the k nearest so far (stable: a tie keeps the lower index)
-            for c in range(C):
-                d = cd[c, w, r]
-                if c < O:
-                    if not (d < activation_radius and detected[c, w, r]):
-                        continue
-                elif not d < robot_activation_radius:
-                    continue
-                if n == k and not d < pick_d[k - 1]:
-                    continue
-                i = min(n, k - 1)
-                while i > 0 and d < pick_d[i - 1]:
-                    pick_d[i], pick[i] = pick_d[i - 1], pick[i - 1]
-                    i -= 1
-                pick_d[i], pick[i] = d, c
-                n = min(n + 1, k)
-            count[w, r] = n
-            for i in range(k):
-                if i < n:
-                    c, d = pick[i], max(pick_d[i], 1e-9)
-                    rx, ry = cx[c, w, r] / d, cy[c, w, r] / d
-                    sigma = obstacle_gain * (candidate_d_safe[c] - d)  # eq 20
-                    row_x[w, r, i], row_y[w, r, i] = rx, ry
-                    vel_x[w, r, i], vel_y[w, r, i] = rx * sigma, ry * sigma
-                else:
-                    row_x[w, r, i] = row_y[w, r, i] = vel_x[w, r, i] = vel_y[w, r, i] = 0.0
+            if n == k and not d < pick_d[k - 1]:
+                continue
+            j = min(n, k - 1)
+            while j > 0 and d < pick_d[j - 1]:
+                pick_d[j], pick[j] = pick_d[j - 1], pick[j - 1]
+                j -= 1
+            pick_d[j], pick[j] = d, c
+            n = min(n + 1, k)
+        count[i] = n
+        for j in range(k):
+            if j < n:
+                c, d = pick[j], max(pick_d[j], 1e-9)
+                rx, ry = cx[c, i] / d, cy[c, i] / d
+                sigma = obstacle_gain * (candidate_d_safe[c] - d)  # eq 20
+                row_x[i, j], row_y[i, j] = rx, ry
+                vel_x[i, j], vel_y[i, j] = rx * sigma, ry * sigma
+            else:
+                row_x[i, j] = row_y[i, j] = vel_x[i, j] = vel_y[i, j] = 0.0
     return count
 
 
@@ -231,125 +246,121 @@ def fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, fused, has_2d,
                       v):  # pragma: no cover - compiled (tested against fuse_planar)
     """NSBC fusion (eq 7-8) of the stacks "active obstacle rows, then a 2-D task", in place.
 
-    For each robot ``fused [W, R]`` marks: its ``count [W, R]`` rows from
-    :func:`obstacle_rows` (JᵀJ = row rowᵀ, own velocity ``vel``), then, if ``has_2d [W, R]``,
-    the 2-D task (J = I) whose own velocity is ``v [W, R, 2]`` on entry; ``v`` receives the
-    composite velocity. :func:`hmrcs_marl.nsbc.fuse_planar` on one robot's slots.
+    On the flattened world-robot axis ``WR``. For each robot ``fused [WR]`` marks: its
+    ``count [WR]`` rows ``[WR, k]`` from :func:`obstacle_rows` (JᵀJ = row rowᵀ, own velocity
+    ``vel``), then, if ``has_2d [WR]``, the 2-D task (J = I) whose own velocity is
+    ``v [WR, 2]`` on entry; ``v`` receives the composite velocity.
+    :func:`hmrcs_marl.nsbc.fuse_planar` on one robot's slots.
     """
-    W, R = count.shape
     eps, damping = EPS, DAMPING
-    for w in range(W):
-        for r in range(R):
-            if not fused[w, r]:
-                continue
-            n = count[w, r]
-            slots = n + 1 if has_2d[w, r] else n
-            out_x = out_y = 0.0
-            n00 = n01 = n11 = 0.0
-            for s in range(slots):
-                if s < n:
-                    wx, wy = vel_x[w, r, s], vel_y[w, r, s]
-                    rx, ry = row_x[w, r, s], row_y[w, r, s]
-                    ga, gb, gc = rx * rx, rx * ry, ry * ry
-                else:  # the 2-D task
-                    wx, wy = v[w, r, 0], v[w, r, 1]
-                    ga, gb, gc = 1.0, 0.0, 1.0
-                if s == 0:
-                    out_x, out_y = 0.0 + wx, 0.0 + wy
-                else:  # v += N_{1..k-1} v_k
-                    out_x += n00 * wx + n01 * wy
-                    out_y += n01 * wx + n11 * wy
-                if s + 1 == slots:
-                    break
-                if s > 0:  # (J_k N)ᵀ(J_k N) = N J_kᵀJ_k N
-                    t00, t01 = n00 * ga + n01 * gb, n00 * gb + n01 * gc
-                    t10, t11 = n01 * ga + n11 * gb, n01 * gb + n11 * gc
-                    ga, gb, gc = (t00 * n00 + t01 * n01, t00 * n01 + t01 * n11,
-                                  t10 * n01 + t11 * n11)
-                p00, p01, p11 = _row_space_projector(ga, gb, gc, eps, damping)
-                if s == 0:  # N_{1..k} = N_{1..k-1} − (J_k N)⁺(J_k N)
-                    n00, n01, n11 = 1.0 - p00, -p01, 1.0 - p11
-                else:
-                    n00, n01, n11 = n00 - p00, n01 - p01, n11 - p11
-            v[w, r, 0], v[w, r, 1] = out_x, out_y
+    for i in range(count.size):
+        if not fused[i]:
+            continue
+        n = count[i]
+        slots = n + 1 if has_2d[i] else n
+        out_x = out_y = 0.0
+        n00 = n01 = n11 = 0.0
+        for s in range(slots):
+            if s < n:
+                wx, wy = vel_x[i, s], vel_y[i, s]
+                rx, ry = row_x[i, s], row_y[i, s]
+                ga, gb, gc = rx * rx, rx * ry, ry * ry
+            else:  # the 2-D task
+                wx, wy = v[i, 0], v[i, 1]
+                ga, gb, gc = 1.0, 0.0, 1.0
+            if s == 0:
+                out_x, out_y = 0.0 + wx, 0.0 + wy
+            else:  # v += N_{1..k-1} v_k
+                out_x += n00 * wx + n01 * wy
+                out_y += n01 * wx + n11 * wy
+            if s + 1 == slots:
+                break
+            if s > 0:  # (J_k N)ᵀ(J_k N) = N J_kᵀJ_k N
+                t00, t01 = n00 * ga + n01 * gb, n00 * gb + n01 * gc
+                t10, t11 = n01 * ga + n11 * gb, n01 * gb + n11 * gc
+                ga, gb, gc = (t00 * n00 + t01 * n01, t00 * n01 + t01 * n11,
+                              t10 * n01 + t11 * n11)
+            p00, p01, p11 = _row_space_projector(ga, gb, gc, eps, damping)
+            if s == 0:  # N_{1..k} = N_{1..k-1} − (J_k N)⁺(J_k N)
+                n00, n01, n11 = 1.0 - p00, -p01, 1.0 - p11
+            else:
+                n00, n01, n11 = n00 - p00, n01 - p01, n11 - p11
+        v[i, 0], v[i, 1] = out_x, out_y
 
 
 @_jit
 def task_velocity_2d(slot, desired_velocity, tracking_error, position, hold_anchor, ref_pos,
                      ref_vel, motion_gain, hold_gain, human_gain, memory_gain,
                      v):  # pragma: no cover - compiled (tested against World._velocity_2d)
-    """Each robot's own velocity ``v [W, R, 2]`` of the 2-D task in bank ``slot [W, R]``
+    """Each robot's own velocity ``v [WR, 2]`` of the 2-D task in bank ``slot [WR]``
     (J = I): 0 (null), motion ``ρ̇_md + Λ_m (ρ_md − p̂)`` (eq 18), hold ``Λ_hold (p_anchor −
     p̂)``, human / memory ``ρ̇ + Λ (ρ − p̂)`` with the operator's reference (eq 22); as
     :meth:`hmrcs_marl.world.World._velocity_2d`, then ``+ 0.0`` (−0 → +0, as the fusion's)."""
-    W, R = slot.shape
-    for w in range(W):
-        for r in range(R):
-            s = slot[w, r]
-            for a in range(2):
-                if s == 1:
-                    x = desired_velocity[w, r, a] + motion_gain * tracking_error[w, r, a]
-                elif s == 2:
-                    x = hold_gain * (hold_anchor[w, r, a] - position[w, r, a])
-                elif s == 3:
-                    x = ref_vel[w, r, a] + human_gain * (ref_pos[w, r, a] - position[w, r, a])
-                elif s == 4:
-                    x = ref_vel[w, r, a] + memory_gain * (ref_pos[w, r, a] - position[w, r, a])
-                else:
-                    x = 0.0
-                v[w, r, a] = x + 0.0
+    for i in range(slot.size):
+        s = slot[i]
+        for a in range(2):
+            if s == 1:
+                x = desired_velocity[i, a] + motion_gain * tracking_error[i, a]
+            elif s == 2:
+                x = hold_gain * (hold_anchor[i, a] - position[i, a])
+            elif s == 3:
+                x = ref_vel[i, a] + human_gain * (ref_pos[i, a] - position[i, a])
+            elif s == 4:
+                x = ref_vel[i, a] + memory_gain * (ref_pos[i, a] - position[i, a])
+            else:
+                x = 0.0
+            v[i, a] = x + 0.0
 
 
 @_jit
 def integrate(v_d, alive, disturbance, max_speed, alpha, dt, velocity, position,
               new_position):  # pragma: no cover - compiled (tested against numpy)
-    """One step of the kinematics: saturate ``v_d [W, R, 2]`` to ``max_speed``, the first-order
+    """One step of the kinematics: saturate ``v_d [WR, 2]`` to ``max_speed``, the first-order
     speed loop ``v += α (v_cmd − v)`` on ``velocity`` (in place; 0 for dead robots), then
-    ``new_position = position + (v + disturbance) Δt`` (``disturbance [W, R, 2]`` or an empty
+    ``new_position = position + (v + disturbance) Δt`` (``disturbance [WR, 2]`` or an empty
     array for none; dead robots get none)."""
-    W, R, _ = v_d.shape
     disturbed = disturbance.size > 0
-    for w in range(W):
-        for r in range(R):
-            vx, vy = v_d[w, r, 0], v_d[w, r, 1]
-            speed = max(np.sqrt(vx * vx + vy * vy), 1e-12)
-            scale = min(max_speed / speed, 1.0)  # speed saturation
-            for a in range(2):
-                if alive[w, r]:
-                    u = velocity[w, r, a]
-                    u += alpha * (v_d[w, r, a] * scale - u)
-                    velocity[w, r, a] = u
-                    step = u + disturbance[w, r, a] if disturbed else u
-                else:
-                    velocity[w, r, a] = 0.0
-                    step = 0.0
-                new_position[w, r, a] = position[w, r, a] + step * dt
+    for i in range(alive.size):
+        vx, vy = v_d[i, 0], v_d[i, 1]
+        speed = max(np.sqrt(vx * vx + vy * vy), 1e-12)
+        scale = min(max_speed / speed, 1.0)  # speed saturation
+        for a in range(2):
+            if alive[i]:
+                u = velocity[i, a]
+                u += alpha * (v_d[i, a] * scale - u)
+                velocity[i, a] = u
+                step = u + disturbance[i, a] if disturbed else u
+            else:
+                velocity[i, a] = 0.0
+                step = 0.0
+            new_position[i, a] = position[i, a] + step * dt
 
 
 @_jit
 def write_observations(position, potential, cd, visible, tracking_error, time_fraction,
                        prev_mode, sensor_range, obs):  # pragma: no cover - compiled (tested)
     """The observation rows ``obs [W, R, D]`` (float32) in the layout of
-    :func:`hmrcs_marl.envs._engine.observation_layout`, in one pass: p̂ ``position [W, R, 2]``,
-    ``potential [W, R]``, the obstacle distances ``cd[:O]`` (sensor range where not
-    ``visible [O, W·R]``), ``tracking_error [W, R, 2]``, ``time_fraction [W]``, the one-hot
-    of ``prev_mode [W, R]`` (none where < 0), the other robots' distances ``cd[O:]`` clipped
+    :func:`hmrcs_marl.envs._engine.observation_layout`, in one pass: p̂ ``position [WR, 2]``,
+    ``potential [WR]``, the obstacle distances ``cd[:O]`` (sensor range where not
+    ``visible [O, WR]``), ``tracking_error [WR, 2]``, ``time_fraction [W]``, the one-hot
+    of ``prev_mode [WR]`` (none where < 0), the other robots' distances ``cd[O:]`` clipped
     at the sensor range."""
     W, R, D = obs.shape
     O = visible.shape[0]
     M = D - 6 - O - (R - 1)
     rng32 = np.float32(sensor_range)
+    rows = obs.reshape(W * R, D)  # (2-D indexing: measured 2x faster than obs[w, r, k])
     for w in range(W):  # the per-robot columns
         for r in range(R):
-            obs[w, r, 0], obs[w, r, 1] = position[w, r, 0], position[w, r, 1]
-            obs[w, r, 2] = potential[w, r]
-            obs[w, r, 3 + O], obs[w, r, 4 + O] = tracking_error[w, r, 0], tracking_error[w, r, 1]
-            obs[w, r, 5 + O] = time_fraction[w]
+            i = w * R + r
+            rows[i, 0], rows[i, 1] = position[i, 0], position[i, 1]
+            rows[i, 2] = potential[i]
+            rows[i, 3 + O], rows[i, 4 + O] = tracking_error[i, 0], tracking_error[i, 1]
+            rows[i, 5 + O] = time_fraction[w]
             for m in range(M):
-                obs[w, r, 6 + O + m] = 0.0
-            if prev_mode[w, r] >= 0:
-                obs[w, r, 6 + O + prev_mode[w, r]] = 1.0
-    rows = obs.reshape(W * R, D)  # (2-D indexing: measured 2x faster than obs[w, r, k])
+                rows[i, 6 + O + m] = 0.0
+            if prev_mode[i] >= 0:
+                rows[i, 6 + O + prev_mode[i]] = 1.0
     for o in range(O):  # the obstacle columns, one contiguous [W·R] row of cd at a time
         for i in range(W * R):
             rows[i, 3 + o] = cd[o, i] if visible[o, i] else rng32
@@ -364,33 +375,33 @@ def write_observations(position, potential, cd, visible, tracking_error, time_fr
 def update_counters(alive, collided, true_tracking_error, position, target, time, collisions,
                     tracking_error_sum, max_tracking_error, steps,
                     time_to_target):  # pragma: no cover - compiled (tested against numpy)
-    """The episode counters after a step, in place, for the robots ``alive [W, R]`` before
+    """The episode counters ``[WR]`` after a step, in place, for the robots ``alive [WR]`` before
     it: collisions, Σ and max of the true tracking error, steps; and the time ``time [W]`` a
     robot first came within 0.5 m of its ``target [R, 2]``."""
-    W, R = alive.shape
-    for w in range(W):
-        for r in range(R):
-            a = alive[w, r]
-            collisions[w, r] += collided[w, r] & a
-            error = true_tracking_error[w, r] if a else 0.0
-            tracking_error_sum[w, r] += error
-            max_tracking_error[w, r] = max(max_tracking_error[w, r], error)
-            steps[w, r] += a
-            tx, ty = position[w, r, 0] - target[r, 0], position[w, r, 1] - target[r, 1]
-            if np.isnan(time_to_target[w, r]) and np.sqrt(tx * tx + ty * ty) < 0.5:
-                time_to_target[w, r] = time[w]
+    R = target.shape[0]
+    for i in range(alive.size):
+        a = alive[i]
+        collisions[i] += collided[i] & a
+        error = true_tracking_error[i] if a else 0.0
+        tracking_error_sum[i] += error
+        max_tracking_error[i] = max(max_tracking_error[i], error)
+        steps[i] += a
+        r = i % R
+        tx, ty = position[i, 0] - target[r, 0], position[i, 1] - target[r, 1]
+        if np.isnan(time_to_target[i]) and np.sqrt(tx * tx + ty * ty) < 0.5:
+            time_to_target[i] = time[i // R]
 
 
 @_jit
 def distress_clock(t, in_distress, takes, under_control, since,
                    wait):  # pragma: no cover - compiled (tested against numpy)
     """:class:`hmrcs_marl.human_models.recorded.DistressClock`'s step, in place: a robot waits
-    from the first step it is in distress and not taken over (``since [W, R]``, NaN when not
-    waiting); ``wait [W, R]`` receives the waiting time of each new take-over (``takes`` and
+    from the first step it is in distress and not taken over (``since [WR]``, NaN when not
+    waiting); ``wait [WR]`` receives the waiting time of each new take-over (``takes`` and
     not ``under_control`` before), NaN elsewhere. ``t [W]``."""
-    W, R = since.shape
-    for w in range(W):
-        for r in range(R):
-            onset = t[w] if np.isnan(since[w, r]) else since[w, r]  # onset now if not waiting
-            wait[w, r] = t[w] - onset if takes[w, r] and not under_control[w, r] else np.nan
-            since[w, r] = onset if in_distress[w, r] and not takes[w, r] else np.nan
+    R = since.size // t.size
+    for i in range(since.size):
+        tw = t[i // R]
+        onset = tw if np.isnan(since[i]) else since[i]  # onset now if not waiting yet
+        wait[i] = tw - onset if takes[i] and not under_control[i] else np.nan
+        since[i] = onset if in_distress[i] and not takes[i] else np.nan

@@ -34,6 +34,7 @@ from hmrcs_marl._kernels import (
     integrate,
     motion_reference,
     obstacle_rows,
+    rows,
     sense_geometry,
     task_velocity_2d,
 )
@@ -284,9 +285,10 @@ class World:
         self.decision_information = np.empty((W, R))  # ‖ρ_md − p̂‖
         self.true_tracking_error = self.decision_information if exact else np.empty((W, R))
         motion_reference(self.time, sc.scenario.horizon, self.motion_offset,
-                         self.motion_velocity, self.est_position, self.position, exact,
-                         self.desired_position, self.desired_velocity, self.tracking_error,
-                         self.decision_information, self.true_tracking_error)
+                         self.motion_velocity, self.est_position.reshape(WR, 2),
+                         self.position.reshape(WR, 2), exact, rows(self.desired_position),
+                         rows(self.desired_velocity), rows(self.tracking_error),
+                         rows(self.decision_information), rows(self.true_tracking_error))
         if exact:
             self.true_robot_distance = rd
             self.nearest_robot_distance = nearest_robot  # [W, R] (true)
@@ -324,13 +326,16 @@ class World:
         """
         sc = self.scenario
         cx, cy, cd = self._candidates  # [C, W, R]: p̂ − p_c and ‖p̂ − p_c‖ (see sense)
-        k = min(sc.safety.max_obstacle_rows, cd.shape[0])
-        row_x, row_y, vel_x, vel_y = np.empty((4, self.num_worlds, self.num_robots, k))
-        count = obstacle_rows(cx, cy, cd, self.detected.transpose(2, 0, 1),
-                              self._row_candidates, needs,
+        W, R, C, O = self.num_worlds, self.num_robots, cd.shape[0], self.num_obstacles
+        k = min(sc.safety.max_obstacle_rows, C)
+        rows = np.empty((4, W * R, k))  # row_x, row_y, vel_x, vel_y
+        count = obstacle_rows(cx.reshape(C, W * R), cy.reshape(C, W * R), cd.reshape(C, W * R),
+                              self.detected.transpose(2, 0, 1).reshape(O, W * R),
+                              self._row_candidates.reshape(-1), needs.reshape(-1),
                               sc.safety.activation_radius, sc.safety.robot_activation_radius,
-                              self._cand_safe, sc.gains.obstacle, row_x, row_y, vel_x, vel_y)
-        return count, row_x, row_y, vel_x, vel_y
+                              self._cand_safe, sc.gains.obstacle, *rows)
+        row_x, row_y, vel_x, vel_y = rows.reshape(4, W, R, k)
+        return count.reshape(W, R), row_x, row_y, vel_x, vel_y
 
     def fused_reference(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray):
         """The NSBC composite velocity ``[W, R, 2]`` for each robot's mode (eq 7-8).
@@ -346,13 +351,16 @@ class World:
         first = self.mode_first_2d[mode]  # [W, R] bank slot of each robot's first 2-D task
         g = self.scenario.gains
         v = np.empty(self.est_position.shape)  # [W, R, 2] that task's own velocity (0 if none)
-        task_velocity_2d(first, self.desired_velocity, self.tracking_error, self.est_position,
-                         self.hold_anchor, ref_pos, ref_vel, g.motion, g.hold, g.human,
-                         g.memory, v)
+        task_velocity_2d(first.reshape(-1), *(a.reshape(-1, 2) for a in (
+            self.desired_velocity, self.tracking_error, self.est_position, self.hold_anchor,
+            ref_pos, ref_vel)), g.motion, g.hold, g.human, g.memory, rows(v))
         count, row_x, row_y, vel_x, vel_y = self._obstacle_rows(~self.mode_leads_2d[mode])
         has_rows = count > 0  # [W, R]
         simple = self.mode_rows_first[mode] & has_rows  # rows, then the first 2-D task
-        fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, simple, first != _NULL, v)
+        WR, k = count.size, row_x.shape[-1]
+        fuse_rows_then_2d(count.reshape(WR), row_x.reshape(WR, k), row_y.reshape(WR, k),
+                          vel_x.reshape(WR, k), vel_y.reshape(WR, k), simple.reshape(WR),
+                          (first != _NULL).reshape(WR), v.reshape(WR, 2))
         other = has_rows & ~simple
         if other.any():  # other stack shapes: the whole stack from the task bank
             wi, ri = np.nonzero(other)  # [n']
@@ -381,7 +389,7 @@ class World:
         mode = np.asarray(mode, dtype=np.int64)
         entering_hold = self.hold_modes[mode] & ~(self.hold_modes[self.mode] & (mode == self.mode))
         if entering_hold.any():
-            self.hold_anchor[entering_hold] = self.est_position[entering_hold]
+            np.copyto(self.hold_anchor, self.est_position, where=entering_hold[..., None])
         self.mode = mode
         v_d = self.fused_reference(mode, ref_pos, ref_vel)  # [W, R, 2]
         self.fused_velocity = v_d
@@ -390,8 +398,9 @@ class World:
                        if sc.dynamics.disturbance_std > 0 else np.empty((0, 0, 2)))
         # speed saturation, the first-order speed loop (the on-board PID), p += (v + w) Δt
         position = np.empty(self.position.shape)  # [W, R, 2]
-        integrate(v_d, self.alive, disturbance, sc.dynamics.max_speed, self.speed_alpha,
-                  self.dt, self.velocity, self.position, position)
+        integrate(v_d.reshape(-1, 2), self.alive.reshape(-1), disturbance.reshape(-1, 2),
+                  sc.dynamics.max_speed, self.speed_alpha, self.dt, rows(self.velocity),
+                  self.position.reshape(-1, 2), rows(position))
         self.position = position
         self.step_count += 1
         if sc.uwb.enabled:

@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from hmrcs_marl._kernels import distress_clock
+from hmrcs_marl._kernels import distress_clock, rows
 from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, HumanModel, OperatorCommand
 
 __all__ = ["FORMAT", "VERSION", "RecordingError", "Intervention", "load_recording",
@@ -94,8 +94,8 @@ class DistressClock:
         # waiting: in distress and not taken over; a new take-over (taken over now, not
         # before) ends the wait and reports it. One compiled pass over [W, R].
         wait = np.empty(self.since.shape)
-        distress_clock(np.asarray(t, dtype=float)[:, 0], in_distress, takes, under_control,
-                       self.since, wait)
+        distress_clock(np.asarray(t, dtype=float)[:, 0], in_distress.reshape(-1),
+                       takes.reshape(-1), under_control.reshape(-1), rows(self.since), rows(wait))
         return wait
 
 

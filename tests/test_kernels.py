@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-from hmrcs_marl._kernels import fuse_rows_then_2d, obstacle_rows, sense_geometry
+from hmrcs_marl._kernels import fuse_rows_then_2d, obstacle_rows, rows, sense_geometry
 from hmrcs_marl.nsbc import fuse_planar
 from hmrcs_marl.world import potential_field
 
@@ -115,7 +115,10 @@ def test_obstacle_rows_equal_the_stable_numpy_selection(k):
     out = np.full((4, W, R, kk), np.nan)
     candidates = ((cd[:O] < 2.5) & det).sum(0) + (cd[O:] < 1.2).sum(0)  # as sense_geometry's
     assert (candidates == 0).any()
-    count = obstacle_rows(cx, cy, cd, det, candidates, needs, 2.5, 1.2, d_safe, 0.7, *out)
+    flat = out.reshape(4, W * R, kk)
+    count = obstacle_rows(*(a.reshape(-1, W * R) for a in (cx, cy, cd, det)),
+                          candidates.reshape(-1), needs.reshape(-1), 2.5, 1.2, d_safe, 0.7,
+                          *flat).reshape(W, R)
     want = _rows_reference(cx, cy, cd, det, needs, 2.5, 1.2, d_safe, 0.7, kk)
     assert np.array_equal(count, want[0]) and count.max() >= min(kk, 2) and not count[~needs].any()
     rows = count > 0  # (undefined elsewhere)
@@ -139,7 +142,10 @@ def test_fuse_rows_then_2d_equals_fuse_planar():
     v2d = rng.normal(0, 0.3, (W, R, 2)) * has_2d[..., None]
     fused = rng.random((W, R)) < 0.9
     v = v2d.copy()
-    fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, fused, has_2d, v)
+    WR = W * R
+    fuse_rows_then_2d(count.reshape(WR), *(a.reshape(WR, k) for a in (row_x, row_y, vel_x,
+                                                                       vel_y)),
+                      fused.reshape(WR), has_2d.reshape(WR), v.reshape(WR, 2))
     # reference: fuse_planar on [W, R, k + 1] slots (rows, then the 2-D task)
     ga = np.concatenate([row_x * row_x, has_2d[..., None] * 1.0], -1)
     gb = np.concatenate([row_x * row_y, np.zeros((W, R, 1))], -1)
@@ -190,8 +196,9 @@ def test_task_velocity_2d_equals_the_world_formula():
     slot = rng.integers(0, 5, (8, 3))
     g = world.scenario.gains
     v = np.full((8, 3, 2), np.nan)
-    task_velocity_2d(slot, world.desired_velocity, world.tracking_error, world.est_position,
-                     world.hold_anchor, ref_pos, ref_vel, g.motion, g.hold, g.human, g.memory, v)
+    task_velocity_2d(slot.reshape(-1), *(a.reshape(-1, 2) for a in (
+        world.desired_velocity, world.tracking_error, world.est_position, world.hold_anchor,
+        ref_pos, ref_vel)), g.motion, g.hold, g.human, g.memory, rows(v))
     for s in range(5):
         want = 0.0 if s == 0 else world._velocity_2d(s, ..., ref_pos, ref_vel)
         want = np.broadcast_to(want, v.shape)
@@ -216,7 +223,8 @@ def test_integrate_equals_numpy(disturbed):
     step = want_v + np.where(alive[..., None], w, 0.0) if disturbed else want_v
     want_p = position + step * dt
     new_position = np.empty_like(position)
-    integrate(v_d, alive, w, max_speed, alpha, dt, velocity, position, new_position)
+    integrate(v_d.reshape(-1, 2), alive.reshape(-1), w.reshape(-1, 2), max_speed, alpha, dt,
+              rows(velocity), position.reshape(-1, 2), rows(new_position))
     assert np.array_equal(velocity, want_v) and np.array_equal(new_position, want_p)
     assert (speed > max_speed).any() and not alive.all()
 
@@ -232,7 +240,8 @@ def test_motion_reference_equals_numpy(exact):
     est, true = rng.normal(size=(W, R, 2)), rng.normal(size=(W, R, 2))
     dp, dv, te = np.empty((3, W, R, 2))
     di, tte = np.empty((W, R)), np.full((W, R), np.nan)
-    motion_reference(time, horizon, offset, velocity, est, true, exact, dp, dv, te, di, tte)
+    motion_reference(time, horizon, offset, velocity, rows(est), rows(true), exact, rows(dp),
+                     rows(dv), rows(te), rows(di), rows(tte))
     want_dp = offset + velocity * np.minimum(time, horizon)[:, None, None]
     want_dv = velocity * (time < horizon)[:, None, None]
     want_te = want_dp - est
@@ -256,7 +265,8 @@ def test_update_counters_and_distress_clock_equal_numpy():
     counts = [np.zeros((W, R), np.int64), rng.random((W, R)), rng.random((W, R)),
               np.zeros((W, R), np.int64), ttt.copy()]
     before_sum, before_max = counts[1].copy(), counts[2].copy()
-    update_counters(alive, collided, error, position, target, time, *counts)
+    update_counters(alive.reshape(-1), collided.reshape(-1), error.reshape(-1),
+                    rows(position), target, time, *(rows(c) for c in counts))
     e = np.where(alive, error, 0.0)
     at = np.sqrt(position[..., 0] ** 2 + position[..., 1] ** 2) < 0.5
     assert np.array_equal(counts[0], collided & alive)
@@ -274,7 +284,16 @@ def test_update_counters_and_distress_clock_equal_numpy():
     want_wait = np.where(takes & ~under, t[:, None] - onset, np.nan)
     want_since = np.where(in_distress & ~takes, onset, np.nan)
     wait = np.empty((W, R))
-    distress_clock(t, in_distress, takes, under, since, wait)
+    distress_clock(t, in_distress.reshape(-1), takes.reshape(-1), under.reshape(-1),
+                   rows(since), rows(wait))
     assert np.array_equal(wait, want_wait, equal_nan=True)
     assert np.array_equal(since, want_since, equal_nan=True)
     assert not np.isnan(want_wait).all() and not np.isnan(want_since).all()
+
+
+def test_rows_is_a_view_or_an_error():
+    a = np.zeros((4, 3, 2))
+    rows(a)[5] = 1.0  # world 1, robot 2
+    assert a[1, 2].tolist() == [1.0, 1.0] and a.sum() == 2.0
+    with pytest.raises(ValueError):
+        rows(np.zeros((3, 4, 2)).transpose(1, 0, 2))  # no view merges these axes
