@@ -24,7 +24,7 @@ from hmrcs_marl.nsbc import DAMPING, EPS, RANK_TOL
 
 __all__ = ["rows", "motion_reference", "sense_geometry", "obstacle_rows", "fuse_rows_then_2d",
            "task_velocity_2d", "integrate", "write_observations", "update_counters",
-           "distress_clock"]
+           "distress_clock", "detour_velocity"]
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -405,3 +405,45 @@ def distress_clock(t, in_distress, takes, under_control, since,
         onset = tw if np.isnan(since[i]) else since[i]  # onset now if not waiting yet
         wait[i] = tw - onset if takes[i] and not under_control[i] else np.nan
         since[i] = onset if in_distress[i] and not takes[i] else np.nan
+
+
+
+@_jit
+def detour_velocity(position, desired, visible, obs_x, obs_y, speed, clearance, band, push_gain,
+                    v):  # pragma: no cover - compiled (tested against the numpy formula)
+    """The scripted human's velocity ``v [n, 2]`` (:class:`~hmrcs_marl.human_models.scripted.
+    DetourControl`): ``speed`` towards ``desired [n, 2]`` from ``position [n, 2]``; for each
+    obstacle ``visible [n, O]`` within ``clearance + band``, the inward component along its
+    outward normal removed with weight 1 inside the clearance fading to 0 at ``clearance +
+    band``, and inside the clearance a push ``push_gain · (clearance − d)`` outwards (both
+    summed over the obstacles in index order); then capped at ``speed``."""
+    n, O = visible.shape
+    outer = clearance + band
+    for i in range(n):
+        gx, gy = desired[i, 0] - position[i, 0], desired[i, 1] - position[i, 1]
+        norm = np.sqrt(gx * gx + gy * gy)
+        ux, uy = (gx / norm, gy / norm) if norm > 1e-12 else (0.0, 0.0)
+        vx, vy = speed * ux, speed * uy
+        slide_x = slide_y = push_x = push_y = 0.0
+        for o in range(O):
+            rx, ry = position[i, 0] - obs_x[o], position[i, 1] - obs_y[o]
+            d = np.sqrt(rx * rx + ry * ry)
+            d_pos = max(d, 1e-9)
+            nx, ny = rx / d_pos, ry / d_pos  # outward normal
+            near = visible[i, o] and d < outer
+            w = min(max((outer - d) / band, 0.0), 1.0) if near else 0.0
+            inward = min(vx * nx + vy * ny, 0.0)
+            wi = w * inward
+            push = push_gain * (clearance - d) if near and d < clearance else 0.0
+            if o == 0:
+                slide_x, slide_y, push_x, push_y = wi * nx, wi * ny, push * nx, push * ny
+            else:
+                slide_x += wi * nx
+                slide_y += wi * ny
+                push_x += push * nx
+                push_y += push * ny
+        vx, vy = vx - slide_x, vy - slide_y  # slide: drop the inward part
+        vx, vy = vx + push_x, vy + push_y  # then push out
+        norm = np.sqrt(vx * vx + vy * vy)
+        scale = min(1.0, speed / max(norm, 1e-12))
+        v[i, 0], v[i, 1] = vx * scale, vy * scale

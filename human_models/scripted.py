@@ -25,8 +25,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from hmrcs_marl._kernels import detour_velocity
 from hmrcs_marl.human_models.base import Situation
-from hmrcs_marl.human_models.composed import ComposedHuman, TrapClearedHandBack, unit
+from hmrcs_marl.human_models.composed import ComposedHuman, TrapClearedHandBack
 
 __all__ = ["ScriptedHuman", "DetourControl", "ReactionDelayTrigger"]
 
@@ -63,23 +64,19 @@ class DetourControl:
                   obstacles: np.ndarray) -> np.ndarray:
         """:meth:`velocity` of robots given by ``position``, ``desired`` ``[..., 2]`` and
         ``visible`` ``[..., O]``."""
-        v = self.speed * unit(desired - position)  # [..., 2]
-        rx = position[..., 0, None] - obstacles[:, 0]  # [..., O]
-        ry = position[..., 1, None] - obstacles[:, 1]
-        d = np.sqrt(rx * rx + ry * ry)  # [..., O]
-        d_pos = np.maximum(d, 1e-9)
-        nx, ny = rx / d_pos, ry / d_pos  # outward normals
-        near = visible & (d < self.clearance + self.band)
-        # weight 1 inside the clearance, fading to 0 at clearance + band
-        w = np.where(near, np.clip((self.clearance + self.band - d) / self.band, 0.0, 1.0), 0.0)
-        inward = np.minimum(v[..., 0, None] * nx + v[..., 1, None] * ny, 0.0)  # [..., O] (≤ 0)
-        wi = w * inward
-        push = np.where(near & (d < self.clearance), self.push_gain * (self.clearance - d), 0.0)
-        # slide (drop the inward part), then push out; sums over the obstacles in order
-        v = v - np.stack([_sum_last(wi * nx), _sum_last(wi * ny)], axis=-1)
-        v = v + np.stack([_sum_last(push * nx), _sum_last(push * ny)], axis=-1)
-        speed = np.sqrt((v * v).sum(-1, keepdims=True))
-        return v * np.minimum(1.0, self.speed / np.maximum(speed, 1e-12))
+        # one compiled pass over the robots (hmrcs_marl._kernels.detour_velocity):
+        #   v = speed · (ρ_md − p̂)/‖ρ_md − p̂‖; for each visible obstacle o within c + b
+        #   (c the clearance, b the band), with outward normal n_o = (p̂ − p_o)/‖p̂ − p_o‖:
+        #   v −= w_o min(v·n_o, 0) n_o (slide), w_o = clip((c + b − d_o)/b, 0, 1), and
+        #   v += k_push (c − d_o) n_o inside c (push out); then ‖v‖ ≤ speed
+        shape = position.shape
+        O = visible.shape[-1]
+        v = np.empty((int(np.prod(shape[:-1])), 2))  # [n, 2]
+        detour_velocity(position.reshape(-1, 2), desired.reshape(-1, 2),
+                        visible.reshape(-1, O), np.ascontiguousarray(obstacles[:, 0]),
+                        np.ascontiguousarray(obstacles[:, 1]), self.speed, self.clearance,
+                        self.band, self.push_gain, v)
+        return v.reshape(shape)
 
     def reference(self, s: Situation, driving: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # ρ_hd = p̂ and ρ̇_hd = v: eq 22 then gives exactly v_h = v; computed for the driven
@@ -90,15 +87,6 @@ class DetourControl:
             vel[idx] = self._velocity(s.position[idx], s.desired_position[idx],
                                       s.obstacle_visible[idx], s.obstacle_positions)
         return s.position.copy(), vel
-
-
-def _sum_last(x: np.ndarray) -> np.ndarray:
-    """Sum over the last axis in index order, x[..., 0] + x[..., 1] + ... (as numpy sums a
-    non-last axis; a last-axis reduction sums pairwise)."""
-    out = x[..., 0].copy() if x.shape[-1] else np.zeros(x.shape[:-1])
-    for j in range(1, x.shape[-1]):
-        out += x[..., j]
-    return out
 
 
 class ReactionDelayTrigger(TrapClearedHandBack):

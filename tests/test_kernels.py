@@ -297,3 +297,43 @@ def test_rows_is_a_view_or_an_error():
     assert a[1, 2].tolist() == [1.0, 1.0] and a.sum() == 2.0
     with pytest.raises(ValueError):
         rows(np.zeros((3, 4, 2)).transpose(1, 0, 2))  # no view merges these axes
+
+
+def test_detour_velocity_equals_the_numpy_formula():
+    from hmrcs_marl.human_models.composed import unit
+    from hmrcs_marl.human_models.scripted import DetourControl
+
+    rng = np.random.default_rng(10)
+    n, O, speed, clearance, band, push_gain = 200, 6, 0.6, 1.0, 0.5, 2.0
+    obstacles = rng.uniform(-2, 2, (O, 2))
+    position = rng.uniform(-2.5, 2.5, (n, 2))
+    position[0] = obstacles[0]  # on an obstacle: d = 0
+    desired = position + rng.normal(0, 2, (n, 2))
+    desired[1] = position[1]  # already there: no direction
+    visible = rng.random((n, O)) < 0.7
+    # the formula (as it was written in numpy)
+    v = speed * unit(desired - position)
+    rx, ry = position[:, 0, None] - obstacles[:, 0], position[:, 1, None] - obstacles[:, 1]
+    d = np.sqrt(rx * rx + ry * ry)
+    d_pos = np.maximum(d, 1e-9)
+    nx, ny = rx / d_pos, ry / d_pos
+    near = visible & (d < clearance + band)
+    w = np.where(near, np.clip((clearance + band - d) / band, 0.0, 1.0), 0.0)
+    wi = w * np.minimum(v[:, 0, None] * nx + v[:, 1, None] * ny, 0.0)
+    push = np.where(near & (d < clearance), push_gain * (clearance - d), 0.0)
+
+    def in_order(x):  # Σ over obstacles in index order
+        out = x[:, 0].copy()
+        for j in range(1, O):
+            out += x[:, j]
+        return out
+
+    v = v - np.stack([in_order(wi * nx), in_order(wi * ny)], -1)
+    v = v + np.stack([in_order(push * nx), in_order(push * ny)], -1)
+    want = v * np.minimum(1.0, speed / np.maximum(np.sqrt((v * v).sum(-1, keepdims=True)),
+                                                  1e-12))
+    control = DetourControl(speed, clearance, band, push_gain)
+    control.speed, control.clearance = speed, clearance
+    got = control._velocity(position, desired, visible, obstacles)
+    assert np.array_equal(got, want)
+    assert (push > 0).any() and (wi < 0).any() and (got[1] == 0).all()
