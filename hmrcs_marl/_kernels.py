@@ -24,7 +24,8 @@ from hmrcs_marl.nsbc import DAMPING, EPS, RANK_TOL
 
 __all__ = ["rows", "motion_reference", "sense_geometry", "obstacle_rows", "fuse_rows_then_2d",
            "task_velocity_2d", "integrate", "write_observations", "update_counters",
-           "distress_clock", "detour_velocity"]
+           "distress_clock", "detour_velocity", "latch_hold_anchor",
+           "tracking_safety_reward"]
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -447,3 +448,27 @@ def detour_velocity(position, desired, visible, obs_x, obs_y, speed, clearance, 
         norm = np.sqrt(vx * vx + vy * vy)
         scale = min(1.0, speed / max(norm, 1e-12))
         v[i, 0], v[i, 1] = vx * scale, vy * scale
+
+
+
+@_jit
+def latch_hold_anchor(hold_modes, mode, previous_mode, position,
+                      hold_anchor):  # pragma: no cover - compiled (tested against numpy)
+    """``hold_anchor [WR, 2] = position`` for the robots entering a hold mode (``hold_modes
+    [M]`` marks them) this step: a hold mode now, and not the same hold mode as before."""
+    for i in range(mode.size):
+        m, p = mode[i], previous_mode[i]
+        if hold_modes[m] and not (hold_modes[p] and m == p):
+            hold_anchor[i, 0], hold_anchor[i, 1] = position[i, 0], position[i, 1]
+
+
+@_jit
+def tracking_safety_reward(true_tracking_error, min_obstacle_distance, dt, tracking_scale, k_r,
+                           d_safe, safety_penalty,
+                           out):  # pragma: no cover - compiled (tested against numpy)
+    """Eq 24-26 per robot ``out [WR]``: ``−scale · tanh(eᵀe Δt − k_r) − penalty·[d < d_safe]``
+    (``true_tracking_error``, ``min_obstacle_distance [WR]``)."""
+    for i in range(out.size):
+        e = true_tracking_error[i]
+        r1 = -tracking_scale * np.tanh(e * e * dt - k_r)
+        out[i] = r1 + (-safety_penalty if min_obstacle_distance[i] < d_safe else 0.0)

@@ -32,11 +32,13 @@ import numpy as np
 from hmrcs_marl._kernels import (
     fuse_rows_then_2d,
     integrate,
+    latch_hold_anchor,
     motion_reference,
     obstacle_rows,
     rows,
     sense_geometry,
     task_velocity_2d,
+    tracking_safety_reward,
 )
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.estimation import BatchedKalmanFilter, FilterpyBank, measure_uwb
@@ -387,9 +389,9 @@ class World:
         """
         sc = self.scenario
         mode = np.asarray(mode, dtype=np.int64)
-        entering_hold = self.hold_modes[mode] & ~(self.hold_modes[self.mode] & (mode == self.mode))
-        if entering_hold.any():
-            np.copyto(self.hold_anchor, self.est_position, where=entering_hold[..., None])
+        # robots entering a hold mode keep the position it began at
+        latch_hold_anchor(self.hold_modes, mode.reshape(-1), self.mode.reshape(-1),
+                          self.est_position.reshape(-1, 2), rows(self.hold_anchor))
         self.mode = mode
         v_d = self.fused_reference(mode, ref_pos, ref_vel)  # [W, R, 2]
         self.fused_velocity = v_d
@@ -424,9 +426,10 @@ class World:
     def reward(self) -> np.ndarray:
         """Eq 24-26 per robot ``[W, R]``: ``−15 tanh(eᵀe Δt − k_r) − 12·[inside d_safe]``."""
         rw = self.scenario.reward
-        e2 = self.true_tracking_error**2
-        r1 = -rw.tracking_scale * np.tanh(e2 * self.dt - rw.k_r)
-        r2 = np.where(self.min_obstacle_distance < self.scenario.safety.d_safe,
-                      -rw.safety_penalty, 0.0)
-        return r1 + r2
+        out = np.empty(self.alive.shape)  # [W, R], one compiled pass (hmrcs_marl._kernels)
+        tracking_safety_reward(self.true_tracking_error.reshape(-1),
+                               self.min_obstacle_distance.reshape(-1), self.dt,
+                               rw.tracking_scale, rw.k_r, self.scenario.safety.d_safe,
+                               rw.safety_penalty, rows(out))
+        return out
 

@@ -337,3 +337,24 @@ def test_detour_velocity_equals_the_numpy_formula():
     got = control._velocity(position, desired, visible, obstacles)
     assert np.array_equal(got, want)
     assert (push > 0).any() and (wi < 0).any() and (got[1] == 0).all()
+
+
+def test_hold_anchor_and_reward_kernels_equal_numpy():
+    from hmrcs_marl._kernels import latch_hold_anchor, tracking_safety_reward
+
+    rng = np.random.default_rng(11)
+    W, R, M = 20, 3, 5
+    hold_modes = np.array([False, True, False, True, False])
+    mode, previous = rng.integers(0, M, (W, R)), rng.integers(0, M, (W, R))
+    position, anchor = rng.normal(size=(W, R, 2)), rng.normal(size=(W, R, 2))
+    entering = hold_modes[mode] & ~(hold_modes[previous] & (mode == previous))
+    want = np.where(entering[..., None], position, anchor)
+    latch_hold_anchor(hold_modes, mode.reshape(-1), previous.reshape(-1),
+                      position.reshape(-1, 2), rows(anchor))
+    assert np.array_equal(anchor, want) and entering.any() and not entering.all()
+    error, nearest = rng.uniform(0, 3, (W, R)), rng.uniform(0, 2, (W, R))
+    out = np.empty((W, R))
+    tracking_safety_reward(error.reshape(-1), nearest.reshape(-1), 0.05, 15.0, 0.1, 1.0, 12.0,
+                           rows(out))
+    want = -15.0 * np.tanh(error ** 2 * 0.05 - 0.1) + np.where(nearest < 1.0, -12.0, 0.0)
+    np.testing.assert_allclose(out, want, rtol=0, atol=1e-12)  # (numpy may use its own tanh)
