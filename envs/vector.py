@@ -106,7 +106,7 @@ class HMRCSVectorEnv:
     def _validate(self, actions: Any) -> np.ndarray:
         a = np.asarray(actions)
         shape = (self.num_worlds, self.num_robots)
-        if a.shape != shape or not np.issubdtype(a.dtype, np.integer):
+        if a.shape != shape or a.dtype.kind not in "iu":  # (np.issubdtype: ~10 us)
             raise ValueError(f"HMRCSVectorEnv: actions must be an integer array of shape {shape},"
                              f" got {a.dtype} {a.shape}")
         k = self.single_action_space.n

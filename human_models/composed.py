@@ -151,7 +151,7 @@ class ComposedHuman(HumanModel):
         if self.driving.any():
             ref_pos, ref_vel = self.control.reference(s, self.driving)
         else:
-            ref_pos, ref_vel = np.zeros_like(s.position), np.zeros_like(s.position)
+            ref_pos, ref_vel = np.zeros((2, *s.position.shape))
         status = np.where(self.driving, HUMAN, np.where(s.in_distress, DECIDING, IDLE))
         info = getattr(self.trigger, "info", dict)()
         return OperatorCommand(status=status.astype(np.int8), reference_position=ref_pos,
