@@ -33,6 +33,8 @@ _jit = numba.njit(cache=True, nogil=True)
 def rows(a: np.ndarray) -> np.ndarray:
     """``a [W, R, ...]`` with its world and robot axes merged, ``[W·R, ...]``: a view (the
     kernels write through it), or a ``ValueError`` if ``a``'s layout allows none."""
+    if a.flags.c_contiguous:  # (the usual case, and the cheap check)
+        return a.reshape(-1, *a.shape[2:])
     v = a.view()
     try:
         v.shape = (-1, *a.shape[2:])
