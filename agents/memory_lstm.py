@@ -180,7 +180,7 @@ class NumpyBiLSTM:
     """:meth:`PeepholeBiLSTM.forward` on numpy arrays, for the per-step reload: one compiled
     kernel (numba) runs the whole bidirectional recurrence. A torch call costs a few µs of
     dispatch per operation, and so does a numpy call: for one 6-sample window that overhead
-    was most of the time (~100 calls, measured 0.15–0.25 ms; the kernel takes ~0.03 ms). Built
+    was most of the time (~100 calls, measured 0.15–0.25 ms; the kernel takes ~0.08 ms). Built
     once from :meth:`PeepholeBiLSTM.numpy_weights` (build it again after training or loading);
     a test checks it agrees with the torch forward.
 

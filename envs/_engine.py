@@ -31,7 +31,8 @@ __all__ = ["Engine", "observation_layout"]
 
 
 def observation_layout(scenario: Scenario) -> list[tuple[str, int, str]]:
-    """``(name, size, description)`` of each observation block, in order."""
+    """``(name, size, description)`` of each observation block, in order (the order
+    :func:`hmrcs_marl._kernels.write_observations` writes; a test checks the two agree)."""
     O, R, M = len(scenario.obstacles), len(scenario.robots), len(scenario.mode_names)
     return [
         ("position", 2, "estimated position P_i (m), eq 9"),
@@ -73,10 +74,6 @@ class Engine:
         ends = np.cumsum([size for _, size, _ in self.layout])
         self._block = {name: slice(e - size, e) for (name, size, _), e in zip(self.layout, ends)}
         self.counters = EpisodeCounters(num_worlds, self.num_robots)
-        self._other = ~np.eye(self.num_robots, dtype=bool)
-        # flat index into [W, R, D] observations of each robot's first mode column  [W, R]
-        self._mode_col = (np.arange(num_worlds * self.num_robots).reshape(num_worlds, -1)
-                          * self.obs_dim + self._block["mode"].start)
 
     # ------------------------------------------------------------------ reset
     @staticmethod
@@ -260,7 +257,7 @@ class Engine:
         distances are clipped at it, the mode is one-hot (none before the first step)."""
         w, sc = self.world, self.scenario
         obs = np.empty((*w.alive.shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
-        cx, cy, cd = w._candidates  # [O + R, W, R]
+        cd = w._candidates[2]  # [O + R, W, R] ‖p̂ − p_c‖ (see World.sense)
         O, WR = w.num_obstacles, w.alive.size
         write_observations(w.est_position.reshape(WR, 2), w.potential.reshape(WR),
                            cd.reshape(-1, WR),

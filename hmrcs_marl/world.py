@@ -54,11 +54,6 @@ _NULL, _MOTION, _HOLD, _HUMAN, _MEMORY = range(5)
 _FIRST_OBSTACLE = 5
 
 
-def _norm(x: np.ndarray) -> np.ndarray:
-    """Euclidean norm over the last axis (cheaper than np.linalg.norm on small arrays)."""
-    return np.sqrt((x * x).sum(axis=-1))
-
-
 def _min_last(x: np.ndarray) -> np.ndarray:
     """Minimum over the (short) last axis, ``inf`` if it is empty. On an obstacle-major array
     (see :meth:`World.sense`) the reduction runs over contiguous ``[W, R]`` slabs."""
@@ -330,13 +325,13 @@ class World:
         cx, cy, cd = self._candidates  # [C, W, R]: p̂ − p_c and ‖p̂ − p_c‖ (see sense)
         W, R, C, O = self.num_worlds, self.num_robots, cd.shape[0], self.num_obstacles
         k = min(sc.safety.max_obstacle_rows, C)
-        rows = np.empty((4, W * R, k))  # row_x, row_y, vel_x, vel_y
+        out = np.empty((4, W * R, k))  # row_x, row_y, vel_x, vel_y
         count = obstacle_rows(cx.reshape(C, W * R), cy.reshape(C, W * R), cd.reshape(C, W * R),
                               self.detected.transpose(2, 0, 1).reshape(O, W * R),
                               self._row_candidates.reshape(-1), needs.reshape(-1),
                               sc.safety.activation_radius, sc.safety.robot_activation_radius,
-                              self._cand_safe, sc.gains.obstacle, *rows)
-        row_x, row_y, vel_x, vel_y = rows.reshape(4, W, R, k)
+                              self._cand_safe, sc.gains.obstacle, *out)
+        row_x, row_y, vel_x, vel_y = out.reshape(4, W, R, k)
         return count.reshape(W, R), row_x, row_y, vel_x, vel_y
 
     def fused_reference(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray):
