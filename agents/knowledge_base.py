@@ -501,8 +501,8 @@ class KnowledgeBaseAgent:
 
     def control(self, windows: np.ndarray, situation: int) -> np.ndarray:
         """One situation's LSTM controls ``[n, 2]`` (situation frame) for Γ windows
-        ``[n, l_s, 5]`` (the numpy forward of the same weights: per step, torch's dispatch
-        would dominate)."""
+        ``[n, l_s, 5]`` (:class:`NumpyBiLSTM`, the compiled forward of the same weights: per
+        step, torch's dispatch would dominate)."""
         lstm = self._numpy_lstms.get(situation)
         if lstm is None:
             lstm = self._numpy_lstms[situation] = NumpyBiLSTM(

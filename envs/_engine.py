@@ -257,11 +257,13 @@ class Engine:
         distances are clipped at it, the mode is one-hot (none before the first step)."""
         w, sc = self.world, self.scenario
         obs = np.empty((*w.alive.shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
-        cd = w._candidates[2]  # [O + R, W, R] ‖p̂ − p_c‖ (see World.sense)
-        O, WR = w.num_obstacles, w.alive.size
+        WR = w.alive.size
+        # World.sense stores the [W, R, ·] geometry obstacle-major: these are [·, W·R] views
+        obstacle_distance = w.obstacle_distance.transpose(2, 0, 1).reshape(-1, WR)
+        visible = w.obstacle_visible.transpose(2, 0, 1).reshape(-1, WR)
+        robot_distance = w.robot_distance.transpose(2, 0, 1).reshape(-1, WR)
         write_observations(w.est_position.reshape(WR, 2), w.potential.reshape(WR),
-                           cd.reshape(-1, WR),
-                           w.obstacle_visible.transpose(2, 0, 1).reshape(O, WR),
+                           obstacle_distance, visible, robot_distance,
                            w.tracking_error.reshape(WR, 2),
                            np.minimum(w.time / sc.scenario.horizon, 1.0),
                            self.prev_mode.reshape(WR), sc.sensing.sensor_range, obs)

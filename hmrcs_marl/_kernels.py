@@ -1,14 +1,16 @@
-"""Compiled (numba) kernels of the world's per-step geometry and NSBC fusion.
+"""Compiled (numba) kernels of the per-step work of :class:`~hmrcs_marl.world.World`, the
+env engine and the scripted human.
 
-:class:`~hmrcs_marl.world.World` is batched numpy everywhere except in three places where a
-step of many worlds was ~100 numpy calls over short axes: the obstacle geometry of
-:meth:`~hmrcs_marl.world.World.sense`, the selection of each robot's active obstacle rows
-(eq 19-20) and the fusion (eq 7-8) of those rows with the 2-D task below them. Each kernel is
-one pass over ``[candidates, worlds, robots]`` (obstacle-major, as the world stores its
-geometry), and computes exactly what the numpy formulas it replaces computed, in the same
-order of operations, so results are the same bit for bit (no fast-math: no reassociation, no
-fused multiply-add). The numpy references stay: :func:`hmrcs_marl.world.potential_field` and
-:func:`hmrcs_marl.nsbc.fuse_planar`, and the tests check the kernels against them.
+A step of many worlds was ~150 numpy calls over short axes (3 robots, 8 obstacles, 2
+components); each kernel here replaces a run of them with one pass: the sensing geometry and
+the motion task's reference, the obstacle-row selection (eq 19-20), the fusion of those rows
+with the 2-D task below them (eq 7-8), each robot's 2-D task velocity, the hold-anchor latch,
+the kinematics, the reward (eq 24-26), the observation rows, the episode counters, the
+decision-waiting clock and the scripted human's detour. Each computes exactly what the numpy
+formula it replaced computed, in the same order of operations, so results are the same bit
+for bit (no fast-math: no reassociation, no fused multiply-add); ``tests/test_kernels.py``
+checks each against that formula, and the numpy references that are public stay
+(:func:`hmrcs_marl.world.potential_field`, :func:`hmrcs_marl.nsbc.fuse_planar`).
 
 Loops run over worlds and robots *inside* compiled code; nothing here is called per robot
 from Python. Per-robot arrays are passed with the world and robot axes merged (``WR = W·R``,
@@ -122,12 +124,13 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
             d = cd[o, i]
             known = detected[o, i] | (t[i] <= sensor_range)
             detected[o, i] = known
-            visible[o, i] = known & (d <= sensor_range)
+            seen = known & (d <= sensor_range)
+            visible[o, i] = seen
             q = 1.0 / max(d, 1e-3) - inv_influence  # ½ λ (1/d − 1/d_o)², within d_o
             u[o, i] = q * q * half_gain if known & (d <= influence_radius) else 0.0
             min_distance[i] = min(min_distance[i], t[i])
             nearest_detected[i] = min(nearest_detected[i], d if known else np.inf)
-            near_obstacle[i] |= known & (d <= sensor_range) & (d < activation_radius)
+            near_obstacle[i] |= seen & (d < activation_radius)
             candidates[i] += known & (d < activation_radius)
     # Σ_o in numpy's order for a contiguous row (as hmrcs_marl.world._sum_last): sequential
     # below 8 terms, else 8 running sums added pairwise, then the rest
@@ -294,11 +297,11 @@ def fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, fused, has_2d,
 @_jit
 def task_velocity_2d(slot, desired_velocity, tracking_error, position, hold_anchor, ref_pos,
                      ref_vel, motion_gain, hold_gain, human_gain, memory_gain,
-                     v):  # pragma: no cover - compiled (tested against World._velocity_2d)
-    """Each robot's own velocity ``v [WR, 2]`` of the 2-D task in bank ``slot [WR]``
-    (J = I): 0 (null), motion ``ρ̇_md + Λ_m (ρ_md − p̂)`` (eq 18), hold ``Λ_hold (p_anchor −
-    p̂)``, human / memory ``ρ̇ + Λ (ρ − p̂)`` with the operator's reference (eq 22); as
-    :meth:`hmrcs_marl.world.World._velocity_2d`, then ``+ 0.0`` (−0 → +0, as the fusion's)."""
+                     v):  # pragma: no cover - compiled (tested against numpy)
+    """Each robot's own velocity ``v [WR, 2]`` of its 2-D task ``slot [WR]`` (J = I; slots as
+    :data:`hmrcs_marl.world.BANK_TASKS`): 0 null, 1 motion ``ρ̇_md + Λ_m (ρ_md − p̂)``
+    (eq 18), 2 hold ``Λ_hold (p_anchor − p̂)``, 3 human / 4 memory ``ρ̇ + Λ (ρ − p̂)`` with the
+    operator's reference (eq 22); then ``+ 0.0`` (−0 → +0, as the fusion's)."""
     for i in range(slot.size):
         s = slot[i]
         for a in range(2):
@@ -340,14 +343,15 @@ def integrate(v_d, alive, disturbance, max_speed, alpha, dt, velocity, position,
 
 
 @_jit
-def write_observations(position, potential, cd, visible, tracking_error, time_fraction,
-                       prev_mode, sensor_range, obs):  # pragma: no cover - compiled (tested)
+def write_observations(position, potential, obstacle_distance, visible, robot_distance,
+                       tracking_error, time_fraction, prev_mode, sensor_range,
+                       obs):  # pragma: no cover - compiled (tested against numpy)
     """The observation rows ``obs [W, R, D]`` (float32) in the layout of
     :func:`hmrcs_marl.envs._engine.observation_layout`, in one pass: p̂ ``position [WR, 2]``,
-    ``potential [WR]``, the obstacle distances ``cd[:O]`` (sensor range where not
+    ``potential [WR]``, the ``obstacle_distance [O, WR]`` (sensor range where not
     ``visible [O, WR]``), ``tracking_error [WR, 2]``, ``time_fraction [W]``, the one-hot
-    of ``prev_mode [WR]`` (none where < 0), the other robots' distances ``cd[O:]`` clipped
-    at the sensor range."""
+    of ``prev_mode [WR]`` (none where < 0), the other robots' ``robot_distance [R, WR]``
+    clipped at the sensor range."""
     W, R, D = obs.shape
     O = visible.shape[0]
     M = D - 6 - O - (R - 1)
@@ -366,12 +370,13 @@ def write_observations(position, potential, cd, visible, tracking_error, time_fr
                 rows[i, 6 + O + prev_mode[i]] = 1.0
     for o in range(O):  # the obstacle columns, one contiguous [W·R] row of cd at a time
         for i in range(W * R):
-            rows[i, 3 + o] = cd[o, i] if visible[o, i] else rng32
+            rows[i, 3 + o] = obstacle_distance[o, i] if visible[o, i] else rng32
     for j in range(R):  # the other robots' columns
         for i in range(W * R):
             r = i % R
             if j != r:
-                rows[i, 6 + O + M + (j if j < r else j - 1)] = min(cd[O + j, i], sensor_range)
+                rows[i, 6 + O + M + (j if j < r else j - 1)] = min(robot_distance[j, i],
+                                                                   sensor_range)
 
 
 @_jit
@@ -408,7 +413,6 @@ def distress_clock(t, in_distress, takes, under_control, since,
         onset = tw if np.isnan(since[i]) else since[i]  # onset now if not waiting yet
         wait[i] = tw - onset if takes[i] and not under_control[i] else np.nan
         since[i] = onset if in_distress[i] and not takes[i] else np.nan
-
 
 
 @_jit
@@ -450,7 +454,6 @@ def detour_velocity(position, desired, visible, obs_x, obs_y, speed, clearance, 
         norm = np.sqrt(vx * vx + vy * vy)
         scale = min(1.0, speed / max(norm, 1e-12))
         v[i, 0], v[i, 1] = vx * scale, vy * scale
-
 
 
 @_jit

@@ -42,16 +42,13 @@ from hmrcs_marl._kernels import (
 )
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.estimation import BatchedKalmanFilter, FilterpyBank, measure_uwb
-from hmrcs_marl.nsbc import fuse
 from hmrcs_marl.streams import WorldStreams
 
 __all__ = ["World", "potential_field", "BANK_TASKS"]
 
-# Task bank layout: slot 0 is the null task (zero Jacobian), then the 2-D tasks, then the
-# obstacle rows nearest first.
+# The 2-D tasks by slot (slot 0: none), as hmrcs_marl._kernels.task_velocity_2d numbers them.
 BANK_TASKS = ("null", "motion", "hold", "human", "memory")
-_NULL, _MOTION, _HOLD, _HUMAN, _MEMORY = range(5)
-_FIRST_OBSTACLE = 5
+_NULL = 0
 
 
 def _min_last(x: np.ndarray) -> np.ndarray:
@@ -138,7 +135,6 @@ class World:
         self._n_normal = (4 if sc.uwb.enabled else 0) + (2 if sc.dynamics.disturbance_std else 0)
         self._noise = WorldStreams(W, R, self._n_normal, 1 if sc.uwb.enabled else 0)
         self._eye_other = ~np.eye(R, dtype=bool)  # [R, R]
-        self._grid = (np.arange(W)[:, None, None], np.arange(R)[None, :, None])
         self._obs_x, self._obs_y = self.obstacles[:, 0].copy(), self.obstacles[:, 1].copy()  # [O]
         # d_safe of each obstacle candidate: the static obstacles, then the robots  [O + R]
         self._cand_safe = np.concatenate([np.full(O, sc.safety.d_safe),
@@ -147,26 +143,20 @@ class World:
 
     # ------------------------------------------------------------------ setup
     def _build_mode_table(self) -> None:
-        """Each mode's stack as a row of task-bank slots, obstacle expanded to K rows."""
-        k = self.scenario.safety.max_obstacle_rows
-        named = {"motion": [_MOTION], "hold": [_HOLD], "human": [_HUMAN], "memory": [_MEMORY],
-                 "obstacle": list(range(_FIRST_OBSTACLE, _FIRST_OBSTACLE + k))}
-        rows = [[s for task in stack for s in named[task]] for stack in self.scenario.mode_stacks]
-        depth = max(len(r) for r in rows)
-        self.mode_table = np.array([r + [_NULL] * (depth - len(r)) for r in rows])  # [M, L]
-        self.bank_size = _FIRST_OBSTACLE + k
-        self.hold_modes = np.array(["hold" in s for s in self.scenario.mode_stacks])  # [M]
-        # per mode: its first 2-D task (a bank slot, _NULL if none) and whether the stack
-        # starts with it. A 2-D task has J = I: nothing below it gets any null space, and
-        # nothing above it but (possibly inactive) obstacle rows.
-        two_d = [next((s for s in r if _NULL < s < _FIRST_OBSTACLE), _NULL) for r in rows]
-        self.mode_first_2d = np.array(two_d)  # [M]
-        self.mode_leads_2d = np.array([r[0] == t != _NULL for r, t in zip(rows, two_d)])  # [M]
-        # per mode: the stack above its first 2-D task is the obstacle rows alone (OT, WT, ...)
-        obstacle_rows = list(range(_FIRST_OBSTACLE, _FIRST_OBSTACLE + k))
-        self.mode_rows_first = np.array(  # [M]
-            [r[:r.index(t) if t != _NULL else len(r)] in ([], obstacle_rows)
-             for r, t in zip(rows, two_d)])
+        """Per mode: its first 2-D task (a ``BANK_TASKS`` slot, 0 if none), whether the stack
+        starts with it, and whether it holds.
+
+        A stack lists each task once (the scenario validates it) and obstacle avoidance is the
+        only task that is not 2-D, so from the top a stack is: maybe the obstacle rows, then
+        its first 2-D task. That task has J = I (full rank): nothing below it gets any null
+        space. So a stack that starts with it executes it alone, and the others are the
+        obstacle rows fused with it (or alone, if there is none): see
+        :meth:`fused_reference`."""
+        stacks = self.scenario.mode_stacks
+        first = [next((t for t in s if t != "obstacle"), "null") for s in stacks]
+        self.mode_first_2d = np.array([BANK_TASKS.index(t) for t in first])  # [M]
+        self.mode_leads_2d = np.array([s[0] != "obstacle" for s in stacks])  # [M]
+        self.hold_modes = np.array(["hold" in s for s in stacks])  # [M]
 
     def _alloc(self) -> None:
         W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
@@ -299,79 +289,47 @@ class World:
             self.nearest_robot_distance = _min_last(trd)  # [W, R] (true)
 
     # ------------------------------------------------------------------ tasks
-    def _velocity_2d(self, slot: int, idx, ref_pos: np.ndarray, ref_vel: np.ndarray):
-        """Own velocity ``[..., 2]`` of the 2-D bank task ``slot`` (J = I) for robots ``idx``
-        (an index into the ``[W, R]`` axes; ``...`` for all)."""
-        g = self.scenario.gains
-        if slot == _MOTION:
-            return self.desired_velocity[idx] + g.motion * self.tracking_error[idx]
-        p = self.est_position[idx]
-        if slot == _HOLD:
-            return g.hold * (self.hold_anchor[idx] - p)
-        gain = g.human if slot == _HUMAN else g.memory
-        return ref_vel[idx] + gain * (ref_pos[idx] - p)
-
     def _obstacle_rows(self, needs: np.ndarray):
         """The active obstacle rows (eq 19-20) of the robots ``needs`` ``[W, R]`` marks.
 
         Candidates: the detected static obstacles within the activation radius, then the other
         robots within theirs; the ``k`` nearest, nearest first (ties by candidate index).
-        Returns ``(count, row_x, row_y, vel_x, vel_y)``: the ``[W, R]`` number of active rows
-        (0 where not marked) and the components ``[W, R, k]`` of the unit rows
-        ``(p̂ − p_o)ᵀ/‖p̂ − p_o‖`` and of ``J⁺σ``, zero beyond ``count`` (undefined where not
-        marked). One compiled pass: :func:`hmrcs_marl._kernels.obstacle_rows`.
+        Returns ``(count, row_x, row_y, vel_x, vel_y)`` on the merged world-robot axis: the
+        ``[W·R]`` number of active rows (0 where not marked) and the components ``[W·R, k]``
+        of the unit rows ``(p̂ − p_o)ᵀ/‖p̂ − p_o‖`` and of ``J⁺σ``, zero beyond ``count``
+        (undefined where it is 0). One compiled pass: :func:`hmrcs_marl._kernels.obstacle_rows`.
         """
         sc = self.scenario
         cx, cy, cd = self._candidates  # [C, W, R]: p̂ − p_c and ‖p̂ − p_c‖ (see sense)
         W, R, C, O = self.num_worlds, self.num_robots, cd.shape[0], self.num_obstacles
         k = min(sc.safety.max_obstacle_rows, C)
-        out = np.empty((4, W * R, k))  # row_x, row_y, vel_x, vel_y
+        row_x, row_y, vel_x, vel_y = out = np.empty((4, W * R, k))
         count = obstacle_rows(cx.reshape(C, W * R), cy.reshape(C, W * R), cd.reshape(C, W * R),
                               self.detected.transpose(2, 0, 1).reshape(O, W * R),
                               self._row_candidates.reshape(-1), needs.reshape(-1),
                               sc.safety.activation_radius, sc.safety.robot_activation_radius,
                               self._cand_safe, sc.gains.obstacle, *out)
-        row_x, row_y, vel_x, vel_y = out.reshape(4, W, R, k)
-        return count.reshape(W, R), row_x, row_y, vel_x, vel_y
+        return count, row_x, row_y, vel_x, vel_y
 
     def fused_reference(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray):
         """The NSBC composite velocity ``[W, R, 2]`` for each robot's mode (eq 7-8).
 
-        A stack whose first non-zero task is 2-D (J = I, full rank) executes that task alone:
-        its projector is exactly I, so nothing below it gets any null space (``v = v_2d``). Only
-        the robots with active obstacle rows above their first 2-D task are fused: their active
-        rows, nearest first, then that task (inactive, zero rows add and remove nothing), in
-        one compiled pass (:func:`hmrcs_marl._kernels.fuse_rows_then_2d`, which is
-        :func:`~hmrcs_marl.nsbc.fuse_planar` per robot). Stacks of other shapes are fused whole,
-        from the task bank (slot 0 null, the 2-D tasks, the obstacle rows).
+        A stack that starts with its first 2-D task (J = I, full rank) executes that task
+        alone: its projector is exactly I, so nothing below it gets any null space
+        (``v = v_2d``). The others (see :meth:`_build_mode_table`) are their active obstacle
+        rows, nearest first, then that task (inactive, zero rows add and remove nothing),
+        fused in one compiled pass (:func:`hmrcs_marl._kernels.fuse_rows_then_2d`, which is
+        :func:`~hmrcs_marl.nsbc.fuse_planar` per robot).
         """
-        first = self.mode_first_2d[mode]  # [W, R] bank slot of each robot's first 2-D task
+        first = self.mode_first_2d[mode]  # [W, R] slot of each robot's first 2-D task
         g = self.scenario.gains
         v = np.empty(self.est_position.shape)  # [W, R, 2] that task's own velocity (0 if none)
         task_velocity_2d(first.reshape(-1), *(a.reshape(-1, 2) for a in (
             self.desired_velocity, self.tracking_error, self.est_position, self.hold_anchor,
             ref_pos, ref_vel)), g.motion, g.hold, g.human, g.memory, rows(v))
         count, row_x, row_y, vel_x, vel_y = self._obstacle_rows(~self.mode_leads_2d[mode])
-        has_rows = count > 0  # [W, R]
-        simple = self.mode_rows_first[mode] & has_rows  # rows, then the first 2-D task
-        WR, k = count.size, row_x.shape[-1]
-        fuse_rows_then_2d(count.reshape(WR), row_x.reshape(WR, k), row_y.reshape(WR, k),
-                          vel_x.reshape(WR, k), vel_y.reshape(WR, k), simple.reshape(WR),
-                          (first != _NULL).reshape(WR), v.reshape(WR, 2))
-        other = has_rows & ~simple
-        if other.any():  # other stack shapes: the whole stack from the task bank
-            wi, ri = np.nonzero(other)  # [n']
-            k = self.scenario.safety.max_obstacle_rows
-            jac = np.zeros((len(wi), self.bank_size, 2, 2))  # [n', B, 2, 2]
-            bank_v = np.zeros((len(wi), self.bank_size, 2))  # [n', B, 2]
-            jac[:, _MOTION:_FIRST_OBSTACLE] = np.eye(2)
-            for slot in range(_MOTION, _FIRST_OBSTACLE):
-                bank_v[:, slot] = self._velocity_2d(slot, (wi, ri), ref_pos, ref_vel)
-            obstacle = slice(_FIRST_OBSTACLE, _FIRST_OBSTACLE + min(row_x.shape[-1], k))
-            jac[:, obstacle, 0, 0], jac[:, obstacle, 0, 1] = row_x[wi, ri], row_y[wi, ri]
-            bank_v[:, obstacle, 0], bank_v[:, obstacle, 1] = vel_x[wi, ri], vel_y[wi, ri]
-            slots, i = self.mode_table[mode[wi, ri]], np.arange(len(wi))[:, None]
-            v[wi, ri] = fuse(jac[i, slots], bank_v[i, slots])
+        fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, count > 0,
+                          first.reshape(-1) != _NULL, rows(v))
         return v
 
     # ------------------------------------------------------------------ step

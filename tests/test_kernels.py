@@ -183,10 +183,10 @@ def test_observations_equal_the_numpy_layout():
     assert w.obstacle_visible.any() and not w.obstacle_visible.all()
 
 
-def test_task_velocity_2d_equals_the_world_formula():
+def test_task_velocity_2d_equals_the_task_formulas():
     from hmrcs_marl._kernels import task_velocity_2d
     from hmrcs_marl.config import load_scenario
-    from hmrcs_marl.world import World
+    from hmrcs_marl.world import BANK_TASKS, World
 
     world = World(load_scenario("paper_sim"), 8)
     world.reset()
@@ -199,11 +199,18 @@ def test_task_velocity_2d_equals_the_world_formula():
     task_velocity_2d(slot.reshape(-1), *(a.reshape(-1, 2) for a in (
         world.desired_velocity, world.tracking_error, world.est_position, world.hold_anchor,
         ref_pos, ref_vel)), g.motion, g.hold, g.human, g.memory, rows(v))
-    for s in range(5):
-        want = 0.0 if s == 0 else world._velocity_2d(s, ..., ref_pos, ref_vel)
-        want = np.broadcast_to(want, v.shape)
+    p = world.est_position
+    by_slot = {  # BANK_TASKS order: null, motion (eq 18), hold, human (eq 22), memory
+        0: np.zeros_like(p),
+        1: world.desired_velocity + g.motion * world.tracking_error,
+        2: g.hold * (world.hold_anchor - p),
+        3: ref_vel + g.human * (ref_pos - p),
+        4: ref_vel + g.memory * (ref_pos - p),
+    }
+    for s, want in by_slot.items():
         assert np.array_equal(v[slot == s], want[slot == s])
     assert len(np.unique(slot)) == 5
+    assert BANK_TASKS == ("null", "motion", "hold", "human", "memory")
 
 
 @pytest.mark.parametrize("disturbed", [False, True])
