@@ -1,8 +1,18 @@
 """Scenario configuration: frozen, validated dataclasses loaded from TOML.
 
-A scenario file has one table per section below. Every field is typed; loading rejects unknown
-keys, wrong types, non-positive gains or radii, unknown task names and empty priority orders with
-a :class:`ScenarioError` that names the file and the field (``paper_sim.toml: safety.d_safe: ...``).
+A scenario file has one table per section below. Every field is typed. Loading raises a
+:class:`ScenarioError` that names the file and the field (``paper_sim.toml: safety.d_safe: ...``)
+for a file that cannot be read or is not UTF-8 text, unknown keys, wrong types, non-positive gains
+or radii, unknown task names and empty priority orders. It also refuses what no robot can run in:
+
+* a number beyond ±:data:`MAX_MAGNITUDE` (1e6 in its unit: m, s, Hz, m/s, 1/s), or a positive
+  one below :data:`MIN_POSITIVE` (1e-6);
+* a horizon shorter than one step (``horizon · sampling_frequency`` rounds to 0 steps);
+* a robot that starts inside an obstacle (closer than ``robot_radius + obstacle_radius``) or on
+  another robot (closer than ``2 · robot_radius``): it would collide at t = 0;
+* the same obstacle position listed twice.
+
+Unusual scenarios are fine: 100 robots and 20 000 obstacles load in well under a second.
 
 Two scenarios ship as package data (``hmrcs_marl/scenarios``): ``paper_sim`` (the paper's Table 1,
 sec 4) and ``paper_experiment`` (sec 5). Numbers from the paper carry a comment naming their
@@ -19,12 +29,15 @@ source there; every other number is a documented default.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import sys
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
+
+import numpy as np
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -33,6 +46,8 @@ else:  # pragma: no cover
 
 __all__ = [
     "ELEMENTARY_TASKS",
+    "MAX_MAGNITUDE",
+    "MIN_POSITIVE",
     "ScenarioError",
     "Scenario",
     "load_scenario",
@@ -41,6 +56,15 @@ __all__ = [
 
 #: Names of the elementary tasks a priority order may list (DESIGN.md, "The system").
 ELEMENTARY_TASKS = ("motion", "obstacle", "hold", "human", "memory")
+
+
+#: Largest magnitude of any number in a scenario, in its unit (m, s, Hz, m/s, 1/s, ...). With it
+#: and :data:`MIN_POSITIVE`, every derived quantity (Λ·e, 1/d_o, noise², horizon·F, a reference
+#: ρ_md + ρ̇_md·t) stays below ~1e18: finite in float64, and observations finite in float32.
+MAX_MAGNITUDE = 1e6
+
+#: Smallest positive value of a field that must be > 0 (its inverse, e.g. Δt = 1/F, stays ≤ 1e6).
+MIN_POSITIVE = 1e-6
 
 
 class ScenarioError(ValueError):
@@ -351,7 +375,6 @@ class Scenario:
 
 
 def _check_value(where: str, ftype: Any, value: Any, meta: dict) -> Any:
-    origin = get_origin(ftype)
     if ftype is bool:
         if not isinstance(value, bool):
             raise ScenarioError(f"{where}: expected true/false, got {value!r}")
@@ -367,10 +390,13 @@ def _check_value(where: str, ftype: Any, value: Any, meta: dict) -> Any:
     elif ftype is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ScenarioError(f"{where}: expected a number, got {value!r}")
-        out = float(value)
+        try:
+            out = float(value)
+        except OverflowError:  # an integer beyond float64
+            out = math.inf
         if not math.isfinite(out):
             raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
-    elif origin is tuple:
+    elif get_origin(ftype) is tuple:
         args = get_args(ftype)
         if not isinstance(value, (list, tuple)) or len(value) != len(args):
             raise ScenarioError(f"{where}: expected a list of {len(args)} numbers, got {value!r}")
@@ -378,8 +404,14 @@ def _check_value(where: str, ftype: Any, value: Any, meta: dict) -> Any:
             zip(args, value)))
     else:  # pragma: no cover - a programming error in this module
         raise TypeError(f"unsupported field type {ftype!r}")
+    if not abs(out) <= MAX_MAGNITUDE:
+        raise ScenarioError(f"{where}: must be within ±{MAX_MAGNITUDE:g} (the scenario limit "
+                            f"that keeps observations and rewards finite), got {value!r}")
     if meta.get("positive") and not out > 0:
         raise ScenarioError(f"{where}: must be > 0, got {value!r}")
+    if meta.get("positive") and out < MIN_POSITIVE:
+        raise ScenarioError(f"{where}: must be at least {MIN_POSITIVE:g} (the scenario limit "
+                            f"that keeps its inverse finite), got {value!r}")
     if meta.get("nonneg") and not out >= 0:
         raise ScenarioError(f"{where}: must be >= 0, got {value!r}")
     if meta.get("probability") and not 0 <= out <= 1:
@@ -387,11 +419,16 @@ def _check_value(where: str, ftype: Any, value: Any, meta: dict) -> Any:
     return out
 
 
+@functools.cache
+def _fields(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field]]:
+    """Type hints and fields of a section dataclass (computed once: 20 000 obstacles)."""
+    return get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls)}
+
+
 def _build(cls: type, data: Any, where: str, src: str) -> Any:
     if not isinstance(data, dict):
         raise ScenarioError(f"{src}: {where}: expected a table, got {data!r}")
-    hints = get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints, fields = _fields(cls)
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ScenarioError(
@@ -404,9 +441,7 @@ def _build(cls: type, data: Any, where: str, src: str) -> Any:
                 raise ScenarioError(f"{src}: {where}.{name}: missing (required)")
             continue
         try:
-            kwargs[name] = _check_value(
-                f"{where}.{name}", hints[name], data[name], dict(f.metadata)
-            )
+            kwargs[name] = _check_value(f"{where}.{name}", hints[name], data[name], f.metadata)
         except ScenarioError as err:
             raise ScenarioError(f"{src}: {err}") from None
     return cls(**kwargs)
@@ -503,7 +538,74 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Scenario:
         raise ScenarioError(
             f"{source}: safety.robot_activation_radius: must exceed safety.robot_d_safe"
         )
+    _check_steps(sc, source)
+    _check_geometry(sc, source)
     return sc
+
+
+def _check_steps(sc: Scenario, source: str) -> None:
+    """An episode has at least one step."""
+    if sc.num_steps < 1:
+        info = sc.scenario
+        raise ScenarioError(
+            f"{source}: scenario.horizon: {info.horizon:g} s gives 0 steps at "
+            f"scenario.sampling_frequency = {info.sampling_frequency:g} Hz (horizon · "
+            f"sampling_frequency is rounded to the step count; one step is {sc.dt:g} s)"
+        )
+
+
+def _first_pair_closer(a: np.ndarray, b: np.ndarray, radius: float,
+                       below_diagonal: bool = False) -> tuple[int, int, float] | None:
+    """``(i, j, ‖a_i − b_j‖)`` of the first pair (smallest i, then j) closer than ``radius``.
+
+    ``a [N, 2]``, ``b [M, 2]``; with ``below_diagonal`` only ``j < i`` (a = b). The distance is
+    the world's ``sqrt(dx² + dy²)``. Chunks of ``a`` keep the ``[n, M]`` arrays near 1 M values.
+    """
+    chunk = max(1, 2**20 // max(len(b), 1))
+    for lo in range(0, len(a), chunk):
+        dx = a[lo:lo + chunk, None, 0] - b[None, :, 0]  # [n, M]
+        dy = a[lo:lo + chunk, None, 1] - b[None, :, 1]
+        distance = np.sqrt(dx * dx + dy * dy)
+        close = distance < radius
+        if below_diagonal:
+            close &= np.arange(len(b))[None, :] < np.arange(lo, lo + len(dx))[:, None]
+        if close.any():
+            i, j = np.argwhere(close)[0]
+            return lo + int(i), int(j), float(distance[i, j])
+    return None
+
+
+def _check_geometry(sc: Scenario, source: str) -> None:
+    """No robot collides at t = 0, and no obstacle is listed twice (vectorized)."""
+    s = sc.safety
+    start = np.array([r.start for r in sc.robots], dtype=float).reshape(-1, 2)  # [R, 2]
+    obstacles = np.array([o.position for o in sc.obstacles], dtype=float).reshape(-1, 2)  # [O, 2]
+    if len(obstacles) > 1:
+        _, first, inverse = np.unique(obstacles, axis=0, return_index=True, return_inverse=True)
+        first_of = first[inverse.reshape(-1)]  # [O] the first index with the same position
+        repeated = np.flatnonzero(first_of != np.arange(len(obstacles)))
+        if repeated.size:
+            j = int(repeated[0])
+            i = int(first_of[j])
+            raise ScenarioError(
+                f"{source}: obstacles[{j}].position: the same as obstacles[{i}] "
+                f"{sc.obstacles[j].position}: an obstacle is listed twice"
+            )
+    reach = s.robot_radius + s.obstacle_radius
+    hit = _first_pair_closer(start, obstacles, reach)
+    if hit is not None:
+        i, j, d = hit
+        raise ScenarioError(
+            f"{source}: robots[{i}].start: inside obstacles[{j}] (distance {d:.3g} m < "
+            f"robot_radius + obstacle_radius = {reach:g} m): it would collide at t = 0"
+        )
+    hit = _first_pair_closer(start, start, 2 * s.robot_radius, below_diagonal=True)
+    if hit is not None:
+        i, j, d = hit
+        raise ScenarioError(
+            f"{source}: robots[{i}].start: on robots[{j}] (distance {d:.3g} m < "
+            f"2 · robot_radius = {2 * s.robot_radius:g} m): they would collide at t = 0"
+        )
 
 
 def available_scenarios() -> list[str]:
@@ -512,25 +614,45 @@ def available_scenarios() -> list[str]:
     return sorted(p.name[:-5] for p in files if p.name.endswith(".toml"))
 
 
+def _read_text(path: Path) -> str:
+    """A scenario file's text; a ScenarioError naming the file when it cannot be read as UTF-8."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such scenario file") from None
+    except OSError as err:
+        reason = err.strerror or type(err).__name__
+        raise ScenarioError(f"{path}: cannot read: {reason[:1].lower()}{reason[1:]}") from None
+    try:
+        return data.decode("utf-8-sig")  # a UTF-8 byte-order mark is allowed, and dropped
+    except UnicodeDecodeError as err:
+        raise ScenarioError(
+            f"{path}: not a UTF-8 text file (byte {err.start}: {err.reason}); a scenario is a "
+            "TOML file saved as UTF-8"
+        ) from None
+
+
 def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
-    """Load a shipped scenario by name (``"paper_sim"``) or any TOML file by path."""
+    """Load a shipped scenario by name (``"paper_sim"``) or any TOML file by path.
+
+    A ``.toml`` path, or an existing file, is read as a path; a folder is read as a path too,
+    unless a shipped scenario has its name (a run folder ``paper_sim/`` does not hide it)."""
     if isinstance(name_or_path, Scenario):
         return name_or_path
     text: str
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
-            raise ScenarioError(f"{p}: no such scenario file")
-        source, text = str(p), p.read_text(encoding="utf-8")
-    else:
-        name = str(name_or_path)
+    name = str(name_or_path)
+    shipped = p.suffix != ".toml" and name in available_scenarios()
+    if p.suffix == ".toml" or p.is_file() or (p.exists() and not shipped):
+        source, text = str(p), _read_text(p)
+    elif shipped:
         ref = resources.files("hmrcs_marl.scenarios") / f"{name}.toml"
-        if not ref.is_file():
-            raise ScenarioError(
-                f"unknown scenario {name!r}: expected a path to a .toml file or one of "
-                f"{', '.join(available_scenarios())}"
-            )
         source, text = f"{name}.toml", ref.read_text(encoding="utf-8")
+    else:
+        raise ScenarioError(
+            f"unknown scenario {name!r}: expected a path to a .toml file or one of "
+            f"{', '.join(available_scenarios())}"
+        )
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
