@@ -16,7 +16,10 @@ Unusual scenarios are fine: 100 robots and 20 000 obstacles load in well under a
 
 Two scenarios ship as package data (``hmrcs_marl/scenarios``): ``paper_sim`` (the paper's Table 1,
 sec 4) and ``paper_experiment`` (sec 5). Numbers from the paper carry a comment naming their
-source there; every other number is a documented default.
+source there. Each default lives in one place, the dataclass fields below, and equals paper_sim's
+value: a file that omits a key or a whole table gets paper_sim's physics. A shipped file's
+comment says "default" only for that value; a value a scenario chooses itself says "this
+scenario" (tested).
 
 >>> from hmrcs_marl.config import load_scenario
 >>> sc = load_scenario("paper_sim")
@@ -54,7 +57,9 @@ __all__ = [
     "available_scenarios",
 ]
 
-#: Names of the elementary tasks a priority order may list (DESIGN.md, "The system").
+#: Names of the elementary tasks a priority order may list: motion tracking (eq 18), obstacle
+#: avoidance (eq 20), hold position (the WT order's task), the human operator's reference (eq 22)
+#: and the knowledge base's replayed reference (the KT stack's task).
 ELEMENTARY_TASKS = ("motion", "obstacle", "hold", "human", "memory")
 
 
@@ -113,7 +118,9 @@ class Gains:
 class Safety:
     d_safe: float = field(default=1.8, metadata=_pos("safe distance to obstacles (m), eq 20"))
     activation_radius: float = field(
-        default=2.5, metadata=_pos("an obstacle's avoidance task is active within this (m)")
+        default=2.2,
+        metadata=_pos("an obstacle's avoidance task is active within this (m); by default "
+                      "= potential.influence_radius"),
     )
     robot_d_safe: float = field(default=0.8, metadata=_pos("safe distance between robots (m)"))
     robot_activation_radius: float = field(
@@ -129,7 +136,7 @@ class Safety:
 @dataclass(frozen=True)
 class Potential:
     gain: float = field(default=1.0, metadata=_pos("λ of eq 10"))
-    influence_radius: float = field(default=2.5, metadata=_pos("d_o of eq 10 (m)"))
+    influence_radius: float = field(default=2.2, metadata=_pos("d_o of eq 10 (m)"))
 
 
 @dataclass(frozen=True)
@@ -213,19 +220,19 @@ class HumanDefaults:
         default=0.8, metadata=_pos("distance the human keeps from obstacle centres (m)")
     )
     ddm_drift_gain: float = field(
-        default=1.0, metadata=_pos("DDM: drift A = gain · (decision information − baseline)")
+        default=1.5, metadata=_pos("DDM: drift A = gain · (decision information − baseline)")
     )
     ddm_baseline: float = field(
-        default=2.0, metadata=_nonneg("DDM: decision information with zero drift (m)")
+        default=2.5, metadata=_nonneg("DDM: decision information with zero drift (m)")
     )
-    ddm_noise: float = field(default=1.0, metadata=_pos("DDM: diffusion c of dx = A dt + c dW"))
+    ddm_noise: float = field(default=0.7, metadata=_pos("DDM: diffusion c of dx = A dt + c dW"))
 
 
 @dataclass(frozen=True)
 class FSADefaults:
     stall_time: float = field(default=3.0, metadata=_pos("window of the stall test (s)"))
     stall_distance: float = field(
-        default=0.15, metadata=_pos("stalled: moved less than this within the window (m)")
+        default=0.03, metadata=_pos("stalled: moved less than this within the window (m)")
     )
     stall_min_error: float = field(
         default=0.5, metadata=_pos("stalled only while the tracking error exceeds this (m)")
@@ -254,6 +261,13 @@ class Obstacle:
         default=False, metadata=_doc("unknown until a robot's sensor sees it")
     )
 
+
+#: The operator channel's stacks when a file has no [operator_stacks]: a human drives (HT), the
+#: knowledge base replays (KT); both keep obstacle avoidance below.
+DEFAULT_OPERATOR_STACKS = {"HT": ["human", "obstacle"], "KT": ["memory", "obstacle"]}
+
+#: The orders that request help when a file has no help_orders (sec 4.3: WT).
+DEFAULT_HELP_ORDERS = ("WT",)
 
 _SECTIONS = {
     "scenario": ScenarioInfo,
@@ -286,7 +300,7 @@ class Scenario:
     obstacles: tuple[Obstacle, ...]
     orders: tuple[tuple[str, tuple[str, ...]], ...]
     operator_stacks: tuple[tuple[str, tuple[str, ...]], ...]
-    help_orders: tuple[str, ...] = ("WT",)
+    help_orders: tuple[str, ...] = DEFAULT_HELP_ORDERS
     gains: Gains = Gains()
     safety: Safety = Safety()
     potential: Potential = Potential()
@@ -494,7 +508,7 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Scenario:
     )
     orders = _stacks(raw.get("orders"), "orders", source)
     operator_stacks = _stacks(
-        raw.get("operator_stacks", {"HT": ["human", "obstacle"], "KT": ["memory", "obstacle"]}),
+        raw.get("operator_stacks", DEFAULT_OPERATOR_STACKS),
         "operator_stacks",
         source,
     )
@@ -513,7 +527,7 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Scenario:
             raise ScenarioError(
                 f"{source}: operator_stacks.{key}: required, and must contain {task!r}"
             )
-    help_orders = raw.get("help_orders", ["WT"])
+    help_orders = raw.get("help_orders", list(DEFAULT_HELP_ORDERS))
     if not isinstance(help_orders, list) or any(h not in dict(orders) for h in help_orders):
         raise ScenarioError(
             f"{source}: help_orders: expected a list of order names from orders "

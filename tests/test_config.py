@@ -1,8 +1,19 @@
 """Scenario loading, validation and overrides."""
 
+import dataclasses
+import re
+from importlib import resources
+
 import pytest
 
-from hmrcs_marl.config import ScenarioError, available_scenarios, load_scenario
+from hmrcs_marl.config import (
+    _SECTIONS,
+    Scenario,
+    ScenarioError,
+    available_scenarios,
+    load_scenario,
+    tomllib,  # tomllib, or tomli before Python 3.11
+)
 
 
 def test_shipped_scenarios_carry_the_paper_numbers():
@@ -89,3 +100,73 @@ def test_to_dict_round_trips():
         sc = load_scenario(name)
         again = scenario_from_dict(sc.to_dict(), source=sc.source)
         assert again == sc
+
+
+# ----------------------------------------------------------------------------- one default each
+
+
+def _shipped_lines(name):
+    """``(line number, section, key, value, comment)`` of each ``key = value  # comment`` line."""
+    text = (resources.files("hmrcs_marl.scenarios") / f"{name}.toml").read_text("utf-8")
+    section = None
+    for number, line in enumerate(text.splitlines(), 1):
+        header = re.match(r"\s*\[\[?([A-Za-z_]+)\]\]?", line)
+        if header:
+            section = header.group(1)
+            continue
+        m = re.match(r"\s*([A-Za-z_]+)\s*=\s*(.*?)\s*(?:#\s*(.*))?$", line)
+        if m:
+            key, value, comment = m.groups()
+            value = tomllib.loads(f"v = {value}")["v"]
+            yield number, section, key, value, comment or ""
+
+
+def _code_default(section, key):
+    if section is None:  # a top-level key such as help_orders
+        default = {f.name: f.default for f in dataclasses.fields(Scenario)}[key]
+        return list(default) if isinstance(default, tuple) else default
+    return {f.name: f.default for f in dataclasses.fields(_SECTIONS[section])}[key]
+
+
+@pytest.mark.parametrize("name", available_scenarios())
+def test_every_value_a_shipped_file_calls_default_is_the_code_default(name):
+    """A comment that says "default" means config.py's default for that field; a value the
+    scenario chooses itself says "this scenario" (or names its paper source) instead."""
+    checked, wrong = 0, []
+    for number, section, key, value, comment in _shipped_lines(name):
+        if section not in (None, *_SECTIONS) or "default" not in comment.lower():
+            continue
+        checked += 1
+        if value != _code_default(section, key):
+            wrong.append(f"{name}.toml:{number}: {section}.{key} = {value!r} is labelled "
+                         f"default, the code's default is {_code_default(section, key)!r}")
+    assert checked >= 10 and not wrong, "\n".join(wrong)
+
+
+@pytest.mark.parametrize("name", available_scenarios())
+def test_every_number_in_a_shipped_file_names_its_source_or_says_default(name):
+    bare = [f"{name}.toml:{number}: {section}.{key}"
+            for number, section, key, _value, comment in _shipped_lines(name)
+            if section in _SECTIONS and section != "scenario" and not comment]
+    assert not bare
+
+
+def test_a_file_without_a_table_gets_paper_sims_values_for_it(tmp_path):
+    """The code's defaults are paper_sim's: omitting [potential], [human], ... changes nothing."""
+    p = tmp_path / "minimal.toml"
+    p.write_text('[scenario]\nname = "minimal"\n'
+                 '[orders]\nMT = ["motion", "obstacle"]\nOT = ["obstacle", "motion"]\n'
+                 'WT = ["obstacle", "hold"]\n'
+                 '[[robots]]\nstart = [0.0, 0.0]\ntarget = [1.0, 1.0]\n'
+                 'motion_offset = [0.0, 0.0]\nmotion_velocity = [0.1, 0.1]\n')
+    minimal, sim = load_scenario(p), load_scenario("paper_sim")
+    assert minimal.potential.influence_radius == 2.2 and minimal.safety.activation_radius == 2.2
+    assert (minimal.human.ddm_drift_gain, minimal.human.ddm_baseline,
+            minimal.human.ddm_noise) == (1.5, 2.5, 0.7)
+    assert minimal.fsa.stall_distance == 0.03
+    for section in _SECTIONS:
+        if section != "scenario":
+            assert getattr(minimal, section) == getattr(sim, section), section
+    assert minimal.dt == sim.dt and minimal.num_steps == sim.num_steps
+    assert (minimal.mode_names, minimal.help_orders, minimal.operator_stacks) == (
+        sim.mode_names, sim.help_orders, sim.operator_stacks)
