@@ -25,3 +25,52 @@ def test_wheel_contains_subpackages_and_data(tmp_path):
     # no generic top-level names leak into site-packages
     tops = {n.split("/", 1)[0] for n in names}
     assert not tops & {"envs", "agents", "eval", "human_models", "tests"}
+
+
+def _setup_cfg():
+    import configparser
+    from pathlib import Path
+
+    cfg = configparser.ConfigParser()
+    cfg.read(Path(__file__).parents[1] / "setup.cfg")
+    return cfg
+
+
+def _requirements(text, extras=None):
+    """Name → requirement; ``hmrcs-marl[X]`` (a self-reference) expands to extra X's."""
+    from packaging.requirements import Requirement
+
+    out = {}
+    for r in map(Requirement, filter(None, text.splitlines())):
+        if r.name == "hmrcs-marl":
+            for extra in r.extras:
+                out.update(_requirements(extras[extra], extras))
+        else:
+            out[r.name.lower()] = r
+    return out
+
+
+def test_core_install_leaves_learning_to_the_rl_extra():
+    cfg = _setup_cfg()
+    core = _requirements(cfg["options"]["install_requires"])
+    assert set(core) >= {"numpy", "numba", "gymnasium", "pettingzoo", "filterpy", "matplotlib",
+                         "tqdm"}
+    rl = {"torch", "rsl-rl-lib", "tensorboard"}
+    assert not rl & set(core)
+    extras = cfg["options.extras_require"]
+    assert set(_requirements(extras["rl"], extras)) == rl
+    assert rl <= set(_requirements(extras["all"], extras))
+    assert rl <= set(_requirements(extras["dev"], extras))  # make test installs everything
+
+
+def test_dev_extra_ranges_the_peers_to_the_tested_major_versions():
+    """A new major version of a benchmark peer cannot break `make test` unseen; the installed
+    (tested) versions are inside the ranges."""
+    from importlib.metadata import version
+
+    extras = _setup_cfg()["options.extras_require"]
+    dev = _requirements(extras["dev"], extras)
+    for name in ("mpe2", "vmas", "pettingzoo"):
+        spec = dev[name].specifier
+        assert any(s.operator in ("<", "~=", "==") for s in spec), (name, str(spec))
+        assert spec.contains(version(name)), (name, str(spec), version(name))
