@@ -1,6 +1,69 @@
-"""Task supervisors: the FSA baseline (later: dueling DQN, knowledge base)."""
+"""Who decides besides the operator: task supervisors, and the knowledge base.
 
-from hmrcs_marl.agents.base import Supervisor
+Task supervisors pick every robot's priority order (the env's action):
+
+* :mod:`~hmrcs_marl.agents.base` — the :class:`Supervisor` protocol; :func:`require_rl`;
+* :mod:`~hmrcs_marl.agents.fsa` — :class:`FSASupervisor`, the paper's rule baseline;
+* :mod:`~hmrcs_marl.agents.dqn` — the RLTS: :class:`DQNAgents` (one dueling DQN per robot),
+  :class:`DQNConfig`, :class:`DuelingQNetwork`, :class:`CheckpointError`;
+* :mod:`~hmrcs_marl.agents.replay` — :class:`PrioritizedReplay`, the RLTS's replay;
+* :mod:`~hmrcs_marl.agents.train` — :class:`TrainConfig` and ``train.train(cfg, out)``, the
+  training loop behind ``hmrcs train``.
+
+The knowledge base is not a supervisor: it wraps a human model (any operator) and memorizes
+and reloads its interventions, through the same operator protocol:
+
+* :mod:`~hmrcs_marl.agents.knowledge_base` — :class:`KnowledgeBaseAgent`,
+  :class:`KnowledgeBaseConfig`, :class:`MemoryIndex`;
+* :mod:`~hmrcs_marl.agents.kb_store` — :class:`KnowledgeBaseStore` (its SQLite file),
+  :class:`Memory`, :class:`KnowledgeBaseError`, :func:`export_recording`;
+* :mod:`~hmrcs_marl.agents.memory_lstm` — :class:`PeepholeBiLSTM`, the memory's LSTM.
+
+The FSA, the store and the replay need only the core install. The names backed by torch (the
+RLTS, its training, the knowledge base's agent and LSTM) are imported on first use; without
+the ``[rl]`` extra that import raises :class:`MissingExtraError` saying which ``pip install``
+fixes it.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from hmrcs_marl.agents.base import MissingExtraError, Supervisor, require_rl
 from hmrcs_marl.agents.fsa import FSASupervisor
 
-__all__ = ["Supervisor", "FSASupervisor"]
+#: Public name → (module, what needs the [rl] extra: None = core install).
+_LAZY = {
+    "DQNAgents": ("dqn", "the RLTS"),
+    "DQNConfig": ("dqn", "the RLTS"),
+    "DuelingQNetwork": ("dqn", "the RLTS"),
+    "CheckpointError": ("dqn", "the RLTS"),
+    "TrainConfig": ("train", "RLTS training"),
+    "KnowledgeBaseAgent": ("knowledge_base", "the knowledge base"),
+    "KnowledgeBaseConfig": ("knowledge_base", "the knowledge base"),
+    "MemoryIndex": ("knowledge_base", "the knowledge base"),
+    "PeepholeBiLSTM": ("memory_lstm", "the knowledge base"),
+    "KnowledgeBaseStore": ("kb_store", None),
+    "KnowledgeBaseError": ("kb_store", None),
+    "Memory": ("kb_store", None),
+    "export_recording": ("kb_store", None),
+    "PrioritizedReplay": ("replay", None),
+}
+
+__all__ = ["Supervisor", "FSASupervisor", "MissingExtraError", "require_rl", *_LAZY]
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    module, what = _LAZY[name]
+    if what is not None:
+        require_rl(what, ("torch", "rsl_rl") if module in ("dqn", "train") else ("torch",))
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

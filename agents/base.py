@@ -1,17 +1,28 @@
-"""The task supervisors' common interface.
+"""The task supervisors' common interface, and the check for the ``[rl]`` extra.
 
 A supervisor picks every robot's priority order (the env's action) from the observations and
 infos of one step::
 
     actions = supervisor.act(observations, infos)   # {agent: int}
     supervisor.reset()                                # at every episode start
+
+The core install (numpy, numba, gymnasium, pettingzoo, …) runs the envs, the human models and
+the FSA. The RLTS, its training and the knowledge base's LSTMs need the ``[rl]`` extra (torch,
+rsl-rl-lib, tensorboard); :func:`require_rl` says so in one line where one of them is missing.
 """
 
 from __future__ import annotations
 
+import importlib
+from collections.abc import Iterable
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Supervisor"]
+__all__ = ["Supervisor", "MissingExtraError", "require_rl", "RL_INSTALL"]
+
+#: The command that installs the learning extra.
+RL_INSTALL = "pip install 'hmrcs-marl[rl]'"
+
+_RL_MODULES = {"torch": "PyTorch", "rsl_rl": "rsl-rl-lib", "tensorboard": "TensorBoard"}
 
 
 @runtime_checkable
@@ -21,3 +32,25 @@ class Supervisor(Protocol):
     def reset(self) -> None: ...
 
     def act(self, observations: dict[str, Any], infos: dict[str, dict]) -> dict[str, int]: ...
+
+
+class MissingExtraError(ImportError):
+    """An optional dependency is not installed; the message names the ``pip install``."""
+
+
+def require_rl(what: str, modules: Iterable[str] = ("torch", "rsl_rl")) -> None:
+    """Import the ``[rl]`` modules that ``what`` needs.
+
+    Raises:
+        MissingExtraError: one of them is not installed, e.g. "the RLTS supervisor needs
+            PyTorch: pip install 'hmrcs-marl[rl]'". A module that is installed but fails to
+            import raises its own error.
+    """
+    for module in modules:
+        try:
+            importlib.import_module(module)
+        except ModuleNotFoundError as err:
+            if err.name is None or err.name.partition(".")[0] != module:
+                raise  # installed, but something it imports is missing: not ours to name
+            raise MissingExtraError(
+                f"{what} needs {_RL_MODULES.get(module, module)}: {RL_INSTALL}") from err
