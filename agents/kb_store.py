@@ -42,6 +42,8 @@ from typing import Any
 
 import numpy as np
 
+from hmrcs_marl.fileio import check_output
+
 __all__ = ["FORMAT", "SCHEMA_VERSION", "KnowledgeBaseError", "Memory", "KnowledgeBaseStore",
            "export_recording"]
 
@@ -408,13 +410,25 @@ class _Transaction:
 
 
 def export_recording(store: KnowledgeBaseStore, out: str | Path,
-                     scenario: str | None = None) -> int:
+                     scenario: str | None = None, *, force: bool = False) -> int:
     """Write the stored interventions in the recorded-human format (JSON Lines v1, see
     :mod:`hmrcs_marl.human_models.recorded`), so a memory can be replayed with
-    ``--human recorded:OUT``. Episodes are renumbered in order of recording (a new episode
-    starts where a robot's times go back). Returns the number of interventions written."""
+    ``--human recorded:OUT``. Returns the number of interventions written.
+
+    ``out`` is checked before anything is read (:func:`~hmrcs_marl.fileio.check_output`):
+    never the knowledge base itself or another one, an existing file only with ``force``.
+    It is written atomically. Episodes are renumbered in order of recording (a new episode
+    starts where a robot's times go back).
+
+    Raises:
+        OutputError: ``out`` must not be written.
+        KnowledgeBaseError: nothing to export, or several scenarios without ``scenario``.
+    """
     from hmrcs_marl.human_models.recorded import save_recording
 
+    protect = [] if store.path == ":memory:" else [
+        store.path + suffix for suffix in ("", "-wal", "-shm", "-journal")]
+    check_output(out, force=force, protect=protect, what="export")
     mems = store.memories()
     names = sorted({m.scenario for m in mems})
     if scenario is not None:
@@ -439,5 +453,5 @@ def export_recording(store: KnowledgeBaseStore, out: str | Path,
                      "onset_to_takeover_s": m.onset_to_takeover_s, "handback_s": m.duration_s,
                      "reference_position": m.reference_position,
                      "reference_velocity": m.reference_velocity})
-    save_recording(out, mems[0].scenario, mems[0].dt, rows)
+    save_recording(out, mems[0].scenario, mems[0].dt, rows, episodes=episode + 1)
     return len(rows)

@@ -41,19 +41,21 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import tempfile
+import warnings
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hmrcs_marl._kernels import distress_clock, rows
+from hmrcs_marl.fileio import atomic_write, check_output
 from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, HumanModel, OperatorCommand
 
-__all__ = ["FORMAT", "VERSION", "RecordingError", "Intervention", "load_recording",
-           "save_recording", "InterventionRecorder", "RecordedHuman", "DistressClock"]
+__all__ = ["FORMAT", "VERSION", "RecordingError", "RecordingWarning", "Intervention",
+           "load_recording", "save_recording", "InterventionRecorder", "RecordedHuman",
+           "DistressClock"]
 
 FORMAT = "hmrcs-human-recording"
 VERSION = 1
@@ -71,6 +73,11 @@ _ROBOT = re.compile(r"^robot_(\d+)$")
 
 class RecordingError(ValueError):
     """A recording file is invalid; the message names the file, line and field."""
+
+
+class RecordingWarning(UserWarning):
+    """A recording that loads but may not replay what the user expects (another scenario,
+    an episode it does not hold); the message names the file."""
 
 
 class DistressClock:
@@ -122,13 +129,71 @@ def _series(path: str, line: int, field: str, value: Any) -> np.ndarray:
     return np.array(value, dtype=float)
 
 
-def load_recording(path: str | Path) -> tuple[dict[str, Any], list[Intervention]]:
-    """Read and validate a recording. Returns ``(header, interventions)``."""
-    p = str(path)
+def _read_text(p: str) -> str:
+    """The file's text; a directory, an unreadable or a non-UTF-8 file is a
+    :class:`RecordingError` naming the file."""
+    path = Path(p)
+    if path.is_dir():
+        raise RecordingError(f"{p}: is a directory, expected a recording file")
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        data = path.read_bytes()
     except OSError as err:
         raise RecordingError(f"{p}: cannot read recording: {err.strerror}") from None
+    try:
+        return data.decode("utf-8-sig")  # a byte-order mark is still UTF-8 text
+    except UnicodeDecodeError as err:
+        raise RecordingError(f"{p}: not a UTF-8 text file (byte {err.start} is "
+                             f"{data[err.start:err.start + 1]!r}); expected a JSON Lines "
+                             f"recording, {FORMAT!r}") from None
+
+
+def _check_header(p: str, n: int, header: Any) -> float:
+    """Validate the header line ``n``; returns its ``dt``."""
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise RecordingError(f"{p}:{n}: format: expected a header with format {FORMAT!r}")
+    if header.get("version") != VERSION:
+        raise RecordingError(f"{p}:{n}: version: expected {VERSION}, got "
+                             f"{header.get('version')!r}")
+    dt = _num(p, n, "dt", header.get("dt"))
+    if dt <= 0:
+        raise RecordingError(f"{p}:{n}: dt: must be > 0")
+    if "scenario" in header and not isinstance(header["scenario"], str):
+        raise RecordingError(f"{p}:{n}: scenario: expected a scenario name, got "
+                             f"{header['scenario']!r}")
+    episodes = header.get("episodes")
+    if episodes is not None and (isinstance(episodes, bool) or not isinstance(episodes, int)
+                                 or episodes < 0):
+        raise RecordingError(f"{p}:{n}: episodes: expected an integer >= 0, got {episodes!r}")
+    return dt
+
+
+def _check_durations(p: str, n_header: int, dt: float, out: list[Intervention]) -> None:
+    """``handback_s`` = samples · dt on every line. Two or more lines that all disagree with
+    the header's ``dt`` but agree with one another on another one mean the header is wrong:
+    that is reported, at the header's line, not as a wrong line 2. (One line alone cannot
+    tell a wrong header from a wrong ``handback_s``: the line is reported.)"""
+    steps = [len(iv["reference_position"]) for iv in out]
+    bad = [i for i, iv in enumerate(out) if abs(iv["handback_s"] - steps[i] * dt) > dt / 2]
+    if not bad:
+        return
+    sampled = float(np.median([iv["handback_s"] / k for iv, k in zip(out, steps)]))
+    if len(bad) == len(out) >= 2 and sampled > 0 and all(
+            abs(iv["handback_s"] - k * sampled) <= sampled / 2 for iv, k in zip(out, steps)):
+        raise RecordingError(f"{p}:{n_header}: dt: the header says {dt} s, the interventions "
+                             f"are sampled at {sampled:.6g} s (handback_s / samples of every "
+                             "line)")
+    iv = out[bad[0]]
+    raise RecordingError(f"{p}:{iv['line']}: handback_s: {iv['handback_s']} s does not match "
+                         f"{steps[bad[0]]} samples at dt = {dt} s")
+
+
+def load_recording(path: str | Path) -> tuple[dict[str, Any], list[Intervention]]:
+    """Read and validate a recording. Returns ``(header, interventions)``.
+
+    The header is checked first; every line after it. A binary, UTF-16, unreadable or
+    missing file, and a directory, raise :class:`RecordingError` naming the file."""
+    p = str(path)
+    text = _read_text(p)
     lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines()) if ln.strip()]
     if not lines:
         raise RecordingError(f"{p}: empty file (expected a header line)")
@@ -138,15 +203,9 @@ def load_recording(path: str | Path) -> tuple[dict[str, Any], list[Intervention]
             rows.append((n, json.loads(ln)))
         except json.JSONDecodeError as err:
             raise RecordingError(f"{p}:{n}: not valid JSON: {err.msg}") from None
-    n, header = rows[0]
-    if not isinstance(header, dict) or header.get("format") != FORMAT:
-        raise RecordingError(f"{p}:{n}: format: expected a header with format {FORMAT!r}")
-    if header.get("version") != VERSION:
-        raise RecordingError(f"{p}:{n}: version: expected {VERSION}, got "
-                             f"{header.get('version')!r}")
-    dt = _num(p, n, "dt", header.get("dt"))
-    if dt <= 0:
-        raise RecordingError(f"{p}:{n}: dt: must be > 0")
+    n_header, header = rows[0]
+    dt = _check_header(p, n_header, header)
+    episodes = header.get("episodes")
     out: list[Intervention] = []
     last: dict[tuple[int, str], float] = {}
     for n, row in rows[1:]:
@@ -161,6 +220,9 @@ def load_recording(path: str | Path) -> tuple[dict[str, Any], list[Intervention]
         ep = row["episode"]
         if isinstance(ep, bool) or not isinstance(ep, int) or ep < 0:
             raise RecordingError(f"{p}:{n}: episode: expected an integer >= 0, got {ep!r}")
+        if episodes is not None and ep >= episodes:
+            raise RecordingError(f"{p}:{n}: episode: {ep}, but the header says the run had "
+                                 f"{episodes} episode(s)")
         robot = row["robot"]
         if not isinstance(robot, str) or not _ROBOT.match(robot):
             raise RecordingError(f"{p}:{n}: robot: expected robot_<i>, got {robot!r}")
@@ -173,9 +235,6 @@ def load_recording(path: str | Path) -> tuple[dict[str, Any], list[Intervention]
         if len(iv["reference_velocity"]) != steps:
             raise RecordingError(f"{p}:{n}: reference_velocity: {len(iv['reference_velocity'])} "
                                  f"samples, reference_position has {steps}")
-        if abs(iv["handback_s"] - steps * dt) > dt / 2:
-            raise RecordingError(f"{p}:{n}: handback_s: {iv['handback_s']} s does not match "
-                                 f"{steps} samples at dt = {dt} s")
         key = (ep, robot)
         if key in last and iv["time_s"] < last[key]:
             raise RecordingError(f"{p}:{n}: time_s: {iv['time_s']} s is before the end of the "
@@ -185,15 +244,20 @@ def load_recording(path: str | Path) -> tuple[dict[str, Any], list[Intervention]
             raise RecordingError(f"{p}:{n}: onset_to_takeover_s: longer than time_s")
         last[key] = iv["time_s"] + iv["handback_s"]
         out.append(iv)
+    _check_durations(p, n_header, dt, out)
     return header, out
 
 
 def save_recording(path: str | Path, scenario: str, dt: float,
-                   interventions: list[dict[str, Any]]) -> None:
-    """Write a recording atomically (temp file in the same folder, then rename)."""
-    path = Path(path)
+                   interventions: list[dict[str, Any]], episodes: int | None = None) -> None:
+    """Write a recording atomically (:func:`~hmrcs_marl.fileio.atomic_write`). ``episodes``:
+    how many episodes the recording run had (kept in the header, so a replay knows an
+    episode without interventions from one that was never recorded). The caller checks the
+    path first (:func:`~hmrcs_marl.fileio.check_output`)."""
     header = {"format": FORMAT, "version": VERSION, "scenario": scenario, "dt": dt,
               "fields": FIELDS}
+    if episodes is not None:
+        header["episodes"] = int(episodes)
     lines = [json.dumps(header)]
     for iv in interventions:
         lines.append(json.dumps({
@@ -203,27 +267,26 @@ def save_recording(path: str | Path, scenario: str, dt: float,
             "reference_position": np.asarray(iv["reference_position"]).tolist(),
             "reference_velocity": np.asarray(iv["reference_velocity"]).tolist(),
         }))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write("\n".join(lines) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; give the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, "\n".join(lines) + "\n")
 
 
 class InterventionRecorder:
-    """Collects every human (HT) intervention of a run, as the env saw it (world 0)."""
+    """Collects every human (HT) intervention of a run, as the env saw it (world 0).
 
-    def __init__(self, path: str | Path, scenario: Any):
-        self.path, self.scenario = Path(path), scenario
+    The output is checked when the recorder is made, before any episode
+    (:func:`~hmrcs_marl.fileio.check_output`): a directory, a missing folder, an existing
+    knowledge base or one of ``protect`` (the run's inputs, e.g. the recording being
+    replayed) is refused; another existing file is replaced only with ``force``. The
+    recorder's own later saves (at every episode end) replace its own output.
+
+    Raises:
+        OutputError: the output path must not be written.
+    """
+
+    def __init__(self, path: str | Path, scenario: Any, *, force: bool = False,
+                 protect: Iterable[str | Path] = ()):
+        self.path = check_output(path, force=force, protect=protect, what="recording")
+        self.scenario = scenario
         self.interventions: list[dict[str, Any]] = []
         self.episode = -1
         self.open: dict[int, dict[str, Any]] = {}
@@ -258,7 +321,8 @@ class InterventionRecorder:
         self._close_all()
         ordered = sorted(self.interventions, key=lambda iv: (iv["episode"], iv["time_s"],
                                                              iv["robot"]))
-        save_recording(self.path, self.scenario.name, self.scenario.dt, ordered)
+        save_recording(self.path, self.scenario.name, self.scenario.dt, ordered,
+                       episodes=self.episode + 1)
 
 
 class RecordedHuman(HumanModel):
@@ -270,6 +334,12 @@ class RecordedHuman(HumanModel):
         self.path = str(path)
         self.header, self.recording = load_recording(path)
         self.episode = -1
+        #: episodes the recording run had: the header's count (files before it: the last
+        #: episode with an intervention)
+        self.recorded_episodes = self.header.get("episodes")
+        if self.recorded_episodes is None:
+            self.recorded_episodes = 1 + max((iv["episode"] for iv in self.recording),
+                                             default=-1)
 
     def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
         super().reset(scenario, num_worlds, num_robots, seeds)
@@ -283,7 +353,15 @@ class RecordedHuman(HumanModel):
                 raise RecordingError(f"{self.path}:{iv['line']}: robot: unknown robot "
                                      f"{iv['robot']!r} (scenario has robot_0..robot_"
                                      f"{num_robots - 1})")
+        recorded_in = self.header.get("scenario")
+        if self.episode < 0 and recorded_in is not None and recorded_in != scenario.name:
+            warnings.warn(f"{self.path}:1: scenario: recorded in {recorded_in!r}, replayed in "
+                          f"{scenario.name!r}", RecordingWarning, stacklevel=2)
         self.episode += 1
+        if self.episode >= self.recorded_episodes:
+            warnings.warn(f"{self.path}: episode {self.episode}: no recorded intervention (the "
+                          f"recording holds {self.recorded_episodes} episode(s)); nobody takes "
+                          "a robot over", RecordingWarning, stacklevel=2)
         # this episode's interventions per robot, padded: [R, K] and [R, K, T, 2]
         per_robot = [[iv for iv in self.recording if iv["episode"] == self.episode
                       and iv["robot"] == f"robot_{r}"] for r in range(num_robots)]
