@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import pickle
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -111,6 +113,8 @@ class DQNConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
         """Build from a dict, rejecting unknown keys (names them) and wrong types."""
+        if not isinstance(data, dict):
+            raise ValueError(f"DQNConfig: expected a table (dict), got {type(data).__name__}")
         names = {f.name: f for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - set(names))
         if unknown:
@@ -120,7 +124,15 @@ class DQNConfig:
         for key, value in data.items():
             default = names[key].default
             if isinstance(default, tuple):
+                if (not isinstance(value, (list, tuple)) or not value
+                        or any(isinstance(v, bool) or not isinstance(v, (int, np.integer))
+                               or v < 1 for v in value)):
+                    raise ValueError(f"DQNConfig: {key}: expected a non-empty list of positive "
+                                     f"integers, got {value!r}")
                 value = tuple(int(v) for v in value)
+            elif isinstance(default, str):
+                if not isinstance(value, str):
+                    raise ValueError(f"DQNConfig: {key}: expected a string, got {value!r}")
             elif isinstance(default, bool):
                 if not isinstance(value, bool):
                     raise ValueError(f"DQNConfig: {key} must be true/false, got {value!r}")
@@ -422,20 +434,15 @@ class DQNAgents:
     @classmethod
     def load(cls, path: str | Path, obs_dim: int | None = None,
              num_actions: int | None = None, num_agents: int | None = None) -> DQNAgents:
-        """Load a checkpoint (``weights_only``); check it fits the given env layout."""
+        """Load a checkpoint (``weights_only``); check it fits the given env layout.
+
+        Every field and tensor the model needs is checked before it is used: present, of the
+        right type, each tensor floating, of the shape that ``obs_dim``, ``num_actions``,
+        ``hidden_dims`` and ``num_agents`` give, and finite in float32. A :class:`CheckpointError`
+        names the file, the field or tensor and what was expected."""
         p = str(path)
-        try:
-            state = torch.load(p, map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise CheckpointError(f"{p}: no such checkpoint") from None
-        except Exception as err:  # torch raises many kinds for a non-checkpoint file
-            raise CheckpointError(f"{p}: not a readable checkpoint ({type(err).__name__})") \
-                from None
-        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"{p}: format: not an {CHECKPOINT_FORMAT} file")
-        if state.get("version") != CHECKPOINT_VERSION:
-            raise CheckpointError(f"{p}: version: expected {CHECKPOINT_VERSION}, got "
-                                  f"{state.get('version')!r}")
+        state = _read_checkpoint(p)
+        _check_fields(p, state)
         for key, want in (("obs_dim", obs_dim), ("num_actions", num_actions),
                           ("num_agents", num_agents)):
             if want is not None and state[key] != want:
@@ -446,15 +453,164 @@ class DQNAgents:
             config = DQNConfig.from_dict(state["config"])
         except ValueError as err:
             raise CheckpointError(f"{p}: config: {err}") from None
-        agent = cls(state["obs_dim"], state["num_actions"], state["num_agents"], config,
-                    seed=int(state["seed"]), scenario=state["scenario"])
+        k, d = state["num_agents"], state["obs_dim"]
+        shapes = _parameter_shapes(p, d, state["num_actions"], k, config)
+        for group in ("params", "target"):
+            _check_tensors(p, group, state[group], shapes)
+        _check_normalizer(p, state["normalizer"], k, d)
+        _check_tensor(p, "epsilon", state["epsilon"], (k,), unit_interval=True)
+        agent = cls(d, state["num_actions"], k, config, seed=state["seed"],
+                    scenario=state["scenario"])
         with torch.no_grad():
-            for k, v in state["params"].items():
-                if k not in agent.params or agent.params[k].shape != v.shape:
-                    raise CheckpointError(f"{p}: params.{k}: does not fit the network")
-                agent.params[k].copy_(v)
-                agent.target[k].copy_(state["target"][k])
+            for name in shapes:
+                agent.params[name].copy_(state["params"][name])
+                agent.target[name].copy_(state["target"][name])
         agent.normalizer.load_state_dict(state["normalizer"])
-        agent.epsilon = state["epsilon"].numpy().copy()
+        agent.epsilon = state["epsilon"].double().numpy().copy()
         agent.stats.env_steps, agent.stats.grad_steps = state["env_steps"], state["grad_steps"]
         return agent
+
+
+# ---------------------------------------------------------------------- checkpoint validation
+
+
+def _describe(value: Any) -> str:
+    """``type (repr)`` for a short scalar, else the type's name (for error messages)."""
+    name = type(value).__name__
+    if isinstance(value, (bool, int, float, str)) and len(repr(value)) <= 40:
+        return f"{name} ({value!r})"
+    return name
+
+
+def _shape(shape: Any) -> str:
+    return f"[{', '.join(str(n) for n in shape)}]"
+
+
+def _is_int(value: Any, minimum: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
+
+
+#: Fields a checkpoint must hold (besides ``format``): a check and what it expects.
+_CHECKPOINT_FIELDS: dict[str, tuple[Any, str]] = {
+    "version": (lambda v: True, "the version"),
+    "scenario": (lambda v: isinstance(v, str), "a string"),
+    "obs_dim": (lambda v: _is_int(v, 1), "a positive integer"),
+    "num_actions": (lambda v: _is_int(v, 1), "a positive integer"),
+    "num_agents": (lambda v: _is_int(v, 1), "a positive integer"),
+    "seed": (lambda v: _is_int(v, 0), "an integer >= 0"),
+    "config": (lambda v: isinstance(v, dict), "a table (dict)"),
+    "params": (lambda v: isinstance(v, dict), "a table (dict) of tensors"),
+    "target": (lambda v: isinstance(v, dict), "a table (dict) of tensors"),
+    "normalizer": (lambda v: isinstance(v, dict), "a table (dict) of tensors"),
+    "epsilon": (lambda v: True, "a tensor"),  # checked with the tensors
+    "env_steps": (lambda v: _is_int(v, 0), "an integer >= 0"),
+    "grad_steps": (lambda v: _is_int(v, 0), "an integer >= 0"),
+}
+
+
+def _read_checkpoint(p: str) -> dict[str, Any]:
+    """The checkpoint's dict (``weights_only``), or a CheckpointError naming the file and why."""
+    try:
+        state = torch.load(p, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"{p}: no such checkpoint") from None
+    except OSError as err:
+        reason = err.strerror or type(err).__name__
+        raise CheckpointError(f"{p}: cannot read: {reason[:1].lower()}{reason[1:]}") from None
+    except Exception as err:  # torch raises many kinds for a non-checkpoint file
+        if isinstance(err, pickle.UnpicklingError) and zipfile.is_zipfile(p):
+            why = ("it holds objects other than tensors and plain data, which a weights-only "
+                   "load refuses")
+        else:
+            why = f"not a torch file, or truncated: {type(err).__name__}"
+        raise CheckpointError(f"{p}: not a readable checkpoint ({why})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{p}: format: not an {CHECKPOINT_FORMAT} file")
+    return state
+
+
+def _check_fields(p: str, state: dict[str, Any]) -> None:
+    """Every field is present and of its type (tensors are checked by :func:`_check_tensor`)."""
+    for name in _CHECKPOINT_FIELDS:
+        if name not in state:
+            raise CheckpointError(f"{p}: missing field {name!r}")
+    if state["version"] != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{p}: version: expected {CHECKPOINT_VERSION}, got "
+                              f"{state['version']!r}")
+    for name, (ok, expected) in _CHECKPOINT_FIELDS.items():
+        if not ok(state[name]):
+            raise CheckpointError(f"{p}: {name}: expected {expected}, got "
+                                  f"{_describe(state[name])}")
+
+
+def _parameter_shapes(p: str, obs_dim: int, num_actions: int, num_agents: int,
+                      config: DQNConfig) -> dict[str, tuple[int, ...]]:
+    """``name → [K, ...]`` of every stacked parameter (the network built on the meta device:
+    shapes only, no memory)."""
+    try:
+        with torch.device("meta"):
+            net = DuelingQNetwork(obs_dim, num_actions, config.hidden_dims, config.activation)
+    except (ValueError, TypeError, KeyError) as err:  # rsl_rl: an unknown activation
+        raise CheckpointError(f"{p}: config: activation: cannot build the network with "
+                              f"{config.activation!r} ({err})") from None
+    return {name: (num_agents, *param.shape) for name, param in net.named_parameters()}
+
+
+def _check_tensor(p: str, where: str, value: Any, shape: tuple[int, ...], *,
+                  nonneg: bool = False, unit_interval: bool = False) -> None:
+    """A dense floating tensor of ``shape``, finite as float32 (what the network computes in)."""
+    want = f"a floating tensor of shape {_shape(shape)}"
+    if not isinstance(value, torch.Tensor) or value.layout != torch.strided:
+        raise CheckpointError(f"{p}: {where}: expected {want}, got {_describe(value)}")
+    if not value.is_floating_point():
+        raise CheckpointError(f"{p}: {where}: expected a floating tensor, got {value.dtype}")
+    if tuple(value.shape) != shape:
+        raise CheckpointError(f"{p}: {where}: expected shape {_shape(shape)}, got "
+                              f"{_shape(value.shape)}")
+    bad = int((~torch.isfinite(value.to(torch.float32))).sum())
+    if bad:
+        raise CheckpointError(f"{p}: {where}: expected finite values, found {bad} NaN or "
+                              f"infinite of {value.numel()} (as float32)")
+    if nonneg and bool((value < 0).any()):
+        raise CheckpointError(f"{p}: {where}: expected values >= 0 (a variance or a standard "
+                              f"deviation), found {int((value < 0).sum())} negative")
+    if unit_interval and bool(((value < 0) | (value > 1)).any()):
+        raise CheckpointError(f"{p}: {where}: expected values in [0, 1] (a probability per "
+                              f"agent), got {value.tolist()}")
+
+
+def _check_tensors(p: str, group: str, tensors: dict[str, Any],
+                   shapes: dict[str, tuple[int, ...]], *, nonneg: tuple[str, ...] = (),
+                   other: tuple[str, ...] = ()) -> None:
+    """Every tensor of ``shapes`` is in ``tensors`` and valid; no unknown one (``other`` are
+    checked by the caller)."""
+    for name, shape in shapes.items():
+        if name not in tensors:
+            raise CheckpointError(f"{p}: {group}: missing tensor {name!r} (expected a floating "
+                                  f"tensor of shape {_shape(shape)})")
+        _check_tensor(p, f"{group}.{name}", tensors[name], shape, nonneg=name in nonneg)
+    unknown = sorted(set(tensors) - set(shapes) - set(other), key=str)
+    if unknown:
+        raise CheckpointError(f"{p}: {group}.{unknown[0]}: unknown tensor (the network has "
+                              f"{', '.join([*shapes, *other])})")
+
+
+def _check_normalizer(p: str, normalizer: dict[str, Any], num_agents: int, obs_dim: int) -> None:
+    """The rsl_rl ``EmpiricalNormalization`` buffers: its floating statistics (``_mean``,
+    ``_var``, ``_std`` ``[1, K, D]``; variance and std >= 0) and integer counters (``count``,
+    a scalar >= 0), the names and shapes taken from the installed rsl_rl."""
+    with torch.device("meta"):
+        reference = EmpiricalNormalization((num_agents, obs_dim)).state_dict()
+    statistics = {n: tuple(t.shape) for n, t in reference.items() if t.is_floating_point()}
+    counters = {n: tuple(t.shape) for n, t in reference.items() if n not in statistics}
+    _check_tensors(p, "normalizer", normalizer, statistics, nonneg=("_var", "_std"),
+                   other=tuple(counters))
+    for name, shape in counters.items():
+        count = normalizer.get(name)
+        if (not isinstance(count, torch.Tensor) or tuple(count.shape) != shape
+                or count.is_floating_point() or count.is_complex() or count.dtype == torch.bool
+                or bool((count < 0).any())):
+            got = (f"{count.dtype} {count.tolist()}" if isinstance(count, torch.Tensor)
+                   else _describe(count))
+            raise CheckpointError(f"{p}: normalizer.{name}: expected an integer tensor >= 0 "
+                                  f"of shape {_shape(shape)}, got {got}")
