@@ -12,7 +12,7 @@ or radii, unknown task names and empty priority orders. It also refuses what no 
   another robot (closer than ``2 · robot_radius``): it would collide at t = 0;
 * the same obstacle position listed twice.
 
-Unusual scenarios are fine: 100 robots and 20 000 obstacles load in well under a second.
+Unusual scenarios are fine: 100 robots and 20 000 obstacles load in about half a second.
 
 Two scenarios ship as package data (``hmrcs_marl/scenarios``): ``paper_sim`` (the paper's Table 1,
 sec 4) and ``paper_experiment`` (sec 5). Numbers from the paper carry a comment naming their
@@ -64,8 +64,9 @@ ELEMENTARY_TASKS = ("motion", "obstacle", "hold", "human", "memory")
 
 
 #: Largest magnitude of any number in a scenario, in its unit (m, s, Hz, m/s, 1/s, ...). With it
-#: and :data:`MIN_POSITIVE`, every derived quantity (Λ·e, 1/d_o, noise², horizon·F, a reference
-#: ρ_md + ρ̇_md·t) stays below ~1e18: finite in float64, and observations finite in float32.
+#: and :data:`MIN_POSITIVE`, the derived quantities (1/d_o, Δt = 1/F, noise², horizon·F ≤ 1e12, a
+#: reference ρ_md + ρ̇_md·t ≤ 1e12, Λ·e ≤ 1e18) stay finite in float64, and observations and
+#: rewards far inside float32's range (3.4e38).
 MAX_MAGNITUDE = 1e6
 
 #: Smallest positive value of a field that must be > 0 (its inverse, e.g. Δt = 1/F, stays ≤ 1e6).
@@ -414,6 +415,9 @@ def _check_value(where: str, ftype: Any, value: Any, meta: dict) -> Any:
         args = get_args(ftype)
         if not isinstance(value, (list, tuple)) or len(value) != len(args):
             raise ScenarioError(f"{where}: expected a list of {len(args)} numbers, got {value!r}")
+        if all(a is float and type(v) is float and abs(v) <= MAX_MAGNITUDE  # fast path (valid)
+               for a, v in zip(args, value)):
+            return tuple(value)
         return tuple(_check_value(f"{where}[{i}]", a, v, {}) for i, (a, v) in enumerate(
             zip(args, value)))
     else:  # pragma: no cover - a programming error in this module
