@@ -6,8 +6,9 @@ What one file holds
   reads version :data:`SCHEMA_VERSION`);
 * ``interventions`` — one row per memorized human intervention (robot, scenario, episode, time,
   decision waiting time, duration, hand-back rule, the situation frame and key, the Γ sequence
-  of eq 16, the control, the world-frame references, the envelope, the LSTM's confidence, and
-  the *situation* it is an instance of: interventions whose keys match share one);
+  of eq 16, the control, the world-frame references, the envelope, the LSTM's confidence, the
+  *situation* it is an instance of — interventions whose keys match share one — and its
+  *fingerprint*, unique: the same intervention of the same episode is stored once);
 * ``lstm`` — one row per situation: its LSTM's weights, input/output normalisers and training
   state (``torch.save`` bytes, read back with ``weights_only=True``);
 * ``training_loss`` — the loss of every epoch of every training run, with the situation it
@@ -19,21 +20,37 @@ Safety
 ------
 The database runs in WAL mode with ``synchronous = FULL``, and every write is one transaction,
 so a process killed at any point (SIGKILL included) leaves a file that opens with every
-committed intervention in it (tested). Opening never creates tables in an existing file: an
-empty file, a file that is not SQLite, an SQLite file that is not a knowledge base, a corrupt
-file or one of a newer schema version raises :class:`KnowledgeBaseError` naming the file and
-what was expected, and the file is left untouched.
+committed intervention in it (tested). Storing is idempotent: an intervention already stored
+(same fingerprint: scenario, episode, robot, take-over time, dt and data vectors, see
+:func:`fingerprint`) is not stored again, so a run killed before its LSTM was trained and run
+again leaves one memory, then trained (tested).
+
+Opening never creates tables in an existing file: an empty file, a file that is not SQLite, an
+SQLite file that is not a knowledge base, a corrupt file, one of a newer schema version, one
+whose tables lack or add columns, or one holding a value of the wrong type (text in a REAL
+column, …; one query per table) raises :class:`KnowledgeBaseError` naming the file (and the
+table, column and row) and what was expected, and the file is left untouched. Opened for
+writing, a file that cannot be written — read-only (no write bit, whoever runs: a read-only
+file means "do not write it"), in a read-only folder (SQLite writes its ``-wal`` and ``-shm``
+files beside it), locked by another writer — is refused at open, before any episode, by the
+mode bits and a write probe; a write that fails later is a :class:`KnowledgeBaseError` too.
 
 Schema version 1 (files written before situations were introduced) had one LSTM for all
-interventions. Opening such a file for writing upgrades it in one transaction: its
-interventions and its LSTM become situation 0 (so they replay as before), new situations are
-numbered from 1. Opened read-only it is read as that, unchanged.
+interventions; version 2 had no fingerprints. Opening an older file for writing upgrades it in
+one transaction: a version-1 file's interventions and its LSTM become situation 0 (so they
+replay as before), new situations are numbered from 1; every stored intervention gets its
+fingerprint (copies stored twice by older versions keep theirs empty: nothing is deleted).
+Opened read-only an older file is read as it is, unchanged.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
+import json
 import math
+import os
+import re
 import sqlite3
 import time
 from dataclasses import dataclass, field
@@ -45,10 +62,10 @@ import numpy as np
 from hmrcs_marl.fileio import check_output
 
 __all__ = ["FORMAT", "SCHEMA_VERSION", "KnowledgeBaseError", "Memory", "KnowledgeBaseStore",
-           "export_recording"]
+           "export_recording", "fingerprint"]
 
 FORMAT = "hmrcs-knowledge-base"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 
 _SCHEMA = """
@@ -77,8 +94,10 @@ CREATE TABLE interventions (
     max_tracking_error REAL NOT NULL,
     confidence REAL,
     created_unix REAL NOT NULL,
-    situation INTEGER NOT NULL DEFAULT 0
+    situation INTEGER NOT NULL DEFAULT 0,
+    fingerprint TEXT
 );
+CREATE UNIQUE INDEX interventions_fingerprint ON interventions (fingerprint);
 CREATE TABLE lstm (
     situation INTEGER PRIMARY KEY,
     state BLOB NOT NULL,
@@ -95,6 +114,43 @@ CREATE TABLE training_loss (
     PRIMARY KEY (run, epoch)
 );
 """
+
+
+
+def _columns(schema: str) -> dict[str, dict[str, tuple[str, bool]]]:
+    """``{table: {column: (declared type, NULL allowed)}}`` of a ``CREATE TABLE`` script."""
+    tables: dict[str, dict[str, tuple[str, bool]]] = {}
+    for name, body in re.findall(r"CREATE TABLE (\w+) \((.*?)\);", schema, re.S):
+        cols = {}
+        for item in re.split(r",(?![^()]*\))", body):  # commas outside parentheses
+            words = item.split()
+            if words[0] == "PRIMARY":  # a table constraint, not a column
+                continue
+            rest = " ".join(words[2:])
+            cols[words[0]] = (words[1], "NOT NULL" not in rest and "PRIMARY KEY" not in rest)
+        tables[name] = cols
+    return tables
+
+
+_COLUMNS = _columns(_SCHEMA)
+
+
+def _columns_of_version(version: int) -> dict[str, dict[str, tuple[str, bool]]]:
+    """The columns a file of schema ``version`` has (the older ones are frozen here)."""
+    tables = {t: dict(cols) for t, cols in _COLUMNS.items()}
+    if version < 3:
+        del tables["interventions"]["fingerprint"]
+    if version < 2:
+        del tables["interventions"]["situation"]
+        del tables["training_loss"]["situation"]
+        lstm = tables["lstm"]
+        tables["lstm"] = {"id": lstm.pop("situation"), **lstm}
+    return tables
+
+
+#: the SQLite storage classes (``typeof``) a declared type accepts
+_STORAGE = {"REAL": ("real", "integer"), "INTEGER": ("integer",), "TEXT": ("text",),
+            "BLOB": ("blob",)}
 
 #: array fields of a memory and the shape each must have (``None`` = any length)
 _ARRAYS = {
@@ -137,10 +193,25 @@ class Memory:
     situation: int = 0  #: the situation (one LSTM each) this intervention is an instance of
     id: int | None = None  #: row id in the file
     created_unix: float = field(default_factory=time.time)
+    fingerprint: str | None = None  #: :func:`fingerprint` (set when stored)
 
     @property
     def steps(self) -> int:
         return int(self.control.shape[0])
+
+
+def fingerprint(memory: Memory) -> str:
+    """What makes an intervention the same one: a SHA-256 of its scenario, episode, robot,
+    take-over time, dt and its data vectors (Γ, the control and the references, as float64
+    with their shapes). Two runs of the same episode that hand the same robot to the human at
+    the same time and record the same data give the same fingerprint."""
+    h = hashlib.sha256(json.dumps([memory.scenario, int(memory.episode), memory.robot,
+                                   float(memory.time_s).hex(), float(memory.dt).hex()]).encode())
+    for name in ("gamma", "control", "reference_position", "reference_velocity"):
+        arr = np.ascontiguousarray(getattr(memory, name), dtype="<f8")
+        h.update(repr(arr.shape).encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
 
 
 def _to_blob(arr: np.ndarray) -> bytes:
@@ -171,9 +242,15 @@ class KnowledgeBaseStore:
         path: the SQLite file; created (with its tables) if it does not exist. ``":memory:"``
             keeps the knowledge base in memory only.
         readonly: open an existing file without writing to it (``hmrcs kb list|show|export``).
+        timeout: seconds to wait for another process's write to finish (SQLite's busy
+            timeout) before a write is refused.
+
+    Raises:
+        KnowledgeBaseError: the file is not a valid knowledge base, or (``readonly=False``)
+            cannot be written; the message names the file and the reason.
     """
 
-    def __init__(self, path: str | Path, readonly: bool = False):
+    def __init__(self, path: str | Path, readonly: bool = False, *, timeout: float = 5.0):
         self.path = str(path)
         self.readonly = readonly
         memory = self.path == ":memory:"
@@ -189,10 +266,12 @@ class KnowledgeBaseStore:
                 raise KnowledgeBaseError(f"{self.path}: no such knowledge-base file")
             elif not p.parent.exists():
                 raise KnowledgeBaseError(f"{self.path}: folder {p.parent} does not exist")
+            if not readonly:
+                self._check_writable(p, exists)
         mode = "ro" if readonly else ("rw" if exists else "rwc")
         uri = "file::memory:" if memory else f"{p.resolve().as_uri()}?mode={mode}"
         try:
-            self.conn = sqlite3.connect(uri, uri=True, isolation_level=None)
+            self.conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=timeout)
         except sqlite3.Error as err:
             raise KnowledgeBaseError(f"{self.path}: cannot open: {err}") from None
         self.version = SCHEMA_VERSION
@@ -200,8 +279,7 @@ class KnowledgeBaseStore:
             if exists:
                 self.version = self._check_database()
             if not readonly:
-                self.conn.execute("PRAGMA journal_mode=WAL")
-                self.conn.execute("PRAGMA synchronous=FULL")
+                self._prepare_writing(exists)
             if not exists:
                 self._create()
             elif self.version < SCHEMA_VERSION and not readonly:
@@ -227,6 +305,40 @@ class KnowledgeBaseStore:
         if head != _SQLITE_MAGIC:
             raise KnowledgeBaseError(f"{self.path}: not a knowledge base (not an SQLite "
                                      "database)")
+
+    def _check_writable(self, p: Path, exists: bool) -> None:
+        """Refuse, before connecting, a file or folder that must not or cannot be written:
+        no write bit for anyone (a read-only file means "do not write it", even to root, who
+        could), or no write access for this process."""
+        folder = p.parent if str(p.parent) else Path(".")
+        if exists:
+            mode = p.stat().st_mode
+            if not mode & 0o222:
+                raise KnowledgeBaseError(
+                    f"{self.path}: read-only file (mode {mode & 0o777:o}): make it writable "
+                    "(chmod u+w) to add to it, or open it read-only")
+            if not os.access(p, os.W_OK):
+                raise KnowledgeBaseError(f"{self.path}: no write permission for this user")
+        if not folder.stat().st_mode & 0o222 or not os.access(folder, os.W_OK | os.X_OK):
+            raise KnowledgeBaseError(
+                f"{self.path}: folder {folder} is read-only: SQLite writes the knowledge "
+                "base's -wal and -shm files beside it")
+
+    def _prepare_writing(self, exists: bool) -> None:
+        """WAL mode, full sync, and (an existing file) a write that is rolled back: whatever
+        keeps this connection from writing (a read-only mount, another writer's lock held
+        past ``timeout``) shows now, not in the middle of an episode."""
+        try:
+            if exists:
+                self.conn.execute("BEGIN IMMEDIATE")
+                try:
+                    self.conn.execute("UPDATE meta SET value = value WHERE key = 'format'")
+                finally:
+                    self.conn.execute("ROLLBACK")
+            self.conn.execute("PRAGMA journal_mode=WAL")
+            self.conn.execute("PRAGMA synchronous=FULL")
+        except sqlite3.OperationalError as err:
+            raise KnowledgeBaseError(f"{self.path}: cannot write: {err}") from None
 
     def _check_database(self) -> int:
         tables = {r[0] for r in self.conn.execute(
@@ -255,22 +367,71 @@ class KnowledgeBaseStore:
         check = self.conn.execute("PRAGMA quick_check").fetchone()[0]
         if check != "ok":
             raise KnowledgeBaseError(f"{self.path}: corrupt database ({check})")
+        for table, columns in _columns_of_version(version).items():
+            self._check_columns(table, columns, version)
         return version
 
+    def _check_columns(self, table: str, columns: dict[str, tuple[str, bool]],
+                       version: int) -> None:
+        """The table has exactly these columns, and every value the storage class of its
+        declared type (REAL: real or integer; NULL where allowed): one query."""
+        have = [r[1] for r in self.conn.execute(f'PRAGMA table_info("{table}")')]
+        missing = [c for c in columns if c not in have]
+        if missing:
+            raise KnowledgeBaseError(f"{self.path}: {table}: missing column(s) "
+                                     f"{', '.join(missing)}")
+        extra = [c for c in have if c not in columns]
+        if extra:
+            raise KnowledgeBaseError(f"{self.path}: {table}: unexpected column(s) "
+                                     f"{', '.join(extra)} (schema version {version} has "
+                                     f"{', '.join(columns)})")
+        allowed = {c: _STORAGE[kind] + (("null",) if nullable else ())
+                   for c, (kind, nullable) in columns.items()}
+        where = " OR ".join(f'typeof("{c}") NOT IN ({", ".join(map(repr, a))})'
+                            for c, a in allowed.items())
+        types_sql = ", ".join(f'typeof("{c}")' for c in columns)
+        row = self.conn.execute(f'SELECT rowid, {types_sql} FROM "{table}" WHERE {where} '
+                                "LIMIT 1").fetchone()
+        if row is None:
+            return
+        rowid, types = row[0], dict(zip(columns, row[1:]))
+        col = next(c for c in columns if types[c] not in allowed[c])
+        value = self.conn.execute(f'SELECT "{col}" FROM "{table}" WHERE rowid = ?',
+                                  (rowid,)).fetchone()[0]
+        shown = f"{len(value)} bytes" if isinstance(value, bytes) else repr(value)[:40]
+        kind, nullable = columns[col]
+        raise KnowledgeBaseError(
+            f"{self.path}: {table} row {rowid}: {col}: expected {kind}"
+            f"{' or NULL' if nullable else ''}, got {types[col]} {shown}")
+
     def _upgrade(self) -> None:
-        """Schema 1 → 2, one transaction: the interventions and the one LSTM of a version-1
-        file become situation 0."""
+        """To the current schema, one transaction. 1 → 2: the interventions and the one LSTM
+        of a version-1 file become situation 0. 2 → 3: every intervention gets its
+        fingerprint (a copy stored twice keeps it empty: nothing is deleted), unique."""
         with self._transaction():
-            self.conn.execute("ALTER TABLE interventions ADD COLUMN situation INTEGER NOT NULL "
-                              "DEFAULT 0")
-            self.conn.execute("ALTER TABLE training_loss ADD COLUMN situation INTEGER NOT NULL "
-                              "DEFAULT 0")
-            self.conn.execute("ALTER TABLE lstm RENAME TO lstm_v1")
-            lstm = next(stmt for stmt in _SCHEMA.split(";") if "CREATE TABLE lstm" in stmt)
-            self.conn.execute(lstm)
-            self.conn.execute("INSERT INTO lstm SELECT 0, state, trained_on, runs, updated_unix "
-                              "FROM lstm_v1")
-            self.conn.execute("DROP TABLE lstm_v1")
+            if self.version < 2:
+                self.conn.execute("ALTER TABLE interventions ADD COLUMN situation INTEGER NOT "
+                                  "NULL DEFAULT 0")
+                self.conn.execute("ALTER TABLE training_loss ADD COLUMN situation INTEGER NOT "
+                                  "NULL DEFAULT 0")
+                self.conn.execute("ALTER TABLE lstm RENAME TO lstm_v1")
+                lstm = next(stmt for stmt in _SCHEMA.split(";") if "CREATE TABLE lstm" in stmt)
+                self.conn.execute(lstm)
+                self.conn.execute("INSERT INTO lstm SELECT 0, state, trained_on, runs, "
+                                  "updated_unix FROM lstm_v1")
+                self.conn.execute("DROP TABLE lstm_v1")
+            self.conn.execute("ALTER TABLE interventions ADD COLUMN fingerprint TEXT")
+            seen: set[str] = set()
+            updates = []
+            for m in self.memories():
+                fp = fingerprint(m)
+                if fp not in seen:
+                    seen.add(fp)
+                    updates.append((fp, m.id))
+            self.conn.executemany("UPDATE interventions SET fingerprint = ? WHERE id = ?",
+                                  updates)
+            index = next(stmt for stmt in _SCHEMA.split(";") if "CREATE UNIQUE INDEX" in stmt)
+            self.conn.execute(index)
             self.conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'",
                               (str(SCHEMA_VERSION),))
         self.version = SCHEMA_VERSION
@@ -286,25 +447,32 @@ class KnowledgeBaseStore:
     def _transaction(self):
         if self.readonly:
             raise KnowledgeBaseError(f"{self.path}: opened read-only")
-        return _Transaction(self.conn)
+        return _Transaction(self.conn, self.path)
 
     # ------------------------------------------------------------------ interventions
     def add(self, memory: Memory) -> int:
-        """Store one intervention (one transaction); sets and returns ``memory.id``."""
+        """Store one intervention (one transaction), unless it is stored already (the same
+        :func:`fingerprint`); sets and returns ``memory.id`` (of the stored one) and
+        ``memory.fingerprint``."""
+        if memory.fingerprint is None:
+            memory.fingerprint = fingerprint(memory)
         cols = ["robot", "scenario", "episode", "time_s", "onset_to_takeover_s", "duration_s",
                 "dt", "handback", *_ARRAYS, "key_potential", "max_tracking_error",
-                "confidence", "created_unix", "situation"]
+                "confidence", "created_unix", "situation", "fingerprint"]
         vals = [memory.robot, memory.scenario, int(memory.episode), float(memory.time_s),
                 float(memory.onset_to_takeover_s), float(memory.duration_s), float(memory.dt),
                 memory.handback, *(_to_blob(getattr(memory, a)) for a in _ARRAYS),
                 float(memory.key_potential), float(memory.max_tracking_error),
                 None if math.isnan(memory.confidence) else float(memory.confidence),
-                float(memory.created_unix), int(memory.situation)]
+                float(memory.created_unix), int(memory.situation), memory.fingerprint]
         with self._transaction():
-            cur = self.conn.execute(
-                f"INSERT INTO interventions ({', '.join(cols)}) VALUES "
-                f"({', '.join('?' * len(cols))})", vals)
-        memory.id = int(cur.lastrowid)
+            row = self.conn.execute("SELECT id FROM interventions WHERE fingerprint = ?",
+                                    (memory.fingerprint,)).fetchone()
+            if row is None:
+                row = [self.conn.execute(
+                    f"INSERT INTO interventions ({', '.join(cols)}) VALUES "
+                    f"({', '.join('?' * len(cols))})", vals).lastrowid]
+        memory.id = int(row[0])
         return memory.id
 
     def count(self) -> int:
@@ -393,20 +561,31 @@ class KnowledgeBaseStore:
 
 
 class _Transaction:
-    """``BEGIN IMMEDIATE`` … ``COMMIT`` (``ROLLBACK`` on error) on an autocommit connection."""
+    """``BEGIN IMMEDIATE`` … ``COMMIT`` (``ROLLBACK`` on error) on an autocommit connection.
+    A write SQLite refuses (locked, read-only, disk full) is a :class:`KnowledgeBaseError`
+    naming the file."""
 
-    def __init__(self, conn: sqlite3.Connection):
-        self.conn = conn
+    def __init__(self, conn: sqlite3.Connection, path: str):
+        self.conn, self.path = conn, path
 
     def __enter__(self) -> sqlite3.Connection:
-        self.conn.execute("BEGIN IMMEDIATE")
+        try:
+            self.conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.OperationalError as err:
+            raise KnowledgeBaseError(f"{self.path}: cannot write: {err}") from None
         return self.conn
 
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
-            self.conn.execute("COMMIT")
-        else:
+            try:
+                self.conn.execute("COMMIT")
+                return
+            except sqlite3.OperationalError as err:
+                exc_type, exc = type(err), err
+        if self.conn.in_transaction:
             self.conn.execute("ROLLBACK")
+        if issubclass(exc_type, sqlite3.OperationalError):
+            raise KnowledgeBaseError(f"{self.path}: cannot write: {exc}") from None
 
 
 def export_recording(store: KnowledgeBaseStore, out: str | Path,

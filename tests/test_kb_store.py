@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+import re
 import signal
 import sqlite3
 import subprocess
@@ -20,6 +22,7 @@ from hmrcs_marl.agents.kb_store import (
     KnowledgeBaseStore,
     Memory,
     export_recording,
+    fingerprint,
 )
 from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
 from hmrcs_marl.cli import main
@@ -179,7 +182,52 @@ def test_newer_schema_version_is_refused(tmp_path):
     assert f"schema version {SCHEMA_VERSION + 1} is newer" in msg
 
 
-# the version-1 schema (one LSTM for every intervention), as files made before situations hold
+# the schemas of older files, frozen as they were written
+_SCHEMA_V2 = """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE interventions (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    robot TEXT NOT NULL,
+    scenario TEXT NOT NULL,
+    episode INTEGER NOT NULL,
+    time_s REAL NOT NULL,
+    onset_to_takeover_s REAL NOT NULL,
+    duration_s REAL NOT NULL,
+    dt REAL NOT NULL,
+    handback TEXT NOT NULL,
+    origin BLOB NOT NULL,
+    heading BLOB NOT NULL,
+    key_obstacles BLOB NOT NULL,
+    key_error BLOB NOT NULL,
+    key_potential REAL NOT NULL,
+    gamma BLOB NOT NULL,
+    control BLOB NOT NULL,
+    reference_position BLOB NOT NULL,
+    reference_velocity BLOB NOT NULL,
+    path BLOB NOT NULL,
+    envelope_obstacles BLOB NOT NULL,
+    max_tracking_error REAL NOT NULL,
+    confidence REAL,
+    created_unix REAL NOT NULL,
+    situation INTEGER NOT NULL DEFAULT 0
+);
+CREATE TABLE lstm (
+    situation INTEGER PRIMARY KEY,
+    state BLOB NOT NULL,
+    trained_on INTEGER NOT NULL,
+    runs INTEGER NOT NULL,
+    updated_unix REAL NOT NULL
+);
+CREATE TABLE training_loss (
+    run INTEGER NOT NULL,
+    epoch INTEGER NOT NULL,
+    loss REAL NOT NULL,
+    learning_rate REAL NOT NULL,
+    situation INTEGER NOT NULL DEFAULT 0,
+    PRIMARY KEY (run, epoch)
+);
+"""
+# version 1: one LSTM for every intervention, no situations
 _SCHEMA_V1_CHANGES = [("    situation INTEGER NOT NULL DEFAULT 0\n", ""),
                       ("created_unix REAL NOT NULL,\n", "created_unix REAL NOT NULL\n"),
                       ("situation INTEGER PRIMARY KEY", "id INTEGER PRIMARY KEY CHECK (id = 1)"),
@@ -187,27 +235,37 @@ _SCHEMA_V1_CHANGES = [("    situation INTEGER NOT NULL DEFAULT 0\n", ""),
                        "DEFAULT 0,\n", "    learning_rate REAL NOT NULL,\n")]
 
 
-def _version_1_file(path):
+def _old_file(path, version, copies=1):
     from hmrcs_marl.agents import kb_store
 
-    schema = kb_store._SCHEMA
-    for old, new in _SCHEMA_V1_CHANGES:
-        assert old in schema
-        schema = schema.replace(old, new)
+    schema = _SCHEMA_V2
+    if version == 1:
+        for old, new in _SCHEMA_V1_CHANGES:
+            assert old in schema
+            schema = schema.replace(old, new)
     con = sqlite3.connect(path)
     con.executescript(schema)
     con.executemany("INSERT INTO meta VALUES (?, ?)",
-                    [("format", "hmrcs-knowledge-base"), ("schema_version", "1")])
+                    [("format", "hmrcs-knowledge-base"), ("schema_version", str(version))])
     blobs = {a: kb_store._to_blob(getattr(memory(0), a)) for a in kb_store._ARRAYS}
-    con.execute(f"INSERT INTO interventions (robot, scenario, episode, time_s, "
-                f"onset_to_takeover_s, duration_s, dt, handback, {', '.join(blobs)}, "
-                f"key_potential, max_tracking_error, confidence, created_unix) VALUES "
-                f"('robot_1', 'paper_sim', 0, 10, 2.5, 2, 0.05, 'trap_cleared', "
-                f"{', '.join('?' * len(blobs))}, 0.01, 4.2, 0.9, 0)", list(blobs.values()))
-    con.execute("INSERT INTO lstm VALUES (1, ?, 1, 1, 0)", (b"the one lstm",))
-    con.execute("INSERT INTO training_loss VALUES (1, 0, 0.5, 0.001)")
+    for _ in range(copies):  # older versions stored a rerun's intervention again
+        con.execute(f"INSERT INTO interventions (robot, scenario, episode, time_s, "
+                    f"onset_to_takeover_s, duration_s, dt, handback, {', '.join(blobs)}, "
+                    f"key_potential, max_tracking_error, confidence, created_unix) VALUES "
+                    f"('robot_0', 'paper_sim', 0, 10, 2.5, 2, 0.05, 'trap_cleared', "
+                    f"{', '.join('?' * len(blobs))}, 0.01, 4.2, 0.9, 0)", list(blobs.values()))
+    con.execute(f"INSERT INTO lstm VALUES ({1 if version == 1 else 0}, ?, 1, 1, 0)",
+                (b"the one lstm",))
+    if version == 1:
+        con.execute("INSERT INTO training_loss VALUES (1, 0, 0.5, 0.001)")
+    else:
+        con.execute("INSERT INTO training_loss VALUES (1, 0, 0.5, 0.001, 0)")
     con.commit()
     con.close()
+
+
+def _version_1_file(path):
+    _old_file(path, 1)
 
 
 def test_a_version_1_file_reads_as_situation_0_and_upgrades_in_place(tmp_path):
@@ -220,7 +278,7 @@ def test_a_version_1_file_reads_as_situation_0_and_upgrades_in_place(tmp_path):
         assert store.training_situations() == {1: 0}
     assert path.read_bytes() == before
     with KnowledgeBaseStore(path) as store:  # for writing: upgraded, one transaction
-        assert store.version == SCHEMA_VERSION == 2
+        assert store.version == SCHEMA_VERSION == 3
         assert [m.situation for m in store.memories()] == [0]
         assert store.load_lstms() == {0: (b"the one lstm", 1)}
         assert store.new_situation() == 1
@@ -229,11 +287,31 @@ def test_a_version_1_file_reads_as_situation_0_and_upgrades_in_place(tmp_path):
         store.add(m)
         store.save_lstm(1, b"lstm of situation 1", 1, [0.4], [0.001], {m.id: 0.8})
     with KnowledgeBaseStore(path) as store:
-        assert dict(store.conn.execute("SELECT key, value FROM meta"))["schema_version"] == "2"
+        assert dict(store.conn.execute("SELECT key, value FROM meta"))["schema_version"] == "3"
         assert [(m.situation, m.confidence) for m in store.memories()] == [(0, 0.9), (1, 0.8)]
         assert store.load_lstms() == {0: (b"the one lstm", 1), 1: (b"lstm of situation 1", 1)}
         assert store.training_situations() == {1: 0, 2: 1}
         assert store.new_situation() == 2
+
+
+def test_a_version_2_file_gets_fingerprints_on_upgrade(tmp_path):
+    """Version 2 had no fingerprints: opened for writing, every intervention gets its own
+    (a copy a rerun stored twice keeps it empty: nothing is deleted), in one transaction;
+    from then on the same intervention is stored once."""
+    path = tmp_path / "kb.sqlite"
+    _old_file(path, 2, copies=2)
+    before = path.read_bytes()
+    with KnowledgeBaseStore(path, readonly=True) as store:  # read-only: read as is
+        assert store.version == 2 and [m.fingerprint for m in store.memories()] == [None] * 2
+    assert path.read_bytes() == before
+    with KnowledgeBaseStore(path) as store:
+        assert store.version == SCHEMA_VERSION
+        stored = store.memories()
+        assert stored[0].fingerprint == fingerprint(stored[0]) and stored[1].fingerprint is None
+        assert store.add(memory(0)) == 1 and store.count() == 2  # memory(0) is row 1
+        assert store.add(memory(1)) == 3 and store.add(memory(1)) == 3
+    with KnowledgeBaseStore(path) as store:
+        assert store.count() == 3 and store.load_lstms() == {0: (b"the one lstm", 1)}
 
 
 def test_corrupt_file_is_refused(tmp_path):
@@ -311,3 +389,134 @@ def test_export_refuses_mixed_scenarios(tmp_path):
 def test_memory_dataclass_steps():
     m = memory(0, n=12)
     assert isinstance(m, Memory) and m.steps == 12 and m.gamma.shape == (17, 5)
+
+
+# ---------------------------------------------------------------------- write access
+def _a_kb(path, n=1):
+    with KnowledgeBaseStore(path) as store:
+        for i in range(n):
+            store.add(memory(i))
+    with sqlite3.connect(path) as con:  # all in the main file: byte comparisons hold
+        con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+
+
+def test_a_read_only_file_is_refused_when_opened_for_writing(tmp_path):
+    """A user who made the file read-only (chmod 444) means "do not write it": refused at
+    open, with the reason, even for root (who could write it)."""
+    path = tmp_path / "kb.sqlite"
+    _a_kb(path)
+    path.chmod(0o444)
+    try:
+        msg = _unchanged(path, lambda: KnowledgeBaseStore(path))
+        assert "kb.sqlite: read-only file" in msg and "readonly" not in msg
+        with KnowledgeBaseStore(path, readonly=True) as store:  # reading it is fine
+            assert store.count() == 1
+    finally:
+        path.chmod(0o644)
+
+
+def test_a_read_only_folder_is_refused_when_opened_for_writing(tmp_path):
+    """SQLite writes its -wal and -shm files beside the knowledge base."""
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    path = folder / "kb.sqlite"
+    _a_kb(path)
+    for name in ("kb.sqlite-wal", "kb.sqlite-shm"):
+        (folder / name).unlink(missing_ok=True)
+    folder.chmod(0o555)
+    try:
+        msg = _unchanged(path, lambda: KnowledgeBaseStore(path))
+        assert f"folder {folder} is read-only" in msg
+        with pytest.raises(KnowledgeBaseError, match="new.sqlite: .*read-only"):
+            KnowledgeBaseStore(folder / "new.sqlite")
+        assert not (folder / "new.sqlite").exists()
+    finally:
+        folder.chmod(0o755)
+
+
+def test_a_file_another_process_is_writing_is_refused_at_open_not_mid_run(tmp_path):
+    """The write probe at open: a file that cannot be written now (here: another process
+    holds its write lock) is refused with the reason, as a KnowledgeBaseError; a write that
+    fails later is one too, never a raw sqlite3 error."""
+    path = tmp_path / "kb.sqlite"
+    _a_kb(path)
+    writer = KnowledgeBaseStore(path, timeout=0.1)
+    other = sqlite3.connect(path, isolation_level=None)
+    other.execute("BEGIN IMMEDIATE")
+    try:
+        with pytest.raises(KnowledgeBaseError, match=r"kb\.sqlite: cannot write: database is "
+                                                     "locked"):
+            KnowledgeBaseStore(path, timeout=0.1)
+        with pytest.raises(KnowledgeBaseError, match=r"kb\.sqlite: cannot write: database is "
+                                                     "locked"):
+            writer.add(memory(5))
+    finally:
+        other.execute("ROLLBACK")
+        other.close()
+    assert writer.add(memory(5)) == 2  # the lock gone, it writes
+    writer.close()
+
+
+# ---------------------------------------------------------------------- column types
+@pytest.mark.parametrize(("table", "update", "message"), [
+    ("interventions", "SET time_s = 'abc' WHERE id = 2",
+     r"interventions row 2: time_s: expected REAL, got text"),
+    ("interventions", "SET episode = 1.5 WHERE id = 1",
+     r"interventions row 1: episode: expected INTEGER, got real"),
+    ("interventions", "SET control = 'x' WHERE id = 2",
+     r"interventions row 2: control: expected BLOB, got text"),
+    ("interventions", "SET robot = x'07' WHERE id = 1",  # (a number would become text)
+     r"interventions row 1: robot: expected TEXT, got blob"),
+    ("interventions", "SET confidence = 'high' WHERE id = 1",
+     r"interventions row 1: confidence: expected REAL or NULL, got text"),
+    ("training_loss", "SET loss = 'low'", r"training_loss row 1: loss: expected REAL, got text"),
+    ("lstm", "SET trained_on = 'many'", r"lstm row 0: trained_on: expected INTEGER, got text"),
+])
+def test_a_value_of_the_wrong_type_is_refused_at_open(tmp_path, table, update, message):
+    path = tmp_path / "kb.sqlite"
+    with KnowledgeBaseStore(path) as store:
+        for i in range(2):
+            store.add(memory(i))
+        store.save_lstm(0, b"weights", 2, [0.5], [1e-3], {1: 0.9})
+    con = sqlite3.connect(path)
+    con.execute(f"UPDATE {table} {update}")
+    con.commit()
+    con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    con.close()
+    for readonly in (True, False):
+        msg = _unchanged(path, functools.partial(KnowledgeBaseStore, path, readonly=readonly))
+        assert re.search(r"kb\.sqlite: " + message, msg), msg
+
+
+def test_a_missing_column_is_refused_at_open(tmp_path):
+    path = tmp_path / "kb.sqlite"
+    _a_kb(path)
+    con = sqlite3.connect(path)
+    con.execute("ALTER TABLE interventions DROP COLUMN handback")
+    con.commit()
+    con.close()
+    msg = _unchanged(path, lambda: KnowledgeBaseStore(path, readonly=True))
+    assert "kb.sqlite: interventions: missing column(s) handback" in msg
+
+
+def test_type_validation_is_fast_for_ten_thousand_memories(tmp_path):
+    """One query per table: opening 10 000 memories costs a fraction of reading them."""
+    path = tmp_path / "kb.sqlite"
+    with KnowledgeBaseStore(path) as store:
+        store.add(memory(0, n=5))
+    con = sqlite3.connect(path)
+    cols = [r[1] for r in con.execute("PRAGMA table_info(interventions)")
+            if r[1] not in ("id", "fingerprint")]
+    for _ in range(14):  # copies of the one row (their fingerprints left empty)
+        con.execute(f"INSERT INTO interventions ({', '.join(cols)}) SELECT {', '.join(cols)} "
+                    "FROM interventions LIMIT 10000 - (SELECT COUNT(*) FROM interventions)")
+    con.commit()
+    con.close()
+    start = time.perf_counter()
+    with KnowledgeBaseStore(path, readonly=True) as store:
+        opened = time.perf_counter() - start
+        assert store.count() == 10_000
+        start = time.perf_counter()
+        store.memories()
+        read = time.perf_counter() - start
+    assert opened < 0.25 * read, (opened, read)
