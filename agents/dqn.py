@@ -24,6 +24,7 @@ agents (which keeps the agents' gradients separate).
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import pickle
 import tempfile
@@ -65,6 +66,10 @@ def _intra_op_threads(n: int | None) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(old)
+
+
+#: DQNConfig integers that must be >= 1 (the others must be >= 0).
+_POSITIVE_INTEGERS = ("buffer_capacity", "target_update_interval", "batch_size")
 
 
 class CheckpointError(ValueError):
@@ -140,10 +145,15 @@ class DQNConfig:
                 if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                     raise ValueError(f"DQNConfig: {key} must be an integer, got {value!r}")
                 value = int(value)
+                minimum = 1 if key in _POSITIVE_INTEGERS else 0
+                if value < minimum:
+                    raise ValueError(f"DQNConfig: {key} must be >= {minimum}, got {value!r}")
             elif isinstance(default, float):
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise ValueError(f"DQNConfig: {key} must be a number, got {value!r}")
                 value = float(value)
+                if not math.isfinite(value):
+                    raise ValueError(f"DQNConfig: {key} must be a finite number, got {value!r}")
             kwargs[key] = value
         return cls(**kwargs)
 

@@ -207,6 +207,12 @@ def test_a_field_of_the_wrong_type_is_named_with_the_expected_type(tmp_path, sta
         ("hidden_dims", [128, 0], r"config: DQNConfig: hidden_dims: expected a non-empty list"),
         ("activation", 3, r"config: DQNConfig: activation: expected a string, got 3"),
         ("activation", "wiggle", r"config: activation: .*wiggle"),
+        ("learning_rate", float("nan"), r"config: DQNConfig: learning_rate must be a finite "
+                                        r"number, got nan"),
+        ("epsilon_decay", float("inf"), r"config: DQNConfig: epsilon_decay must be a finite"),
+        ("batch_size", 0, r"config: DQNConfig: batch_size must be >= 1, got 0"),
+        ("target_update_interval", 0, r"config: DQNConfig: target_update_interval must be >= 1"),
+        ("learning_starts", -5, r"config: DQNConfig: learning_starts must be >= 0, got -5"),
     ],
 )
 def test_a_bad_network_config_is_refused(tmp_path, state, key, value, expected):
