@@ -11,18 +11,50 @@ networks updated in a Python loop, and act() latency (p50/p99) for all robots.
 
 ``hmrcs bench env`` (or ``python -m hmrcs_marl.eval.bench env``): env steps/s and
 robot-steps/s of ``hmrcs_v0`` (paper_sim, uniformly random orders, scripted human) against
-PettingZoo MPE ``simple_spread_v3`` with 3 agents (the ``mpe2`` package), both through the
+PettingZoo MPE ``simple_spread_v4`` with 3 agents (the ``mpe2`` package), both through the
 ParallelEnv API, interleaved in rounds so machine noise hits both alike.
+
+``--quick`` (every target): a smoke run of seconds, a few steps of each measurement, so the
+tests run every benchmark command; its numbers mean little. The peers (mpe2, vmas) come with
+the ``[dev]`` extra, torch with ``[rl]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import time
 
 import numpy as np
 
-__all__ = ["bench_env", "main"]
+__all__ = ["bench_env", "bench_vector_env", "bench_dqn", "bench_train", "main", "QUICK"]
+
+#: ``--quick``: the keyword arguments of each measurement.
+QUICK = {
+    "env": {"steps": 100, "rounds": 1},
+    "vector": {"batch_sizes": (1, 8), "steps": 20, "chunks": 2},
+    "dqn": {"steps": 10, "latency_calls": 50, "rounds": 1},
+    "train": {"seeds": (0,), "quick": True},
+}
+
+#: A peer's module → the package that provides it (in the ``[dev]`` extra).
+_PEERS = {"mpe2": "mpe2", "vmas": "vmas"}
+
+
+def _require(what: str, *modules: str) -> None:
+    """Import what benchmark ``what`` needs, or say in one line which install gives it."""
+    from hmrcs_marl.agents.base import MissingExtraError, require_rl
+
+    require_rl(f"hmrcs bench {what}", tuple(m for m in modules if m not in _PEERS))
+    for module in (m for m in modules if m in _PEERS):
+        try:
+            importlib.import_module(module)
+        except ModuleNotFoundError as err:
+            if err.name != module:
+                raise
+            raise MissingExtraError(
+                f"hmrcs bench {what} measures against {_PEERS[module]}: pip install "
+                f"'hmrcs-marl[dev]'") from err
 
 
 def _steps_per_second(make, steps: int, seed: int) -> float:
@@ -44,8 +76,8 @@ def _steps_per_second(make, steps: int, seed: int) -> float:
 
 
 def bench_env(steps: int = 2000, rounds: int = 3) -> dict[str, float]:
-    """Median steps/s of hmrcs_v0 and of MPE simple_spread_v3 over interleaved rounds."""
-    from mpe2 import simple_spread_v3
+    """Median steps/s of hmrcs_v0 and of MPE simple_spread_v4 over interleaved rounds."""
+    from mpe2 import simple_spread_v4
 
     from hmrcs_marl.envs import hmrcs_v0
 
@@ -54,7 +86,7 @@ def bench_env(steps: int = 2000, rounds: int = 3) -> dict[str, float]:
         ours.append(_steps_per_second(lambda: hmrcs_v0.parallel_env(scenario="paper_sim"),
                                       steps, r))
         mpe.append(_steps_per_second(
-            lambda: simple_spread_v3.parallel_env(N=3, max_cycles=25), steps, r))
+            lambda: simple_spread_v4.parallel_env(N=3, max_cycles=25), steps, r))
     h, m = float(np.median(ours)), float(np.median(mpe))
     return {"hmrcs_steps_per_s": h, "hmrcs_robot_steps_per_s": 3 * h,
             "mpe_steps_per_s": m, "mpe_agent_steps_per_s": 3 * m, "ratio": h / m}
@@ -202,23 +234,33 @@ SHIPPED_TRAINING = {"scenario": "paper_sim", "human": "scripted", "num_worlds": 
 the final ``checkpoint.pt``."""
 
 
-def bench_train(seeds: tuple[int, ...] = (0, 1, 2)) -> dict[str, float]:
+#: ``bench train --quick``: the shipped command cut to a few steps, short evaluation episodes.
+QUICK_TRAINING = {**SHIPPED_TRAINING, "num_worlds": 2, "total_steps": 20, "max_cycles": 40,
+                  "eval_every": 0, "dqn": {**SHIPPED_TRAINING["dqn"], "hidden_dims": (16, 16),
+                                           "learning_starts": 8, "batch_size": 8}}
+QUICK_EVAL_CYCLES = 200
+
+
+def bench_train(seeds: tuple[int, ...] = (0, 1, 2), quick: bool = False) -> dict[str, float]:
     """Wall time of training from scratch (the shipped checkpoint's command) and whether the
-    result meets issue 4's goal against the FSA evaluated in the same run (DDM human)."""
+    result meets issue 4's goal against the FSA evaluated in the same run (DDM human).
+    ``quick``: :data:`QUICK_TRAINING`, evaluated on the first 200 steps of the episode."""
     import tempfile
 
     from hmrcs_marl.agents.dqn import DQNAgents
     from hmrcs_marl.agents.train import TrainConfig, train
     from hmrcs_marl.eval.runner import evaluate
 
+    config = QUICK_TRAINING if quick else SHIPPED_TRAINING
+    episode = {"max_cycles": QUICK_EVAL_CYCLES} if quick else {}
     with tempfile.TemporaryDirectory() as out:
         t = time.perf_counter()
-        train(TrainConfig.from_dict(SHIPPED_TRAINING), out, progress=False)
+        train(TrainConfig.from_dict(config), out, progress=False)
         wall = time.perf_counter() - t
         agents = DQNAgents.load(f"{out}/checkpoint.pt")
         agents.explore = False
-        rlts = evaluate("paper_sim", agents, "ddm", list(seeds))["summary"]
-    fsa = evaluate("paper_sim", "fsa", "ddm", list(seeds))["summary"]
+        rlts = evaluate("paper_sim", agents, "ddm", list(seeds), **episode)["summary"]
+    fsa = evaluate("paper_sim", "fsa", "ddm", list(seeds), **episode)["summary"]
     met = (rlts["collisions"] == 0 and rlts["switches"] <= fsa["switches"] / 4
            and rlts["mean_tracking_error"] <= fsa["mean_tracking_error"]
            and rlts["interventions"] <= fsa["interventions"])
@@ -233,23 +275,37 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hmrcs bench")
     parser.add_argument("what", choices=["env", "vector", "dqn", "train"])
     parser.add_argument("--steps", type=int, default=0)
+    parser.add_argument("--quick", action="store_true",
+                        help="a smoke run of seconds (its numbers mean little)")
     args = parser.parse_args(argv)
+    needs = {"env": ("torch", "mpe2", "vmas"), "vector": ("torch", "vmas"),
+             "dqn": ("torch", "rsl_rl"), "train": ("torch", "rsl_rl", "tensorboard")}
+    _require(args.what, *needs[args.what])
+    quick = {k: dict(v) for k, v in QUICK.items()} if args.quick else {k: {} for k in QUICK}
+    if args.steps:  # --steps wins over --quick's
+        for what in ("env", "vector", "dqn"):
+            quick[what]["steps"] = args.steps
     if args.what == "vector":
-        _print_vector()
+        _print_vector(quick["vector"])
         return 0
     if args.what == "train":
-        res = bench_train()
-        print(f"training from scratch (the shipped checkpoint's command): {res['wall_s']:.0f} s "
+        res = bench_train(**quick["train"])
+        what = ("quick smoke run (QUICK_TRAINING, 200-step episodes)" if args.quick
+                else "the shipped checkpoint's command")
+        ratio = (res["rlts_switches"] / res["fsa_switches"] if res["fsa_switches"]
+                 else float("nan"))
+        seeds = ",".join(str(s) for s in quick["train"].get("seeds", (0, 1, 2)))
+        print(f"training from scratch ({what}): {res['wall_s']:.0f} s "
               f"wall, {res['wall_s'] / res['goal_s']:.2f} of the 600 s goal")
-        print(f"result vs FSA (same run, DDM human, seeds 0-2): switches "
+        print(f"result vs FSA (same run, DDM human, seeds {seeds}): switches "
               f"{res['rlts_switches']:.0f} vs {res['fsa_switches']:.0f} "
-              f"(ratio {res['rlts_switches'] / res['fsa_switches']:.2f}, goal <= 0.25), "
+              f"(ratio {ratio:.2f}, goal <= 0.25), "
               f"tracking {res['rlts_tracking']:.2f} vs {res['fsa_tracking']:.2f} m, "
               f"interventions {res['rlts_interventions']:.0f} vs {res['fsa_interventions']:.0f}: "
               f"{'goal met' if res['met'] else 'goal NOT met'}")
         return 0
     if args.what == "dqn":
-        res = bench_dqn(args.steps or 300)
+        res = bench_dqn(**quick["dqn"])
         print(f"batched dueling DQNs (3 agents): {res['batched_grad_steps_per_s']:8.1f} "
               f"gradient steps/s")
         print(f"3 separate networks in a loop:   {res['looped_grad_steps_per_s']:8.1f} "
@@ -258,18 +314,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"act() for all robots: p50 {res['act_p50_ms']:.3f} ms, p99 "
               f"{res['act_p99_ms']:.3f} ms (goal p99 < 1 ms)")
         return 0
-    res = bench_env(args.steps or 2000)
+    res = bench_env(**quick["env"])
     print(f"hmrcs_v0 (paper_sim, 3 robots): {res['hmrcs_steps_per_s']:9.0f} steps/s  "
           f"{res['hmrcs_robot_steps_per_s']:9.0f} robot-steps/s")
-    print(f"MPE simple_spread_v3 (3 agents): {res['mpe_steps_per_s']:9.0f} steps/s  "
+    print(f"MPE simple_spread_v4 (3 agents): {res['mpe_steps_per_s']:9.0f} steps/s  "
           f"{res['mpe_agent_steps_per_s']:9.0f} agent-steps/s")
     print(f"ratio hmrcs_v0 / MPE: {res['ratio']:.2f}x (goal >= 3x)")
-    _print_vector()
+    _print_vector(quick["vector"])
     return 0
 
 
-def _print_vector() -> None:
-    for row in bench_vector_env():
+def _print_vector(kwargs: dict) -> None:
+    for row in bench_vector_env(**kwargs):
         print(f"B = {row['worlds']:5d}: HMRCSVectorEnv {row['hmrcs']:10.0f} world-robot-steps/s  "
               f"VMAS navigation {row['vmas']:10.0f} world-agent-steps/s  ratio "
               f"{row['ratio']:.2f}x (CPU time {row['ratio_cpu']:.2f}x; goal at B = 1024: >= 10x)")

@@ -11,6 +11,9 @@
   the robot's last 6 samples, clipping; goal: < 0.5 ms) and the knowledge base's whole step
   while reloading (its ``step`` minus the wrapped human's: also the per-step bookkeeping that
   runs whether it reloads or not), against one ``torch.nn.LSTM`` forward on the same window.
+
+``--quick``: a smoke run (200 memories, 5 epochs on 20 windows; the reload measurement as
+always, two paper_sim episodes), so the tests run the command; its numbers mean little.
 """
 
 from __future__ import annotations
@@ -21,9 +24,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
-__all__ = ["bench_match", "bench_train", "bench_reload", "main"]
+__all__ = ["bench_match", "bench_train", "bench_reload", "main", "QUICK"]
+
+#: ``--quick``: the keyword arguments of the match and training measurements.
+QUICK = {"match": {"n": 200, "queries": 20}, "train": {"windows": 20, "epochs": 5}}
 
 
 def _memories(n: int, seed: int = 0):
@@ -93,6 +98,8 @@ def bench_match(n: int = 10_000, queries: int = 300) -> dict[str, float]:
 
 def bench_train(windows: int = 120, epochs: int = 200) -> dict[str, float]:
     """Wall time (s) of ``epochs`` on one intervention's windows: ours vs ``torch.nn.LSTM``."""
+    import torch
+
     from hmrcs_marl.agents.memory_lstm import PeepholeBiLSTM, single_thread, train_lstm
 
     g = torch.Generator().manual_seed(0)
@@ -134,6 +141,8 @@ def bench_train(windows: int = 120, epochs: int = 200) -> dict[str, float]:
 def bench_reload(seed: int = 0) -> dict[str, float]:
     """The knowledge base's own cost per reload step on paper_sim (a memorized first trap
     replayed at both traps), against a ``torch.nn.LSTM`` forward on one window."""
+    import torch
+
     from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
     from hmrcs_marl.agents.memory_lstm import single_thread
     from hmrcs_marl.eval.runner import run_episode
@@ -203,14 +212,22 @@ def bench_reload(seed: int = 0) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hmrcs bench kb", description=__doc__.split("\n")[0])
-    parser.add_argument("--memories", type=int, default=10_000)
+    parser.add_argument("--memories", type=int, default=None,
+                        help="stored interventions to match among (default: 10000)")
+    parser.add_argument("--quick", action="store_true",
+                        help="a smoke run of seconds (its numbers mean little)")
     args = parser.parse_args(argv)
-    m = bench_match(args.memories)
+    from hmrcs_marl.agents.base import require_rl
+
+    require_rl("hmrcs bench kb", ("torch",))
+    quick = QUICK if args.quick else {"match": {}, "train": {}}
+    match = {**quick["match"], **({} if args.memories is None else {"n": args.memories})}
+    m = bench_match(**match)
     print(f"match among {m['memories']} memories: p50 {m['match_p50_ms']:.3f} ms, p99 "
           f"{m['match_p99_ms']:.3f} ms (goal < 1 ms); peer (Python loop + scipy "
           f"directed_hausdorff) p50 {m['peer_p50_ms']:.1f} ms → {m['ratio']:.0f}× faster; "
           f"same answer in {m['peer_agrees']:.0%} of the peer's queries")
-    t = bench_train()
+    t = bench_train(**quick["train"])
     print(f"LSTM training after one intervention ({t['windows']} windows, {t['epochs']} "
           f"epochs): {t['train_s']:.2f} s (goal < 10 s); peer torch.nn.LSTM "
           f"{t['peer_train_s']:.2f} s → ratio {t['ratio']:.2f}")
