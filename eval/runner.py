@@ -1,11 +1,20 @@
-"""Run a supervisor + human model on a scenario over seeds and collect Table 2 metrics."""
+"""Run a supervisor + human model on a scenario over seeds and collect Table 2 metrics.
+
+Every result is strict JSON data: a value that is not a finite number (the distance to the
+nearest obstacle in a scenario without any) is ``None``, so ``json.dumps(result,
+allow_nan=False)`` works. Outputs are checked before the first episode (a recording, a
+knowledge-base file): an existing one is replaced only with ``force``.
+"""
 
 from __future__ import annotations
 
+import math
+import sys
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from hmrcs_marl.agents.base import Supervisor
+from hmrcs_marl.agents.base import Supervisor, require_rl
 from hmrcs_marl.agents.fsa import FSASupervisor
 from hmrcs_marl.config import Scenario, load_scenario
 from hmrcs_marl.envs import hmrcs_v0
@@ -13,9 +22,36 @@ from hmrcs_marl.eval.metrics import episode_total, summarize
 from hmrcs_marl.human_models import InterventionRecorder, make_human
 
 __all__ = ["make_supervisor", "run_episode", "evaluate", "evaluate_memory", "parse_seeds",
-           "SUPERVISORS"]
+           "strict_json_data", "check_fresh_knowledge_bases", "SUPERVISORS"]
 
 SUPERVISORS = ("fsa", "rlts", "rlts:CHECKPOINT")
+
+
+def strict_json_data(value: Any) -> Any:
+    """``value`` with every non-finite float (inf, nan) replaced by ``None``, recursively
+    through dicts, lists and tuples (tuples become lists)."""
+    if isinstance(value, float):  # also numpy's float64
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict_json_data(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json_data(v) for v in value]
+    return value
+
+
+def _progress(seeds: Iterable[int], label: str | None) -> Iterator[int]:
+    """The seeds, with a tqdm bar on stderr named ``label`` (none when ``label`` is None)."""
+    if label is None:
+        yield from seeds
+        return
+    from tqdm import tqdm
+
+    seeds = list(seeds)
+    with tqdm(total=len(seeds), desc=label, unit="episode", file=sys.stderr) as bar:
+        for s in seeds:
+            bar.set_postfix(seed=s)
+            yield s
+            bar.update(1)
 
 
 def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None) -> Supervisor:
@@ -30,6 +66,7 @@ def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None)
 
         name = f"rlts:{shipped_checkpoint()}"
     if name.startswith("rlts:"):
+        require_rl("the RLTS supervisor")
         from hmrcs_marl.agents.dqn import DQNAgents
 
         if env is None:
@@ -51,7 +88,7 @@ def run_episode(
     **env_kwargs: Any,
 ) -> dict[str, Any]:
     """One episode; returns ``{"seed", "total", "robots", "waits"}`` (``waits``: the decision
-    waiting time of each intervention, per robot)."""
+    waiting time of each intervention, per robot), strict JSON data (see the module)."""
     sc = load_scenario(scenario)
     env = hmrcs_v0.parallel_env(scenario=sc, human=human, **env_kwargs)
     sup = make_supervisor(supervisor, env.scenario, env)
@@ -69,7 +106,7 @@ def run_episode(
            "waits": waits}
     if hasattr(operator, "episode_events"):  # a knowledge base: its matches and reloads
         out["knowledge_base"] = operator.episode_events(0)
-    return out
+    return strict_json_data(out)
 
 
 def evaluate(
@@ -79,9 +116,12 @@ def evaluate(
     seeds: list[int] | range = range(10),
     record_humans: str | Path | None = None,
     kb: Any = None,
+    *,
+    force: bool = False,
+    progress: str | None = None,
     **env_kwargs: Any,
 ) -> dict[str, Any]:
-    """The ``hmrcs eval --json`` object for these seeds.
+    """The ``hmrcs eval --json`` object for these seeds (strict JSON data).
 
     ``human``: a name (``scripted``, ``ddm``, ``recorded:FILE``, a registered model), an
     operator object, or ``None`` for the scenario's default. One model object serves all
@@ -90,20 +130,36 @@ def evaluate(
     ``kb``: a knowledge-base file (or an open store) wrapped around the human model
     (:class:`~hmrcs_marl.agents.knowledge_base.KnowledgeBaseAgent`); it is shared by the
     seeds in order, so what seed 0 memorizes is reloaded in seed 1.
+
+    ``force``: replace an existing ``record_humans`` file (never the replayed recording,
+    never the knowledge base, never any knowledge base). ``progress``: a label; shows a tqdm
+    bar on stderr, one step per seed.
+
+    Raises:
+        OutputError: ``record_humans`` must not be written (checked before any episode).
+        MissingExtraError: an RLTS supervisor or ``kb`` without the ``[rl]`` extra.
     """
     sc = load_scenario(scenario)
     sup_label = supervisor if isinstance(supervisor, str) else type(supervisor).__name__
+    if kb is not None:
+        require_rl("the knowledge base", ("torch",))
+    name = sc.human.model if human is None else human
+    recorder = None
+    if record_humans is not None:
+        inputs = [kb if isinstance(kb, (str, Path)) else getattr(kb, "path", None)]
+        if isinstance(name, str) and name.startswith("recorded:"):
+            inputs.append(name.split(":", 1)[1])
+        recorder = InterventionRecorder(record_humans, sc, force=force,
+                                        protect=[p for p in inputs if p])
     if isinstance(supervisor, str) and supervisor.startswith("rlts"):
         supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
-    name = sc.human.model if human is None else human
     model = make_human(name)
     if kb is not None:
         from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
 
         model = KnowledgeBaseAgent(model, store=kb)
-    recorder = None if record_humans is None else InterventionRecorder(record_humans, sc)
     episodes = [run_episode(sc, supervisor, model, s, record_humans=recorder, **env_kwargs)
-                for s in seeds]
+                for s in _progress(seeds, progress)]
     if recorder is not None:
         recorder.save()
     if kb is not None:
@@ -142,30 +198,43 @@ def evaluate_memory(
     seeds: list[int] | range = range(10),
     kb_dir: str | Path = "runs/kb",
     passes: int = 2,
+    *,
+    force: bool = False,
+    progress: str | None = None,
     **env_kwargs: Any,
 ) -> list[dict[str, Any]]:
     """The knowledge-base experiment of Table 2: every seed starts from its own empty
-    knowledge-base file ``kb_dir/kb_seed<N>.sqlite`` (an existing one is replaced), pass 2 (3,
-    …) runs the seed again on the same file. Returns one ``hmrcs eval --json`` object per
-    pass."""
+    knowledge-base file ``kb_dir/kb_seed<N>.sqlite``, pass 2 (3, …) runs the seed again on the
+    same file. Returns one ``hmrcs eval --json`` object per pass.
+
+    ``force``: an existing ``kb_seed<N>.sqlite`` is deleted and started again from empty;
+    without it, one is refused before any episode. ``progress``: a label; a tqdm bar per
+    pass on stderr (``LABEL``, ``LABEL 2nd``, …), one step per seed.
+
+    Raises:
+        OutputError: a knowledge-base file exists and ``force`` is not given.
+    """
+    require_rl("the knowledge base", ("torch",))
     from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
 
     sc = load_scenario(scenario)
     kb_dir = Path(kb_dir)
+    files = {s: kb_dir / f"kb_seed{s}.sqlite" for s in seeds}
+    if not force:
+        check_fresh_knowledge_bases(files.values())
     kb_dir.mkdir(parents=True, exist_ok=True)
     sup_label = supervisor if isinstance(supervisor, str) else type(supervisor).__name__
     if isinstance(supervisor, str) and supervisor.startswith("rlts"):
         supervisor = make_supervisor(supervisor, sc)
     name = sc.human.model if human is None else human
-    files = {}
-    for s in seeds:
-        files[s] = kb_dir / f"kb_seed{s}.sqlite"
+    for file in files.values():
         for suffix in ("", "-wal", "-shm"):
-            Path(f"{files[s]}{suffix}").unlink(missing_ok=True)
+            Path(f"{file}{suffix}").unlink(missing_ok=True)
     results = []
-    for _ in range(passes):
+    for k in range(passes):
         episodes = []
-        for s in seeds:
+        bar = None if progress is None else f"{progress}{_pass_suffix(k)}"
+        for s in _progress(seeds, bar):
             model = KnowledgeBaseAgent(make_human(name), store=files[s])
             episodes.append(run_episode(sc, supervisor, model, s, **env_kwargs))
             model.close()
@@ -174,3 +243,22 @@ def evaluate_memory(
                         "episodes": episodes, "summary": summarize(episodes),
                         "kb_files": [str(files[s]) for s in seeds]})
     return results
+
+
+def _pass_suffix(k: int) -> str:
+    """``""`` for the first pass, then ``" 2nd"``, ``" 3rd"``, ``" 4th"``, …"""
+    return "" if k == 0 else {1: " 2nd", 2: " 3rd"}.get(k, f" {k + 1}th")
+
+
+def check_fresh_knowledge_bases(files: Iterable[str | Path]) -> None:
+    """Refuse existing knowledge-base files that a run would start again from empty.
+
+    Raises:
+        OutputError: naming the first existing file and the flag that replaces it.
+    """
+    from hmrcs_marl.fileio import OutputError
+
+    for file in files:
+        if Path(file).exists():
+            raise OutputError(f"{file}: knowledge-base file exists; pass --force to start it "
+                              "again from empty")
