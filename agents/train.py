@@ -12,14 +12,23 @@ target network is copied every N_C gradient steps. It writes into ``out``:
 * ``td_loss.csv`` and ``td_loss.png`` — the TD-loss curve (the paper's Fig. 12).
 
 ``--resume`` continues from ``out/checkpoint.pt`` (weights, normaliser, ε, step counters; the
-replay buffer starts empty again).
+replay buffer starts empty again). A folder that already holds a checkpoint is refused unless
+``resume`` or ``force`` (train again from scratch, replacing the run's files). Every file is
+written atomically (temp file in the same folder, then rename).
+
+The ``hmrcs train`` flags are this module's :class:`TrainConfig` and :class:`DQNConfig` fields
+(:func:`config_help` gives their help texts), so a default lives in one place.
 """
 
 from __future__ import annotations
 
+import ast
 import csv
 import dataclasses
+import inspect
+import io
 import json
+import textwrap
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,9 +38,11 @@ import numpy as np
 
 from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig
 from hmrcs_marl.agents.fsa import FSASupervisor
+from hmrcs_marl.config import Reward
 from hmrcs_marl.envs.vector import HMRCSVectorEnv
+from hmrcs_marl.fileio import OutputError, atomic_write
 
-__all__ = ["TrainConfig", "train"]
+__all__ = ["TrainConfig", "train", "config_help"]
 
 
 @dataclass(frozen=True)
@@ -42,9 +53,9 @@ class TrainConfig:
     """Scenario name or path (evaluation is always on the full scenario)."""
     human: str = "scripted"
     """Human model during training."""
-    num_worlds: int = 16
+    num_worlds: int = field(default=16, metadata={"aliases": ("--worlds",)})
     """Worlds stepped together."""
-    total_steps: int = 30_000
+    total_steps: int = field(default=30_000, metadata={"aliases": ("--steps",)})
     """Vector-env steps (each adds num_worlds transitions per agent)."""
     max_cycles: int | None = None
     """Episode length in steps (None: the scenario's horizon)."""
@@ -101,12 +112,54 @@ class TrainConfig:
             data["dqn"] = DQNConfig.from_dict(data["dqn"])
         return cls(**data)
 
+    def reward_overrides(self) -> dict[str, float]:
+        """The training reward as env overrides: every field named like a ``[reward]`` field
+        of the scenario, as ``reward__NAME`` (a ``None`` keeps the scenario's value)."""
+        names = {f.name for f in dataclasses.fields(Reward)}
+        return {f"reward__{f.name}": getattr(self, f.name) for f in dataclasses.fields(self)
+                if f.name in names and getattr(self, f.name) is not None}
+
+
+def config_help(cls: type) -> dict[str, str]:
+    """Each field's help text: its ``metadata["help"]``, else the docstring written under it
+    in the class body (as :class:`TrainConfig` and :class:`DQNConfig` document their fields);
+    ``""`` where neither exists (e.g. an install without sources)."""
+    docs: dict[str, str] = {}
+    try:
+        body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+    except (OSError, TypeError, SyntaxError, IndexError, AttributeError):
+        body = []
+    for stmt, nxt in zip(body, body[1:]):
+        if (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name)
+                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)):
+            docs[stmt.target.id] = " ".join(nxt.value.value.split())
+    return {f.name: f.metadata.get("help", docs.get(f.name, ""))
+            for f in dataclasses.fields(cls)}
+
+
+def _prepare_run_folder(out: Path, resume: bool, force: bool) -> None:
+    """Make the run folder; refuse one that holds a checkpoint unless ``resume`` or ``force``
+    (which starts from scratch: the old ``best.pt`` goes, so it cannot pass for this run's)."""
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: is a file, expected a run folder")
+    ckpt = out / "checkpoint.pt"
+    if resume and not ckpt.is_file():
+        raise OutputError(f"{out}: no checkpoint.pt to resume from")
+    if not resume and ckpt.exists():
+        if not force:
+            raise OutputError(f"{out}: holds a training run (checkpoint.pt); pass --resume to "
+                              "continue it or --force to train again from scratch")
+        (out / "best.pt").unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+
 
 def _save_loss_curve(out: Path, losses: list[float]) -> None:
-    with open(out / "td_loss.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["grad_step", "td_loss"])
-        w.writerows(enumerate(losses, start=1))
+    text = io.StringIO()
+    w = csv.writer(text)
+    w.writerow(["grad_step", "td_loss"])
+    w.writerows(enumerate(losses, start=1))
+    atomic_write(out / "td_loss.csv", text.getvalue())
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -125,7 +178,9 @@ def _save_loss_curve(out: Path, losses: list[float]) -> None:
     ax.set_ylabel("TD loss")
     ax.set_title("RLTS training loss (paper Fig. 12)")
     fig.tight_layout()
-    fig.savefig(out / "td_loss.png")
+    png = io.BytesIO()
+    fig.savefig(png, format="png")
+    atomic_write(out / "td_loss.png", png.getvalue())
 
 
 def evaluate_greedy(agents: DQNAgents, cfg: TrainConfig) -> dict[str, float]:
@@ -154,21 +209,19 @@ def evaluate_greedy(agents: DQNAgents, cfg: TrainConfig) -> dict[str, float]:
 
 
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
-          log_every: int = 100) -> DQNAgents:
-    """Train RLTS agents (see the module docstring); returns the trained agents."""
+          log_every: int = 100, *, force: bool = False) -> DQNAgents:
+    """Train RLTS agents (see the module docstring); returns the trained agents.
+
+    Raises:
+        OutputError: ``out`` holds a checkpoint and neither ``resume`` nor ``force`` is given;
+            ``resume`` without a checkpoint; ``out`` is a file.
+    """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "train_config.json").write_text(json.dumps(
-        {**dataclasses.asdict(cfg), "dqn": cfg.dqn.to_dict()}, indent=2))
+    _prepare_run_folder(out, resume, force)
+    atomic_write(out / "train_config.json", json.dumps(
+        {**dataclasses.asdict(cfg), "dqn": cfg.dqn.to_dict()}, indent=2, allow_nan=False))
     venv = HMRCSVectorEnv(cfg.num_worlds, scenario=cfg.scenario, human=cfg.human,
-                          max_cycles=cfg.max_cycles, reward__switch_penalty=cfg.switch_penalty,
-                          reward__intervention_penalty=cfg.intervention_penalty,
-                          reward__collision_penalty=cfg.collision_penalty,
-                          reward__safety_depth_penalty=cfg.safety_depth_penalty,
-                          reward__help_penalty=cfg.help_penalty,
-                          reward__tracking_penalty=cfg.tracking_penalty,
-                          **({} if cfg.safety_penalty is None
-                             else {"reward__safety_penalty": cfg.safety_penalty}))
+                          max_cycles=cfg.max_cycles, **cfg.reward_overrides())
     obs_dim, n_act = venv.single_observation_space.shape[0], venv.single_action_space.n
     ckpt = out / "checkpoint.pt"
     if resume:
