@@ -4,6 +4,11 @@ Importing the package registers ``hmrcs_marl/HMRCS-v0`` with PettingZoo's regist
 
     import pettingzoo, hmrcs_marl
     env = pettingzoo.make("parallel", "hmrcs_marl/HMRCS-v0", scenario="paper_sim")
+
+The core install (``pip install hmrcs-marl``) steps the envs with the human models and the FSA
+supervisor; importing the package, its envs and the FSA never imports torch. The RLTS, its
+training and the knowledge base need ``pip install 'hmrcs-marl[rl]'`` (torch, rsl-rl-lib,
+tensorboard); without it they say so in one line (:class:`hmrcs_marl.agents.MissingExtraError`).
 """
 
 __version__ = "0.1.0"

@@ -7,21 +7,25 @@
     hmrcs eval --human ddm --kb kb.sqlite      # the human wrapped by a knowledge base
     hmrcs kb list|show|export|clear kb.sqlite   # inspect / export / empty a knowledge base
     hmrcs reproduce            # Table 2 on paper_sim: FSA, RLTS, each without/with memory
-    hmrcs bench env|vector|dqn|train|kb        # benchmarks (ratios against a named peer)
+    hmrcs bench env|vector|dqn|train|kb [--quick]  # benchmarks (ratios against a named peer)
+    hmrcs train --out runs/NAME [--resume]      # train the RLTS (flags: hmrcs train --help)
     hmrcs scenarios            # list the shipped scenarios
+
+No command writes onto an existing file unless given ``--force`` (never onto a knowledge base or
+an input), and every file is written atomically. Bad input, a missing optional dependency or an
+unwritable path is one line on stderr, ``hmrcs COMMAND: error: ...``, and exit status 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
+import types
+import typing
 
 __all__ = ["main"]
-
-_ROW_KEYS = ("switches", "switch_hz", "interventions", "reloads", "failed_reloads",
-             "waiting_s", "collisions", "min_obstacle_distance", "mean_tracking_error",
-             "max_tracking_error")
 
 
 def _fmt(v) -> str:
@@ -33,45 +37,79 @@ def _fmt(v) -> str:
 
 
 def _table(result: dict) -> str:
-    head = f"{'seed':>4} {'robot':<8} " + " ".join(f"{k[:13]:>13}" for k in _ROW_KEYS)
+    """The eval result as text: one column per metric (``METRIC_KEYS``), full names."""
+    from hmrcs_marl.metrics import METRIC_KEYS
+
+    widths = [max(len(k), 7) for k in METRIC_KEYS]
+
+    def line(seed, robot, row) -> str:
+        return f"{seed:>4} {robot:<8} " + " ".join(
+            f"{_fmt(row[k]):>{w}}" for k, w in zip(METRIC_KEYS, widths))
+
     lines = [f"scenario={result['scenario']} supervisor={result['supervisor']} "
-             f"human={result['human']}", head]
+             f"human={result['human']}", line("seed", "robot", {k: k for k in METRIC_KEYS})]
     for ep in result["episodes"]:
         for name, row in [*ep["robots"].items(), ("total", ep["total"])]:
-            lines.append(f"{ep['seed']:>4} {name:<8} "
-                         + " ".join(f"{_fmt(row[k]):>13}" for k in _ROW_KEYS))
-    lines.append(f"{'mean':>4} {'total':<8} "
-                 + " ".join(f"{_fmt(result['summary'][k]):>13}" for k in _ROW_KEYS))
+            lines.append(line(ep["seed"], name, row))
+    lines.append(line("mean", "total", result["summary"]))
     return "\n".join(lines)
+
+
+def _json(data) -> str:
+    """Strict JSON (no NaN / Infinity: the runner gives ``None`` for a missing number)."""
+    return json.dumps(data, indent=2, allow_nan=False)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from hmrcs_marl.eval.runner import evaluate, parse_seeds
 
     result = evaluate(args.scenario, args.supervisor, args.human, parse_seeds(args.seeds),
-                      record_humans=args.record_humans, kb=args.kb)
-    print(json.dumps(result, indent=2) if args.json else _table(result))
+                      record_humans=args.record_humans, kb=args.kb, force=args.force)
+    print(_json(result) if args.json else _table(result))
     return 0
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from hmrcs_marl.agents.base import require_rl
     from hmrcs_marl.agents.kb_store import KnowledgeBaseStore
     from hmrcs_marl.eval.figures import save_loss_curve
     from hmrcs_marl.eval.metrics import PAPER_TABLE2
-    from hmrcs_marl.eval.runner import evaluate, evaluate_memory, parse_seeds
+    from hmrcs_marl.eval.runner import (
+        check_fresh_knowledge_bases,
+        evaluate,
+        evaluate_memory,
+        parse_seeds,
+    )
+    from hmrcs_marl.fileio import check_output
 
+    require_rl("hmrcs reproduce (the RLTS and the knowledge base)")
     seeds = parse_seeds(args.seeds)
     out = Path(args.out)
-    results = {"FSA+scripted": evaluate("paper_sim", "fsa", "scripted", seeds),
-               "FSA+ddm": evaluate("paper_sim", "fsa", "ddm", seeds)}
+    labels = ("FSA", "RLTS")
+    # every output is checked before the first episode: no run is lost to a refusal at its end
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: is a file, expected the output folder")
+    if not args.force:
+        check_fresh_knowledge_bases(out / f"kb_{label.lower()}" / f"kb_seed{s}.sqlite"
+                                    for label in labels for s in seeds)
+    out.mkdir(parents=True, exist_ok=True)
+    for label in labels:
+        for suffix in (".csv", ".png"):
+            check_output(out / f"lstm_loss_{label.lower()}{suffix}", force=args.force,
+                         what="loss curve")
+    results = {"FSA+scripted": evaluate("paper_sim", "fsa", "scripted", seeds,
+                                        progress="FSA+scripted"),
+               "FSA+ddm": evaluate("paper_sim", "fsa", "ddm", seeds, progress="FSA+ddm")}
     memory = {}
-    for label, sup in (("FSA", "fsa"), ("RLTS", "rlts")):
+    for label in labels:
+        sup = label.lower()
         if label == "RLTS":
-            results["RLTS+ddm"] = evaluate("paper_sim", "rlts", "ddm", seeds)
+            results["RLTS+ddm"] = evaluate("paper_sim", sup, "ddm", seeds, progress="RLTS+ddm")
         first, second = evaluate_memory("paper_sim", sup, "ddm", seeds,
-                                        kb_dir=out / f"kb_{label.lower()}")
+                                        kb_dir=out / f"kb_{label.lower()}", force=args.force,
+                                        progress=f"{label}+ddm+KB")
         results[f"{label}+ddm+KB"] = memory[label] = first
         results[f"{label}+ddm+KB 2nd"] = second
     print(f"Paper Table 2 on paper_sim (mean over seeds {args.seeds}; RLTS = the shipped "
@@ -111,7 +149,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         if losses:
             csv_path, png_path = save_loss_curve(
                 losses[min(losses)], out / f"lstm_loss_{label.lower()}",
-                f"LSTM knowledge base, {label}, seed {seeds[0]}: first training (Fig. 11)")
+                f"LSTM knowledge base, {label}, seed {seeds[0]}: first training (Fig. 11)",
+                force=args.force)
             print(f"LSTM loss curve ({label}, seed {seeds[0]}): {csv_path} {png_path}")
     return 0
 
@@ -131,7 +170,7 @@ def _cmd_kb(args: argparse.Namespace) -> int:
             if not args.target:
                 raise ValueError("kb export: give the output file, e.g. hmrcs kb export "
                                  "kb.sqlite memory.jsonl")
-            n = export_recording(store, args.target, args.scenario)
+            n = export_recording(store, args.target, args.scenario, force=args.force)
             print(f"{args.target}: {n} intervention(s) (replay with --human "
                   f"recorded:{args.target})")
             return 0
@@ -172,44 +211,105 @@ def _cmd_kb(args: argparse.Namespace) -> int:
             "envelope_obstacles": m.envelope_obstacles.tolist(),
             "path_points": len(m.path),
         }
-        print(json.dumps(info, indent=2))
+        print(_json(info))
     return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.steps < 0:
+        raise ValueError(f"--steps: expected a positive number of steps, got {args.steps}")
+    flags = ["--quick"] if args.quick else []
     if args.what == "kb":
         from hmrcs_marl.eval import bench_kb
 
-        return bench_kb.main([])
+        return bench_kb.main(flags)
     from hmrcs_marl.eval import bench
 
-    return bench.main([args.what, *(["--steps", str(args.steps)] if args.steps else [])])
+    return bench.main([args.what, *flags, *(["--steps", str(args.steps)] if args.steps else [])])
+
+
+#: ``hmrcs train`` options that are not TrainConfig / DQNConfig fields.
+_TRAIN_RUN_FLAGS = ("out", "resume", "force", "quiet")
+
+
+def _config_classes():
+    from hmrcs_marl.agents.dqn import DQNConfig
+    from hmrcs_marl.agents.train import TrainConfig
+
+    return TrainConfig, DQNConfig
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from hmrcs_marl.agents.dqn import DQNConfig
-    from hmrcs_marl.agents.train import TrainConfig, train
+    import hmrcs_marl.agents.train as train_module
 
-    cfg = TrainConfig(scenario=args.scenario, human=args.human, num_worlds=args.worlds,
-                      total_steps=args.steps, seed=args.seed,
-                      switch_penalty=args.switch_penalty,
-                      intervention_penalty=args.intervention_penalty,
-                      safety_penalty=args.safety_penalty,
-                      collision_penalty=args.collision_penalty,
-                      safety_depth_penalty=args.safety_depth_penalty,
-                      help_penalty=args.help_penalty,
-                      tracking_penalty=args.tracking_penalty,
-                      checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
-                      stagger_starts=args.stagger_starts,
-                      fsa_guidance=args.fsa_guidance,
-                      dqn=DQNConfig(double_dqn=args.double_dqn,
-                                    learning_rate=args.learning_rate,
-                                    epsilon_decay=args.epsilon_decay,
-                                    buffer_capacity=args.buffer_capacity,
-                                    batch_size=args.batch_size))
-    train(cfg, args.out, resume=args.resume, progress=not args.quiet)
+    train_config, dqn_config = _config_classes()
+    values = {k: v for k, v in vars(args).items() if k not in (*_TRAIN_RUN_FLAGS, "func",
+                                                                "command")}
+    dqn_names = {f.name for f in dataclasses.fields(dqn_config)}
+    cfg = train_config(**{k: v for k, v in values.items() if k not in dqn_names},
+                       dqn=dqn_config(**{k: v for k, v in values.items() if k in dqn_names}))
+    train_module.train(cfg, args.out, resume=args.resume, progress=not args.quiet,
+                       force=args.force)
     print(f"checkpoint: {args.out}/checkpoint.pt  loss curve: {args.out}/td_loss.png")
     return 0
+
+
+def _parse_ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers like 128,128, got {text!r}"
+                                         ) from None
+
+
+def _add_config_flags(parser: argparse.ArgumentParser, cls: type, skip: tuple = ()) -> None:
+    """One flag per dataclass field: ``--field-name`` (plus ``metadata["aliases"]``), the
+    field's type and default, its help text (:func:`~hmrcs_marl.agents.train.config_help`)."""
+    from hmrcs_marl.agents.train import config_help
+
+    hints = typing.get_type_hints(cls)
+    docs = config_help(cls)
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        flags = ["--" + f.name.replace("_", "-"), *f.metadata.get("aliases", ())]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        kind = hints[f.name]
+        if typing.get_origin(kind) in (typing.Union, types.UnionType):  # X | None
+            kind = next(a for a in typing.get_args(kind) if a is not type(None))
+        doc = docs[f.name].replace("%", "%%")
+        if kind is bool:
+            parser.add_argument(*flags, dest=f.name, action=argparse.BooleanOptionalAction,
+                                default=default, help=f"{doc} (default: %(default)s)")
+        elif typing.get_origin(kind) is tuple:
+            shown = ",".join(str(v) for v in default)
+            parser.add_argument(*flags, dest=f.name, type=_parse_ints, default=default,
+                                metavar="N,N", help=f"{doc} (default: {shown})")
+        else:
+            parser.add_argument(*flags, dest=f.name, type=kind, default=default,
+                                metavar=f.name.upper(), help=f"{doc} (default: %(default)s)")
+
+
+def _train_parser(p: argparse.ArgumentParser) -> None:
+    """The ``hmrcs train`` flags: the run's, then every TrainConfig and DQNConfig field."""
+    from hmrcs_marl.agents.base import require_rl
+
+    require_rl("hmrcs train", ("torch", "rsl_rl", "tensorboard"))
+    train_config, dqn_config = _config_classes()
+    clash = ({f.name for f in dataclasses.fields(train_config)}
+             & {f.name for f in dataclasses.fields(dqn_config)})
+    assert not clash, clash  # one flag per name
+    run = p.add_argument_group("the run")
+    run.add_argument("--out", required=True, help="run folder (checkpoint, tb/, td_loss.*)")
+    run.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    run.add_argument("--force", action="store_true",
+                     help="train again from scratch in a folder that holds a run (replaces "
+                          "its files)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_config_flags(p.add_argument_group("training (TrainConfig)"), train_config,
+                      skip=("dqn",))
+    _add_config_flags(p.add_argument_group("agents (DQNConfig, Table 1 defaults)"),
+                      dqn_config)
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
@@ -219,7 +319,17 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def _error_line(err: BaseException) -> str:
+    """One line for an error a user can fix (the file, field or argument it names)."""
+    if isinstance(err, OSError) and err.filename is not None:
+        return f"{err.filename}: {err.strerror or err}"
+    if isinstance(err, KeyError):
+        return f"missing {err}"
+    return str(err)
+
+
+def _parser(command: str | None) -> argparse.ArgumentParser:
+    """The parser; the ``train`` flags (which import torch) only when ``command`` is train."""
     parser = argparse.ArgumentParser(prog="hmrcs", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("eval", help="evaluate a supervisor and human model over seeds")
@@ -236,13 +346,20 @@ def main(argv: list[str] | None = None) -> int:
                    help="wrap the human in a knowledge base stored in FILE (SQLite; created if "
                         "missing, shared by the seeds in order)")
     p.add_argument("--seeds", default="0-9", help="e.g. 0-9 or 1,3,5")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object (strict: a missing number is null)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing --record-humans FILE (never the replayed "
+                        "recording or a knowledge base)")
     p.set_defaults(func=_cmd_eval)
     p = sub.add_parser("reproduce", help="the paper's Table 2 on paper_sim (FSA and RLTS, "
                                          "without and with the knowledge base)")
     p.add_argument("--seeds", default="0-9")
     p.add_argument("--out", default="runs/reproduce",
                    help="folder for the knowledge-base files and the LSTM loss curves")
+    p.add_argument("--force", action="store_true",
+                   help="replace the outputs of an earlier run in OUT (its knowledge bases "
+                        "start again from empty)")
     p.set_defaults(func=_cmd_reproduce)
     p = sub.add_parser("kb", help="inspect, export or empty a knowledge-base file")
     p.add_argument("action", choices=["list", "show", "export", "clear"])
@@ -250,61 +367,43 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("target", nargs="?", default=None,
                    help="show: the intervention id; export: the output .jsonl file")
     p.add_argument("--scenario", default=None, help="export: only this scenario's memories")
+    p.add_argument("--force", action="store_true",
+                   help="export: replace an existing output file (never a knowledge base)")
     p.add_argument("--yes", action="store_true", help="clear: really empty the file")
     p.set_defaults(func=_cmd_kb)
     p = sub.add_parser("bench", help="benchmarks (ratios against a peer measured in the run)")
     p.add_argument("what", choices=["env", "vector", "dqn", "train", "kb"])
-    p.add_argument("--steps", type=int, default=0, help="steps per measurement")
+    p.add_argument("--steps", type=int, default=0,
+                   help="steps per measurement (default: each benchmark's own)")
+    p.add_argument("--quick", action="store_true",
+                   help="a smoke run of a few seconds: checks the benchmark runs, its numbers "
+                        "mean little")
     p.set_defaults(func=_cmd_bench)
     p = sub.add_parser("train", help="train the RLTS (dueling DQN per robot)")
-    p.add_argument("--scenario", default="paper_sim")
-    p.add_argument("--human", default="scripted")
-    p.add_argument("--out", required=True, help="run folder (checkpoint, tb/, td_loss.*)")
-    p.add_argument("--steps", type=int, default=30_000, help="vector-env steps")
-    p.add_argument("--worlds", type=int, default=16, help="worlds stepped together")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--switch-penalty", type=float, default=1.0,
-                   help="training reward extension: cost of a mode change (0 = paper)")
-    p.add_argument("--intervention-penalty", type=float, default=0.0,
-                   help="training reward extension: cost of a take-over (0 = paper)")
-    p.add_argument("--safety-penalty", type=float, default=None,
-                   help="training reward: eq 26 penalty per step inside d_safe (default: the "
-                        "scenario's; evaluation keeps the scenario's)")
-    p.add_argument("--collision-penalty", type=float, default=0.0,
-                   help="training reward extension: cost charged on the step a robot collides "
-                        "(0 = paper)")
-    p.add_argument("--safety-depth-penalty", type=float, default=0.0,
-                   help="training reward extension: cost per step and metre inside d_safe "
-                        "under the supervisor's order (0 = paper)")
-    p.add_argument("--checkpoint-every", type=int, default=5_000)
-    p.add_argument("--fsa-guidance", type=float, default=0.0,
-                   help="exploring steps take the FSA's order with this probability (0-1)")
-    p.add_argument("--help-penalty", type=float, default=0.0,
-                   help="training reward extension: cost per step of a help order (0 = paper)")
-    p.add_argument("--tracking-penalty", type=float, default=0.0,
-                   help="training reward extension: cost per step and metre of tracking error "
-                        "under the supervisor's order (0 = paper)")
-    p.add_argument("--stagger-starts", action="store_true",
-                   help="cut world w's first episode at (w+1)/B of its length (spread phases)")
-    p.add_argument("--eval-every", type=int, default=5_000,
-                   help="greedy evaluation on the full scenario; best kept as OUT/best.pt")
-    p.add_argument("--double-dqn", action="store_true", help="double-DQN target")
-    p.add_argument("--learning-rate", type=float, default=1e-3)
-    p.add_argument("--epsilon-decay", type=float, default=0.99985,
-                   help="per-step factor on the exploration rate epsilon (from 0.8, floor 0.01)")
-    p.add_argument("--buffer-capacity", type=int, default=5000,
-                   help="replay capacity per agent (Table 1: N_D = 5000)")
-    p.add_argument("--batch-size", type=int, default=64, help="mini-batch per agent")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    if command == "train":
+        _train_parser(p)
     p.set_defaults(func=_cmd_train)
     p = sub.add_parser("scenarios", help="list the shipped scenarios")
     p.set_defaults(func=_cmd_scenarios)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from hmrcs_marl.agents.base import MissingExtraError
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    try:
+        parser = _parser(command)
+    except MissingExtraError as err:
+        print(f"hmrcs {command}: error: {err}", file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, TypeError, KeyError) as err:  # bad input: one clear line, exit 2
-        print(f"hmrcs {args.command}: error: {err}", file=sys.stderr)
+    # bad input, a missing extra, a path that cannot be read or written: one clear line
+    except (ValueError, TypeError, KeyError, OSError, MissingExtraError) as err:
+        print(f"hmrcs {args.command}: error: {_error_line(err)}", file=sys.stderr)
         return 2
 
 

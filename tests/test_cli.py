@@ -1,8 +1,11 @@
 """The hmrcs command line."""
 
 import json
+import re
 import subprocess
 import sys
+
+import pytest
 
 from hmrcs_marl.cli import main
 from hmrcs_marl.metrics import METRIC_KEYS
@@ -63,3 +66,141 @@ def test_a_bad_recording_is_one_clear_line(tmp_path, capsys):
     bad.write_text('{"format": "hmrcs-human-recording", "version": 9, "dt": 0.05}\n')
     assert main(["eval", "--human", f"recorded:{bad}", "--seeds", "0"]) == 2
     assert "bad.jsonl:1: version: expected 1" in capsys.readouterr().err
+
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+
+
+def _write_toml(path, data):
+    """Scenario data (``Scenario.to_dict()``) as TOML text: tables, arrays of tables."""
+    lines = []
+    for key, value in data.items():
+        if isinstance(value, list) and not (value and isinstance(value[0], dict)):
+            lines.append(f"{key} = {_toml_value(value)}")
+    for key, value in data.items():
+        if isinstance(value, dict):
+            lines.append(f"[{key}]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in value.items() if v is not None]
+        elif isinstance(value, list) and value and isinstance(value[0], dict):
+            for row in value:
+                lines.append(f"[[{key}]]")
+                lines += [f"{k} = {_toml_value(v)}" for k, v in row.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _no_obstacles(tmp_path):
+    from hmrcs_marl.config import load_scenario
+
+    data = load_scenario("paper_sim").to_dict()
+    data["obstacles"] = []
+    data["scenario"]["name"] = "open_field"
+    return _write_toml(tmp_path / "open_field.toml", data)
+
+
+def _strict_json(text):
+    def refuse(token):
+        raise AssertionError(f"not JSON: {token}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_json_is_strict_without_obstacles(tmp_path, capsys):
+    """No obstacle ever seen: the distance is missing (null), not the non-JSON Infinity."""
+    scenario = _no_obstacles(tmp_path)
+    assert main(["eval", "--scenario", str(scenario), "--seeds", "0", "--json"]) == 0
+    out = _strict_json(capsys.readouterr().out)
+    (ep,) = out["episodes"]
+    assert ep["total"]["min_obstacle_distance"] is None
+    assert all(r["min_obstacle_distance"] is None for r in ep["robots"].values())
+    assert out["summary"]["min_obstacle_distance"] is None
+    assert out["summary"]["mean_tracking_error"] is not None
+    # the text table shows the missing distance as "-"
+    assert main(["eval", "--scenario", str(scenario), "--seeds", "0"]) == 0
+    mean_row = capsys.readouterr().out.splitlines()[-1].split()
+    assert mean_row[2 + METRIC_KEYS.index("min_obstacle_distance")] == "-"
+
+
+def test_python_api_result_is_strict_json(tmp_path):
+    from hmrcs_marl.eval.runner import evaluate
+
+    result = evaluate(str(_no_obstacles(tmp_path)), "fsa", "scripted", [0])
+    json.dumps(result, allow_nan=False)  # raises on inf / nan
+    assert result["episodes"][0]["total"]["min_obstacle_distance"] is None
+
+
+def test_table_has_a_full_header_for_every_metric(capsys):
+    assert main(["eval", "--seeds", "1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    header = lines[1].split()
+    assert header == ["seed", "robot", *METRIC_KEYS]
+    rows = [line.split() for line in lines[2:]]
+    assert {len(r) for r in rows} == {len(header)}
+    assert rows[-1][:2] == ["mean", "total"]
+
+
+def test_record_humans_never_overwrites_without_force(tmp_path, capsys):
+    rec = tmp_path / "ops.jsonl"
+    rec.write_text("keep me\n")
+    assert main(["eval", "--human", "ddm", "--seeds", "0", "--record-humans", str(rec)]) == 2
+    err = capsys.readouterr().err
+    assert "--force" in err and len(err.strip().splitlines()) == 1
+    assert rec.read_text() == "keep me\n"
+    assert main(["eval", "--human", "ddm", "--seeds", "0", "--record-humans", str(rec),
+                 "--force"]) == 0
+    assert rec.read_text().startswith('{"format": "hmrcs-human-recording"')
+    capsys.readouterr()
+    # never onto the recording being replayed, --force or not
+    before = rec.read_text()
+    assert main(["eval", "--human", f"recorded:{rec}", "--seeds", "0", "--record-humans",
+                 str(rec), "--force"]) == 2
+    assert "input" in capsys.readouterr().err
+    assert rec.read_text() == before
+
+
+@pytest.mark.parametrize("where", ["a folder", "a missing folder"])
+def test_record_humans_to_a_bad_path_is_one_clear_line(tmp_path, capsys, where):
+    path = tmp_path if where == "a folder" else tmp_path / "nowhere" / "ops.jsonl"
+    assert main(["eval", "--seeds", "0", "--record-humans", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hmrcs eval: error: ") and len(err.strip().splitlines()) == 1
+    assert str(path) in err
+
+
+def test_an_unreadable_scenario_path_is_one_clear_line(tmp_path, capsys):
+    assert main(["eval", "--scenario", str(tmp_path), "--seeds", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hmrcs eval: error: ") and len(err.strip().splitlines()) == 1
+
+
+def test_train_help_shows_every_config_field_with_its_default(capsys):
+    import dataclasses
+
+    from hmrcs_marl.agents.dqn import DQNConfig
+    from hmrcs_marl.agents.train import TrainConfig
+
+    with pytest.raises(SystemExit) as done:
+        main(["train", "--help"])
+    assert done.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+    options = text.split("options:", 1)[1]
+    for cls in (TrainConfig, DQNConfig):
+        for f in dataclasses.fields(cls):
+            if f.name == "dqn":
+                continue
+            flag = "--" + f.name.replace("_", "-")
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            if isinstance(default, tuple):
+                default = ",".join(str(x) for x in default)
+            parts = re.split(re.escape(flag) + r"[ ,]", options, maxsplit=1)
+            assert len(parts) == 2, flag
+            after = parts[1]  # this flag's help, then the next ones
+            shown = re.search(r"\(default: ([^)]*)\)", after).group(1)
+            assert shown == str(default), (flag, shown, default)

@@ -1,0 +1,186 @@
+"""Every command a user can type runs: each ``hmrcs`` subcommand, the benchmarks in quick mode.
+
+The heavy work is shared: one ``hmrcs reproduce`` on one seed gives the knowledge-base files
+that the ``kb`` verbs then inspect, export and clear.
+"""
+
+import contextlib
+import io
+import json
+import sqlite3
+
+import pytest
+
+from hmrcs_marl.cli import main
+from hmrcs_marl.config import available_scenarios
+
+
+def run(*argv):
+    """``hmrcs ARGV`` in this process: (exit code, stdout, stderr)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in argv])
+        except SystemExit as stop:  # argparse's own usage errors
+            code = stop.code
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    """``hmrcs reproduce --seeds 0 --force`` into a folder that holds a stale loss curve."""
+    out = tmp_path_factory.mktemp("reproduce")
+    (out / "lstm_loss_fsa.csv").write_text("stale\n")
+    code, text, err = run("reproduce", "--seeds", "0", "--out", out, "--force")
+    assert code == 0, err
+    return out, text, err
+
+
+def test_scenarios_lists_the_shipped_files():
+    code, text, _ = run("scenarios")
+    assert code == 0 and text.split() == available_scenarios()
+
+
+@pytest.mark.slow
+def test_reproduce_on_one_seed_prints_table_2_and_writes_its_files(reproduced):
+    out, text, _ = reproduced
+    assert "Paper Table 2 on paper_sim" in text
+    assert "human interventions (HT)" in text
+    for label in ("fsa", "rlts"):
+        assert (out / f"kb_{label}" / "kb_seed0.sqlite").is_file()
+        assert (out / f"lstm_loss_{label}.png").stat().st_size > 1000
+    assert (out / "lstm_loss_fsa.csv").read_text().startswith("epoch,loss,learning_rate")
+    assert not list(out.rglob(".*.tmp"))  # atomic writes leave no temp file
+
+
+@pytest.mark.slow
+def test_reproduce_shows_a_progress_bar_per_configuration_on_stderr(reproduced):
+    _, text, err = reproduced
+    for config in ("FSA+scripted", "FSA+ddm", "RLTS+ddm", "FSA+ddm+KB", "RLTS+ddm+KB 2nd"):
+        assert f"{config}: 100%" in err, config
+    assert "1/1" in err and "%|" not in text  # the table on stdout stays clean
+
+
+@pytest.mark.slow
+def test_reproduce_never_overwrites_its_outputs_without_force(reproduced):
+    out, _, _ = reproduced
+    kb = out / "kb_fsa" / "kb_seed0.sqlite"
+    before = kb.read_bytes(), (out / "lstm_loss_fsa.csv").read_text()
+    code, text, err = run("reproduce", "--seeds", "0", "--out", out)
+    assert code == 2 and text == ""
+    assert "--force" in err and len(err.strip().splitlines()) == 1
+    assert (kb.read_bytes(), (out / "lstm_loss_fsa.csv").read_text()) == before
+
+
+@pytest.fixture
+def kb_file(reproduced, tmp_path):
+    """A copy of the FSA run's knowledge base (one HT memorized, one LSTM trained)."""
+    src = sqlite3.connect(reproduced[0] / "kb_fsa" / "kb_seed0.sqlite")
+    dst = sqlite3.connect(tmp_path / "kb.sqlite")
+    src.backup(dst)
+    src.close()
+    dst.close()
+    return tmp_path / "kb.sqlite"
+
+
+@pytest.mark.slow
+def test_kb_list_and_show(kb_file):
+    code, text, err = run("kb", "list", kb_file)
+    assert code == 0, err
+    assert "1 intervention(s)" in text and "1 LSTM(s) trained" in text
+    row = text.splitlines()[2].split()
+    code, text, err = run("kb", "show", kb_file, row[0])
+    assert code == 0, err
+    shown = json.loads(text)
+    assert shown["id"] == int(row[0]) and shown["robot"] == "robot_1"
+    code, _, err = run("kb", "show", kb_file, "999")
+    assert code == 2 and "no intervention 999" in err
+
+
+@pytest.mark.slow
+def test_kb_export_replays_and_never_overwrites_without_force(kb_file, tmp_path):
+    target = tmp_path / "memory.jsonl"
+    code, text, err = run("kb", "export", kb_file, target)
+    assert code == 0, err
+    assert "1 intervention(s)" in text and target.read_text().startswith("{")
+    code, _, err = run("kb", "export", kb_file, target)
+    assert code == 2 and "--force" in err
+    assert run("kb", "export", kb_file, target, "--force")[0] == 0
+    # never onto the knowledge base itself, --force or not
+    before = kb_file.read_bytes()
+    code, _, err = run("kb", "export", kb_file, kb_file, "--force")
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert kb_file.read_bytes() == before
+    assert run("kb", "list", kb_file)[0] == 0
+    # the export replays as a recorded human
+    code, text, err = run("eval", "--human", f"recorded:{target}", "--seeds", "0", "--json")
+    assert code == 0, err
+    assert json.loads(text)["episodes"][0]["robots"]["robot_1"]["interventions"] >= 1
+
+
+@pytest.mark.slow
+def test_kb_clear_needs_yes_then_empties(kb_file):
+    code, _, err = run("kb", "clear", kb_file)
+    assert code == 2 and "--yes" in err
+    code, text, err = run("kb", "clear", kb_file, "--yes")
+    assert code == 0, err
+    assert "removed 1 intervention(s)" in text
+    assert "0 intervention(s)" in run("kb", "list", kb_file)[1]
+
+
+def test_train_a_few_steps_then_resume_and_refuse_an_existing_run(tmp_path):
+    small = ["--num-worlds", "2", "--max-cycles", "20", "--eval-every", "0",
+             "--hidden-dims", "16,16", "--learning-starts", "4", "--batch-size", "4", "--quiet"]
+    code, text, err = run("train", "--out", tmp_path, "--steps", "6", *small)
+    assert code == 0, err
+    assert "checkpoint:" in text
+    for name in ("checkpoint.pt", "td_loss.csv", "td_loss.png", "train_config.json"):
+        assert (tmp_path / name).is_file(), name
+    config = json.loads((tmp_path / "train_config.json").read_text())
+    assert config["total_steps"] == 6 and config["dqn"]["hidden_dims"] == [16, 16]
+    checkpoint = (tmp_path / "checkpoint.pt").read_bytes()
+    code, _, err = run("train", "--out", tmp_path, "--steps", "6", *small)
+    assert code == 2 and "--resume" in err and "--force" in err
+    assert (tmp_path / "checkpoint.pt").read_bytes() == checkpoint
+    assert run("train", "--out", tmp_path, "--steps", "8", "--resume", *small)[0] == 0
+    assert run("train", "--out", tmp_path, "--steps", "6", "--force", *small)[0] == 0
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_bench_env_quick():
+    code, text, err = run("bench", "env", "--quick")
+    assert code == 0, err
+    assert "MPE simple_spread_v4" in text and "ratio hmrcs_v0 / MPE" in text
+    assert "VMAS navigation" in text
+
+
+def test_bench_vector_quick():
+    code, text, err = run("bench", "vector", "--quick")
+    assert code == 0, err
+    assert "HMRCSVectorEnv" in text and "VMAS navigation" in text
+
+
+def test_bench_dqn_quick():
+    code, text, err = run("bench", "dqn", "--quick")
+    assert code == 0, err
+    assert "gradient steps/s" in text and "act() for all robots" in text
+
+
+@pytest.mark.slow
+def test_bench_train_quick():
+    code, text, err = run("bench", "train", "--quick")
+    assert code == 0, err
+    assert "training from scratch" in text and "result vs FSA" in text
+
+
+@pytest.mark.slow
+def test_bench_kb_quick():
+    code, text, err = run("bench", "kb", "--quick")
+    assert code == 0, err
+    for part in ("match among", "LSTM training", "reload control"):
+        assert part in text, part
+
+
+def test_bench_steps_must_be_positive():
+    code, _, err = run("bench", "env", "--steps", "-3")
+    assert code == 2 and "--steps" in err
