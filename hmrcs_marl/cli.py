@@ -56,8 +56,10 @@ def _table(result: dict) -> str:
 
 
 def _json(data) -> str:
-    """Strict JSON (no NaN / Infinity: the runner gives ``None`` for a missing number)."""
-    return json.dumps(data, indent=2, allow_nan=False)
+    """Strict JSON: a number that is not finite (a missing distance) is ``null``."""
+    from hmrcs_marl.eval.runner import strict_json_data
+
+    return json.dumps(strict_json_data(data), indent=2, allow_nan=False)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:

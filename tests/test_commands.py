@@ -184,3 +184,15 @@ def test_bench_kb_quick():
 def test_bench_steps_must_be_positive():
     code, _, err = run("bench", "env", "--steps", "-3")
     assert code == 2 and "--steps" in err
+
+
+@pytest.mark.parametrize("where", ["a file", "a folder under a file"])
+def test_train_into_a_path_that_cannot_be_a_run_folder_is_one_line(tmp_path, where):
+    blocker = tmp_path / "notes.txt"
+    blocker.write_text("not a folder\n")
+    out = blocker if where == "a file" else blocker / "run"
+    code, _, err = run("train", "--out", out, "--steps", "2", "--quiet")
+    assert code == 2
+    assert err.startswith("hmrcs train: error: ") and len(err.strip().splitlines()) == 1
+    assert str(blocker) in err
+    assert blocker.read_text() == "not a folder\n"
