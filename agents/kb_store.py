@@ -33,7 +33,9 @@ table, column and row) and what was expected, and the file is left untouched. Op
 writing, a file that cannot be written — read-only (no write bit, whoever runs: a read-only
 file means "do not write it"), in a read-only folder (SQLite writes its ``-wal`` and ``-shm``
 files beside it), locked by another writer — is refused at open, before any episode, by the
-mode bits and a write probe; a write that fails later is a :class:`KnowledgeBaseError` too.
+mode bits, the file system's read-only flag and a write probe; a write that fails later is a
+:class:`KnowledgeBaseError` too. Opened read-only, a file on read-only media is read as
+immutable (SQLite could not create the ``-shm`` file it reads a WAL database with).
 
 Schema version 1 (files written before situations were introduced) had one LSTM for all
 interventions; version 2 had no fingerprints. Opening an older file for writing upgrades it in
@@ -270,6 +272,8 @@ class KnowledgeBaseStore:
                 self._check_writable(p, exists)
         mode = "ro" if readonly else ("rw" if exists else "rwc")
         uri = "file::memory:" if memory else f"{p.resolve().as_uri()}?mode={mode}"
+        if readonly and exists and self._on_read_only_media(p):
+            uri += "&immutable=1"  # nothing can change it, and SQLite could not make its -shm
         try:
             self.conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=timeout)
         except sqlite3.Error as err:
@@ -306,11 +310,21 @@ class KnowledgeBaseStore:
             raise KnowledgeBaseError(f"{self.path}: not a knowledge base (not an SQLite "
                                      "database)")
 
+    @staticmethod
+    def _on_read_only_media(p: Path) -> bool:
+        """On a read-only file system with no ``-wal`` file: SQLite cannot create the
+        ``-shm`` file a WAL database is read with, and nothing can change the file."""
+        folder = p.parent if str(p.parent) else Path(".")
+        return (bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+                and not Path(f"{p}-wal").exists())
+
     def _check_writable(self, p: Path, exists: bool) -> None:
         """Refuse, before connecting, a file or folder that must not or cannot be written:
         no write bit for anyone (a read-only file means "do not write it", even to root, who
         could), or no write access for this process."""
         folder = p.parent if str(p.parent) else Path(".")
+        if os.statvfs(folder).f_flag & os.ST_RDONLY:
+            raise KnowledgeBaseError(f"{self.path}: on a read-only file system")
         if exists:
             mode = p.stat().st_mode
             if not mode & 0o222:

@@ -59,7 +59,10 @@ Memorize
     fine-tuned on the situation's memories (200 epochs), its loss per epoch kept (the paper's
     Fig. 11). One LSTM per situation keeps what it learned of one trap from being pulled
     towards another (with one LSTM for all, a robot's replay of its own trap drifted towards
-    the gaps other robots had passed, and came too close to an obstacle).
+    the gaps other robots had passed, and came too close to an obstacle). Memorizing is
+    idempotent (:meth:`KnowledgeBaseAgent.remember`): the same intervention of the same
+    episode — a rerun after a crash — is the stored memory, not a second one, and is trained
+    on only if its LSTM never was (the crashed run's training did not finish).
 
 Reload (KT)
     When a robot in distress matches, the knowledge base answers at once (MEMORY, no waiting for
@@ -111,7 +114,12 @@ import numpy as np
 import torch
 
 from hmrcs_marl import __version__
-from hmrcs_marl.agents.kb_store import KnowledgeBaseError, KnowledgeBaseStore, Memory
+from hmrcs_marl.agents.kb_store import (
+    KnowledgeBaseError,
+    KnowledgeBaseStore,
+    Memory,
+    fingerprint,
+)
 from hmrcs_marl.agents.memory_lstm import (
     NumpyBiLSTM,
     PeepholeBiLSTM,
@@ -265,6 +273,8 @@ class MemoryIndex:
         self.key_potential = np.array([m.key_potential for m in self.memories], dtype=float)
         self.confidence = np.array([m.confidence for m in self.memories], dtype=float)
         self.situation = np.array([m.situation for m in self.memories], dtype=np.int64)
+        #: row of each stored fingerprint (the same intervention is one memory)
+        self.row_of = {m.fingerprint: i for i, m in enumerate(self.memories) if m.fingerprint}
         # a reload starts at the distress onset, where the human started deciding: its time
         # bound counts the human's decision wait and take-over, in steps
         self.onset_steps = np.array([m.steps + m.onset_to_takeover_s / m.dt
@@ -864,6 +874,31 @@ class KnowledgeBaseAgent:
                                      need_confidence=False)
         return int(self.index.situation[row]) if row >= 0 else self.store.new_situation()
 
+    def remember(self, memory: Memory) -> list[float]:
+        """Store one intervention and train its situation's LSTM on it; returns the loss per
+        epoch (empty when nothing was left to learn).
+
+        Idempotent: an intervention already stored (the same
+        :func:`~hmrcs_marl.agents.kb_store.fingerprint`: a rerun of the same episode) is not
+        stored again. It is trained on only if its LSTM never was — a run killed during that
+        training left it stored but untrained. ``memory.id``, ``memory.situation`` and
+        ``memory.confidence`` are set to the stored one's."""
+        memory.fingerprint = memory.fingerprint or fingerprint(memory)
+        row = self.index.row_of.get(memory.fingerprint)
+        if row is not None:
+            stored = self.index.memories[row]
+            memory.id, memory.situation = stored.id, stored.situation
+            memory.confidence = float(self.index.confidence[row])
+            if not math.isnan(memory.confidence):
+                return []  # stored and trained on: nothing to do
+            losses = self.train(stored.situation)
+            memory.confidence = float(self.index.confidence[row])
+            return losses
+        memory.situation = self.situation_of(memory)
+        self.store.add(memory)  # another process may have stored it: its row is returned
+        self.index = MemoryIndex([*self.index.memories, memory])
+        return self.train(memory.situation)
+
     def _memorize(self, s: Situation, w: int, r: int, rec: dict[str, Any]) -> None:
         origin, heading = self.origin[w, r].copy(), self.heading[w, r].copy()
         path_world = self.path[w, r, :max(int(self.path_len[w, r]), 1)]
@@ -882,10 +917,9 @@ class KnowledgeBaseAgent:
             envelope_obstacles=envelope.reshape(-1, 2),
             max_tracking_error=float(max(self.max_error[w, r], s.decision_information[w, r])),
         )
-        memory.situation = self.situation_of(memory)
-        self.store.add(memory)
-        self.index = MemoryIndex([*self.index.memories, memory])
-        losses = self.train(memory.situation)
+        memory.fingerprint = fingerprint(memory)
+        known = memory.fingerprint in self.index.row_of
+        losses = self.remember(memory)
         self._event("memorized", w, r, s.time[w], memory=memory.id, steps=memory.steps,
-                    situation=memory.situation, final_loss=losses[-1],
-                    confidence=memory.confidence)
+                    situation=memory.situation, final_loss=losses[-1] if losses else None,
+                    confidence=memory.confidence, already_stored=known)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import os
 import re
 import signal
@@ -139,6 +140,60 @@ def test_sigkill_during_recording_and_training_loses_no_committed_intervention(t
     kb = KnowledgeBaseAgent(make_human("scripted"), store=path)  # the LSTM loads too
     assert len(kb.index) == len(ids)
     kb.close()
+
+
+@pytest.mark.slow
+def test_sigkill_during_the_first_training_then_a_rerun_stores_the_intervention_once(tmp_path):
+    """A run killed while its first LSTM trains has stored the intervention, not the LSTM.
+    Run again on the same file, the same episode hands the same robot to the human: that
+    intervention is the stored one (one memory, not two), and the LSTM is trained on it."""
+    path = tmp_path / "kb.sqlite"
+    run = textwrap.dedent(f"""
+        import sys
+        from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+        from hmrcs_marl.eval.runner import evaluate
+        from hmrcs_marl.human_models import make_human
+        kb = KnowledgeBaseAgent(make_human("scripted"), store={str(path)!r},
+                                config={{"epochs": int(sys.argv[1])}})
+        evaluate("paper_sim", "fsa", kb, [0])
+        kb.close()
+    """)
+    child = subprocess.Popen([sys.executable, "-c", run, "100000"], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 600
+        while True:  # the intervention committed, its LSTM not: training
+            assert child.poll() is None, child.stderr.read()
+            assert time.monotonic() < deadline
+            if path.exists():
+                try:
+                    with KnowledgeBaseStore(path, readonly=True) as store:
+                        if store.count() and not store.load_lstms():
+                            break
+                except (KnowledgeBaseError, sqlite3.Error):
+                    pass  # being created
+            time.sleep(0.05)
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert child.returncode == -signal.SIGKILL
+    with KnowledgeBaseStore(path, readonly=True) as store:
+        (killed,) = store.memories()
+        assert math.isnan(killed.confidence) and store.load_lstms() == {}
+    again = subprocess.run([sys.executable, "-c", run, "20"], capture_output=True, text=True,
+                           timeout=900)
+    assert again.returncode == 0, again.stderr
+    with KnowledgeBaseStore(path, readonly=True) as store:
+        mems = store.memories()
+        lstms = store.load_lstms()
+    same = [m for m in mems if (m.robot, m.episode, m.time_s) == (killed.robot, killed.episode,
+                                                                   killed.time_s)]
+    assert [m.id for m in same] == [killed.id]  # one memory, the one stored before the kill
+    assert len({(m.robot, m.episode, m.time_s) for m in mems}) == len(mems)
+    assert all(0.0 <= m.confidence <= 1.0 for m in mems)  # every memory trained on
+    assert killed.situation in lstms
 
 
 # ---------------------------------------------------------------------- bad files
@@ -432,6 +487,32 @@ def test_a_read_only_folder_is_refused_when_opened_for_writing(tmp_path):
         assert not (folder / "new.sqlite").exists()
     finally:
         folder.chmod(0o755)
+
+
+def test_a_knowledge_base_on_a_read_only_mount_is_refused_at_open(tmp_path):
+    """A read-only file system (here a tmpfs remounted read-only in a private mount
+    namespace) stops root too: refused at open, with the reason."""
+    folder = tmp_path / "mnt"
+    folder.mkdir()
+    script = textwrap.dedent(f"""
+        from hmrcs_marl.agents.kb_store import KnowledgeBaseError, KnowledgeBaseStore
+        KnowledgeBaseStore({str(folder / "kb.sqlite")!r}).close()
+        import subprocess
+        subprocess.run(["mount", "-o", "remount,ro", {str(folder)!r}], check=True)
+        with KnowledgeBaseStore({str(folder / "kb.sqlite")!r}, readonly=True) as store:
+            assert store.count() == 0
+        try:
+            KnowledgeBaseStore({str(folder / "kb.sqlite")!r})
+        except KnowledgeBaseError as err:
+            print(err)
+    """)
+    res = subprocess.run(["unshare", "--mount", "sh", "-c",
+                          f'mount -t tmpfs tmpfs "{folder}" && exec "$0" -c "$1"',
+                          sys.executable, script], capture_output=True, text=True, timeout=120)
+    if res.returncode != 0 and "mount" in res.stderr.split("Traceback")[0]:
+        pytest.skip(f"no private mount namespace here: {res.stderr.strip()[:200]}")
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == f"{folder / 'kb.sqlite'}: on a read-only file system"
 
 
 def test_a_file_another_process_is_writing_is_refused_at_open_not_mid_run(tmp_path):

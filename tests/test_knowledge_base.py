@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -243,6 +244,38 @@ def test_interventions_are_labelled_by_situation_and_each_situation_has_its_own_
     assert all(torch.equal(before[k], after[k]) for k in before)
     assert not torch.equal(kb.model(1).weight_input, kb.model(2).weight_input)
     assert kb.store.training_situations() == {1: 1, 2: 1, 3: 2}
+    kb.close()
+
+
+def _copy(m: Memory) -> Memory:
+    """The same intervention as a rerun records it: equal data, new objects, no id."""
+    return dataclasses.replace(m, id=None, confidence=math.nan, fingerprint=None,
+                               **{a: getattr(m, a).copy() for a in ("gamma", "control")})
+
+
+def test_remembering_the_same_intervention_again_is_one_memory(tmp_path):
+    m = _index_of(_situation(STALL, DIRECTION, _trap())).memories[0]
+    m = dataclasses.replace(m, id=None, confidence=math.nan, gamma=np.random.default_rng(0)
+                            .normal(size=(7, 5)), control=np.full((2, 2), 0.3),
+                            reference_position=np.zeros((2, 2)),
+                            reference_velocity=np.zeros((2, 2)))
+    path = tmp_path / "kb.sqlite"
+    # what a run killed during its first training leaves: stored, never trained
+    with KnowledgeBaseStore(path) as store:
+        store.add(_copy(m))
+    kb = KnowledgeBaseAgent(make_human("scripted"), store=path, config={"epochs": 2})
+    again = _copy(m)
+    losses = kb.remember(again)  # the rerun's same intervention: trained now, not stored
+    assert len(losses) == 2 and again.id == 1 and kb.store.count() == 1
+    assert 0.0 <= again.confidence <= 1.0 and sorted(kb.store.load_lstms()) == [again.situation]
+    runs = kb.store.training_losses()
+    third = _copy(m)
+    assert kb.remember(third) == [] and third.id == 1  # stored and trained: nothing to do
+    assert third.confidence == again.confidence and kb.store.training_losses() == runs
+    other = _copy(m)
+    other.time_s += 1.0  # another take-over time: another intervention
+    kb.remember(other)
+    assert other.id == 2 and kb.store.count() == 2 and len(kb.index) == 2
     kb.close()
 
 
