@@ -225,3 +225,27 @@ def test_cli_training_option_flags(tmp_path, monkeypatch):
     assert picked(seen[0]) == (150.0, 6.0, 2.0, True, 0.7, 20000, 128)
     assert picked(seen[1]) == (0.0, 0.0, 0.0, False, 0.0, default.buffer_capacity,
                                default.batch_size)
+
+
+def test_every_training_reward_field_reaches_the_training_env(tmp_path, monkeypatch):
+    """The TrainConfig fields named like a scenario [reward] field are the training reward,
+    passed in one place (reward_overrides): a new penalty cannot be forgotten on the way."""
+    import dataclasses
+
+    from hmrcs_marl.config import Reward
+
+    names = sorted({f.name for f in dataclasses.fields(TrainConfig)}
+                   & {f.name for f in dataclasses.fields(Reward)})
+    assert len(names) == 7  # the six extensions and eq 26's safety penalty
+    values = {name: 10.0 + i for i, name in enumerate(names)}
+    [trained] = _training_and_evaluation_envs(tmp_path, monkeypatch, eval_every=0, **values)
+    assert {n: getattr(trained.scenario.reward, n) for n in names} == values
+
+
+def test_resume_without_a_checkpoint_is_refused(tmp_path):
+    from hmrcs_marl.fileio import OutputError
+
+    with pytest.raises(OutputError, match="no checkpoint.pt to resume from"):
+        train(TrainConfig(num_worlds=1, total_steps=1), tmp_path / "run", resume=True,
+              progress=False)
+    assert not (tmp_path / "run").exists()
