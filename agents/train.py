@@ -241,15 +241,13 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     if cfg.stagger_starts:  # per-world episode lengths until each world's first reset
         venv.engine.max_cycles = np.array([max(1, (w + 1) * full_length // cfg.num_worlds)
                                            for w in range(cfg.num_worlds)])
-    ep_return = np.zeros(cfg.num_worlds)
-    recent_returns: list[float] = []
-    recent_switches: list[int] = []
-    recent_hts: list[int] = []
+    log = _EpisodeLog(cfg.num_worlds)
     bar = tqdm(total=cfg.total_steps, initial=start, disable=not progress, unit="step")
     best = float("inf")
     t0, steps_done = time.perf_counter(), 0
     try:
         for step in range(start, cfg.total_steps):
+            # collect: every robot of every world acts
             actions = agents.act_batch(obs)  # [B, K], ε-greedy
             if fsa is not None:  # guided exploration: the FSA's order with probability g·ε
                 guided = fsa.act_batch(infos["estimated_position"],
@@ -261,49 +259,30 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
             final = infos["_final"]
             stored_next = np.where(final[:, None, None], infos.get("final_observation", next_obs),
                                    next_obs)
-            # transitions of every world for every agent: [K, B, ...]; truncation bootstraps
+            # store: transitions of every world for every agent, [K, B, ...]; truncation
+            # bootstraps
             agents.observe(obs.transpose(1, 0, 2), actions.T, rewards.T,
                            stored_next.transpose(1, 0, 2), terminated.T.astype(np.float32))
+            # learn: one gradient step for all agents
             agents.decay_epsilon()
             loss = agents.learn()
-            ep_return += rewards.sum(axis=1)
-            for w in np.flatnonzero(final):
-                recent_returns.append(float(ep_return[w]))
-                recent_switches.append(int(infos["switches"][w].sum()))
-                recent_hts.append(int(infos["interventions"][w].sum()))
-                ep_return[w] = 0.0
+            log.add(rewards, final, infos)
+            if final.any():
                 if cfg.stagger_starts:
-                    venv.engine.max_cycles[w] = full_length
-            if fsa is not None and final.any():
-                fsa.reset_worlds(np.flatnonzero(final))
+                    venv.engine.max_cycles[final] = full_length
+                if fsa is not None:
+                    fsa.reset_worlds(np.flatnonzero(final))
             obs = next_obs
             steps_done += 1
             bar.update(1)
             if step % log_every == 0:
-                rate = steps_done / max(time.perf_counter() - t0, 1e-9)
-                ret = float(np.mean(recent_returns[-20:])) if recent_returns else float("nan")
-                sw = float(np.mean(recent_switches[-20:])) if recent_switches else float("nan")
-                bar.set_postfix(steps_s=f"{rate:.0f}", eps=f"{agents.epsilon.mean():.3f}",
-                                ret=f"{ret:.0f}", switches=f"{sw:.0f}")
-                writer.add_scalar("train/epsilon", float(agents.epsilon.mean()), step)
-                if loss is not None:
-                    writer.add_scalar("train/td_loss", loss, step)
-                if recent_returns:
-                    writer.add_scalar("episode/return", ret, step)
-                    writer.add_scalar("episode/switches", sw, step)
-                    writer.add_scalar("episode/interventions", float(np.mean(recent_hts[-20:])),
-                                      step)
+                log.write(writer, bar, agents, loss, step,
+                          steps_done / max(time.perf_counter() - t0, 1e-9))
             if (step + 1) % cfg.checkpoint_every == 0:
                 agents.save(ckpt)
+            # evaluate: greedy, on the full scenario; the best so far is kept as best.pt
             if cfg.eval_every and (step + 1) % cfg.eval_every == 0:
-                res = evaluate_greedy(agents, cfg)
-                for key, val in res.items():
-                    writer.add_scalar(f"eval/{key}", val, step)
-                bar.write(f"step {step + 1}: greedy eval " + ", ".join(
-                    f"{k} {v:.2f}" for k, v in res.items()))
-                if res["score"] < best:
-                    best = res["score"]
-                    agents.save(out / "best.pt")
+                best = _evaluate_and_keep_best(agents, cfg, out, writer, bar, step, best)
     except KeyboardInterrupt:  # Ctrl-C: keep what was learned
         bar.write(f"interrupted at step {agents.stats.env_steps}: saving {ckpt}")
     finally:
@@ -312,3 +291,52 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
         _save_loss_curve(out, agents.stats.losses)
         writer.close()
     return agents
+
+
+class _EpisodeLog:
+    """Returns, switches and take-overs of the training episodes that ended, for the progress
+    bar and TensorBoard (means over the last 20)."""
+
+    def __init__(self, num_worlds: int):
+        self.ep_return = np.zeros(num_worlds)  # [B]
+        self.returns: list[float] = []
+        self.switches: list[int] = []
+        self.interventions: list[int] = []
+
+    def add(self, rewards: np.ndarray, final: np.ndarray, infos: dict[str, Any]) -> None:
+        self.ep_return += rewards.sum(axis=1)
+        for w in np.flatnonzero(final):
+            self.returns.append(float(self.ep_return[w]))
+            self.switches.append(int(infos["switches"][w].sum()))
+            self.interventions.append(int(infos["interventions"][w].sum()))
+            self.ep_return[w] = 0.0
+
+    def write(self, writer: Any, bar: Any, agents: DQNAgents, loss: float | None, step: int,
+              steps_per_s: float) -> None:
+        ret = float(np.mean(self.returns[-20:])) if self.returns else float("nan")
+        sw = float(np.mean(self.switches[-20:])) if self.switches else float("nan")
+        bar.set_postfix(steps_s=f"{steps_per_s:.0f}", eps=f"{agents.epsilon.mean():.3f}",
+                        ret=f"{ret:.0f}", switches=f"{sw:.0f}")
+        writer.add_scalar("train/epsilon", float(agents.epsilon.mean()), step)
+        if loss is not None:
+            writer.add_scalar("train/td_loss", loss, step)
+        if self.returns:
+            writer.add_scalar("episode/return", ret, step)
+            writer.add_scalar("episode/switches", sw, step)
+            writer.add_scalar("episode/interventions", float(np.mean(self.interventions[-20:])),
+                              step)
+
+
+def _evaluate_and_keep_best(agents: DQNAgents, cfg: TrainConfig, out: Path, writer: Any,
+                            bar: Any, step: int, best: float) -> float:
+    """A greedy evaluation, logged; saves ``best.pt`` when its score beats ``best``. Returns
+    the best score so far."""
+    res = evaluate_greedy(agents, cfg)
+    for key, val in res.items():
+        writer.add_scalar(f"eval/{key}", val, step)
+    bar.write(f"step {step + 1}: greedy eval " + ", ".join(
+        f"{k} {v:.2f}" for k, v in res.items()))
+    if res["score"] < best:
+        agents.save(out / "best.pt")
+        return res["score"]
+    return best
