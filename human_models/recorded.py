@@ -55,7 +55,7 @@ from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, HumanModel, Oper
 
 __all__ = ["FORMAT", "VERSION", "RecordingError", "RecordingWarning", "Intervention",
            "load_recording", "save_recording", "InterventionRecorder", "RecordedHuman",
-           "DistressClock"]
+           "input_files", "DistressClock"]
 
 FORMAT = "hmrcs-human-recording"
 VERSION = 1
@@ -268,6 +268,27 @@ def save_recording(path: str | Path, scenario: str, dt: float,
             "reference_velocity": np.asarray(iv["reference_velocity"]).tolist(),
         }))
     atomic_write(path, "\n".join(lines) + "\n")
+
+
+def input_files(operator: Any) -> list[Path]:
+    """The files a human model reads: the recordings it replays and the knowledge base it
+    wraps, found through its wrappers (``.human``, ``.model``, ``.models``). Give them to
+    :class:`InterventionRecorder` as ``protect``, so a run never records onto its input."""
+    files: list[Path] = []
+    stack, seen = [operator], set()
+    while stack:
+        op = stack.pop()
+        if op is None or id(op) in seen:
+            continue
+        seen.add(id(op))
+        if isinstance(op, RecordedHuman):
+            files.append(Path(op.path))
+        store_path = getattr(getattr(op, "store", None), "path", None)
+        if isinstance(store_path, str) and store_path != ":memory:":
+            files.append(Path(store_path))
+        stack += [getattr(op, "human", None), getattr(op, "model", None),
+                  *(getattr(op, "models", None) or [])]
+    return files
 
 
 class InterventionRecorder:

@@ -19,6 +19,7 @@ from hmrcs_marl.human_models.recorded import (
     InterventionRecorder,
     RecordedHuman,
     RecordingError,
+    input_files,
     load_recording,
     save_recording,
 )
@@ -157,6 +158,21 @@ def test_recorder_checks_its_output_before_any_episode(tmp_path):
     rec.save()
     rec.save()  # its own later saves replace its own output
     assert load_recording(old)[1] == []
+
+
+def test_the_replayed_recording_is_an_input_the_recorder_never_writes(tmp_path):
+    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.human_models.operators import SharedOperator
+
+    path = _recording(tmp_path)
+    before = path.read_bytes()
+    kb = tmp_path / "kb.sqlite"
+    replay = KnowledgeBaseAgent(SharedOperator(RecordedHuman(path)), store=kb)
+    assert set(input_files(replay)) == {path, kb}
+    with pytest.raises(OutputError, match="is the input file"):
+        InterventionRecorder(path, SC, force=True, protect=input_files(replay))
+    replay.close()
+    assert path.read_bytes() == before
 
 
 def test_evaluate_with_a_bad_record_path_fails_before_running(tmp_path):
