@@ -17,7 +17,9 @@ from hmrcs_marl.human_models.base import (
     HumanModel,
     HumanOperator,
     OperatorCommand,
+    PerWorldCopies,
     Situation,
+    with_world_resets,
 )
 from hmrcs_marl.human_models.composed import ComposedHuman, Control, TrapClearedHandBack, Trigger
 from hmrcs_marl.human_models.ddm import DDMHuman, DDMTrigger
@@ -40,6 +42,8 @@ __all__ = [
     "OperatorCommand",
     "HumanOperator",
     "HumanModel",
+    "PerWorldCopies",
+    "with_world_resets",
     "ScriptedHuman",
     "DetourControl",
     "ReactionDelayTrigger",

@@ -21,17 +21,30 @@ an operator may keep driving a robot after its distress ends — it is the opera
 when to hand back. An operator answering HUMAN/MEMORY for a robot that is not in distress and
 that it was not already driving is ignored (the human only acts when asked).
 
-A model is reset with the scenario, the number of worlds and robots, and one
-``np.random.SeedSequence`` per world, from which it must draw all its randomness (world w's
-draws must come from ``seeds[w]`` only, so a world behaves the same whatever the number of
-worlds). Models may be stateful; ``reset`` clears all state. ``reset_worlds(worlds, seeds)``
-resets some worlds only (the vector env's auto-reset); models that support many worlds
-implement it.
+The protocol is ``name`` and two methods:
+
+* ``reset(scenario, num_worlds, num_robots, seeds)`` — ``seeds`` holds one
+  ``np.random.SeedSequence`` per world. A model draws all its randomness from them: world w's
+  draws come from ``seeds[w]`` only, so a world behaves the same whatever the number of
+  worlds. Models may be stateful; ``reset`` clears all state.
+* ``step(situation) -> OperatorCommand`` — batched over ``[worlds, robots]``.
+
+Optional: ``reset_worlds(worlds, seeds)`` resets some worlds only, each from its own
+SeedSequence (the vector env's auto-reset). A model without it still runs everywhere: the
+env gives it :class:`PerWorldCopies` (see :func:`with_world_resets`). With one world that is
+the model itself, and resetting world 0 is ``reset(scenario, 1, num_robots, seeds)``. With
+W > 1 worlds each world gets its own deep copy of the model, reset with one world and its
+own seed, and stepped on its own slice of the situation. That is exact for any model that
+follows the rule above (a world's behaviour depends on its own seed only), but costs one
+Python call per world and step: a batched model implements ``reset_worlds`` for speed. A
+model that cannot be deep-copied gets a ``TypeError`` naming ``reset_worlds`` at its first
+reset with W > 1.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import copy
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -46,6 +59,8 @@ __all__ = [
     "OperatorCommand",
     "HumanOperator",
     "HumanModel",
+    "PerWorldCopies",
+    "with_world_resets",
 ]
 
 IDLE, DECIDING, HUMAN, MEMORY = 0, 1, 2, 3
@@ -137,7 +152,99 @@ class HumanModel:
         self.seeds = as_world_seeds(seeds, num_worlds)
 
     def reset_worlds(self, worlds: np.ndarray, seeds: list[np.random.SeedSequence]) -> None:
-        raise NotImplementedError(f"{type(self).__name__} does not support per-world resets")
+        """Reset some worlds only. The default is exact for one world only (it resets the
+        model); a subclass that batches many worlds overrides it. The env runs a subclass
+        that does not override it as :class:`PerWorldCopies` (see the module docstring)."""
+        if self.num_worlds != 1:
+            raise NotImplementedError(
+                f"{type(self).__name__} does not implement reset_worlds(worlds, seeds) for "
+                f"{self.num_worlds} worlds: wrap it in with_world_resets()")
+        self.reset(self.scenario, 1, self.num_robots, list(seeds))
 
     def step(self, situation: Situation) -> OperatorCommand:  # pragma: no cover - abstract
         raise NotImplementedError
+
+
+def _has_own_reset_worlds(model: Any) -> bool:
+    """Whether ``model`` implements ``reset_worlds`` for many worlds (HumanModel's default
+    covers one world only)."""
+    method = getattr(type(model), "reset_worlds", None)
+    return method is not None and method is not HumanModel.reset_worlds
+
+
+def with_world_resets(model: Any) -> Any:
+    """``model`` if it implements ``reset_worlds``, else ``PerWorldCopies(model)``."""
+    return model if _has_own_reset_worlds(model) else PerWorldCopies(model)
+
+
+#: Situation fields without a world axis (the rest are sliced per world).
+_STATIC_FIELDS = ("dt", "obstacle_positions")
+
+
+class PerWorldCopies:
+    """A model without ``reset_worlds``, run as one independent copy per world.
+
+    One world: the model itself; ``reset_worlds`` resets it. W > 1 worlds: world w runs
+    copy w (the model itself for w = 0, deep copies for the others), reset with one world
+    and ``seeds[w]``, stepped on ``situation[w]``; ``reset_worlds`` resets only those copies.
+    Exact for any model whose world w depends only on ``seeds[w]`` (the protocol's rule).
+    """
+
+    def __init__(self, model: Any):
+        self.model = model
+        self.name = getattr(model, "name", type(model).__name__)
+        self.models: list[Any] = [model]
+
+    def reset(self, scenario: Any, num_worlds: int, num_robots: int,
+              seeds: list[np.random.SeedSequence]) -> None:
+        self.scenario, self.num_robots = scenario, num_robots
+        seeds = as_world_seeds(seeds, num_worlds)
+        if len(self.models) != num_worlds:
+            self.models = [self.model] + [self._copy() for _ in range(num_worlds - 1)]
+        if num_worlds == 1:
+            self.model.reset(scenario, 1, num_robots, seeds)
+            return
+        for m, s in zip(self.models, seeds):
+            m.reset(scenario, 1, num_robots, [s])
+
+    def _copy(self) -> Any:
+        try:
+            return copy.deepcopy(self.model)
+        except Exception as err:
+            raise TypeError(
+                f"operator {self.name!r}: has no reset_worlds(worlds, seeds), which many worlds "
+                f"with auto-reset need, and cannot be copied once per world ({err}): implement "
+                "reset_worlds") from err
+
+    def reset_worlds(self, worlds: np.ndarray, seeds: list[np.random.SeedSequence]) -> None:
+        for w, s in zip(np.atleast_1d(worlds), seeds):
+            self.models[int(w)].reset(self.scenario, 1, self.num_robots, [s])
+
+    def step(self, situation: Situation) -> OperatorCommand:
+        if len(self.models) == 1:
+            return self.model.step(situation)
+        cmds = []
+        for w, m in enumerate(self.models):
+            cut = {f.name: getattr(situation, f.name)[w:w + 1] for f in fields(situation)
+                   if f.name not in _STATIC_FIELDS}
+            cmd = m.step(replace(situation, **cut))
+            if not isinstance(cmd, OperatorCommand):
+                raise TypeError(f"operator {self.name!r}: step() must return an "
+                                f"OperatorCommand, got {type(cmd).__name__}")
+            cmds.append(cmd)
+        keys = dict.fromkeys(k for c in cmds for k in c.info)
+        info = {}
+        for k in keys:
+            like = next(np.asarray(c.info[k]) for c in cmds if k in c.info)
+            info[k] = np.concatenate([np.asarray(c.info[k]) if k in c.info
+                                      else np.zeros_like(like) for c in cmds])
+        return OperatorCommand(
+            status=np.concatenate([np.asarray(c.status) for c in cmds]),
+            reference_position=np.concatenate([np.asarray(c.reference_position) for c in cmds]),
+            reference_velocity=np.concatenate([np.asarray(c.reference_velocity) for c in cmds]),
+            info=info)
+
+    def __getattr__(self, key: str) -> Any:  # the model's own attributes (e.g. its events)
+        if key == "model":
+            raise AttributeError(key)
+        return getattr(self.model, key)

@@ -23,6 +23,7 @@ from hmrcs_marl.human_models.base import (
     HumanModel,
     OperatorCommand,
     spawn_each,
+    with_world_resets,
 )
 
 __all__ = ["PerRobotOperators", "SharedOperator"]
@@ -38,7 +39,7 @@ class PerRobotOperators(HumanModel):
 
         if not models:
             raise ValueError("PerRobotOperators: expected one model per robot, got none")
-        self.models = [make_human(m) for m in models]
+        self.models = [with_world_resets(make_human(m)) for m in models]
 
     def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
         super().reset(scenario, num_worlds, num_robots, seeds)
@@ -72,7 +73,7 @@ class SharedOperator(HumanModel):
     def __init__(self, model):
         from hmrcs_marl.human_models import make_human
 
-        self.model = make_human(model)
+        self.model = with_world_resets(make_human(model))
 
     def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
         super().reset(scenario, num_worlds, num_robots, seeds)
