@@ -1,7 +1,8 @@
 """The batched step of an HMRCS env: world + intervention loop + bookkeeping.
 
 ``hmrcs_v0`` runs one :class:`Engine` with one world; a vector env runs one with many. The
-intervention loop of DESIGN.md, per robot and step:
+human-robot intervention loop (supervisor's order → distress → operator's answer → world
+step), per robot and step:
 
 1. the world's *decision information* (task tracking error ‖ρ_md − p̂‖);
 2. *distress*: the supervisor chose a help order (WT), or the decision information is at or
@@ -10,7 +11,11 @@ intervention loop of DESIGN.md, per robot and step:
 3. the operator sees the :class:`~hmrcs_marl.human_models.Situation` and answers (idle /
    deciding / human / memory); a take-over imposes the HT (or KT) stack, the supervisor's
    order otherwise; an answer of idle hands back;
-4. the world steps; counters (switches, interventions, reloads, waiting time, …) update.
+4. the world steps; counters (switches, interventions, reloads, waiting time, …) update
+   (:mod:`hmrcs_marl.metrics`).
+
+An operator without ``reset_worlds`` runs as one copy per world
+(:class:`~hmrcs_marl.human_models.base.PerWorldCopies`).
 """
 
 from __future__ import annotations
@@ -20,31 +25,28 @@ from typing import Any
 
 import numpy as np
 
-from hmrcs_marl._kernels import rows, update_counters, write_observations
+from hmrcs_marl._kernels import rows, update_counters
 from hmrcs_marl.config import Scenario
-from hmrcs_marl.human_models.base import HUMAN, MEMORY, HumanOperator, OperatorCommand, Situation
-from hmrcs_marl.human_models.recorded import DistressClock, InterventionRecorder
-from hmrcs_marl.metrics import EpisodeCounters
+from hmrcs_marl.envs._arguments import check_max_cycles, world_roots
+from hmrcs_marl.envs._observations import (
+    observation_bounds,
+    observation_layout,
+    observation_offsets,
+    write_observations,
+)
+from hmrcs_marl.human_models.base import (
+    HUMAN,
+    MEMORY,
+    HumanOperator,
+    OperatorCommand,
+    Situation,
+    with_world_resets,
+)
+from hmrcs_marl.human_models.recorded import InterventionRecorder
+from hmrcs_marl.metrics import DistressClock, EpisodeCounters
 from hmrcs_marl.world import World
 
 __all__ = ["Engine", "observation_layout"]
-
-
-def observation_layout(scenario: Scenario) -> list[tuple[str, int, str]]:
-    """``(name, size, description)`` of each observation block, in order (the order
-    :func:`hmrcs_marl._kernels.write_observations` writes; a test checks the two agree)."""
-    O, R, M = len(scenario.obstacles), len(scenario.robots), len(scenario.mode_names)
-    return [
-        ("position", 2, "estimated position P_i (m), eq 9"),
-        ("potential", 1, "potential field value V_i, eq 10"),
-        ("obstacle_distance", O, "distance to each obstacle D_i,o (m); undetected or beyond "
-         "sensor range → sensor range, eq 9"),
-        ("tracking_error", 2, "e_i = ρ_md − p̂ (m), eq 23"),
-        ("time", 1, "t / horizon"),
-        ("mode", M, "one-hot of the mode at the last step (" + ", ".join(scenario.mode_names)
-         + ")"),
-        ("robot_distance", R - 1, "distance to each other robot (m), clipped at sensor range"),
-    ]
 
 
 class Engine:
@@ -61,10 +63,12 @@ class Engine:
     ):
         self.scenario = sc = scenario
         self.recorder = recorder
-        self.operator = operator
+        # a model without reset_worlds runs as one copy per world (human_models.base)
+        self.operator = with_world_resets(operator)
         self.world = World(sc, num_worlds, filter_factory=filter_factory)
         self.num_worlds, self.num_robots = num_worlds, self.world.num_robots
-        self.max_cycles = sc.num_steps if max_cycles is None else int(max_cycles)
+        max_cycles = check_max_cycles(max_cycles)
+        self.max_cycles = sc.num_steps if max_cycles is None else max_cycles
         names = sc.mode_names
         self.ht, self.kt = names.index("HT"), names.index("KT")
         self.help_mask = np.array([n in sc.help_orders for n in sc.order_names])  # [K]
@@ -73,22 +77,18 @@ class Engine:
         self.obs_dim = sum(size for _, size, _ in self.layout)
         ends = np.cumsum([size for _, size, _ in self.layout])
         self._block = {name: slice(e - size, e) for (name, size, _), e in zip(self.layout, ends)}
+        self.obs_offsets = observation_offsets(self.layout)  # [8] each block's first column
+        self.obs_low, self.obs_high = observation_bounds(sc, self.max_cycles)  # [D] float32
+        self._clip_low = self.obs_low.astype(np.float64)  # (the kernel's copies)
+        self._clip_high = self.obs_high.astype(np.float64)
         self.counters = EpisodeCounters(num_worlds, self.num_robots)
 
     # ------------------------------------------------------------------ reset
     @staticmethod
     def world_roots(seed: Any, num_worlds: int) -> list[np.random.SeedSequence]:
-        """One root SeedSequence per world: ``seed`` an int/None (one world: that seed; many:
-        its spawned children) or a list of per-world ints / SeedSequences."""
-        if seed is None or isinstance(seed, (int, np.integer, np.random.SeedSequence)):
-            root = seed if isinstance(seed, np.random.SeedSequence) else (
-                np.random.SeedSequence(seed))
-            return [root] if num_worlds == 1 else root.spawn(num_worlds)
-        seeds = list(seed)
-        if len(seeds) != num_worlds:
-            raise ValueError(f"seed: expected {num_worlds} per-world seeds, got {len(seeds)}")
-        return [s if isinstance(s, np.random.SeedSequence) else np.random.SeedSequence(int(s))
-                for s in seeds]
+        """One root SeedSequence per world (see :func:`hmrcs_marl.envs._arguments.world_roots`,
+        which checks ``seed`` and names it in its errors)."""
+        return world_roots(seed, num_worlds)
 
     def reset(self, seed: Any = None) -> None:
         """Reset all worlds. World w draws only from its own root (see :meth:`world_roots`):
@@ -192,7 +192,7 @@ class Engine:
         if "failed_reload" in cmd.info:  # a knowledge base aborted a reload to the human
             c.failed_reloads += np.asarray(cmd.info["failed_reload"], dtype=bool) & w.alive
         if started.any():  # rare: one entry per take-over
-            c.waiting_s += np.where(started, wait, 0.0)
+            c.takeover_waiting_s += np.where(started, wait, 0.0)
             for wi, ri in zip(*np.nonzero(started)):
                 c.waits[wi][ri].append(float(wait[wi, ri]))
             self.last_wait = np.where(started, wait, self.last_wait)
@@ -217,6 +217,8 @@ class Engine:
         c.min_obstacle_distance = np.minimum(c.min_obstacle_distance, w.min_obstacle_distance)
         if first:
             return
+        # a wait still open after the step counts up to now (frozen once its robot stops)
+        self.clock.unanswered(w.time, alive, c.unanswered_distress_s)
         # collisions, Σ / max tracking error, steps and the first arrival within 0.5 m of the
         # target, for the robots alive before the step (one compiled pass)
         update_counters(alive.reshape(-1), w.collided.reshape(-1),
@@ -252,9 +254,11 @@ class Engine:
 
     def observations(self) -> np.ndarray:
         """``[W, R, obs_dim]`` float32 observations (layout: :func:`observation_layout`), in
-        one compiled pass (:func:`hmrcs_marl._kernels.write_observations`): an obstacle
-        undetected or beyond sensor range reads as the sensor range, the other robots'
-        distances are clipped at it, the mode is one-hot (none before the first step)."""
+        one compiled pass (:func:`hmrcs_marl.envs._observations.write_observations`): an
+        obstacle undetected or beyond sensor range reads as the sensor range, the other
+        robots' distances are clipped at it, the mode is one-hot (none before the first
+        step); position, potential and tracking error are clipped to the bounds
+        (:func:`~hmrcs_marl.envs._observations.observation_bounds`)."""
         w, sc = self.world, self.scenario
         obs = np.empty((*w.alive.shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
         WR = w.alive.size
@@ -266,7 +270,8 @@ class Engine:
                            obstacle_distance, visible, robot_distance,
                            w.tracking_error.reshape(WR, 2),
                            np.minimum(w.time / sc.scenario.horizon, 1.0),
-                           self.prev_mode.reshape(WR), sc.sensing.sensor_range, obs)
+                           self.prev_mode.reshape(WR), sc.sensing.sensor_range,
+                           self.obs_offsets, self._clip_low, self._clip_high, obs)
         return obs
 
     def nearest_detected_obstacle(self) -> np.ndarray:

@@ -34,14 +34,33 @@ mode                   M       one-hot of the robot's mode at the last step (MT,
 robot_distance         R − 1   distance to each other robot, clipped at sensor range (extra)
 =====================  ======  =========================================================
 
-``env.unwrapped.observation_layout`` lists the blocks.
+``env.unwrapped.observation_layout`` lists the blocks. The bounds are finite (the box's
+``low``/``high``; :mod:`hmrcs_marl.envs._observations` derives them): position — the
+workspace, i.e. the box around starts, targets, obstacles and the motion tasks' paths,
+widened by the farthest a robot moves at ``dynamics.max_speed`` (plus 8 σ of the velocity
+disturbance) in the longest episode; potential — 0 to eq 10 with every obstacle at the 1 mm
+distance floor; distances — 0 to the sensor range; tracking error — the motion paths minus the
+workspace; time, mode — 0 to 1. Position, potential and tracking error are clipped to their
+bounds, so every observation lies in the space even when outliers drag the estimate away (the
+paper's runs never reach them: the clip changes nothing there).
 
 Rewards
 -------
 Eq 24-26 per robot: ``r = −15 tanh(eᵀe Δt − k_r) − 12·[closer than d_safe to an obstacle]``,
-with the true tracking error. Two extensions for training, 0 in the shipped scenarios (so the
-reward is exactly eq 24-26): ``reward.switch_penalty`` is subtracted when a robot's mode
-changes, ``reward.intervention_penalty`` when an operator takes it over.
+with the true tracking error. Six extensions for training, all 0 in the shipped scenarios (so
+the reward is exactly eq 24-26; ``hmrcs train`` sets some of them):
+
+=========================  ================================================================
+``reward.``                subtracted
+=========================  ================================================================
+``switch_penalty``         on a step the robot's mode changes
+``intervention_penalty``   on the step an operator takes the robot over
+``collision_penalty``      on the step the robot collides
+``safety_depth_penalty``   per metre inside d_safe, on the steps the supervisor's order (not
+                           the operator) drives the robot
+``tracking_penalty``       per metre of tracking error, on those steps
+``help_penalty``           on a step the supervisor's order requests help (WT)
+=========================  ================================================================
 
 Starting State
 --------------
@@ -61,8 +80,10 @@ Info
 ``tracking_error``, ``decision_information``, ``min_obstacle_distance`` (true),
 ``nearest_detected_obstacle`` (estimated), ``help_requested``, ``in_distress``,
 ``intervention`` (operator state: ``idle``/``deciding``/``human``/``memory``),
-``interventions``, ``reloads``, ``failed_reloads``, ``waiting_s``, ``last_waiting_s``
-(decision waiting time of the latest take-over), ``switches``, ``collided``; plus whatever the
+``interventions``, ``reloads``, ``failed_reloads``, ``waiting_s`` (decision waiting time so
+far; a wait no take-over has ended counts up to now), ``unanswered_distress_s`` (that open
+part; frozen when the robot stops), ``last_waiting_s`` (decision waiting time of the latest
+take-over), ``switches``, ``collided``; plus whatever the
 operator reports (e.g. ``ddm_evidence``, ``recording_exhausted``, ``queued``; a knowledge base:
 ``kb_match_distance``, ``kb_confidence``, ``kb_memory``, ``failed_reload``).
 
@@ -74,7 +95,11 @@ object; default: the scenario's ``human.model``), ``record_humans`` (a path: eve
 intervention is written there in the recorded-human format), ``max_cycles``,
 ``render_mode`` (``"human"`` or ``"rgb_array"``), ``filter_factory`` (per-robot filterpy
 filters instead of the batched Kalman filter), and scenario overrides as
-``section__field=value`` (e.g. ``safety__d_safe=2.0``).
+``section__field=value`` (e.g. ``safety__d_safe=2.0``; numpy numbers are accepted).
+``reset(seed=...)``: None, a non-negative integer, a one-element list of one, or a
+``np.random.SeedSequence``. Each bad argument (a negative, float, string or bool seed, a bool
+action or ``max_cycles``, ``scenario=None``, ``step()`` or ``render()`` before ``reset()``)
+gets an error that names it and says what was expected.
 
 Version History
 ---------------
@@ -92,7 +117,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
 
-from hmrcs_marl.config import Scenario, load_scenario
+from hmrcs_marl.config import Scenario
+from hmrcs_marl.envs._arguments import check_max_cycles, load_env_scenario
 from hmrcs_marl.envs._engine import Engine
 from hmrcs_marl.human_models import STATUS_NAMES, HumanOperator, make_human
 from hmrcs_marl.human_models.recorded import InterventionRecorder
@@ -116,15 +142,11 @@ class HMRCSParallelEnv(ParallelEnv):
         record_humans: str | Path | InterventionRecorder | None = None,
         **overrides: Any,
     ):
-        sc = load_scenario(scenario)
-        if overrides:
-            sc = sc.replace(**overrides)
+        sc = load_env_scenario(scenario, overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: expected one of {self.metadata['render_modes']} "
                              f"or None, got {render_mode!r}")
-        if max_cycles is not None and (not isinstance(max_cycles, (int, np.integer))
-                                       or max_cycles < 1):
-            raise ValueError(f"max_cycles: expected a positive integer, got {max_cycles!r}")
+        max_cycles = check_max_cycles(max_cycles)
         self.scenario = sc
         self.metadata = {**self.metadata, "render_fps": sc.scenario.sampling_frequency}
         self.render_mode = render_mode
@@ -136,28 +158,18 @@ class HMRCSParallelEnv(ParallelEnv):
         self.possible_agents = [f"robot_{i}" for i in range(len(sc.robots))]
         self.agents: list[str] = []
         self.observation_layout = self.engine.layout
-        low, high = self._obs_bounds()
+        low, high = self.engine.obs_low, self.engine.obs_high  # finite: see _observations
         # spaces built once and stored in dicts (a functools.cache would keep the env alive)
         self._observation_spaces = {
             a: spaces.Box(low, high, dtype=np.float32) for a in self.possible_agents}
         self._action_spaces = {
             a: spaces.Discrete(len(sc.order_names)) for a in self.possible_agents}
         self._done = True
+        self._reset_once = False  # (step/render before the first reset: say so)
+        self._trail: list[np.ndarray] = []
         self._renderer = None
 
     # ------------------------------------------------------------------ spaces
-    def _obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        rng = self.scenario.sensing.sensor_range
-        lows, highs = [], []
-        for name, size, _ in self.observation_layout:
-            lo, hi = {"position": (-np.inf, np.inf), "potential": (0.0, np.inf),
-                      "obstacle_distance": (0.0, rng), "tracking_error": (-np.inf, np.inf),
-                      "time": (0.0, 1.0), "mode": (0.0, 1.0),
-                      "robot_distance": (0.0, rng)}[name]
-            lows += [lo] * size
-            highs += [hi] * size
-        return np.array(lows, dtype=np.float32), np.array(highs, dtype=np.float32)
-
     def observation_space(self, agent: str) -> spaces.Box:
         return self._observation_spaces[agent]
 
@@ -169,6 +181,7 @@ class HMRCSParallelEnv(ParallelEnv):
         self.engine.reset(seed)
         self.agents = list(self.possible_agents)
         self._done = False
+        self._reset_once = True
         self._trail = [self.engine.world.position[0].copy()]
         obs, infos = self._observations(), self._infos()
         if self.render_mode == "human":
@@ -176,6 +189,8 @@ class HMRCSParallelEnv(ParallelEnv):
         return obs, infos
 
     def step(self, actions: dict[str, Any]):
+        if not self._reset_once:
+            raise RuntimeError("hmrcs_v0: call reset() before step()")
         if self._done or not self.agents:
             raise RuntimeError("hmrcs_v0: step() called after the episode ended; call reset()")
         order = self._validate(actions)
@@ -215,7 +230,7 @@ class HMRCSParallelEnv(ParallelEnv):
         order = np.zeros(len(self.possible_agents), dtype=np.int64)
         for a in self.agents:
             v = actions[a]
-            ok = isinstance(v, (int, np.integer)) or (
+            ok = (isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))) or (
                 isinstance(v, np.ndarray) and v.shape == () and np.issubdtype(v.dtype, np.integer))
             if not ok or not 0 <= int(v) < k:
                 raise ValueError(
@@ -253,7 +268,8 @@ class HMRCSParallelEnv(ParallelEnv):
                 "interventions": int(c.interventions[0, i]),
                 "reloads": int(c.reloads[0, i]),
                 "failed_reloads": int(c.failed_reloads[0, i]),
-                "waiting_s": float(c.waiting_s[0, i]),
+                "waiting_s": float(c.takeover_waiting_s[0, i] + c.unanswered_distress_s[0, i]),
+                "unanswered_distress_s": float(c.unanswered_distress_s[0, i]),
                 "last_waiting_s": None if np.isnan(eng.last_wait[0, i])
                 else float(eng.last_wait[0, i]),
                 "switches": int(c.switches[0, i]),
@@ -275,6 +291,8 @@ class HMRCSParallelEnv(ParallelEnv):
             import gymnasium
             gymnasium.logger.warn("hmrcs_v0: render() called without a render_mode")
             return None
+        if not self._reset_once:
+            raise RuntimeError("hmrcs_v0: call reset() before render()")
         from hmrcs_marl.envs.rendering import Renderer
 
         if self._renderer is None:

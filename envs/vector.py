@@ -3,9 +3,11 @@
 The same :class:`~hmrcs_marl.envs._engine.Engine` as ``hmrcs_v0`` (no second implementation
 of the physics), with arrays shaped ``(B, robots, ...)``:
 
-* ``reset(seed)`` → ``obs [B, R, D] float32, infos``; ``seed`` is an int (world w gets the
-  w-th child of ``SeedSequence(seed)``), or a list of B per-world ints. World w's first episode
-  with per-world seed s is the same, bit for bit, as ``hmrcs_v0`` reset with ``seed=s``.
+* ``reset(seed)`` → ``obs [B, R, D] float32, infos``; ``seed`` is None or a non-negative int
+  (world w gets the w-th child of ``SeedSequence(seed)``), or a list of B per-world
+  non-negative ints or SeedSequences (anything else: an error naming ``seed``). World w's
+  first episode with per-world seed s is the same, bit for bit, as ``hmrcs_v0`` reset with
+  ``seed=s``.
 * ``step(actions [B, R] int)`` → ``obs, rewards [B, R], terminated [B, R], truncated [B, R],
   infos``. Actions of terminated robots are ignored.
 * Auto-reset: a world whose robots are all terminated or truncated is reset at the end of the
@@ -24,7 +26,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from hmrcs_marl.config import Scenario, load_scenario
+from hmrcs_marl.config import Scenario
+from hmrcs_marl.envs._arguments import check_max_cycles, load_env_scenario
 from hmrcs_marl.envs._engine import Engine
 from hmrcs_marl.human_models import HumanOperator, make_human
 
@@ -37,8 +40,9 @@ class HMRCSVectorEnv:
     Args:
         num_worlds: B.
         scenario: name, path or Scenario; ``**overrides`` as in ``hmrcs_v0``.
-        human: human model (name or object supporting ``num_worlds`` = B and
-            ``reset_worlds``); default the scenario's ``human.model``.
+        human: human model (a name or an object with the operator protocol of
+            :mod:`hmrcs_marl.human_models.base`; one without ``reset_worlds`` runs as one copy
+            per world); default the scenario's ``human.model``.
         max_cycles: steps per episode (default horizon · F).
         auto_reset: reset finished worlds at the end of ``step``.
     """
@@ -52,11 +56,11 @@ class HMRCSVectorEnv:
         auto_reset: bool = True,
         **overrides: Any,
     ):
-        if not isinstance(num_worlds, (int, np.integer)) or num_worlds < 1:
+        if (not isinstance(num_worlds, (int, np.integer))
+                or isinstance(num_worlds, (bool, np.bool_)) or num_worlds < 1):
             raise ValueError(f"num_worlds: expected a positive integer, got {num_worlds!r}")
-        sc = load_scenario(scenario)
-        if overrides:
-            sc = sc.replace(**overrides)
+        sc = load_env_scenario(scenario, overrides)
+        max_cycles = check_max_cycles(max_cycles)
         self.scenario = sc
         self.num_worlds = int(num_worlds)
         self.human = make_human(sc.human.model if human is None else human)
@@ -133,7 +137,8 @@ class HMRCSVectorEnv:
             "interventions": c.interventions.copy(),
             "reloads": c.reloads.copy(),
             "failed_reloads": c.failed_reloads.copy(),
-            "waiting_s": c.waiting_s.copy(),
+            "waiting_s": c.waiting_s,  # (a new array)
+            "unanswered_distress_s": c.unanswered_distress_s.copy(),
             "last_waiting_s": eng.last_wait.copy(),
             "switches": c.switches.copy(),
             "collided": w.collided.copy(),

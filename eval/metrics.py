@@ -1,4 +1,5 @@
-"""Episode metrics of the paper's Table 2, per robot and in total."""
+"""Episode metrics of the paper's Table 2, per robot and in total (the metrics and how each
+combines its robots: :data:`hmrcs_marl.metrics.METRICS`)."""
 
 from __future__ import annotations
 
@@ -6,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from hmrcs_marl.metrics import METRIC_KEYS
+from hmrcs_marl.metrics import METRIC_KEYS, METRICS
 
-__all__ = ["METRIC_KEYS", "episode_total", "summarize", "PAPER_TABLE2"]
+__all__ = ["METRIC_KEYS", "METRICS", "episode_total", "summarize", "PAPER_TABLE2"]
 
 #: The paper's Table 2 (simulation): FSA vs RLTS with memory.
 PAPER_TABLE2 = {
@@ -19,24 +20,31 @@ PAPER_TABLE2 = {
 }
 
 
+def _aggregate(how: str, vals: list[Any]) -> Any:
+    """Combine the robots' values of one metric (``how``: see ``hmrcs_marl.metrics``)."""
+    if how == "sum":
+        total = sum(vals)
+        return float(total) if any(isinstance(v, float) for v in vals) else total
+    if any(v is None for v in vals):
+        return None
+    if how == "mean":
+        return float(np.mean(vals))
+    return float(min(vals) if how == "min" else max(vals))
+
+
 def episode_total(robots: dict[str, dict[str, Any]], duration_s: float) -> dict[str, Any]:
-    """Sum the counts over robots; distances and errors take the min / mean / max."""
+    """The episode's total of each metric, as :data:`~hmrcs_marl.metrics.METRICS` declares
+    it: counts and times summed over robots, distances and errors their min / mean / max,
+    rates the total per second of episode."""
     vals = list(robots.values())
-    switches = sum(r["switches"] for r in vals)
-    times = [r["time_to_target"] for r in vals]
-    return {
-        "switches": switches,
-        "switch_hz": switches / duration_s if duration_s > 0 else 0.0,
-        "interventions": sum(r["interventions"] for r in vals),
-        "reloads": sum(r["reloads"] for r in vals),
-        "failed_reloads": sum(r["failed_reloads"] for r in vals),
-        "waiting_s": float(sum(r["waiting_s"] for r in vals)),
-        "collisions": sum(r["collisions"] for r in vals),
-        "min_obstacle_distance": float(min(r["min_obstacle_distance"] for r in vals)),
-        "mean_tracking_error": float(np.mean([r["mean_tracking_error"] for r in vals])),
-        "max_tracking_error": float(max(r["max_tracking_error"] for r in vals)),
-        "time_to_target": None if any(t is None for t in times) else float(max(times)),
-    }
+    out: dict[str, Any] = {}
+    for m in METRICS:
+        if m.aggregate != "rate":
+            out[m.name] = _aggregate(m.aggregate, [r[m.name] for r in vals])
+    for m in METRICS:
+        if m.aggregate == "rate":
+            out[m.name] = out[m.rate_of] / duration_s if duration_s > 0 else 0.0
+    return {key: out[key] for key in METRIC_KEYS}
 
 
 def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:

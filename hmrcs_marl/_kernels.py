@@ -1,16 +1,29 @@
-"""Compiled (numba) kernels of the per-step work of :class:`~hmrcs_marl.world.World`, the
-env engine and the scripted human.
+"""Compiled (numba) kernels of the per-step work of :class:`~hmrcs_marl.world.World` and
+the env's episode counters: what the step actually runs.
 
 A step of many worlds was ~150 numpy calls over short axes (3 robots, 8 obstacles, 2
-components); each kernel here replaces a run of them with one pass: the sensing geometry and
-the motion task's reference, the obstacle-row selection (eq 19-20), the fusion of those rows
-with the 2-D task below them (eq 7-8), each robot's 2-D task velocity, the hold-anchor latch,
-the kinematics, the reward (eq 24-26), the observation rows, the episode counters, the
-decision-waiting clock and the scripted human's detour. Each computes exactly what the numpy
-formula it replaced computed, in the same order of operations, so results are the same bit
-for bit (no fast-math: no reassociation, no fused multiply-add); ``tests/test_kernels.py``
-checks each against that formula, and the numpy references that are public stay
-(:func:`hmrcs_marl.world.potential_field`, :func:`hmrcs_marl.nsbc.fuse_planar`).
+components); each kernel here replaces a run of them with one pass. Kernel → the formula
+it computes (its reference):
+
+* :func:`motion_reference` — ρ_md, ρ̇_md and e = ρ_md − p̂ (eq 17, 23); reference in its
+  docstring.
+* :func:`sense_geometry` — distances, detection, eq 10's potential; reference
+  :func:`hmrcs_marl.world.potential_field` (and the numpy sensing in the kernel test).
+* :func:`obstacle_rows` — the active obstacle rows, nearest first (eq 19-20).
+* :func:`fuse_rows_then_2d` — the NSBC fusion (eq 7-8); reference
+  :func:`hmrcs_marl.nsbc.fuse_planar` (the general stack: :func:`hmrcs_marl.nsbc.fuse`).
+* :func:`task_velocity_2d` — the 2-D tasks' own velocities (eq 18, 22).
+* :func:`integrate`, :func:`latch_hold_anchor` — the kinematics and the hold task's anchor.
+* :func:`tracking_safety_reward` — eq 24-26.
+* :func:`update_counters` — the episode counters of :mod:`hmrcs_marl.metrics`.
+
+Each computes exactly what its numpy formula computes, in the same order of operations, so
+results are the same bit for bit (no fast-math: no reassociation, no fused multiply-add);
+``tests/test_kernels.py`` checks each against that formula. The kernels that belong to
+their owners live there: the observation rows in :mod:`hmrcs_marl.envs._observations`
+(with the observation layout), the decision-waiting clock in :mod:`hmrcs_marl.metrics`
+(``distress_clock`` stays importable from here), the scripted human's detour in
+:mod:`hmrcs_marl.human_models.scripted`.
 
 Loops run over worlds and robots *inside* compiled code; nothing here is called per robot
 from Python. Per-robot arrays are passed with the world and robot axes merged (``WR = W·R``,
@@ -25,8 +38,8 @@ import numpy as np
 from hmrcs_marl.nsbc import DAMPING, EPS, RANK_TOL
 
 __all__ = ["rows", "motion_reference", "sense_geometry", "obstacle_rows", "fuse_rows_then_2d",
-           "task_velocity_2d", "integrate", "write_observations", "update_counters",
-           "distress_clock", "detour_velocity", "latch_hold_anchor",
+           "task_velocity_2d", "integrate", "update_counters",
+           "latch_hold_anchor",
            "tracking_safety_reward"]
 
 _jit = numba.njit(cache=True, nogil=True)
@@ -343,43 +356,6 @@ def integrate(v_d, alive, disturbance, max_speed, alpha, dt, velocity, position,
 
 
 @_jit
-def write_observations(position, potential, obstacle_distance, visible, robot_distance,
-                       tracking_error, time_fraction, prev_mode, sensor_range,
-                       obs):  # pragma: no cover - compiled (tested against numpy)
-    """The observation rows ``obs [W, R, D]`` (float32) in the layout of
-    :func:`hmrcs_marl.envs._engine.observation_layout`, in one pass: p̂ ``position [WR, 2]``,
-    ``potential [WR]``, the ``obstacle_distance [O, WR]`` (sensor range where not
-    ``visible [O, WR]``), ``tracking_error [WR, 2]``, ``time_fraction [W]``, the one-hot
-    of ``prev_mode [WR]`` (none where < 0), the other robots' ``robot_distance [R, WR]``
-    clipped at the sensor range."""
-    W, R, D = obs.shape
-    O = visible.shape[0]
-    M = D - 6 - O - (R - 1)
-    rng32 = np.float32(sensor_range)
-    rows = obs.reshape(W * R, D)  # (2-D indexing: measured 2x faster than obs[w, r, k])
-    for w in range(W):  # the per-robot columns
-        for r in range(R):
-            i = w * R + r
-            rows[i, 0], rows[i, 1] = position[i, 0], position[i, 1]
-            rows[i, 2] = potential[i]
-            rows[i, 3 + O], rows[i, 4 + O] = tracking_error[i, 0], tracking_error[i, 1]
-            rows[i, 5 + O] = time_fraction[w]
-            for m in range(M):
-                rows[i, 6 + O + m] = 0.0
-            if prev_mode[i] >= 0:
-                rows[i, 6 + O + prev_mode[i]] = 1.0
-    for o in range(O):  # the obstacle columns, one contiguous [W·R] row of cd at a time
-        for i in range(W * R):
-            rows[i, 3 + o] = obstacle_distance[o, i] if visible[o, i] else rng32
-    for j in range(R):  # the other robots' columns
-        for i in range(W * R):
-            r = i % R
-            if j != r:
-                rows[i, 6 + O + M + (j if j < r else j - 1)] = min(robot_distance[j, i],
-                                                                   sensor_range)
-
-
-@_jit
 def update_counters(alive, collided, true_tracking_error, position, target, time, collisions,
                     tracking_error_sum, max_tracking_error, steps,
                     time_to_target):  # pragma: no cover - compiled (tested against numpy)
@@ -398,62 +374,6 @@ def update_counters(alive, collided, true_tracking_error, position, target, time
         tx, ty = position[i, 0] - target[r, 0], position[i, 1] - target[r, 1]
         if np.isnan(time_to_target[i]) and np.sqrt(tx * tx + ty * ty) < 0.5:
             time_to_target[i] = time[i // R]
-
-
-@_jit
-def distress_clock(t, in_distress, takes, under_control, since,
-                   wait):  # pragma: no cover - compiled (tested against numpy)
-    """:class:`hmrcs_marl.human_models.recorded.DistressClock`'s step, in place: a robot waits
-    from the first step it is in distress and not taken over (``since [WR]``, NaN when not
-    waiting); ``wait [WR]`` receives the waiting time of each new take-over (``takes`` and
-    not ``under_control`` before), NaN elsewhere. ``t [W]``."""
-    R = since.size // t.size
-    for i in range(since.size):
-        tw = t[i // R]
-        onset = tw if np.isnan(since[i]) else since[i]  # onset now if not waiting yet
-        wait[i] = tw - onset if takes[i] and not under_control[i] else np.nan
-        since[i] = onset if in_distress[i] and not takes[i] else np.nan
-
-
-@_jit
-def detour_velocity(position, desired, visible, obs_x, obs_y, speed, clearance, band, push_gain,
-                    v):  # pragma: no cover - compiled (tested against the numpy formula)
-    """The scripted human's velocity ``v [n, 2]`` (:class:`~hmrcs_marl.human_models.scripted.
-    DetourControl`): ``speed`` towards ``desired [n, 2]`` from ``position [n, 2]``; for each
-    obstacle ``visible [n, O]`` within ``clearance + band``, the inward component along its
-    outward normal removed with weight 1 inside the clearance fading to 0 at ``clearance +
-    band``, and inside the clearance a push ``push_gain · (clearance − d)`` outwards (both
-    summed over the obstacles in index order); then capped at ``speed``."""
-    n, O = visible.shape
-    outer = clearance + band
-    for i in range(n):
-        gx, gy = desired[i, 0] - position[i, 0], desired[i, 1] - position[i, 1]
-        norm = np.sqrt(gx * gx + gy * gy)
-        ux, uy = (gx / norm, gy / norm) if norm > 1e-12 else (0.0, 0.0)
-        vx, vy = speed * ux, speed * uy
-        slide_x = slide_y = push_x = push_y = 0.0
-        for o in range(O):
-            rx, ry = position[i, 0] - obs_x[o], position[i, 1] - obs_y[o]
-            d = np.sqrt(rx * rx + ry * ry)
-            d_pos = max(d, 1e-9)
-            nx, ny = rx / d_pos, ry / d_pos  # outward normal
-            near = visible[i, o] and d < outer
-            w = min(max((outer - d) / band, 0.0), 1.0) if near else 0.0
-            inward = min(vx * nx + vy * ny, 0.0)
-            wi = w * inward
-            push = push_gain * (clearance - d) if near and d < clearance else 0.0
-            if o == 0:
-                slide_x, slide_y, push_x, push_y = wi * nx, wi * ny, push * nx, push * ny
-            else:
-                slide_x += wi * nx
-                slide_y += wi * ny
-                push_x += push * nx
-                push_y += push * ny
-        vx, vy = vx - slide_x, vy - slide_y  # slide: drop the inward part
-        vx, vy = vx + push_x, vy + push_y  # then push out
-        norm = np.sqrt(vx * vx + vy * vy)
-        scale = min(1.0, speed / max(norm, 1e-12))
-        v[i, 0], v[i, 1] = vx * scale, vy * scale
 
 
 @_jit
@@ -477,3 +397,13 @@ def tracking_safety_reward(true_tracking_error, min_obstacle_distance, dt, track
         e = true_tracking_error[i]
         r1 = -tracking_scale * np.tanh(e * e * dt - k_r)
         out[i] = r1 + (-safety_penalty if min_obstacle_distance[i] < d_safe else 0.0)
+
+
+def __getattr__(name: str):
+    """``distress_clock`` moved to :mod:`hmrcs_marl.metrics` (with :class:`~hmrcs_marl.
+    metrics.DistressClock`); still importable from here until every user imports it there."""
+    if name == "distress_clock":
+        from hmrcs_marl.metrics import distress_clock
+
+        return distress_clock
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

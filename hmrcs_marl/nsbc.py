@@ -14,6 +14,11 @@ Every array has leading batch axes (``[worlds, robots, ...]``); the only Python 
 stack's depth. An inactive task is a zero Jacobian row: it adds nothing and removes nothing.
 Near a singularity the pseudo-inverse and the projector are damped (singular values below
 ``eps`` are shrunk smoothly to zero), so the output is continuous; away from it both are exact.
+
+This module is the *reference* formula: readable, general (any stack depth, any task
+dimension) and used by the tests. The env's step runs the compiled kernel
+:func:`hmrcs_marl._kernels.fuse_rows_then_2d` (a stack of 1-D obstacle rows, then one 2-D
+task), which ``tests/test_kernels.py`` checks bit for bit against :func:`fuse_planar` here.
 """
 
 from __future__ import annotations

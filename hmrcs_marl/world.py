@@ -20,6 +20,11 @@ Kinematics: single integrator, speed saturation, a first-order speed lag standin
 on-board PID, optional velocity disturbance. Positioning: exact, or UWB fixes filtered by a
 constant-velocity Kalman filter (:mod:`hmrcs_marl.estimation`). Controllers and observations
 use the estimate ``p̂``; metrics and rewards use the truth.
+
+The step runs the compiled kernels of :mod:`hmrcs_marl._kernels` (sensing, rows, fusion,
+kinematics, reward). :func:`potential_field` (eq 10) here, like :mod:`hmrcs_marl.nsbc`
+(eq 7-8), is the numpy reference formula the kernels are tested against
+(``tests/test_kernels.py``), not what the step calls.
 """
 
 from __future__ import annotations
@@ -82,7 +87,8 @@ def _sum_last(x: np.ndarray) -> np.ndarray:
 
 def potential_field(distance: np.ndarray, gain: float, influence_radius: float,
                     known: np.ndarray | None = None) -> np.ndarray:
-    """Repulsive potential of eq 10, summed over the last axis.
+    """Repulsive potential of eq 10, summed over the last axis (the reference formula:
+    the step computes it in :func:`hmrcs_marl._kernels.sense_geometry`).
 
     ``U = Σ_j ½ λ (1/d_j − 1/d_o)²`` for ``d_j ≤ d_o`` (``distance`` is ``[..., obstacles]``,
     with ``inf`` for obstacles the robot has not detected, or ``known`` marks the detected).

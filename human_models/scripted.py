@@ -23,13 +23,13 @@ clearance          distance kept from obstacle centres (m) — scenario ``human.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-from hmrcs_marl._kernels import detour_velocity
 from hmrcs_marl.human_models.base import Situation
 from hmrcs_marl.human_models.composed import ComposedHuman, TrapClearedHandBack
 
-__all__ = ["ScriptedHuman", "DetourControl", "ReactionDelayTrigger"]
+__all__ = ["ScriptedHuman", "DetourControl", "ReactionDelayTrigger", "detour_velocity"]
 
 
 def _check(owner: str, **params: float | None) -> None:
@@ -64,7 +64,7 @@ class DetourControl:
                   obstacles: np.ndarray) -> np.ndarray:
         """:meth:`velocity` of robots given by ``position``, ``desired`` ``[..., 2]`` and
         ``visible`` ``[..., O]``."""
-        # one compiled pass over the robots (hmrcs_marl._kernels.detour_velocity):
+        # one compiled pass over the robots (detour_velocity, below):
         #   v = speed · (ρ_md − p̂)/‖ρ_md − p̂‖; for each visible obstacle o within c + b
         #   (c the clearance, b the band), with outward normal n_o = (p̂ − p_o)/‖p̂ − p_o‖:
         #   v −= w_o min(v·n_o, 0) n_o (slide), w_o = clip((c + b − d_o)/b, 0, 1), and
@@ -87,6 +87,48 @@ class DetourControl:
             vel[idx] = self._velocity(s.position[idx], s.desired_position[idx],
                                       s.obstacle_visible[idx], s.obstacle_positions)
         return s.position.copy(), vel
+
+
+@numba.njit(cache=True, nogil=True)
+def detour_velocity(position, desired, visible, obs_x, obs_y, speed, clearance, band, push_gain,
+                    v):  # pragma: no cover - compiled (tested against the numpy formula)
+    """The scripted human's velocity ``v [n, 2]`` (:class:`DetourControl`): ``speed``
+    towards ``desired [n, 2]`` from ``position [n, 2]``; for each obstacle ``visible [n, O]``
+    within ``clearance + band``, the inward component along its outward normal removed with
+    weight 1 inside the clearance fading to 0 at ``clearance + band``, and inside the
+    clearance a push ``push_gain · (clearance − d)`` outwards (both summed over the obstacles
+    in index order); then capped at ``speed``. The numpy formula it computes, bit for bit,
+    is in :meth:`DetourControl._velocity`'s comment and in ``tests/test_kernels.py``."""
+    n, O = visible.shape
+    outer = clearance + band
+    for i in range(n):
+        gx, gy = desired[i, 0] - position[i, 0], desired[i, 1] - position[i, 1]
+        norm = np.sqrt(gx * gx + gy * gy)
+        ux, uy = (gx / norm, gy / norm) if norm > 1e-12 else (0.0, 0.0)
+        vx, vy = speed * ux, speed * uy
+        slide_x = slide_y = push_x = push_y = 0.0
+        for o in range(O):
+            rx, ry = position[i, 0] - obs_x[o], position[i, 1] - obs_y[o]
+            d = np.sqrt(rx * rx + ry * ry)
+            d_pos = max(d, 1e-9)
+            nx, ny = rx / d_pos, ry / d_pos  # outward normal
+            near = visible[i, o] and d < outer
+            w = min(max((outer - d) / band, 0.0), 1.0) if near else 0.0
+            inward = min(vx * nx + vy * ny, 0.0)
+            wi = w * inward
+            push = push_gain * (clearance - d) if near and d < clearance else 0.0
+            if o == 0:
+                slide_x, slide_y, push_x, push_y = wi * nx, wi * ny, push * nx, push * ny
+            else:
+                slide_x += wi * nx
+                slide_y += wi * ny
+                push_x += push * nx
+                push_y += push * ny
+        vx, vy = vx - slide_x, vy - slide_y  # slide: drop the inward part
+        vx, vy = vx + push_x, vy + push_y  # then push out
+        norm = np.sqrt(vx * vx + vy * vy)
+        scale = min(1.0, speed / max(norm, 1e-12))
+        v[i, 0], v[i, 1] = vx * scale, vy * scale
 
 
 class ReactionDelayTrigger(TrapClearedHandBack):

@@ -179,8 +179,38 @@ def test_observations_equal_the_numpy_layout():
     R = env.num_robots
     others = np.minimum(w.robot_distance[:, ~np.eye(R, dtype=bool)], rng_s)
     want[..., blk["robot_distance"]] = others.reshape(6, R, R - 1)
-    assert np.array_equal(eng.observations(), want)
+    assert np.array_equal(eng.observations(), want)  # (inside the bounds: no clip)
     assert w.obstacle_visible.any() and not w.obstacle_visible.all()
+    # outside the bounds, position, potential and tracking error are clipped to them
+    w.est_position[0, 0] = [1e9, -1e9]
+    w.potential[0, 1] = 1e30
+    w.tracking_error[0, 2] = [-1e9, 1e9]
+    obs = eng.observations()
+    low, high = eng.obs_low, eng.obs_high
+    assert obs[0, 0, 0] == high[0] and obs[0, 0, 1] == low[1]
+    assert obs[0, 1, blk["potential"].start] == high[blk["potential"].start]
+    e = blk["tracking_error"].start
+    assert obs[0, 2, e] == low[e] and obs[0, 2, e + 1] == high[e + 1]
+    assert ((obs >= low) & (obs <= high)).all()
+    assert np.array_equal(obs[1:], want[1:])
+
+
+def test_the_observation_kernel_takes_its_offsets_from_the_layout():
+    from hmrcs_marl.config import load_scenario
+    from hmrcs_marl.envs._observations import (
+        OBSERVATION_BLOCKS,
+        observation_layout,
+        observation_offsets,
+    )
+
+    sc = load_scenario("paper_sim")
+    layout = observation_layout(sc)
+    offsets = observation_offsets(layout)
+    sizes = dict((name, size) for name, size, _ in layout)
+    assert offsets[-1] == sum(sizes.values()) == 21
+    assert [int(b) for b in np.diff(offsets)] == [sizes[n] for n in OBSERVATION_BLOCKS]
+    with pytest.raises(ValueError, match="observation layout: expected blocks"):
+        observation_offsets(layout[::-1])
 
 
 def test_task_velocity_2d_equals_the_task_formulas():
@@ -261,7 +291,8 @@ def test_motion_reference_equals_numpy(exact):
 
 
 def test_update_counters_and_distress_clock_equal_numpy():
-    from hmrcs_marl._kernels import distress_clock, update_counters
+    from hmrcs_marl._kernels import update_counters
+    from hmrcs_marl.metrics import distress_clock
 
     rng = np.random.default_rng(9)
     W, R = 12, 3
@@ -296,6 +327,27 @@ def test_update_counters_and_distress_clock_equal_numpy():
     assert np.array_equal(wait, want_wait, equal_nan=True)
     assert np.array_equal(since, want_since, equal_nan=True)
     assert not np.isnan(want_wait).all() and not np.isnan(want_since).all()
+
+
+def test_unanswered_wait_equals_numpy():
+    from hmrcs_marl.metrics import unanswered_wait
+
+    rng = np.random.default_rng(4)
+    W, R = 10, 3
+    t = 1.0 + np.arange(W) * 0.05
+    since = np.where(rng.random((W, R)) < 0.5, rng.random((W, R)), np.nan)
+    alive_before = rng.random((W, R)) < 0.7
+    out = rng.random((W, R))
+    want = np.where(alive_before, np.nan_to_num(t[:, None] - since, nan=0.0), out)
+    unanswered_wait(t, rows(since), rows(alive_before), rows(out))
+    assert np.array_equal(out, want)
+    assert (want[alive_before] > 0).any() and (want[alive_before] == 0).any()
+
+
+def test_distress_clock_is_still_importable_from_the_kernels():
+    from hmrcs_marl import _kernels, metrics
+
+    assert _kernels.distress_clock is metrics.distress_clock
 
 
 def test_rows_is_a_view_or_an_error():

@@ -1,7 +1,5 @@
 """PettingZoo compliance of hmrcs_v0 on both paper scenarios."""
 
-import warnings
-
 import numpy as np
 import pettingzoo
 import pytest
@@ -18,13 +16,6 @@ import hmrcs_marl  # noqa: F401  (registers the env)
 from hmrcs_marl.envs import hmrcs_v0
 
 SCENARIOS = ["paper_sim", "paper_experiment"]
-
-
-@pytest.fixture(autouse=True)
-def _quiet():
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*observation space value is.*infinity.*")
-        yield
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)

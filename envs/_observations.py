@@ -1,0 +1,167 @@
+"""One robot's observation: its layout (blocks in order), its finite bounds, and the compiled
+pass that writes it for all robots of all worlds.
+
+The bounds (:func:`observation_bounds`) are what the scenario allows:
+
+* ``position`` — the workspace: the box around the starts, the targets, the obstacles and the
+  motion tasks' paths over the horizon, widened on every side by the farthest a robot moves
+  in the longest episode, ``(max_speed + 8 σ_disturbance) · max_cycles · Δt`` (a robot starts
+  at rest inside the box and its speed is saturated at ``max_speed``; 8 σ: a velocity
+  disturbance that a normal draw exceeds with probability ~1e-15);
+* ``potential`` — 0 to the largest value of eq 10: every obstacle at the 1 mm floor of the
+  distance, ``O · ½ λ (1/10⁻³ − 1/d_o)²``;
+* ``obstacle_distance``, ``robot_distance`` — 0 to the sensor range (farther reads as it);
+* ``tracking_error`` — ``ρ_md − p̂`` with ρ_md on the motion paths and p̂ in the workspace;
+* ``time`` 0 to 1; ``mode`` 0 or 1.
+
+A true position never leaves the workspace; the *estimate* p̂ (UWB fixes through a Kalman
+filter) could, after outliers the filter's gate lets through. :func:`write_observations`
+clips the position, potential and tracking-error columns to the bounds, so every observation
+lies in the observation space. The paper's runs stay far inside them (the clip changes
+nothing there: same observations, bit for bit).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from hmrcs_marl.config import Scenario
+
+__all__ = ["observation_layout", "observation_bounds", "observation_offsets",
+           "write_observations", "OBSERVATION_BLOCKS", "DISTANCE_FLOOR"]
+
+#: The observation blocks, in order (:func:`observation_layout` gives their sizes).
+OBSERVATION_BLOCKS = ("position", "potential", "obstacle_distance", "tracking_error", "time",
+                      "mode", "robot_distance")
+
+#: The smallest distance eq 10 uses (m): :func:`hmrcs_marl.world.potential_field`'s floor.
+DISTANCE_FLOOR = 1e-3
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+def observation_layout(scenario: Scenario) -> list[tuple[str, int, str]]:
+    """``(name, size, description)`` of each observation block, in order (the order
+    :func:`write_observations` writes, from :func:`observation_offsets`)."""
+    O, R, M = len(scenario.obstacles), len(scenario.robots), len(scenario.mode_names)
+    return [
+        ("position", 2, "estimated position P_i (m), eq 9"),
+        ("potential", 1, "potential field value V_i, eq 10"),
+        ("obstacle_distance", O, "distance to each obstacle D_i,o (m); undetected or beyond "
+         "sensor range → sensor range, eq 9"),
+        ("tracking_error", 2, "e_i = ρ_md − p̂ (m), eq 23"),
+        ("time", 1, "t / horizon"),
+        ("mode", M, "one-hot of the mode at the last step (" + ", ".join(scenario.mode_names)
+         + ")"),
+        ("robot_distance", R - 1, "distance to each other robot (m), clipped at sensor range"),
+    ]
+
+
+def observation_offsets(layout: list[tuple[str, int, str]]) -> np.ndarray:
+    """``[8]`` int64: the first column of each block of :data:`OBSERVATION_BLOCKS`, then the
+    observation's size (the kernel reads every offset from here)."""
+    names = [name for name, _, _ in layout]
+    if tuple(names) != OBSERVATION_BLOCKS:
+        raise ValueError(f"observation layout: expected blocks {OBSERVATION_BLOCKS}, got "
+                         f"{tuple(names)}")
+    ends = np.cumsum([size for _, size, _ in layout])
+    return np.array([0, *ends], dtype=np.int64)
+
+
+def workspace(scenario: Scenario, max_cycles: int | None = None) -> tuple[np.ndarray, ...]:
+    """``(lo, hi)`` ``[2]`` of the positions a robot can reach, and ``(path_lo, path_hi)``
+    ``[2]`` of the motion tasks' paths ρ_md(t) (see the module docstring)."""
+    sc = scenario
+    horizon = sc.scenario.horizon
+    offset = np.array([r.motion_offset for r in sc.robots], dtype=float)  # [R, 2]
+    velocity = np.array([r.motion_velocity for r in sc.robots], dtype=float)
+    path = np.concatenate([offset, offset + velocity * horizon])  # ρ_md(0), ρ_md(horizon)
+    points = np.concatenate([path, [r.start for r in sc.robots], [r.target for r in sc.robots],
+                             np.reshape([o.position for o in sc.obstacles], (-1, 2))])
+    seconds = max(sc.num_steps, max_cycles or 0) * sc.dt  # the longest episode
+    reach = (sc.dynamics.max_speed + 8.0 * sc.dynamics.disturbance_std) * seconds
+    return (points.min(0) - reach, points.max(0) + reach, path.min(0), path.max(0))
+
+
+def observation_bounds(scenario: Scenario,
+                       max_cycles: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` ``[D]`` float32 bounds of the observation (see the module docstring)."""
+    sc = scenario
+    lo, hi, path_lo, path_hi = workspace(sc, max_cycles)
+    p = sc.potential
+    term = 0.5 * p.gain * (1.0 / DISTANCE_FLOOR - 1.0 / p.influence_radius) ** 2
+    sensor = sc.sensing.sensor_range
+    block = {
+        "position": (lo, hi),
+        "potential": (0.0, len(sc.obstacles) * term),
+        "obstacle_distance": (0.0, sensor),
+        "tracking_error": (path_lo - hi, path_hi - lo),
+        "time": (0.0, 1.0),
+        "mode": (0.0, 1.0),
+        "robot_distance": (0.0, sensor),
+    }
+    lows, highs = [], []
+    for name, size, _ in observation_layout(sc):
+        low, high = block[name]
+        lows.append(np.broadcast_to(low, size))
+        highs.append(np.broadcast_to(high, size))
+    low32, high32 = (np.concatenate(b).astype(np.float32) for b in (lows, highs))
+    if not (np.isfinite(low32).all() and np.isfinite(high32).all()):
+        raise ValueError(f"scenario {sc.name!r}: the observation bounds overflow float32 "
+                         f"(low {low32}, high {high32})")
+    return low32, high32
+
+
+@_jit
+def _clip(x, low, high):  # pragma: no cover - compiled
+    return min(max(x, low), high)
+
+
+@_jit
+def write_observations(position, potential, obstacle_distance, visible, robot_distance,
+                       tracking_error, time_fraction, prev_mode, sensor_range, offsets, low,
+                       high, obs):  # pragma: no cover - compiled (tested against numpy)
+    """The observation rows ``obs [W, R, D]`` (float32), in one pass, each block at its
+    column ``offsets [8]`` (:func:`observation_offsets`): p̂ ``position [WR, 2]``,
+    ``potential [WR]``, the ``obstacle_distance [O, WR]`` (sensor range where not
+    ``visible [O, WR]``), ``tracking_error [WR, 2]``, ``time_fraction [W]``, the one-hot
+    of ``prev_mode [WR]`` (none where < 0), the other robots' ``robot_distance [R, WR]``
+    clipped at the sensor range. Position, potential and tracking error are clipped to
+    ``low, high [D]`` (float64 copies of the float32 bounds). Reference (numpy, ``obs[..., b]``
+    for block b)::
+
+        position = clip(p̂, low, high);  potential = clip(V, low, high)
+        obstacle_distance = where(visible, D, sensor_range)
+        tracking_error = clip(e, low, high);  time = t / horizon (≤ 1)
+        mode = eye(M)[prev_mode];  robot_distance = minimum(D_robots, sensor_range)
+    """
+    W, R, D = obs.shape
+    O = visible.shape[0]
+    p0, u0, o0, e0, t0, m0, r0 = (offsets[0], offsets[1], offsets[2], offsets[3], offsets[4],
+                                  offsets[5], offsets[6])
+    M = r0 - m0
+    rng32 = np.float32(sensor_range)
+    rows = obs.reshape(W * R, D)  # (2-D indexing: measured 2x faster than obs[w, r, k])
+    for w in range(W):  # the per-robot columns
+        for r in range(R):
+            i = w * R + r
+            rows[i, p0] = _clip(position[i, 0], low[p0], high[p0])
+            rows[i, p0 + 1] = _clip(position[i, 1], low[p0 + 1], high[p0 + 1])
+            rows[i, u0] = _clip(potential[i], low[u0], high[u0])
+            rows[i, e0] = _clip(tracking_error[i, 0], low[e0], high[e0])
+            rows[i, e0 + 1] = _clip(tracking_error[i, 1], low[e0 + 1], high[e0 + 1])
+            rows[i, t0] = time_fraction[w]
+            for m in range(M):
+                rows[i, m0 + m] = 0.0
+            if prev_mode[i] >= 0:
+                rows[i, m0 + prev_mode[i]] = 1.0
+    for o in range(O):  # the obstacle columns, one contiguous [W·R] row of cd at a time
+        for i in range(W * R):
+            rows[i, o0 + o] = obstacle_distance[o, i] if visible[o, i] else rng32
+    for j in range(R):  # the other robots' columns
+        for i in range(W * R):
+            r = i % R
+            if j != r:
+                rows[i, r0 + (j if j < r else j - 1)] = min(robot_distance[j, i],
+                                                            sensor_range)
