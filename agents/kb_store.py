@@ -21,7 +21,7 @@ Safety
 The database runs in WAL mode with ``synchronous = FULL``, and every write is one transaction,
 so a process killed at any point (SIGKILL included) leaves a file that opens with every
 committed intervention in it (tested). Storing is idempotent: an intervention already stored
-(same fingerprint: scenario, episode, robot, take-over time, dt and data vectors, see
+(same fingerprint: scenario, episode and its seed, robot, take-over time, dt and data vectors, see
 :func:`fingerprint`) is not stored again, so a run killed before its LSTM was trained and run
 again leaves one memory, then trained (tested).
 
@@ -202,13 +202,18 @@ class Memory:
         return int(self.control.shape[0])
 
 
-def fingerprint(memory: Memory) -> str:
-    """What makes an intervention the same one: a SHA-256 of its scenario, episode, robot,
-    take-over time, dt and its data vectors (Γ, the control and the references, as float64
-    with their shapes). Two runs of the same episode that hand the same robot to the human at
-    the same time and record the same data give the same fingerprint."""
-    h = hashlib.sha256(json.dumps([memory.scenario, int(memory.episode), memory.robot,
-                                   float(memory.time_s).hex(), float(memory.dt).hex()]).encode())
+def fingerprint(memory: Memory, seed: str | None = None) -> str:
+    """What makes an intervention the same one: a SHA-256 of its scenario, episode, the
+    episode's ``seed`` (its world's seed identity, where known), robot, take-over time, dt
+    and data vectors (Γ, the control and the references, as float64 with their shapes). Two
+    runs of the same seeded episode that hand the same robot to the human at the same time
+    and record the same data give the same fingerprint; two worlds that happen to record the
+    same data under other seeds do not."""
+    identity = [memory.scenario, int(memory.episode), memory.robot,
+                float(memory.time_s).hex(), float(memory.dt).hex()]
+    if seed is not None:
+        identity.append(seed)
+    h = hashlib.sha256(json.dumps(identity).encode())
     for name in ("gamma", "control", "reference_position", "reference_velocity"):
         arr = np.ascontiguousarray(getattr(memory, name), dtype="<f8")
         h.update(repr(arr.shape).encode())

@@ -366,6 +366,13 @@ class MemoryIndex:
         return -1, float(D[i]), float(self.confidence[rows[i]])
 
 
+def _seed_key(seq: Any) -> str:
+    """A world's seed identity, for the fingerprint of the interventions it records."""
+    if isinstance(seq, np.random.SeedSequence):
+        return f"{seq.entropy}/{list(seq.spawn_key)}/{seq.pool_size}"
+    return repr(seq)
+
+
 def _windows(memory: Memory, window: int) -> tuple[np.ndarray, np.ndarray]:
     """Training pairs of one memory: ``Γ[j : j + l_s] → control[j]``."""
     n = memory.steps
@@ -524,6 +531,7 @@ class KnowledgeBaseAgent:
               seeds: list[np.random.SeedSequence]) -> None:
         self.human.reset(scenario, num_worlds, num_robots, seeds)
         self.scenario = scenario
+        self.seed_keys = [_seed_key(seq) for seq in seeds]  # each world's episode identity
         self.num_worlds, self.num_robots = num_worlds, num_robots
         self.episode += 1
         self.num_obstacles = O = len(scenario.obstacles)
@@ -567,6 +575,8 @@ class KnowledgeBaseAgent:
     def reset_worlds(self, worlds: np.ndarray, seeds: list[np.random.SeedSequence]) -> None:
         worlds = np.asarray(worlds)
         self.human.reset_worlds(worlds, seeds)
+        for w, seq in zip(np.atleast_1d(worlds), seeds):
+            self.seed_keys[int(w)] = _seed_key(seq)
         for arr in (self.history_filled, self.prev_distress, self.reloading, self.blocked,
                     self.seen, self.human_driving):
             arr[worlds] = False
@@ -917,7 +927,7 @@ class KnowledgeBaseAgent:
             envelope_obstacles=envelope.reshape(-1, 2),
             max_tracking_error=float(max(self.max_error[w, r], s.decision_information[w, r])),
         )
-        memory.fingerprint = fingerprint(memory)
+        memory.fingerprint = fingerprint(memory, seed=self.seed_keys[w])
         known = memory.fingerprint in self.index.row_of
         losses = self.remember(memory)
         self._event("memorized", w, r, s.time[w], memory=memory.id, steps=memory.steps,
