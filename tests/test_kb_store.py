@@ -569,6 +569,22 @@ def test_a_value_of_the_wrong_type_is_refused_at_open(tmp_path, table, update, m
         assert re.search(r"kb\.sqlite: " + message, msg), msg
 
 
+def test_eval_refuses_a_knowledge_base_with_text_in_a_real_column(tmp_path, capsys):
+    """Accepted and written to before, then `kb list` failed with a format error."""
+    path = tmp_path / "kb.sqlite"
+    _a_kb(path)
+    con = sqlite3.connect(path)
+    con.execute("UPDATE interventions SET time_s = 'abc'")
+    con.commit()
+    con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    con.close()
+    before = path.read_bytes()
+    assert main(["eval", "--kb", str(path), "--seeds", "0"]) == 2  # refused before running
+    assert ("kb.sqlite: interventions row 1: time_s: expected REAL, got text 'abc'"
+            in capsys.readouterr().err)
+    assert path.read_bytes() == before
+
+
 def test_a_missing_column_is_refused_at_open(tmp_path):
     path = tmp_path / "kb.sqlite"
     _a_kb(path)
