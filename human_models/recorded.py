@@ -12,6 +12,10 @@ Line 1 is the header, a schema line naming every field and its unit::
     {"format": "hmrcs-human-recording", "version": 1, "scenario": "paper_sim", "dt": 0.05,
      "fields": {"episode": "...", "robot": "...", ...}}
 
+The header may also say how many episodes the recording run had (``"episodes": 2``; written by
+:class:`InterventionRecorder` and ``hmrcs kb export``), so a replay tells an episode in which
+nobody needed the human from one that was never recorded.
+
 Every following line is one intervention, in the order they happened::
 
     {"episode": 0, "robot": "robot_1", "time_s": 23.1, "onset_to_takeover_s": 11.5,
@@ -35,6 +39,14 @@ in order, per robot: it takes a robot over once it has been in distress for
 A robot in distress with no recorded intervention left is not taken over, and
 ``infos[agent]["recording_exhausted"]`` says so. Recording a run and replaying it on the same
 seed reproduces its trajectories bit for bit.
+
+Checks: a file that is not UTF-8 text, a directory or an unreadable file is a
+:class:`RecordingError` naming the file; the header is checked first (a ``dt`` every line
+disagrees with is reported at line 1, not as a wrong ``handback_s``), then each line (file,
+line, field). At reset the header's ``dt`` must be the scenario's (``FILE:1: dt``); a
+:class:`RecordingWarning` names the file when the header's ``scenario`` is another one, and
+when the episode being replayed is not in the recording (more seeds than recorded episodes):
+nobody takes a robot over then.
 """
 
 from __future__ import annotations
