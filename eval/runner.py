@@ -20,6 +20,7 @@ from hmrcs_marl.config import Scenario, load_scenario
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.eval.metrics import episode_total, summarize
 from hmrcs_marl.human_models import InterventionRecorder, make_human
+from hmrcs_marl.human_models.recorded import input_files
 
 __all__ = ["make_supervisor", "run_episode", "evaluate", "evaluate_memory", "parse_seeds",
            "strict_json_data", "check_fresh_knowledge_bases", "SUPERVISORS"]
@@ -144,16 +145,16 @@ def evaluate(
     if kb is not None:
         require_rl("the knowledge base", ("torch",))
     name = sc.human.model if human is None else human
+    model = make_human(name)
     recorder = None
-    if record_humans is not None:
-        inputs = [kb if isinstance(kb, (str, Path)) else getattr(kb, "path", None)]
-        if isinstance(name, str) and name.startswith("recorded:"):
-            inputs.append(name.split(":", 1)[1])
-        recorder = InterventionRecorder(record_humans, sc, force=force,
-                                        protect=[p for p in inputs if p])
+    if record_humans is not None:  # never onto what the run reads: a recording, a kb file
+        inputs = input_files(model)
+        kb_file = kb if isinstance(kb, (str, Path)) else getattr(kb, "path", None)
+        if kb_file:
+            inputs.append(Path(kb_file))
+        recorder = InterventionRecorder(record_humans, sc, force=force, protect=inputs)
     if isinstance(supervisor, str) and supervisor.startswith("rlts"):
         supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
-    model = make_human(name)
     if kb is not None:
         from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
 

@@ -126,6 +126,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             ("human interventions (HT)", "interventions"),
             ("knowledge-base reloads (KT)", "reloads"), ("failed reloads", "failed_reloads"),
             ("decision waiting time (s)", "waiting_s"),
+            ("  of it unanswered (s)", "unanswered_distress_s"),
             ("collisions", "collisions"), ("mean tracking error (m)", "mean_tracking_error")]
     for label, key in rows:
         cells = []

@@ -204,3 +204,12 @@ def test_train_help_shows_every_config_field_with_its_default(capsys):
             after = parts[1]  # this flag's help, then the next ones
             shown = re.search(r"\(default: ([^)]*)\)", after).group(1)
             assert shown == str(default), (flag, shown, default)
+
+
+def test_record_humans_never_onto_the_knowledge_base(tmp_path, capsys):
+    kb = tmp_path / "kb.sqlite"
+    assert main(["eval", "--human", "ddm", "--kb", str(kb), "--seeds", "0", "--record-humans",
+                 str(kb), "--force"]) == 2
+    err = capsys.readouterr().err
+    assert "input" in err and len(err.strip().splitlines()) == 1
+    assert not kb.exists()  # refused before the knowledge base was even opened
