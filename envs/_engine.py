@@ -217,14 +217,14 @@ class Engine:
         c.min_obstacle_distance = np.minimum(c.min_obstacle_distance, w.min_obstacle_distance)
         if first:
             return
-        # a wait still open after the step counts up to now (frozen once its robot stops)
-        self.clock.unanswered(w.time, alive, c.unanswered_distress_s)
-        # collisions, Σ / max tracking error, steps and the first arrival within 0.5 m of the
-        # target, for the robots alive before the step (one compiled pass)
+        # collisions, Σ / max tracking error, steps, the first arrival within 0.5 m of the
+        # target and the decision wait still open after the step (up to now; frozen once its
+        # robot stops), for the robots alive before the step (one compiled pass)
         update_counters(alive.reshape(-1), w.collided.reshape(-1),
                         w.true_tracking_error.reshape(-1), w.position.reshape(-1, 2), w.target,
-                        w.time, rows(c.collisions), rows(c.tracking_error_sum),
-                        rows(c.max_tracking_error), rows(c.steps), rows(c.time_to_target))
+                        w.time, rows(self.clock.since), rows(c.collisions),
+                        rows(c.tracking_error_sum), rows(c.max_tracking_error), rows(c.steps),
+                        rows(c.time_to_target), rows(c.unanswered_distress_s))
 
     # ------------------------------------------------------------------ outputs
     def reward(self) -> np.ndarray:

@@ -356,12 +356,17 @@ def integrate(v_d, alive, disturbance, max_speed, alpha, dt, velocity, position,
 
 
 @_jit
-def update_counters(alive, collided, true_tracking_error, position, target, time, collisions,
-                    tracking_error_sum, max_tracking_error, steps,
-                    time_to_target):  # pragma: no cover - compiled (tested against numpy)
+def update_counters(alive, collided, true_tracking_error, position, target, time, since,
+                    collisions, tracking_error_sum, max_tracking_error, steps, time_to_target,
+                    unanswered):  # pragma: no cover - compiled (tested against numpy)
     """The episode counters ``[WR]`` after a step, in place, for the robots ``alive [WR]`` before
-    it: collisions, Σ and max of the true tracking error, steps; and the time ``time [W]`` a
-    robot first came within 0.5 m of its ``target [R, 2]``."""
+    it: collisions, Σ and max of the true tracking error, steps; the time ``time [W]`` a
+    robot first came within 0.5 m of its ``target [R, 2]``; and the open decision wait
+    ``unanswered = time − since`` where the :class:`~hmrcs_marl.metrics.DistressClock`'s
+    ``since [WR]`` is not NaN, else 0 (a robot stopped before the step keeps its value: its
+    wait ended with it; :data:`hmrcs_marl.metrics.METRICS`' ``unanswered_distress_s``).
+    Reference (numpy): ``unanswered = where(alive, nan_to_num(time − since, nan=0),
+    unanswered)``; the others as written here, per robot."""
     R = target.shape[0]
     for i in range(alive.size):
         a = alive[i]
@@ -374,6 +379,8 @@ def update_counters(alive, collided, true_tracking_error, position, target, time
         tx, ty = position[i, 0] - target[r, 0], position[i, 1] - target[r, 1]
         if np.isnan(time_to_target[i]) and np.sqrt(tx * tx + ty * ty) < 0.5:
             time_to_target[i] = time[i // R]
+        if a:
+            unanswered[i] = 0.0 if np.isnan(since[i]) else time[i // R] - since[i]
 
 
 @_jit

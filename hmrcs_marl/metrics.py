@@ -11,6 +11,8 @@ the operator (:class:`DistressClock`). A take-over ends the wait (``waiting_s`` 
 waits). A wait that nothing ends — no take-over before the episode ends or the robot stops
 (terminated) — also counts, up to that end, in ``waiting_s`` and on its own in
 ``unanswered_distress_s``. A distress that ends by itself, with no take-over, is no wait.
+(The open wait is updated with the other counters, in
+:func:`hmrcs_marl._kernels.update_counters`, from :class:`DistressClock`'s onsets.)
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numba
 import numpy as np
 
 __all__ = ["Metric", "METRICS", "METRIC_KEYS", "AGGREGATES", "EpisodeCounters",
-           "DistressClock", "distress_clock", "unanswered_wait"]
+           "DistressClock", "distress_clock"]
 
 #: How an episode's total combines its robots' values. ``rate``: the total of ``rate_of``
 #: per second of episode. ``min``/``max``/``mean`` give None if any robot has None.
@@ -85,23 +87,6 @@ def distress_clock(t, in_distress, takes, under_control, since,
         since[i] = onset if in_distress[i] and not takes[i] else np.nan
 
 
-@_jit
-def unanswered_wait(t, since, alive_before,
-                    unanswered):  # pragma: no cover - compiled (tested against numpy)
-    """The open wait at the end of a step, in place: for the robots ``alive_before [WR]``
-    the step, ``unanswered [WR] = t − since`` where a wait is open (``since [WR]`` not NaN),
-    else 0; a robot that stopped before the step keeps its value (its wait ended with it).
-    ``t [W]``, the time after the step. Reference (numpy)::
-
-        unanswered = where(alive_before, nan_to_num(t − since, nan=0), unanswered)
-    """
-    R = since.size // t.size
-    for i in range(since.size):
-        if alive_before[i]:
-            s = since[i]
-            unanswered[i] = 0.0 if np.isnan(s) else t[i // R] - s
-
-
 class DistressClock:
     """Decision waiting time bookkeeping, shared by the env, the recorder and the replay.
 
@@ -127,11 +112,6 @@ class DistressClock:
                        takes.reshape(-1), under_control.reshape(-1), self.since.reshape(-1),
                        wait.reshape(-1))
         return wait
-
-    def unanswered(self, t: np.ndarray, alive_before: np.ndarray, out: np.ndarray) -> None:
-        """``out [W, R]``: the open waits at time ``t [W]`` after a step (see
-        :func:`unanswered_wait`)."""
-        unanswered_wait(t, self.since.reshape(-1), alive_before.reshape(-1), out.reshape(-1))
 
 
 class EpisodeCounters:

@@ -303,8 +303,15 @@ def test_update_counters_and_distress_clock_equal_numpy():
     counts = [np.zeros((W, R), np.int64), rng.random((W, R)), rng.random((W, R)),
               np.zeros((W, R), np.int64), ttt.copy()]
     before_sum, before_max = counts[1].copy(), counts[2].copy()
+    open_since = np.where(rng.random((W, R)) < 0.5, rng.random((W, R)) * 0.1, np.nan)
+    unanswered = rng.random((W, R))
+    want_unanswered = np.where(alive, np.nan_to_num(time[:, None] - open_since, nan=0.0),
+                               unanswered)
     update_counters(alive.reshape(-1), collided.reshape(-1), error.reshape(-1),
-                    rows(position), target, time, *(rows(c) for c in counts))
+                    rows(position), target, time, rows(open_since),
+                    *(rows(c) for c in counts), rows(unanswered))
+    assert np.array_equal(unanswered, want_unanswered)
+    assert (want_unanswered[alive] > 0).any() and (want_unanswered[alive] == 0).any()
     e = np.where(alive, error, 0.0)
     at = np.sqrt(position[..., 0] ** 2 + position[..., 1] ** 2) < 0.5
     assert np.array_equal(counts[0], collided & alive)
@@ -327,21 +334,6 @@ def test_update_counters_and_distress_clock_equal_numpy():
     assert np.array_equal(wait, want_wait, equal_nan=True)
     assert np.array_equal(since, want_since, equal_nan=True)
     assert not np.isnan(want_wait).all() and not np.isnan(want_since).all()
-
-
-def test_unanswered_wait_equals_numpy():
-    from hmrcs_marl.metrics import unanswered_wait
-
-    rng = np.random.default_rng(4)
-    W, R = 10, 3
-    t = 1.0 + np.arange(W) * 0.05
-    since = np.where(rng.random((W, R)) < 0.5, rng.random((W, R)), np.nan)
-    alive_before = rng.random((W, R)) < 0.7
-    out = rng.random((W, R))
-    want = np.where(alive_before, np.nan_to_num(t[:, None] - since, nan=0.0), out)
-    unanswered_wait(t, rows(since), rows(alive_before), rows(out))
-    assert np.array_equal(out, want)
-    assert (want[alive_before] > 0).any() and (want[alive_before] == 0).any()
 
 
 def test_distress_clock_is_still_importable_from_the_kernels():
