@@ -143,14 +143,18 @@ def write_observations(position, potential, obstacle_distance, visible, robot_di
     M = r0 - m0
     rng32 = np.float32(sensor_range)
     rows = obs.reshape(W * R, D)  # (2-D indexing: measured 2x faster than obs[w, r, k])
+    # the clip bounds, read once (numba reloads them every row otherwise: obs may alias them)
+    px_lo, px_hi, py_lo, py_hi = low[p0], high[p0], low[p0 + 1], high[p0 + 1]
+    u_lo, u_hi = low[u0], high[u0]
+    ex_lo, ex_hi, ey_lo, ey_hi = low[e0], high[e0], low[e0 + 1], high[e0 + 1]
     for w in range(W):  # the per-robot columns
         for r in range(R):
             i = w * R + r
-            rows[i, p0] = _clip(position[i, 0], low[p0], high[p0])
-            rows[i, p0 + 1] = _clip(position[i, 1], low[p0 + 1], high[p0 + 1])
-            rows[i, u0] = _clip(potential[i], low[u0], high[u0])
-            rows[i, e0] = _clip(tracking_error[i, 0], low[e0], high[e0])
-            rows[i, e0 + 1] = _clip(tracking_error[i, 1], low[e0 + 1], high[e0 + 1])
+            rows[i, p0] = _clip(position[i, 0], px_lo, px_hi)
+            rows[i, p0 + 1] = _clip(position[i, 1], py_lo, py_hi)
+            rows[i, u0] = _clip(potential[i], u_lo, u_hi)
+            rows[i, e0] = _clip(tracking_error[i, 0], ex_lo, ex_hi)
+            rows[i, e0 + 1] = _clip(tracking_error[i, 1], ey_lo, ey_hi)
             rows[i, t0] = time_fraction[w]
             for m in range(M):
                 rows[i, m0 + m] = 0.0
@@ -159,9 +163,10 @@ def write_observations(position, potential, obstacle_distance, visible, robot_di
     for o in range(O):  # the obstacle columns, one contiguous [W·R] row of cd at a time
         for i in range(W * R):
             rows[i, o0 + o] = obstacle_distance[o, i] if visible[o, i] else rng32
-    for j in range(R):  # the other robots' columns
-        for i in range(W * R):
-            r = i % R
-            if j != r:
-                rows[i, r0 + (j if j < r else j - 1)] = min(robot_distance[j, i],
-                                                            sensor_range)
+    for j in range(R):  # the other robots' columns (nested: no integer modulo per robot)
+        for w in range(W):
+            for r in range(R):
+                if j != r:
+                    i = w * R + r
+                    rows[i, r0 + (j if j < r else j - 1)] = min(robot_distance[j, i],
+                                                                sensor_range)

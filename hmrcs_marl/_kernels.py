@@ -368,19 +368,21 @@ def update_counters(alive, collided, true_tracking_error, position, target, time
     Reference (numpy): ``unanswered = where(alive, nan_to_num(time − since, nan=0),
     unanswered)``; the others as written here, per robot."""
     R = target.shape[0]
-    for i in range(alive.size):
-        a = alive[i]
-        collisions[i] += collided[i] & a
-        error = true_tracking_error[i] if a else 0.0
-        tracking_error_sum[i] += error
-        max_tracking_error[i] = max(max_tracking_error[i], error)
-        steps[i] += a
-        r = i % R
-        tx, ty = position[i, 0] - target[r, 0], position[i, 1] - target[r, 1]
-        if np.isnan(time_to_target[i]) and np.sqrt(tx * tx + ty * ty) < 0.5:
-            time_to_target[i] = time[i // R]
-        if a:
-            unanswered[i] = 0.0 if np.isnan(since[i]) else time[i // R] - since[i]
+    for w in range(time.size):  # (nested: no integer division per robot)
+        tw = time[w]
+        for r in range(R):
+            i = w * R + r
+            a = alive[i]
+            collisions[i] += collided[i] & a
+            error = true_tracking_error[i] if a else 0.0
+            tracking_error_sum[i] += error
+            max_tracking_error[i] = max(max_tracking_error[i], error)
+            steps[i] += a
+            tx, ty = position[i, 0] - target[r, 0], position[i, 1] - target[r, 1]
+            if np.isnan(time_to_target[i]) and np.sqrt(tx * tx + ty * ty) < 0.5:
+                time_to_target[i] = tw
+            if a:
+                unanswered[i] = 0.0 if np.isnan(since[i]) else tw - since[i]
 
 
 @_jit
