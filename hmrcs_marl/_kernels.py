@@ -22,7 +22,7 @@ results are the same bit for bit (no fast-math: no reassociation, no fused multi
 ``tests/test_kernels.py`` checks each against that formula. The kernels that belong to
 their owners live there: the observation rows in :mod:`hmrcs_marl.envs._observations`
 (with the observation layout), the decision-waiting clock in :mod:`hmrcs_marl.metrics`
-(``distress_clock`` stays importable from here), the scripted human's detour in
+and the scripted human's detour in
 :mod:`hmrcs_marl.human_models.scripted`.
 
 Loops run over worlds and robots *inside* compiled code; nothing here is called per robot
@@ -406,13 +406,3 @@ def tracking_safety_reward(true_tracking_error, min_obstacle_distance, dt, track
         e = true_tracking_error[i]
         r1 = -tracking_scale * np.tanh(e * e * dt - k_r)
         out[i] = r1 + (-safety_penalty if min_obstacle_distance[i] < d_safe else 0.0)
-
-
-def __getattr__(name: str):
-    """``distress_clock`` moved to :mod:`hmrcs_marl.metrics` (with :class:`~hmrcs_marl.
-    metrics.DistressClock`); still importable from here until every user imports it there."""
-    if name == "distress_clock":
-        from hmrcs_marl.metrics import distress_clock
-
-        return distress_clock
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -61,9 +61,9 @@ from typing import Any
 
 import numpy as np
 
-from hmrcs_marl._kernels import distress_clock, rows
 from hmrcs_marl.fileio import atomic_write, check_output
 from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, HumanModel, OperatorCommand
+from hmrcs_marl.metrics import DistressClock
 
 __all__ = ["FORMAT", "VERSION", "RecordingError", "RecordingWarning", "Intervention",
            "load_recording", "save_recording", "InterventionRecorder", "RecordedHuman",
@@ -90,32 +90,6 @@ class RecordingError(ValueError):
 class RecordingWarning(UserWarning):
     """A recording that loads but may not replay what the user expects (another scenario,
     an episode it does not hold); the message names the file."""
-
-
-class DistressClock:
-    """Decision waiting time bookkeeping, shared by the env, the recorder and the replay.
-
-    A robot starts waiting at the first step it is in distress and not driven by the operator;
-    a take-over ends the wait.
-    """
-
-    def __init__(self, shape: tuple[int, int]):
-        self.since = np.full(shape, np.nan)
-
-    def elapsed(self, t: np.ndarray, waiting: np.ndarray) -> np.ndarray:
-        """Seconds waited so far at time ``t`` ``[W, 1]`` (0 at onset; NaN when not waiting)."""
-        since = np.where(waiting & np.isnan(self.since), t, self.since)
-        return np.where(waiting, t - since, np.nan)
-
-    def update(self, t: np.ndarray, in_distress: np.ndarray, takes: np.ndarray,
-               under_control: np.ndarray) -> np.ndarray:
-        """Advance one step; returns the waiting time of each new take-over (NaN elsewhere)."""
-        # waiting: in distress and not taken over; a new take-over (taken over now, not
-        # before) ends the wait and reports it. One compiled pass over [W, R].
-        wait = np.empty(self.since.shape)
-        distress_clock(np.asarray(t, dtype=float)[:, 0], in_distress.reshape(-1),
-                       takes.reshape(-1), under_control.reshape(-1), rows(self.since), rows(wait))
-        return wait
 
 
 class Intervention(dict):

@@ -336,12 +336,6 @@ def test_update_counters_and_distress_clock_equal_numpy():
     assert not np.isnan(want_wait).all() and not np.isnan(want_since).all()
 
 
-def test_distress_clock_is_still_importable_from_the_kernels():
-    from hmrcs_marl import _kernels, metrics
-
-    assert _kernels.distress_clock is metrics.distress_clock
-
-
 def test_rows_is_a_view_or_an_error():
     a = np.zeros((4, 3, 2))
     rows(a)[5] = 1.0  # world 1, robot 2
