@@ -132,6 +132,7 @@ from hmrcs_marl.human_models.base import (
     HumanOperator,
     OperatorCommand,
     Situation,
+    with_world_resets,
 )
 from hmrcs_marl.human_models.composed import TrapClearedHandBack, motion_direction
 
@@ -403,7 +404,9 @@ class KnowledgeBaseAgent:
         if isinstance(config, dict):
             config = KnowledgeBaseConfig.from_dict(config)
         self.config = config or KnowledgeBaseConfig()
-        self.human = human
+        # a model with only the documented reset/step gets per-world resets (one copy per
+        # world in a vector env): the knowledge base resets worlds one by one on auto-reset
+        self.human = with_world_resets(human)
         self.name = f"kb+{getattr(human, 'name', type(human).__name__)}"
         self.seed = int(seed)
         self.learn = learn

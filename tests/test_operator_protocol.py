@@ -95,7 +95,9 @@ def test_shared_operator_in_the_vector_env():
 def test_knowledge_base_wrapper(tmp_path):
     from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
 
-    kb = KnowledgeBaseAgent(Minimal(), store=tmp_path / "kb.sqlite")
+    # 5 LSTM epochs instead of the paper's 200: the model hands back after 40 steps, so it
+    # makes many short interventions, each memorized and trained on
+    kb = KnowledgeBaseAgent(Minimal(), store=tmp_path / "kb.sqlite", config={"epochs": 5})
     env = hmrcs_v0.parallel_env(human=kb, max_cycles=400)
     rng = np.random.default_rng(0)
     for seed in (0, 1):
@@ -103,6 +105,18 @@ def test_knowledge_base_wrapper(tmp_path):
         while env.agents:
             env.step({a: int(rng.integers(0, 3)) for a in env.agents})
     assert sum(m["interventions"] for m in env.episode_metrics().values()) > 0
+    kb.close()
+
+
+def test_knowledge_base_wrapper_in_the_vector_env_with_auto_reset(tmp_path):
+    # the knowledge base resets the worlds one by one on auto-reset: the model it wraps needs
+    # no reset_worlds of its own (it runs as one copy per world)
+    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+
+    kb = KnowledgeBaseAgent(Minimal(), store=tmp_path / "kb.sqlite", learn=False)
+    venv = HMRCSVectorEnv(2, human=kb, max_cycles=40)
+    _, finals, interventions = _random_vector_run(venv, 3, 130)
+    assert finals == 2 * 3 and interventions > 0
     kb.close()
 
 
