@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import numbers
 import sys
 from dataclasses import dataclass, field
 from importlib import resources
@@ -399,11 +400,12 @@ def _check_value(where: str, ftype: Any, value: Any, meta: dict) -> Any:
             raise ScenarioError(f"{where}: expected a string, got {value!r}")
         return value
     if ftype is int:
-        if isinstance(value, bool) or not isinstance(value, int):
+        # numbers.Integral / Real: numpy's scalars too (np.int64, np.float32, ...); never bool
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
             raise ScenarioError(f"{where}: expected an integer, got {value!r}")
-        out: Any = value
+        out: Any = int(value)
     elif ftype is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
             raise ScenarioError(f"{where}: expected a number, got {value!r}")
         try:
             out = float(value)

@@ -250,3 +250,15 @@ def test_large_scenarios_name_the_right_pair():
     d["robots"][99]["start"] = [2.0 * 3, -5.3]  # 0.3 m from robots[3]
     with pytest.raises(ScenarioError, match=r"robots\[99\]\.start: on robots\[3\]"):
         _load(d)
+
+
+def test_numpy_scalars_are_numbers_and_numpy_bools_are_not():
+    # np.float32 was refused as "expected a number" while np.float64 (a float subclass) passed
+    sc = load_scenario("paper_sim")
+    out = sc.replace(safety__d_safe=np.float32(2.0), safety__max_obstacle_rows=np.int64(3))
+    assert out.safety.d_safe == 2.0 and type(out.safety.d_safe) is float
+    assert out.safety.max_obstacle_rows == 3 and type(out.safety.max_obstacle_rows) is int
+    with pytest.raises(ScenarioError, match="safety.max_obstacle_rows: expected an integer"):
+        sc.replace(safety__max_obstacle_rows=np.bool_(True))
+    with pytest.raises(ScenarioError, match="safety.d_safe: expected a number"):
+        sc.replace(safety__d_safe=np.bool_(True))
