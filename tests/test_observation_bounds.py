@@ -70,7 +70,12 @@ def test_api_tests_give_no_warning_about_bounds(scenario):
 
 
 def test_supersuit_normalize_obs_accepts_the_env():
-    supersuit = pytest.importorskip("supersuit")
-    env = supersuit.normalize_obs_v0(hmrcs_v0.parallel_env())
+    # SuperSuit refused the env while its bounds were infinite (supersuit is in the dev extra)
+    import supersuit
+
+    env = supersuit.normalize_obs_v0(hmrcs_v0.parallel_env(scenario="paper_experiment"))
     obs, _ = env.reset(seed=0)
-    assert all(((o >= 0) & (o <= 1)).all() for o in obs.values())
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        assert all(((o >= 0) & (o <= 1)).all() for o in obs.values())
+        obs, *_ = env.step({a: int(rng.integers(0, 3)) for a in env.agents})

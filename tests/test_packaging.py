@@ -70,7 +70,7 @@ def test_dev_extra_ranges_the_peers_to_the_tested_major_versions():
 
     extras = _setup_cfg()["options.extras_require"]
     dev = _requirements(extras["dev"], extras)
-    for name in ("mpe2", "vmas", "pettingzoo"):
+    for name in ("mpe2", "vmas", "pettingzoo", "supersuit"):
         spec = dev[name].specifier
         assert any(s.operator in ("<", "~=", "==") for s in spec), (name, str(spec))
         assert spec.contains(version(name)), (name, str(spec), version(name))
