@@ -19,8 +19,9 @@ test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m pytest
 
+# --force: `make reproduce` regenerates its own runs/reproduce (knowledge bases from empty)
 reproduce: $(STAMP)
-	$(VENV)/bin/hmrcs reproduce
+	$(VENV)/bin/hmrcs reproduce --force
 
 bench: $(STAMP)
 	$(VENV)/bin/hmrcs bench env
