@@ -70,6 +70,17 @@ def _intra_op_threads(n: int | None) -> Iterator[None]:
 
 #: DQNConfig integers that must be >= 1 (the others must be >= 0).
 _POSITIVE_INTEGERS = ("buffer_capacity", "target_update_interval", "batch_size")
+#: (field, low, high, low excluded): the values a DQNConfig accepts
+_RANGES = (
+    ("buffer_capacity", 1, math.inf, False), ("target_update_interval", 1, math.inf, False),
+    ("batch_size", 1, math.inf, False), ("per_beta_steps", 0, math.inf, False),
+    ("learning_starts", 0, math.inf, False),
+    ("epsilon_start", 0.0, 1.0, False), ("epsilon_decay", 0.0, 1.0, True),
+    ("epsilon_min", 0.0, 1.0, False), ("gamma", 0.0, 1.0, False),
+    ("learning_rate", 0.0, math.inf, True), ("per_alpha", 0.0, math.inf, False),
+    ("per_beta_start", 0.0, 1.0, False), ("per_eps", 0.0, math.inf, True),
+    ("grad_clip", 0.0, math.inf, True),
+)
 
 
 class CheckpointError(ValueError):
@@ -114,6 +125,23 @@ class DQNConfig:
     """Transitions per agent before the first gradient step."""
     grad_clip: float = 10.0
     """Per-agent gradient-norm clip."""
+
+    def __post_init__(self) -> None:
+        """Reject values no agent can train with, naming the field (``from_dict`` checks the
+        types first; this also guards the CLI and direct construction)."""
+        if (not isinstance(self.hidden_dims, (tuple, list)) or not self.hidden_dims
+                or any(isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1
+                       for h in self.hidden_dims)):
+            raise ValueError(f"DQNConfig: hidden_dims: expected a non-empty list of positive "
+                             f"integers, got {self.hidden_dims!r}")
+        for name, lo, hi, lo_open in _RANGES:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                continue  # a type error: from_dict names it
+            if not math.isfinite(v) or v < lo or v > hi or (lo_open and v == lo):
+                interval = f"{'(' if lo_open else '['}{lo}, {hi}]"
+                raise ValueError(f"DQNConfig: {name}: expected a number in {interval}, "
+                                 f"got {v!r}")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DQNConfig:

@@ -28,6 +28,7 @@ import dataclasses
 import inspect
 import io
 import json
+import math
 import textwrap
 import time
 from dataclasses import dataclass, field
@@ -99,6 +100,40 @@ class TrainConfig:
     """Seeds the worlds, the human model and the agents."""
     dqn: DQNConfig = field(default_factory=DQNConfig)
     """Agent hyperparameters."""
+
+    def __post_init__(self) -> None:
+        """Reject values no training run can use, naming the field."""
+        def fail(name: str, want: str) -> None:
+            raise ValueError(f"TrainConfig: {name}: expected {want}, got "
+                             f"{getattr(self, name)!r}")
+
+        def is_int(v: Any) -> bool:
+            return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+        def is_num(v: Any) -> bool:
+            return (isinstance(v, (int, float, np.integer, np.floating))
+                    and not isinstance(v, bool) and math.isfinite(v))
+
+        for name in ("num_worlds", "total_steps", "checkpoint_every"):
+            if not is_int(getattr(self, name)) or getattr(self, name) < 1:
+                fail(name, "a positive integer")
+        for name in ("eval_every", "seed"):
+            if not is_int(getattr(self, name)) or getattr(self, name) < 0:
+                fail(name, "a non-negative integer")
+        if self.max_cycles is not None and (not is_int(self.max_cycles) or self.max_cycles < 1):
+            fail("max_cycles", "a positive integer or None")
+        for f in dataclasses.fields(Reward):
+            if hasattr(self, f.name):
+                v = getattr(self, f.name)
+                if not (v is None and f.name == "safety_penalty") and (not is_num(v) or v < 0):
+                    fail(f.name, "a finite number >= 0")
+        if not is_num(self.fsa_guidance) or not 0 <= self.fsa_guidance <= 1:
+            fail("fsa_guidance", "a probability in [0, 1]")
+        if (not isinstance(self.eval_seeds, (tuple, list)) or not self.eval_seeds
+                or any(not is_int(s) or s < 0 for s in self.eval_seeds)):
+            fail("eval_seeds", "a non-empty list of non-negative integers")
+        if not isinstance(self.dqn, DQNConfig):
+            fail("dqn", "a DQNConfig")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
@@ -217,11 +252,12 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
             ``resume`` without a checkpoint; ``out`` is a file.
     """
     out = Path(out)
+    # the env first: a bad scenario or human model fails before the run folder is made
+    venv = HMRCSVectorEnv(cfg.num_worlds, scenario=cfg.scenario, human=cfg.human,
+                          max_cycles=cfg.max_cycles, **cfg.reward_overrides())
     _prepare_run_folder(out, resume, force)
     atomic_write(out / "train_config.json", json.dumps(
         {**dataclasses.asdict(cfg), "dqn": cfg.dqn.to_dict()}, indent=2, allow_nan=False))
-    venv = HMRCSVectorEnv(cfg.num_worlds, scenario=cfg.scenario, human=cfg.human,
-                          max_cycles=cfg.max_cycles, **cfg.reward_overrides())
     obs_dim, n_act = venv.single_observation_space.shape[0], venv.single_action_space.n
     ckpt = out / "checkpoint.pt"
     if resume:

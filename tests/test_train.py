@@ -249,3 +249,22 @@ def test_resume_without_a_checkpoint_is_refused(tmp_path):
         train(TrainConfig(num_worlds=1, total_steps=1), tmp_path / "run", resume=True,
               progress=False)
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("flags, field", [
+    (["--hidden-dims", "0"], "hidden_dims"),          # was an IndexError inside rsl_rl
+    (["--total-steps", "-5"], "total_steps"),         # was accepted: a checkpoint of nothing
+    (["--epsilon-start", "2"], "epsilon_start"),      # was accepted
+    (["--learning-rate", "-1"], "learning_rate"),     # was torch's "Invalid learning rate"
+    (["--num-worlds", "0"], "num_worlds"),
+    (["--fsa-guidance", "1.5"], "fsa_guidance"),
+    (["--switch-penalty", "-1"], "switch_penalty"),
+    (["--human", "bogus"], "human"),                  # left a run folder behind
+])
+def test_bad_training_options_are_one_line_and_make_no_run_folder(tmp_path, capsys, flags,
+                                                                 field):
+    out = tmp_path / "run"
+    assert main(["train", "--out", str(out), "--quiet", *flags]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and field in err, err
+    assert not out.exists()
