@@ -27,6 +27,9 @@ __all__ = ["make_supervisor", "run_episode", "evaluate", "evaluate_memory", "par
 
 SUPERVISORS = ("fsa", "rlts", "rlts:CHECKPOINT")
 
+#: The most episodes one ``--seeds`` may ask for (one run's results are kept in memory).
+MAX_SEEDS = 1_000_000
+
 
 def strict_json_data(value: Any) -> Any:
     """``value`` with every non-finite float (inf, nan) replaced by ``None``, recursively
@@ -55,6 +58,17 @@ def _progress(seeds: Iterable[int], label: str | None) -> Iterator[int]:
             bar.update(1)
 
 
+def _run_inputs(scenario: Any, supervisor: Any) -> list[Path]:
+    """The files a run reads besides its human model's: the scenario file (when given by
+    path) and the RLTS checkpoint (``rlts:FILE``), which an output must never replace."""
+    files = []
+    if isinstance(scenario, (str, Path)) and Path(scenario).is_file():
+        files.append(Path(scenario))
+    if isinstance(supervisor, str) and supervisor.startswith("rlts:"):
+        files.append(Path(supervisor.split(":", 1)[1]))
+    return files
+
+
 def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None) -> Supervisor:
     """A supervisor from a name (``"fsa"``, ``"rlts"`` = the shipped paper_sim checkpoint,
     ``"rlts:CHECKPOINT"``) or a ready object."""
@@ -67,6 +81,9 @@ def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None)
 
         name = f"rlts:{shipped_checkpoint()}"
     if name.startswith("rlts:"):
+        if not name[5:]:
+            raise ValueError("--supervisor: expected a checkpoint file after 'rlts:' "
+                             "(rlts:runs/NAME/checkpoint.pt), or plain 'rlts'")
         require_rl("the RLTS supervisor")
         from hmrcs_marl.agents.dqn import DQNAgents
 
@@ -152,6 +169,7 @@ def evaluate(
         kb_file = kb if isinstance(kb, (str, Path)) else getattr(kb, "path", None)
         if kb_file:
             inputs.append(Path(kb_file))
+        inputs += _run_inputs(scenario, supervisor)
         recorder = InterventionRecorder(record_humans, sc, force=force, protect=inputs)
     if isinstance(supervisor, str) and supervisor.startswith("rlts"):
         supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
@@ -182,10 +200,14 @@ def parse_seeds(text: str) -> list[int]:
                 lo, hi = (int(x) for x in part.split("-", 1))
                 if hi < lo:
                     raise ValueError
+                if hi - lo >= MAX_SEEDS or len(seeds) + hi - lo >= MAX_SEEDS:
+                    raise ValueError(f"--seeds: at most {MAX_SEEDS} seeds, got {text!r}")
                 seeds.extend(range(lo, hi + 1))
             else:
                 seeds.append(int(part))
-    except ValueError:
+    except ValueError as err:
+        if str(err).startswith("--seeds"):
+            raise
         raise ValueError(f"--seeds: expected e.g. '0-9' or '1,3,5', got {text!r}") from None
     if not seeds or min(seeds) < 0:
         raise ValueError(f"--seeds: expected non-negative seeds, got {text!r}")

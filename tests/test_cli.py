@@ -4,6 +4,7 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -213,3 +214,34 @@ def test_record_humans_never_onto_the_knowledge_base(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "input" in err and len(err.strip().splitlines()) == 1
     assert not kb.exists()  # refused before the knowledge base was even opened
+
+
+def test_record_humans_never_onto_the_scenario_file_or_the_checkpoint(tmp_path, capsys):
+    # --force replaced the run's own scenario TOML or rlts checkpoint with JSON Lines
+    import shutil
+
+    from hmrcs_marl.checkpoints import shipped_checkpoint
+
+    scenario = tmp_path / "short.toml"
+    text = (Path(__file__).resolve().parents[1] / "hmrcs_marl/scenarios/paper_sim.toml"
+            ).read_text()
+    scenario.write_text(text.replace("horizon = 100.0", "horizon = 5.0", 1))
+    ckpt = tmp_path / "mine.pt"
+    shutil.copy(shipped_checkpoint(), ckpt)
+    for target, extra in ((scenario, []), (ckpt, ["--supervisor", f"rlts:{ckpt}"])):
+        before = target.read_bytes()
+        code = main(["eval", "--scenario", str(scenario), "--seeds", "0", *extra,
+                     "--record-humans", str(target), "--force"])
+        assert code == 2
+        assert "is the input file" in capsys.readouterr().err
+        assert target.read_bytes() == before
+
+
+@pytest.mark.parametrize("argv, said", [
+    (["eval", "--seeds", "0-99999999999"], "at most 1000000 seeds"),  # was a MemoryError
+    (["eval", "--supervisor", "rlts:", "--seeds", "0"], "checkpoint file after 'rlts:'"),
+])
+def test_careless_eval_arguments_are_one_line(capsys, argv, said):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert said in err and "\n" not in err
