@@ -24,6 +24,7 @@ import json
 import sys
 import types
 import typing
+import warnings
 
 __all__ = ["main"]
 
@@ -402,8 +403,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hmrcs {command}: error: {err}", file=sys.stderr)
         return 2
     args = parser.parse_args(argv)
+
+    def one_line_warning(message, category, filename, lineno, file=None, line=None):
+        # a warning for the user (a recording of another scenario, ...) is one line on
+        # stderr, like an error, without the source line Python would print
+        print(f"hmrcs {args.command}: warning: {message}", file=sys.stderr)
+
     try:
-        return args.func(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = one_line_warning
+            return args.func(args)
     # bad input, a missing extra, a path that cannot be read or written: one clear line
     except (ValueError, TypeError, KeyError, OSError, MissingExtraError) as err:
         print(f"hmrcs {args.command}: error: {_error_line(err)}", file=sys.stderr)

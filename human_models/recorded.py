@@ -173,11 +173,16 @@ def _check_durations(p: str, n_header: int, dt: float, out: list[Intervention]) 
                          f"{steps[bad[0]]} samples at dt = {dt} s")
 
 
-def load_recording(path: str | Path) -> tuple[dict[str, Any], list[Intervention]]:
+def load_recording(path: str | Path, dt: float | None = None, *, durations: bool = True
+                   ) -> tuple[dict[str, Any], list[Intervention]]:
     """Read and validate a recording. Returns ``(header, interventions)``.
 
-    The header is checked first; every line after it. A binary, UTF-16, unreadable or
-    missing file, and a directory, raise :class:`RecordingError` naming the file."""
+    The header is checked first; every line after it. ``dt``: the sampling interval the
+    recording will be replayed at (the scenario's): the header's ``dt`` is compared with it
+    before any line, and every line's ``handback_s`` is checked against it. ``durations=False``
+    leaves that check to the caller (:class:`RecordedHuman` does it at reset, once it knows
+    the scenario). A binary, UTF-16, unreadable or missing file, and a directory, raise
+    :class:`RecordingError` naming the file."""
     p = str(path)
     text = _read_text(p)
     lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines()) if ln.strip()]
@@ -190,7 +195,10 @@ def load_recording(path: str | Path) -> tuple[dict[str, Any], list[Intervention]
         except json.JSONDecodeError as err:
             raise RecordingError(f"{p}:{n}: not valid JSON: {err.msg}") from None
     n_header, header = rows[0]
-    dt = _check_header(p, n_header, header)
+    header_dt = _check_header(p, n_header, header)
+    if dt is not None:
+        _check_dt(p, n_header, header_dt, dt)
+    dt = header_dt
     episodes = header.get("episodes")
     out: list[Intervention] = []
     last: dict[tuple[int, str], float] = {}
@@ -230,8 +238,17 @@ def load_recording(path: str | Path) -> tuple[dict[str, Any], list[Intervention]
             raise RecordingError(f"{p}:{n}: onset_to_takeover_s: longer than time_s")
         last[key] = iv["time_s"] + iv["handback_s"]
         out.append(iv)
-    _check_durations(p, n_header, dt, out)
+    if durations:
+        _check_durations(p, n_header, dt, out)
     return header, out
+
+
+def _check_dt(p: str, n_header: int, header_dt: float, dt: float, scenario: str = "") -> None:
+    """The header's ``dt`` is the replay's (checked before the lines are)."""
+    if abs(header_dt - dt) > 1e-12:
+        name = f" {scenario!r}" if scenario else ""
+        raise RecordingError(f"{p}:{n_header}: dt: recorded at {header_dt} s, the scenario"
+                             f"{name} samples at {dt} s")
 
 
 def save_recording(path: str | Path, scenario: str, dt: float,
@@ -339,7 +356,9 @@ class RecordedHuman(HumanModel):
 
     def __init__(self, path: str | Path):
         self.path = str(path)
-        self.header, self.recording = load_recording(path)
+        # the durations are checked at reset, after the header's dt against the scenario's
+        self.header, self.recording = load_recording(path, durations=False)
+        self._checked_dt: float | None = None
         self.episode = -1
         #: episodes the recording run had: the header's count (files before it: the last
         #: episode with an intervention)
@@ -352,9 +371,10 @@ class RecordedHuman(HumanModel):
         super().reset(scenario, num_worlds, num_robots, seeds)
         if num_worlds != 1:
             raise ValueError("RecordedHuman replays one world at a time (num_worlds = 1)")
-        if abs(self.header["dt"] - scenario.dt) > 1e-12:
-            raise RecordingError(f"{self.path}:1: dt: recorded at {self.header['dt']} s, the "
-                                 f"scenario {scenario.name!r} samples at {scenario.dt} s")
+        if self._checked_dt != scenario.dt:  # the header first, then every line's duration
+            _check_dt(self.path, 1, self.header["dt"], scenario.dt, scenario.name)
+            _check_durations(self.path, 1, scenario.dt, self.recording)
+            self._checked_dt = scenario.dt
         for iv in self.recording:
             if int(_ROBOT.match(iv["robot"]).group(1)) >= num_robots:
                 raise RecordingError(f"{self.path}:{iv['line']}: robot: unknown robot "
@@ -391,6 +411,19 @@ class RecordedHuman(HumanModel):
         self.clock = DistressClock((1, num_robots))
         self.driving = np.zeros((1, num_robots), dtype=bool)
         self.exhausted = np.zeros((1, num_robots), dtype=bool)
+        # warn once if this episode has nothing (not again past the recorded episodes)
+        self._warned_empty = self.count.sum() > 0 or self.episode >= self.recorded_episodes
+
+    def _warn_nothing_for(self, asking: np.ndarray, t: float) -> None:
+        """A robot asks for help in an episode the recording holds no intervention for:
+        the replay is "no human at all" here, which a seed mismatch often explains."""
+        held = sorted({iv["episode"] for iv in self.recording})
+        robot = int(np.flatnonzero(asking)[0])
+        warnings.warn(f"{self.path}: episode {self.episode}: robot_{robot} is in distress at "
+                      f"t = {t:.2f} s, and the recording holds no intervention for this episode "
+                      f"(it holds some for episode(s) {held or 'none'}): nobody takes a robot "
+                      "over", RecordingWarning, stacklevel=3)
+        self._warned_empty = True
 
     def step(self, s) -> OperatorCommand:
         robots = np.arange(self.num_robots)
@@ -398,6 +431,8 @@ class RecordedHuman(HumanModel):
         asking = (s.in_distress & s.alive)[0] & ~self.driving[0]  # [R]
         elapsed = self.clock.elapsed(t, s.in_distress & ~self.driving)[0]
         left = self.next < self.count
+        if not self._warned_empty and asking.any():
+            self._warn_nothing_for(asking, float(s.time[0]))
         self.exhausted[0] |= asking & ~left
         due = self.wait[robots, np.minimum(self.next, self.wait.shape[1] - 1)]
         start = asking & left & (elapsed >= due - 1e-9)

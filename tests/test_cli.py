@@ -245,3 +245,14 @@ def test_careless_eval_arguments_are_one_line(capsys, argv, said):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert said in err and "\n" not in err
+
+
+def test_a_warning_is_one_line_on_stderr(tmp_path, capsys):
+    # a RecordingWarning printed Python's two lines (source path, then the code line)
+    rec = tmp_path / "r.jsonl"
+    rec.write_text(json.dumps({"format": "hmrcs-human-recording", "version": 1,
+                               "scenario": "other", "dt": 0.05, "fields": {}}) + "\n")
+    assert main(["eval", "--seeds", "0", "--human", f"recorded:{rec}"]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert err and all(ln.startswith("hmrcs eval: warning: ") for ln in err), err
+    assert any("recorded in 'other'" in ln for ln in err)

@@ -223,9 +223,23 @@ def test_a_header_dt_that_disagrees_is_reported_as_the_header(tmp_path):
         {"episode": 0, "robot": f"robot_{r}", "time_s": 20.0, "onset_to_takeover_s": 5.0,
          "handback_s": n * 0.05, "reference_position": [[1.0, 2.0]] * n,
          "reference_velocity": [[0.1, 0.0]] * n} for r, n in ((1, 10), (2, 7))])
+    # without a scenario, two lines that agree with each other show the header is wrong
     with pytest.raises(RecordingError, match=r"run\.jsonl:1: dt: the header says 0\.1 s, the "
                                              r"interventions are sampled at 0\.05 s"):
-        RecordedHuman(path)
+        load_recording(path)
+    # replayed, the header is compared with the scenario first, before any line's duration
+    with pytest.raises(RecordingError, match=r"run\.jsonl:1: dt: recorded at 0\.1 s, the "
+                                             r"scenario 'paper_sim' samples at 0\.05 s"):
+        RecordedHuman(path).reset(SC, 1, 3, [np.random.SeedSequence(0)])
+    with pytest.raises(RecordingError, match=r"run\.jsonl:1: dt: recorded at 0\.1 s"):
+        load_recording(path, dt=SC.dt)
+    # one line alone: was reported as 'run1.jsonl:2: handback_s: ... at dt = 0.1 s'
+    one = _recording(tmp_path, dt=0.1, name="run1.jsonl", lines=[
+        {"episode": 0, "robot": "robot_1", "time_s": 20.0, "onset_to_takeover_s": 5.0,
+         "handback_s": 6.0, "reference_position": [[1.0, 2.0]] * 120,
+         "reference_velocity": [[0.1, 0.0]] * 120}])
+    with pytest.raises(RecordingError, match=r"run1\.jsonl:1: dt: recorded at 0\.1 s"):
+        RecordedHuman(one).reset(SC, 1, 3, [np.random.SeedSequence(0)])
     # a consistent recording at another dt than the scenario's: file:1:dt at reset
     other = _recording(tmp_path, dt=0.1, name="slow.jsonl", lines=[
         {"episode": 0, "robot": "robot_1", "time_s": 20.0, "onset_to_takeover_s": 5.0,
@@ -286,3 +300,24 @@ def test_save_recording_still_writes_a_valid_file(tmp_path):
     path = tmp_path / "x.jsonl"
     save_recording(path, "paper_sim", 0.05, [])
     assert load_recording(path)[0]["dt"] == 0.05
+
+
+def test_a_robot_in_distress_in_an_episode_the_recording_holds_nothing_for_warns(tmp_path):
+    # the file holds one intervention, for episode 5 of 6; replaying episode 0 was "no human
+    # at all" without a word
+    from hmrcs_marl.agents.fsa import FSASupervisor
+    from hmrcs_marl.envs import hmrcs_v0
+    from hmrcs_marl.human_models.recorded import RecordingWarning
+
+    line = {"episode": 5, "robot": "robot_1", "time_s": 20.0, "onset_to_takeover_s": 5.0,
+            "handback_s": 10 * 0.05, "reference_position": [[1.0, 2.0]] * 10,
+            "reference_velocity": [[0.1, 0.0]] * 10}
+    path = _recording(tmp_path, lines=[line], header={"episodes": 6})
+    env = hmrcs_v0.parallel_env(human=RecordedHuman(path), max_cycles=700)
+    fsa = FSASupervisor(env.scenario)
+    obs, infos = env.reset(seed=0)
+    with pytest.warns(RecordingWarning, match=r"run\.jsonl: episode 0: robot_\d is in distress"
+                                              r".*holds some for episode\(s\) \[5\]") as caught:
+        while env.agents:
+            obs, _, _, _, infos = env.step(fsa.act(obs, infos))
+    assert len([w for w in caught if issubclass(w.category, RecordingWarning)]) == 1  # once

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from hmrcs_marl.agents.fsa import FSASupervisor
+from hmrcs_marl.config import load_scenario
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.eval.runner import evaluate
 from hmrcs_marl.human_models import (
@@ -140,8 +141,9 @@ def test_bad_recordings_name_line_and_field(tmp_path, mutate, message):
     rows = mutate(_good_recording(tmp_path))
     path = tmp_path / "bad.jsonl"
     path.write_text("".join(json.dumps(r, allow_nan=True) + "\n" for r in rows))
-    with pytest.raises(RecordingError, match=message):
-        RecordedHuman(path)
+    with pytest.raises(RecordingError, match=message):  # at load, or at reset (durations)
+        RecordedHuman(path).reset(load_scenario("paper_sim"), 1, 3,
+                                  [np.random.SeedSequence(0)])
 
 
 def test_unknown_robot_is_rejected_at_reset(tmp_path):
