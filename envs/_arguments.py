@@ -10,32 +10,18 @@ import numpy as np
 
 from hmrcs_marl.config import Scenario, load_scenario
 
-__all__ = ["load_env_scenario", "plain", "check_max_cycles", "world_roots"]
-
-
-def plain(value: Any) -> Any:
-    """``value`` with numpy scalars and arrays turned into Python numbers and lists (inside
-    lists, tuples and dicts too), as a scenario file would give them."""
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, dict):
-        return {k: plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return type(value)(plain(v) for v in value)
-    return value
+__all__ = ["load_env_scenario", "check_max_cycles", "world_roots"]
 
 
 def load_env_scenario(scenario: Any, overrides: dict[str, Any]) -> Scenario:
     """The env's scenario: a name, a path or a :class:`Scenario`, with ``section__field``
-    overrides (numpy numbers accepted: see :func:`plain`)."""
+    overrides (numpy numbers and 1-D arrays are numbers to the scenario's validation)."""
     if not isinstance(scenario, (str, os.PathLike, Scenario)):
         raise TypeError(f"scenario: expected a scenario name, a path or a Scenario, got "
                         f"{scenario!r}")
     sc = load_scenario(scenario)
     if overrides:
-        sc = sc.replace(**{k: plain(v) for k, v in overrides.items()})
+        sc = sc.replace(**overrides)
     return sc
 
 

@@ -68,11 +68,10 @@ class HMRCSVectorEnv:
         self.num_robots = self.engine.num_robots
         self.auto_reset = auto_reset
         self.possible_agents = [f"robot_{i}" for i in range(self.num_robots)]
-        from hmrcs_marl.envs.hmrcs_v0 import HMRCSParallelEnv
-
-        probe = HMRCSParallelEnv(scenario=sc, human="scripted", max_cycles=max_cycles)
-        self.single_observation_space: spaces.Box = probe.observation_space("robot_0")
-        self.single_action_space: spaces.Discrete = probe.action_space("robot_0")
+        # one robot's spaces in hmrcs_v0 (the same engine bounds)
+        self.single_observation_space = spaces.Box(self.engine.obs_low, self.engine.obs_high,
+                                                   dtype=np.float32)
+        self.single_action_space = spaces.Discrete(len(sc.order_names))
         self._roots: list[np.random.SeedSequence] | None = None
 
     # ------------------------------------------------------------------ api

@@ -415,7 +415,9 @@ def _check_value(where: str, ftype: Any, value: Any, meta: dict) -> Any:
             raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
     elif get_origin(ftype) is tuple:
         args = get_args(ftype)
-        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+        # a list, a tuple or a 1-D numpy array (its items are numpy numbers: checked below)
+        if (not isinstance(value, (list, tuple, np.ndarray)) or np.ndim(value) != 1
+                or len(value) != len(args)):
             raise ScenarioError(f"{where}: expected a list of {len(args)} numbers, got {value!r}")
         if all(a is float and type(v) is float and abs(v) <= MAX_MAGNITUDE  # fast path (valid)
                for a, v in zip(args, value)):
