@@ -11,8 +11,13 @@ $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 
+# id-marl-eval (the reader `hmrcs sweep export --marl-eval` is tested against) pins
+# pandas==1.4.4, which has no wheel for Python >= 3.11: installed without its pins, with
+# the two imports its reader needs.
 $(STAMP): $(PY) setup.cfg pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet --no-deps "id-marl-eval==0.0.4"
+	$(PY) -m pip install --quiet colorama
 	touch $(STAMP)
 
 test: $(STAMP)

@@ -13,16 +13,15 @@ rsl-rl-lib, tensorboard); :func:`require_rl` says so in one line where one of th
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Iterable
 from typing import Any, Protocol, runtime_checkable
+
+from hmrcs_marl.extras import MissingExtraError, install_line, require_extra
 
 __all__ = ["Supervisor", "MissingExtraError", "require_rl", "RL_INSTALL"]
 
 #: The command that installs the learning extra.
-RL_INSTALL = "pip install 'hmrcs-marl[rl]'"
-
-_RL_MODULES = {"torch": "PyTorch", "rsl_rl": "rsl-rl-lib", "tensorboard": "TensorBoard"}
+RL_INSTALL = install_line("rl")
 
 
 @runtime_checkable
@@ -34,10 +33,6 @@ class Supervisor(Protocol):
     def act(self, observations: dict[str, Any], infos: dict[str, dict]) -> dict[str, int]: ...
 
 
-class MissingExtraError(ImportError):
-    """An optional dependency is not installed; the message names the ``pip install``."""
-
-
 def require_rl(what: str, modules: Iterable[str] = ("torch", "rsl_rl")) -> None:
     """Import the ``[rl]`` modules that ``what`` needs.
 
@@ -46,11 +41,4 @@ def require_rl(what: str, modules: Iterable[str] = ("torch", "rsl_rl")) -> None:
             PyTorch: pip install 'hmrcs-marl[rl]'". A module that is installed but fails to
             import raises its own error.
     """
-    for module in modules:
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as err:
-            if err.name is None or err.name.partition(".")[0] != module:
-                raise  # installed, but something it imports is missing: not ours to name
-            raise MissingExtraError(
-                f"{what} needs {_RL_MODULES.get(module, module)}: {RL_INSTALL}") from err
+    require_extra(what, "rl", modules)
