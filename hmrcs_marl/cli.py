@@ -227,6 +227,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from hmrcs_marl.eval import bench_kb
 
         return bench_kb.main(flags)
+    if args.what == "sweep":
+        from hmrcs_marl.eval import bench_sweep
+
+        return bench_sweep.main([*flags, *(["--steps", str(args.steps)] if args.steps else [])])
     from hmrcs_marl.eval import bench
 
     return bench.main([args.what, *flags, *(["--steps", str(args.steps)] if args.steps else [])])
@@ -376,7 +380,7 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     p.add_argument("--yes", action="store_true", help="clear: really empty the file")
     p.set_defaults(func=_cmd_kb)
     p = sub.add_parser("bench", help="benchmarks (ratios against a peer measured in the run)")
-    p.add_argument("what", choices=["env", "vector", "dqn", "train", "kb"])
+    p.add_argument("what", choices=["env", "vector", "dqn", "train", "kb", "sweep"])
     p.add_argument("--steps", type=int, default=0,
                    help="steps per measurement (default: each benchmark's own)")
     p.add_argument("--quick", action="store_true",
@@ -387,6 +391,9 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     if command == "train":
         _train_parser(p)
     p.set_defaults(func=_cmd_train)
+    from hmrcs_marl.eval.sweep_cli import add_sweep_parser
+
+    add_sweep_parser(sub)  # hmrcs sweep run|report|export
     p = sub.add_parser("scenarios", help="list the shipped scenarios")
     p.set_defaults(func=_cmd_scenarios)
     return parser
