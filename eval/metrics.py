@@ -9,7 +9,8 @@ import numpy as np
 
 from hmrcs_marl.metrics import METRIC_KEYS, METRICS
 
-__all__ = ["METRIC_KEYS", "METRICS", "episode_total", "summarize", "PAPER_TABLE2"]
+__all__ = ["METRIC_KEYS", "METRICS", "episode_total", "summarize", "format_value",
+           "PAPER_TABLE2"]
 
 #: The paper's Table 2 (simulation): FSA vs RLTS with memory.
 PAPER_TABLE2 = {
@@ -54,3 +55,12 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         vals = [e["total"][key] for e in episodes]
         out[key] = None if any(v is None for v in vals) else float(np.mean(vals))
     return out
+
+
+def format_value(v: Any) -> str:
+    """A metric's value in a text table: ``-`` for None, floats with two decimals."""
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.2f}"
+    return str(v)
