@@ -1,0 +1,360 @@
+"""Episode traces: what every robot did at every step of one episode of one world, in one file.
+
+A trace is what the figures (``hmrcs plot``), the videos (``hmrcs render``) and the
+reproduction report are drawn from, without running the simulation again. The format is
+documented in ``docs/traces.md``; in short:
+
+* one ``.npz`` file per (episode, world): a numpy archive (a zip of ``.npy`` arrays) holding
+  the arrays of :data:`ARRAYS`, plus two JSON texts, ``header.json`` (the scenario and the
+  run's parameters) and ``events.json`` (the episode's events);
+* ``T = steps + 1`` rows: row 0 is the state after reset (``t = 0``), row ``k`` the state after
+  step ``k``; the robot axis is second: ``position[k, r]`` is robot ``r``'s position after
+  step ``k``;
+* ``header["version"]`` is :data:`TRACE_VERSION`; :func:`load_trace` refuses any other with a
+  :class:`TraceVersionError`.
+
+Recording (:class:`TraceRecorder`) copies the traced worlds' rows of the engine's arrays into
+buffers preallocated for the longest episode; it reads the state and never changes it, so a
+traced episode is the same, bit for bit, as an untraced one. The events are derived from the
+recorded arrays when the episode ends (edges of ``in_distress``, ``mode``, ``collided``,
+``failed_reload``) and from a knowledge base's own events (failed reloads' reasons, memories).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hmrcs_marl.fileio import atomic_write, check_output
+
+__all__ = ["TRACE_VERSION", "TraceVersionError", "TraceError", "Trace", "ArraySpec", "ARRAYS",
+           "HEADER_FIELDS", "EVENT_KINDS", "save_trace", "load_trace", "trace_header"]
+
+#: The version of the trace format this package writes and reads. A change that renames,
+#: removes or re-means an array or header field raises it; adding one does not.
+TRACE_VERSION: int = 1
+
+
+class TraceError(ValueError):
+    """A trace file is not a valid trace; the message names the file and the array or field."""
+
+
+class TraceVersionError(TraceError):
+    """A trace written in another format version; the message names the file, its version and
+    the supported one."""
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """One array of a trace: its axes after the step axis, dtype kind, unit and meaning.
+
+    ``axes`` names each axis: ``"T"`` steps + 1, ``"R"`` robots, ``"O"`` obstacles, a number
+    a fixed size. ``kind`` is the numpy dtype kind (``"f"`` float64, ``"i"`` int64, ``"b"``
+    bool)."""
+
+    axes: tuple[str | int, ...]
+    kind: str
+    unit: str
+    doc: str
+
+
+#: Every array of a trace (version 1), in the order ``docs/traces.md`` lists them.
+ARRAYS: dict[str, ArraySpec] = {
+    "t": ArraySpec(("T",), "f", "s", "time of the row: k · dt"),
+    "position": ArraySpec(("T", "R", 2), "f", "m", "true position"),
+    "estimated_position": ArraySpec(("T", "R", 2), "f", "m",
+                                    "the position estimate p̂ the controllers use (equals "
+                                    "position without sensing noise)"),
+    "desired_position": ArraySpec(("T", "R", 2), "f", "m",
+                                  "the motion task's desired point ρ_md(t)"),
+    "velocity": ArraySpec(("T", "R", 2), "f", "m/s", "true velocity"),
+    "mode": ArraySpec(("T", "R"), "i", "",
+                      "the mode that drove the step into this row, an index into "
+                      "header['mode_names'] (MT, OT, WT, HT, KT); -1 in row 0"),
+    "operator_state": ArraySpec(("T", "R"), "i", "",
+                                "the operator's state for the robot, an index into "
+                                "header['operator_states'] (idle, deciding, human, memory)"),
+    "action": ArraySpec(("T", "R"), "i", "",
+                        "the supervisor's priority order for the step, an index into "
+                        "header['order_names']; -1 in row 0 and for a stopped robot"),
+    "tracking_error": ArraySpec(("T", "R"), "f", "m", "true task tracking error ‖ρ_md − p‖"),
+    "decision_information": ArraySpec(("T", "R"), "f", "m",
+                                      "what the human's decision watches: ‖ρ_md − p̂‖ (the "
+                                      "estimated tracking error)"),
+    "ddm_evidence": ArraySpec(("T", "R"), "f", "m",
+                              "the DDM's accumulated evidence x; NaN when the human is not a "
+                              "DDM, and in row 0"),
+    "in_distress": ArraySpec(("T", "R"), "b", "",
+                             "the robot was in distress at the step (asked for help, or its "
+                             "decision information was at the alert level near an obstacle, "
+                             "or the operator drove it)"),
+    "help_requested": ArraySpec(("T", "R"), "b", "", "the supervisor's order asked for help (WT)"),
+    "collided": ArraySpec(("T", "R"), "b", "", "the robot has collided (latched)"),
+    "alive": ArraySpec(("T", "R"), "b", "", "the robot still moves (not terminated)"),
+    "failed_reload": ArraySpec(("T", "R"), "b", "",
+                               "a knowledge base aborted a reload at the step (always False "
+                               "without one)"),
+    "obstacle_distance": ArraySpec(("T", "R", "O"), "f", "m",
+                                   "true distance to each obstacle the robot has detected; NaN "
+                                   "where not (yet) detected"),
+    "min_obstacle_distance": ArraySpec(("T", "R"), "f", "m",
+                                       "true distance to the nearest obstacle, detected or not "
+                                       "(NaN in a scenario without obstacles)"),
+    "potential": ArraySpec(("T", "R"), "f", "",
+                           "the potential field value of eq 10 at the robot (detected "
+                           "obstacles, estimated position)"),
+    "reward": ArraySpec(("T", "R"), "f", "", "the step's reward; NaN in row 0"),
+}
+
+#: The header's fields (a JSON object); :func:`load_trace` requires every one.
+HEADER_FIELDS: dict[str, str] = {
+    "version": "the trace format version (TRACE_VERSION)",
+    "package_version": "hmrcs_marl.__version__ of the writer",
+    "scenario": "the scenario's name",
+    "scenario_source": "where the scenario came from (file path, or a note)",
+    "scenario_config": "the resolved scenario as plain data (Scenario.to_dict())",
+    "scenario_hash": "SHA-256 of scenario_config as canonical JSON",
+    "supervisor": "the task supervisor (fsa, rlts:FILE, ...; null when the env was stepped "
+                  "by hand)",
+    "human": "the human model's name (kb+NAME behind a knowledge base)",
+    "seed": "the episode's seed (an integer), or null",
+    "world": "the world's index in its env (0 for hmrcs_v0)",
+    "episode": "the episode's index in that world since the env's reset (0 = first)",
+    "steps": "the number of steps recorded (T - 1)",
+    "dt": "the sampling interval (s)",
+    "robots": "the agent names, in robot-axis order",
+    "mode_names": "the names the mode array indexes",
+    "order_names": "the names the action array indexes",
+    "operator_states": "the names the operator_state array indexes",
+    "obstacles": "[O, 2] obstacle centres (m), in obstacle-axis order",
+    "obstacle_radius": "m",
+    "robot_radius": "m",
+    "d_safe": "the obstacle task's safe distance (m)",
+    "activation_radius": "the obstacle task's activation radius (m)",
+    "sensor_range": "obstacles are detected within this distance (m)",
+    "alert_level": "distress threshold on the decision information (m)",
+    "ddm_threshold": "the DDM's decision threshold ξ (m), null when the human is not a DDM",
+    "starts": "[R, 2] start positions (m)",
+    "targets": "[R, 2] target positions (m)",
+}
+
+#: The event kinds a trace can hold.
+EVENT_KINDS = ("distress_onset", "take_over", "hand_back", "reload", "failed_reload",
+               "memorized", "collision")
+
+
+@dataclass(frozen=True)
+class Trace:
+    """One episode of one world: ``header`` (JSON data), ``arrays`` (:data:`ARRAYS`, each
+    ``[T, ...]``) and ``events`` (a list of ``{"step", "t", "robot", "kind", ...}``, in step
+    order). Frozen: the dict fields are not copied, do not modify them."""
+
+    header: dict[str, Any]
+    arrays: dict[str, np.ndarray]
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        """``trace["position"]``: an array by name."""
+        return self.arrays[name]
+
+    @property
+    def dt(self) -> float:
+        return float(self.header["dt"])
+
+    @property
+    def robots(self) -> list[str]:
+        return list(self.header["robots"])
+
+    @property
+    def t(self) -> np.ndarray:
+        """``[T]`` the time of each row (s)."""
+        return self.arrays["t"]
+
+    @property
+    def num_steps(self) -> int:
+        """Steps recorded (T - 1)."""
+        return len(self.arrays["t"]) - 1
+
+    @property
+    def num_robots(self) -> int:
+        return len(self.header["robots"])
+
+    @property
+    def obstacles(self) -> np.ndarray:
+        """``[O, 2]`` obstacle centres (m)."""
+        return np.asarray(self.header["obstacles"], dtype=float).reshape(-1, 2)
+
+    @property
+    def mode_names(self) -> list[str]:
+        return list(self.header["mode_names"])
+
+    @property
+    def operator_states(self) -> list[str]:
+        return list(self.header["operator_states"])
+
+    def events_of(self, kind: str, robot: str | None = None) -> list[dict[str, Any]]:
+        """The events of one kind (and one robot, if given)."""
+        return [e for e in self.events
+                if e["kind"] == kind and (robot is None or e["robot"] == robot)]
+
+    def with_header(self, **fields: Any) -> Trace:
+        """A copy with some header fields set (e.g. the supervisor, known by the runner)."""
+        return dataclasses.replace(self, header={**self.header, **fields})
+
+
+# --------------------------------------------------------------------------- file format
+_HEADER_MEMBER, _EVENTS_MEMBER = "header.json", "events.json"
+
+
+def _json_text(data: Any, what: str) -> str:
+    try:
+        return json.dumps(data, allow_nan=False, sort_keys=True)
+    except (TypeError, ValueError) as err:
+        raise TraceError(f"trace {what}: not strict JSON data ({err})") from None
+
+
+def _check_arrays(arrays: dict[str, np.ndarray], header: dict[str, Any], where: str) -> None:
+    """The arrays are exactly :data:`ARRAYS`, with the right kinds and shapes."""
+    missing = [n for n in ARRAYS if n not in arrays]
+    extra = [n for n in arrays if n not in ARRAYS]
+    if missing:
+        raise TraceError(f"{where}: missing array(s) {', '.join(missing)}")
+    if extra:
+        raise TraceError(f"{where}: unknown array(s) {', '.join(extra)} (a trace of version "
+                         f"{TRACE_VERSION} holds {', '.join(ARRAYS)})")
+    T = len(arrays["t"]) if np.ndim(arrays["t"]) == 1 else -1
+    sizes = {"T": T, "R": len(header["robots"]), "O": len(header["obstacles"])}
+    for name, spec in ARRAYS.items():
+        a = arrays[name]
+        want = tuple(sizes[ax] if isinstance(ax, str) else ax for ax in spec.axes)
+        if a.shape != want or a.dtype.kind != spec.kind:
+            axes = ", ".join(str(ax) for ax in spec.axes)
+            raise TraceError(f"{where}: array {name!r} is {a.dtype} {a.shape}, expected "
+                             f"[{axes}] = {want} of kind {spec.kind!r}")
+    if T < 1:
+        raise TraceError(f"{where}: array 't' must hold at least row 0 (the reset)")
+
+
+def _check_header(header: Any, where: str) -> None:
+    if not isinstance(header, dict):
+        raise TraceError(f"{where}: {_HEADER_MEMBER} must be a JSON object")
+    version = header.get("version")
+    if version != TRACE_VERSION:
+        raise TraceVersionError(f"{where}: trace format version {version!r}; this package "
+                                f"reads version {TRACE_VERSION} (write the trace again with "
+                                f"this version)")
+    missing = [k for k in HEADER_FIELDS if k not in header]
+    if missing:
+        raise TraceError(f"{where}: header field(s) missing: {', '.join(missing)}")
+    for key in ("robots", "obstacles", "mode_names", "operator_states", "order_names"):
+        if not isinstance(header[key], list):
+            raise TraceError(f"{where}: header field {key!r} must be a list")
+
+
+def _check_events(events: Any, where: str) -> None:
+    if not isinstance(events, list):
+        raise TraceError(f"{where}: {_EVENTS_MEMBER} must be a JSON list")
+    for i, e in enumerate(events):
+        if not isinstance(e, dict) or not {"step", "t", "robot", "kind"} <= set(e):
+            raise TraceError(f"{where}: event {i} must be an object with step, t, robot, kind")
+        if e["kind"] not in EVENT_KINDS:
+            raise TraceError(f"{where}: event {i} has kind {e['kind']!r}, expected one of "
+                             f"{', '.join(EVENT_KINDS)}")
+
+
+def save_trace(path: str | Path, trace: Trace, *, force: bool = False,
+               protect: tuple = ()) -> Path:
+    """Write ``trace`` to ``path`` (``.npz``), atomically; an existing file only with
+    ``force`` (never a knowledge base or one of ``protect``; :func:`hmrcs_marl.fileio
+    .check_output`). The trace is validated first, as :func:`load_trace` would."""
+    p = check_output(path, force=force, protect=protect, what="trace")
+    where = f"{p}"
+    _check_header(trace.header, where)
+    arrays = {k: np.asarray(v) for k, v in trace.arrays.items()}
+    _check_arrays(arrays, trace.header, where)
+    _check_events(trace.events, where)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays,
+                        **{_HEADER_MEMBER: np.array(_json_text(trace.header, "header")),
+                           _EVENTS_MEMBER: np.array(_json_text(trace.events, "events"))})
+    atomic_write(p, buf.getvalue())
+    return p
+
+
+def load_trace(path: str | Path) -> Trace:
+    """Read and validate a trace file.
+
+    Raises:
+        TraceVersionError: the file is a trace of another format version.
+        TraceError: not a trace (not an ``.npz``, a missing or extra array, a wrong shape or
+            dtype, a missing header field, a bad event), naming the file and what is wrong.
+        OSError: the file cannot be read.
+    """
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as npz:
+            members = {k: npz[k] for k in npz.files}
+    except (zipfile.BadZipFile, ValueError, EOFError) as err:
+        raise TraceError(f"{p}: not a trace file (.npz archive): {err}") from None
+    texts = {}
+    for member in (_HEADER_MEMBER, _EVENTS_MEMBER):
+        if member not in members:
+            raise TraceError(f"{p}: no {member} in the archive: not a trace file")
+        try:
+            texts[member] = json.loads(str(members.pop(member)))
+        except json.JSONDecodeError as err:
+            raise TraceError(f"{p}: {member} is not JSON: {err}") from None
+    header, events = texts[_HEADER_MEMBER], texts[_EVENTS_MEMBER]
+    _check_header(header, str(p))
+    _check_arrays(members, header, str(p))
+    _check_events(events, str(p))
+    return Trace(header=header, arrays={n: members[n] for n in ARRAYS}, events=events)
+
+
+def finite_or_none(x: float) -> float | None:
+    """A float for JSON: ``None`` when it is not finite."""
+    return float(x) if math.isfinite(x) else None
+
+
+# --------------------------------------------------------------------------- the header
+def scenario_hash(config: dict[str, Any]) -> str:
+    """SHA-256 of a scenario's plain data as canonical JSON (sorted keys)."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(config, sort_keys=True, allow_nan=False)
+                          .encode()).hexdigest()
+
+
+def trace_header(scenario: Any, *, human: str | None = None, ddm_threshold: float | None = None,
+                 supervisor: str | None = None, seed: int | None = None, world: int = 0,
+                 episode: int = 0, steps: int = 0) -> dict[str, Any]:
+    """The header of a trace of ``scenario`` (a :class:`~hmrcs_marl.config.Scenario`)."""
+    from hmrcs_marl import __version__
+    from hmrcs_marl.human_models import STATUS_NAMES
+
+    sc = scenario
+    config = sc.to_dict()
+    return {
+        "version": TRACE_VERSION, "package_version": __version__,
+        "scenario": sc.name, "scenario_source": str(sc.source), "scenario_config": config,
+        "scenario_hash": scenario_hash(config), "supervisor": supervisor, "human": human,
+        "seed": seed, "world": int(world), "episode": int(episode), "steps": int(steps),
+        "dt": sc.dt, "robots": [f"robot_{i}" for i in range(len(sc.robots))],
+        "mode_names": list(sc.mode_names), "order_names": list(sc.order_names),
+        "operator_states": list(STATUS_NAMES),
+        "obstacles": [list(map(float, o.position)) for o in sc.obstacles],
+        "obstacle_radius": sc.safety.obstacle_radius, "robot_radius": sc.safety.robot_radius,
+        "d_safe": sc.safety.d_safe, "activation_radius": sc.safety.activation_radius,
+        "sensor_range": sc.sensing.sensor_range, "alert_level": sc.decision.alert_level,
+        "ddm_threshold": ddm_threshold,
+        "starts": [list(map(float, r.start)) for r in sc.robots],
+        "targets": [list(map(float, r.target)) for r in sc.robots],
+    }
