@@ -8,7 +8,9 @@ Task supervisors pick every robot's priority order (the env's action):
   :class:`DQNConfig`, :class:`DuelingQNetwork`, :class:`CheckpointError`;
 * :mod:`~hmrcs_marl.agents.replay` — :class:`PrioritizedReplay`, the RLTS's replay;
 * :mod:`~hmrcs_marl.agents.train` — :class:`TrainConfig` and ``train.train(cfg, out)``, the
-  training loop behind ``hmrcs train``.
+  training loop behind ``hmrcs train``;
+* :mod:`~hmrcs_marl.agents.learn` — :func:`learn`, the same agents trained on any gymnasium or
+  PettingZoo env (e.g. CartPole).
 
 The knowledge base is not a supervisor: it wraps a human model (any operator) and memorizes
 and reloads its interventions, through the same operator protocol:
@@ -40,6 +42,7 @@ _LAZY = {
     "DuelingQNetwork": ("dqn", "the RLTS"),
     "CheckpointError": ("dqn", "the RLTS"),
     "TrainConfig": ("train", "RLTS training"),
+    "learn": ("learn", "DQN training"),
     "KnowledgeBaseAgent": ("knowledge_base", "the knowledge base"),
     "KnowledgeBaseConfig": ("knowledge_base", "the knowledge base"),
     "MemoryIndex": ("knowledge_base", "the knowledge base"),
@@ -59,7 +62,7 @@ def __getattr__(name: str) -> Any:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     module, what = _LAZY[name]
     if what is not None:
-        require_rl(what, ("torch", "rsl_rl") if module in ("dqn", "train") else ("torch",))
+        require_rl(what, ("torch", "rsl_rl") if module in ("dqn", "train", "learn") else ("torch",))
     value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
     globals()[name] = value  # later look-ups skip this function
     return value

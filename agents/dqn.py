@@ -279,29 +279,37 @@ class DQNAgents:
         self.epsilon = np.full(num_agents, cfg.epsilon_start)
         self.stats = _Stats()
         self.explore = True
+        #: PettingZoo agent names in agent order (set by :meth:`for_env`); None: "<name>_<i>"
+        self.agent_names: list[str] | None = None
 
     @classmethod
     def for_env(cls, env: Any, config: DQNConfig | None = None, seed: int = 0,
                 scenario: str = "") -> DQNAgents:
-        """Agents sized for an env with a Box observation and a Discrete action: a PettingZoo
-        env (one agent per ``possible_agents``), a gymnasium env (one agent), or a
-        ``HMRCSVectorEnv`` (one per robot)."""
+        """Agents sized for an env with a flat Box observation and a Discrete action: a
+        ``HMRCSVectorEnv`` (one agent per robot), a PettingZoo parallel env (one per
+        ``possible_agents``, in that order: :meth:`act` maps names to agents through it), a
+        gymnasium vector env or a gymnasium env (one agent)."""
         from gymnasium import spaces
 
-        if hasattr(env, "single_observation_space"):  # HMRCSVectorEnv
+        names = None
+        if hasattr(env, "num_robots") and hasattr(env, "single_observation_space"):  # ours
             obs_space, act_space, k = (env.single_observation_space, env.single_action_space,
                                        env.num_robots)
         elif callable(getattr(env, "observation_space", None)):  # PettingZoo
-            first = env.possible_agents[0]
-            obs_space, act_space = env.observation_space(first), env.action_space(first)
-            k = len(env.possible_agents)
+            names = list(env.possible_agents)
+            obs_space, act_space = env.observation_space(names[0]), env.action_space(names[0])
+            k = len(names)
+        elif hasattr(env, "single_observation_space"):  # a gymnasium vector env
+            obs_space, act_space, k = env.single_observation_space, env.single_action_space, 1
         else:  # gymnasium
             obs_space, act_space, k = env.observation_space, env.action_space, 1
         if not isinstance(obs_space, spaces.Box) or len(obs_space.shape) != 1:
             raise TypeError(f"DQNAgents: needs a flat Box observation, got {obs_space}")
         if not isinstance(act_space, spaces.Discrete):
             raise TypeError(f"DQNAgents: needs a Discrete action, got {act_space}")
-        return cls(obs_space.shape[0], int(act_space.n), k, config, seed, scenario)
+        agents = cls(obs_space.shape[0], int(act_space.n), k, config, seed, scenario)
+        agents.agent_names = names
+        return agents
 
     # ------------------------------------------------------------------ networks
     def _q(self, params: dict[str, torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
@@ -350,13 +358,56 @@ class DQNAgents:
         explore = self.rng.random((w, self.num_agents)) < self.epsilon
         return np.where(explore, random, greedy)
 
-    def act(self, observations: dict[str, Any], infos: dict[str, dict]) -> dict[str, int]:
-        agents = sorted(observations, key=lambda a: int(a.rsplit("_", 1)[1]))
+    def act(self, observations: Any, infos: Any = None) -> Any:
+        """Orders for one step of a PettingZoo env (``{agent: obs}`` → ``{agent: order}``) or
+        of a gymnasium env: an array ``[D]`` → an ``int`` (one agent), ``[K, D]`` → ``[K]``
+        (one row per agent; with one agent, ``[N, D]`` rows of a gymnasium vector env →
+        ``[N]``), ``[W, K, D]`` → ``[W, K]`` (:meth:`act_batch`).
+
+        Dict keys map to agents through ``agent_names`` (:meth:`for_env` sets it from
+        ``possible_agents``), else through their ``_<index>`` suffix (``robot_2`` → agent 2)."""
+        if not isinstance(observations, dict):
+            return self._act_array(observations)
+        index = self._agent_index(observations)
         obs = np.zeros((1, self.num_agents, self.obs_dim), dtype=np.float32)
-        for a in agents:
-            obs[0, int(a.rsplit("_", 1)[1])] = observations[a]
+        for a, i in index.items():
+            obs[0, i] = observations[a]
         out = self.act_batch(obs)[0]
-        return {a: int(out[int(a.rsplit("_", 1)[1])]) for a in agents}
+        return {a: int(out[i]) for a, i in index.items()}
+
+    def _act_array(self, observations: Any) -> Any:
+        x = np.asarray(observations, dtype=np.float32)
+        k, d = self.num_agents, self.obs_dim
+        if x.ndim == 1 and x.shape == (d,) and k == 1:
+            return int(self.act_batch(x[None, None])[0, 0])
+        if x.ndim == 2 and x.shape[1] == d and k == 1:  # N gymnasium worlds, one agent
+            return self.act_batch(x[:, None])[:, 0]
+        if x.ndim == 2 and x.shape == (k, d):
+            return self.act_batch(x[None])[0]
+        if x.ndim == 3:
+            return self.act_batch(x)
+        raise ValueError(f"DQNAgents: observation array of shape {x.shape} does not fit "
+                         f"{k} agent(s) of observation size {d} (expected "
+                         f"{'[D], [N, D]' if k == 1 else f'[{k}, D]'} or [worlds, {k}, {d}])")
+
+    def _agent_index(self, observations: dict[str, Any]) -> dict[str, int]:
+        """``{name: agent index}`` for the names of one step's observations."""
+        if self.agent_names is not None:
+            known = {a: i for i, a in enumerate(self.agent_names)}
+            unknown = [a for a in observations if a not in known]
+            if unknown:
+                raise ValueError(f"DQNAgents: unknown agent {unknown[0]!r} (agents: "
+                                 f"{', '.join(self.agent_names)})")
+            return {a: known[a] for a in observations}
+        index = {}
+        for a in observations:
+            head, _, tail = str(a).rpartition("_")
+            if not head or not tail.isdigit() or int(tail) >= self.num_agents:
+                raise ValueError(f"DQNAgents: agent {a!r}: expected a name ending in _<index> "
+                                 f"below {self.num_agents} (e.g. robot_0), or build the agents "
+                                 "with DQNAgents.for_env(env) to map the env's agent names")
+            index[a] = int(tail)
+        return index
 
     # ------------------------------------------------------------------ learning
     def decay_epsilon(self) -> None:

@@ -55,17 +55,30 @@ class PrioritizedReplay:
     def _set(self, slots: np.ndarray, priority: np.ndarray) -> None:
         """Set leaf priorities ``[K, n]`` (already raised to α) and refresh the sums above.
 
-        Every inner node is re-summed level by level (``tree[i] = tree[2i] + tree[2i+1]``,
-        one vectorized add per level): the same values as walking up from the changed
-        leaves, since that invariant holds for every node, but ~14 array operations instead
-        of ~10 per level for the walk."""
-        tree = self.tree
+        Either every inner node is re-summed level by level (``tree[i] = tree[2i] +
+        tree[2i+1]``, one vectorized add per level), or, when few leaves changed, only the
+        nodes above them are, walking up. Both give the same values bit for bit (each node is
+        the same sum of its two children): re-summing costs ~14 array operations over the whole
+        tree, walking ~6 per level over the K·n changed paths."""
         self._flat_tree[slots + self.leaves + self._tree_offset] = priority
+        if slots.size * 8 < self.leaves:
+            self._walk_up(slots)
+            return
+        tree = self.tree
         lo = self.leaves
         while lo > 1:
             half = lo // 2
             np.add(tree[:, lo:2 * lo:2], tree[:, lo + 1:2 * lo:2], out=tree[:, half:lo])
             lo = half
+
+    def _walk_up(self, slots: np.ndarray) -> None:
+        """Re-sum the ancestors of leaves ``slots [K, n]``, level by level up to the root."""
+        flat, off = self._flat_tree, self._tree_offset
+        node = (slots + self.leaves) // 2  # [K, n], parents
+        for _ in range(self._depth):
+            left = 2 * node + off
+            flat[node + off] = flat[left] + flat[left + 1]
+            node //= 2
 
     def _find(self, mass: np.ndarray) -> np.ndarray:
         """Leaf slots ``[K, n]`` holding the prefix-sum positions ``mass`` ``[K, n]``."""

@@ -7,7 +7,10 @@ of the vector env at B = 1, 64, 1024 against VMAS (``navigation``, 3 agents, CPU
 result against the FSA evaluated in the same run.
 
 ``hmrcs bench dqn``: gradient steps/s of the three batched RLTS agents against three separate
-networks updated in a Python loop, and act() latency (p50/p99) for all robots.
+networks updated in a Python loop, and act() latency (p50/p99) for all robots; then one agent
+trained on gymnasium's CartPole-v1 by :func:`hmrcs_marl.agents.learn` (steps/s of the whole
+loop: act, env step, store, learn) against a plain torch DQN with the same hyperparameters
+(:func:`plain_torch_dqn`, the 60-line CleanRL-style loop a user would write).
 
 ``hmrcs bench env`` (or ``python -m hmrcs_marl.eval.bench env``): env steps/s and
 robot-steps/s of ``hmrcs_v0`` (paper_sim, uniformly random orders, scripted human) against
@@ -27,13 +30,15 @@ import time
 
 import numpy as np
 
-__all__ = ["bench_env", "bench_vector_env", "bench_dqn", "bench_train", "main", "QUICK"]
+__all__ = ["bench_env", "bench_vector_env", "bench_dqn", "bench_dqn_single", "plain_torch_dqn",
+           "bench_train", "main", "QUICK"]
 
 #: ``--quick``: the keyword arguments of each measurement.
 QUICK = {
     "env": {"steps": 100, "rounds": 1},
     "vector": {"batch_sizes": (1, 8), "steps": 20, "chunks": 2},
     "dqn": {"steps": 10, "latency_calls": 50, "rounds": 1},
+    "dqn_single": {"steps": 600, "rounds": 1},
     "train": {"seeds": (0,), "quick": True},
 }
 
@@ -223,6 +228,97 @@ def bench_dqn(steps: int = 300, latency_calls: int = 2000,
             "act_p99_ms": float(np.percentile(lat_ms, 99))}
 
 
+#: The CartPole-v1 hyperparameters of :func:`bench_dqn_single` (and of the CartPole test).
+CARTPOLE_DQN = {"epsilon_start": 1.0, "epsilon_decay": 0.9995, "epsilon_min": 0.02,
+                "target_update_interval": 100, "buffer_capacity": 10_000,
+                "learning_starts": 500}
+
+
+def plain_torch_dqn(env, steps: int, config, seed: int = 0) -> None:
+    """The peer of :func:`bench_dqn_single`: a plain torch DQN, as a user writes it (CleanRL's
+    ``dqn.py`` loop): an MLP of ``config.hidden_dims``, uniform replay of
+    ``config.buffer_capacity``, Adam, ε-greedy with ``config``'s schedule, a hard target copy
+    every ``target_update_interval`` gradient steps, one gradient step per env step."""
+    import torch
+    from torch import nn
+
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    d, n, cfg = env.observation_space.shape[0], int(env.action_space.n), config
+
+    def mlp() -> nn.Module:
+        layers, width = [], d
+        for h in cfg.hidden_dims:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        return nn.Sequential(*layers, nn.Linear(width, n))
+
+    q, target = mlp(), mlp()
+    target.load_state_dict(q.state_dict())
+    opt = torch.optim.Adam(q.parameters(), lr=cfg.learning_rate)
+    cap = cfg.buffer_capacity
+    obs_buf, next_buf = np.zeros((cap, d), np.float32), np.zeros((cap, d), np.float32)
+    act_buf = np.zeros(cap, np.int64)
+    rew_buf, done_buf = np.zeros(cap, np.float32), np.zeros(cap, np.float32)
+    size = cursor = grads = 0
+    eps = cfg.epsilon_start
+    obs, _ = env.reset(seed=seed)
+    for _ in range(steps):
+        if rng.random() < eps:
+            a = int(rng.integers(n))
+        else:
+            with torch.no_grad():
+                a = int(q(torch.as_tensor(obs, dtype=torch.float32)).argmax())
+        nxt, r, terminated, truncated, _ = env.step(a)
+        obs_buf[cursor], act_buf[cursor], rew_buf[cursor] = obs, a, r
+        next_buf[cursor], done_buf[cursor] = nxt, terminated
+        cursor, size = (cursor + 1) % cap, min(size + 1, cap)
+        obs = env.reset()[0] if terminated or truncated else nxt
+        eps = max(cfg.epsilon_min, eps * cfg.epsilon_decay)
+        if size >= cfg.learning_starts:
+            i = rng.integers(0, size, cfg.batch_size)
+            o, o2 = torch.as_tensor(obs_buf[i]), torch.as_tensor(next_buf[i])
+            with torch.no_grad():
+                y = torch.as_tensor(rew_buf[i]) + cfg.gamma * (
+                    1 - torch.as_tensor(done_buf[i])) * target(o2).max(-1).values
+            q_sa = q(o).gather(1, torch.as_tensor(act_buf[i])[:, None])[:, 0]
+            loss = (q_sa - y).pow(2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            grads += 1
+            if grads % cfg.target_update_interval == 0:
+                target.load_state_dict(q.state_dict())
+
+
+def bench_dqn_single(steps: int = 5000, rounds: int = 3) -> dict[str, float]:
+    """Env steps/s of one agent trained on CartPole-v1 by :func:`hmrcs_marl.agents.learn`
+    against :func:`plain_torch_dqn`, same hyperparameters (:data:`CARTPOLE_DQN`), both under
+    one torch intra-op thread, timed in ``rounds`` interleaved rounds of ``steps``. Ours does
+    more per step than the peer: prioritized replay, the dueling head, the observation
+    normaliser and the gradient clip."""
+    import gymnasium as gym
+    import torch
+
+    from hmrcs_marl.agents.dqn import DQNConfig, _intra_op_threads
+    from hmrcs_marl.agents.learn import learn
+
+    cfg = DQNConfig(**CARTPOLE_DQN)
+    t_ours = t_plain = 0.0
+    with _intra_op_threads(1):
+        torch.manual_seed(0)
+        for r in range(rounds):
+            t = time.perf_counter()
+            learn(gym.make("CartPole-v1"), steps, cfg, seed=r)
+            t_ours += time.perf_counter() - t
+            t = time.perf_counter()
+            plain_torch_dqn(gym.make("CartPole-v1"), steps, cfg, seed=r)
+            t_plain += time.perf_counter() - t
+    n = rounds * steps
+    return {"ours_steps_per_s": n / t_ours, "plain_steps_per_s": n / t_plain,
+            "ratio": t_plain / t_ours}
+
+
 #: The training command that regenerates the shipped checkpoint (see hmrcs_marl.checkpoints).
 SHIPPED_TRAINING = {"scenario": "paper_sim", "human": "scripted", "num_worlds": 16,
                     "total_steps": 3500, "switch_penalty": 3.0, "intervention_penalty": 0.0,
@@ -313,6 +409,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ratio batched / loop: {res['ratio']:.2f}x (goal >= 2x)")
         print(f"act() for all robots: p50 {res['act_p50_ms']:.3f} ms, p99 "
               f"{res['act_p99_ms']:.3f} ms (goal p99 < 1 ms)")
+        one = bench_dqn_single(**quick["dqn_single"])
+        print(f"one agent on CartPole-v1, whole loop: hmrcs_marl.agents.learn "
+              f"{one['ours_steps_per_s']:7.0f} steps/s, plain torch DQN "
+              f"{one['plain_steps_per_s']:7.0f} steps/s: ratio {one['ratio']:.2f}x "
+              "(goal >= 1x)")
         return 0
     res = bench_env(**quick["env"])
     print(f"hmrcs_v0 (paper_sim, 3 robots): {res['hmrcs_steps_per_s']:9.0f} steps/s  "
