@@ -140,6 +140,7 @@ class HMRCSParallelEnv(ParallelEnv):
         render_mode: str | None = None,
         filter_factory: Callable[..., Any] | None = None,
         record_humans: str | Path | InterventionRecorder | None = None,
+        record_trace: bool = False,
         **overrides: Any,
     ):
         sc = load_env_scenario(scenario, overrides)
@@ -166,8 +167,15 @@ class HMRCSParallelEnv(ParallelEnv):
             a: spaces.Discrete(len(sc.order_names)) for a in self.possible_agents}
         self._done = True
         self._reset_once = False  # (step/render before the first reset: say so)
-        self._trail: list[np.ndarray] = []
         self._renderer = None
+        if not isinstance(record_trace, (bool, np.bool_)):
+            raise TypeError(f"record_trace: expected True or False, got {record_trace!r}")
+        # the trace recorder (hmrcs_marl.eval.trace); rendering draws from it too
+        self._tracer = None
+        if record_trace or render_mode is not None:
+            from hmrcs_marl.eval.trace import TraceRecorder
+
+            self._tracer = TraceRecorder(self.engine, [0])
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Box:
@@ -182,7 +190,8 @@ class HMRCSParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._done = False
         self._reset_once = True
-        self._trail = [self.engine.world.position[0].copy()]
+        if self._tracer is not None:
+            self._tracer.start(seeds=[seed[0] if isinstance(seed, list) else seed])
         obs, infos = self._observations(), self._infos()
         if self.render_mode == "human":
             self.render()
@@ -197,8 +206,10 @@ class HMRCSParallelEnv(ParallelEnv):
         eng = self.engine
         eng.step(order[None, :])
         w = eng.world
-        self._trail.append(w.position[0].copy())
-        rewards_all = eng.reward()[0]
+        rewards_w = eng.reward()  # [1, R]
+        if self._tracer is not None:
+            self._tracer.record(order[None, :], rewards_w)
+        rewards_all = rewards_w[0]
         truncated = eng.world.step_count[0] >= eng.max_cycles
         live = list(self.agents)
         obs, infos = self._observations(live), self._infos(live)
@@ -285,6 +296,17 @@ class HMRCSParallelEnv(ParallelEnv):
         c, dt = self.engine.counters, self.scenario.dt
         return {a: c.robot_metrics(0, self._idx(a), dt) for a in self.possible_agents}
 
+    # ------------------------------------------------------------------ trace
+    def trace(self, supervisor: str | None = None):
+        """The :class:`~hmrcs_marl.eval.trace.Trace` of the current (or just ended) episode,
+        its rows so far; ``supervisor`` names it in the header. Needs ``record_trace=True``
+        (or a ``render_mode``)."""
+        if self._tracer is None:
+            raise RuntimeError("hmrcs_v0: trace() needs parallel_env(record_trace=True)")
+        if not self._reset_once:
+            raise RuntimeError("hmrcs_v0: call reset() before trace()")
+        return self._tracer.trace(supervisor=supervisor)
+
     # ------------------------------------------------------------------ render
     def render(self):
         if self.render_mode is None:
@@ -295,9 +317,10 @@ class HMRCSParallelEnv(ParallelEnv):
             raise RuntimeError("hmrcs_v0: call reset() before render()")
         from hmrcs_marl.envs.rendering import Renderer
 
+        trace = self._tracer.trace(view=True)  # (views of the recorder's buffers)
         if self._renderer is None:
-            self._renderer = Renderer(self.scenario, self.render_mode)
-        frame = self._renderer.draw(self.engine, np.array(self._trail))
+            self._renderer = Renderer(trace, self.render_mode)
+        frame = self._renderer.draw(trace, trace.num_steps)
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self):

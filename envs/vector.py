@@ -17,6 +17,15 @@ of the physics), with arrays shaped ``(B, robots, ...)``:
 
 Observation and action spaces are those of one robot in ``hmrcs_v0`` (``single_observation_space``,
 ``single_action_space``).
+
+Traces (``trace_worlds=[0, ...]``): the chosen worlds' episodes are recorded
+(:class:`~hmrcs_marl.eval.trace.TraceRecorder`: only their rows are copied, into buffers
+preallocated for an episode, so the other worlds cost nothing more). Each ended episode's
+:class:`~hmrcs_marl.eval.trace.Trace` is appended to ``env.traces`` (take them with
+:meth:`HMRCSVectorEnv.pop_traces`); ``env.trace(world)`` is the episode so far. The
+header's ``seed`` is the world's own seed when ``reset`` got a list of them, else the env's
+seed (then ``world`` and ``episode`` identify the episode). World w's trace equals, bit for
+bit, that of ``hmrcs_v0`` reset with world w's seed.
 """
 
 from __future__ import annotations
@@ -45,6 +54,7 @@ class HMRCSVectorEnv:
             per world); default the scenario's ``human.model``.
         max_cycles: steps per episode (default horizon · F).
         auto_reset: reset finished worlds at the end of ``step``.
+        trace_worlds: the worlds whose episodes are traced (see the module docstring).
     """
 
     def __init__(
@@ -54,6 +64,7 @@ class HMRCSVectorEnv:
         human: str | HumanOperator | None = None,
         max_cycles: int | None = None,
         auto_reset: bool = True,
+        trace_worlds: list[int] | None = None,
         **overrides: Any,
     ):
         if (not isinstance(num_worlds, (int, np.integer))
@@ -73,12 +84,22 @@ class HMRCSVectorEnv:
                                                    dtype=np.float32)
         self.single_action_space = spaces.Discrete(len(sc.order_names))
         self._roots: list[np.random.SeedSequence] | None = None
+        self._tracer = None
+        self.traces: list = []  # the traced worlds' ended episodes (Trace), oldest first
+        if trace_worlds is not None:
+            from hmrcs_marl.eval.trace import TraceRecorder
+
+            self._tracer = TraceRecorder(self.engine, trace_worlds)
 
     # ------------------------------------------------------------------ api
     def reset(self, seed: int | list[int] | None = None) -> tuple[np.ndarray, dict]:
         self._roots = Engine.world_roots(seed, self.num_worlds)
         self._episode_roots = list(self._roots)
         self.engine.reset(self._episode_roots)
+        self._world_seeds = (list(seed) if isinstance(seed, (list, tuple))
+                             else [seed] * self.num_worlds)  # (for the traces' headers)
+        if self._tracer is not None:
+            self._tracer.start(seeds=self._world_seeds)
         return self.engine.observations(), self._infos()
 
     def step(self, actions: np.ndarray):
@@ -89,13 +110,18 @@ class HMRCSVectorEnv:
         alive_before = w.alive.copy()
         eng.step(np.where(alive_before, actions, 0))
         obs = eng.observations()
-        rewards = np.where(alive_before, eng.reward(), 0.0).astype(np.float32)
+        reward = eng.reward()
+        rewards = np.where(alive_before, reward, 0.0).astype(np.float32)
         terminated = ~w.alive
         truncated = np.empty(terminated.shape, dtype=bool)
         truncated[:] = (w.step_count >= eng.max_cycles)[:, None]
         infos = self._infos()
         done = (terminated | truncated).all(axis=1)  # [B]
         infos["_final"] = done
+        if self._tracer is not None:
+            self._tracer.record(actions, reward)
+            if done.any():
+                self._finish_traces(done)
         if self.auto_reset and done.any():
             infos["final_observation"] = obs.copy()
             worlds = np.flatnonzero(done)
@@ -103,8 +129,31 @@ class HMRCSVectorEnv:
             for i, r in zip(worlds, nxt):
                 self._episode_roots[i] = r
             eng.reset_worlds(worlds, nxt)
+            if self._tracer is not None:
+                self._tracer.start(worlds, seeds=[self._world_seeds[i] for i in worlds])
             obs = eng.observations()
         return obs, rewards, terminated, truncated, infos
+
+    # ------------------------------------------------------------------ traces
+    def _finish_traces(self, done: np.ndarray) -> None:
+        """Append the trace of each traced world whose episode just ended (rare)."""
+        tr = self._tracer
+        for j in np.flatnonzero(done[tr.worlds] & tr.active):
+            self.traces.append(tr.finish(int(tr.worlds[j])))
+
+    def trace(self, world: int | None = None):
+        """The :class:`~hmrcs_marl.eval.trace.Trace` of a traced world's current episode so
+        far (default: the first of ``trace_worlds``)."""
+        if self._tracer is None:
+            raise RuntimeError("HMRCSVectorEnv: trace() needs trace_worlds=[...]")
+        if self._roots is None:
+            raise RuntimeError("HMRCSVectorEnv: call reset() before trace()")
+        return self._tracer.trace(world)
+
+    def pop_traces(self) -> list:
+        """The ended episodes' traces since the last call (and forget them)."""
+        out, self.traces = self.traces, []
+        return out
 
     def _validate(self, actions: Any) -> np.ndarray:
         a = np.asarray(actions)

@@ -36,7 +36,8 @@ import numpy as np
 from hmrcs_marl.fileio import atomic_write, check_output
 
 __all__ = ["TRACE_VERSION", "TraceVersionError", "TraceError", "Trace", "ArraySpec", "ARRAYS",
-           "HEADER_FIELDS", "EVENT_KINDS", "save_trace", "load_trace", "trace_header"]
+           "HEADER_FIELDS", "EVENT_KINDS", "save_trace", "load_trace", "trace_header",
+           "trace_events", "TraceRecorder"]
 
 #: The version of the trace format this package writes and reads. A change that renames,
 #: removes or re-means an array or header field raises it; adding one does not.
@@ -358,3 +359,251 @@ def trace_header(scenario: Any, *, human: str | None = None, ddm_threshold: floa
         "starts": [list(map(float, r.start)) for r in sc.robots],
         "targets": [list(map(float, r.target)) for r in sc.robots],
     }
+
+
+# --------------------------------------------------------------------------- events
+def _step_of(time_s: float, dt: float) -> int:
+    """The step whose decision was made at ``time_s`` (the time before the step): the row
+    after it. (An operator sees the situation at t = (k − 1) dt and acts in step k.)"""
+    return int(round(time_s / dt)) + 1
+
+
+def trace_events(arrays: dict[str, np.ndarray], header: dict[str, Any],
+                 operator_events: list[dict[str, Any]] = ()) -> list[dict[str, Any]]:
+    """The episode's events, from the recorded arrays and an operator's own events.
+
+    From the arrays (edges between rows k − 1 and k, found with array operations): the
+    *distress onset* (``in_distress`` rises), *take-over* (the mode becomes HT), *reload*
+    (it becomes KT), *hand-back* (it leaves HT or KT for a supervisor's order; ``"from"``
+    says which), *failed reload* (``failed_reload``) and *collision* (``collided`` rises).
+    From ``operator_events`` (a knowledge base's :meth:`episode_events`): each failed
+    reload's ``reasons`` and ``memory``, and the *memorized* events (``memory``, ``steps``).
+    Sorted by step, then robot, then kind order (:data:`EVENT_KINDS`)."""
+    names = header["mode_names"]
+    robots = header["robots"]
+    t, dt = arrays["t"], float(header["dt"])
+    mode = arrays["mode"]
+    ht, kt = names.index("HT"), names.index("KT")
+    operator = np.isin(mode, (ht, kt))  # [T, R]
+    was = np.zeros((1, mode.shape[1]), dtype=bool)
+
+    def rises(a: np.ndarray) -> np.ndarray:  # [T, R]: False in row 0 (nothing before it)
+        a = np.asarray(a, dtype=bool)
+        return np.concatenate([was, a[1:] & ~a[:-1]])
+
+    entered = np.concatenate([was, mode[1:] != mode[:-1]])
+    found = {
+        "distress_onset": rises(arrays["in_distress"]),
+        "take_over": entered & (mode == ht),
+        "reload": entered & (mode == kt),
+        "hand_back": np.concatenate([was, operator[:-1] & ~operator[1:] & (mode[1:] >= 0)]),
+        "failed_reload": np.asarray(arrays["failed_reload"], dtype=bool),
+        "collision": rises(arrays["collided"]),
+    }
+    reasons = {(_step_of(e["time_s"], dt), e["robot"]): e for e in operator_events
+               if e.get("event") == "failed_reload"}
+    events = []
+    for kind, mask in found.items():
+        for k, r in zip(*np.nonzero(mask)):  # events are rare: one entry each
+            e = {"step": int(k), "t": float(t[k]), "robot": robots[r], "kind": kind}
+            if kind == "hand_back":
+                e["from"] = names[mode[k - 1, r]]
+            elif kind == "failed_reload":
+                kb = reasons.get((int(k), robots[r]), {})
+                e["reasons"] = list(kb.get("reasons", []))
+                if "memory" in kb:
+                    e["memory"] = int(kb["memory"])
+            events.append(e)
+    for kb in operator_events:
+        if kb.get("event") == "memorized":
+            k = min(_step_of(kb["time_s"], dt), len(t) - 1)
+            events.append({"step": k, "t": float(t[k]), "robot": kb["robot"],
+                           "kind": "memorized", "memory": int(kb["memory"]),
+                           "steps": int(kb.get("steps", 0))})
+    order = {kind: i for i, kind in enumerate(EVENT_KINDS)}
+    events.sort(key=lambda e: (e["step"], e["robot"], order[e["kind"]]))
+    return events
+
+
+# --------------------------------------------------------------------------- recording
+#: The arrays copied from the engine at every recorded row: name → a function of (engine,
+#: selected worlds) that returns the rows ``[worlds, robots, ...]`` (``t``, ``action``,
+#: ``reward``, ``ddm_evidence``, ``failed_reload`` and ``obstacle_distance`` are special).
+_STATE = {
+    "position": lambda e: e.world.position,
+    "estimated_position": lambda e: e.world.est_position,
+    "desired_position": lambda e: e.world.desired_position,
+    "velocity": lambda e: e.world.velocity,
+    "mode": lambda e: e.prev_mode,
+    "operator_state": lambda e: e.status,
+    "tracking_error": lambda e: e.world.true_tracking_error,
+    "decision_information": lambda e: e.world.decision_information,
+    "in_distress": lambda e: e.in_distress,
+    "help_requested": lambda e: e.help_requested,
+    "collided": lambda e: e.world.collided,
+    "alive": lambda e: e.world.alive,
+    "min_obstacle_distance": lambda e: e.world.min_obstacle_distance,
+    "potential": lambda e: e.world.potential,
+}
+_DTYPES = {"f": np.float64, "i": np.int64, "b": np.bool_}
+
+
+class TraceRecorder:
+    """Records the traced worlds of an :class:`~hmrcs_marl.envs._engine.Engine` into buffers
+    preallocated for its longest episode (``max_cycles + 1`` rows).
+
+    The env calls :meth:`start` after a reset (row 0), :meth:`record` after each step and
+    :meth:`finish` when a traced world's episode ends. Each call copies only the traced
+    worlds' rows (one array operation per array, no loop over worlds or robots) and reads the
+    engine's state without changing it.
+
+    Args:
+        engine: the engine whose worlds are traced.
+        worlds: the traced worlds' indices (distinct, in range).
+        human: the human model's name for the header.
+    """
+
+    def __init__(self, engine: Any, worlds: Any = (0,), human: str | None = None):
+        W = engine.num_worlds
+        ws = list(worlds)
+        if (not ws or len(set(ws)) != len(ws)
+                or not all(isinstance(w, (int, np.integer)) and not isinstance(w, bool)
+                           and 0 <= w < W for w in ws)):
+            raise ValueError(f"trace_worlds: expected distinct world indices in [0, {W}), "
+                             f"got {worlds!r}")
+        self.engine, self.human = engine, human
+        self.worlds = np.array(ws, dtype=np.int64)  # [Wt]
+        n = len(ws)
+        contiguous = ws == list(range(ws[0], ws[0] + n))
+        self._sel = slice(ws[0], ws[0] + n) if contiguous else self.worlds
+        R, O = engine.num_robots, engine.world.num_obstacles
+        self.capacity = T = engine.max_cycles + 1
+        sizes = {"T": T, "R": R, "O": O}
+        self._buf = {}  # name → [T, Wt, ...]
+        for name, spec in ARRAYS.items():
+            shape = tuple(sizes[a] if isinstance(a, str) else a for a in spec.axes)
+            self._buf[name] = np.empty((T, n, *shape[1:]), dtype=_DTYPES[spec.kind])
+        self.rows = np.zeros(n, dtype=np.int64)  # rows recorded per traced world
+        self.active = np.zeros(n, dtype=bool)  # a traced episode is open
+        self.episode = np.full(n, -1, dtype=np.int64)
+        self.seeds: list[Any] = [None] * n
+        self._all = np.arange(n)
+        self._nan_row = np.full((n, R), np.nan)
+        self._false_row = np.zeros((n, R), dtype=bool)
+        self._header = trace_header(engine.scenario)  # (the scenario's part, computed once)
+
+    # ------------------------------------------------------------------ the rows
+    def _write(self, js: np.ndarray, actions: np.ndarray | None,
+               rewards: np.ndarray | None) -> None:
+        """Write the current state of the traced worlds ``js`` (positions in ``worlds``) into
+        their next rows; ``actions``/``rewards`` ``[W, R]`` of the step (None at a reset)."""
+        eng, sel, buf = self.engine, self._sel, self._buf
+        rows = self.rows[js]
+        if len(js) == len(self.worlds):  # every traced world (the common case)
+            pick = slice(None)
+        else:
+            pick = js
+        if len(self.worlds) == 1:  # one world: plain indexing (the cheapest copies)
+            at = (int(rows[0]), 0)
+        else:
+            at = (rows, js)
+
+        def put(name: str, value: np.ndarray) -> None:
+            buf[name][at] = value[pick] if len(self.worlds) > 1 else value[0]
+
+        put("t", eng.world.time[sel])
+        for name, get in _STATE.items():
+            put(name, get(eng)[sel])
+        w = eng.world
+        put("obstacle_distance", np.where(w.detected[sel], w.true_obstacle_distance[sel],
+                                          np.nan))
+        info = eng.command_info
+        put("ddm_evidence", info["ddm_evidence"][sel] if "ddm_evidence" in info
+            else self._nan_row)
+        put("failed_reload", info["failed_reload"][sel] if "failed_reload" in info
+            else self._false_row)
+        if actions is None:
+            put("action", np.full(self._nan_row.shape, -1, dtype=np.int64))
+            put("reward", self._nan_row)
+        else:
+            # a robot stopped before the step has no order and no reward (as in hmrcs_v0)
+            prev = buf["alive"][(rows - 1, js) if len(self.worlds) > 1 else (int(rows[0]) - 1, 0)]
+            a, r = np.asarray(actions)[sel], np.asarray(rewards)[sel]
+            if len(self.worlds) > 1:
+                a, r = a[pick], r[pick]
+            else:
+                a, r = a[0], r[0]
+            buf["action"][at] = np.where(prev, a, -1)
+            buf["reward"][at] = np.where(prev, r, np.nan)
+        self.rows[js] += 1
+
+    def start(self, worlds: np.ndarray | None = None, seeds: list[Any] | None = None) -> None:
+        """Open a traced episode (row 0) in the traced worlds among ``worlds`` (env indices;
+        all by default) after they were reset; ``seeds`` (aligned with ``worlds``, or with
+        all the env's worlds): each one's seed for the header (an integer, else None)."""
+        env_worlds = np.arange(self.engine.num_worlds) if worlds is None else np.asarray(worlds)
+        js = np.flatnonzero(np.isin(self.worlds, env_worlds))
+        if len(js) == 0:
+            return
+        self.rows[js] = 0
+        self.active[js] = True
+        self.episode[js] += 1
+        for j in js:
+            i = int(np.flatnonzero(env_worlds == self.worlds[j])[0])
+            seed = None if seeds is None else seeds[i]
+            ok = isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_))
+            self.seeds[j] = int(seed) if ok else None
+        self._write(js, None, None)
+
+    def record(self, actions: np.ndarray, rewards: np.ndarray) -> None:
+        """Record the row after a step: ``actions`` ``[W, R]`` (the supervisors' orders) and
+        ``rewards`` ``[W, R]``. A traced world whose episode is closed (or full) is skipped."""
+        open_ = self.active & (self.rows < self.capacity)
+        if open_.all():
+            self._write(self._all, actions, rewards)
+        elif open_.any():
+            self._write(np.flatnonzero(open_), actions, rewards)
+
+    # ------------------------------------------------------------------ the trace
+    def _position(self, world: int | None) -> int:
+        """A traced world's position in ``worlds`` (``None``: the first)."""
+        if world is None:
+            return 0
+        hit = np.flatnonzero(self.worlds == world)
+        if len(hit) == 0:
+            raise ValueError(f"world {world} is not traced (trace_worlds="
+                             f"{self.worlds.tolist()})")
+        return int(hit[0])
+
+    def trace(self, world: int | None = None, supervisor: str | None = None, *,
+              view: bool = False) -> Trace:
+        """The trace of a traced world's current (or just ended) episode, rows so far:
+        copies (recording on does not change it). ``world``: an env index (default the first
+        traced world). ``view``: the arrays are views of the buffers (valid until the next
+        step or reset) and the events are left out: what a live render needs, without
+        copying the episode at every frame."""
+        j = self._position(world)
+        n = int(self.rows[j])
+        if n == 0:
+            raise RuntimeError("no traced episode yet: reset the env first")
+        eng = self.engine
+        op, w = eng.operator, int(self.worlds[j])
+        arrays = {name: self._buf[name][:n, j] for name in ARRAYS}
+        reports_ddm = "ddm_evidence" in eng.command_info or not np.isnan(
+            arrays["ddm_evidence"]).all()
+        header = {**self._header, "human": self.human or getattr(op, "name", type(op).__name__),
+                  "ddm_threshold": eng.scenario.decision.threshold if reports_ddm else None,
+                  "supervisor": supervisor, "seed": self.seeds[j], "world": w,
+                  "episode": int(self.episode[j]), "steps": n - 1}
+        if view:
+            return Trace(header, arrays, [])
+        arrays = {name: a.copy() for name, a in arrays.items()}
+        arrays["min_obstacle_distance"][np.isinf(arrays["min_obstacle_distance"])] = np.nan
+        kb_events = op.episode_events(w) if hasattr(op, "episode_events") else []
+        return Trace(header, arrays, trace_events(arrays, header, kb_events))
+
+    def finish(self, world: int | None = None) -> Trace:
+        """Close a traced world's episode and return its trace (see :meth:`trace`)."""
+        out = self.trace(world)
+        self.active[self._position(world)] = False
+        return out
