@@ -3,7 +3,13 @@
 Every result is strict JSON data: a value that is not a finite number (the distance to the
 nearest obstacle in a scenario without any) is ``None``, so ``json.dumps(result,
 allow_nan=False)`` works. Outputs are checked before the first episode (a recording, a
-knowledge-base file): an existing one is replaced only with ``force``.
+knowledge-base file, the traces, a video): an existing one is replaced only with ``force``.
+
+Traces (``record_trace``, :mod:`hmrcs_marl.eval.trace`): :func:`run_episode` writes its
+episode's trace to a file, :func:`evaluate` and :func:`evaluate_memory` one per seed (and
+pass) into a folder, named by :func:`trace_file`. ``video``: the episode (for
+:func:`evaluate`, the first seed's) rendered to an MP4 or GIF file (:mod:`hmrcs_marl.eval
+.video`).
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from hmrcs_marl.human_models import InterventionRecorder, make_human
 from hmrcs_marl.human_models.recorded import input_files
 
 __all__ = ["make_supervisor", "run_episode", "evaluate", "evaluate_memory", "parse_seeds",
-           "strict_json_data", "check_fresh_knowledge_bases", "SUPERVISORS"]
+           "strict_json_data", "check_fresh_knowledge_bases", "trace_file", "SUPERVISORS"]
 
 SUPERVISORS = ("fsa", "rlts", "rlts:CHECKPOINT")
 
@@ -69,6 +75,33 @@ def _run_inputs(scenario: Any, supervisor: Any) -> list[Path]:
     return files
 
 
+def trace_file(folder: str | Path, seed: int, run_pass: int = 1) -> Path:
+    """Where a run writes seed ``seed``'s trace: ``FOLDER/trace_seed<N>.npz`` (the knowledge
+    base's later passes: ``trace_seed<N>_pass<K>.npz``)."""
+    suffix = "" if run_pass == 1 else f"_pass{run_pass}"
+    return Path(folder) / f"trace_seed{seed}{suffix}.npz"
+
+
+def _check_trace_outputs(folder: str | Path | None, seeds: Iterable[int], passes: int,
+                         force: bool, protect: list[Path]) -> None:
+    """Make the trace folder and check every trace file a run will write, before it starts."""
+    if folder is None:
+        return
+    from hmrcs_marl.fileio import OutputError, check_output
+
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(f"{folder}: is a file, expected a folder for the traces (--trace)")
+    folder.mkdir(parents=True, exist_ok=True)
+    for s in seeds:
+        for k in range(1, passes + 1):
+            check_output(trace_file(folder, s, k), force=force, protect=protect, what="trace")
+
+
+def _label(supervisor: Any) -> str:
+    return supervisor if isinstance(supervisor, str) else type(supervisor).__name__
+
+
 def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None) -> Supervisor:
     """A supervisor from a name (``"fsa"``, ``"rlts"`` = the shipped paper_sim checkpoint,
     ``"rlts:CHECKPOINT"``) or a ready object."""
@@ -103,12 +136,34 @@ def run_episode(
     supervisor: str | Supervisor = "fsa",
     human: Any = None,
     seed: int = 0,
+    *,
+    record_trace: str | Path | None = None,
+    video: str | Path | None = None,
+    speed: float = 1.0,
+    force: bool = False,
+    supervisor_label: str | None = None,
     **env_kwargs: Any,
 ) -> dict[str, Any]:
     """One episode; returns ``{"seed", "total", "robots", "waits"}`` (``waits``: the decision
-    waiting time of each intervention, per robot), strict JSON data (see the module)."""
+    waiting time of each intervention, per robot), strict JSON data (see the module).
+
+    ``record_trace``: write the episode's trace to this file (``.npz``); ``video``: render it
+    to this ``.mp4``/``.gif`` at ``speed`` × real time. Both are checked before the episode
+    and replace an existing file only with ``force``. ``supervisor_label``: the name the
+    trace's header gives the supervisor (default: ``supervisor``'s)."""
+    from hmrcs_marl.fileio import check_output
+
+    if record_trace is not None:
+        check_output(record_trace, force=force, protect=_run_inputs(scenario, supervisor),
+                     what="trace")
+    if video is not None:
+        from hmrcs_marl.eval.video import check_video_path, video_rows
+
+        video_rows(1, speed)  # (checks speed)
+        check_video_path(video, force=force, protect=_run_inputs(scenario, supervisor))
     sc = load_scenario(scenario)
-    env = hmrcs_v0.parallel_env(scenario=sc, human=human, **env_kwargs)
+    tracing = record_trace is not None or video is not None
+    env = hmrcs_v0.parallel_env(scenario=sc, human=human, record_trace=tracing, **env_kwargs)
     sup = make_supervisor(supervisor, env.scenario, env)
     sup.reset()
     obs, infos = env.reset(seed=seed)
@@ -119,11 +174,20 @@ def run_episode(
     waits = {a: list(counters.waits[0][env._idx(a)]) for a in env.possible_agents}
     duration = int(env.engine.world.step_count[0]) * env.scenario.dt
     operator = env.engine.operator
+    trace = env.trace(supervisor_label or _label(supervisor)) if tracing else None
     env.close()
     out = {"seed": seed, "total": episode_total(robots, duration), "robots": robots,
            "waits": waits}
     if hasattr(operator, "episode_events"):  # a knowledge base: its matches and reloads
         out["knowledge_base"] = operator.episode_events(0)
+    if record_trace is not None:
+        from hmrcs_marl.eval.trace import save_trace
+
+        save_trace(record_trace, trace, force=force)
+    if video is not None:
+        from hmrcs_marl.eval.video import write_video
+
+        write_video(trace, video, speed=speed, force=force, progress=False)
     return strict_json_data(out)
 
 
@@ -137,6 +201,9 @@ def evaluate(
     *,
     force: bool = False,
     progress: str | None = None,
+    record_trace: str | Path | None = None,
+    video: str | Path | None = None,
+    speed: float = 1.0,
     **env_kwargs: Any,
 ) -> dict[str, Any]:
     """The ``hmrcs eval --json`` object for these seeds (strict JSON data).
@@ -150,11 +217,15 @@ def evaluate(
     seeds in order, so what seed 0 memorizes is reloaded in seed 1.
 
     ``force``: replace an existing ``record_humans`` file (never the replayed recording,
-    never the knowledge base, never any knowledge base). ``progress``: a label; shows a tqdm
-    bar on stderr, one step per seed.
+    never the knowledge base, never any knowledge base), traces and the video. ``progress``: a
+    label; shows a tqdm bar on stderr, one step per seed. ``record_trace``: a folder; each
+    seed's trace goes to :func:`trace_file` there (the folder is made if missing).
+    ``video``: the first seed's episode as an ``.mp4``/``.gif`` file, at ``speed`` × real
+    time.
 
     Raises:
-        OutputError: ``record_humans`` must not be written (checked before any episode).
+        OutputError: ``record_humans``, a trace or the video must not be written (checked
+            before any episode).
         MissingExtraError: an RLTS supervisor or ``kb`` without the ``[rl]`` extra.
     """
     sc = load_scenario(scenario)
@@ -171,14 +242,25 @@ def evaluate(
             inputs.append(Path(kb_file))
         inputs += _run_inputs(scenario, supervisor)
         recorder = InterventionRecorder(record_humans, sc, force=force, protect=inputs)
+    seeds = list(seeds)
+    if video is not None:
+        from hmrcs_marl.eval.video import check_video_path, video_rows
+
+        video_rows(1, speed)  # (checks speed)
+        check_video_path(video, force=force, protect=_run_inputs(scenario, supervisor))
+    _check_trace_outputs(record_trace, seeds, 1, force, _run_inputs(scenario, supervisor))
     if isinstance(supervisor, str) and supervisor.startswith("rlts"):
         supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
     if kb is not None:
         from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
 
         model = KnowledgeBaseAgent(model, store=kb)
-    episodes = [run_episode(sc, supervisor, model, s, record_humans=recorder, **env_kwargs)
-                for s in _progress(seeds, progress)]
+    episodes = [run_episode(sc, supervisor, model, s, record_humans=recorder,
+                            record_trace=None if record_trace is None
+                            else trace_file(record_trace, s),
+                            video=video if i == 0 else None, speed=speed, force=force,
+                            supervisor_label=sup_label, **env_kwargs)
+                for i, s in enumerate(_progress(seeds, progress))]
     if recorder is not None:
         recorder.save()
     if kb is not None:
@@ -224,6 +306,7 @@ def evaluate_memory(
     *,
     force: bool = False,
     progress: str | None = None,
+    record_trace: str | Path | None = None,
     **env_kwargs: Any,
 ) -> list[dict[str, Any]]:
     """The knowledge-base experiment of Table 2: every seed starts from its own empty
@@ -232,7 +315,9 @@ def evaluate_memory(
 
     ``force``: an existing ``kb_seed<N>.sqlite`` is deleted and started again from empty;
     without it, one is refused before any episode. ``progress``: a label; a tqdm bar per
-    pass on stderr (``LABEL``, ``LABEL 2nd``, …), one step per seed.
+    pass on stderr (``LABEL``, ``LABEL 2nd``, …), one step per seed. ``record_trace``: a
+    folder for each seed's and pass's trace (:func:`trace_file`), checked before any episode
+    (an existing trace is replaced only with ``force``).
 
     Raises:
         OutputError: a knowledge-base file exists and ``force`` is not given.
@@ -245,6 +330,7 @@ def evaluate_memory(
     files = {s: kb_dir / f"kb_seed{s}.sqlite" for s in seeds}
     if not force:
         check_fresh_knowledge_bases(files.values())
+    _check_trace_outputs(record_trace, seeds, passes, force, _run_inputs(scenario, supervisor))
     kb_dir.mkdir(parents=True, exist_ok=True)
     sup_label = supervisor if isinstance(supervisor, str) else type(supervisor).__name__
     if isinstance(supervisor, str) and supervisor.startswith("rlts"):
@@ -259,7 +345,10 @@ def evaluate_memory(
         bar = None if progress is None else f"{progress}{_pass_suffix(k)}"
         for s in _progress(seeds, bar):
             model = KnowledgeBaseAgent(make_human(name), store=files[s])
-            episodes.append(run_episode(sc, supervisor, model, s, **env_kwargs))
+            episodes.append(run_episode(
+                sc, supervisor, model, s, record_trace=None if record_trace is None
+                else trace_file(record_trace, s, k + 1), force=force,
+                supervisor_label=sup_label, **env_kwargs))
             model.close()
         label = name if isinstance(name, str) else getattr(name, "name", type(name).__name__)
         results.append({"scenario": sc.name, "supervisor": sup_label, "human": f"kb+{label}",

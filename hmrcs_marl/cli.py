@@ -5,9 +5,11 @@
     hmrcs eval --scenario paper_sim --supervisor fsa --human scripted --seeds 0-9 [--json]
     hmrcs eval --human ddm --record-humans run.jsonl ;  hmrcs eval --human recorded:run.jsonl
     hmrcs eval --human ddm --kb kb.sqlite      # the human wrapped by a knowledge base
+    hmrcs eval --seeds 0 --trace runs/traces --video run.mp4   # traces per seed, a video
+    hmrcs render runs/traces/trace_seed0.npz --video run.gif --speed 4  # from a trace alone
     hmrcs kb list|show|export|clear kb.sqlite   # inspect / export / empty a knowledge base
     hmrcs reproduce            # Table 2 on paper_sim: FSA, RLTS, each without/with memory
-    hmrcs bench env|vector|dqn|train|kb [--quick]  # benchmarks (ratios against a named peer)
+    hmrcs bench env|vector|dqn|train|kb|trace [--quick]  # benchmarks (ratios against a peer)
     hmrcs train --out runs/NAME [--resume]      # train the RLTS (flags: hmrcs train --help)
     hmrcs scenarios            # list the shipped scenarios
 
@@ -65,7 +67,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from hmrcs_marl.eval.runner import evaluate, parse_seeds
 
     result = evaluate(args.scenario, args.supervisor, args.human, parse_seeds(args.seeds),
-                      record_humans=args.record_humans, kb=args.kb, force=args.force)
+                      record_humans=args.record_humans, kb=args.kb, force=args.force,
+                      record_trace=args.trace, video=args.video, speed=args.speed)
     print(_json(result) if args.json else _table(result))
     return 0
 
@@ -130,6 +133,20 @@ def _cmd_kb(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_render(args: argparse.Namespace) -> int:
+    from hmrcs_marl.eval.trace import load_trace
+    from hmrcs_marl.eval.video import check_video_path, video_rows, write_video
+
+    video_rows(1, args.speed)  # (checks --speed)
+    check_video_path(args.video, force=args.force, protect=[args.trace])  # before the work
+    trace = load_trace(args.trace)
+    n = write_video(trace, args.video, speed=args.speed, force=args.force,
+                    progress=not args.quiet)
+    print(f"{args.video}: {n} frames of {args.trace} ({trace.header['scenario']}, "
+          f"{trace.num_steps} steps)")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.steps < 0:
         raise ValueError(f"--steps: expected a positive number of steps, got {args.steps}")
@@ -138,6 +155,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from hmrcs_marl.eval import bench_kb
 
         return bench_kb.main(flags)
+    if args.what == "trace":
+        from hmrcs_marl.eval import bench_trace
+
+        return bench_trace.main([*flags, *(["--steps", str(args.steps)] if args.steps else [])])
     if args.what == "sweep":
         from hmrcs_marl.eval import bench_sweep
 
@@ -247,6 +268,12 @@ def _error_line(err: BaseException) -> str:
     return str(err)
 
 
+def _add_speed_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="video speed-up: 1 = real time (the sampling frequency), 4 = four "
+                        "times faster (default: %(default)s)")
+
+
 def _parser(command: str | None) -> argparse.ArgumentParser:
     """The parser; the ``train`` flags (which import torch) only when ``command`` is train."""
     parser = argparse.ArgumentParser(prog="hmrcs", description=__doc__.split("\n")[0])
@@ -267,10 +294,26 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     p.add_argument("--seeds", default="0-9", help="e.g. 0-9 or 1,3,5")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object (strict: a missing number is null)")
+    p.add_argument("--trace", metavar="DIR", default=None,
+                   help="write each seed's episode trace to DIR/trace_seed<N>.npz (made if "
+                        "missing; the format: docs/traces.md)")
+    p.add_argument("--video", metavar="FILE", default=None,
+                   help="render the first seed's episode to FILE (.mp4 or .gif; needs the "
+                        "[video] extra)")
+    _add_speed_flag(p)
     p.add_argument("--force", action="store_true",
-                   help="replace an existing --record-humans FILE (never the replayed "
-                        "recording or a knowledge base)")
+                   help="replace an existing --record-humans FILE, trace or video (never the "
+                        "replayed recording or a knowledge base)")
     p.set_defaults(func=_cmd_eval)
+    p = sub.add_parser("render", help="render an episode trace to a video (no simulation)")
+    p.add_argument("trace", help="the trace file (.npz, written by hmrcs eval --trace)")
+    p.add_argument("--video", metavar="FILE", required=True,
+                   help="the output video: .mp4 (H.264, ffmpeg) or .gif (needs the [video] "
+                        "extra)")
+    _add_speed_flag(p)
+    p.add_argument("--force", action="store_true", help="replace an existing video FILE")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_render)
     from hmrcs_marl.eval.reproduce import add_reproduce_parser
 
     add_reproduce_parser(sub)  # hmrcs reproduce
@@ -285,7 +328,7 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     p.add_argument("--yes", action="store_true", help="clear: really empty the file")
     p.set_defaults(func=_cmd_kb)
     p = sub.add_parser("bench", help="benchmarks (ratios against a peer measured in the run)")
-    p.add_argument("what", choices=["env", "vector", "dqn", "train", "kb", "sweep"])
+    p.add_argument("what", choices=["env", "vector", "dqn", "train", "kb", "sweep", "trace"])
     p.add_argument("--steps", type=int, default=0,
                    help="steps per measurement (default: each benchmark's own)")
     p.add_argument("--quick", action="store_true",
