@@ -181,9 +181,9 @@ def _event_lines(ax: Any, trace: Any, shown: set[str]) -> None:
         ax.axvline(ev["t"], color=colour, lw=1.0, ls=":", zorder=1,
                    label=None if text in shown else text)
         shown.add(text)
-        ax.annotate(str(ev.get("robot", "")).replace("robot_", "r"), (ev["t"], 1.0),
+        ax.annotate(str(ev.get("robot", "")).replace("robot_", "r"), (ev["t"], 0.99),
                     xycoords=("data", "axes fraction"), fontsize=6, color=colour,
-                    ha="center", va="bottom")
+                    ha="left", va="top", xytext=(2, 0), textcoords="offset points")
 
 
 # ---------------------------------------------------------------------------- Fig. 2

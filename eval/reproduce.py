@@ -1,37 +1,208 @@
 """``hmrcs reproduce``: the paper's Table 2 on paper_sim — FSA and RLTS, each with a scripted
 and a DDM human, without and with the knowledge base (and a second pass on its file) — printed
-beside the paper's numbers, with the LSTM loss curves (Fig. 11) of the knowledge bases."""
+beside the paper's numbers, with the LSTM loss curves (Fig. 11) of the knowledge bases.
+
+With the report (on by default, so ``make reproduce`` writes it; ``--no-report`` leaves it out)
+it also writes ``OUT/report.html`` (self-contained, figures embedded) and ``OUT/report.md``
+(figures beside it in ``OUT/report_figures/``):
+
+* Table 2, the paper's columns beside ours, and the per-seed spread of each of our cells;
+* the paper's Figs. 3–10 for FSA + DDM beside RLTS + DDM + KB on the first seed, and Fig. 2;
+* the loss curves: Fig. 11 (the LSTM of each knowledge base) and Fig. 12 (the TD loss, from
+  ``--td-loss CSV``: the shipped checkpoint holds no loss history);
+* Fig. 16, paper_experiment's snapshots at 0, 36, 67, 78, 88 and 100 s (RLTS + DDM + KB);
+* where and why our numbers differ from the paper's, computed from this run's numbers.
+
+The traces the figures are drawn from are kept in ``OUT/traces/`` (``hmrcs plot`` draws them
+again). Each traced episode is the first seed's episode of its configuration run again (with a
+fresh knowledge base where it has one): the same episode, bit for bit, as the table's.
+Progress goes to stderr: a bar per configuration, then a line per trace and figure.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from hmrcs_marl.eval.metrics import format_value as _fmt
 
-__all__ = ["add_reproduce_parser"]
+__all__ = ["add_reproduce_parser", "TABLE2_ROWS", "TABLE2_COLUMNS", "table2",
+           "spread_table", "differences", "PAPER_SNAPSHOTS"]
+
+#: Table 2's rows: (label, metric key).
+TABLE2_ROWS = (("task-switch frequency (Hz)", "switch_hz"),
+               ("number of task switches", "switches"),
+               ("human interventions (HT)", "interventions"),
+               ("knowledge-base reloads (KT)", "reloads"), ("failed reloads", "failed_reloads"),
+               ("decision waiting time (s)", "waiting_s"),
+               ("  of it unanswered (s)", "unanswered_distress_s"),
+               ("collisions", "collisions"), ("mean tracking error (m)", "mean_tracking_error"))
+#: Table 2's columns: the paper's and ours, FSA then RLTS.
+TABLE2_COLUMNS = ("paper FSA", "FSA+scripted", "FSA+ddm", "FSA+ddm+KB", "FSA+ddm+KB 2nd",
+                  "paper RLTS", "RLTS+ddm", "RLTS+ddm+KB", "RLTS+ddm+KB 2nd")
+_SHORT = {"FSA+scripted": "FSA+scr", "FSA+ddm+KB": "FSA+KB", "FSA+ddm+KB 2nd": "FSA+KB 2nd",
+          "RLTS+ddm+KB": "RLTS+KB", "RLTS+ddm+KB 2nd": "RLTS+KB 2nd"}
+#: The times of the paper's Fig. 16 (s).
+PAPER_SNAPSHOTS = (0.0, 36.0, 67.0, 78.0, 88.0, 100.0)
+#: The report's figures drawn from traces: (stem, caption); the loss curves are added apart.
+_SIDE_BY_SIDE = ("trajectories", "tracking_error", "obstacle_distance", "modes")
 
 
 def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``hmrcs reproduce`` on the ``hmrcs`` subparsers."""
     p = sub.add_parser("reproduce", help="the paper's Table 2 on paper_sim (FSA and RLTS, "
-                                         "without and with the knowledge base)")
+                                         "without and with the knowledge base), and the "
+                                         "reproduction report")
     p.add_argument("--seeds", default="0-9")
     p.add_argument("--out", default="runs/reproduce",
-                   help="folder for the knowledge-base files and the LSTM loss curves")
+                   help="folder for the knowledge-base files, the LSTM loss curves and the "
+                        "report")
+    p.add_argument("--report", action=argparse.BooleanOptionalAction, default=True,
+                   help="write OUT/report.html and OUT/report.md with the paper's figures "
+                        "(default: on; --no-report for the table only)")
+    p.add_argument("--td-loss", default=None, metavar="CSV",
+                   help="a training run's td_loss.csv for the report's Fig. 12 (hmrcs train "
+                        "writes it; the shipped checkpoint holds no loss history)")
     p.add_argument("--force", action="store_true",
                    help="replace the outputs of an earlier run in OUT (its knowledge bases "
                         "start again from empty)")
     p.set_defaults(func=_cmd_reproduce)
 
 
-def _cmd_reproduce(args: argparse.Namespace) -> int:
-    """``hmrcs reproduce``: Table 2 on paper_sim, printed, and the LSTM loss curves."""
-    from pathlib import Path
+# ---------------------------------------------------------------------------- the tables
+def _paper_cell(column: str, key: str) -> str:
+    from hmrcs_marl.eval.metrics import PAPER_TABLE2
 
+    paper = PAPER_TABLE2[column.split()[1]]
+    default = 0 if key in ("collisions", "failed_reloads") else None
+    return _fmt(paper.get(key, default))
+
+
+#: The count metrics: a mean that is a whole number is shown as one (224, not 224.00).
+_COUNTS = ("switches", "interventions", "reloads", "failed_reloads", "collisions")
+
+
+def _mean_cell(key: str, value: Any) -> str:
+    if key in _COUNTS and isinstance(value, float) and value.is_integer():
+        return str(int(value))
+    return _fmt(value)
+
+
+def table2(results: dict[str, dict[str, Any]]) -> list[tuple[str, list[str]]]:
+    """Table 2's rows ``(label, cells)``, one cell per :data:`TABLE2_COLUMNS` (our cells are
+    the means over seeds)."""
+    return [(label, [_paper_cell(c, key) if c.startswith("paper")
+                     else _mean_cell(key, results[c]["summary"][key]) for c in TABLE2_COLUMNS])
+            for label, key in TABLE2_ROWS]
+
+
+def _per_seed(result: dict[str, Any], key: str) -> list[Any]:
+    return [ep["total"][key] for ep in result["episodes"]]
+
+
+def spread_table(results: dict[str, dict[str, Any]]) -> list[tuple[str, list[str]]]:
+    """Each of our cells over the seeds: ``mean ± std [min–max]`` (or the value, when every
+    seed gives it)."""
+    ours = [c for c in TABLE2_COLUMNS if not c.startswith("paper")]
+    rows = []
+    for label, key in TABLE2_ROWS:
+        cells = []
+        for c in ours:
+            vals = _per_seed(results[c], key)
+            if any(v is None for v in vals):
+                cells.append("-")
+                continue
+            v = np.asarray(vals, dtype=float)
+            if np.all(v == v[0]):
+                cells.append(f"{_fmt(vals[0])} (every seed)")
+            else:
+                cells.append(f"{v.mean():.2f} ± {v.std():.2f} [{_fmt(vals[int(v.argmin())])}"
+                             f"–{_fmt(vals[int(v.argmax())])}]")
+        rows.append((label.strip(), cells))
+    return rows
+
+
+def _mean_wait(result: dict[str, Any]) -> float:
+    """The mean waiting time per take-over (HT or KT) over the run's episodes (s)."""
+    waits = [w for ep in result["episodes"] for ws in ep["waits"].values() for w in ws]
+    return sum(waits) / max(len(waits), 1)
+
+
+def differences(results: dict[str, dict[str, Any]]) -> list[str]:
+    """Where and why our numbers differ from the paper's, each with this run's numbers."""
+    from hmrcs_marl.eval.metrics import PAPER_TABLE2
+
+    fsa, rlts = PAPER_TABLE2["FSA"], PAPER_TABLE2["RLTS"]
+
+    def mean(config: str, key: str) -> float:
+        return float(results[config]["summary"][key])
+
+    out = [
+        f"Task switches, FSA: ours {mean('FSA+ddm', 'switches'):.0f} against the paper's "
+        f"{fsa['switches']}. Our FSA chatters at d_safe: it has no hysteresis and runs at "
+        "20 Hz, so MT pushes a robot inside d_safe and OT pushes it back every few steps (the "
+        "dense MT/OT bands of Fig. 8); a switch is any change of a robot's mode, summed over "
+        "the three robots.",
+        f"Task-switch frequency: ours is switches per second of the 100 s episode "
+        f"({mean('FSA+ddm', 'switch_hz'):.2f} Hz for FSA + DDM). The paper's 2.63 Hz does not "
+        f"follow from its 28 switches in 100 s (0.28 Hz); it does not say how it measured it.",
+        f"Task switches, RLTS: ours {mean('RLTS+ddm+KB', 'switches'):.0f} against the "
+        f"paper's {rlts['switches']}. Our RLTS is the shipped checkpoint trained by this "
+        "package, not the paper's network; it keeps d_safe at robot_1's two traps with OT and "
+        "asks for help there (WT), with about a tenth of the FSA's switches.",
+        _memory_difference(results),
+        f"Decision waiting time: ours {mean('FSA+ddm', 'waiting_s'):.2f} s (FSA + DDM) and "
+        f"{mean('RLTS+ddm+KB', 'waiting_s'):.2f} s (RLTS + DDM + KB) against the paper's "
+        f"{fsa['waiting_s']} s and {rlts['waiting_s']} s: {_mean_wait(results['FSA+ddm']):.2f} "
+        f"s per take-over for FSA + DDM against the paper's {fsa['waiting_s'] / 2:.2f} s "
+        "(17.26 s over 2 interventions). Our DDM integrates the decision information until its "
+        "evidence reaches ξ (Figs. 5/6), which takes longer; a reload (KT) starts the step the "
+        "robot asks for help, so it adds no waiting.",
+        "Not in the paper: the failed reloads, the unanswered part of the waiting time and the "
+        "mean tracking error are this package's metrics (a dash in the paper's columns).",
+    ]
+    return out
+
+
+def _robot_1_pairs(result: dict[str, Any]) -> list[tuple[int, int]]:
+    """robot_1's (HT, KT) in each seed."""
+    return [(ep["robots"]["robot_1"]["interventions"], ep["robots"]["robot_1"]["reloads"])
+            for ep in result["episodes"]]
+
+
+def _memory_difference(results: dict[str, dict[str, Any]]) -> str:
+    """The bullet on interventions and reloads with memory, from robot_1's counts."""
+    from hmrcs_marl.eval.metrics import PAPER_TABLE2
+
+    rlts = PAPER_TABLE2["RLTS"]
+    kb = results["RLTS+ddm+KB"]["summary"]
+    text = (f"Interventions and reloads with memory: RLTS + DDM + KB has {kb['interventions']:g}"
+            f" HT and {kb['reloads']:g} KT per episode on average (the paper: "
+            f"{rlts['interventions']} HT, {rlts['reloads']} KT).")
+    pairs = _robot_1_pairs(results["RLTS+ddm+KB"])
+    if set(pairs) == {(1, 1)}:
+        text += (" In every seed the human takes robot_1 (the paper's robot 2) over at its "
+                 "first trap, the LSTM learns it, and the second trap, the same geometry "
+                 "further on, is reloaded (KT), as in the paper's Fig. 4.")
+    else:
+        text += f" robot_1's (HT, KT) per seed: {pairs}."
+    fsa = results["FSA+ddm+KB"]["summary"]
+    text += (f" FSA + DDM + KB: {fsa['interventions']:g} HT, {fsa['reloads']:g} KT (the paper "
+             "gives no FSA run with memory).")
+    return text
+
+
+# ---------------------------------------------------------------------------- the command
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    """``hmrcs reproduce``: Table 2 on paper_sim, printed, the LSTM loss curves and the
+    report."""
     from hmrcs_marl.agents.base import require_rl
     from hmrcs_marl.agents.kb_store import KnowledgeBaseStore
-    from hmrcs_marl.eval.figures import save_loss_curve
-    from hmrcs_marl.eval.metrics import PAPER_TABLE2
+    from hmrcs_marl.eval.figures import read_td_loss, save_loss_curve
     from hmrcs_marl.eval.runner import (
         check_fresh_knowledge_bases,
         evaluate,
@@ -47,6 +218,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     # every output is checked before the first episode: no run is lost to a refusal at its end
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: is a file, expected the output folder")
+    td_loss = None
+    if args.td_loss is not None:
+        if not args.report:
+            raise ValueError("--td-loss: only for the report (drop --no-report)")
+        td_loss = read_td_loss(args.td_loss)
     if not args.force:
         check_fresh_knowledge_bases(out / f"kb_{label.lower()}" / f"kb_seed{s}.sqlite"
                                     for label in labels for s in seeds)
@@ -55,6 +231,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         for suffix in (".csv", ".png"):
             check_output(out / f"lstm_loss_{label.lower()}{suffix}", force=args.force,
                          what="loss curve")
+    if args.report:
+        for path in _report_outputs(out, td_loss is not None):
+            if path.parent.is_dir():  # (a folder not made yet holds nothing to replace)
+                check_output(path, force=args.force, what="report")
     results = {"FSA+scripted": evaluate("paper_sim", "fsa", "scripted", seeds,
                                         progress="FSA+scripted"),
                "FSA+ddm": evaluate("paper_sim", "fsa", "ddm", seeds, progress="FSA+ddm")}
@@ -71,42 +251,186 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     print(f"Paper Table 2 on paper_sim (mean over seeds {args.seeds}; RLTS = the shipped "
           "checkpoint; +KB = DDM human wrapped by the knowledge base, every seed from an empty "
           "file; 2nd = the same seed again on that file):")
-    cols = ["paper FSA", "FSA+scripted", "FSA+ddm", "FSA+ddm+KB", "paper RLTS", "RLTS+ddm",
-            "RLTS+ddm+KB", "RLTS+ddm+KB 2nd"]
-    short = {"FSA+scripted": "FSA+scr", "FSA+ddm+KB": "FSA+KB", "RLTS+ddm+KB": "RLTS+KB",
-             "RLTS+ddm+KB 2nd": "RLTS+KB 2nd"}
-    print(f"{'metric':<30} " + " ".join(f"{short.get(c, c):>11}" for c in cols))
-    rows = [("task-switch frequency (Hz)", "switch_hz"), ("number of task switches", "switches"),
-            ("human interventions (HT)", "interventions"),
-            ("knowledge-base reloads (KT)", "reloads"), ("failed reloads", "failed_reloads"),
-            ("decision waiting time (s)", "waiting_s"),
-            ("  of it unanswered (s)", "unanswered_distress_s"),
-            ("collisions", "collisions"), ("mean tracking error (m)", "mean_tracking_error")]
-    for label, key in rows:
-        cells = []
-        for c in cols:
-            if c.startswith("paper"):
-                paper = PAPER_TABLE2[c.split()[1]]
-                default = 0 if key in ("collisions", "failed_reloads") else None
-                cells.append(_fmt(paper.get(key, default)))
-            else:
-                cells.append(_fmt(results[c]["summary"][key]))
+    print(f"{'metric':<30} " + " ".join(f"{_SHORT.get(c, c):>11}" for c in TABLE2_COLUMNS))
+    for label, cells in table2(results):
         print(f"{label:<30} " + " ".join(f"{v:>11}" for v in cells))
     for name, res in results.items():
         r1 = [ep["robots"]["robot_1"] for ep in res["episodes"]]
         pairs = sorted({(r["interventions"], r["reloads"]) for r in r1})
-        waits = [w for ep in res["episodes"] for ws in ep["waits"].values() for w in ws]
         print(f"{name}: robot_1 (the paper's robot 2) (HT, KT) per seed {pairs}; mean waiting "
-              f"per take-over (HT or KT) {sum(waits) / max(len(waits), 1):.2f} s")
+              f"per take-over (HT or KT) {_mean_wait(res):.2f} s")
     print("switch_hz here is switches per second of the 100 s episode; paper FSA waiting: "
           "17.26 s / 2 = 8.63 s per intervention.")
+    lstm = {}
     for label, res in memory.items():
         with KnowledgeBaseStore(res["kb_files"][0], readonly=True) as store:
-            losses = store.training_losses()
+            lstm[label] = losses = store.training_losses()
         if losses:
             csv_path, png_path = save_loss_curve(
                 losses[min(losses)], out / f"lstm_loss_{label.lower()}",
-                f"LSTM knowledge base, {label}, seed {seeds[0]}: first training (Fig. 11)",
+                f"paper_sim, {label} + ddm + KB, seed {seeds[0]}: first training",
                 force=args.force)
             print(f"LSTM loss curve ({label}, seed {seeds[0]}): {csv_path} {png_path}")
+    if args.report:
+        paths = _write_report(args, out, seeds, results, lstm, td_loss)
+        print(f"Reproduction report: {paths[0]} (self-contained) and {paths[1]}")
     return 0
+
+
+# ---------------------------------------------------------------------------- the report
+def _report_outputs(out: Path, with_td: bool) -> list[Path]:
+    """Every file the report writes (checked before the first episode)."""
+    from hmrcs_marl.eval.report import FIGURE_DIR
+
+    files = [out / "report.html", out / "report.md"]
+    files += [out / FIGURE_DIR / f"{name}.png" for name in _report_figure_names(with_td)]
+    files += [out / "traces" / f"{name}.npz" for name in _TRACES]
+    return files
+
+
+#: The traces the report draws: file stem → (scenario, supervisor, human, knowledge base).
+_TRACES = {"paper_sim_fsa_ddm": ("paper_sim", "fsa", "ddm", False),
+           "paper_sim_rlts_ddm_kb": ("paper_sim", "rlts", "ddm", True),
+           "paper_experiment_rlts_ddm_kb": ("paper_experiment", "rlts", "ddm", True)}
+
+
+def _report_figure_names(with_td: bool) -> list[str]:
+    from hmrcs_marl.eval.plots import FIGURES
+
+    by_key = {s.key: s for s in FIGURES}
+    names = [by_key["potential_field"].stem]
+    names += [by_key[k].stem for k in _SIDE_BY_SIDE]
+    names += [f"{by_key['lstm_loss'].stem}_{label}" for label in ("fsa", "rlts")]
+    if with_td:
+        names.append(by_key["td_loss"].stem)
+    names.append(by_key["snapshots"].stem)
+    return names
+
+
+def _progress(text: str) -> None:
+    print(f"report: {text}", file=sys.stderr, flush=True)
+
+
+def _traced_episode(scenario: str, supervisor: str, human: str, seed: int,
+                    kb_file: Path | None) -> Any:
+    """One episode, traced: the same episode as the table's for this seed (a knowledge base
+    starts from an empty file, as in the table's first pass)."""
+    from hmrcs_marl.envs import hmrcs_v0
+    from hmrcs_marl.eval.runner import make_supervisor
+    from hmrcs_marl.eval.trace import TraceRecorder
+    from hmrcs_marl.human_models import make_human
+
+    model = make_human(human)
+    if kb_file is not None:
+        from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+
+        model = KnowledgeBaseAgent(model, store=kb_file)
+    env = hmrcs_v0.parallel_env(scenario=scenario, human=model)
+    recorder = TraceRecorder(env.engine, [0], human=f"kb+{human}" if kb_file else human)
+    sup = make_supervisor(supervisor, env.scenario, env)
+    sup.reset()
+    obs, infos = env.reset(seed=seed)
+    recorder.start(seeds=[seed])
+    while env.agents:
+        actions = sup.act(obs, infos)
+        order = np.array([[actions[a] for a in env.possible_agents]])
+        obs, _, _, _, infos = env.step(actions)
+        recorder.record(order, env.engine.reward())
+    trace = recorder.finish().with_header(supervisor=supervisor)
+    env.close()
+    if kb_file is not None:
+        model.close()
+    return trace
+
+
+def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
+                  results: dict[str, dict[str, Any]], lstm: dict[str, dict],
+                  td_loss: np.ndarray | None) -> list[Path]:
+    """Record the first seed's traces, draw the figures, write the report."""
+    import tempfile
+
+    from hmrcs_marl.eval import plots
+    from hmrcs_marl.eval.figures import lstm_loss_figure, td_loss_figure
+    from hmrcs_marl.eval.report import Report, ReportFigure, Section, Table, write_report
+    from hmrcs_marl.eval.trace import save_trace
+
+    seed = seeds[0]
+    traces = {}
+    with tempfile.TemporaryDirectory(prefix="hmrcs_reproduce_kb_") as tmp:
+        for n, (name, (scenario, sup, human, kb)) in enumerate(_TRACES.items()):
+            _progress(f"trace {n + 1}/{len(_TRACES)}: {scenario} {sup.upper()} + {human}"
+                      f"{' + KB' if kb else ''}, seed {seed}")
+            traces[name] = _traced_episode(scenario, sup, human, seed,
+                                           Path(tmp) / f"{name}.sqlite" if kb else None)
+    (out / "traces").mkdir(exist_ok=True)
+    for name, trace in traces.items():
+        save_trace(out / "traces" / f"{name}.npz", trace, force=args.force)
+    fsa, rlts = traces["paper_sim_fsa_ddm"], traces["paper_sim_rlts_ddm_kb"]
+    by_key = {s.key: s for s in plots.FIGURES}
+    names = _report_figure_names(td_loss is not None)
+    done = 0
+
+    def figure(name: str, caption: str, fig: Any) -> ReportFigure:
+        nonlocal done
+        done += 1
+        _progress(f"figure {done}/{len(names)}: {name}")
+        return ReportFigure(name, caption, plots.figure_bytes(fig))
+
+    side = f"FSA + DDM (left) and RLTS + DDM + KB (right), paper_sim, seed {seed}"
+    scene = [figure(by_key["potential_field"].stem,
+                    "Fig. 2: the potential field (eq 10) of paper_sim's obstacles.",
+                    plots.potential_field(fsa))]
+    paired = [figure(by_key[k].stem, f"{by_key[k].numbers}: {by_key[k].what}; {side}.",
+                     by_key[k].draw(fsa, rlts)) for k in _SIDE_BY_SIDE]
+    losses = []
+    for label, runs in lstm.items():
+        if runs:
+            losses.append(figure(
+                f"{by_key['lstm_loss'].stem}_{label.lower()}",
+                f"Fig. 11: the LSTM training loss of paper_sim {label} + DDM + KB, seed {seed} "
+                "(one curve per training).",
+                lstm_loss_figure(runs, f"paper_sim, {label} + ddm + KB, seed {seed}")))
+    if td_loss is not None:
+        losses.append(figure(by_key["td_loss"].stem, f"Fig. 12: the TD loss of {args.td_loss}.",
+                             td_loss_figure(td_loss, f"training run {args.td_loss}")))
+    exp = traces["paper_experiment_rlts_ddm_kb"]
+    snaps = [figure(by_key["snapshots"].stem,
+                    f"Fig. 16: paper_experiment, RLTS + DDM + KB, seed {seed}, at "
+                    f"{', '.join(f'{t:g}' for t in PAPER_SNAPSHOTS)} s.",
+                    plots.snapshots(exp, PAPER_SNAPSHOTS))]
+    cols = [c for c in TABLE2_COLUMNS if not c.startswith("paper")]
+    report = Report(
+        title="hmrcs-marl: reproduction of Huang et al. (FITEE 2022)",
+        intro=[f"hmrcs reproduce --seeds {args.seeds}: Table 2 on paper_sim with the paper's "
+               "columns beside ours, then the paper's figures drawn from this run's traces. "
+               "RLTS is the shipped checkpoint; +KB is the DDM human wrapped by the knowledge "
+               "base, every seed from an empty file; 2nd is the same seed again on that file. "
+               f"The traces are in {out / 'traces'} (hmrcs plot draws them again)."],
+        sections=[
+            Section("Table 2", [f"Mean over seeds {args.seeds}; a dash: not in the paper."],
+                    tables=[Table(("metric", *TABLE2_COLUMNS),
+                                  tuple((label.strip(), *cells)
+                                        for label, cells in table2(results)))]),
+            Section("Per-seed spread of our cells",
+                    ["mean ± standard deviation [min–max] over the seeds; 'every seed': each "
+                     "seed gives that value."],
+                    tables=[Table(("metric", *cols),
+                                  tuple((label, *cells) for label, cells
+                                        in spread_table(results)))]),
+            Section("Where and why our numbers differ from the paper's",
+                    bullets=differences(results)),
+            Section("The scene (Fig. 2)", figures=scene),
+            Section(f"FSA + DDM beside RLTS + DDM + KB, seed {seed} (Figs. 3-10)",
+                    ["The paper draws the FSA in Figs. 3, 5, 7, 8 and the RLTS with memory in "
+                     "Figs. 4, 6, 9, 10; here each figure holds both, FSA on the left."],
+                    figures=paired),
+            Section("Loss curves (Figs. 11, 12)",
+                    [] if td_loss is not None else [
+                        "Fig. 12 (the RLTS's TD loss) is not drawn: the shipped checkpoint holds "
+                        "no loss history. hmrcs train --out runs/NAME writes "
+                        "runs/NAME/td_loss.csv; hmrcs reproduce --td-loss runs/NAME/td_loss.csv "
+                        "adds its figure here."],
+                    figures=losses),
+            Section("paper_experiment snapshots (Fig. 16)", figures=snaps),
+        ])
+    return write_report(report, out, force=args.force)

@@ -4,6 +4,7 @@ The heavy work is shared: one ``hmrcs reproduce`` on one seed gives the knowledg
 that the ``kb`` verbs then inspect, export and clear.
 """
 
+import ast
 import contextlib
 import io
 import json
@@ -70,6 +71,59 @@ def test_reproduce_never_overwrites_its_outputs_without_force(reproduced):
     assert code == 2 and text == ""
     assert "--force" in err and len(err.strip().splitlines()) == 1
     assert (kb.read_bytes(), (out / "lstm_loss_fsa.csv").read_text()) == before
+
+
+@pytest.mark.slow
+def test_reproduce_writes_the_report_with_table_2_and_every_figure(reproduced):
+    import base64
+    import re
+
+    out, text, err = reproduced
+    assert f"Reproduction report: {out / 'report.html'}" in text
+    page = (out / "report.html").read_text()
+    md = (out / "report.md").read_text()
+    for doc in (page, md):
+        assert "Table 2" in doc and "Per-seed spread" in doc and "differ from the paper" in doc
+        assert "paper FSA" in doc and "RLTS+ddm+KB 2nd" in doc and "17.26" in doc
+    links = re.findall(r"!\[[^\]]*\]\((report_figures/[^)]+\.png)\)", md)
+    names = [link.split("/")[1][:-4] for link in links]
+    assert names == ["fig2_potential_field", "fig3-4_trajectories", "fig5-6_tracking_error",
+                     "fig7-9_obstacle_distance", "fig8-10_modes", "fig11_lstm_loss_fsa",
+                     "fig11_lstm_loss_rlts", "fig16_snapshots"]
+    embedded = re.findall(r'<img alt="[^"]*" src="data:image/png;base64,([^"]+)"', page)
+    assert len(embedded) == len(links)  # self-contained: every figure inside the page
+    for link, data in zip(links, embedded):
+        assert base64.b64decode(data) == (out / link).read_bytes()
+    assert "Fig. 12 (the RLTS's TD loss) is not drawn" in md  # and says why
+    for n in (1, 2, 3):
+        assert f"report: trace {n}/3" in err
+    assert "report: figure 8/8: fig16_snapshots" in err
+
+
+@pytest.mark.slow
+def test_the_report_traces_are_the_table_episodes(reproduced):
+    from hmrcs_marl.eval.trace import load_trace
+
+    out, text, _ = reproduced
+    for name, config in (("paper_sim_fsa_ddm", "FSA+ddm"),
+                         ("paper_sim_rlts_ddm_kb", "RLTS+ddm+KB")):
+        trace = load_trace(out / "traces" / f"{name}.npz")
+        line = next(ln for ln in text.splitlines() if ln.startswith(f"{config}: robot_1"))
+        ((ht, kt),) = ast.literal_eval(line.split("per seed ")[1].split(";")[0])  # seed 0
+        assert len(trace.events_of("take_over", "robot_1")) == ht
+        assert len(trace.events_of("reload", "robot_1")) == kt
+    exp = load_trace(out / "traces" / "paper_experiment_rlts_ddm_kb.npz")
+    assert exp.header["scenario"] == "paper_experiment" and exp.header["human"] == "kb+ddm"
+
+
+@pytest.mark.slow
+def test_plot_draws_the_lstm_loss_of_a_reproduce_knowledge_base(reproduced, tmp_path):
+    out = reproduced[0]
+    code, text, err = run("plot", out / "traces" / "paper_sim_fsa_ddm.npz", "--out", tmp_path,
+                          "--figures", "11", "--kb", out / "kb_fsa" / "kb_seed0.sqlite")
+    assert code == 0, err
+    assert text.split() == [str(tmp_path / "fig11_lstm_loss.png")]
+    assert (tmp_path / "fig11_lstm_loss.png").stat().st_size > 5000
 
 
 @pytest.fixture
