@@ -309,3 +309,12 @@ def test_plot_never_overwrites_without_force(trace_files, tmp_path):
     assert not (tmp_path / "fig2_potential_field.png").exists()  # checked before any drawing
     assert png.read_bytes() == before
     assert run("plot", trace_files[0], "--out", tmp_path, "--figures", "8", "--force")[0] == 0
+
+
+def test_docs_list_every_figure_file():
+    from pathlib import Path
+
+    doc = (Path(__file__).parents[1] / "docs" / "figures.md").read_text()
+    for spec in plots.FIGURES:
+        assert f"`{spec.stem}.png`" in doc, spec.stem
+        assert spec.numbers.replace("/", ", ") in doc, spec.numbers
