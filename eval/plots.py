@@ -329,9 +329,9 @@ def tracking_error(*traces: Any) -> Any:
         for i, robot in enumerate(_header(trace, "robots")):
             ax.plot(t, info[:, i], color=_robot_colour(i), lw=1.0, label=robot,
                     gid=f"decision:{robot}")
-            if differs:
-                ax.plot(t, err[:, i], color=_robot_colour(i), lw=0.6, ls="--", alpha=0.7,
-                        gid=f"tracking:{robot}", label="true tracking error" if i == 0 else None)
+        for i, robot in enumerate(_header(trace, "robots") if differs else ()):
+            ax.plot(t, err[:, i], color=_robot_colour(i), lw=0.6, ls="--", alpha=0.7,
+                    gid=f"tracking:{robot}", label="true tracking error" if i == 0 else None)
         alert = trace.header.get("alert_level")
         if alert is not None:
             ax.axhline(alert, color="tab:red", ls="--", lw=1.0,
@@ -339,7 +339,7 @@ def tracking_error(*traces: Any) -> Any:
         _event_lines(ax, trace, shown)
         ax.set_ylabel(f"decision information ({_unit('decision_information')})")
         ax.set_title(trace_label(trace), fontsize=10)
-        ax.legend(fontsize=7, loc="upper right", framealpha=0.85)
+        ax.legend(fontsize=7, loc="best", framealpha=0.85)
         ax.grid(True, alpha=0.3)
         if rows == 2:
             ax2 = axes[1, c]
@@ -355,7 +355,7 @@ def tracking_error(*traces: Any) -> Any:
                     ax2.axhline(-xi, color="tab:green", ls="--", lw=1.0,
                                 label="−ξ (robot judged fine)")
                 _event_lines(ax2, trace, set(shown))
-                ax2.legend(fontsize=7, loc="upper right", framealpha=0.85)
+                ax2.legend(fontsize=7, loc="best", framealpha=0.85)
             else:
                 ax2.text(0.5, 0.5, f"human: {trace.header.get('human')} (no DDM evidence)",
                          transform=ax2.transAxes, ha="center", va="center")
@@ -401,7 +401,7 @@ def obstacle_distance(*traces: Any) -> Any:
         ax.set_xlabel("time (s)")
         ax.set_ylabel("distance to nearest detected obstacle (m)")
         ax.set_title(trace_label(trace), fontsize=10)
-        ax.legend(fontsize=7, loc="upper right", framealpha=0.85)
+        ax.legend(fontsize=7, loc="best", framealpha=0.85)
         ax.grid(True, alpha=0.3)
     fig.suptitle("Distance to the detected obstacles (paper Figs. 7/9)")
     return fig

@@ -109,13 +109,18 @@ def test_trajectories_draw_the_traced_paths_and_the_ht_segment(fsa):
     assert fig.axes[0].get_xlabel() == "x (m)"
 
 
-def test_trajectories_draw_the_estimate_under_sensing_noise():
+def test_the_estimate_and_the_true_error_are_drawn_under_sensing_noise():
     noisy = record("fsa", steps=100, uwb={"enabled": True})
     fig = plots.trajectories(noisy)
     est = lines(fig, "estimated")
     for i, robot in enumerate(noisy.robots):
         np.testing.assert_array_equal(est[robot][0].get_xydata(),
                                       noisy["estimated_position"][:, i])
+    # the error figure: the decision information (estimated) and the true error beside it
+    fig = plots.tracking_error(noisy)
+    for i, robot in enumerate(noisy.robots):
+        np.testing.assert_array_equal(lines(fig, "tracking")[robot][0].get_ydata(),
+                                      noisy["tracking_error"][:, i])
 
 
 def test_tracking_error_draws_decision_information_evidence_and_the_events(fsa):
