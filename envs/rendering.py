@@ -83,12 +83,14 @@ class Renderer:
                f"{h['human'] or '-'} · seed {h['seed'] if h['seed'] is not None else '-'}")
         self.title = self.fig.suptitle(who, fontsize=10)
 
-        # the scene: limits from everything that is drawn
+        # the scene: limits from the header alone (the same for a live render and a file):
+        # obstacles, starts, targets and the motion tasks' paths ρ_md(0) → ρ_md(horizon)
+        config = h["scenario_config"]
+        offset = np.array([r["motion_offset"] for r in config["robots"]], dtype=float)
+        velocity = np.array([r["motion_velocity"] for r in config["robots"]], dtype=float)
         pts = np.concatenate([obstacles, np.asarray(h["starts"]).reshape(-1, 2),
-                              np.asarray(h["targets"]).reshape(-1, 2),
-                              trace["position"].reshape(-1, 2),
-                              trace["desired_position"].reshape(-1, 2)])
-        pts = pts[np.isfinite(pts).all(axis=1)]
+                              np.asarray(h["targets"]).reshape(-1, 2), offset.reshape(-1, 2),
+                              (offset + velocity * config["scenario"]["horizon"]).reshape(-1, 2)])
         pad = d_safe + 0.5
         lo, hi = pts.min(axis=0) - pad, pts.max(axis=0) + pad
         ax = self.ax = self.fig.add_axes([0.07, 0.30, 0.62, 0.62])
@@ -147,16 +149,17 @@ class Renderer:
         st.axis("off")
         xi_text = f"DDM evidence x (−ξ … +ξ = {self.xi:g} m: take-over)" if self.xi else \
             "DDM evidence (the human is not a DDM)"
-        for x, text in ((0.0, "robot"), (0.07, "mode"), (0.14, "operator"),
-                        (0.27, f"decision info (alert {self.alert:g} m)"), (0.55, xi_text)):
+        for x, text in ((0.0, "robot"), (0.075, "mode"), (0.13, "operator"),
+                        (0.32, f"decision info (alert {self.alert:g} m)"), (0.55, xi_text)):
             st.text(x, -0.5, text, fontsize=8, weight="bold", va="center")
         self.status = []
         bar_x, bar_w = 0.55, 0.30
         for r, name in enumerate(self.robots):
             row = {"name": st.text(0.0, r + 0.2, name, fontsize=8, va="center"),
-                   "mode": st.text(0.07, r + 0.2, "", fontsize=8, va="center", weight="bold"),
-                   "state": st.text(0.14, r + 0.2, "", fontsize=8, va="center"),
-                   "info": st.text(0.27, r + 0.2, "", fontsize=8, va="center")}
+                   "mode": st.text(0.075, r + 0.2, "", fontsize=8, va="center",
+                                   weight="bold"),
+                   "state": st.text(0.13, r + 0.2, "", fontsize=8, va="center"),
+                   "info": st.text(0.32, r + 0.2, "", fontsize=8, va="center")}
             if self.xi:
                 st.add_patch(Rectangle((bar_x, r - 0.1), bar_w, 0.6, fc="whitesmoke",
                                        ec="gray", lw=0.5))
