@@ -217,6 +217,8 @@ def build_report(out: str | Path) -> dict[str, Any]:
             "tasks_done": data["tasks_done"], "tasks_failed": data["tasks_failed"],
             "failures": data["failures"], "cells": cells,
             "comparisons": _comparisons(data), "rliable": _rliable(data),
+            "dimensions": {"grid": list(data["spec"].get("grid", {})),
+                           "zip": [list(g) for g in data["spec"].get("zip", [])]},
             "statistics": {"interval": "95% BCa bootstrap (scipy.stats.bootstrap)",
                            "resamples": N_RESAMPLES, "root_seed": REPORT_SEED,
                            "rliable_reps": RLIABLE_REPS}}
@@ -250,6 +252,13 @@ def _comparisons(data: dict[str, Any]) -> list[dict[str, Any]]:
             if set(pa) != set(pb):
                 continue
             diff = [k for k in pa if pa[k] != pb[k]]
+            group = next((g for g in data["spec"].get("zip", []) if set(diff) <= set(g)),
+                         None)
+            if group is not None and diff:  # a zip group's keys vary together: one step
+                diff = [k for k in group if k in diff][:1]
+                label = "+".join(group)
+            else:
+                label = diff[0] if len(diff) == 1 else ""
             if len(diff) != 1 or not _adjacent(data["spec"], diff[0], pa[diff[0]],
                                                pb[diff[0]]):
                 continue
@@ -261,7 +270,7 @@ def _comparisons(data: dict[str, Any]) -> list[dict[str, Any]]:
             d = _matrix([eb[s] for s in seeds]) - _matrix([ea[s] for s in seeds])
             rng = _generator(_key(a["cell_id"]) + pa["kb_pass"],
                              _key(b["cell_id"]) + pb["kb_pass"], 2)
-            out.append({"a": a["params"], "b": b["params"], "differs": diff[0],
+            out.append({"a": a["params"], "b": b["params"], "differs": label,
                         "episodes": len(seeds),
                         "metrics": dict(zip(METRIC_KEYS, bootstrap_mean(d, rng)))})
     return out
@@ -415,7 +424,8 @@ def format_report(rep: dict[str, Any]) -> str:
     if rep["comparisons"]:
         lines += ["", "paired comparisons (b - a over shared seeds, mean ±95% CI):"]
         for cmp in rep["comparisons"]:
-            other = _label(cmp["b"], skip=tuple(k for k in cmp["b"] if k != cmp["differs"]))
+            varied = cmp["differs"].split("+")
+            other = _label(cmp["b"], skip=tuple(k for k in cmp["b"] if k not in varied))
             if cmp["differs"] == "kb_pass":
                 other = f"pass {cmp['b']['kb_pass']}"
             lines.append(f"  {_label(cmp['a'])}  ->  {cmp['differs']} = {other}"
@@ -489,8 +499,10 @@ def write_plots(rep: dict[str, Any], folder: str | Path) -> list[Path]:
         atomic_write(folder / name, buf.getvalue())
         written.append(folder / name)
 
-    # 1. interventions per cell, coloured by human model
-    humans = list(dict.fromkeys(_algorithm(c["params"], "human") for c in cells))
+    # 1. interventions per cell, coloured by human model (by supervisor if only one human)
+    axis = "human" if len({_algorithm(c["params"], "human") for c in cells}) > 1 else (
+        "supervisor")
+    humans = list(dict.fromkeys(_algorithm(c["params"], axis) for c in cells))
     colors = {h: plt.cm.tab10(i % 10) for i, h in enumerate(humans)}
     fig, ax = plt.subplots(figsize=(9, 1.2 + 0.32 * len(cells)))
     y = np.arange(len(cells))[::-1]
@@ -500,26 +512,35 @@ def write_plots(rep: dict[str, Any], folder: str | Path) -> list[Path]:
         if s["ci95"] is not None:
             err = [[s["mean"] - s["ci95"][0]], [s["ci95"][1] - s["mean"]]]
         ax.barh(yi, s["mean"], xerr=err, capsize=3,
-                color=colors[_algorithm(c["params"], "human")])
+                color=colors[_algorithm(c["params"], axis)])
+        top = s["mean"] if s["ci95"] is None else s["ci95"][1]
+        ax.text(top, yi, f" {s['mean']:.2f}", va="center", fontsize=7)
     ax.set_yticks(y, [_label(c["params"]) for c in cells], fontsize=8)
     ax.set_xlabel("human interventions (HT) per episode, all robots (count)")
     ax.set_title(f"sweep {rep['sweep']}: interventions per cell, mean and 95% bootstrap CI\n"
                  f"({ep_text})", fontsize=10)
     ax.legend(handles=[plt.Rectangle((0, 0), 1, 1, color=colors[h]) for h in humans],
-              labels=humans, title="human model", fontsize=8, loc="best")
+              labels=humans, title="human model" if axis == "human" else "supervisor",
+              fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_xlim(0, 1.12 * max([1.0, *(c["metrics"]["interventions"]["ci95"][1]
+                                      if c["metrics"]["interventions"]["ci95"] else
+                                      c["metrics"]["interventions"]["mean"] or 0.0
+                                      for c in cells)]))
     ax.grid(axis="x", alpha=0.3)
     save(fig, "interventions_per_cell.png")
 
     # 2. every metric against each numeric swept key, one line per other condition
-    keys = [k for k in cells[0]["params"] if "." in k]
-    for key in keys:
+    dims = rep.get("dimensions", {"grid": [], "zip": []})
+    partners = {key: [] for key in dims["grid"]}
+    partners.update({g[0]: g[1:] for g in dims["zip"]})
+    for key, along in partners.items():
         values = sorted({c["params"][key] for c in cells}, key=lambda v: (str(type(v)), v))
         if len(values) < 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                       for v in values):
             continue
         lines: dict[str, list[dict[str, Any]]] = {}
         for c in cells:
-            lines.setdefault(_label(c["params"], skip=(key,)), []).append(c)
+            lines.setdefault(_label(c["params"], skip=(key, *along)), []).append(c)
         ncol = 4
         nrow = math.ceil(len(METRIC_KEYS) / ncol)
         fig, axes = plt.subplots(nrow, ncol, figsize=(4 * ncol, 3.1 * nrow), squeeze=False)
@@ -537,15 +558,17 @@ def write_plots(rep: dict[str, Any], folder: str | Path) -> list[Path]:
                 ax.fill_between(xs, lo, hi, color=color, alpha=0.2)
             ax.set_title(metric, fontsize=9)
             ax.set_ylabel(_axis_label(metric), fontsize=8)
-            ax.set_xlabel(f"{key} ({unit})" if unit else key, fontsize=8)
+            with_ = f"\n(with {', '.join(along)})" if along else ""
+            ax.set_xlabel((f"{key} ({unit})" if unit else key) + with_, fontsize=8)
             ax.grid(alpha=0.3)
         for ax in list(axes.flat)[len(METRIC_KEYS):]:
             ax.axis("off")
         handles, names = axes.flat[0].get_legend_handles_labels()
         fig.legend(handles, names, loc="lower center", ncol=min(3, len(names)), fontsize=9,
                    title="condition (line: mean; band: 95% bootstrap CI)")
-        fig.suptitle(f"sweep {rep['sweep']}: per-episode totals against {key} ({ep_text})",
-                     fontsize=12)
+        moved = f", {', '.join(along)} moving with it" if along else ""
+        fig.suptitle(f"sweep {rep['sweep']}: per-episode totals against {key}{moved} "
+                     f"({ep_text})", fontsize=12)
         fig.tight_layout(rect=(0, 0.04 + 0.025 * math.ceil(len(names) / 3), 1, 0.97))
         save(fig, f"metrics_vs_{key.replace('.', '_')}.png")
     return written

@@ -1,0 +1,113 @@
+"""``hmrcs bench sweep``: the same small sweep on every backend, and what each costs per task.
+
+The sweep: paper_sim, FSA, the scripted and the DDM human, 8 seeds each (16 tasks of one
+episode; ``--quick``: 2 seeds of a 10 s episode; ``--steps N``: episodes of N steps). It runs
+
+* ``serial`` — in this process, after one warm-up episode: the episode's own time;
+* ``local`` with 1 and with 2 workers (goal: 2 workers ≥ 1.8 × one);
+* ``ray`` with 2 workers on a local Ray instance started here, loopback only (goal: within
+  20 % of the 2-worker process pool); the instance's start is timed on its own.
+
+For each: the wall time, tasks per second, and the per-task overhead — the wall time times
+the workers, less the tasks' own time (measured inside each task), per task: task start,
+argument and result transfer, the driver's commit, and the pool's start spread over the
+tasks. Every backend must store the same rows (checked). Speed depends on the machine's free
+cores: on a shared machine, compare ratios from one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["main", "bench_spec"]
+
+
+def bench_spec(seeds: int, steps: int | None) -> Any:
+    """The benchmark's sweep: 2 cells x ``seeds`` (episodes of ``steps`` steps, or the
+    scenario's horizon)."""
+    from hmrcs_marl.config import load_scenario
+    from hmrcs_marl.eval.sweep import spec_from_dict
+
+    sweep: dict[str, Any] = {"name": "bench", "seeds": f"0-{seeds - 1}",
+                             "scenario": "paper_sim", "supervisor": "fsa",
+                             "human": ["scripted", "ddm"]}
+    if steps:
+        dt = load_scenario("paper_sim").dt
+        sweep["grid"] = {"scenario.horizon": [steps * dt]}
+    return spec_from_dict({"sweep": sweep}, source="<bench sweep>")
+
+
+def _measure(spec: Any, backend: str, workers: int, root: Path) -> dict[str, Any]:
+    from hmrcs_marl.eval.sweep import run_sweep
+    from hmrcs_marl.eval.sweep_store import SweepStore
+
+    out = root / f"{backend}{workers}"
+    t0 = time.perf_counter()
+    run = run_sweep(spec, out, backend=backend, workers=workers, progress=False)
+    wall = time.perf_counter() - t0
+    if run.failed:
+        raise RuntimeError(f"bench sweep: {backend}: {run.failures[0][1]}")
+    with SweepStore(out / "results.sqlite", readonly=True) as store:
+        own = sum(t["wall_s"] for t in store.tasks())
+        rows = store.rows("results")
+    n = run.planned
+    return {"backend": backend, "workers": workers, "tasks": n, "wall_s": wall,
+            "task_s": own / n, "overhead_ms": 1e3 * (wall * workers - own) / n, "rows": rows}
+
+
+def main(argv: list[str]) -> int:
+    """Run the benchmark and print its table; returns 0 (1 if the backends' rows differ)."""
+    p = argparse.ArgumentParser(prog="hmrcs bench sweep", description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="2 seeds of 200-step episodes")
+    p.add_argument("--steps", type=int, default=0, help="steps per episode (default: the "
+                                                        "scenario's horizon)")
+    args = p.parse_args(argv)
+    if args.steps < 0:
+        raise ValueError(f"--steps: expected a positive number of steps, got {args.steps}")
+    steps = args.steps or (200 if args.quick else None)
+    spec = bench_spec(2 if args.quick else 8, steps)
+    from hmrcs_marl.eval.runner import run_episode
+    from hmrcs_marl.eval.sweep import expand_cells, resolve_scenario
+    from hmrcs_marl.extras import require_extra
+
+    require_extra("hmrcs bench sweep", "ray", ("ray",))
+    import ray
+
+    run_episode(resolve_scenario(expand_cells(spec)[0]), "fsa", "scripted", 0)  # warm-up
+    results = []
+    with tempfile.TemporaryDirectory(prefix="hmrcs-bench-sweep-") as tmp:
+        root = Path(tmp)
+        results.append(_measure(spec, "serial", 1, root))
+        results.append(_measure(spec, "local", 1, root))
+        results.append(_measure(spec, "local", 2, root))
+        t0 = time.perf_counter()
+        started = not ray.is_initialized()  # a caller's instance is used as it is
+        if started:
+            ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+                     _node_ip_address="127.0.0.1")
+        ray_start = time.perf_counter() - t0
+        try:
+            results.append(_measure(spec, "ray", 2, root))
+        finally:
+            if started:
+                ray.shutdown()
+    same = all(r["rows"] == results[0]["rows"] for r in results)
+    print(f"bench sweep: {spec.name}, 2 cells x {len(spec.seeds)} seeds "
+          f"({steps or 'full'} steps per episode); ray start {ray_start:.1f} s (not in its "
+          "wall time)")
+    print(f"{'backend':<8} {'workers':>7} {'tasks':>5} {'wall_s':>7} {'tasks/s':>7} "
+          f"{'task_s':>7} {'overhead_ms/task':>16}")
+    for r in results:
+        print(f"{r['backend']:<8} {r['workers']:>7} {r['tasks']:>5} {r['wall_s']:>7.2f} "
+              f"{r['tasks'] / r['wall_s']:>7.2f} {r['task_s']:>7.3f} {r['overhead_ms']:>16.0f}")
+    local1, local2, ray2 = results[1], results[2], results[3]
+    print(f"local 2 workers / 1 worker: {local1['wall_s'] / local2['wall_s']:.2f}x "
+          "(goal >= 1.8x)")
+    print(f"ray 2 workers / local 2 workers: {local2['wall_s'] / ray2['wall_s']:.2f}x "
+          "(goal >= 0.8x: within 20%)")
+    print(f"same rows on every backend: {same}")
+    return 0 if same else 1
