@@ -90,9 +90,10 @@ ARRAYS: dict[str, ArraySpec] = {
     "decision_information": ArraySpec(("T", "R"), "f", "m",
                                       "what the human's decision watches: ‖ρ_md − p̂‖ (the "
                                       "estimated tracking error)"),
-    "ddm_evidence": ArraySpec(("T", "R"), "f", "m",
-                              "the DDM's accumulated evidence x; NaN when the human is not a "
-                              "DDM, and in row 0"),
+    "ddm_evidence": ArraySpec(("T", "R"), "f", "",
+                              "the DDM's accumulated evidence x, in the units of its threshold "
+                              "±ξ (header['ddm_threshold']: take-over at +ξ); NaN when the "
+                              "human is not a DDM, and in row 0"),
     "in_distress": ArraySpec(("T", "R"), "b", "",
                              "the robot was in distress at the step (asked for help, or its "
                              "decision information was at the alert level near an obstacle, "

@@ -357,3 +357,33 @@ def test_bench_trace_quick_prints_the_overhead(capsys):
     assert main(["bench", "trace", "--quick"]) == 0
     out = capsys.readouterr().out
     assert "hmrcs_v0, 1 world" in out and "overhead" in out and "trace_worlds=[0]" in out
+
+
+def test_docs_traces_md_lists_every_array_header_field_and_event_as_the_code_does():
+    import re
+
+    from hmrcs_marl.eval.trace import EVENT_KINDS, HEADER_FIELDS
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "traces.md").read_text("utf-8")
+    rows = {m[0]: m[1:] for m in re.findall(
+        r"^\| `(\w+)` \| \[([^\]]*)\] \| (\w+) \| ([^|]+?) \|", doc, flags=re.M)}
+    dtypes = {"f": "float64", "i": "int64", "b": "bool"}
+    assert set(rows) == set(ARRAYS)
+    for name, spec in ARRAYS.items():
+        assert rows[name] == (", ".join(str(a) for a in spec.axes), dtypes[spec.kind],
+                              spec.unit or "–"), name
+    header = doc[doc.index("## Header"):doc.index("## Events")]
+    fields = set(re.findall(r"^\| `(\w+)` \| ", header, flags=re.M))
+    assert fields == set(HEADER_FIELDS)
+    kinds = set(re.findall(r"^\| `(\w+)` \| (?:`|[a-z])", doc, flags=re.M)) & set(EVENT_KINDS)
+    assert kinds == set(EVENT_KINDS)
+
+
+def test_hmrcs_v0_trace_arguments_are_checked():
+    with pytest.raises(TypeError, match="record_trace: expected True or False"):
+        hmrcs_v0.parallel_env(record_trace="t.npz")
+    env = hmrcs_v0.parallel_env(record_trace=True)
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before trace\(\)"):
+        env.trace()
+    with pytest.raises(RuntimeError, match=r"record_trace=True"):
+        hmrcs_v0.parallel_env().trace()
