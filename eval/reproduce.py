@@ -13,10 +13,12 @@ it also writes ``OUT/report.html`` (self-contained, figures embedded) and ``OUT/
 * Fig. 16, paper_experiment's snapshots at 0, 36, 67, 78, 88 and 100 s (RLTS + DDM + KB);
 * where and why our numbers differ from the paper's, computed from this run's numbers.
 
-The traces the figures are drawn from are kept in ``OUT/traces/`` (``hmrcs plot`` draws them
-again). Each traced episode is the first seed's episode of its configuration run again (with a
-fresh knowledge base where it has one): the same episode, bit for bit, as the table's.
-Progress goes to stderr: a bar per configuration, then a line per trace and figure.
+The table's FSA + DDM and RLTS + DDM + KB runs record their traces (every seed, and both
+passes of the knowledge base) into ``OUT/traces/paper_sim_fsa_ddm/`` and
+``OUT/traces/paper_sim_rlts_ddm_kb/``, so the figures show the table's own episodes; Fig. 16's
+paper_experiment episode goes to ``OUT/traces/paper_experiment_rlts_ddm_kb_seed<N>.npz``.
+``hmrcs plot`` draws any of them again. Progress goes to stderr: a bar per configuration, then
+a line for the paper_experiment episode and one per figure.
 """
 
 from __future__ import annotations
@@ -232,12 +234,14 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             check_output(out / f"lstm_loss_{label.lower()}{suffix}", force=args.force,
                          what="loss curve")
     if args.report:
-        for path in _report_outputs(out, td_loss is not None):
+        for path in _report_outputs(out, seeds, td_loss is not None):
             if path.parent.is_dir():  # (a folder not made yet holds nothing to replace)
                 check_output(path, force=args.force, what="report")
+    traced = {c: out / "traces" / folder for c, folder in _TRACED.items()} if args.report else {}
     results = {"FSA+scripted": evaluate("paper_sim", "fsa", "scripted", seeds,
                                         progress="FSA+scripted"),
-               "FSA+ddm": evaluate("paper_sim", "fsa", "ddm", seeds, progress="FSA+ddm")}
+               "FSA+ddm": evaluate("paper_sim", "fsa", "ddm", seeds, progress="FSA+ddm",
+                                   record_trace=traced.get("FSA+ddm"), force=args.force)}
     memory = {}
     for label in labels:
         sup = label.lower()
@@ -245,7 +249,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             results["RLTS+ddm"] = evaluate("paper_sim", sup, "ddm", seeds, progress="RLTS+ddm")
         first, second = evaluate_memory("paper_sim", sup, "ddm", seeds,
                                         kb_dir=out / f"kb_{label.lower()}", force=args.force,
-                                        progress=f"{label}+ddm+KB")
+                                        progress=f"{label}+ddm+KB",
+                                        record_trace=traced.get(f"{label}+ddm+KB"))
         results[f"{label}+ddm+KB"] = memory[label] = first
         results[f"{label}+ddm+KB 2nd"] = second
     print(f"Paper Table 2 on paper_sim (mean over seeds {args.seeds}; RLTS = the shipped "
@@ -278,20 +283,25 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------- the report
-def _report_outputs(out: Path, with_td: bool) -> list[Path]:
+def _report_outputs(out: Path, seeds: list[int], with_td: bool) -> list[Path]:
     """Every file the report writes (checked before the first episode)."""
     from hmrcs_marl.eval.report import FIGURE_DIR
+    from hmrcs_marl.eval.runner import trace_file
 
     files = [out / "report.html", out / "report.md"]
     files += [out / FIGURE_DIR / f"{name}.png" for name in _report_figure_names(with_td)]
-    files += [out / "traces" / f"{name}.npz" for name in _TRACES]
+    for config, folder in _TRACED.items():
+        passes = (1, 2) if config.endswith("+KB") else (1,)
+        files += [trace_file(out / "traces" / folder, s, k) for s in seeds for k in passes]
+    files.append(out / "traces" / f"{_EXPERIMENT}_seed{seeds[0]}.npz")
     return files
 
 
-#: The traces the report draws: file stem → (scenario, supervisor, human, knowledge base).
-_TRACES = {"paper_sim_fsa_ddm": ("paper_sim", "fsa", "ddm", False),
-           "paper_sim_rlts_ddm_kb": ("paper_sim", "rlts", "ddm", True),
-           "paper_experiment_rlts_ddm_kb": ("paper_experiment", "rlts", "ddm", True)}
+#: The table's configurations whose traces the report draws: configuration → the folder in
+#: ``OUT/traces`` (one trace per seed, and pass for the knowledge base).
+_TRACED = {"FSA+ddm": "paper_sim_fsa_ddm", "RLTS+ddm+KB": "paper_sim_rlts_ddm_kb"}
+#: Fig. 16's run: paper_experiment, RLTS + DDM + KB (the paper's experiment), first seed.
+_EXPERIMENT = "paper_experiment_rlts_ddm_kb"
 
 
 def _report_figure_names(with_td: bool) -> list[str]:
@@ -311,61 +321,33 @@ def _progress(text: str) -> None:
     print(f"report: {text}", file=sys.stderr, flush=True)
 
 
-def _traced_episode(scenario: str, supervisor: str, human: str, seed: int,
-                    kb_file: Path | None) -> Any:
-    """One episode, traced: the same episode as the table's for this seed (a knowledge base
-    starts from an empty file, as in the table's first pass)."""
-    from hmrcs_marl.envs import hmrcs_v0
-    from hmrcs_marl.eval.runner import make_supervisor
-    from hmrcs_marl.eval.trace import TraceRecorder
-    from hmrcs_marl.human_models import make_human
-
-    model = make_human(human)
-    if kb_file is not None:
-        from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
-
-        model = KnowledgeBaseAgent(model, store=kb_file)
-    env = hmrcs_v0.parallel_env(scenario=scenario, human=model)
-    recorder = TraceRecorder(env.engine, [0], human=f"kb+{human}" if kb_file else human)
-    sup = make_supervisor(supervisor, env.scenario, env)
-    sup.reset()
-    obs, infos = env.reset(seed=seed)
-    recorder.start(seeds=[seed])
-    while env.agents:
-        actions = sup.act(obs, infos)
-        order = np.array([[actions[a] for a in env.possible_agents]])
-        obs, _, _, _, infos = env.step(actions)
-        recorder.record(order, env.engine.reward())
-    trace = recorder.finish().with_header(supervisor=supervisor)
-    env.close()
-    if kb_file is not None:
-        model.close()
-    return trace
-
-
 def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
                   results: dict[str, dict[str, Any]], lstm: dict[str, dict],
                   td_loss: np.ndarray | None) -> list[Path]:
-    """Record the first seed's traces, draw the figures, write the report."""
+    """Load the first seed's traces, run paper_experiment for Fig. 16, draw the figures,
+    write the report."""
     import tempfile
 
+    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
     from hmrcs_marl.eval import plots
     from hmrcs_marl.eval.figures import lstm_loss_figure, td_loss_figure
     from hmrcs_marl.eval.report import Report, ReportFigure, Section, Table, write_report
-    from hmrcs_marl.eval.trace import save_trace
+    from hmrcs_marl.eval.runner import run_episode, trace_file
+    from hmrcs_marl.eval.trace import load_trace
+    from hmrcs_marl.human_models import make_human
 
     seed = seeds[0]
-    traces = {}
+    traces = {config: load_trace(trace_file(out / "traces" / folder, seed))
+              for config, folder in _TRACED.items()}
+    _progress(f"paper_experiment RLTS + ddm + KB, seed {seed} (Fig. 16)")
+    experiment = out / "traces" / f"{_EXPERIMENT}_seed{seed}.npz"
     with tempfile.TemporaryDirectory(prefix="hmrcs_reproduce_kb_") as tmp:
-        for n, (name, (scenario, sup, human, kb)) in enumerate(_TRACES.items()):
-            _progress(f"trace {n + 1}/{len(_TRACES)}: {scenario} {sup.upper()} + {human}"
-                      f"{' + KB' if kb else ''}, seed {seed}")
-            traces[name] = _traced_episode(scenario, sup, human, seed,
-                                           Path(tmp) / f"{name}.sqlite" if kb else None)
-    (out / "traces").mkdir(exist_ok=True)
-    for name, trace in traces.items():
-        save_trace(out / "traces" / f"{name}.npz", trace, force=args.force)
-    fsa, rlts = traces["paper_sim_fsa_ddm"], traces["paper_sim_rlts_ddm_kb"]
+        model = KnowledgeBaseAgent(make_human("ddm"), store=Path(tmp) / "kb.sqlite")
+        run_episode("paper_experiment", "rlts", model, seed, record_trace=experiment,
+                    force=args.force)
+        model.close()
+    traces["experiment"] = load_trace(experiment)
+    fsa, rlts = traces["FSA+ddm"], traces["RLTS+ddm+KB"]
     by_key = {s.key: s for s in plots.FIGURES}
     names = _report_figure_names(td_loss is not None)
     done = 0
@@ -393,7 +375,7 @@ def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
     if td_loss is not None:
         losses.append(figure(by_key["td_loss"].stem, f"Fig. 12: the TD loss of {args.td_loss}.",
                              td_loss_figure(td_loss, f"training run {args.td_loss}")))
-    exp = traces["paper_experiment_rlts_ddm_kb"]
+    exp = traces["experiment"]
     snaps = [figure(by_key["snapshots"].stem,
                     f"Fig. 16: paper_experiment, RLTS + DDM + KB, seed {seed}, at "
                     f"{', '.join(f'{t:g}' for t in PAPER_SNAPSHOTS)} s.",

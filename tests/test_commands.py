@@ -95,8 +95,7 @@ def test_reproduce_writes_the_report_with_table_2_and_every_figure(reproduced):
     for link, data in zip(links, embedded):
         assert base64.b64decode(data) == (out / link).read_bytes()
     assert "Fig. 12 (the RLTS's TD loss) is not drawn" in md  # and says why
-    for n in (1, 2, 3):
-        assert f"report: trace {n}/3" in err
+    assert "report: paper_experiment RLTS + ddm + KB, seed 0 (Fig. 16)" in err
     assert "report: figure 8/8: fig16_snapshots" in err
 
 
@@ -105,21 +104,24 @@ def test_the_report_traces_are_the_table_episodes(reproduced):
     from hmrcs_marl.eval.trace import load_trace
 
     out, text, _ = reproduced
-    for name, config in (("paper_sim_fsa_ddm", "FSA+ddm"),
-                         ("paper_sim_rlts_ddm_kb", "RLTS+ddm+KB")):
-        trace = load_trace(out / "traces" / f"{name}.npz")
+    for folder, config, run_pass in (("paper_sim_fsa_ddm", "FSA+ddm", ""),
+                                     ("paper_sim_rlts_ddm_kb", "RLTS+ddm+KB", ""),
+                                     ("paper_sim_rlts_ddm_kb", "RLTS+ddm+KB 2nd", "_pass2")):
+        trace = load_trace(out / "traces" / folder / f"trace_seed0{run_pass}.npz")
         line = next(ln for ln in text.splitlines() if ln.startswith(f"{config}: robot_1"))
         ((ht, kt),) = ast.literal_eval(line.split("per seed ")[1].split(";")[0])  # seed 0
         assert len(trace.events_of("take_over", "robot_1")) == ht
         assert len(trace.events_of("reload", "robot_1")) == kt
-    exp = load_trace(out / "traces" / "paper_experiment_rlts_ddm_kb.npz")
+    exp = load_trace(out / "traces" / "paper_experiment_rlts_ddm_kb_seed0.npz")
     assert exp.header["scenario"] == "paper_experiment" and exp.header["human"] == "kb+ddm"
+    assert exp.events_of("reload")  # the memory is reloaded in the experiment too
 
 
 @pytest.mark.slow
 def test_plot_draws_the_lstm_loss_of_a_reproduce_knowledge_base(reproduced, tmp_path):
     out = reproduced[0]
-    code, text, err = run("plot", out / "traces" / "paper_sim_fsa_ddm.npz", "--out", tmp_path,
+    code, text, err = run("plot", out / "traces" / "paper_sim_fsa_ddm" / "trace_seed0.npz",
+                          "--out", tmp_path,
                           "--figures", "11", "--kb", out / "kb_fsa" / "kb_seed0.sqlite")
     assert code == 0, err
     assert text.split() == [str(tmp_path / "fig11_lstm_loss.png")]
