@@ -10,7 +10,10 @@ Task supervisors pick every robot's priority order (the env's action):
 * :mod:`~hmrcs_marl.agents.train` — :class:`TrainConfig` and ``train.train(cfg, out)``, the
   training loop behind ``hmrcs train``;
 * :mod:`~hmrcs_marl.agents.learn` — :func:`learn`, the same agents trained on any gymnasium or
-  PettingZoo env (e.g. CartPole).
+  PettingZoo env (e.g. CartPole);
+* :mod:`~hmrcs_marl.agents.ppo` — :class:`PPOSupervisor`, a PPO policy over the priority
+  orders trained by rsl_rl (:func:`train_ppo`, :class:`PPOConfig`,
+  :class:`CategoricalDistribution`).
 
 The knowledge base is not a supervisor: it wraps a human model (any operator) and memorizes
 and reloads its interventions, through the same operator protocol:
@@ -43,6 +46,10 @@ _LAZY = {
     "CheckpointError": ("dqn", "the RLTS"),
     "TrainConfig": ("train", "RLTS training"),
     "learn": ("learn", "DQN training"),
+    "PPOConfig": ("ppo", "the PPO supervisor"),
+    "PPOSupervisor": ("ppo", "the PPO supervisor"),
+    "CategoricalDistribution": ("ppo", "the PPO supervisor"),
+    "train_ppo": ("ppo", "the PPO supervisor"),
     "KnowledgeBaseAgent": ("knowledge_base", "the knowledge base"),
     "KnowledgeBaseConfig": ("knowledge_base", "the knowledge base"),
     "MemoryIndex": ("knowledge_base", "the knowledge base"),
@@ -62,7 +69,8 @@ def __getattr__(name: str) -> Any:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     module, what = _LAZY[name]
     if what is not None:
-        require_rl(what, ("torch", "rsl_rl") if module in ("dqn", "train", "learn") else ("torch",))
+        needs_rsl_rl = module in ("dqn", "train", "learn", "ppo")
+        require_rl(what, ("torch", "rsl_rl") if needs_rsl_rl else ("torch",))
     value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
     globals()[name] = value  # later look-ups skip this function
     return value

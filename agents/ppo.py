@@ -1,0 +1,378 @@
+"""A PPO task supervisor over priority orders, trained by rsl_rl's own PPO and runner.
+
+rsl_rl (≥ 6) samples actions from a :class:`rsl_rl.modules.Distribution`; its distributions are
+continuous. The priority order is discrete, so :class:`CategoricalDistribution` follows that
+interface for a categorical over the K orders: the actor MLP outputs K logits, the action is the
+order's index (a ``[N, 1]`` float tensor, as rsl_rl stores actions),
+
+    π(b | s) = softmax(logits(s))_b,   H = −Σ_b π_b log π_b,
+    KL(old ‖ new) = Σ_b π_old,b (log π_old,b − log π_new,b),
+
+and the deterministic output is ``argmax_b logits``. It is used through rsl_rl's model
+configuration (``actor.distribution_cfg``), not a fork of PPO.
+
+:func:`train_ppo` runs ``rsl_rl.runners.OnPolicyRunner`` on
+:class:`~hmrcs_marl.envs.rsl_rl.RslRlVecEnv` (one rsl_rl env per (world, robot), shared
+parameters; the critic sees the robot's observation and the global state) with
+:class:`PPOConfig`'s settings, validated before rsl_rl gets a copy (rsl_rl mutates the dict it is
+given and ignores misspelt keys). It writes rsl_rl's ``model_N.pt`` checkpoints and TensorBoard
+logs into the run folder, and ``supervisor.pt``: the actor alone, which
+:class:`PPOSupervisor` loads — a supervisor like the FSA and the RLTS (``reset``, ``act``,
+``act_batch``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import io
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from rsl_rl.modules.distribution import Distribution
+from torch import nn
+from torch.distributions import Categorical
+
+from hmrcs_marl.agents.dqn import _intra_op_threads
+
+__all__ = ["CategoricalDistribution", "PPOConfig", "PPOSupervisor", "train_ppo",
+           "SUPERVISOR_FORMAT"]
+
+SUPERVISOR_FORMAT = "hmrcs-ppo-supervisor"
+
+
+class CategoricalDistribution(Distribution):
+    """A categorical over ``num_categories`` choices for each of ``output_dim`` actions (here
+    one: the priority order), in rsl_rl's :class:`~rsl_rl.modules.Distribution` interface.
+
+    Args:
+        output_dim: actions per step (the env's ``num_actions``; 1 for one order).
+        num_categories: choices per action (the number of priority orders).
+    """
+
+    def __init__(self, output_dim: int, num_categories: int) -> None:
+        super().__init__(output_dim)
+        if isinstance(num_categories, bool) or not isinstance(num_categories, int) \
+                or num_categories < 2:
+            raise ValueError(f"CategoricalDistribution: num_categories: expected an integer "
+                             f">= 2, got {num_categories!r}")
+        self.num_categories = num_categories
+        self._distribution: Categorical | None = None
+        Categorical.set_default_validate_args(False)
+
+    def _logits(self, mlp_output: torch.Tensor) -> torch.Tensor:
+        """``[..., output_dim · K]`` → ``[..., output_dim, K]``."""
+        return mlp_output.unflatten(-1, (self.output_dim, self.num_categories))
+
+    def update(self, mlp_output: torch.Tensor) -> None:
+        self._distribution = Categorical(logits=self._logits(mlp_output))
+
+    def sample(self) -> torch.Tensor:
+        return self._distribution.sample().to(torch.float32)  # [N, output_dim] indices
+
+    def deterministic_output(self, mlp_output: torch.Tensor) -> torch.Tensor:
+        return self._logits(mlp_output).argmax(-1).to(torch.float32)
+
+    def as_deterministic_output_module(self) -> nn.Module:
+        return _ArgmaxOutput(self.output_dim, self.num_categories)
+
+    @property
+    def input_dim(self) -> int:
+        return self.output_dim * self.num_categories
+
+    @property
+    def mean(self) -> torch.Tensor:
+        """The expected index (for logging only; the mode is ``deterministic_output``)."""
+        p = self._distribution.probs
+        return (p * torch.arange(self.num_categories, dtype=p.dtype, device=p.device)).sum(-1)
+
+    @property
+    def std(self) -> torch.Tensor:
+        """The index's standard deviation (rsl_rl logs its mean as the policy's spread)."""
+        p = self._distribution.probs
+        k = torch.arange(self.num_categories, dtype=p.dtype, device=p.device)
+        return ((p * k.pow(2)).sum(-1) - self.mean.pow(2)).clamp_min(0).sqrt()
+
+    @property
+    def entropy(self) -> torch.Tensor:
+        return self._distribution.entropy().sum(dim=-1)
+
+    @property
+    def params(self) -> tuple[torch.Tensor, ...]:
+        return (self._distribution.logits,)  # normalised log-probabilities [N, output_dim, K]
+
+    def log_prob(self, outputs: torch.Tensor) -> torch.Tensor:
+        return self._distribution.log_prob(outputs.round().long()).sum(dim=-1)
+
+    def kl_divergence(self, old_params: tuple[torch.Tensor, ...],
+                      new_params: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        old, new = old_params[0], new_params[0]  # log-probabilities
+        return (old.exp() * (old - new)).sum(-1).sum(-1)
+
+
+class _ArgmaxOutput(nn.Module):
+    """Export form of :meth:`CategoricalDistribution.deterministic_output`."""
+
+    def __init__(self, output_dim: int, num_categories: int):
+        super().__init__()
+        self.output_dim, self.num_categories = output_dim, num_categories
+
+    def forward(self, mlp_output: torch.Tensor) -> torch.Tensor:
+        logits = mlp_output.unflatten(-1, (self.output_dim, self.num_categories))
+        return logits.argmax(-1).to(torch.float32)
+
+
+# ---------------------------------------------------------------------- configuration
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """How to train the PPO supervisor (rsl_rl's PPO and runner settings)."""
+
+    scenario: str = "paper_sim"
+    """Scenario name or path."""
+    human: str = "scripted"
+    """Human model during training."""
+    num_worlds: int = 32
+    """Worlds stepped together (each adds one rsl_rl env per robot)."""
+    max_cycles: int | None = None
+    """Episode length in steps (None: the scenario's horizon)."""
+    iterations: int = 100
+    """rsl_rl learning iterations (each collects num_steps_per_env steps of every env)."""
+    num_steps_per_env: int = 64
+    """Rollout length per iteration."""
+    hidden_dims: tuple[int, ...] = (64, 64)
+    """Actor and critic MLP hidden layers."""
+    learning_rate: float = 3e-4
+    """Adam learning rate (adapted to desired_kl by rsl_rl's adaptive schedule)."""
+    entropy_coef: float = 0.01
+    """Entropy bonus."""
+    gamma: float = 0.99
+    """Discount factor."""
+    lam: float = 0.95
+    """GAE λ."""
+    num_learning_epochs: int = 4
+    """PPO epochs per iteration."""
+    num_mini_batches: int = 4
+    """Mini-batches per epoch."""
+    desired_kl: float = 0.01
+    """Target KL of the adaptive learning-rate schedule."""
+    switch_penalty: float = 1.0
+    """reward.switch_penalty during training (an extension; 0 = the paper's reward)."""
+    save_interval: int = 50
+    """Iterations between rsl_rl checkpoints."""
+    seed: int = 0
+    """Seeds the worlds and torch (weights, sampling)."""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Further rsl_rl ``algorithm`` keys (checked against PPO's arguments)."""
+
+    def __post_init__(self) -> None:
+        def fail(name: str, want: str) -> None:
+            raise ValueError(f"PPOConfig: {name}: expected {want}, got {getattr(self, name)!r}")
+
+        def is_int(v: Any) -> bool:
+            return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+        for name in ("num_worlds", "iterations", "num_steps_per_env", "num_learning_epochs",
+                     "num_mini_batches", "save_interval"):
+            if not is_int(getattr(self, name)) or getattr(self, name) < 1:
+                fail(name, "a positive integer")
+        if not is_int(self.seed) or self.seed < 0:
+            fail("seed", "a non-negative integer")
+        if self.max_cycles is not None and (not is_int(self.max_cycles) or self.max_cycles < 1):
+            fail("max_cycles", "a positive integer or None")
+        if (not isinstance(self.hidden_dims, (tuple, list)) or not self.hidden_dims
+                or any(not is_int(h) or h < 1 for h in self.hidden_dims)):
+            fail("hidden_dims", "a non-empty list of positive integers")
+        for name, lo, hi in (("learning_rate", 0, math.inf), ("entropy_coef", 0, math.inf),
+                             ("gamma", 0, 1), ("lam", 0, 1), ("desired_kl", 0, math.inf),
+                             ("switch_penalty", 0, math.inf)):
+            v = getattr(self, name)
+            if (isinstance(v, bool) or not isinstance(v, (int, float))
+                    or not math.isfinite(v) or not lo <= v <= hi
+                    or (name in ("learning_rate", "desired_kl") and v == 0)):
+                fail(name, f"a number in [{lo}, {hi}]")
+        known = {p for p in _ppo_arguments()} - set(_ALGORITHM_KEYS)
+        unknown = sorted(set(self.extra) - known)
+        if unknown:
+            raise ValueError(f"PPOConfig: extra: unknown rsl_rl PPO key(s) "
+                             f"{', '.join(unknown)} (expected: {', '.join(sorted(known))})")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> PPOConfig:
+        """From a table (e.g. a ``ppo.toml``), rejecting unknown keys by name."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"{source}: unknown key(s) {', '.join(unknown)} (expected: "
+                             f"{', '.join(sorted(names))})")
+        data = dict(data)
+        if "hidden_dims" in data and isinstance(data["hidden_dims"], list):
+            data["hidden_dims"] = tuple(data["hidden_dims"])
+        try:
+            return cls(**data)
+        except ValueError as err:
+            raise ValueError(f"{source}: {err}") from None
+
+    def rsl_rl_config(self, num_orders: int) -> dict[str, Any]:
+        """A fresh rsl_rl train config (a new dict each call: rsl_rl mutates it)."""
+        model = {"hidden_dims": list(self.hidden_dims), "activation": "elu",
+                 "obs_normalization": True}
+        return copy.deepcopy({
+            "num_steps_per_env": self.num_steps_per_env, "save_interval": self.save_interval,
+            "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+            "run_name": "", "logger": "tensorboard", "multi_gpu": None,
+            "algorithm": {"class_name": "PPO", "learning_rate": self.learning_rate,
+                          "entropy_coef": self.entropy_coef, "gamma": self.gamma,
+                          "lam": self.lam, "num_learning_epochs": self.num_learning_epochs,
+                          "num_mini_batches": self.num_mini_batches,
+                          "desired_kl": self.desired_kl, "schedule": "adaptive",
+                          **self.extra},
+            "actor": {"class_name": "MLPModel", **model,
+                      "distribution_cfg": {
+                          "class_name": "hmrcs_marl.agents.ppo:CategoricalDistribution",
+                          "num_categories": num_orders}},
+            "critic": {"class_name": "MLPModel", **model},
+        })
+
+
+#: PPOConfig fields that fill rsl_rl's ``algorithm`` table (``extra`` may not repeat them).
+_ALGORITHM_KEYS = ("learning_rate", "entropy_coef", "gamma", "lam", "num_learning_epochs",
+                   "num_mini_batches", "desired_kl", "schedule")
+
+
+def _ppo_arguments() -> list[str]:
+    import inspect
+
+    from rsl_rl.algorithms import PPO
+
+    skip = {"self", "actor", "critic", "storage", "device", "multi_gpu_cfg"}
+    return [p for p in inspect.signature(PPO.__init__).parameters if p not in skip]
+
+
+# ---------------------------------------------------------------------- training
+
+
+def train_ppo(cfg: PPOConfig, out: str | Path, *, force: bool = False,
+              progress: bool = False) -> Path:
+    """Train the PPO supervisor with rsl_rl's ``OnPolicyRunner`` (module docstring); returns
+    the path of ``out/supervisor.pt``.
+
+    Raises:
+        OutputError: ``out`` already holds a supervisor and ``force`` is not given, or is a
+            file.
+    """
+    from rsl_rl.runners import OnPolicyRunner
+
+    from hmrcs_marl.envs.rsl_rl import RslRlVecEnv
+    from hmrcs_marl.fileio import OutputError
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: is a file, expected a run folder")
+    if (out / "supervisor.pt").exists() and not force:
+        raise OutputError(f"{out}: holds a PPO run (supervisor.pt); pass --force to train "
+                          "again from scratch")
+    torch.manual_seed(cfg.seed)
+    env = RslRlVecEnv(cfg.num_worlds, cfg.scenario, cfg.human, cfg.max_cycles, seed=cfg.seed,
+                      reward__switch_penalty=cfg.switch_penalty)
+    out.mkdir(parents=True, exist_ok=True)
+    # one intra-op thread: these networks are far too small for parallel kernels to pay, and
+    # on a busy machine each waits for a descheduled thread (measured: 0.75 s against 10.7 s
+    # an iteration of 32 worlds on 2 loaded cores)
+    with _intra_op_threads(1), contextlib.redirect_stdout(
+            sys.stdout if progress else io.StringIO()):  # rsl_rl prints every iteration
+        runner = OnPolicyRunner(env, cfg.rsl_rl_config(env.num_orders), log_dir=str(out),
+                                device="cpu")
+        runner.learn(cfg.iterations)
+        runner.save(str(out / f"model_{cfg.iterations}.pt"))
+    return save_supervisor(runner.alg.actor, env, cfg, out / "supervisor.pt")
+
+
+def save_supervisor(actor: nn.Module, env: Any, cfg: PPOConfig, path: Path) -> Path:
+    """``supervisor.pt``: the actor's weights and what rebuilds it, written atomically."""
+    from hmrcs_marl import __version__
+    from hmrcs_marl.fileio import atomic_write
+
+    state = {"format": SUPERVISOR_FORMAT, "version": 1, "package_version": __version__,
+             "scenario": env.scenario.name,
+             "obs_dim": int(env.get_observations()["policy"].shape[1]),
+             "num_orders": env.num_orders, "hidden_dims": list(cfg.hidden_dims),
+             "config": {k: (list(v) if isinstance(v, tuple) else v)
+                        for k, v in dataclasses.asdict(cfg).items()},
+             "actor": {k: v.detach().clone() for k, v in actor.state_dict().items()}}
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    atomic_write(path, buffer.getvalue())
+    return path
+
+
+# ---------------------------------------------------------------------- the supervisor
+
+
+class PPOSupervisor:
+    """The trained PPO actor as a task supervisor: greedy (argmax) orders for every robot.
+
+    ``act(observations, infos)`` (PettingZoo dicts ``robot_i`` → obs) and ``act_batch(obs
+    [W, R, D]) -> [W, R]``. Load one with :meth:`load`.
+    """
+
+    def __init__(self, actor: nn.Module, obs_dim: int, num_orders: int):
+        self.actor, self.obs_dim, self.num_orders = actor.eval(), obs_dim, num_orders
+
+    @classmethod
+    def load(cls, path: str | Path, obs_dim: int | None = None) -> PPOSupervisor:
+        """Load ``supervisor.pt``; ``obs_dim``: check it fits the env's observation.
+
+        Raises:
+            ValueError: not a PPO supervisor file, or made for another observation layout.
+        """
+        from rsl_rl.models import MLPModel
+        from tensordict import TensorDict
+
+        p = str(path)
+        try:
+            state = torch.load(p, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise ValueError(f"{p}: no such PPO supervisor file") from None
+        except Exception as err:
+            raise ValueError(f"{p}: not a readable PPO supervisor ({type(err).__name__})"
+                             ) from None
+        if not isinstance(state, dict) or state.get("format") != SUPERVISOR_FORMAT:
+            raise ValueError(f"{p}: format: not an {SUPERVISOR_FORMAT} file")
+        d, k = state["obs_dim"], state["num_orders"]
+        if obs_dim is not None and obs_dim != d:
+            raise ValueError(f"{p}: obs_dim: the supervisor was made for {d}, the env has "
+                             f"{obs_dim}")
+        obs = TensorDict({"policy": torch.zeros(1, d)}, batch_size=[1])
+        actor = MLPModel(obs, {"actor": ["policy"]}, "actor", 1,
+                         hidden_dims=state["hidden_dims"], activation="elu",
+                         obs_normalization=True,
+                         distribution_cfg={"class_name": CategoricalDistribution,
+                                           "num_categories": k})
+        actor.load_state_dict(state["actor"])
+        return cls(actor, d, k)
+
+    def reset(self) -> None:
+        """Supervisor protocol: nothing to clear between episodes."""
+
+    def act_batch(self, obs: np.ndarray) -> np.ndarray:
+        from tensordict import TensorDict
+
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        W, R, D = x.shape
+        with torch.inference_mode():
+            out = self.actor(TensorDict({"policy": x.reshape(W * R, D)}, batch_size=[W * R]))
+        return out.reshape(W, R).long().numpy()
+
+    def act(self, observations: dict[str, Any], infos: Any = None) -> dict[str, int]:
+        names = sorted(observations, key=lambda a: int(str(a).rpartition("_")[2]))
+        obs = np.stack([observations[a] for a in names])[None]
+        orders = self.act_batch(obs)[0]
+        return {a: int(o) for a, o in zip(names, orders)}

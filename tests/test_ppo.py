@@ -1,0 +1,119 @@
+"""The PPO supervisor through rsl_rl: the categorical distribution in rsl_rl's interface, the
+rsl_rl vector env (policy and critic groups, dones, time-outs, the operator-driven flag), the
+global state, training with OnPolicyRunner and the supervisor it writes."""
+
+import numpy as np
+import pytest
+import torch
+from rsl_rl.modules.distribution import Distribution
+from torch.distributions import Categorical
+
+from hmrcs_marl.agents.ppo import CategoricalDistribution, PPOConfig, PPOSupervisor, train_ppo
+from hmrcs_marl.envs._state import global_state, state_bounds, state_size
+from hmrcs_marl.envs.rsl_rl import RslRlVecEnv
+from hmrcs_marl.envs.vector import HMRCSVectorEnv
+from hmrcs_marl.fileio import OutputError
+
+
+def test_categorical_distribution_follows_rsl_rl_and_torch():
+    dist = CategoricalDistribution(1, 3)
+    assert isinstance(dist, Distribution) and dist.input_dim == 3
+    logits = torch.tensor([[2.0, 0.0, -1.0], [0.0, 0.0, 0.0]])
+    dist.update(logits)
+    ref = Categorical(logits=logits)
+    torch.manual_seed(0)
+    sample = dist.sample()
+    assert sample.shape == (2, 1) and sample.dtype == torch.float32
+    assert set(sample.flatten().tolist()) <= {0.0, 1.0, 2.0}
+    actions = torch.tensor([[0.0], [2.0]])
+    assert torch.allclose(dist.log_prob(actions), ref.log_prob(actions[:, 0].long()))
+    assert torch.allclose(dist.entropy, ref.entropy())
+    assert dist.deterministic_output(logits).tolist() == [[0.0], [0.0]]
+    assert dist.as_deterministic_output_module()(logits).tolist() == [[0.0], [0.0]]
+    same = dist.kl_divergence(dist.params, dist.params)
+    assert torch.allclose(same, torch.zeros(2))
+    dist2 = CategoricalDistribution(1, 3)
+    dist2.update(torch.tensor([[0.0, 2.0, -1.0], [0.0, 0.0, 0.0]]))
+    kl = dist.kl_divergence(dist.params, dist2.params)
+    ref_kl = torch.distributions.kl_divergence(ref, Categorical(
+        logits=torch.tensor([[0.0, 2.0, -1.0], [0.0, 0.0, 0.0]])))
+    assert torch.allclose(kl, ref_kl) and kl[0] > 0
+    with pytest.raises(ValueError, match="num_categories: expected an integer >= 2"):
+        CategoricalDistribution(1, 1)
+
+
+@pytest.mark.parametrize("scenario", ["paper_sim", "paper_experiment"])
+def test_global_state_stays_in_its_bounds(scenario):
+    venv = HMRCSVectorEnv(4, scenario=scenario, max_cycles=300)
+    low, high = state_bounds(venv.scenario, 300)
+    assert low.shape == (state_size(venv.scenario),) and np.isfinite(low).all()
+    venv.reset(seed=0)
+    rng = np.random.default_rng(0)
+    unclipped = (np.full_like(low, -np.inf), np.full_like(high, np.inf))
+    for _ in range(300):
+        venv.step(rng.integers(0, venv.single_action_space.n, (4, 3)))
+        raw = global_state(venv.engine, *unclipped)
+        assert ((raw >= low) & (raw <= high)).all()  # in bounds without the clip
+    state = global_state(venv.engine, low, high)
+    assert state.dtype == np.float32 and state.shape == (4, low.size)
+    per_robot = (low.size - 1) // 3
+    assert np.array_equal(state[:, 1:3], venv.engine.world.position[:, 0].astype(np.float32))
+    assert np.array_equal(state[:, 1 + per_robot:3 + per_robot],
+                          venv.engine.world.position[:, 1].astype(np.float32))
+
+
+def test_rsl_rl_env_groups_dones_time_outs_and_the_operator_flag():
+    """Order 0 (MT first) for robot_2: it collides at step 675 (paper_sim ends a robot's
+    episode on a collision); the worlds are truncated at 1100; with order 1 (OT first) the
+    scripted human takes robots 0 and 1 over."""
+    env = RslRlVecEnv(2, max_cycles=1100, seed=0)
+    obs = env.get_observations()
+    d = obs["policy"].shape[1]
+    assert obs["policy"].shape == (6, d) and obs["critic"].shape == (6, d + 70)
+    assert env.num_envs == 6 and env.num_actions == 1
+    driven_rows, events = set(), []
+    for t in range(1100):
+        obs, rew, dones, extras = env.step(torch.tensor([[1.0], [1.0], [0.0]] * 2))
+        driven_rows |= set(np.flatnonzero(extras["operator_driven"].numpy()).tolist())
+        if dones.any():
+            events.append((t + 1, np.flatnonzero(dones.numpy()).tolist(),
+                           np.flatnonzero(extras["time_outs"].numpy()).tolist(),
+                           "/episode/return" in extras["log"]))
+    assert events[0] == (675, [2, 5], [], False)  # terminated: done, not a time-out
+    assert all(e[1:] == ([2, 5], [], False) for e in events[1:-1])  # done until the reset
+    assert events[-1] == (1100, [0, 1, 2, 3, 4, 5], [0, 1, 3, 4], True)
+    assert (env.episode_length_buf == 0).all()
+    assert driven_rows == {0, 1, 3, 4}  # robots 0 and 1 of both worlds (rows w·3 + r)
+    with pytest.raises(ValueError, match=r"order indices in \[0, 3\)"):
+        env.step(torch.full((6, 1), 7.0))
+
+
+def test_ppo_config_is_validated_and_rsl_rl_gets_a_copy():
+    with pytest.raises(ValueError, match="PPOConfig: iterations: expected a positive integer"):
+        PPOConfig(iterations=0)
+    with pytest.raises(ValueError, match="unknown rsl_rl PPO key.*clip_parm"):
+        PPOConfig(extra={"clip_parm": 0.1})
+    with pytest.raises(ValueError, match="ppo.toml: unknown key.*itarations"):
+        PPOConfig.from_dict({"itarations": 3}, source="ppo.toml")
+    cfg = PPOConfig(extra={"clip_param": 0.1})
+    first = cfg.rsl_rl_config(3)
+    first["algorithm"]["learning_rate"] = 1.0  # as rsl_rl does to the dict it gets
+    assert cfg.rsl_rl_config(3)["algorithm"]["learning_rate"] == cfg.learning_rate
+    assert cfg.rsl_rl_config(3)["algorithm"]["clip_param"] == 0.1
+
+
+@pytest.mark.slow
+def test_train_ppo_writes_a_supervisor_that_acts(tmp_path):
+    cfg = PPOConfig(num_worlds=2, iterations=2, num_steps_per_env=16, max_cycles=40)
+    path = train_ppo(cfg, tmp_path / "run")
+    assert path.is_file() and (tmp_path / "run" / "model_2.pt").is_file()
+    assert list((tmp_path / "run").glob("events.out.tfevents.*"))  # TensorBoard
+    sup = PPOSupervisor.load(path, obs_dim=RslRlVecEnv(1).get_observations()["policy"].shape[1])
+    venv = HMRCSVectorEnv(2, max_cycles=40)
+    obs, _ = venv.reset(seed=0)
+    orders = sup.act_batch(obs)
+    assert orders.shape == (2, 3) and orders.min() >= 0 and orders.max() < 3
+    with pytest.raises(OutputError, match="holds a PPO run"):
+        train_ppo(cfg, tmp_path / "run")
+    with pytest.raises(ValueError, match="obs_dim: the supervisor was made for"):
+        PPOSupervisor.load(path, obs_dim=5)
