@@ -3,43 +3,35 @@ numbers (read back from the matplotlib artists), every figure command writes its
 input is refused before any file is written.
 
 The traces are real: short paper_sim episodes (30 s, long enough for robot_1's first
-take-over) recorded by the trace recorder, not arrays made up for the test.
+take-over) traced by the runner and read back with ``load_trace``, not arrays made up for the
+test.
 """
 
 import contextlib
 import io
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hmrcs_marl.cli import main
-from hmrcs_marl.config import load_scenario
 from hmrcs_marl.eval import plots
 from hmrcs_marl.eval.figures import lstm_loss_figure, read_td_loss, td_loss_figure
-from hmrcs_marl.eval.runner import make_supervisor
-from hmrcs_marl.eval.trace import TraceRecorder, save_trace
+from hmrcs_marl.eval.runner import run_episode
+from hmrcs_marl.eval.trace import load_trace, save_trace
 
 STEPS = 600  # 30 s at 20 Hz: robot_1's first take-over is at about 22 s
 
 
 def record(supervisor="fsa", human="ddm", seed=0, steps=STEPS, **overrides):
-    """One real episode of paper_sim, traced (supervisor named in the header)."""
-    from hmrcs_marl.envs import hmrcs_v0
-
-    env = hmrcs_v0.parallel_env(scenario=load_scenario("paper_sim"), human=human,
-                                max_cycles=steps, **overrides)
-    recorder = TraceRecorder(env.engine, [0], human=human)
-    sup = make_supervisor(supervisor, env.scenario, env)
-    sup.reset()
-    obs, infos = env.reset(seed=seed)
-    recorder.start(seeds=[seed])
-    while env.agents:
-        actions = sup.act(obs, infos)
-        order = np.array([[actions[a] for a in env.possible_agents]])
-        obs, _, _, _, infos = env.step(actions)
-        recorder.record(order, env.engine.reward())
-    env.close()
-    return recorder.finish().with_header(supervisor=supervisor)
+    """One real paper_sim episode, traced by the runner (``run_episode(record_trace=...)``)
+    and read back from its file."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "trace.npz"
+        run_episode("paper_sim", supervisor, human, seed, record_trace=path, max_cycles=steps,
+                    **overrides)
+        return load_trace(path)
 
 
 @pytest.fixture(scope="module")
@@ -317,8 +309,6 @@ def test_plot_never_overwrites_without_force(trace_files, tmp_path):
 
 
 def test_docs_list_every_figure_file():
-    from pathlib import Path
-
     doc = (Path(__file__).parents[1] / "docs" / "figures.md").read_text()
     for spec in plots.FIGURES:
         assert f"`{spec.stem}.png`" in doc, spec.stem
