@@ -7,6 +7,7 @@ rl        the RLTS, its training, the knowledge base       torch, rsl_rl, tensor
 sweep     ``hmrcs sweep report`` / ``export --parquet``    scipy, rliable, pyarrow
 ray       ``hmrcs sweep run --backend ray``                ray
 video     ``--video`` (MP4 through ffmpeg; GIF)            imageio, imageio_ffmpeg
+rllib     RLlib's PettingZoo wrapper and PPO (recipe)      ray.rllib
 ========  ==============================================  ===================================
 """
 
