@@ -92,9 +92,12 @@ Arguments
 ``scenario`` (name, path or :class:`~hmrcs_marl.config.Scenario`, default ``"paper_sim"``),
 ``human`` (``"scripted"``, ``"ddm"``, ``"recorded:FILE"``, a registered name, or an operator
 object; default: the scenario's ``human.model``), ``record_humans`` (a path: every human
-intervention is written there in the recorded-human format), ``max_cycles``,
-``render_mode`` (``"human"`` or ``"rgb_array"``), ``filter_factory`` (per-robot filterpy
-filters instead of the batched Kalman filter), and scenario overrides as
+intervention is written there in the recorded-human format), ``record_trace`` (True: record
+the episode; ``env.trace()`` returns its :class:`~hmrcs_marl.eval.trace.Trace`, rows so far;
+``docs/traces.md``), ``max_cycles``, ``render_mode`` (``"human"`` or ``"rgb_array"``: frames
+drawn from the episode's trace, so a render mode turns recording on;
+:mod:`hmrcs_marl.envs.rendering`), ``filter_factory`` (per-robot filterpy filters instead of
+the batched Kalman filter), and scenario overrides as
 ``section__field=value`` (e.g. ``safety__d_safe=2.0``; numpy numbers are accepted).
 ``reset(seed=...)``: None, a non-negative integer, a one-element list of one, or a
 ``np.random.SeedSequence``. Each bad argument (a negative, float, string or bool seed, a bool

@@ -427,25 +427,14 @@ def trace_events(arrays: dict[str, np.ndarray], header: dict[str, Any],
 
 
 # --------------------------------------------------------------------------- recording
-#: The arrays copied from the engine at every recorded row: name → a function of (engine,
-#: selected worlds) that returns the rows ``[worlds, robots, ...]`` (``t``, ``action``,
-#: ``reward``, ``ddm_evidence``, ``failed_reload`` and ``obstacle_distance`` are special).
-_STATE = {
-    "position": lambda e: e.world.position,
-    "estimated_position": lambda e: e.world.est_position,
-    "desired_position": lambda e: e.world.desired_position,
-    "velocity": lambda e: e.world.velocity,
-    "mode": lambda e: e.prev_mode,
-    "operator_state": lambda e: e.status,
-    "tracking_error": lambda e: e.world.true_tracking_error,
-    "decision_information": lambda e: e.world.decision_information,
-    "in_distress": lambda e: e.in_distress,
-    "help_requested": lambda e: e.help_requested,
-    "collided": lambda e: e.world.collided,
-    "alive": lambda e: e.world.alive,
-    "min_obstacle_distance": lambda e: e.world.min_obstacle_distance,
-    "potential": lambda e: e.world.potential,
-}
+#: The arrays copied as they are from the engine at every recorded row, in the order of
+#: :meth:`TraceRecorder._sources` (``obstacle_distance``, ``action`` and ``reward`` are
+#: computed from the engine's arrays).
+_COPIED = ("t", "position", "estimated_position", "desired_position", "velocity", "mode",
+           "operator_state", "tracking_error", "decision_information", "in_distress",
+           "help_requested", "collided", "alive", "min_obstacle_distance", "potential",
+           "ddm_evidence", "failed_reload")
+assert set(_COPIED) | {"obstacle_distance", "action", "reward"} == set(ARRAYS)
 _DTYPES = {"f": np.float64, "i": np.int64, "b": np.bool_}
 
 
@@ -475,8 +464,6 @@ class TraceRecorder:
         self.engine, self.human = engine, human
         self.worlds = np.array(ws, dtype=np.int64)  # [Wt]
         n = len(ws)
-        contiguous = ws == list(range(ws[0], ws[0] + n))
-        self._sel = slice(ws[0], ws[0] + n) if contiguous else self.worlds
         R, O = engine.num_robots, engine.world.num_obstacles
         self.capacity = T = engine.max_cycles + 1
         sizes = {"T": T, "R": R, "O": O}
@@ -489,53 +476,49 @@ class TraceRecorder:
         self.episode = np.full(n, -1, dtype=np.int64)
         self.seeds: list[Any] = [None] * n
         self._all = np.arange(n)
-        self._nan_row = np.full((n, R), np.nan)
-        self._false_row = np.zeros((n, R), dtype=bool)
+        self._copied = [self._buf[name] for name in _COPIED]
+        self._no_evidence = np.full((W, R), np.nan)  # (a human that is not a DDM)
+        self._no_failure = np.zeros((W, R), dtype=bool)  # (no knowledge base)
         self._header = trace_header(engine.scenario)  # (the scenario's part, computed once)
 
     # ------------------------------------------------------------------ the rows
+    def _sources(self) -> list[np.ndarray]:
+        """The engine's current ``[W, R, ...]`` arrays (``[W]`` for the time), in
+        :data:`_COPIED` order (read, never written)."""
+        e, w = self.engine, self.engine.world
+        info = e.command_info
+        return [w.time, w.position, w.est_position, w.desired_position, w.velocity,
+                e.prev_mode, e.status, w.true_tracking_error, w.decision_information,
+                e.in_distress, e.help_requested, w.collided, w.alive, w.min_obstacle_distance,
+                w.potential, info.get("ddm_evidence", self._no_evidence),
+                info.get("failed_reload", self._no_failure)]
+
     def _write(self, js: np.ndarray, actions: np.ndarray | None,
                rewards: np.ndarray | None) -> None:
         """Write the current state of the traced worlds ``js`` (positions in ``worlds``) into
-        their next rows; ``actions``/``rewards`` ``[W, R]`` of the step (None at a reset)."""
-        eng, sel, buf = self.engine, self._sel, self._buf
-        rows = self.rows[js]
-        if len(js) == len(self.worlds):  # every traced world (the common case)
-            pick = slice(None)
+        their next rows; ``actions``/``rewards`` ``[W, R]`` of the step (None at a reset):
+        one copy per array, of the traced rows only."""
+        buf, w = self._buf, self.engine.world
+        if len(self.worlds) == 1:  # one traced world: plain indexing, the cheapest copies
+            at, prev_at, ws = (int(self.rows[0]), 0), (int(self.rows[0]) - 1, 0), int(
+                self.worlds[0])
         else:
-            pick = js
-        if len(self.worlds) == 1:  # one world: plain indexing (the cheapest copies)
-            at = (int(rows[0]), 0)
-        else:
-            at = (rows, js)
-
-        def put(name: str, value: np.ndarray) -> None:
-            buf[name][at] = value[pick] if len(self.worlds) > 1 else value[0]
-
-        put("t", eng.world.time[sel])
-        for name, get in _STATE.items():
-            put(name, get(eng)[sel])
-        w = eng.world
-        put("obstacle_distance", np.where(w.detected[sel], w.true_obstacle_distance[sel],
-                                          np.nan))
-        info = eng.command_info
-        put("ddm_evidence", info["ddm_evidence"][sel] if "ddm_evidence" in info
-            else self._nan_row)
-        put("failed_reload", info["failed_reload"][sel] if "failed_reload" in info
-            else self._false_row)
-        if actions is None:
-            put("action", np.full(self._nan_row.shape, -1, dtype=np.int64))
-            put("reward", self._nan_row)
-        else:
-            # a robot stopped before the step has no order and no reward (as in hmrcs_v0)
-            prev = buf["alive"][(rows - 1, js) if len(self.worlds) > 1 else (int(rows[0]) - 1, 0)]
-            a, r = np.asarray(actions)[sel], np.asarray(rewards)[sel]
-            if len(self.worlds) > 1:
-                a, r = a[pick], r[pick]
+            rows, ws = self.rows[js], self.worlds[js]
+            if len(js) == len(self.worlds) and (rows == rows[0]).all():  # in step: one row
+                at, prev_at = int(rows[0]), int(rows[0]) - 1
             else:
-                a, r = a[0], r[0]
-            buf["action"][at] = np.where(prev, a, -1)
-            buf["reward"][at] = np.where(prev, r, np.nan)
+                at, prev_at = (rows, js), (rows - 1, js)
+        for out, src in zip(self._copied, self._sources()):
+            out[at] = src[ws]
+        buf["obstacle_distance"][at] = np.where(w.detected[ws], w.true_obstacle_distance[ws],
+                                                np.nan)
+        if actions is None:
+            buf["action"][at] = -1
+            buf["reward"][at] = np.nan
+        else:  # a robot stopped before the step has no order and no reward (as in hmrcs_v0)
+            prev = buf["alive"][prev_at]
+            buf["action"][at] = np.where(prev, np.asarray(actions)[ws], -1)
+            buf["reward"][at] = np.where(prev, np.asarray(rewards)[ws], np.nan)
         self.rows[js] += 1
 
     def start(self, worlds: np.ndarray | None = None, seeds: list[Any] | None = None) -> None:
