@@ -128,6 +128,18 @@ def test_plot_draws_the_lstm_loss_of_a_reproduce_knowledge_base(reproduced, tmp_
     assert (tmp_path / "fig11_lstm_loss.png").stat().st_size > 5000
 
 
+def test_reproduce_refuses_a_bad_td_loss_before_any_episode(tmp_path):
+    bad = tmp_path / "td_loss.csv"
+    bad.write_text("step,loss\n1,2\n")
+    code, text, err = run("reproduce", "--seeds", "0", "--out", tmp_path / "out",
+                          "--td-loss", bad)
+    assert code == 2 and text == "" and "%|" not in err
+    assert f"{bad}:1: expected the header 'grad_step,td_loss'" in err
+    assert not (tmp_path / "out").exists()
+    code, _, err = run("reproduce", "--no-report", "--td-loss", bad, "--out", tmp_path / "out")
+    assert code == 2 and "--td-loss: only for the report" in err
+
+
 @pytest.fixture
 def kb_file(reproduced, tmp_path):
     """A copy of the FSA run's knowledge base (one HT memorized, one LSTM trained)."""

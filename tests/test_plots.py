@@ -291,6 +291,8 @@ def test_plot_refuses_bad_input_before_writing(trace_files, tmp_path):
         assert message in err and err.startswith("hmrcs plot: error:"), err
         assert len(err.strip().splitlines()) == 1
         assert not out.exists()
+    code, _, err = run("plot", *trace_files, trace_files[0], "--out", out)
+    assert code == 2 and "one trace or two" in err and not out.exists()
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip")
     code, _, err = run("plot", bad, "--out", out)
