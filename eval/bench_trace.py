@@ -9,11 +9,12 @@ warm-up hit both alike); each round gives one ratio and the benchmark prints the
   without. The goal is at most +20 %.
 * the finishing cost per episode: ``env.trace()`` (copies, events) plus ``save_trace``
   (compressed ``.npz``), against one episode's stepping.
-* the vector env at B worlds with ``trace_worlds=[0]`` against none: tracing one world
-  must not slow the others.
+* the vector env at B = 64 and 512 worlds with ``trace_worlds=[0]`` against none: tracing
+  one world must not slow the others (the added microseconds per step do not grow with B).
 
 ``--quick``: a few hundred steps and one round (a smoke run: the numbers mean little).
-``--steps N``: steps per measured run (default one paper_sim episode, 2000).
+``--steps N``: steps per measured run (default one paper_sim episode, 2000; the vector env
+500).
 """
 
 from __future__ import annotations
@@ -30,8 +31,11 @@ __all__ = ["main", "bench_single", "bench_vector", "QUICK"]
 SCENARIO, HUMAN = "paper_sim", "ddm"
 
 #: ``--quick``: the keyword arguments of each measurement.
-QUICK = {"single": {"steps": 200, "rounds": 1}, "vector": {"steps": 20, "rounds": 1,
-                                                           "num_worlds": 8}}
+QUICK = {"single": {"steps": 200, "rounds": 1}, "vector": {"steps": 20, "rounds": 1},
+         "vector_sizes": (8,)}
+
+#: The vector env's sizes B of a full run.
+VECTOR_SIZES = (64, 512)
 
 
 def _run_single(traced: bool, actions: np.ndarray, seed: int) -> tuple[float, float, int]:
@@ -130,8 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.steps < 0:
         raise ValueError(f"--steps: expected a positive number of steps, got {args.steps}")
     single = dict(QUICK["single"]) if args.quick else {"steps": 2000, "rounds": 5}
-    vector = dict(QUICK["vector"]) if args.quick else {"steps": 500, "rounds": 5,
-                                                       "num_worlds": 64}
+    vector = dict(QUICK["vector"]) if args.quick else {"steps": 500, "rounds": 5}
+    sizes = QUICK["vector_sizes"] if args.quick else VECTOR_SIZES
     if args.steps:
         single["steps"] = vector["steps"] = args.steps
     s = bench_single(**single)
@@ -143,10 +147,12 @@ def main(argv: list[str] | None = None) -> int:
           f"(goal <= +20 %; rounds: {', '.join(f'{r:.3f}' for r in s['ratios'])})")
     print(f"  per episode: trace() + save_trace {s['finish_ms']:.1f} ms "
           f"({100 * s['finish_share']:.1f} % of the episode's stepping)")
-    v = bench_vector(**vector)
-    print(f"  vector env, B={v['num_worlds']:<4}   untraced {v['untraced_us']:8.1f} us/step   "
-          f"trace_worlds=[0] {v['traced_us']:8.1f} us/step   overhead "
-          f"{100 * (v['ratio'] - 1):+6.1f} %")
+    for b in sizes:
+        v = bench_vector(num_worlds=b, **vector)
+        added = v["untraced_us"] * (v["ratio"] - 1)
+        print(f"  vector env, B={b:<4}   untraced {v['untraced_us']:8.1f} us/step   "
+              f"trace_worlds=[0] {v['traced_us']:8.1f} us/step   overhead "
+              f"{100 * (v['ratio'] - 1):+6.1f} % ({added:+.0f} us/step)")
     return 0
 
 
