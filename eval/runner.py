@@ -187,7 +187,7 @@ def run_episode(
     if video is not None:
         from hmrcs_marl.eval.video import write_video
 
-        write_video(trace, video, speed=speed, force=force, progress=False)
+        write_video(trace, video, speed=speed, force=force)  # (a tqdm bar on stderr)
     return strict_json_data(out)
 
 
