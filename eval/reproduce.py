@@ -199,87 +199,115 @@ def _memory_difference(results: dict[str, dict[str, Any]]) -> str:
 
 
 # ---------------------------------------------------------------------------- the command
+#: The two supervisors of Table 2, each run with and without the knowledge base.
+_SUPERVISORS = ("FSA", "RLTS")
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    """``hmrcs reproduce``: Table 2 on paper_sim, printed, the LSTM loss curves and the
-    report."""
+    """``hmrcs reproduce``: check every output, run Table 2's configurations, print the table,
+    write the LSTM loss curves and the report."""
     from hmrcs_marl.agents.base import require_rl
-    from hmrcs_marl.agents.kb_store import KnowledgeBaseStore
-    from hmrcs_marl.eval.figures import read_td_loss, save_loss_curve
-    from hmrcs_marl.eval.runner import (
-        check_fresh_knowledge_bases,
-        evaluate,
-        evaluate_memory,
-        parse_seeds,
-    )
-    from hmrcs_marl.fileio import check_output
+    from hmrcs_marl.eval.figures import read_td_loss
+    from hmrcs_marl.eval.runner import parse_seeds
 
     require_rl("hmrcs reproduce (the RLTS and the knowledge base)")
     seeds = parse_seeds(args.seeds)
     out = Path(args.out)
-    labels = ("FSA", "RLTS")
-    # every output is checked before the first episode: no run is lost to a refusal at its end
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"{out}: is a file, expected the output folder")
     td_loss = None
     if args.td_loss is not None:
         if not args.report:
             raise ValueError("--td-loss: only for the report (drop --no-report)")
         td_loss = read_td_loss(args.td_loss)
-    if not args.force:
-        check_fresh_knowledge_bases(out / f"kb_{label.lower()}" / f"kb_seed{s}.sqlite"
-                                    for label in labels for s in seeds)
-    out.mkdir(parents=True, exist_ok=True)
-    for label in labels:
-        for suffix in (".csv", ".png"):
-            check_output(out / f"lstm_loss_{label.lower()}{suffix}", force=args.force,
-                         what="loss curve")
+    _check_outputs(out, seeds, args.report, td_loss is not None, args.force)
+    results = _run_table(out, seeds, args.report, args.force)
+    _print_table(args.seeds, results)
+    lstm = _save_lstm_losses(out, seeds, results, args.force)
     if args.report:
-        for path in _report_outputs(out, seeds, td_loss is not None):
+        paths = _write_report(args, out, seeds, results, lstm, td_loss)
+        print(f"Reproduction report: {paths[0]} (self-contained) and {paths[1]}")
+    return 0
+
+
+def _check_outputs(out: Path, seeds: list[int], report: bool, with_td: bool,
+                   force: bool) -> None:
+    """Every output, checked before the first episode: no run is lost to a refusal at its end.
+
+    Raises:
+        OutputError: an output exists and ``force`` is not given.
+    """
+    from hmrcs_marl.eval.runner import check_fresh_knowledge_bases
+    from hmrcs_marl.fileio import check_output
+
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: is a file, expected the output folder")
+    if not force:
+        check_fresh_knowledge_bases(out / f"kb_{label.lower()}" / f"kb_seed{s}.sqlite"
+                                    for label in _SUPERVISORS for s in seeds)
+    out.mkdir(parents=True, exist_ok=True)
+    for label in _SUPERVISORS:
+        for suffix in (".csv", ".png"):
+            check_output(out / f"lstm_loss_{label.lower()}{suffix}", force=force,
+                         what="loss curve")
+    if report:
+        for path in _report_outputs(out, seeds, with_td):
             if path.parent.is_dir():  # (a folder not made yet holds nothing to replace)
-                check_output(path, force=args.force, what="report")
-    traced = {c: out / "traces" / folder for c, folder in _TRACED.items()} if args.report else {}
+                check_output(path, force=force, what="report")
+
+
+def _run_table(out: Path, seeds: list[int], report: bool,
+               force: bool) -> dict[str, dict[str, Any]]:
+    """Table 2's configurations on paper_sim: ``{column: evaluate's result}``. With the
+    report, the configurations it draws record their traces into ``OUT/traces``."""
+    from hmrcs_marl.eval.runner import evaluate, evaluate_memory
+
+    traced = {c: out / "traces" / folder for c, folder in _TRACED.items()} if report else {}
     results = {"FSA+scripted": evaluate("paper_sim", "fsa", "scripted", seeds,
                                         progress="FSA+scripted"),
                "FSA+ddm": evaluate("paper_sim", "fsa", "ddm", seeds, progress="FSA+ddm",
-                                   record_trace=traced.get("FSA+ddm"), force=args.force)}
-    memory = {}
-    for label in labels:
+                                   record_trace=traced.get("FSA+ddm"), force=force)}
+    for label in _SUPERVISORS:
         sup = label.lower()
         if label == "RLTS":
             results["RLTS+ddm"] = evaluate("paper_sim", sup, "ddm", seeds, progress="RLTS+ddm")
         first, second = evaluate_memory("paper_sim", sup, "ddm", seeds,
-                                        kb_dir=out / f"kb_{label.lower()}", force=args.force,
+                                        kb_dir=out / f"kb_{sup}", force=force,
                                         progress=f"{label}+ddm+KB",
                                         record_trace=traced.get(f"{label}+ddm+KB"))
-        results[f"{label}+ddm+KB"] = memory[label] = first
-        results[f"{label}+ddm+KB 2nd"] = second
-    print(f"Paper Table 2 on paper_sim (mean over seeds {args.seeds}; RLTS = the shipped "
+        results[f"{label}+ddm+KB"], results[f"{label}+ddm+KB 2nd"] = first, second
+    return results
+
+
+def _print_table(seed_text: str, results: dict[str, dict[str, Any]]) -> None:
+    """Table 2 on stdout, then robot_1's counts and mean waiting per configuration."""
+    print(f"Paper Table 2 on paper_sim (mean over seeds {seed_text}; RLTS = the shipped "
           "checkpoint; +KB = DDM human wrapped by the knowledge base, every seed from an empty "
           "file; 2nd = the same seed again on that file):")
     print(f"{'metric':<30} " + " ".join(f"{_SHORT.get(c, c):>11}" for c in TABLE2_COLUMNS))
     for label, cells in table2(results):
         print(f"{label:<30} " + " ".join(f"{v:>11}" for v in cells))
     for name, res in results.items():
-        r1 = [ep["robots"]["robot_1"] for ep in res["episodes"]]
-        pairs = sorted({(r["interventions"], r["reloads"]) for r in r1})
+        pairs = sorted(set(_robot_1_pairs(res)))
         print(f"{name}: robot_1 (the paper's robot 2) (HT, KT) per seed {pairs}; mean waiting "
               f"per take-over (HT or KT) {_mean_wait(res):.2f} s")
     print("switch_hz here is switches per second of the 100 s episode; paper FSA waiting: "
           "17.26 s / 2 = 8.63 s per intervention.")
+
+
+def _save_lstm_losses(out: Path, seeds: list[int], results: dict[str, dict[str, Any]],
+                      force: bool) -> dict[str, dict]:
+    """Each knowledge base's first-seed LSTM losses (``{label: {run: rows}}``); the first
+    training's curve written to ``OUT/lstm_loss_LABEL.{csv,png}``."""
+    from hmrcs_marl.eval.figures import read_lstm_losses, save_loss_curve
+
     lstm = {}
-    for label, res in memory.items():
-        with KnowledgeBaseStore(res["kb_files"][0], readonly=True) as store:
-            lstm[label] = losses = store.training_losses()
+    for label in _SUPERVISORS:
+        lstm[label] = losses = read_lstm_losses(results[f"{label}+ddm+KB"]["kb_files"][0])
         if losses:
             csv_path, png_path = save_loss_curve(
                 losses[min(losses)], out / f"lstm_loss_{label.lower()}",
-                f"paper_sim, {label} + ddm + KB, seed {seeds[0]}: first training",
-                force=args.force)
+                f"paper_sim, {label} + ddm + KB, seed {seeds[0]}: first training", force=force)
             print(f"LSTM loss curve ({label}, seed {seeds[0]}): {csv_path} {png_path}")
-    if args.report:
-        paths = _write_report(args, out, seeds, results, lstm, td_loss)
-        print(f"Reproduction report: {paths[0]} (self-contained) and {paths[1]}")
-    return 0
+    return lstm
 
 
 # ---------------------------------------------------------------------------- the report
