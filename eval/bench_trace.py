@@ -10,7 +10,9 @@ warm-up hit both alike); each round gives one ratio and the benchmark prints the
 * the finishing cost per episode: ``env.trace()`` (copies, events) plus ``save_trace``
   (compressed ``.npz``), against one episode's stepping.
 * the vector env at B = 64 and 512 worlds with ``trace_worlds=[0]`` against none: tracing
-  one world must not slow the others (the added microseconds per step do not grow with B).
+  one world must not slow the others (the added microseconds per step do not grow with B);
+  and the recorder's own per-step copy (``TraceRecorder.record``, timed alone, best of 7) at
+  B = 1, 64, 512: the same microseconds whatever B.
 
 ``--quick``: a few hundred steps and one round (a smoke run: the numbers mean little).
 ``--steps N``: steps per measured run (default one paper_sim episode, 2000; the vector env
@@ -26,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main", "bench_single", "bench_vector", "QUICK"]
+__all__ = ["main", "bench_single", "bench_vector", "bench_record", "QUICK"]
 
 SCENARIO, HUMAN = "paper_sim", "ddm"
 
@@ -125,6 +127,27 @@ def bench_vector(num_worlds: int = 64, steps: int = 500, rounds: int = 5,
             "ratios": ratios}
 
 
+def bench_record(num_worlds: int, calls: int = 2000) -> float:
+    """Microseconds of one ``TraceRecorder.record`` (one traced world of ``num_worlds``), the
+    best of 7 repeats of ``calls`` calls on a stepped vector env."""
+    import timeit
+
+    from hmrcs_marl.envs.vector import HMRCSVectorEnv
+
+    env = HMRCSVectorEnv(num_worlds, scenario=SCENARIO, human=HUMAN, trace_worlds=[0])
+    env.reset(seed=0)
+    actions = np.ones((num_worlds, 3), dtype=np.int64)
+    for _ in range(3):
+        env.step(actions)
+    rec, rewards = env._tracer, np.zeros((num_worlds, 3))
+
+    def one() -> None:
+        rec.rows[:] = 10  # (rewrite the same row: the buffer never fills)
+        rec.record(actions, rewards)
+
+    return min(timeit.repeat(one, number=calls, repeat=7)) / calls * 1e6
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hmrcs bench trace", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="a smoke run of seconds")
@@ -153,6 +176,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  vector env, B={b:<4}   untraced {v['untraced_us']:8.1f} us/step   "
               f"trace_worlds=[0] {v['traced_us']:8.1f} us/step   overhead "
               f"{100 * (v['ratio'] - 1):+6.1f} % ({added:+.0f} us/step)")
+    calls = 50 if args.quick else 2000
+    costs = {b: bench_record(b, calls) for b in (1, *sizes)}
+    print("  TraceRecorder.record alone: " + ", ".join(f"B={b}: {us:.1f} us"
+                                                      for b, us in costs.items()))
     return 0
 
 
