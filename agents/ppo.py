@@ -163,8 +163,11 @@ class PPOConfig:
     """Mini-batches per epoch."""
     desired_kl: float = 0.01
     """Target KL of the adaptive learning-rate schedule."""
-    switch_penalty: float = 1.0
-    """reward.switch_penalty during training (an extension; 0 = the paper's reward)."""
+    reward: dict[str, float] = field(default_factory=lambda: {
+        "switch_penalty": 1.0, "intervention_penalty": 20.0})
+    """Overrides of the scenario's ``[reward]`` fields during training (extensions such as
+    ``switch_penalty``, ``intervention_penalty``, ``help_penalty``; empty = the paper's
+    reward). Evaluation always uses the scenario's own reward."""
     save_interval: int = 50
     """Iterations between rsl_rl checkpoints."""
     seed: int = 0
@@ -191,13 +194,24 @@ class PPOConfig:
                 or any(not is_int(h) or h < 1 for h in self.hidden_dims)):
             fail("hidden_dims", "a non-empty list of positive integers")
         for name, lo, hi in (("learning_rate", 0, math.inf), ("entropy_coef", 0, math.inf),
-                             ("gamma", 0, 1), ("lam", 0, 1), ("desired_kl", 0, math.inf),
-                             ("switch_penalty", 0, math.inf)):
+                             ("gamma", 0, 1), ("lam", 0, 1), ("desired_kl", 0, math.inf)):
             v = getattr(self, name)
             if (isinstance(v, bool) or not isinstance(v, (int, float))
                     or not math.isfinite(v) or not lo <= v <= hi
                     or (name in ("learning_rate", "desired_kl") and v == 0)):
                 fail(name, f"a number in [{lo}, {hi}]")
+        from hmrcs_marl.config import Reward
+
+        rewards = {f.name for f in dataclasses.fields(Reward)}
+        if not isinstance(self.reward, dict):
+            fail("reward", "a table of [reward] fields")
+        for key, v in self.reward.items():
+            if key not in rewards:
+                raise ValueError(f"PPOConfig: reward: unknown field {key!r} (expected: "
+                                 f"{', '.join(sorted(rewards))})")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or v < 0:
+                raise ValueError(f"PPOConfig: reward.{key}: expected a number >= 0, got {v!r}")
         known = {p for p in _ppo_arguments()} - set(_ALGORITHM_KEYS)
         unknown = sorted(set(self.extra) - known)
         if unknown:
@@ -281,7 +295,7 @@ def train_ppo(cfg: PPOConfig, out: str | Path, *, force: bool = False,
                           "again from scratch")
     torch.manual_seed(cfg.seed)
     env = RslRlVecEnv(cfg.num_worlds, cfg.scenario, cfg.human, cfg.max_cycles, seed=cfg.seed,
-                      reward__switch_penalty=cfg.switch_penalty)
+                      **{f"reward__{k}": v for k, v in cfg.reward.items()})
     out.mkdir(parents=True, exist_ok=True)
     # one intra-op thread: these networks are far too small for parallel kernels to pay, and
     # on a busy machine each waits for a descheduled thread (measured: 0.75 s against 10.7 s

@@ -93,6 +93,10 @@ def test_ppo_config_is_validated_and_rsl_rl_gets_a_copy():
         PPOConfig(iterations=0)
     with pytest.raises(ValueError, match="unknown rsl_rl PPO key.*clip_parm"):
         PPOConfig(extra={"clip_parm": 0.1})
+    with pytest.raises(ValueError, match="reward: unknown field 'swich_penalty'"):
+        PPOConfig(reward={"swich_penalty": 1.0})
+    with pytest.raises(ValueError, match=r"reward.help_penalty: expected a number >= 0"):
+        PPOConfig(reward={"help_penalty": -1})
     with pytest.raises(ValueError, match="ppo.toml: unknown key.*itarations"):
         PPOConfig.from_dict({"itarations": 3}, source="ppo.toml")
     cfg = PPOConfig(extra={"clip_param": 0.1})
