@@ -283,12 +283,23 @@ def save_trace(path: str | Path, trace: Trace, *, force: bool = False,
     arrays = {k: np.asarray(v) for k, v in trace.arrays.items()}
     _check_arrays(arrays, trace.header, where)
     _check_events(trace.events, where)
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays,
-                        **{_HEADER_MEMBER: np.array(_json_text(trace.header, "header")),
-                           _EVENTS_MEMBER: np.array(_json_text(trace.events, "events"))})
-    atomic_write(p, buf.getvalue())
+    members = {**arrays, _HEADER_MEMBER: np.array(_json_text(trace.header, "header")),
+               _EVENTS_MEMBER: np.array(_json_text(trace.events, "events"))}
+    atomic_write(p, _npz_bytes(members))
     return p
+
+
+def _npz_bytes(members: dict[str, np.ndarray]) -> bytes:
+    """An ``.npz`` archive (what ``np.savez_compressed`` writes, read by ``np.load``) with a
+    fixed timestamp on every member: the same trace gives the same bytes, run after run."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, value in members.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with zf.open(info, "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(value), allow_pickle=False)
+    return buf.getvalue()
 
 
 def load_trace(path: str | Path) -> Trace:

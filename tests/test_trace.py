@@ -324,6 +324,10 @@ def test_run_episode_writes_its_trace_and_refuses_to_replace_it(tmp_path):
     run_episode("paper_sim", "fsa", "scripted", 5, record_trace=path, max_cycles=30,
                 force=True)
     assert load_trace(path).header["seed"] == 5
+    # deterministic: the same episode gives the same file, byte for byte
+    run_episode("paper_sim", "fsa", "scripted", 4, record_trace=tmp_path / "again.npz",
+                max_cycles=30)
+    assert (tmp_path / "again.npz").read_bytes() == before
 
 
 def test_eval_trace_writes_one_trace_per_seed(tmp_path, capsys):
