@@ -66,11 +66,16 @@ def new_figure(width: float, height: float) -> Any:
 
 
 def figure_bytes(fig: Any, fmt: str = "png") -> bytes:
-    """The figure encoded as ``png`` or ``svg`` bytes."""
+    """The figure encoded as ``png`` or ``svg`` bytes, the same bytes for the same figure (no
+    date in the metadata, SVG ids from a fixed salt)."""
     import io
 
+    import matplotlib
+
     buf = io.BytesIO()
-    fig.savefig(buf, format=fmt, dpi=110)
+    metadata = {"Date": None} if fmt == "svg" else None
+    with matplotlib.rc_context({"svg.hashsalt": "hmrcs-marl"}):
+        fig.savefig(buf, format=fmt, dpi=110, metadata=metadata)
     return buf.getvalue()
 
 

@@ -221,6 +221,12 @@ def test_two_traces_side_by_side(fsa, scripted):
         plots.modes(fsa, scripted, fsa)
 
 
+def test_the_same_trace_gives_the_same_files(fsa):
+    for fmt in ("png", "svg"):
+        a = plots.figure_bytes(plots.modes(fsa), fmt)
+        assert a == plots.figure_bytes(plots.modes(fsa), fmt), fmt
+
+
 def test_loss_figures_draw_their_numbers(tmp_path):
     runs = {3: [(0, 1.0, 1e-3), (1, 0.5, 1e-3), (2, 0.25, 1e-3)]}
     fig = lstm_loss_figure(runs, "kb.sqlite")
