@@ -6,12 +6,16 @@ episode; ``--quick``: 2 seeds of a 10 s episode; ``--steps N``: episodes of N st
 * ``serial`` — in this process, after one warm-up episode: the episode's own time;
 * ``local`` with 1 and with 2 workers (goal: 2 workers ≥ 1.8 × one);
 * ``ray`` with 2 workers on a local Ray instance started here, loopback only (goal: within
-  20 % of the 2-worker process pool); the instance's start is timed on its own.
+  20 % of the 2-worker process pool); the instance's start is timed on its own, and the
+  sweep runs twice on it: ``ray-cold`` (its workers import the package at their first task)
+  and ``ray-warm`` (the workers reused, as on a cluster that runs sweep after sweep).
 
-For each: the wall time, tasks per second, and the per-task overhead — the wall time times
-the workers, less the tasks' own time (measured inside each task), per task: task start,
-argument and result transfer, the driver's commit, and the pool's start spread over the
-tasks. Every backend must store the same rows (checked). Speed depends on the machine's free
+For each: the wall time, tasks per second, the episode's own time (the median task's time
+measured inside the task), the start (until the first result, less that task's own time: the
+pool or the Ray workers starting, the package imported there) and the steady overhead per
+task after it — the time between the first and the last result times the workers, less the
+tasks' own time, per task: task start, argument and result transfer, the driver's commit.
+Every backend must store the same rows (checked). Speed depends on the machine's free
 cores: on a shared machine, compare ratios from one run.
 """
 
@@ -22,6 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 __all__ = ["main", "bench_spec"]
 
@@ -41,22 +47,31 @@ def bench_spec(seeds: int, steps: int | None) -> Any:
     return spec_from_dict({"sweep": sweep}, source="<bench sweep>")
 
 
-def _measure(spec: Any, backend: str, workers: int, root: Path) -> dict[str, Any]:
+def _measure(spec: Any, backend: str, workers: int, root: Path, label: str = ""
+             ) -> dict[str, Any]:
     from hmrcs_marl.eval.sweep import run_sweep
     from hmrcs_marl.eval.sweep_store import SweepStore
 
-    out = root / f"{backend}{workers}"
-    t0 = time.perf_counter()
+    label = label or backend
+    out = root / f"{label}{workers}"
+    t0, c0 = time.perf_counter(), time.time()
     run = run_sweep(spec, out, backend=backend, workers=workers, progress=False)
     wall = time.perf_counter() - t0
     if run.failed:
         raise RuntimeError(f"bench sweep: {backend}: {run.failures[0][1]}")
     with SweepStore(out / "results.sqlite", readonly=True) as store:
-        own = sum(t["wall_s"] for t in store.tasks())
+        tasks = sorted(store.tasks(), key=lambda t: t["finished_at"])
         rows = store.rows("results")
-    n = run.planned
-    return {"backend": backend, "workers": workers, "tasks": n, "wall_s": wall,
-            "task_s": own / n, "overhead_ms": 1e3 * (wall * workers - own) / n, "rows": rows}
+    own = [t["wall_s"] for t in tasks]
+    n = len(tasks)
+    # the start: until the first result, less that task's own time (the pool or the
+    # Ray workers starting, the package imported there); then the steady overhead per task
+    first = tasks[0]["finished_at"] - c0
+    start = first - own[0]
+    rest = (tasks[-1]["finished_at"] - tasks[0]["finished_at"]) * workers - sum(own[1:])
+    return {"backend": label, "workers": workers, "tasks": n, "wall_s": wall,
+            "task_s": float(np.median(own)), "start_s": start,
+            "overhead_ms": 1e3 * rest / max(n - 1, 1), "rows": rows}
 
 
 def main(argv: list[str]) -> int:
@@ -90,8 +105,9 @@ def main(argv: list[str]) -> int:
             ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
                      _node_ip_address="127.0.0.1")
         ray_start = time.perf_counter() - t0
-        try:
-            results.append(_measure(spec, "ray", 2, root))
+        try:  # a new instance's workers import the package at their first task: cold, warm
+            results.append(_measure(spec, "ray", 2, root, "ray-cold"))
+            results.append(_measure(spec, "ray", 2, root, "ray-warm"))
         finally:
             if started:
                 ray.shutdown()
@@ -99,15 +115,16 @@ def main(argv: list[str]) -> int:
     print(f"bench sweep: {spec.name}, 2 cells x {len(spec.seeds)} seeds "
           f"({steps or 'full'} steps per episode); ray start {ray_start:.1f} s (not in its "
           "wall time)")
-    print(f"{'backend':<8} {'workers':>7} {'tasks':>5} {'wall_s':>7} {'tasks/s':>7} "
-          f"{'task_s':>7} {'overhead_ms/task':>16}")
+    print(f"{'backend':<9} {'workers':>7} {'tasks':>5} {'wall_s':>7} {'tasks/s':>7} "
+          f"{'episode_s':>9} {'start_s':>7} {'overhead_ms/task':>16}")
     for r in results:
-        print(f"{r['backend']:<8} {r['workers']:>7} {r['tasks']:>5} {r['wall_s']:>7.2f} "
-              f"{r['tasks'] / r['wall_s']:>7.2f} {r['task_s']:>7.3f} {r['overhead_ms']:>16.0f}")
-    local1, local2, ray2 = results[1], results[2], results[3]
+        print(f"{r['backend']:<9} {r['workers']:>7} {r['tasks']:>5} {r['wall_s']:>7.2f} "
+              f"{r['tasks'] / r['wall_s']:>7.2f} {r['task_s']:>9.3f} {r['start_s']:>7.2f} "
+              f"{r['overhead_ms']:>16.0f}")
+    local1, local2, cold, ray2 = results[1:]
     print(f"local 2 workers / 1 worker: {local1['wall_s'] / local2['wall_s']:.2f}x "
           "(goal >= 1.8x)")
-    print(f"ray 2 workers / local 2 workers: {local2['wall_s'] / ray2['wall_s']:.2f}x "
-          "(goal >= 0.8x: within 20%)")
+    print(f"ray 2 workers (warm) / local 2 workers: {local2['wall_s'] / ray2['wall_s']:.2f}x "
+          f"(goal >= 0.8x: within 20%); cold: {local2['wall_s'] / cold['wall_s']:.2f}x")
     print(f"same rows on every backend: {same}")
     return 0 if same else 1

@@ -322,7 +322,7 @@ def _check_models(spec: SweepSpec) -> None:
 def _relative(name: str, source: str) -> str:
     """A path in a sweep file is relative to the file's folder (a name stays a name)."""
     if (name.endswith(".toml") or name.endswith(".pt") or "/" in name) and not Path(
-            name).is_absolute() and Path(source).is_file():
+            name).is_absolute() and not source.startswith("<"):
         return str(Path(source).parent / name)
     return name
 
@@ -426,13 +426,15 @@ def _chains(seeds: tuple[int, ...], k: int) -> list[tuple[int, ...]]:
 def plan_tasks(spec: SweepSpec) -> list[Task]:
     """The sweep's tasks, in cell order (see the module)."""
     tasks = []
+    # workers resolve the spec's relative paths against its folder, wherever their cwd is
+    source = spec.source if spec.source.startswith("<") else str(Path(spec.source).resolve())
     for params in expand_cells(spec):
         h = scenario_hash(resolve_scenario(params, spec.source))
         if params["human"].endswith(KB_SUFFIX):
-            tasks += [Task(params, chain, spec.kb_passes, h, source=spec.source)
+            tasks += [Task(params, chain, spec.kb_passes, h, source=source)
                       for chain in _chains(spec.seeds, spec.kb_chains)]
         else:
-            tasks += [Task(params, (s,), 1, h, source=spec.source) for s in spec.seeds]
+            tasks += [Task(params, (s,), 1, h, source=source) for s in spec.seeds]
     return tasks
 
 

@@ -22,6 +22,10 @@ from pathlib import Path
 
 __all__ = ["add_sweep_parser"]
 
+#: Each export flag and its file in the results folder when the flag is given without one.
+_EXPORT_FILES = {"csv": "results.csv", "parquet": "results.parquet",
+                 "marl-eval": "marl_eval.json"}
+
 
 def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``hmrcs sweep`` on the ``hmrcs`` subparsers."""
@@ -54,10 +58,9 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
     r.set_defaults(func=_cmd_report)
     r = actions.add_parser("export", help="the results as CSV, Parquet or id-marl-eval JSON")
     r.add_argument("dir", help="the results folder of hmrcs sweep run")
-    for flag, default in (("csv", "results.csv"), ("parquet", "results.parquet"),
-                          ("marl-eval", "marl_eval.json")):
-        r.add_argument(f"--{flag}", nargs="?", const=default, default=None, metavar="FILE",
-                       help=f"write FILE (default: DIR/{default})")
+    for flag, default in _EXPORT_FILES.items():
+        r.add_argument(f"--{flag}", nargs="?", const="", default=None, metavar="FILE",
+                       help=f"write FILE (without FILE: DIR/{default})")
     r.add_argument("--force", action="store_true", help="replace an existing output file")
     r.set_defaults(func=_cmd_export)
 
@@ -103,8 +106,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     if len(chosen) != 1:
         raise ValueError("export: give one of --csv, --parquet, --marl-eval")
     flag, target = chosen[0]
-    path = Path(target) if Path(target).is_absolute() or "/" in target else (
-        Path(args.dir) / target)
+    path = Path(target) if target else Path(args.dir) / _EXPORT_FILES[flag]
     if flag == "marl-eval":
         runs, left_out = sr.export_marl_eval(args.dir, path, force=args.force)
         extra = f"; left out (not a number in every episode): {', '.join(left_out)}" if (

@@ -338,6 +338,8 @@ def test_exports_are_read_back_by_pandas_pyarrow_and_marl_eval(paper_sweep, tmp_
     assert [int(r["interventions"]) for r in back if r["robot"] == "robot_1"] == [2, 2, 2, 2]
     table = pq.read_table(pq_file).to_pylist()
     assert table == rows
+    assert main(["sweep", "export", str(out), "--parquet"]) == 0  # no FILE: DIR/results.parquet
+    assert pq.read_table(out / "results.parquet").to_pylist() == rows
     # an existing export is replaced only with --force
     assert main(["sweep", "export", str(out), "--csv", str(csv_file)]) == 2
     assert "exists; pass --force" in capsys.readouterr().err

@@ -175,6 +175,6 @@ def test_bench_sweep_quick_runs_every_backend(capsys):
 
     assert main(["bench", "sweep", "--quick"]) == 0
     out = capsys.readouterr().out
-    for line in ("serial ", "local ", "ray ", "local 2 workers / 1 worker:",
+    for line in ("serial ", "local ", "ray-cold ", "ray-warm ", "local 2 workers / 1 worker:",
                  "same rows on every backend: True"):
         assert line in out, out
