@@ -109,7 +109,7 @@ def _unit(name: str) -> str:
     """An array's unit, from the trace format (:data:`hmrcs_marl.eval.trace.ARRAYS`)."""
     from hmrcs_marl.eval.trace import ARRAYS
 
-    return ARRAYS[name].unit or "no unit"
+    return ARRAYS[name].unit or "dimensionless"
 
 
 def _header(trace: Any, key: str) -> Any:
@@ -176,8 +176,9 @@ def _masked(xy: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def _event_lines(ax: Any, trace: Any, shown: set[str]) -> None:
-    """Vertical lines at the take-over, hand-back and reload times (the robot's name above)."""
+def _event_lines(ax: Any, trace: Any, shown: set[str], *, names: bool = True) -> None:
+    """Vertical lines at the take-over, hand-back and reload times (the robot's name at the
+    top, with ``names``)."""
     for ev in trace.events:
         style = EVENT_STYLE.get(ev.get("kind"))
         if style is None:
@@ -186,6 +187,8 @@ def _event_lines(ax: Any, trace: Any, shown: set[str]) -> None:
         ax.axvline(ev["t"], color=colour, lw=1.0, ls=":", zorder=1,
                    label=None if text in shown else text)
         shown.add(text)
+        if not names:
+            continue
         ax.annotate(str(ev.get("robot", "")).replace("robot_", "r"), (ev["t"], 0.99),
                     xycoords=("data", "axes fraction"), fontsize=6, color=colour,
                     ha="left", va="top", xytext=(2, 0), textcoords="offset points")
@@ -350,8 +353,10 @@ def tracking_error(*traces: Any) -> Any:
             ax2 = axes[1, c]
             evidence = _array(trace, "ddm_evidence")
             if ddm[c]:
+                # the robots' colours are in the panel above: this legend holds the thresholds,
+                # in a band above +ξ kept free for it
                 for i, robot in enumerate(_header(trace, "robots")):
-                    ax2.plot(t, evidence[:, i], color=_robot_colour(i), lw=1.0, label=robot,
+                    ax2.plot(t, evidence[:, i], color=_robot_colour(i), lw=1.0,
                              gid=f"evidence:{robot}")
                 xi = trace.header.get("ddm_threshold")
                 if xi is not None:
@@ -359,8 +364,9 @@ def tracking_error(*traces: Any) -> Any:
                                 label=f"DDM threshold ξ = {xi:g} (take over)")
                     ax2.axhline(-xi, color="tab:green", ls="--", lw=1.0,
                                 label="−ξ (robot judged fine)")
-                _event_lines(ax2, trace, set(shown))
-                ax2.legend(fontsize=7, loc="best", framealpha=0.85)
+                    ax2.set_ylim(-1.15 * xi, 1.6 * xi)
+                _event_lines(ax2, trace, set(shown), names=False)  # (named above)
+                ax2.legend(fontsize=7, loc="upper right", ncol=2, framealpha=0.85)
             else:
                 ax2.text(0.5, 0.5, f"human: {trace.header.get('human')} (no DDM evidence)",
                          transform=ax2.transAxes, ha="center", va="center")
