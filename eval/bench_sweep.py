@@ -12,9 +12,9 @@ episode; ``--quick``: 2 seeds of a 10 s episode; ``--steps N``: episodes of N st
 
 For each: the wall time, tasks per second, the episode's own time (the median task's time
 measured inside the task), the start (until the first result, less that task's own time: the
-pool or the Ray workers starting, the package imported there) and the steady overhead per
-task after it — the time between the first and the last result times the workers, less the
-tasks' own time, per task: task start, argument and result transfer, the driver's commit.
+pool or the Ray workers starting, the package imported there) and the overhead per task —
+the wall time times the workers, less the tasks' own time, per task: the start spread over
+the tasks, task start, argument and result transfer, the driver's commit, idle workers.
 Every backend must store the same rows (checked). Speed depends on the machine's free
 cores: on a shared machine, compare ratios from one run.
 """
@@ -64,14 +64,13 @@ def _measure(spec: Any, backend: str, workers: int, root: Path, label: str = ""
         rows = store.rows("results")
     own = [t["wall_s"] for t in tasks]
     n = len(tasks)
-    # the start: until the first result, less that task's own time (the pool or the
-    # Ray workers starting, the package imported there); then the steady overhead per task
-    first = tasks[0]["finished_at"] - c0
-    start = first - own[0]
-    rest = (tasks[-1]["finished_at"] - tasks[0]["finished_at"]) * workers - sum(own[1:])
+    # the start: until the first result, less that task's own time (the pool or the Ray
+    # workers starting, the package imported there); the overhead: the workers' time not
+    # spent inside a task, per task (the start included)
+    start = tasks[0]["finished_at"] - c0 - own[0]
     return {"backend": label, "workers": workers, "tasks": n, "wall_s": wall,
             "task_s": float(np.median(own)), "start_s": start,
-            "overhead_ms": 1e3 * rest / max(n - 1, 1), "rows": rows}
+            "overhead_ms": 1e3 * (wall * workers - sum(own)) / n, "rows": rows}
 
 
 def main(argv: list[str]) -> int:

@@ -4,7 +4,7 @@
 
     hmrcs sweep run SPEC.toml --out DIR [--backend local|ray|serial] [--workers N]
                     [--address ADDR] [--quiet]
-    hmrcs sweep report DIR [--json] [--plots [FOLDER]]
+    hmrcs sweep report DIR [--json] [--plots [FOLDER]] [--force]
     hmrcs sweep export DIR (--csv [FILE] | --parquet [FILE] | --marl-eval [FILE]) [--force]
 
 ``run`` prints the number of cells, episodes and tasks first, shows a progress bar, and ends
@@ -53,8 +53,8 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
     r.add_argument("dir", help="the results folder of hmrcs sweep run")
     r.add_argument("--json", action="store_true", help="print one JSON object (strict)")
     r.add_argument("--plots", nargs="?", const="", default=None, metavar="FOLDER",
-                   help="write the PNGs (default folder: DIR/plots); replaces its earlier "
-                        "plots")
+                   help="write the PNGs (default folder: DIR/plots)")
+    r.add_argument("--force", action="store_true", help="replace existing plots")
     r.set_defaults(func=_cmd_report)
     r = actions.add_parser("export", help="the results as CSV, Parquet or id-marl-eval JSON")
     r.add_argument("dir", help="the results folder of hmrcs sweep run")
@@ -91,7 +91,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     rep = build_report(args.dir)
     if args.plots is not None:
         folder = Path(args.plots or Path(args.dir) / "plots")
-        files = write_plots(rep, folder)
+        files = write_plots(rep, folder, force=args.force)
         print(f"plots: {', '.join(str(f) for f in files)}", file=sys.stderr)
     print(json.dumps(strict_json_data(rep), indent=2, allow_nan=False) if args.json
           else format_report(rep))

@@ -66,8 +66,8 @@ import numpy as np
 from hmrcs_marl.metrics import METRIC_KEYS, METRICS
 
 __all__ = ["REPORT_SEED", "N_RESAMPLES", "RLIABLE_REPS", "RLIABLE_METRICS", "bootstrap_mean",
-           "load_results", "build_report", "format_report", "write_plots", "export_rows",
-           "export_csv", "export_parquet", "export_marl_eval", "marl_eval_data"]
+           "load_results", "build_report", "format_report", "plot_names", "write_plots",
+           "export_rows", "export_csv", "export_parquet", "export_marl_eval", "marl_eval_data"]
 
 #: The root of every resampling generator of a report.
 REPORT_SEED = 20_251_215
@@ -278,7 +278,7 @@ def _comparisons(data: dict[str, Any]) -> list[dict[str, Any]]:
 
 def _algorithm(params: dict[str, Any], axis: str) -> str:
     name = str(params[axis])
-    if axis == "human" and params.get("kb_pass", 1) > 1:
+    if axis == "human" and "kb_pass" in params:
         name += f" pass {params['kb_pass']}"
     return name
 
@@ -384,12 +384,13 @@ def _rliable(data: dict[str, Any]) -> dict[str, Any]:
 
 
 def _label(params: dict[str, Any], skip: tuple[str, ...] = ()) -> str:
-    """A cell's parameters in a few words: ``paper_sim | fsa | ddm+kb pass 2 | d_safe=1.8``."""
+    """A cell's parameters in a few words: ``paper_sim | fsa | ddm+kb pass 2 | d_safe=1.8``
+    (a knowledge-base cell always names its pass)."""
     parts = []
     for k, v in params.items():
         if k in skip or k in ("kb_pass", "kb_chains"):
             continue
-        if k == "human" and params.get("kb_pass", 1) > 1:
+        if k == "human" and "kb_pass" in params:
             v = f"{v} pass {params['kb_pass']}"
         parts.append(str(v) if "." not in k else f"{k.split('.', 1)[1]}={v}")
     return " | ".join(parts)
@@ -472,19 +473,40 @@ def _axis_label(metric: str) -> str:
         "switches", "interventions", "reloads", "failed_reloads", "collisions") else metric
 
 
-def write_plots(rep: dict[str, Any], folder: str | Path) -> list[Path]:
+def plot_names(rep: dict[str, Any]) -> list[str]:
+    """The PNGs :func:`write_plots` draws for this report."""
+    if not rep["cells"]:
+        return []
+    dims = rep.get("dimensions", {"grid": [], "zip": []})
+    names = ["interventions_per_cell.png"]
+    for key in [*dims["grid"], *(g[0] for g in dims["zip"])]:
+        values = {c["params"][key] for c in rep["cells"]}
+        if len(values) >= 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                    for v in values):
+            names.append(f"metrics_vs_{key.replace('.', '_')}.png")
+    return names
+
+
+def write_plots(rep: dict[str, Any], folder: str | Path, force: bool = False) -> list[Path]:
     """PNGs in ``folder`` (see docs/sweeps.md): ``interventions_per_cell.png`` and, for each
-    numeric swept key, ``metrics_vs_<key>.png``. Returns the files written."""
+    numeric swept key, ``metrics_vs_<key>.png``. Returns the files written. Every target is
+    checked before the first is drawn: an existing one is replaced only with ``force``.
+
+    Raises:
+        OutputError: a target exists (without ``force``) or cannot be written.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from hmrcs_marl.fileio import atomic_write
+    from hmrcs_marl.fileio import atomic_write, check_output
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    written = []
+    for name in plot_names(rep):
+        check_output(folder / name, force=force, what="plot")
+    written: list[Path] = []
     cells = rep["cells"]
     if not cells:
         return written
@@ -534,9 +556,7 @@ def write_plots(rep: dict[str, Any], folder: str | Path) -> list[Path]:
     partners = {key: [] for key in dims["grid"]}
     partners.update({g[0]: g[1:] for g in dims["zip"]})
     for key, along in partners.items():
-        values = sorted({c["params"][key] for c in cells}, key=lambda v: (str(type(v)), v))
-        if len(values) < 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                      for v in values):
+        if f"metrics_vs_{key.replace('.', '_')}.png" not in plot_names(rep):
             continue
         lines: dict[str, list[dict[str, Any]]] = {}
         for c in cells:

@@ -316,6 +316,12 @@ def test_plots_have_a_bar_chart_and_a_line_per_condition(tmp_path):
                                        "metrics_vs_scenario_horizon.png"]
     for f in files:
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 10_000
+    # the command: existing plots are replaced only with --force
+    assert main(["sweep", "report", str(out), "--plots", str(tmp_path / "plots")]) == 2
+    assert main(["sweep", "report", str(out), "--plots", str(tmp_path / "plots"),
+                 "--force"]) == 0
+    assert main(["sweep", "report", str(out), "--plots"]) == 0  # DIR/plots
+    assert sorted(p.name for p in (out / "plots").iterdir()) == sorted(f.name for f in files)
 
 
 def test_exports_are_read_back_by_pandas_pyarrow_and_marl_eval(paper_sweep, tmp_path, capsys):
