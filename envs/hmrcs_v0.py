@@ -74,18 +74,34 @@ that collides (closer than robot + obstacle radius, or 2 robot radii to another 
 the scenario's ``episode.terminate_on_collision`` is true; a terminated robot stops and stays an
 obstacle for the others.
 
+State
+-----
+``env.state()`` and ``env.state_space`` (PettingZoo's convention): the global state a
+centralized critic needs, ``Box(float32)`` of ``1 + R · (2 + 2 + 1 + M + 4 + 1 + O)`` values
+(70 for the paper scenarios) with finite bounds — the time, then for every robot its true
+position, velocity, tracking error, one-hot mode, one-hot operator state, distress flag and
+true obstacle distances (layout and bounds: :mod:`hmrcs_marl.envs._state`, ``docs/trainers.md``).
+
 Info
 ----
-``infos[agent]``: ``mode``, ``position`` (true), ``estimated_position``, ``desired_position``,
-``tracking_error``, ``decision_information``, ``min_obstacle_distance`` (true),
-``nearest_detected_obstacle`` (estimated), ``help_requested``, ``in_distress``,
-``intervention`` (operator state: ``idle``/``deciding``/``human``/``memory``),
-``interventions``, ``reloads``, ``failed_reloads``, ``waiting_s`` (decision waiting time so
-far; a wait no take-over has ended counts up to now), ``unanswered_distress_s`` (that open
-part; frozen when the robot stops), ``last_waiting_s`` (decision waiting time of the latest
-take-over), ``switches``, ``collided``; plus whatever the
-operator reports (e.g. ``ddm_evidence``, ``recording_exhausted``, ``queued``; a knowledge base:
-``kb_match_distance``, ``kb_confidence``, ``kb_memory``, ``failed_reload``).
+``infos[agent]``, every value a number, a bool or a small float array from the first step on
+(trainers such as TorchRL turn infos into specs): ``mode`` (the mode at the last step, an index
+into ``env.scenario.mode_names`` — MT, OT, WT, HT, KT — and −1 before the first step),
+``position`` (true), ``estimated_position``, ``desired_position``, ``tracking_error``,
+``decision_information``, ``min_obstacle_distance`` (true), ``nearest_detected_obstacle``
+(estimated; inf if none), ``help_requested``, ``in_distress``, ``intervention`` (the operator
+state, an index into :data:`~hmrcs_marl.human_models.STATUS_NAMES`: 0 idle, 1 deciding, 2 human,
+3 memory — at 2 or 3 the supervisor's order was ignored on this step, so a trainer may leave
+the step out of its loss), ``interventions``, ``reloads``, ``failed_reloads``, ``waiting_s``
+(decision waiting time so far; a wait no take-over has ended counts up to now),
+``unanswered_distress_s`` (that open part; frozen when the robot stops), ``last_waiting_s``
+(decision waiting time of the latest take-over; −1 before one — not NaN, which no equality
+test, PettingZoo's seed test included, can match), ``switches``, ``collided``;
+plus whatever the operator reports (e.g. ``ddm_evidence``, ``recording_exhausted``,
+``queued``; a knowledge base: ``kb_match_distance``, ``kb_confidence``, ``kb_memory``,
+``failed_reload``). ``env.describe(infos[agent])`` gives the names for a person:
+``{"mode": "HT", "intervention": "human"}``. The same keys, as ``[B, R]`` arrays, are the vector
+env's infos.
 
 Arguments
 ---------
@@ -106,7 +122,8 @@ gets an error that names it and says what was expected.
 
 Version History
 ---------------
-* v0: initial release.
+* v0: initial release. Since 0.2: infos are numeric (``mode`` and ``intervention`` as codes,
+  ``last_waiting_s`` −1 before a take-over), and ``state()``/``state_space``.
 """
 
 from __future__ import annotations
@@ -123,10 +140,16 @@ from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrappe
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.envs._arguments import check_max_cycles, load_env_scenario
 from hmrcs_marl.envs._engine import Engine
+from hmrcs_marl.envs._state import global_state, state_bounds
 from hmrcs_marl.human_models import STATUS_NAMES, HumanOperator, make_human
 from hmrcs_marl.human_models.recorded import InterventionRecorder
 
 __all__ = ["parallel_env", "env", "raw_env", "HMRCSParallelEnv"]
+
+
+def _no_wait_yet(wait: float) -> float:
+    """The latest take-over's waiting time, −1 before any (the engine holds NaN)."""
+    return -1.0 if wait != wait else wait
 
 
 class HMRCSParallelEnv(ParallelEnv):
@@ -168,6 +191,8 @@ class HMRCSParallelEnv(ParallelEnv):
             a: spaces.Box(low, high, dtype=np.float32) for a in self.possible_agents}
         self._action_spaces = {
             a: spaces.Discrete(len(sc.order_names)) for a in self.possible_agents}
+        self._state_low, self._state_high = state_bounds(sc, max_cycles)
+        self.state_space = spaces.Box(self._state_low, self._state_high, dtype=np.float32)
         self._done = True
         self._reset_once = False  # (step/render before the first reset: say so)
         self._renderer = None
@@ -186,6 +211,19 @@ class HMRCSParallelEnv(ParallelEnv):
 
     def action_space(self, agent: str) -> spaces.Discrete:
         return self._action_spaces[agent]
+
+    def state(self) -> np.ndarray:
+        """The global state ``[S]`` float32 (see State in the module docstring)."""
+        if not self._reset_once:
+            raise RuntimeError("hmrcs_v0: call reset() before state()")
+        return global_state(self.engine, self._state_low, self._state_high)[0]
+
+    def describe(self, info: dict[str, Any]) -> dict[str, str | None]:
+        """The names behind one agent's info codes: ``{"mode": "HT", "intervention":
+        "human"}`` (``mode`` None before the first step)."""
+        m = int(info["mode"])
+        return {"mode": self.scenario.mode_names[m] if m >= 0 else None,
+                "intervention": STATUS_NAMES[int(info["intervention"])]}
 
     # ------------------------------------------------------------------ api
     def reset(self, seed: int | None = None, options: dict | None = None):
@@ -261,14 +299,12 @@ class HMRCSParallelEnv(ParallelEnv):
     def _infos(self, agents: list[str] | None = None) -> dict[str, dict]:
         eng, w = self.engine, self.engine.world
         c = eng.counters
-        names = self.scenario.mode_names
         nearest = eng.nearest_detected_obstacle()[0]
         out = {}
         for a in agents or self.agents:
             i = self._idx(a)
-            m = eng.prev_mode[0, i]
             out[a] = {
-                "mode": names[m] if m >= 0 else None,
+                "mode": int(eng.prev_mode[0, i]),  # index into scenario.mode_names, -1: none
                 "position": w.position[0, i].copy(),
                 "estimated_position": w.est_position[0, i].copy(),
                 "desired_position": w.desired_position[0, i].copy(),
@@ -278,14 +314,13 @@ class HMRCSParallelEnv(ParallelEnv):
                 "nearest_detected_obstacle": float(nearest[i]),
                 "help_requested": bool(eng.help_requested[0, i]),
                 "in_distress": bool(eng.in_distress[0, i]),
-                "intervention": STATUS_NAMES[int(eng.status[0, i])],
+                "intervention": int(eng.status[0, i]),  # index into STATUS_NAMES
                 "interventions": int(c.interventions[0, i]),
                 "reloads": int(c.reloads[0, i]),
                 "failed_reloads": int(c.failed_reloads[0, i]),
                 "waiting_s": float(c.takeover_waiting_s[0, i] + c.unanswered_distress_s[0, i]),
                 "unanswered_distress_s": float(c.unanswered_distress_s[0, i]),
-                "last_waiting_s": None if np.isnan(eng.last_wait[0, i])
-                else float(eng.last_wait[0, i]),
+                "last_waiting_s": _no_wait_yet(float(eng.last_wait[0, i])),
                 "switches": int(c.switches[0, i]),
                 "collided": bool(w.collided[0, i]),
             }

@@ -16,7 +16,8 @@ of the physics), with arrays shaped ``(B, robots, ...)``:
   root seed.
 
 Observation and action spaces are those of one robot in ``hmrcs_v0`` (``single_observation_space``,
-``single_action_space``).
+``single_action_space``); ``state()`` ``[B, S]`` is every world's global state, in
+``single_state_space`` (``hmrcs_v0.state()``'s layout, for a centralized critic).
 
 Traces (``trace_worlds=[0, ...]``): the chosen worlds' episodes are recorded
 (:class:`~hmrcs_marl.eval.trace.TraceRecorder`: only their rows are copied, into buffers
@@ -38,6 +39,7 @@ from gymnasium import spaces
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.envs._arguments import check_max_cycles, load_env_scenario
 from hmrcs_marl.envs._engine import Engine
+from hmrcs_marl.envs._state import global_state, state_bounds
 from hmrcs_marl.human_models import HumanOperator, make_human
 
 __all__ = ["HMRCSVectorEnv"]
@@ -83,6 +85,10 @@ class HMRCSVectorEnv:
         self.single_observation_space = spaces.Box(self.engine.obs_low, self.engine.obs_high,
                                                    dtype=np.float32)
         self.single_action_space = spaces.Discrete(len(sc.order_names))
+        # the global state of one world (hmrcs_v0's state_space; hmrcs_marl.envs._state)
+        self._state_low, self._state_high = state_bounds(sc, max_cycles)
+        self.single_state_space = spaces.Box(self._state_low, self._state_high,
+                                             dtype=np.float32)
         self._roots: list[np.random.SeedSequence] | None = None
         self._tracer = None
         self.traces: list = []  # the traced worlds' ended episodes (Trace), oldest first
@@ -141,6 +147,12 @@ class HMRCSVectorEnv:
         for j in np.flatnonzero(done[tr.worlds] & tr.active):
             self.traces.append(tr.finish(int(tr.worlds[j])))
 
+    def state(self) -> np.ndarray:
+        """``[B, S]`` float32: every world's global state (``hmrcs_v0.state()``'s layout)."""
+        if self._roots is None:
+            raise RuntimeError("HMRCSVectorEnv: call reset() before state()")
+        return global_state(self.engine, self._state_low, self._state_high)
+
     def trace(self, world: int | None = None):
         """The :class:`~hmrcs_marl.eval.trace.Trace` of a traced world's current episode so
         far (default: the first of ``trace_worlds``)."""
@@ -187,7 +199,7 @@ class HMRCSVectorEnv:
             "failed_reloads": c.failed_reloads.copy(),
             "waiting_s": c.waiting_s,  # (a new array)
             "unanswered_distress_s": c.unanswered_distress_s.copy(),
-            "last_waiting_s": eng.last_wait.copy(),
+            "last_waiting_s": np.where(np.isnan(eng.last_wait), -1.0, eng.last_wait),  # -1: none
             "switches": c.switches.copy(),
             "collided": w.collided.copy(),
         }

@@ -58,7 +58,7 @@ def test_plain_ot_stalls_robot_1_in_the_o3_o7_gap():
     assert np.linalg.norm(p - np.array([7.805, 7.7])) < 0.05  # where both safety circles meet
     assert abs(np.linalg.norm(p - o3) - 1.8) < 0.01 and abs(np.linalg.norm(p - o7) - 1.8) < 0.01
     assert infos["robot_1"]["decision_information"] > 4.0  # it lags its motion task
-    assert infos["robot_1"]["intervention"] in ("idle", "deciding")
+    assert env.describe(infos["robot_1"])["intervention"] in ("idle", "deciding")
 
 
 def test_infos_carry_the_documented_keys():
@@ -70,10 +70,10 @@ def test_infos_carry_the_documented_keys():
             "help_requested", "in_distress", "intervention", "interventions", "reloads",
             "waiting_s", "switches", "collided"}
     assert keys <= set(infos["robot_0"])
-    assert infos["robot_0"]["mode"] == "MT"
+    assert env.describe(infos["robot_0"]) == {"mode": "MT", "intervention": "idle"}
     env.step({a: 2 for a in env.agents})
     _, _, _, _, infos = env.step({a: 2 for a in env.agents})
-    assert infos["robot_0"]["mode"] == "WT" and infos["robot_0"]["help_requested"]
+    assert env.describe(infos["robot_0"])["mode"] == "WT" and infos["robot_0"]["help_requested"]
     assert infos["robot_0"]["in_distress"]
 
 
@@ -165,8 +165,9 @@ def test_operator_only_takes_over_robots_in_distress():
     env = hmrcs_v0.parallel_env(human=_EagerOperator())
     env.reset(seed=0)
     _, _, _, _, infos = env.step({"robot_0": 0, "robot_1": 0, "robot_2": 2})
-    assert infos["robot_0"]["mode"] == "MT" and infos["robot_0"]["interventions"] == 0
-    assert infos["robot_2"]["mode"] == "HT" and infos["robot_2"]["interventions"] == 1
+    mode = {a: env.describe(infos[a])["mode"] for a in infos}
+    assert mode["robot_0"] == "MT" and infos["robot_0"]["interventions"] == 0
+    assert mode["robot_2"] == "HT" and infos["robot_2"]["interventions"] == 1
 
 
 def test_fsa_dict_interface_survives_terminated_agents():

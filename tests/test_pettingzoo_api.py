@@ -9,6 +9,7 @@ from pettingzoo.test import (
     parallel_api_test,
     parallel_seed_test,
     render_test,
+    state_test,
 )
 from pettingzoo.utils.conversions import parallel_to_aec
 
@@ -33,6 +34,33 @@ def test_aec_api(scenario):
     api_test(hmrcs_v0.env(scenario=scenario), num_cycles=300)
     # parallel_api_test never checks that observations lie in the space: the AEC test does
     api_test(parallel_to_aec(hmrcs_v0.parallel_env(scenario=scenario)), num_cycles=300)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.filterwarnings("error")  # every warning of state_test is a failure here
+def test_state(scenario):
+    state_test(hmrcs_v0.env(scenario=scenario), hmrcs_v0.parallel_env(scenario=scenario),
+               num_cycles=300)
+
+
+def test_state_holds_every_robots_true_position_and_the_vector_env_agrees():
+    from hmrcs_marl.envs.vector import HMRCSVectorEnv
+
+    env = hmrcs_v0.parallel_env()
+    venv = HMRCSVectorEnv(1)
+    env.reset(seed=4)
+    venv.reset(seed=[4])
+    assert env.state_space == venv.single_state_space
+    for _ in range(50):
+        env.step({a: 1 for a in env.agents})
+        venv.step(np.ones((1, 3), dtype=np.int64))
+    state = env.state()
+    np.testing.assert_array_equal(state, venv.state()[0])
+    per_robot = (state.size - 1) // 3
+    for r in range(3):
+        np.testing.assert_array_equal(
+            state[1 + r * per_robot:3 + r * per_robot],
+            env.engine.world.position[0, r].astype(np.float32))
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)

@@ -170,9 +170,8 @@ def test_the_trace_holds_what_the_infos_reported_at_every_step():
                                           i["desired_position"])
             assert trace["decision_information"][k, r] == i["decision_information"]
             assert trace["in_distress"][k, r] == i["in_distress"]
-            names = trace.header["mode_names"]
-            assert (names[trace["mode"][k, r]] if trace["mode"][k, r] >= 0 else None) == i["mode"]
-            assert trace.operator_states[trace["operator_state"][k, r]] == i["intervention"]
+            assert trace["mode"][k, r] == i["mode"]  # the same codes (-1 before a step)
+            assert trace["operator_state"][k, r] == i["intervention"]
             if k > 0:
                 assert trace["ddm_evidence"][k, r] == i["ddm_evidence"]
     assert trace.header["ddm_threshold"] == 1.48 and trace.header["human"] == "ddm"

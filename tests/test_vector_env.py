@@ -52,7 +52,8 @@ def test_one_world_equals_hmrcs_v0_over_a_whole_episode(scenario, human):
             assert np.float32(rew[a]) == vrew[0, r]
             for key in KEYS:
                 np.testing.assert_array_equal(infos[a][key], vinfos[key][0, r])
-            assert infos[a]["mode"] == env.scenario.mode_names[vinfos["mode"][0, r]]
+            assert infos[a]["mode"] == vinfos["mode"][0, r]  # the same codes
+            assert infos[a]["intervention"] == vinfos["intervention"][0, r]
 
 
 def test_each_of_eight_worlds_equals_its_own_single_world_run():
