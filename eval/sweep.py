@@ -629,6 +629,10 @@ def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "local",
         raise SweepError(f"--workers: expected a positive number, got {workers}")
     if address and backend != "ray":
         raise SweepError("--address: only with --backend ray")
+    if backend == "ray":  # before the results folder is made
+        from hmrcs_marl.extras import require_extra
+
+        require_extra("hmrcs sweep run --backend ray", "ray", ("ray",))
     tasks = plan_tasks(spec)
     cells = expand_cells(spec)
     out = Path(out)

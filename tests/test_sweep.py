@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import sqlite3
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -380,3 +381,22 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert "--workers: expected a positive number" in capsys.readouterr().err
     assert main(["sweep", "export", str(tmp_path / "o")]) == 2
     assert "give one of --csv, --parquet, --marl-eval" in capsys.readouterr().err
+
+
+def test_a_missing_extra_is_one_line_naming_the_pip_install(paper_sweep, tmp_path, capsys,
+                                                            monkeypatch):
+    spec, out = paper_sweep
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed
+    assert main(["sweep", "run", str(spec), "--out", str(tmp_path / "o"), "--backend",
+                 "ray"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "hmrcs sweep: error: hmrcs sweep run --backend ray needs Ray: pip install "
+        "'hmrcs-marl[ray]'")
+    assert not (tmp_path / "o").exists()
+    monkeypatch.setitem(sys.modules, "scipy", None)
+    assert main(["sweep", "report", str(out)]) == 2
+    assert "hmrcs sweep report needs SciPy: pip install 'hmrcs-marl[sweep]'" in (
+        capsys.readouterr().err)
+    monkeypatch.setitem(sys.modules, "pyarrow", None)
+    assert main(["sweep", "export", str(out), "--parquet", str(tmp_path / "x.parquet")]) == 2
+    assert "needs pyarrow: pip install 'hmrcs-marl[sweep]'" in capsys.readouterr().err
