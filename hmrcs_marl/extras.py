@@ -8,6 +8,7 @@ sweep     ``hmrcs sweep report`` / ``export --parquet``    scipy, rliable, pyarr
 ray       ``hmrcs sweep run --backend ray``                ray
 video     ``--video`` (MP4 through ffmpeg; GIF)            imageio, imageio_ffmpeg
 rllib     RLlib's PettingZoo wrapper and PPO (recipe)      ray.rllib
+torchrl   TorchRL's ``PettingZooWrapper``                  torchrl
 ========  ==============================================  ===================================
 """
 
