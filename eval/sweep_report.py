@@ -29,7 +29,9 @@ The point values are ``rliable.metrics``' own functions. The stratified bootstra
 runs resampled on their own) is :func:`scipy.stats.bootstrap` with one sample per task: rliable
 1.2's ``rliable.library`` needs ``arch``, whose 7.x releases do not import with pandas 3 and
 whose 8.x refuses rliable's ``random_state``; the vectorized statistics are tested equal to
-rliable's on the same data.
+rliable's on the same data. The performance profile of :data:`PROFILE_METRIC` (the fraction
+of all episodes above each threshold, rliable's score distribution) has a stratified-bootstrap
+interval at each threshold and is drawn with ``rliable.plot_utils``.
 
 Seeds: every generator comes from one root, ``np.random.SeedSequence(REPORT_SEED)``, with a
 spawn key made of the cell's id (and the comparison's, the metric's index): a cell's interval
@@ -77,6 +79,8 @@ N_RESAMPLES = 9999
 RLIABLE_REPS = 2000
 #: The metrics compared across conditions with rliable (lower is better for both).
 RLIABLE_METRICS = ("interventions", "waiting_s")
+#: The metric whose performance profile is drawn.
+PROFILE_METRIC = "interventions"
 CONFIDENCE = 0.95
 
 _UNITS = {m.name: m.unit for m in METRICS}
@@ -341,6 +345,28 @@ def _stratified(columns: list[np.ndarray], statistic: Any, rng: np.random.Genera
     return [float(ci.low), float(ci.high)]
 
 
+def _profile(mats: dict[str, np.ndarray], n_tasks: int, key: tuple[int, ...]
+             ) -> dict[str, Any]:
+    """rliable's performance profile (score distribution): for each threshold τ, the fraction
+    of all episodes (runs × tasks) above τ, with its stratified-bootstrap interval."""
+    top = max(float(m.max()) for m in mats.values())
+    taus = np.linspace(0.0, max(top, 1.0), 41)
+    out: dict[str, Any] = {"tau": taus.tolist()}
+    for k, (a, m) in enumerate(mats.items()):
+        cols = [m[:, t] for t in range(n_tasks)]
+        values, lo, hi = [], [], []
+        for i, tau in enumerate(taus):
+            def above(*c: np.ndarray, axis: int = -1, tau: float = tau) -> np.ndarray:
+                return (np.concatenate(c, axis=axis) > tau).mean(axis=axis)
+
+            values.append(float((m > tau).mean()))
+            ci = _stratified(cols, above, _generator(*key, k, i))
+            lo.append(ci[0])
+            hi.append(ci[1])
+        out[a] = {"value": values, "ci95": [lo, hi]}
+    return out
+
+
 def _rliable(data: dict[str, Any]) -> dict[str, Any]:
     """IQM and probability of improvement per axis with >= 2 values (see the module)."""
     from hmrcs_marl.extras import require_extra
@@ -378,6 +404,8 @@ def _rliable(data: dict[str, Any]) -> dict[str, Any]:
                                             _generator(5, ai, mi, i, j))}
             entry[metric] = {"tasks": tasks, "seeds": len(seeds), "iqm": iqm,
                              "probability_fewer": fewer}
+            if metric == PROFILE_METRIC:
+                entry[metric]["profile"] = _profile(mats, len(tasks), (6, ai, mi))
         if entry:
             out[axis] = entry
     return out
@@ -484,12 +512,15 @@ def plot_names(rep: dict[str, Any]) -> list[str]:
         if len(values) >= 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                     for v in values):
             names.append(f"metrics_vs_{key.replace('.', '_')}.png")
+    names += [f"profile_{axis}.png" for axis, entry in rep.get("rliable", {}).items()
+              if "profile" in entry.get(PROFILE_METRIC, {})]
     return names
 
 
 def write_plots(rep: dict[str, Any], folder: str | Path, force: bool = False) -> list[Path]:
-    """PNGs in ``folder`` (see docs/sweeps.md): ``interventions_per_cell.png`` and, for each
-    numeric swept key, ``metrics_vs_<key>.png``. Returns the files written. Every target is
+    """PNGs in ``folder`` (see docs/sweeps.md): ``interventions_per_cell.png``, for each
+    numeric swept key ``metrics_vs_<key>.png``, for each rliable axis ``profile_<axis>.png``.
+    Returns the files written. Every target is
     checked before the first is drawn: an existing one is replaced only with ``force``.
 
     Raises:
@@ -591,6 +622,30 @@ def write_plots(rep: dict[str, Any], folder: str | Path, force: bool = False) ->
                      f"({ep_text})", fontsize=12)
         fig.tight_layout(rect=(0, 0.04 + 0.025 * math.ceil(len(names) / 3), 1, 0.97))
         save(fig, f"metrics_vs_{key.replace('.', '_')}.png")
+
+    # 3. rliable's performance profiles: the fraction of episodes above each threshold
+    for axis, entry in rep.get("rliable", {}).items():
+        r = entry.get(PROFILE_METRIC, {})
+        if "profile" not in r:
+            continue
+        from rliable import plot_utils
+
+        prof = r["profile"]
+        algs = list(r["iqm"])
+        fig, ax = plt.subplots(figsize=(7, 4.2))
+        plot_utils.plot_performance_profiles(
+            {a: np.array(prof[a]["value"]) for a in algs}, np.array(prof["tau"]),
+            performance_profile_cis={a: np.array(prof[a]["ci95"]) for a in algs}, ax=ax,
+            colors={a: plt.cm.tab10(i % 10) for i, a in enumerate(algs)},
+            xlabel=r"threshold $\tau$: " + f"{PROFILE_METRIC} per episode (count)",
+            ylabel=r"fraction of episodes with more than $\tau$", labelsize="small",
+            ticklabelsize="small")
+        ax.legend(handles=[plt.Line2D([], [], color=plt.cm.tab10(i % 10)) for i in
+                           range(len(algs))], labels=algs, title=axis, fontsize=8)
+        ax.set_title(f"sweep {rep['sweep']}: performance profile of {PROFILE_METRIC} by "
+                     f"{axis}\n({len(r['tasks'])} task(s) x {r['seeds']} seeds; band: 95% "
+                     "stratified bootstrap CI; lower is better)", fontsize=9)
+        save(fig, f"profile_{axis}.png")
     return written
 
 

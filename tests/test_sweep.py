@@ -297,7 +297,12 @@ def test_report_json_contract_comparisons_and_determinism(paper_sweep, capsys):
     assert cmp["differs"] == "human" and cmp["episodes"] == 2
     a, b = (c["metrics"]["waiting_s"]["mean"] for c in rep["cells"])
     assert np.isclose(cmp["metrics"]["waiting_s"]["mean"], b - a)
-    assert set(rep["rliable"]["human"]["interventions"]["iqm"]) == {"scripted", "ddm"}
+    rl = rep["rliable"]["human"]["interventions"]
+    assert set(rl["iqm"]) == {"scripted", "ddm"}
+    # the profile: every episode has 2 interventions, so all lie above tau < 2, none above 2
+    prof = rl["profile"]
+    for tau, v in zip(prof["tau"], prof["scripted"]["value"]):
+        assert v == (1.0 if tau < 2 else 0.0)
     assert build_report(out) == build_report(out)  # seeded: the same report every time
     assert main(["sweep", "report", str(out)]) == 0
     text = capsys.readouterr().out
@@ -314,7 +319,7 @@ def test_plots_have_a_bar_chart_and_a_line_per_condition(tmp_path):
     run_sweep(load_sweep(spec), out, backend="serial", progress=False)
     files = write_plots(build_report(out), tmp_path / "plots")
     assert [f.name for f in files] == ["interventions_per_cell.png",
-                                       "metrics_vs_scenario_horizon.png"]
+                                       "metrics_vs_scenario_horizon.png", "profile_human.png"]
     for f in files:
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 10_000
     # the command: existing plots are replaced only with --force
