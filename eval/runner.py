@@ -31,7 +31,10 @@ from hmrcs_marl.human_models.recorded import input_files
 __all__ = ["make_supervisor", "run_episode", "evaluate", "evaluate_memory", "parse_seeds",
            "strict_json_data", "check_fresh_knowledge_bases", "trace_file", "SUPERVISORS"]
 
-SUPERVISORS = ("fsa", "rlts", "rlts:CHECKPOINT")
+SUPERVISORS = ("fsa", "rlts", "rlts:CHECKPOINT", "ppo:SUPERVISOR_FILE")
+
+#: Supervisor name prefixes that load a file (what a run must never write over).
+_FILE_SUPERVISORS = ("rlts:", "ppo:")
 
 #: The most episodes one ``--seeds`` may ask for (one run's results are kept in memory).
 MAX_SEEDS = 1_000_000
@@ -70,7 +73,7 @@ def _run_inputs(scenario: Any, supervisor: Any) -> list[Path]:
     files = []
     if isinstance(scenario, (str, Path)) and Path(scenario).is_file():
         files.append(Path(scenario))
-    if isinstance(supervisor, str) and supervisor.startswith("rlts:"):
+    if isinstance(supervisor, str) and supervisor.startswith(_FILE_SUPERVISORS):
         files.append(Path(supervisor.split(":", 1)[1]))
     return files
 
@@ -104,7 +107,8 @@ def _label(supervisor: Any) -> str:
 
 def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None) -> Supervisor:
     """A supervisor from a name (``"fsa"``, ``"rlts"`` = the shipped paper_sim checkpoint,
-    ``"rlts:CHECKPOINT"``) or a ready object."""
+    ``"rlts:CHECKPOINT"``, ``"ppo:FILE"`` = a PPO supervisor's ``supervisor.pt`` from
+    ``hmrcs train --algo ppo``) or a ready object."""
     if not isinstance(name, str):
         return name
     if name == "fsa":
@@ -113,6 +117,16 @@ def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None)
         from hmrcs_marl.checkpoints import shipped_checkpoint
 
         name = f"rlts:{shipped_checkpoint()}"
+    if name.startswith("ppo:"):
+        if not name[4:]:
+            raise ValueError("--supervisor: expected a file after 'ppo:' "
+                             "(ppo:runs/NAME/supervisor.pt)")
+        require_rl("the PPO supervisor")
+        from hmrcs_marl.agents.ppo import PPOSupervisor
+
+        if env is None:
+            env = hmrcs_v0.parallel_env(scenario=scenario)
+        return PPOSupervisor.load(name[4:], env.observation_space(env.possible_agents[0]).shape[0])
     if name.startswith("rlts:"):
         if not name[5:]:
             raise ValueError("--supervisor: expected a checkpoint file after 'rlts:' "
@@ -249,7 +263,7 @@ def evaluate(
         video_rows(1, speed)  # (checks speed)
         check_video_path(video, force=force, protect=_run_inputs(scenario, supervisor))
     _check_trace_outputs(record_trace, seeds, 1, force, _run_inputs(scenario, supervisor))
-    if isinstance(supervisor, str) and supervisor.startswith("rlts"):
+    if isinstance(supervisor, str) and supervisor.startswith(("rlts", "ppo:")):
         supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
     if kb is not None:
         from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
@@ -333,7 +347,7 @@ def evaluate_memory(
     _check_trace_outputs(record_trace, seeds, passes, force, _run_inputs(scenario, supervisor))
     kb_dir.mkdir(parents=True, exist_ok=True)
     sup_label = supervisor if isinstance(supervisor, str) else type(supervisor).__name__
-    if isinstance(supervisor, str) and supervisor.startswith("rlts"):
+    if isinstance(supervisor, str) and supervisor.startswith(("rlts", "ppo:")):
         supervisor = make_supervisor(supervisor, sc)
     name = sc.human.model if human is None else human
     for file in files.values():

@@ -8,8 +8,11 @@
     hmrcs eval --seeds 0 --trace runs/traces --video run.mp4   # traces per seed, a video
     hmrcs render runs/traces/trace_seed0.npz --video run.gif --speed 4  # from a trace alone
     hmrcs kb list|show|export|clear kb.sqlite   # inspect / export / empty a knowledge base
-    hmrcs reproduce            # Table 2 on paper_sim: FSA, RLTS, each without/with memory
-    hmrcs bench env|vector|dqn|train|kb|trace [--quick]  # benchmarks (ratios against a peer)
+    hmrcs plot TRACE [TRACE2] --out DIR [--figures 2,3,..]   # the paper's figures from traces
+    hmrcs sweep run|report|export ...           # ablation sweeps (docs/sweeps.md)
+    hmrcs reproduce            # Table 2 on paper_sim: FSA, RLTS, each without/with memory,
+                               # and runs/reproduce/report.html
+    hmrcs bench env|vector|dqn|train|kb|trace|sweep [--quick]  # benchmarks (ratios to a peer)
     hmrcs train --out runs/NAME [--resume]      # train the RLTS (flags: hmrcs train --help)
     hmrcs scenarios            # list the shipped scenarios
 
@@ -27,6 +30,7 @@ import sys
 import types
 import typing
 import warnings
+from pathlib import Path
 
 __all__ = ["main"]
 
@@ -169,7 +173,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 #: ``hmrcs train`` options that are not TrainConfig / DQNConfig fields.
-_TRAIN_RUN_FLAGS = ("out", "resume", "force", "quiet")
+_TRAIN_RUN_FLAGS = ("out", "resume", "force", "quiet", "algo", "config")
 
 
 def _config_classes():
@@ -185,12 +189,53 @@ def _cmd_train(args: argparse.Namespace) -> int:
     train_config, dqn_config = _config_classes()
     values = {k: v for k, v in vars(args).items() if k not in (*_TRAIN_RUN_FLAGS, "func",
                                                                 "command")}
+    if args.algo == "ppo":
+        return _train_ppo(args, values, (train_config, dqn_config))
+    if args.config is not None:
+        raise ValueError("--config: only with --algo ppo (the RLTS takes its settings as "
+                         "flags: hmrcs train --help)")
     dqn_names = {f.name for f in dataclasses.fields(dqn_config)}
     cfg = train_config(**{k: v for k, v in values.items() if k not in dqn_names},
                        dqn=dqn_config(**{k: v for k, v in values.items() if k in dqn_names}))
     train_module.train(cfg, args.out, resume=args.resume, progress=not args.quiet,
                        force=args.force)
     print(f"checkpoint: {args.out}/checkpoint.pt  loss curve: {args.out}/td_loss.png")
+    return 0
+
+
+def _train_ppo(args: argparse.Namespace, values: dict, classes: tuple) -> int:
+    """``hmrcs train --algo ppo [--config ppo.toml]``: rsl_rl's PPO (:func:`train_ppo`); the
+    RLTS flags do not apply (a changed one is an error naming it)."""
+    from hmrcs_marl.agents.ppo import PPOConfig, train_ppo
+
+    defaults = {}
+    for cls in classes:
+        for f in dataclasses.fields(cls):
+            if f.name != "dqn":
+                defaults[f.name] = (f.default if f.default is not dataclasses.MISSING
+                                    else f.default_factory())
+    changed = [k for k, v in values.items() if k in defaults and v != defaults[k]]
+    if changed:
+        flag = "--" + changed[0].replace("_", "-")
+        raise ValueError(f"{flag}: an RLTS option; --algo ppo takes its settings from "
+                         "--config ppo.toml (PPOConfig's fields)")
+    if args.resume:
+        raise ValueError("--resume: not supported with --algo ppo (train again with --force)")
+    data = {}
+    if args.config is not None:
+        try:
+            import tomllib
+        except ModuleNotFoundError:  # Python < 3.11
+            import tomli as tomllib
+        try:
+            data = tomllib.loads(Path(args.config).read_text(encoding="utf-8"))
+        except UnicodeDecodeError:
+            raise ValueError(f"{args.config}: not UTF-8 text") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ValueError(f"{args.config}: not valid TOML: {err}") from None
+    cfg = PPOConfig.from_dict(data, source=str(args.config or "PPOConfig"))
+    path = train_ppo(cfg, args.out, force=args.force, progress=not args.quiet)
+    print(f"supervisor: {path} (use --supervisor ppo:{path})")
     return 0
 
 
@@ -246,6 +291,12 @@ def _train_parser(p: argparse.ArgumentParser) -> None:
                      help="train again from scratch in a folder that holds a run (replaces "
                           "its files)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--algo", choices=["dqn", "ppo"], default="dqn",
+                     help="dqn: the RLTS (the flags below); ppo: rsl_rl's PPO over the "
+                          "priority orders, configured by --config")
+    run.add_argument("--config", metavar="PPO.TOML", default=None,
+                     help="--algo ppo: a TOML table of PPOConfig fields (default: its "
+                          "defaults)")
     _add_config_flags(p.add_argument_group("training (TrainConfig)"), train_config,
                       skip=("dqn",))
     _add_config_flags(p.add_argument_group("agents (DQNConfig, Table 1 defaults)"),

@@ -121,3 +121,34 @@ def test_train_ppo_writes_a_supervisor_that_acts(tmp_path):
         train_ppo(cfg, tmp_path / "run")
     with pytest.raises(ValueError, match="obs_dim: the supervisor was made for"):
         PPOSupervisor.load(path, obs_dim=5)
+
+
+@pytest.mark.slow
+def test_cli_train_algo_ppo_then_eval_with_the_supervisor(tmp_path):
+    from hmrcs_marl.cli import main
+
+    config = tmp_path / "ppo.toml"
+    config.write_text("num_worlds = 2\niterations = 2\nnum_steps_per_env = 8\n"
+                      "max_cycles = 30\n[reward]\nswitch_penalty = 2.0\n")
+    out = tmp_path / "run"
+    assert main(["train", "--algo", "ppo", "--config", str(config), "--out", str(out),
+                 "--quiet"]) == 0
+    assert main(["eval", "--supervisor", f"ppo:{out / 'supervisor.pt'}", "--seeds", "0",
+                 "--json"]) == 0
+    assert main(["train", "--algo", "ppo", "--config", str(config), "--out", str(out)]) == 2
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--algo", "ppo", "--steps", "5"], "--total-steps: an RLTS option"),
+    (["--algo", "ppo", "--config", "CONFIG"], "unknown key(s) itarations"),
+    (["--config", "CONFIG"], "--config: only with --algo ppo"),
+])
+def test_cli_train_ppo_rejects_what_does_not_apply(tmp_path, capsys, argv, message):
+    from hmrcs_marl.cli import main
+
+    config = tmp_path / "bad.toml"
+    config.write_text("itarations = 2\n")
+    argv = [str(config) if a == "CONFIG" else a for a in argv]
+    assert main(["train", *argv, "--out", str(tmp_path / "run")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
