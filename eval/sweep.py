@@ -94,7 +94,8 @@ class SweepSpec:
         default=("paper_sim",),
         metadata=_doc("scenario names or .toml paths (one or a list)"))
     supervisor: tuple[str, ...] = field(
-        default=("fsa",), metadata=_doc("fsa | rlts | rlts:CHECKPOINT (one or a list)"))
+        default=("fsa",), metadata=_doc("a supervisor of hmrcs eval --supervisor (fsa | rlts | "
+                                        "rlts:CHECKPOINT; one or a list)"))
     human: tuple[str, ...] = field(
         default=("scripted",),
         metadata=_doc("human models: scripted | ddm | a registered name, each optionally "
@@ -296,16 +297,22 @@ def _check_models(spec: SweepSpec) -> None:
         except ScenarioError as err:
             raise SweepError(f"{src}: sweep.scenario {name!r}: {err} (shipped: "
                              f"{', '.join(available_scenarios())})") from None
+    from hmrcs_marl.eval.runner import SUPERVISORS
+
+    # the runner's list is the one source: plain names, and PREFIX:FILE forms
+    names = [s for s in SUPERVISORS if ":" not in s]
+    prefixes = [s.split(":", 1)[0] + ":" for s in SUPERVISORS if ":" in s]
     for sup in spec.supervisor:
-        if sup.startswith("rlts:"):
-            ckpt = Path(_relative(sup[5:], src))
-            if not sup[5:] or not ckpt.is_file():
-                raise SweepError(f"{src}: sweep.supervisor {sup!r}: no checkpoint file "
-                                 f"{ckpt} (expected fsa, rlts or rlts:CHECKPOINT)")
-        elif sup not in ("fsa", "rlts"):
-            raise SweepError(f"{src}: sweep.supervisor: unknown {sup!r} (expected fsa, rlts "
-                             "or rlts:CHECKPOINT)")
-        if sup.startswith("rlts"):
+        prefix = next((p for p in prefixes if sup.startswith(p)), None)
+        if prefix is not None:
+            file = Path(_relative(sup[len(prefix):], src))
+            if not sup[len(prefix):] or not file.is_file():
+                raise SweepError(f"{src}: sweep.supervisor {sup!r}: no file {file} (expected "
+                                 f"one of {', '.join(SUPERVISORS)})")
+        elif sup not in names:
+            raise SweepError(f"{src}: sweep.supervisor: unknown {sup!r} (expected one of "
+                             f"{', '.join(SUPERVISORS)})")
+        if _needs_torch(sup):
             require_rl(f"{src}: supervisor {sup!r}", ("torch",))
     known = list(registered_humans())
     for human in spec.human:
@@ -317,6 +324,11 @@ def _check_models(spec: SweepSpec) -> None:
                              f"of {', '.join(known)}, each optionally with {KB_SUFFIX})")
         if human.endswith(KB_SUFFIX):
             require_rl(f"{src}: human {human!r} (the knowledge base)", ("torch",))
+
+
+def _needs_torch(supervisor: str) -> bool:
+    """Every supervisor but the FSA is a torch network."""
+    return supervisor != "fsa"
 
 
 def _relative(name: str, source: str) -> str:
@@ -442,9 +454,9 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
 
 
 def _one_torch_thread(params: dict[str, Any]) -> Callable[[], None]:
-    """Torch on one thread for a task that uses it (the RLTS, the knowledge base): the same
-    row bit for bit whatever the worker's cores; returns the undo."""
-    if not (params["supervisor"].startswith("rlts") or params["human"].endswith(KB_SUFFIX)):
+    """Torch on one thread for a task that uses it (a learned supervisor, the knowledge
+    base): the same row bit for bit whatever the worker's cores; returns the undo."""
+    if not (_needs_torch(params["supervisor"]) or params["human"].endswith(KB_SUFFIX)):
         return lambda: None
     try:
         import torch
