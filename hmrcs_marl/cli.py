@@ -332,7 +332,8 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="evaluate a supervisor and human model over seeds")
     p.add_argument("--scenario", default="paper_sim", help="name or path of a scenario TOML")
     p.add_argument("--supervisor", default="fsa",
-                   help="task supervisor: fsa | rlts (the shipped checkpoint) | rlts:CHECKPOINT")
+                   help="task supervisor: fsa | rlts (the shipped checkpoint) | rlts:CHECKPOINT "
+                        "| ppo:SUPERVISOR (hmrcs train --algo ppo's supervisor.pt)")
     p.add_argument("--human", default=None,
                    help="human model: scripted | ddm | recorded:FILE | a registered name "
                         "(default: the scenario's human.model)")
