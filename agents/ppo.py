@@ -146,7 +146,10 @@ class PPOConfig:
     iterations: int = 100
     """rsl_rl learning iterations (each collects num_steps_per_env steps of every env)."""
     num_steps_per_env: int = 64
-    """Rollout length per iteration."""
+    """Rollout length per iteration (in decisions)."""
+    decision_interval: int = 1
+    """Env steps each sampled order holds (1: a decision every step, 20 Hz); the supervisor
+    holds its orders as long."""
     hidden_dims: tuple[int, ...] = (64, 64)
     """Actor and critic MLP hidden layers."""
     learning_rate: float = 3e-4
@@ -183,7 +186,7 @@ class PPOConfig:
             return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
 
         for name in ("num_worlds", "iterations", "num_steps_per_env", "num_learning_epochs",
-                     "num_mini_batches", "save_interval"):
+                     "num_mini_batches", "save_interval", "decision_interval"):
             if not is_int(getattr(self, name)) or getattr(self, name) < 1:
                 fail(name, "a positive integer")
         if not is_int(self.seed) or self.seed < 0:
@@ -295,6 +298,7 @@ def train_ppo(cfg: PPOConfig, out: str | Path, *, force: bool = False,
                           "again from scratch")
     torch.manual_seed(cfg.seed)
     env = RslRlVecEnv(cfg.num_worlds, cfg.scenario, cfg.human, cfg.max_cycles, seed=cfg.seed,
+                      decision_interval=int(cfg.decision_interval),
                       **{f"reward__{k}": v for k, v in cfg.reward.items()})
     out.mkdir(parents=True, exist_ok=True)
     # one intra-op thread: these networks are far too small for parallel kernels to pay, and
@@ -318,6 +322,7 @@ def save_supervisor(actor: nn.Module, env: Any, cfg: PPOConfig, path: Path) -> P
              "scenario": env.scenario.name,
              "obs_dim": int(env.get_observations()["policy"].shape[1]),
              "num_orders": env.num_orders, "hidden_dims": list(cfg.hidden_dims),
+             "decision_interval": int(cfg.decision_interval),
              "config": {k: (list(v) if isinstance(v, tuple) else v)
                         for k, v in dataclasses.asdict(cfg).items()},
              "actor": {k: v.detach().clone() for k, v in actor.state_dict().items()}}
@@ -334,11 +339,17 @@ class PPOSupervisor:
     """The trained PPO actor as a task supervisor: greedy (argmax) orders for every robot.
 
     ``act(observations, infos)`` (PettingZoo dicts ``robot_i`` → obs) and ``act_batch(obs
-    [W, R, D]) -> [W, R]``. Load one with :meth:`load`.
+    [W, R, D]) -> [W, R]``. Load one with :meth:`load`. With a ``decision_interval`` of k it
+    decides at an episode's steps 0, k, 2k, … and holds those orders in between, as in
+    training (``reset()`` at every episode start restarts the count).
     """
 
-    def __init__(self, actor: nn.Module, obs_dim: int, num_orders: int):
+    def __init__(self, actor: nn.Module, obs_dim: int, num_orders: int,
+                 decision_interval: int = 1):
         self.actor, self.obs_dim, self.num_orders = actor.eval(), obs_dim, num_orders
+        self.decision_interval = decision_interval
+        self._step = 0
+        self._held: np.ndarray | None = None
 
     @classmethod
     def load(cls, path: str | Path, obs_dim: int | None = None) -> PPOSupervisor:
@@ -371,12 +382,21 @@ class PPOSupervisor:
                          distribution_cfg={"class_name": CategoricalDistribution,
                                            "num_categories": k})
         actor.load_state_dict(state["actor"])
-        return cls(actor, d, k)
+        return cls(actor, d, k, int(state.get("decision_interval", 1)))
 
     def reset(self) -> None:
-        """Supervisor protocol: nothing to clear between episodes."""
+        """Supervisor protocol: a new episode (the decision count starts again)."""
+        self._step, self._held = 0, None
 
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
+        """Orders ``[W, R]`` for observations ``[W, R, D]`` (held between decisions)."""
+        decide = self._held is None or self._step % self.decision_interval == 0
+        self._step += 1
+        if decide or self._held.shape != np.shape(obs)[:2]:
+            self._held = self._decide(obs)
+        return self._held.copy()
+
+    def _decide(self, obs: np.ndarray) -> np.ndarray:
         from tensordict import TensorDict
 
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32))

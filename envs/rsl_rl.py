@@ -19,6 +19,14 @@ the robot on this step, so the policy's order was ignored — a trainer may leav
 of its loss), and ``log`` (means over the worlds that ended on this step: ``/episode/return``,
 ``/episode/switches``, ``/episode/interventions``, ``/episode/collided_robots``).
 
+With ``decision_interval = k`` one rsl_rl step is k env steps under the same orders: the
+rewards are summed, ``dones``/``time_outs``/``operator_driven`` hold if they held on any of
+the k steps, and ``max_episode_length`` counts decisions. A policy sampled every step switches
+orders whenever its samples differ, so a switch penalty also punishes exploration; holding an
+order for k steps makes the sampled switches k times rarer. An episode ends at a multiple of k
+when ``max_cycles`` is one (a world whose robots all terminate mid-interval is reset there and
+runs the rest of the interval in its next episode).
+
 A robot that terminates (a collision, where the scenario ends a robot's episode on one) stays in
 its world until the world ends, as an obstacle with its order ignored: its row reports done on
 every step until the world's reset, with reward 0 — one-step episodes with nothing to learn.
@@ -50,11 +58,18 @@ class RslRlVecEnv(VecEnv):
         scenario, human, max_cycles, **overrides: as :class:`HMRCSVectorEnv`.
         seed: the worlds' root seed (world w's episodes come from its children).
         device: where the tensors live (``"cpu"``; nothing here assumes CUDA).
+        decision_interval: env steps one order holds (1: every step, the paper's 20 Hz; k:
+            one decision per k steps, rewards summed over them — see the module docstring).
     """
 
     def __init__(self, num_worlds: int, scenario: Any = "paper_sim", human: Any = None,
                  max_cycles: int | None = None, seed: int = 0, device: str = "cpu",
-                 **overrides: Any):
+                 decision_interval: int = 1, **overrides: Any):
+        if (isinstance(decision_interval, bool) or not isinstance(decision_interval, int)
+                or decision_interval < 1):
+            raise ValueError(f"RslRlVecEnv: decision_interval: expected a positive integer, "
+                             f"got {decision_interval!r}")
+        self.decision_interval = decision_interval
         self.venv = HMRCSVectorEnv(num_worlds, scenario=scenario, human=human,
                                    max_cycles=max_cycles, **overrides)
         self.scenario = self.venv.scenario
@@ -63,7 +78,7 @@ class RslRlVecEnv(VecEnv):
         self.num_actions = 1
         self.num_orders = int(self.venv.single_action_space.n)
         self.device = device
-        self.max_episode_length = int(self.venv.engine.max_cycles)
+        self.max_episode_length = -(-int(self.venv.engine.max_cycles) // decision_interval)
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=device)
         self.cfg = {"scenario": self.scenario.name, "num_worlds": self.num_worlds,
                     "human": str(human), "max_cycles": self.max_episode_length, "seed": seed}
@@ -83,20 +98,28 @@ class RslRlVecEnv(VecEnv):
         if orders.min() < 0 or orders.max() >= self.num_orders:
             raise ValueError(f"RslRlVecEnv: actions must be order indices in [0, "
                              f"{self.num_orders}), got {orders.min()}..{orders.max()}")
-        driven = _DRIVEN[self.venv.engine.status]  # [W, R] before the step: who drives it
-        obs, rewards, terminated, truncated, infos = self.venv.step(orders)
-        final = infos["_final"]  # [W] worlds that ended (and were reset)
-        dones = terminated | final[:, None]
-        time_outs = truncated & ~terminated
-        self._return += rewards
-        log = {}
-        if final.any():
-            ended = np.flatnonzero(final)
-            log = {"/episode/return": float(self._return[ended].sum(1).mean()),
-                   "/episode/switches": float(infos["switches"][ended].sum(1).mean()),
-                   "/episode/interventions": float(infos["interventions"][ended].sum(1).mean()),
-                   "/episode/collided_robots": float(infos["collided"][ended].sum(1).mean())}
-            self._return[ended] = 0.0
+        rewards = np.zeros((W, R))
+        dones = np.zeros((W, R), dtype=bool)
+        time_outs = np.zeros((W, R), dtype=bool)
+        driven = np.zeros((W, R), dtype=bool)
+        log: dict[str, float] = {}
+        for _ in range(self.decision_interval):  # the order holds for the interval
+            driven |= _DRIVEN[self.venv.engine.status]  # before the step: who drives it
+            obs, r, terminated, truncated, infos = self.venv.step(orders)
+            final = infos["_final"]  # [W] worlds that ended (and were reset)
+            rewards += r
+            dones |= terminated | final[:, None]
+            time_outs |= truncated & ~terminated
+            self._return += r
+            if final.any():
+                ended = np.flatnonzero(final)
+                log = {"/episode/return": float(self._return[ended].sum(1).mean()),
+                       "/episode/switches": float(infos["switches"][ended].sum(1).mean()),
+                       "/episode/interventions":
+                           float(infos["interventions"][ended].sum(1).mean()),
+                       "/episode/collided_robots":
+                           float(infos["collided"][ended].sum(1).mean())}
+                self._return[ended] = 0.0
         self.episode_length_buf += 1
         done_t = torch.as_tensor(dones.reshape(-1), device=self.device)
         self.episode_length_buf[done_t] = 0

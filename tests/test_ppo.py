@@ -152,3 +152,39 @@ def test_cli_train_ppo_rejects_what_does_not_apply(tmp_path, capsys, argv, messa
     assert main(["train", *argv, "--out", str(tmp_path / "run")]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_decision_interval_holds_an_order_for_k_steps_and_sums_the_rewards():
+    one = RslRlVecEnv(1, max_cycles=20, seed=0)
+    five = RslRlVecEnv(1, max_cycles=20, seed=0, decision_interval=5)
+    assert five.max_episode_length == 4
+    order = torch.ones(3, 1)
+    summed = torch.zeros(3)
+    for _ in range(5):
+        obs1, r1, _, _ = one.step(order)
+        summed += r1
+    obs5, r5, dones, _ = five.step(order)
+    torch.testing.assert_close(r5, summed)
+    assert torch.equal(obs5["policy"], obs1["policy"]) and not dones.any()
+    for _ in range(3):
+        _, _, dones, extras = five.step(order)
+    assert dones.all() and extras["time_outs"].all()  # 4 decisions = the 20 steps
+    with pytest.raises(ValueError, match="decision_interval: expected a positive integer"):
+        RslRlVecEnv(1, decision_interval=0)
+
+
+def test_supervisor_holds_its_orders_between_decisions():
+    from rsl_rl.models import MLPModel
+    from tensordict import TensorDict
+
+    obs = TensorDict({"policy": torch.zeros(1, 4)}, batch_size=[1])
+    actor = MLPModel(obs, {"actor": ["policy"]}, "actor", 1, hidden_dims=[8],
+                     distribution_cfg={"class_name": CategoricalDistribution,
+                                       "num_categories": 3})
+    sup = PPOSupervisor(actor, 4, 3, decision_interval=3)
+    rng = np.random.default_rng(0)
+    sup.reset()
+    seen = [sup.act_batch(rng.normal(size=(8, 3, 4)) * 5) for _ in range(6)]
+    assert all(np.array_equal(seen[0], seen[k]) for k in (1, 2))
+    assert all(np.array_equal(seen[3], seen[k]) for k in (4, 5))
+    assert not np.array_equal(seen[0], seen[3])  # a new decision at step 3
