@@ -361,15 +361,54 @@ def bench_train(seeds: tuple[int, ...] = (0, 1, 2), quick: bool = False) -> dict
            and rlts["mean_tracking_error"] <= fsa["mean_tracking_error"]
            and rlts["interventions"] <= fsa["interventions"])
     return {"wall_s": wall, "goal_s": 600.0, "met": float(met),
-            "rlts_switches": rlts["switches"], "fsa_switches": fsa["switches"],
-            "rlts_tracking": rlts["mean_tracking_error"],
+            "ours_switches": rlts["switches"], "fsa_switches": fsa["switches"],
+            "ours_tracking": rlts["mean_tracking_error"],
             "fsa_tracking": fsa["mean_tracking_error"],
-            "rlts_interventions": rlts["interventions"], "fsa_interventions": fsa["interventions"]}
+            "ours_interventions": rlts["interventions"], "fsa_interventions": fsa["interventions"]}
+
+
+def bench_train_ppo(seeds: tuple[int, ...] = (0, 1, 2), quick: bool = False
+                    ) -> dict[str, float]:
+    """Wall time of training the PPO supervisor from scratch (the shipped
+    ``ppo_paper_sim.toml``) and whether the result meets its goal against the FSA evaluated in
+    the same run (DDM human): at most a quarter of the FSA's switches, no collision, no more
+    interventions. ``quick``: 2 iterations of 2 worlds, evaluated on the first 200 steps."""
+    import tempfile
+
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python < 3.11
+        import tomli as tomllib
+
+    from hmrcs_marl.agents.ppo import PPOConfig, PPOSupervisor, train_ppo
+    from hmrcs_marl.checkpoints import PPO_PAPER_SIM_CONFIG, shipped_checkpoint
+    from hmrcs_marl.eval.runner import evaluate
+
+    data = tomllib.loads(shipped_checkpoint(PPO_PAPER_SIM_CONFIG).read_text())
+    if quick:
+        data.update(num_worlds=2, iterations=2, num_steps_per_env=4, max_cycles=40)
+    episode = {"max_cycles": QUICK_EVAL_CYCLES} if quick else {}
+    with tempfile.TemporaryDirectory() as out:
+        t = time.perf_counter()
+        path = train_ppo(PPOConfig.from_dict(data), out)
+        wall = time.perf_counter() - t
+        ppo = evaluate("paper_sim", PPOSupervisor.load(path), "ddm", list(seeds),
+                       **episode)["summary"]
+    fsa = evaluate("paper_sim", "fsa", "ddm", list(seeds), **episode)["summary"]
+    met = (ppo["collisions"] == 0 and ppo["switches"] <= fsa["switches"] / 4
+           and ppo["interventions"] <= fsa["interventions"])
+    return {"wall_s": wall, "goal_s": 600.0, "met": float(met),
+            "ours_switches": ppo["switches"], "fsa_switches": fsa["switches"],
+            "ours_tracking": ppo["mean_tracking_error"],
+            "fsa_tracking": fsa["mean_tracking_error"],
+            "ours_interventions": ppo["interventions"], "fsa_interventions": fsa["interventions"]}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hmrcs bench")
     parser.add_argument("what", choices=["env", "vector", "dqn", "train"])
+    parser.add_argument("--algo", choices=["dqn", "ppo"], default="dqn",
+                        help="train: the RLTS (dqn) or the PPO supervisor (ppo)")
     parser.add_argument("--steps", type=int, default=0)
     parser.add_argument("--quick", action="store_true",
                         help="a smoke run of seconds (its numbers mean little)")
@@ -384,20 +423,25 @@ def main(argv: list[str] | None = None) -> int:
     if args.what == "vector":
         _print_vector(quick["vector"])
         return 0
+    if args.algo != "dqn" and args.what != "train":
+        parser.error("--algo: only with train")
     if args.what == "train":
-        res = bench_train(**quick["train"])
-        what = ("quick smoke run (QUICK_TRAINING, 200-step episodes)" if args.quick
-                else "the shipped checkpoint's command")
-        ratio = (res["rlts_switches"] / res["fsa_switches"] if res["fsa_switches"]
+        ppo = args.algo == "ppo"
+        res = (bench_train_ppo if ppo else bench_train)(**quick["train"])
+        what = ("quick smoke run (200-step episodes)" if args.quick
+                else "ppo_paper_sim.toml" if ppo else "the shipped checkpoint's command")
+        if ppo:
+            what = f"PPO, {what}"
+        ratio = (res["ours_switches"] / res["fsa_switches"] if res["fsa_switches"]
                  else float("nan"))
         seeds = ",".join(str(s) for s in quick["train"].get("seeds", (0, 1, 2)))
         print(f"training from scratch ({what}): {res['wall_s']:.0f} s "
               f"wall, {res['wall_s'] / res['goal_s']:.2f} of the 600 s goal")
         print(f"result vs FSA (same run, DDM human, seeds {seeds}): switches "
-              f"{res['rlts_switches']:.0f} vs {res['fsa_switches']:.0f} "
+              f"{res['ours_switches']:.0f} vs {res['fsa_switches']:.0f} "
               f"(ratio {ratio:.2f}, goal <= 0.25), "
-              f"tracking {res['rlts_tracking']:.2f} vs {res['fsa_tracking']:.2f} m, "
-              f"interventions {res['rlts_interventions']:.0f} vs {res['fsa_interventions']:.0f}: "
+              f"tracking {res['ours_tracking']:.2f} vs {res['fsa_tracking']:.2f} m, "
+              f"interventions {res['ours_interventions']:.0f} vs {res['fsa_interventions']:.0f}: "
               f"{'goal met' if res['met'] else 'goal NOT met'}")
         return 0
     if args.what == "dqn":

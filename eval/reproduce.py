@@ -45,7 +45,7 @@ TABLE2_ROWS = (("task-switch frequency (Hz)", "switch_hz"),
                ("collisions", "collisions"), ("mean tracking error (m)", "mean_tracking_error"))
 #: Table 2's columns: the paper's and ours, FSA then RLTS.
 TABLE2_COLUMNS = ("paper FSA", "FSA+scripted", "FSA+ddm", "FSA+ddm+KB", "FSA+ddm+KB 2nd",
-                  "paper RLTS", "RLTS+ddm", "RLTS+ddm+KB", "RLTS+ddm+KB 2nd")
+                  "paper RLTS", "RLTS+ddm", "RLTS+ddm+KB", "RLTS+ddm+KB 2nd", "PPO+ddm")
 _SHORT = {"FSA+scripted": "FSA+scr", "FSA+ddm+KB": "FSA+KB", "FSA+ddm+KB 2nd": "FSA+KB 2nd",
           "RLTS+ddm+KB": "RLTS+KB", "RLTS+ddm+KB 2nd": "RLTS+KB 2nd"}
 #: The times of the paper's Fig. 16 (s).
@@ -274,6 +274,8 @@ def _run_table(out: Path, seeds: list[int], report: bool,
                                         progress=f"{label}+ddm+KB",
                                         record_trace=traced.get(f"{label}+ddm+KB"))
         results[f"{label}+ddm+KB"], results[f"{label}+ddm+KB 2nd"] = first, second
+    # beyond the paper: the shipped PPO supervisor (rsl_rl's PPO, hmrcs_marl.agents.ppo)
+    results["PPO+ddm"] = evaluate("paper_sim", "ppo", "ddm", seeds, progress="PPO+ddm")
     return results
 
 
@@ -281,7 +283,8 @@ def _print_table(seed_text: str, results: dict[str, dict[str, Any]]) -> None:
     """Table 2 on stdout, then robot_1's counts and mean waiting per configuration."""
     print(f"Paper Table 2 on paper_sim (mean over seeds {seed_text}; RLTS = the shipped "
           "checkpoint; +KB = DDM human wrapped by the knowledge base, every seed from an empty "
-          "file; 2nd = the same seed again on that file):")
+          "file; 2nd = the same seed again on that file; PPO = the shipped PPO supervisor, "
+          "beyond the paper):")
     print(f"{'metric':<30} " + " ".join(f"{_SHORT.get(c, c):>11}" for c in TABLE2_COLUMNS))
     for label, cells in table2(results):
         print(f"{label:<30} " + " ".join(f"{v:>11}" for v in cells))

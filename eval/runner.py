@@ -31,7 +31,7 @@ from hmrcs_marl.human_models.recorded import input_files
 __all__ = ["make_supervisor", "run_episode", "evaluate", "evaluate_memory", "parse_seeds",
            "strict_json_data", "check_fresh_knowledge_bases", "trace_file", "SUPERVISORS"]
 
-SUPERVISORS = ("fsa", "rlts", "rlts:CHECKPOINT", "ppo:SUPERVISOR_FILE")
+SUPERVISORS = ("fsa", "rlts", "rlts:CHECKPOINT", "ppo", "ppo:SUPERVISOR_FILE")
 
 #: Supervisor name prefixes that load a file (what a run must never write over).
 _FILE_SUPERVISORS = ("rlts:", "ppo:")
@@ -107,8 +107,9 @@ def _label(supervisor: Any) -> str:
 
 def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None) -> Supervisor:
     """A supervisor from a name (``"fsa"``, ``"rlts"`` = the shipped paper_sim checkpoint,
-    ``"rlts:CHECKPOINT"``, ``"ppo:FILE"`` = a PPO supervisor's ``supervisor.pt`` from
-    ``hmrcs train --algo ppo``) or a ready object."""
+    ``"rlts:CHECKPOINT"``, ``"ppo"`` = the shipped paper_sim PPO supervisor, ``"ppo:FILE"`` =
+    a PPO supervisor's ``supervisor.pt`` from ``hmrcs train --algo ppo``) or a ready
+    object."""
     if not isinstance(name, str):
         return name
     if name == "fsa":
@@ -117,6 +118,10 @@ def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None)
         from hmrcs_marl.checkpoints import shipped_checkpoint
 
         name = f"rlts:{shipped_checkpoint()}"
+    if name == "ppo":
+        from hmrcs_marl.checkpoints import PPO_PAPER_SIM, shipped_checkpoint
+
+        name = f"ppo:{shipped_checkpoint(PPO_PAPER_SIM)}"
     if name.startswith("ppo:"):
         if not name[4:]:
             raise ValueError("--supervisor: expected a file after 'ppo:' "
@@ -263,7 +268,7 @@ def evaluate(
         video_rows(1, speed)  # (checks speed)
         check_video_path(video, force=force, protect=_run_inputs(scenario, supervisor))
     _check_trace_outputs(record_trace, seeds, 1, force, _run_inputs(scenario, supervisor))
-    if isinstance(supervisor, str) and supervisor.startswith(("rlts", "ppo:")):
+    if isinstance(supervisor, str) and supervisor.startswith(("rlts", "ppo")):
         supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
     if kb is not None:
         from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
@@ -347,7 +352,7 @@ def evaluate_memory(
     _check_trace_outputs(record_trace, seeds, passes, force, _run_inputs(scenario, supervisor))
     kb_dir.mkdir(parents=True, exist_ok=True)
     sup_label = supervisor if isinstance(supervisor, str) else type(supervisor).__name__
-    if isinstance(supervisor, str) and supervisor.startswith(("rlts", "ppo:")):
+    if isinstance(supervisor, str) and supervisor.startswith(("rlts", "ppo")):
         supervisor = make_supervisor(supervisor, sc)
     name = sc.human.model if human is None else human
     for file in files.values():

@@ -169,6 +169,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         return bench_sweep.main([*flags, *(["--steps", str(args.steps)] if args.steps else [])])
     from hmrcs_marl.eval import bench
 
+    if args.algo != "dqn":
+        flags.append(f"--algo={args.algo}")
+        if args.what != "train":
+            raise ValueError("--algo: only with hmrcs bench train")
     return bench.main([args.what, *flags, *(["--steps", str(args.steps)] if args.steps else [])])
 
 
@@ -333,7 +337,8 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="paper_sim", help="name or path of a scenario TOML")
     p.add_argument("--supervisor", default="fsa",
                    help="task supervisor: fsa | rlts (the shipped checkpoint) | rlts:CHECKPOINT "
-                        "| ppo:SUPERVISOR (hmrcs train --algo ppo's supervisor.pt)")
+                        "| ppo (the shipped PPO supervisor) | ppo:SUPERVISOR (hmrcs train "
+                        "--algo ppo's supervisor.pt)")
     p.add_argument("--human", default=None,
                    help="human model: scripted | ddm | recorded:FILE | a registered name "
                         "(default: the scenario's human.model)")
@@ -386,6 +391,8 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true",
                    help="a smoke run of a few seconds: checks the benchmark runs, its numbers "
                         "mean little")
+    p.add_argument("--algo", choices=["dqn", "ppo"], default="dqn",
+                   help="train: the RLTS (dqn, default) or the PPO supervisor (ppo)")
     p.set_defaults(func=_cmd_bench)
     p = sub.add_parser("train", help="train the RLTS (dueling DQN per robot)")
     if command == "train":

@@ -241,6 +241,14 @@ def test_bench_train_quick():
     assert "training from scratch" in text and "result vs FSA" in text
 
 
+def test_bench_train_ppo_quick():
+    code, text, err = run("bench", "train", "--algo", "ppo", "--quick")
+    assert code == 0, err
+    assert "training from scratch (PPO" in text and "result vs FSA" in text
+    code, _, err = run("bench", "env", "--algo", "ppo", "--quick")
+    assert code == 2 and "--algo: only with hmrcs bench train" in err
+
+
 @pytest.mark.slow
 def test_bench_kb_quick():
     code, text, err = run("bench", "kb", "--quick")

@@ -54,6 +54,19 @@ def test_shipped_rlts_checkpoint_beats_the_fsa_on_three_seeds():
 
 
 @pytest.mark.slow
+def test_shipped_ppo_supervisor_meets_its_goal_against_the_fsa():
+    """Issue 15's result for the PPO supervisor (rsl_rl): at most a quarter of the FSA's
+    switches, no collision, no more human interventions — same DDM human, seed by seed."""
+    seeds = [0, 1, 2]
+    fsa = evaluate("paper_sim", "fsa", "ddm", seeds)
+    ppo = evaluate("paper_sim", "ppo", "ddm", seeds)
+    for f, p in zip(fsa["episodes"], ppo["episodes"]):
+        assert p["total"]["collisions"] == 0
+        assert p["total"]["switches"] <= f["total"]["switches"] / 4
+        assert p["total"]["interventions"] <= f["total"]["interventions"]
+
+
+@pytest.mark.slow
 def test_shipped_rlts_waits_at_robot_1_traps_and_the_knowledge_base_reloads_the_second(
         tmp_path):
     """The shipped RLTS keeps d_safe at robot_1's two traps and asks for help there, as the FSA

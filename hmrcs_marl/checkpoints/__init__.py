@@ -16,14 +16,25 @@ waiting for the human, the FSA guidance puts the rule supervisor's way around si
 into the replay. On seeds 0-9 with the DDM human: HT per robot (0, 2, 0), 0 collisions,
 21 switches, mean tracking error 0.61 (the FSA: 224, 0.62); with the knowledge base robot_1
 gets 1 HT and 1 KT, and 2 KT on a second run.
+
+``ppo_paper_sim.pt`` — the PPO supervisor (:mod:`hmrcs_marl.agents.ppo`, rsl_rl's PPO) for
+paper_sim, regenerated (bit for bit on the machine it was made on, ~2 min on 2 cores) by::
+
+    hmrcs train --algo ppo --config hmrcs_marl/checkpoints/ppo_paper_sim.toml --out runs/ppo
+
+and taking ``runs/ppo/supervisor.pt``; ``ppo_paper_sim.toml`` holds its settings (one order
+per 10 steps, training-only reward extensions). On seeds 0-9 with the DDM human: 32.7
+switches (the FSA: 224), 1.2 HT (the FSA: 2), 0 collisions, waiting 12.3 s (20.9 s).
 """
 
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["RLTS_PAPER_SIM", "shipped_checkpoint"]
+__all__ = ["RLTS_PAPER_SIM", "PPO_PAPER_SIM", "PPO_PAPER_SIM_CONFIG", "shipped_checkpoint"]
 
 RLTS_PAPER_SIM = "rlts_paper_sim.pt"
+PPO_PAPER_SIM = "ppo_paper_sim.pt"
+PPO_PAPER_SIM_CONFIG = "ppo_paper_sim.toml"
 
 
 def shipped_checkpoint(name: str = RLTS_PAPER_SIM) -> Path:
