@@ -11,7 +11,7 @@ training and the knowledge base need ``pip install 'hmrcs-marl[rl]'`` (torch, rs
 tensorboard); without it they say so in one line (:class:`hmrcs_marl.agents.MissingExtraError`).
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from hmrcs_marl.config import Scenario, ScenarioError, load_scenario  # noqa: E402
 
