@@ -417,10 +417,14 @@ class DQNAgents:
         self.stats.env_steps += 1
 
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
-                next_obs: np.ndarray, done: np.ndarray) -> None:
+                next_obs: np.ndarray, done: np.ndarray, valid: np.ndarray | None = None
+                ) -> None:
         """Store transitions — one per agent (``obs [K, D]``, ``action [K]``, …) or n per agent
-        (``obs [K, n, D]``, …) — and update the observation normaliser."""
-        self.replay.add(obs, action, reward, next_obs, done)
+        (``obs [K, n, D]``, …) — and update the observation normaliser. ``valid`` (like
+        ``action``; default all true): false where the transition must not count in the TD
+        loss, e.g. a step an operator drove the robot (its order was ignored). Such a
+        transition, once sampled, adds nothing to the loss and gets the smallest priority."""
+        self.replay.add(obs, action, reward, next_obs, done, valid)
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
         self.normalizer.update(x[None] if x.dim() == 2 else x.transpose(0, 1))  # [n, K, D]
 
@@ -454,6 +458,8 @@ class DQNAgents:
             y = torch.as_tensor(r) + cfg.gamma * (1.0 - torch.as_tensor(d)) * best  # TD goal
         q = self._q(self.params, obs).gather(-1, act[..., None])[..., 0]  # q(s, b), [K, n]
         td = y - q
+        if self.replay.has_invalid:  # transitions that do not count: no loss, least priority
+            td = td * torch.as_tensor(self.replay.valid_of(slots))
         loss_per_agent = (torch.as_tensor(weights) * td.pow(2)).mean(dim=1)  # eq 3, weighted
         self.optimizer.zero_grad(set_to_none=True)
         loss_per_agent.sum().backward()

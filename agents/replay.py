@@ -38,6 +38,10 @@ class PrioritizedReplay:
         self.action = np.zeros((num_agents, capacity), dtype=np.int64)
         self.reward = np.zeros((num_agents, capacity), dtype=np.float32)
         self.done = np.zeros((num_agents, capacity), dtype=np.float32)
+        #: 1 where a transition counts in the loss, 0 where it does not (e.g. a step the
+        #: operator drove: the agent's order was ignored); see :meth:`valid_of`
+        self.valid = np.ones((num_agents, capacity), dtype=np.float32)
+        self.has_invalid = False  # any 0 stored so far (else the learner skips the mask)
         self.size = 0
         self.cursor = 0
         self.max_priority = 1.0
@@ -94,19 +98,28 @@ class PrioritizedReplay:
 
     # ------------------------------------------------------------------ api
     def add(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
-            next_obs: np.ndarray, done: np.ndarray) -> None:
+            next_obs: np.ndarray, done: np.ndarray, valid: np.ndarray | None = None) -> None:
         """Add one transition per agent (``obs [K, D]``, ``action [K]``, …) or n per agent
-        (``obs [K, n, D]``, ``action [K, n]``, …)."""
+        (``obs [K, n, D]``, ``action [K, n]``, …). ``valid`` (same shape as ``action``;
+        default all true): false for a transition that must not count in the loss."""
         obs = np.asarray(obs)
         if obs.ndim == 2:
             obs, next_obs = obs[:, None], np.asarray(next_obs)[:, None]
             action, reward, done = (np.asarray(x)[:, None] for x in (action, reward, done))
+            if valid is not None:
+                valid = np.asarray(valid)[:, None]
         n = obs.shape[1]
         if n > self.capacity:
             raise ValueError(f"PrioritizedReplay: {n} transitions exceed capacity {self.capacity}")
         slots = (self.cursor + np.arange(n)) % self.capacity  # [n]
         self.obs[:, slots], self.next_obs[:, slots] = obs, next_obs
         self.action[:, slots], self.reward[:, slots], self.done[:, slots] = action, reward, done
+        if valid is None:
+            if self.has_invalid:
+                self.valid[:, slots] = 1.0
+        else:
+            self.valid[:, slots] = valid
+            self.has_invalid = self.has_invalid or not np.all(valid)
         self._set(np.broadcast_to(slots, (self.k, n)),
                   np.full((self.k, n), self.max_priority ** self.alpha))
         self.cursor = int((self.cursor + n) % self.capacity)
@@ -132,6 +145,10 @@ class PrioritizedReplay:
                  self.reward.reshape(-1)[rows], self.next_obs.reshape(k * cap, -1)[rows],
                  self.done.reshape(-1)[rows])
         return slots, weights.astype(np.float32), batch
+
+    def valid_of(self, slots: np.ndarray) -> np.ndarray:
+        """``[K, n]`` float32: 1 where the sampled transitions count in the loss, else 0."""
+        return self.valid.reshape(-1)[slots + self._row_offset]
 
     def update_priorities(self, slots: np.ndarray, td_error: np.ndarray) -> None:
         """New priorities ``|δ| + eps`` for sampled slots ``[K, n]``."""

@@ -42,6 +42,7 @@ from hmrcs_marl.agents.fsa import FSASupervisor
 from hmrcs_marl.config import Reward
 from hmrcs_marl.envs.vector import HMRCSVectorEnv
 from hmrcs_marl.fileio import OutputError, atomic_write
+from hmrcs_marl.human_models.base import HUMAN
 
 __all__ = ["TrainConfig", "train", "config_help"]
 
@@ -89,6 +90,9 @@ class TrainConfig:
     baseline's order with this probability instead of a uniformly random one, so the replay
     holds the rule supervisor's way around obstacles as well; 0 = plain ε-greedy (Algorithm 1).
     Evaluation and the trained policy are greedy in the agents' Q-values only."""
+    skip_operator_steps: bool = False
+    """Leave the steps an operator drove (HT/KT: the order was ignored, infos' intervention 2
+    or 3) out of the TD loss; off = Algorithm 1, where every step counts."""
     checkpoint_every: int = 5_000
     """Steps between checkpoints."""
     eval_every: int = 5_000
@@ -297,8 +301,10 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
                                    next_obs)
             # store: transitions of every world for every agent, [K, B, ...]; truncation
             # bootstraps
+            driven = infos["intervention"] >= HUMAN if cfg.skip_operator_steps else None
             agents.observe(obs.transpose(1, 0, 2), actions.T, rewards.T,
-                           stored_next.transpose(1, 0, 2), terminated.T.astype(np.float32))
+                           stored_next.transpose(1, 0, 2), terminated.T.astype(np.float32),
+                           None if driven is None else ~driven.T)
             # learn: one gradient step for all agents
             agents.decay_epsilon()
             loss = agents.learn()

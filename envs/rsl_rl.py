@@ -104,8 +104,8 @@ class RslRlVecEnv(VecEnv):
         driven = np.zeros((W, R), dtype=bool)
         log: dict[str, float] = {}
         for _ in range(self.decision_interval):  # the order holds for the interval
-            driven |= _DRIVEN[self.venv.engine.status]  # before the step: who drives it
             obs, r, terminated, truncated, infos = self.venv.step(orders)
+            driven |= _DRIVEN[infos["intervention"]]  # who drove on this step (before resets)
             final = infos["_final"]  # [W] worlds that ended (and were reset)
             rewards += r
             dones |= terminated | final[:, None]

@@ -316,3 +316,30 @@ def test_sum_tree_nodes_are_the_sums_of_their_children():
     inner = np.arange(1, buf.leaves)
     np.testing.assert_array_equal(buf.tree[:, inner], buf.tree[:, 2 * inner]
                                   + buf.tree[:, 2 * inner + 1])
+
+
+def test_transitions_that_do_not_count_leave_the_weights_alone_and_lose_their_priority():
+    """``observe(..., valid=False)`` (a step an operator drove): once sampled, no loss, no
+    gradient (Adam moves nothing on a zero gradient), the smallest priority; valid ones
+    still train."""
+    import torch
+
+    from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig
+
+    cfg = DQNConfig(hidden_dims=(8, 8), learning_starts=4, batch_size=4, buffer_capacity=16)
+    agents = DQNAgents(3, 2, 2, cfg, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        o = rng.normal(size=(2, 3)).astype(np.float32)
+        agents.observe(o, [0, 1], [1.0, -1.0], o, [0.0, 0.0], valid=[False, False])
+    assert agents.replay.has_invalid and not agents.replay.valid[:, :8].any()
+    before = {k: v.detach().clone() for k, v in agents.params.items()}
+    agents.learn()
+    assert all(torch.equal(before[k], agents.params[k]) for k in before)
+    leaves = agents.replay.tree[:, agents.replay.leaves:agents.replay.leaves + 8]
+    assert (leaves.min(axis=1) <= cfg.per_eps ** cfg.per_alpha * 1.0001).all()
+    o = rng.normal(size=(2, 3)).astype(np.float32)
+    for _ in range(8):
+        agents.observe(o, [0, 1], [1.0, -1.0], o, [0.0, 0.0])  # valid: these train
+    agents.learn()
+    assert any(not torch.equal(before[k], agents.params[k]) for k in before)
