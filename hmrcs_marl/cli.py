@@ -14,6 +14,7 @@
                                # and runs/reproduce/report.html
     hmrcs bench env|vector|dqn|train|kb|trace|sweep [--quick]  # benchmarks (ratios to a peer)
     hmrcs train --out runs/NAME [--resume]      # train the RLTS (flags: hmrcs train --help)
+    hmrcs train --algo ppo --config ppo.toml --out runs/NAME   # the PPO supervisor (rsl_rl)
     hmrcs scenarios            # list the shipped scenarios
 
 No command writes onto an existing file unless given ``--force`` (never onto a knowledge base or
