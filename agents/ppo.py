@@ -296,7 +296,6 @@ def train_ppo(cfg: PPOConfig, out: str | Path, *, force: bool = False,
     if (out / "supervisor.pt").exists() and not force:
         raise OutputError(f"{out}: holds a PPO run (supervisor.pt); pass --force to train "
                           "again from scratch")
-    torch.manual_seed(cfg.seed)
     env = RslRlVecEnv(cfg.num_worlds, cfg.scenario, cfg.human, cfg.max_cycles, seed=cfg.seed,
                       decision_interval=int(cfg.decision_interval),
                       **{f"reward__{k}": v for k, v in cfg.reward.items()})
@@ -304,8 +303,11 @@ def train_ppo(cfg: PPOConfig, out: str | Path, *, force: bool = False,
     # one intra-op thread: these networks are far too small for parallel kernels to pay, and
     # on a busy machine each waits for a descheduled thread (measured: 0.75 s against 10.7 s
     # an iteration of 32 worlds on 2 loaded cores)
-    with _intra_op_threads(1), contextlib.redirect_stdout(
+    # rsl_rl draws weights and samples from torch's global generator: seed a fork of it, so
+    # the caller's generator is left as it was
+    with torch.random.fork_rng(devices=[]), _intra_op_threads(1), contextlib.redirect_stdout(
             sys.stdout if progress else io.StringIO()):  # rsl_rl prints every iteration
+        torch.manual_seed(cfg.seed)
         runner = OnPolicyRunner(env, cfg.rsl_rl_config(env.num_orders), log_dir=str(out),
                                 device="cpu")
         runner.learn(cfg.iterations)

@@ -109,7 +109,13 @@ def test_ppo_config_is_validated_and_rsl_rl_gets_a_copy():
 @pytest.mark.slow
 def test_train_ppo_writes_a_supervisor_that_acts(tmp_path):
     cfg = PPOConfig(num_worlds=2, iterations=2, num_steps_per_env=16, max_cycles=40)
+    torch.manual_seed(123)
+    caller_rng = torch.random.get_rng_state()
     path = train_ppo(cfg, tmp_path / "run")
+    assert torch.equal(torch.random.get_rng_state(), caller_rng)  # a fork of it was seeded
+    again = train_ppo(cfg, tmp_path / "again")
+    first, second = (torch.load(p, weights_only=True)["actor"] for p in (path, again))
+    assert all(torch.equal(first[k], second[k]) for k in first)  # same seed, same weights
     assert path.is_file() and (tmp_path / "run" / "model_2.pt").is_file()
     assert list((tmp_path / "run").glob("events.out.tfevents.*"))  # TensorBoard
     sup = PPOSupervisor.load(path, obs_dim=RslRlVecEnv(1).get_observations()["policy"].shape[1])
