@@ -22,6 +22,7 @@ from typing import Any
 
 from hmrcs_marl.agents.base import Supervisor, require_rl
 from hmrcs_marl.agents.fsa import FSASupervisor
+from hmrcs_marl.checkpoints import PPO_PAPER_SIM, RLTS_PAPER_SIM
 from hmrcs_marl.config import Scenario, load_scenario
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.eval.metrics import episode_total, summarize
@@ -33,8 +34,10 @@ __all__ = ["make_supervisor", "run_episode", "evaluate", "evaluate_memory", "par
 
 SUPERVISORS = ("fsa", "rlts", "rlts:CHECKPOINT", "ppo", "ppo:SUPERVISOR_FILE")
 
-#: Supervisor name prefixes that load a file (what a run must never write over).
-_FILE_SUPERVISORS = ("rlts:", "ppo:")
+#: The learned supervisors: ``NAME`` is the shipped one (its file in hmrcs_marl/checkpoints),
+#: ``NAME:FILE`` one loaded from a file (which no output of a run may replace).
+_LEARNED = {"rlts": RLTS_PAPER_SIM, "ppo": PPO_PAPER_SIM}
+_FILE_SUPERVISORS = tuple(f"{kind}:" for kind in _LEARNED)
 
 #: The most episodes one ``--seeds`` may ask for (one run's results are kept in memory).
 MAX_SEEDS = 1_000_000
@@ -114,36 +117,28 @@ def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None)
         return name
     if name == "fsa":
         return FSASupervisor(scenario)
-    if name == "rlts":
+    if name in _LEARNED:
         from hmrcs_marl.checkpoints import shipped_checkpoint
 
-        name = f"rlts:{shipped_checkpoint()}"
-    if name == "ppo":
-        from hmrcs_marl.checkpoints import PPO_PAPER_SIM, shipped_checkpoint
-
-        name = f"ppo:{shipped_checkpoint(PPO_PAPER_SIM)}"
-    if name.startswith("ppo:"):
-        if not name[4:]:
-            raise ValueError("--supervisor: expected a file after 'ppo:' "
-                             "(ppo:runs/NAME/supervisor.pt)")
-        require_rl("the PPO supervisor")
-        from hmrcs_marl.agents.ppo import PPOSupervisor
-
+        name = f"{name}:{shipped_checkpoint(_LEARNED[name])}"
+    kind, colon, file = name.partition(":")
+    if colon and kind in _LEARNED:
+        if not file:
+            what = "checkpoint" if kind == "rlts" else "supervisor"
+            raise ValueError(f"--supervisor: expected a {what} file after '{kind}:' "
+                             f"({kind}:runs/NAME/{what}.pt), or plain '{kind}'")
+        require_rl(f"the {kind.upper()} supervisor")
         if env is None:
             env = hmrcs_v0.parallel_env(scenario=scenario)
-        return PPOSupervisor.load(name[4:], env.observation_space(env.possible_agents[0]).shape[0])
-    if name.startswith("rlts:"):
-        if not name[5:]:
-            raise ValueError("--supervisor: expected a checkpoint file after 'rlts:' "
-                             "(rlts:runs/NAME/checkpoint.pt), or plain 'rlts'")
-        require_rl("the RLTS supervisor")
+        agent = env.possible_agents[0]
+        obs_dim = env.observation_space(agent).shape[0]
+        if kind == "ppo":
+            from hmrcs_marl.agents.ppo import PPOSupervisor
+
+            return PPOSupervisor.load(file, obs_dim)
         from hmrcs_marl.agents.dqn import DQNAgents
 
-        if env is None:
-            env = hmrcs_v0.parallel_env(scenario=scenario)
-        space = env.observation_space(env.possible_agents[0])
-        agents = DQNAgents.load(name.split(":", 1)[1], space.shape[0],
-                                env.action_space(env.possible_agents[0]).n,
+        agents = DQNAgents.load(file, obs_dim, env.action_space(agent).n,
                                 len(env.possible_agents))
         agents.explore = False
         return agents
@@ -268,7 +263,7 @@ def evaluate(
         video_rows(1, speed)  # (checks speed)
         check_video_path(video, force=force, protect=_run_inputs(scenario, supervisor))
     _check_trace_outputs(record_trace, seeds, 1, force, _run_inputs(scenario, supervisor))
-    if isinstance(supervisor, str) and supervisor.startswith(("rlts", "ppo")):
+    if isinstance(supervisor, str) and supervisor.startswith(tuple(_LEARNED)):
         supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
     if kb is not None:
         from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
@@ -352,7 +347,7 @@ def evaluate_memory(
     _check_trace_outputs(record_trace, seeds, passes, force, _run_inputs(scenario, supervisor))
     kb_dir.mkdir(parents=True, exist_ok=True)
     sup_label = supervisor if isinstance(supervisor, str) else type(supervisor).__name__
-    if isinstance(supervisor, str) and supervisor.startswith(("rlts", "ppo")):
+    if isinstance(supervisor, str) and supervisor.startswith(tuple(_LEARNED)):
         supervisor = make_supervisor(supervisor, sc)
     name = sc.human.model if human is None else human
     for file in files.values():
