@@ -23,6 +23,8 @@ nothing there: same observations, bit for bit).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 
@@ -101,15 +103,25 @@ def observation_bounds(scenario: Scenario,
         "mode": (0.0, 1.0),
         "robot_distance": (0.0, sensor),
     }
+    return block_bounds(observation_layout(sc), block, f"scenario {sc.name!r}: the observation")
+
+
+def block_bounds(layout: list[tuple[str, int, str]], block: dict[str, tuple[Any, Any]],
+                 what: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` float32 of a vector laid out as ``layout`` (``(name, size, …)`` blocks in
+    order), each block's ``(low, high)`` from ``block`` (scalars or arrays of its size).
+
+    Raises:
+        ValueError: a bound overflows float32 (``what`` names the vector).
+    """
     lows, highs = [], []
-    for name, size, _ in observation_layout(sc):
+    for name, size, _ in layout:
         low, high = block[name]
         lows.append(np.broadcast_to(low, size))
         highs.append(np.broadcast_to(high, size))
     low32, high32 = (np.concatenate(b).astype(np.float32) for b in (lows, highs))
     if not (np.isfinite(low32).all() and np.isfinite(high32).all()):
-        raise ValueError(f"scenario {sc.name!r}: the observation bounds overflow float32 "
-                         f"(low {low32}, high {high32})")
+        raise ValueError(f"{what} bounds overflow float32 (low {low32}, high {high32})")
     return low32, high32
 
 

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from hmrcs_marl.config import Scenario
-from hmrcs_marl.envs._observations import workspace
+from hmrcs_marl.envs._observations import block_bounds, workspace
 from hmrcs_marl.human_models.base import STATUS_NAMES
 
 __all__ = ["STATE_BLOCKS", "state_layout", "state_bounds", "global_state"]
@@ -75,16 +75,9 @@ def state_bounds(scenario: Scenario,
     block = {"position": (lo, hi), "velocity": (-speed, speed), "tracking_error": (0.0, error),
              "mode": (0.0, 1.0), "operator_state": (0.0, 1.0), "in_distress": (0.0, 1.0),
              "obstacle_distance": (0.0, sensor)}
-    lows, highs = [np.zeros(1)], [np.ones(1)]  # time
-    for _ in sc.robots:
-        for name, size, _ in state_layout(sc):
-            low, high = block[name]
-            lows.append(np.broadcast_to(low, size))
-            highs.append(np.broadcast_to(high, size))
-    low32, high32 = (np.concatenate(b).astype(np.float32) for b in (lows, highs))
-    if not (np.isfinite(low32).all() and np.isfinite(high32).all()):
-        raise ValueError(f"scenario {sc.name!r}: the state bounds overflow float32")
-    return low32, high32
+    block["time"] = (0.0, 1.0)
+    layout = [("time", 1, "")] + state_layout(sc) * len(sc.robots)
+    return block_bounds(layout, block, f"scenario {sc.name!r}: the state")
 
 
 def global_state(engine: Any, low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -93,15 +86,12 @@ def global_state(engine: Any, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     w, sc = engine.world, engine.scenario
     W, R = w.alive.shape
     M, K = len(sc.mode_names), len(STATUS_NAMES)
-    mode = np.zeros((W, R, M))
-    ww, rr = np.nonzero(engine.prev_mode >= 0)
-    mode[ww, rr, engine.prev_mode[ww, rr]] = 1.0
-    operator = np.zeros((W, R, K))
-    operator[..., :] = np.arange(K) == engine.status[..., None]
+    mode = engine.prev_mode[..., None] == np.arange(M)  # one-hot; none before a step (-1)
+    operator = engine.status[..., None] == np.arange(K)
     sensor = sc.sensing.sensor_range
     per_robot = np.concatenate([
         w.position, w.velocity, w.true_tracking_error[..., None], mode, operator,
-        engine.in_distress[..., None].astype(float),
+        engine.in_distress[..., None],
         np.minimum(w.true_obstacle_distance, sensor),
     ], axis=-1).reshape(W, -1)  # [W, R · blocks]
     time = np.minimum(w.time / sc.scenario.horizon, 1.0)[:, None]  # [W, 1]
