@@ -237,6 +237,22 @@ class PPOConfig:
         except ValueError as err:
             raise ValueError(f"{source}: {err}") from None
 
+    @classmethod
+    def from_toml(cls, path: str | Path) -> PPOConfig:
+        """From a TOML file of PPOConfig fields (e.g. ``ppo_paper_sim.toml``); an error names
+        the file."""
+        try:
+            import tomllib
+        except ModuleNotFoundError:  # Python < 3.11
+            import tomli as tomllib
+        try:
+            data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        except UnicodeDecodeError:
+            raise ValueError(f"{path}: not UTF-8 text") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ValueError(f"{path}: not valid TOML: {err}") from None
+        return cls.from_dict(data, source=str(path))
+
     def rsl_rl_config(self, num_orders: int) -> dict[str, Any]:
         """A fresh rsl_rl train config (a new dict each call: rsl_rl mutates it)."""
         model = {"hidden_dims": list(self.hidden_dims), "activation": "elu",

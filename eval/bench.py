@@ -25,8 +25,10 @@ the ``[dev]`` extra, torch with ``[rl]``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import time
+from typing import Any
 
 import numpy as np
 
@@ -338,33 +340,21 @@ QUICK_EVAL_CYCLES = 200
 
 
 def bench_train(seeds: tuple[int, ...] = (0, 1, 2), quick: bool = False) -> dict[str, float]:
-    """Wall time of training from scratch (the shipped checkpoint's command) and whether the
-    result meets issue 4's goal against the FSA evaluated in the same run (DDM human).
-    ``quick``: :data:`QUICK_TRAINING`, evaluated on the first 200 steps of the episode."""
-    import tempfile
-
+    """Wall time of training the RLTS from scratch (the shipped checkpoint's command) and
+    whether the result meets issue 4's goal against the FSA evaluated in the same run (DDM
+    human): at most a quarter of the FSA's switches, no collision, tracking no worse, no more
+    interventions. ``quick``: :data:`QUICK_TRAINING`, evaluated on the first 200 steps."""
     from hmrcs_marl.agents.dqn import DQNAgents
     from hmrcs_marl.agents.train import TrainConfig, train
-    from hmrcs_marl.eval.runner import evaluate
 
-    config = QUICK_TRAINING if quick else SHIPPED_TRAINING
-    episode = {"max_cycles": QUICK_EVAL_CYCLES} if quick else {}
-    with tempfile.TemporaryDirectory() as out:
-        t = time.perf_counter()
-        train(TrainConfig.from_dict(config), out, progress=False)
-        wall = time.perf_counter() - t
+    def train_and_load(out: str) -> Any:
+        train(TrainConfig.from_dict(QUICK_TRAINING if quick else SHIPPED_TRAINING), out,
+              progress=False)
         agents = DQNAgents.load(f"{out}/checkpoint.pt")
         agents.explore = False
-        rlts = evaluate("paper_sim", agents, "ddm", list(seeds), **episode)["summary"]
-    fsa = evaluate("paper_sim", "fsa", "ddm", list(seeds), **episode)["summary"]
-    met = (rlts["collisions"] == 0 and rlts["switches"] <= fsa["switches"] / 4
-           and rlts["mean_tracking_error"] <= fsa["mean_tracking_error"]
-           and rlts["interventions"] <= fsa["interventions"])
-    return {"wall_s": wall, "goal_s": 600.0, "met": float(met),
-            "ours_switches": rlts["switches"], "fsa_switches": fsa["switches"],
-            "ours_tracking": rlts["mean_tracking_error"],
-            "fsa_tracking": fsa["mean_tracking_error"],
-            "ours_interventions": rlts["interventions"], "fsa_interventions": fsa["interventions"]}
+        return agents
+
+    return _against_the_fsa(train_and_load, seeds, quick, tracking_goal=True)
 
 
 def bench_train_ppo(seeds: tuple[int, ...] = (0, 1, 2), quick: bool = False
@@ -373,35 +363,40 @@ def bench_train_ppo(seeds: tuple[int, ...] = (0, 1, 2), quick: bool = False
     ``ppo_paper_sim.toml``) and whether the result meets its goal against the FSA evaluated in
     the same run (DDM human): at most a quarter of the FSA's switches, no collision, no more
     interventions. ``quick``: 2 iterations of 2 worlds, evaluated on the first 200 steps."""
-    import tempfile
-
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python < 3.11
-        import tomli as tomllib
-
     from hmrcs_marl.agents.ppo import PPOConfig, PPOSupervisor, train_ppo
     from hmrcs_marl.checkpoints import PPO_PAPER_SIM_CONFIG, shipped_checkpoint
+
+    cfg = PPOConfig.from_toml(shipped_checkpoint(PPO_PAPER_SIM_CONFIG))
+    if quick:
+        cfg = dataclasses.replace(cfg, num_worlds=2, iterations=2, num_steps_per_env=4,
+                                  max_cycles=40)
+    return _against_the_fsa(lambda out: PPOSupervisor.load(train_ppo(cfg, out)), seeds, quick,
+                            tracking_goal=False)
+
+
+def _against_the_fsa(train_and_load: Any, seeds: tuple[int, ...], quick: bool,
+                     tracking_goal: bool) -> dict[str, float]:
+    """Time ``train_and_load(folder) -> supervisor``, then evaluate it and the FSA on the same
+    seeds (DDM human; ``quick``: the first 200 steps) and check the goal."""
+    import tempfile
+
     from hmrcs_marl.eval.runner import evaluate
 
-    data = tomllib.loads(shipped_checkpoint(PPO_PAPER_SIM_CONFIG).read_text())
-    if quick:
-        data.update(num_worlds=2, iterations=2, num_steps_per_env=4, max_cycles=40)
     episode = {"max_cycles": QUICK_EVAL_CYCLES} if quick else {}
     with tempfile.TemporaryDirectory() as out:
         t = time.perf_counter()
-        path = train_ppo(PPOConfig.from_dict(data), out)
+        supervisor = train_and_load(out)
         wall = time.perf_counter() - t
-        ppo = evaluate("paper_sim", PPOSupervisor.load(path), "ddm", list(seeds),
-                       **episode)["summary"]
+        ours = evaluate("paper_sim", supervisor, "ddm", list(seeds), **episode)["summary"]
     fsa = evaluate("paper_sim", "fsa", "ddm", list(seeds), **episode)["summary"]
-    met = (ppo["collisions"] == 0 and ppo["switches"] <= fsa["switches"] / 4
-           and ppo["interventions"] <= fsa["interventions"])
+    met = (ours["collisions"] == 0 and ours["switches"] <= fsa["switches"] / 4
+           and ours["interventions"] <= fsa["interventions"]
+           and (not tracking_goal or ours["mean_tracking_error"] <= fsa["mean_tracking_error"]))
     return {"wall_s": wall, "goal_s": 600.0, "met": float(met),
-            "ours_switches": ppo["switches"], "fsa_switches": fsa["switches"],
-            "ours_tracking": ppo["mean_tracking_error"],
+            "ours_switches": ours["switches"], "fsa_switches": fsa["switches"],
+            "ours_tracking": ours["mean_tracking_error"],
             "fsa_tracking": fsa["mean_tracking_error"],
-            "ours_interventions": ppo["interventions"], "fsa_interventions": fsa["interventions"]}
+            "ours_interventions": ours["interventions"], "fsa_interventions": fsa["interventions"]}
 
 
 def main(argv: list[str] | None = None) -> int:

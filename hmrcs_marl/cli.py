@@ -31,7 +31,6 @@ import sys
 import types
 import typing
 import warnings
-from pathlib import Path
 
 __all__ = ["main"]
 
@@ -213,12 +212,8 @@ def _train_ppo(args: argparse.Namespace, values: dict, classes: tuple) -> int:
     RLTS flags do not apply (a changed one is an error naming it)."""
     from hmrcs_marl.agents.ppo import PPOConfig, train_ppo
 
-    defaults = {}
-    for cls in classes:
-        for f in dataclasses.fields(cls):
-            if f.name != "dqn":
-                defaults[f.name] = (f.default if f.default is not dataclasses.MISSING
-                                    else f.default_factory())
+    defaults = {f.name: _field_default(f) for cls in classes for f in dataclasses.fields(cls)
+                if f.name != "dqn"}
     changed = [k for k, v in values.items() if k in defaults and v != defaults[k]]
     if changed:
         flag = "--" + changed[0].replace("_", "-")
@@ -226,19 +221,7 @@ def _train_ppo(args: argparse.Namespace, values: dict, classes: tuple) -> int:
                          "--config ppo.toml (PPOConfig's fields)")
     if args.resume:
         raise ValueError("--resume: not supported with --algo ppo (train again with --force)")
-    data = {}
-    if args.config is not None:
-        try:
-            import tomllib
-        except ModuleNotFoundError:  # Python < 3.11
-            import tomli as tomllib
-        try:
-            data = tomllib.loads(Path(args.config).read_text(encoding="utf-8"))
-        except UnicodeDecodeError:
-            raise ValueError(f"{args.config}: not UTF-8 text") from None
-        except tomllib.TOMLDecodeError as err:
-            raise ValueError(f"{args.config}: not valid TOML: {err}") from None
-    cfg = PPOConfig.from_dict(data, source=str(args.config or "PPOConfig"))
+    cfg = PPOConfig() if args.config is None else PPOConfig.from_toml(args.config)
     path = train_ppo(cfg, args.out, force=args.force, progress=not args.quiet)
     print(f"supervisor: {path} (use --supervisor ppo:{path})")
     return 0
@@ -252,6 +235,11 @@ def _parse_ints(text: str) -> tuple[int, ...]:
                                          ) from None
 
 
+def _field_default(f: dataclasses.Field) -> typing.Any:
+    """A dataclass field's default value (its default, or what its factory makes)."""
+    return f.default if f.default is not dataclasses.MISSING else f.default_factory()
+
+
 def _add_config_flags(parser: argparse.ArgumentParser, cls: type, skip: tuple = ()) -> None:
     """One flag per dataclass field: ``--field-name`` (plus ``metadata["aliases"]``), the
     field's type and default, its help text (:func:`~hmrcs_marl.agents.train.config_help`)."""
@@ -263,7 +251,7 @@ def _add_config_flags(parser: argparse.ArgumentParser, cls: type, skip: tuple = 
         if f.name in skip:
             continue
         flags = ["--" + f.name.replace("_", "-"), *f.metadata.get("aliases", ())]
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        default = _field_default(f)
         kind = hints[f.name]
         if typing.get_origin(kind) in (typing.Union, types.UnionType):  # X | None
             kind = next(a for a in typing.get_args(kind) if a is not type(None))
