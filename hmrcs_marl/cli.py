@@ -296,13 +296,6 @@ def _train_parser(p: argparse.ArgumentParser) -> None:
                       dqn_config)
 
 
-def _cmd_scenarios(args: argparse.Namespace) -> int:
-    from hmrcs_marl.config import available_scenarios
-
-    print("\n".join(available_scenarios()))
-    return 0
-
-
 def _error_line(err: BaseException) -> str:
     """One line for an error a user can fix (the file, field or argument it names)."""
     if isinstance(err, OSError) and err.filename is not None:
@@ -393,8 +386,9 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     from hmrcs_marl.eval.plot_cli import add_plot_parser
 
     add_plot_parser(sub)  # hmrcs plot TRACE
-    p = sub.add_parser("scenarios", help="list the shipped scenarios")
-    p.set_defaults(func=_cmd_scenarios)
+    from hmrcs_marl.scenarios.cli import add_scenarios_parser
+
+    add_scenarios_parser(sub)  # hmrcs scenarios
     return parser
 
 
