@@ -35,14 +35,15 @@ from typing import Any
 
 import numpy as np
 import torch
+from rsl_rl.algorithms import PPO
 from rsl_rl.modules.distribution import Distribution
 from torch import nn
 from torch.distributions import Categorical
 
 from hmrcs_marl.agents.dqn import _intra_op_threads
 
-__all__ = ["CategoricalDistribution", "PPOConfig", "PPOSupervisor", "train_ppo",
-           "SUPERVISOR_FORMAT"]
+__all__ = ["CategoricalDistribution", "OperatorMaskedPPO", "PPOConfig", "PPOSupervisor",
+           "train_ppo", "SUPERVISOR_FORMAT"]
 
 SUPERVISOR_FORMAT = "hmrcs-ppo-supervisor"
 
@@ -173,6 +174,9 @@ class PPOConfig:
     reward). Evaluation always uses the scenario's own reward."""
     save_interval: int = 50
     """Iterations between rsl_rl checkpoints."""
+    skip_operator_steps: bool = False
+    """Leave the steps an operator drove (HT/KT: the sampled order was ignored) out of the
+    policy loss (:class:`OperatorMaskedPPO`); the critic still learns their values."""
     seed: int = 0
     """Seeds the worlds and torch (weights, sampling)."""
     extra: dict[str, Any] = field(default_factory=dict)
@@ -191,6 +195,8 @@ class PPOConfig:
                 fail(name, "a positive integer")
         if not is_int(self.seed) or self.seed < 0:
             fail("seed", "a non-negative integer")
+        if not isinstance(self.skip_operator_steps, bool):
+            fail("skip_operator_steps", "true or false")
         if self.max_cycles is not None and (not is_int(self.max_cycles) or self.max_cycles < 1):
             fail("max_cycles", "a positive integer or None")
         if (not isinstance(self.hidden_dims, (tuple, list)) or not self.hidden_dims
@@ -261,7 +267,9 @@ class PPOConfig:
             "num_steps_per_env": self.num_steps_per_env, "save_interval": self.save_interval,
             "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
             "run_name": "", "logger": "tensorboard", "multi_gpu": None,
-            "algorithm": {"class_name": "PPO", "learning_rate": self.learning_rate,
+            "algorithm": {"class_name": ("hmrcs_marl.agents.ppo:OperatorMaskedPPO"
+                                         if self.skip_operator_steps else "PPO"),
+                          "learning_rate": self.learning_rate,
                           "entropy_coef": self.entropy_coef, "gamma": self.gamma,
                           "lam": self.lam, "num_learning_epochs": self.num_learning_epochs,
                           "num_mini_batches": self.num_mini_batches,
@@ -275,6 +283,38 @@ class PPOConfig:
         })
 
 
+class OperatorMaskedPPO(PPO):
+    """rsl_rl's PPO, leaving out of the policy loss the steps an operator drove.
+
+    While the operator (HT) or the knowledge base (KT) drives a robot, the order the policy
+    sampled is ignored: the env says so in ``extras["operator_driven"]`` (:class:`~hmrcs_marl.
+    envs.rsl_rl.RslRlVecEnv`). Those transitions get a zero advantage, so the clipped surrogate
+    ``−Â_t · min(ρ_t, clip(ρ_t))`` adds nothing for them; the advantages are normalised over
+    the other steps only, and the critic still regresses ``V(s_t)`` on every step's return (the
+    state's value is real whoever drove). Used through rsl_rl's own configuration
+    (``algorithm.class_name``) when ``PPOConfig.skip_operator_steps`` is set.
+    """
+
+    _driven: torch.Tensor | None = None  # [T, N, 1] bool: the operator drove step t of env n
+
+    def process_env_step(self, obs, rewards, dones, extras):
+        st = self.storage
+        if self._driven is None:
+            self._driven = torch.zeros(st.num_transitions_per_env, st.num_envs, 1,
+                                       dtype=torch.bool, device=self.device)
+        self._driven[st.step] = extras["operator_driven"].view(-1, 1).to(self.device)
+        return super().process_env_step(obs, rewards, dones, extras)
+
+    def compute_returns(self, obs) -> None:
+        super().compute_returns(obs)
+        st, valid = self.storage, ~self._driven
+        advantages = st.returns - st.values  # before rsl_rl's normalisation over every step
+        if not self.normalize_advantage_per_mini_batch and int(valid.sum()) > 1:
+            kept = advantages[valid]
+            advantages = (advantages - kept.mean()) / (kept.std() + 1e-8)
+        st.advantages = torch.where(valid, advantages, torch.zeros_like(advantages))
+
+
 #: PPOConfig fields that fill rsl_rl's ``algorithm`` table (``extra`` may not repeat them).
 _ALGORITHM_KEYS = ("learning_rate", "entropy_coef", "gamma", "lam", "num_learning_epochs",
                    "num_mini_batches", "desired_kl", "schedule")
@@ -282,8 +322,6 @@ _ALGORITHM_KEYS = ("learning_rate", "entropy_coef", "gamma", "lam", "num_learnin
 
 def _ppo_arguments() -> list[str]:
     import inspect
-
-    from rsl_rl.algorithms import PPO
 
     skip = {"self", "actor", "critic", "storage", "device", "multi_gpu_cfg"}
     return [p for p in inspect.signature(PPO.__init__).parameters if p not in skip]

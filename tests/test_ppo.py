@@ -8,7 +8,13 @@ import torch
 from rsl_rl.modules.distribution import Distribution
 from torch.distributions import Categorical
 
-from hmrcs_marl.agents.ppo import CategoricalDistribution, PPOConfig, PPOSupervisor, train_ppo
+from hmrcs_marl.agents.ppo import (
+    CategoricalDistribution,
+    OperatorMaskedPPO,
+    PPOConfig,
+    PPOSupervisor,
+    train_ppo,
+)
 from hmrcs_marl.envs._state import global_state, state_bounds, state_size
 from hmrcs_marl.envs.rsl_rl import RslRlVecEnv
 from hmrcs_marl.envs.vector import HMRCSVectorEnv
@@ -104,6 +110,37 @@ def test_ppo_config_is_validated_and_rsl_rl_gets_a_copy():
     first["algorithm"]["learning_rate"] = 1.0  # as rsl_rl does to the dict it gets
     assert cfg.rsl_rl_config(3)["algorithm"]["learning_rate"] == cfg.learning_rate
     assert cfg.rsl_rl_config(3)["algorithm"]["clip_param"] == 0.1
+
+
+def test_operator_driven_steps_are_left_out_of_the_policy_loss():
+    """skip_operator_steps: rsl_rl builds OperatorMaskedPPO from its own config; after a
+    rollout the steps an operator drove have a zero advantage, the others are normalised over
+    themselves alone (mean 0, std 1), and the critic's returns are rsl_rl's."""
+    from rsl_rl.runners import OnPolicyRunner
+
+    cfg = PPOConfig(num_worlds=2, num_steps_per_env=64, decision_interval=10,
+                    skip_operator_steps=True)
+    env = RslRlVecEnv(cfg.num_worlds, seed=0, decision_interval=cfg.decision_interval)
+    torch.manual_seed(0)
+    alg = OnPolicyRunner(env, cfg.rsl_rl_config(env.num_orders), log_dir=None).alg
+    assert type(alg) is OperatorMaskedPPO
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(cfg.num_steps_per_env):
+            obs, rewards, dones, extras = env.step(alg.act(obs))
+            alg.process_env_step(obs, rewards, dones, extras)
+        alg.compute_returns(obs)
+    driven, adv = alg._driven, alg.storage.advantages
+    assert 0 < int(driven.sum()) < driven.numel()  # the operator drove some steps, not all
+    assert (adv[driven] == 0).all()
+    kept = adv[~driven]
+    assert abs(float(kept.mean())) < 1e-5 and abs(float(kept.std()) - 1) < 1e-4
+    raw = alg.storage.returns - alg.storage.values
+    assert torch.allclose(kept, (raw[~driven] - raw[~driven].mean()) / raw[~driven].std(),
+                          atol=1e-5)
+    assert PPOConfig().rsl_rl_config(3)["algorithm"]["class_name"] == "PPO"  # off by default
+    with pytest.raises(ValueError, match="skip_operator_steps: expected true or false"):
+        PPOConfig(skip_operator_steps=1)
 
 
 @pytest.mark.slow
