@@ -211,7 +211,9 @@ class DuelingQNetwork(nn.Module):
 def _trunk_plan(net: DuelingQNetwork) -> list[tuple[str, str, nn.Module | None]]:
     """``(weight name, bias name, activation or None)`` per linear layer of the rsl_rl trunk."""
     plan: list[tuple[str, str, nn.Module | None]] = []
-    for name, module in net.trunk.named_children():
+    # every child, not named_children(): that skips a module met before, and rsl_rl's MLP
+    # repeats one activation module between its hidden layers (from the third layer on)
+    for name, module in net.trunk._modules.items():
         if isinstance(module, nn.Linear):
             plan.append((f"trunk.{name}.weight", f"trunk.{name}.bias", None))
         elif plan and plan[-1][2] is None and not any(True for _ in module.parameters()):

@@ -31,12 +31,14 @@ def test_dueling_head_subtracts_the_mean_advantage():
     torch.testing.assert_close(q.mean(-1, keepdim=True), net.value(h))
 
 
-def test_batched_forward_equals_separate_networks():
-    agents = DQNAgents(6, 3, 3, DQNConfig(hidden_dims=(32, 32)), seed=1)
+@pytest.mark.parametrize("hidden", [(32, 32), (16, 8, 8)])
+def test_batched_forward_equals_separate_networks(hidden):
+    # three hidden layers: rsl_rl's MLP repeats one activation module between them
+    agents = DQNAgents(6, 3, 3, DQNConfig(hidden_dims=hidden), seed=1)
     obs = np.random.default_rng(0).normal(size=(4, 3, 6)).astype(np.float32)
     batched = agents.q_values(obs)
     for k in range(3):
-        net = DuelingQNetwork(6, 3, (32, 32))
+        net = DuelingQNetwork(6, 3, hidden)
         net.load_state_dict({n: agents.params[n][k].detach() for n in agents.params})
         x = agents.normalizer(torch.as_tensor(obs))[:, k]
         np.testing.assert_allclose(batched[:, k], net(x).detach().numpy(), rtol=1e-5,
