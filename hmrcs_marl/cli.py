@@ -16,6 +16,7 @@
     hmrcs train --out runs/NAME [--resume]      # train the RLTS (flags: hmrcs train --help)
     hmrcs train --algo ppo --config ppo.toml --out runs/NAME   # the PPO supervisor (rsl_rl)
     hmrcs scenarios            # list the shipped scenarios
+    hmrcs operate --supervisor rlts --kb mine.sqlite   # be the operator, at a browser console
 
 No command writes onto an existing file unless given ``--force`` (never onto a knowledge base or
 an input), and every file is written atomically. Bad input, a missing optional dependency or an
@@ -389,6 +390,9 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     from hmrcs_marl.scenarios.cli import add_scenarios_parser
 
     add_scenarios_parser(sub)  # hmrcs scenarios
+    from hmrcs_marl.eval.operate import add_operate_parser
+
+    add_operate_parser(sub)  # hmrcs operate
     return parser
 
 

@@ -1,0 +1,410 @@
+"""``hmrcs operate``: a person is the operator, at a browser console.
+
+::
+
+    hmrcs operate --scenario paper_sim --supervisor rlts --kb mine.sqlite --record me.jsonl
+    # prints http://127.0.0.1:8765/?token=... and opens it (--no-browser: only prints it)
+    hmrcs eval --scenario paper_sim --supervisor rlts --seeds 0 --human recorded:me.jsonl
+
+The supervisor runs the robots; when one is in distress the page alerts the person, who
+takes it over, drives it and hands it back (:mod:`hmrcs_marl.human_models.web_operator`: the
+person's input, the queue, the safety rules and the stale-input bound). The person is one more
+human model (:class:`~hmrcs_marl.human_models.web_operator.WebOperator`); with ``--kb`` the
+knowledge base wraps it, as ``hmrcs eval --kb`` wraps a simulated human, so the second time
+the person meets the same trap the memory drives (KT) and the page shows it.
+
+One episode (``--seed``), real-time at ``--speed`` (one step every dt / speed seconds; the page
+changes it from 0.25× to 2×). The simulation tick is a task in the server's asyncio loop
+(aiohttp); each step runs in one worker thread, so the page stays live while a long step runs
+(the knowledge base training its LSTM after a hand-back, ~10 s: the page says so).
+
+Outputs, each checked before the server starts (an existing file is replaced only with
+``--force``, never an input, never a knowledge base):
+
+* ``--record FILE``: every human intervention in the recorded-human format
+  (:mod:`hmrcs_marl.human_models.recorded`), the file rewritten atomically after every
+  completed intervention (the header from the start), so a crash of the browser or the
+  server loses nothing completed; replayed with ``--human recorded:FILE`` on the same seed
+  and supervisor it gives the same trajectories, bit for bit.
+* ``--trace FILE``: the episode's trace (``docs/traces.md``; ``hmrcs plot``, ``hmrcs render``).
+
+At the end the page shows the episode's Table 2 row and the command prints it (the same metrics
+as ``hmrcs eval``; ``--json``: the ``hmrcs eval --json`` object, plus ``console``: the tick
+and input timings). Ctrl-C stops the run: the recording (with the intervention in progress)
+and the knowledge base are closed cleanly, and the metrics so far are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import dataclasses
+import logging
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hmrcs_marl.human_models.recorded import InterventionRecorder, save_recording
+
+__all__ = ["OperateConfig", "OperateSession", "FlushingRecorder", "operate",
+           "add_operate_parser", "DEFAULT_PORT"]
+
+#: The port ``hmrcs operate`` listens on unless ``--port`` says another (0: any free one).
+DEFAULT_PORT = 8765
+
+
+def _flag(help_text: str, **kw: Any) -> Any:
+    return field(metadata={"help": help_text}, **kw)
+
+
+@dataclass(frozen=True)
+class OperateConfig:
+    """Everything ``hmrcs operate`` takes; each field is one flag (``--field-name``)."""
+
+    scenario: str = _flag("name or path of a scenario TOML", default="paper_sim")
+    supervisor: str = _flag("task supervisor: fsa | rlts | rlts:CHECKPOINT | ppo | "
+                            "ppo:SUPERVISOR", default="fsa")
+    kb: str | None = _flag("wrap the person in a knowledge base stored in FILE (SQLite; "
+                           "created if missing)", default=None)
+    record: str | None = _flag("write every human intervention to FILE (JSON Lines, flushed "
+                               "per intervention; replay with --human recorded:FILE)",
+                               default=None)
+    trace: str | None = _flag("write the episode's trace to FILE (.npz)", default=None)
+    seed: int = _flag("the episode's seed", default=0)
+    speed: float = _flag("simulation speed, 0.25 to 2 (× real time)", default=1.0)
+    port: int = _flag("port to listen on (0: any free port)", default=DEFAULT_PORT)
+    host: str = _flag("address to listen on (other than 127.0.0.1 lets other machines in, "
+                      "with the token)", default="127.0.0.1")
+    max_cycles: int | None = _flag("end the episode after N steps (default: the scenario's "
+                                   "horizon)", default=None)
+    no_browser: bool = _flag("only print the URL; do not open a browser", default=False)
+    json: bool = _flag("print one JSON object at the end (strict: a missing number is null)",
+                       default=False)
+    force: bool = _flag("replace an existing --record or --trace FILE (never an input or a "
+                        "knowledge base)", default=False)
+
+    def __post_init__(self) -> None:
+        from hmrcs_marl.human_models.web_operator import check_speed
+
+        check_speed(self.speed)
+        if isinstance(self.port, bool) or not isinstance(self.port, int) or not (
+                0 <= self.port <= 65535):
+            raise ValueError(f"--port: expected 0 to 65535, got {self.port!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"--seed: expected an integer >= 0, got {self.seed!r}")
+        if self.max_cycles is not None and (isinstance(self.max_cycles, bool) or not isinstance(
+                self.max_cycles, int) or self.max_cycles < 1):
+            raise ValueError(f"--max-cycles: expected a positive number of steps, got "
+                             f"{self.max_cycles!r}")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> OperateConfig:
+        """Build from a dict, rejecting unknown keys (names them)."""
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(data) - set(names))
+        if unknown:
+            raise ValueError(f"OperateConfig: unknown key(s) {', '.join(unknown)} (expected: "
+                             f"{', '.join(names)})")
+        return cls(**data)
+
+
+class FlushingRecorder(InterventionRecorder):
+    """An :class:`~hmrcs_marl.human_models.recorded.InterventionRecorder` that rewrites its
+    file (atomically) at every episode start and after every completed intervention."""
+
+    def reset(self) -> None:
+        super().reset()
+        self._flush()
+
+    def _close(self, r: int) -> None:
+        super()._close(r)
+        self._flush()
+
+    def _flush(self) -> None:
+        done = sorted(self.interventions, key=lambda iv: (iv["episode"], iv["time_s"],
+                                                          iv["robot"]))
+        save_recording(self.path, self.scenario.name, self.scenario.dt, done,
+                       episodes=self.episode + 1)
+
+
+def _percentiles(values: list[float]) -> dict[str, Any]:
+    if not values:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    a = np.asarray(values)
+    return {"n": int(a.size), "p50": float(np.percentile(a, 50)),
+            "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+class OperateSession:
+    """One ``hmrcs operate`` run: the env, its supervisor, the person (behind the knowledge
+    base with ``kb``), the console and the tick. Outputs are checked when it is made.
+
+    Raises:
+        OutputError: ``record`` or ``trace`` must not be written.
+        MissingExtraError: aiohttp (``[operate]``) or, with ``kb`` or a learned supervisor,
+            torch (``[rl]``) is missing.
+    """
+
+    def __init__(self, config: OperateConfig):
+        from hmrcs_marl.config import load_scenario
+        from hmrcs_marl.envs import hmrcs_v0
+        from hmrcs_marl.eval.runner import _run_inputs, make_supervisor
+        from hmrcs_marl.fileio import check_output
+        from hmrcs_marl.human_models.web_operator import WebOperator, require_aiohttp
+
+        require_aiohttp("hmrcs operate")
+        c = self.config = config
+        sc = load_scenario(c.scenario)
+        inputs = _run_inputs(c.scenario, c.supervisor) + ([Path(c.kb)] if c.kb else [])
+        if c.record is not None:
+            check_output(c.record, force=c.force, protect=inputs, what="recording")
+        if c.trace is not None:
+            check_output(c.trace, force=c.force, protect=inputs, what="trace")
+            if c.record is not None and Path(c.trace).resolve() == Path(c.record).resolve():
+                raise ValueError(f"--trace: {c.trace} is the --record file too")
+        if c.kb is not None:
+            from hmrcs_marl.agents.base import require_rl
+
+            require_rl("the knowledge base", ("torch",))
+        self.web = WebOperator(port=c.port, host=c.host, speed=c.speed)
+        self.web.paced_externally = True
+        self.console = self.web.console
+        human: Any = self.web
+        self.kb = None
+        if c.kb is not None:
+            from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+
+            human = self.kb = KnowledgeBaseAgent(self.web, store=c.kb)
+        self.human_label = getattr(human, "name", "web")
+        recorder = (FlushingRecorder(c.record, sc, force=c.force, protect=inputs)
+                    if c.record is not None else None)
+        self.env = hmrcs_v0.parallel_env(scenario=sc, human=human, record_humans=recorder,
+                                         record_trace=True, max_cycles=c.max_cycles)
+        self.supervisor = make_supervisor(c.supervisor, self.env.scenario, self.env)
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="hmrcs-step")
+        self.step_ms: list[float] = []  #: the step itself: the supervisor and env.step
+        self.tick_overhead_ms: list[float] = []  #: the rest of each tick (state, sending)
+        self.lateness_ms: list[float] = []  #: a tick's start after its due time
+        self.url: str | None = None
+        self._infos: dict[str, dict[str, Any]] = {}
+        self._reset = False
+        self._closed = False
+
+    # ------------------------------------------------------------------ the run
+    async def run(self, on_url: Any = None) -> dict[str, Any]:
+        """Serve the console, run the episode in real time, return the result (see
+        :meth:`result`); the server stops and the outputs are closed however it ends."""
+        try:
+            self.url = await self.console.start()
+            if on_url is not None:
+                on_url(self.url)
+            await self._episode()
+            result = self.result()
+            from hmrcs_marl.metrics import METRICS
+
+            await self.console.finish({**result, "metrics": [
+                {"name": m.name, "unit": m.unit, "description": m.description}
+                for m in METRICS]})
+            await asyncio.sleep(0.2)  # (the pages receive the end before the server stops)
+            return result
+        finally:
+            await self.close()
+
+    async def _episode(self) -> None:
+        from hmrcs_marl.human_models.web_operator import DistressTimes, scene_of
+
+        env, c = self.env, self.config
+        self.supervisor.reset()
+        obs, infos = env.reset(seed=c.seed)
+        self._reset = True
+        self._infos = dict(infos)
+        R = len(env.possible_agents)
+        self._distress = DistressTimes(R)
+        self.console.reset_episode(scene_of(env.scenario, supervisor=c.supervisor,
+                                            human=self.human_label, seed=c.seed), R,
+                                   env.scenario.dt)
+        await self.console.publish(self._state(0.0))
+        loop = asyncio.get_running_loop()
+        while env.agents:
+            person = await self.console.next_tick()
+            start = time.perf_counter()
+            due = self.console._due - self.console.period  # (the tick's own due time)
+            self.lateness_ms.append(max(0.0, loop.time() - due) * 1e3)
+            self.web.latch(person)
+            future = loop.run_in_executor(self.pool, self._step, obs, infos)
+            while not future.done():
+                done, _ = await asyncio.wait({future}, timeout=0.5)
+                if not done:  # a long step: tell the pages why nothing moves
+                    self.console.busy = ("the knowledge base is memorizing the intervention "
+                                         "(training its LSTM)…" if self.kb is not None
+                                         else "a long step is running…")
+                    await self.console.publish(self.console.last_state, record=False)
+            self.console.busy = None
+            obs, infos, step_s = future.result()
+            self._infos.update(infos)
+            await self.console.publish(self._state(step_s * 1e3))
+            self.step_ms.append(step_s * 1e3)
+            self.tick_overhead_ms.append((time.perf_counter() - start - step_s) * 1e3)
+
+    def _step(self, obs: Any, infos: Any) -> tuple[Any, Any, float]:
+        """One step (in the worker thread): the supervisor's orders, then env.step."""
+        start = time.perf_counter()
+        actions = self.supervisor.act(obs, infos)
+        obs, _, _, _, infos = self.env.step(actions)
+        return obs, infos, time.perf_counter() - start
+
+    def _state(self, step_ms: float) -> dict[str, Any]:
+        """The ``state`` message after a step, from the env's infos."""
+        from hmrcs_marl.human_models.web_operator import state_message
+
+        env = self.env
+        names = env.scenario.mode_names
+        rows = [self._infos[a] for a in env.possible_agents]
+        world = env.engine.world
+        t = float(world.time[0])
+        distress = np.array([bool(i["in_distress"]) for i in rows])
+        alive = world.alive[0].copy()
+        extra = {"wait_s": np.array([i["waiting_s"] for i in rows]),
+                 "ht": np.array([i["interventions"] for i in rows]),
+                 "kt": np.array([i["reloads"] for i in rows]),
+                 "collided": np.array([bool(i["collided"]) for i in rows]),
+                 "kb_memory": np.array([int(i.get("kb_memory", -1)) for i in rows])}
+        return state_message(
+            t, int(world.step_count[0]), np.array([i["position"] for i in rows]),
+            np.array([i["desired_position"] for i in rows]),
+            [names[i["mode"]] if i["mode"] >= 0 else None for i in rows],
+            np.array([i["intervention"] for i in rows]),
+            np.array([i["decision_information"] for i in rows]), distress,
+            self._distress.update(t, distress), self._distress.since, alive, extra,
+            world.detected[0].any(axis=0), self.web.driving, self.web.latched.velocity,
+            step_ms) | {"steps": int(env.engine.max_cycles), "notes": self.web._take_notes()}
+
+    def result(self) -> dict[str, Any]:
+        """The ``hmrcs eval --json`` object of the episode so far (one episode), plus
+        ``console``: the step, tick-overhead and input-to-step timings (ms) and the number of
+        rejected messages."""
+        from hmrcs_marl.eval.metrics import episode_total, summarize
+        from hmrcs_marl.eval.runner import strict_json_data
+
+        env, c = self.env, self.config
+        robots = env.episode_metrics()
+        counters = env.engine.counters
+        waits = {a: list(counters.waits[0][env._idx(a)]) for a in env.possible_agents}
+        duration = int(env.engine.world.step_count[0]) * env.scenario.dt
+        episode = {"seed": c.seed, "total": episode_total(robots, duration), "robots": robots,
+                   "waits": waits}
+        if self.kb is not None:
+            episode["knowledge_base"] = self.kb.episode_events(0)
+        console = {"step_ms": _percentiles(self.step_ms),
+                   "tick_overhead_ms": _percentiles(self.tick_overhead_ms),
+                   "tick_lateness_ms": _percentiles(self.lateness_ms),
+                   "input_to_step_ms": _percentiles([d * 1e3 for d in
+                                                     self.console.apply_delays]),
+                   "input_age_at_step_ms": _percentiles([d * 1e3 for d in
+                                                         self.console.input_ages]),
+                   "rejected_messages": len(self.console.rejected),
+                   "t_s": float(env.engine.world.time[0])}
+        return strict_json_data({
+            "scenario": env.scenario.name, "supervisor": c.supervisor,
+            "human": self.human_label, "episodes": [episode], "summary": summarize([episode]),
+            "console": console})
+
+    async def close(self) -> None:
+        """Stop the server, wait for a step in progress, close the env (its recording: the
+        intervention in progress is saved) and the knowledge base; then save the trace."""
+        if self._closed:
+            return
+        self._closed = True
+        await self.console.stop()
+        self.pool.shutdown(wait=True)
+        trace = self.env.trace(self.config.supervisor) if self._reset else None
+        self.env.close()
+        if self.kb is not None:
+            self.kb.close()
+        if self.config.trace is not None and trace is not None:
+            from hmrcs_marl.eval.trace import save_trace
+
+            save_trace(self.config.trace, trace, force=self.config.force)
+
+
+def operate(config: OperateConfig, on_url: Any = None) -> dict[str, Any]:
+    """Run one ``hmrcs operate`` session to its end; returns :meth:`OperateSession.result`.
+    Ctrl-C ends it early: the outputs are closed and the result so far is returned with
+    ``"interrupted": true``."""
+    session = OperateSession(config)
+    try:
+        return asyncio.run(session.run(on_url))
+    except KeyboardInterrupt:
+        if not session._closed:  # (interrupted before the loop ran its clean-up)
+            asyncio.run(session.close())
+        return {**session.result(), "interrupted": True} if session._reset else {
+            "interrupted": True}
+
+
+# ---------------------------------------------------------------------- the command line
+def add_operate_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``hmrcs operate`` on the ``hmrcs`` subparsers: one flag per
+    :class:`OperateConfig` field."""
+    p = sub.add_parser("operate", help="be the operator: a browser console where you watch "
+                                       "the robots, take one over and drive it",
+                       description=__doc__.split("\n")[0].replace("``", ""))
+    for f in dataclasses.fields(OperateConfig):
+        flag = "--" + f.name.replace("_", "-")
+        doc = f.metadata["help"]
+        if f.type in ("bool", bool):
+            p.add_argument(flag, dest=f.name, action="store_true", help=doc)
+            continue
+        kind = {"int": int, "float": float, "int | None": int}.get(str(f.type), str)
+        shown = "" if f.default is None else " (default: %(default)s)"
+        p.add_argument(flag, dest=f.name, type=kind, default=f.default,
+                       metavar=f.name.upper() if f.name not in ("kb", "record", "trace")
+                       else "FILE", help=doc + shown)
+    p.set_defaults(func=_cmd_operate)
+
+
+def _cmd_operate(args: argparse.Namespace) -> int:
+    from hmrcs_marl.cli import _json, _table
+
+    config = OperateConfig(**{f.name: getattr(args, f.name)
+                              for f in dataclasses.fields(OperateConfig)})
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("hmrcs operate: %(message)s"))
+    logger = logging.getLogger("hmrcs_marl.operate")
+    logger.addHandler(handler)
+    logger.setLevel(logging.WARNING)
+    out = sys.stderr if config.json else sys.stdout
+
+    def on_url(url: str) -> None:
+        print(f"hmrcs operate: the console is at {url}", file=out, flush=True)
+        print("hmrcs operate: press Space on the page to start; Ctrl-C here stops the run",
+              file=out, flush=True)
+        if not config.no_browser:
+            import webbrowser
+
+            webbrowser.open(url)
+
+    result = operate(config, on_url)
+    if result.get("interrupted"):
+        t = result.get("console", {}).get("t_s")
+        where = f" at t = {t:.2f} s" if t is not None else ""
+        print(f"hmrcs operate: interrupted{where}; the recording and the knowledge base are "
+              "closed", file=sys.stderr)
+        if "episodes" not in result:
+            return 130
+    print(_json(result) if config.json else _table(result))
+    if not config.json:
+        timing = result["console"]
+        print(f"console: step p99 {_ms(timing['step_ms']['p99'])}, tick overhead p99 "
+              f"{_ms(timing['tick_overhead_ms']['p99'])}, input → step p99 "
+              f"{_ms(timing['input_to_step_ms']['p99'])}, "
+              f"{timing['rejected_messages']} message(s) rejected")
+    return 130 if result.get("interrupted") else 0
+
+
+def _ms(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f} ms"

@@ -1,0 +1,402 @@
+// hmrcs operator console: the page of `hmrcs operate` (plain JavaScript, no build step, no
+// external files). It draws the scene the server sends over the WebSocket at every
+// animation frame, sends the person's input (the held direction at INPUT_HZ, and at once on
+// every change) and the take-over / hand-back / pause / speed commands. window.hmrcs holds
+// the page's state and its measured figures (frame rate, input latency) for the tests.
+"use strict";
+
+const token = new URLSearchParams(location.search).get("token") || "";
+const H = (window.hmrcs = {
+  scene: null, state: null, role: null, settings: null, ended: false, result: null,
+  log: [], stats: { fps: [], latencies: [], frames: 0, states: 0 },
+});
+const $ = (id) => document.getElementById(id);
+const canvas = $("scene"), ctx = canvas.getContext("2d");
+const pad = $("joystick"), padCtx = pad.getContext("2d");
+let ws = null, trails = [], seq = 0, sentSeq = 0, keyTimes = new Map(), dirty = true;
+let held = new Set(), padVector = null, audio = null, wasQueued = new Set();
+
+// ------------------------------------------------------------------ the connection
+function connect() {
+  ws = new WebSocket(`ws://${location.host}/ws?token=${encodeURIComponent(token)}`);
+  ws.onmessage = (ev) => receive(JSON.parse(ev.data));
+  ws.onclose = () => {
+    setStatus(H.ended ? "the run has ended (server stopped)" : "disconnected: reload the page",
+              "");
+    note(H.ended ? "the server has stopped" : "connection closed", !H.ended);
+  };
+}
+
+function send(message) {
+  if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(message));
+}
+
+function receive(m) {
+  if (m.type === "init") {
+    H.scene = m.scene; H.role = m.role; H.settings = m.settings;
+    trails = m.scene.robots.map((_, r) => (m.trail[r] || []).slice());
+    $("who").textContent = `${m.scene.scenario} · supervisor ${m.scene.supervisor} · ` +
+      `human ${m.scene.human} · seed ${m.scene.seed}`;
+    setRole(m.role);
+    buildRows(); buildLegend(); resize();
+  } else if (m.type === "state") {
+    H.state = m; H.stats.states++; dirty = true;
+    extendTrails(m);
+    for (const n of m.notes || []) note(n, true);
+    if (m.applied_seq >= 0) {
+      for (const [s, t0] of keyTimes) {
+        if (s <= m.applied_seq) { H.stats.latencies.push(performance.now() - t0); keyTimes.delete(s); }
+      }
+    }
+    alerts(m);
+  } else if (m.type === "rejected") {
+    note(`rejected: ${m.reason}`, true);
+  } else if (m.type === "role") {
+    setRole(m.role);
+  } else if (m.type === "end") {
+    H.ended = true; H.result = m.result; showEnd(m.result);
+  }
+}
+
+function setRole(role) {
+  H.role = role;
+  $("role").textContent = role === "control" ? "you control this run" : "watching (read-only)";
+  $("claim").classList.toggle("hidden", role === "control");
+}
+
+// ------------------------------------------------------------------ the person's input
+const KEYS = { ArrowLeft: [-1, 0], ArrowRight: [1, 0], ArrowUp: [0, 1], ArrowDown: [0, -1],
+               a: [-1, 0], d: [1, 0], w: [0, 1], s: [0, -1] };
+
+function direction() {
+  if (padVector) return padVector;
+  let x = 0, y = 0;
+  for (const k of held) { x += KEYS[k][0]; y += KEYS[k][1]; }
+  const n = Math.hypot(x, y);
+  return n > 0 ? [x / n, y / n] : [0, 0];
+}
+
+let lastSent = [0, 0];
+function sendInput(changed) {
+  if (H.role !== "control") return;
+  const v = direction();
+  if (changed || v[0] !== lastSent[0] || v[1] !== lastSent[1]) {
+    seq++; keyTimes.set(seq, performance.now()); lastSent = v;
+  }
+  send({ type: "input", seq, vx: v[0], vy: v[1] });
+}
+setInterval(() => sendInput(false), 50);  // the held input at 20 Hz: also the heartbeat
+
+function speedStep(dir) {
+  const speeds = H.settings ? H.settings.speeds : [0.25, 0.5, 1, 1.5, 2];
+  const now = H.state ? H.state.speed : 1;
+  let i = speeds.findIndex((s) => s >= now - 1e-9);
+  if (i < 0) i = speeds.length - 1;
+  i = Math.max(0, Math.min(speeds.length - 1, i + dir));
+  send({ type: "speed", value: speeds[i] });
+}
+
+function playPause() {
+  unlockAudio();
+  const st = H.state;
+  if (!st || !st.running) send({ type: st && st.reason === "paused" ? "resume" : "start" });
+  else send({ type: "pause" });
+}
+
+function keyName(ev) {
+  return ev.key.length === 1 ? ev.key.toLowerCase() : ev.key;
+}
+
+document.addEventListener("keydown", (ev) => {
+  const k = keyName(ev);
+  unlockAudio();
+  if (k in KEYS) {
+    ev.preventDefault();
+    if (!held.has(k)) { held.add(k); sendInput(true); }
+  } else if (/^[0-9]$/.test(k)) {
+    send({ type: "take_over", robot: Number(k) });
+  } else if (k === "h" || k === "Escape") {
+    send({ type: "hand_back" });
+  } else if (k === " ") {
+    ev.preventDefault(); if (!ev.repeat) playPause();
+  } else if (k === "-" || k === "_") {
+    speedStep(-1);
+  } else if (k === "+" || k === "=") {
+    speedStep(1);
+  }
+});
+document.addEventListener("keyup", (ev) => {
+  const k = keyName(ev);
+  if (held.delete(k)) sendInput(true);
+});
+window.addEventListener("blur", () => { if (held.size) { held.clear(); sendInput(true); } });
+
+$("play").onclick = playPause;
+$("slower").onclick = () => speedStep(-1);
+$("faster").onclick = () => speedStep(1);
+$("handback").onclick = () => send({ type: "hand_back" });
+$("claim").onclick = () => send({ type: "claim" });
+
+canvas.addEventListener("click", (ev) => {  // click a robot: take it over
+  if (!H.state) return;
+  const rect = canvas.getBoundingClientRect();
+  const [x, y] = toWorld(ev.clientX - rect.left, ev.clientY - rect.top);
+  let best = -1, bestD = 1.2;
+  H.state.robots.forEach((r, i) => {
+    const d = Math.hypot(r.p[0] - x, r.p[1] - y);
+    if (d < bestD) { best = i; bestD = d; }
+  });
+  if (best >= 0) { unlockAudio(); send({ type: "take_over", robot: best }); }
+});
+
+function padEvent(ev) {  // the joystick pad: the drag's offset from the centre, norm <= 1
+  const rect = pad.getBoundingClientRect(), r = rect.width / 2 - 8;
+  let x = (ev.clientX - rect.left - rect.width / 2) / r;
+  let y = -(ev.clientY - rect.top - rect.height / 2) / r;
+  const n = Math.hypot(x, y);
+  if (n > 1) { x /= n; y /= n; }
+  padVector = [x, y];
+  sendInput(true);
+}
+pad.addEventListener("pointerdown", (ev) => { pad.setPointerCapture(ev.pointerId); padEvent(ev); });
+pad.addEventListener("pointermove", (ev) => { if (padVector) padEvent(ev); });
+pad.addEventListener("pointerup", () => { padVector = null; sendInput(true); });
+
+// ------------------------------------------------------------------ alerts (visible, audible)
+function unlockAudio() {
+  if (!audio && window.AudioContext) audio = new AudioContext();
+  if (audio && audio.state === "suspended") audio.resume();
+}
+
+function beep() {
+  if (!audio) return;
+  const osc = audio.createOscillator(), gain = audio.createGain();
+  osc.frequency.value = 880; gain.gain.value = 0.15;
+  osc.connect(gain).connect(audio.destination);
+  osc.start(); osc.stop(audio.currentTime + 0.18);
+}
+
+function alerts(st) {
+  const queued = new Set(st.queue);
+  for (const r of queued) if (!wasQueued.has(r)) { beep(); note(`robot_${r} needs help`, true); }
+  wasQueued = queued;
+  const box = $("alert");
+  if (st.queue.length && st.controlled < 0) {
+    const r = st.queue[0];
+    box.textContent = `⚠ robot_${r} needs help — press ${r} (or click it) to take over` +
+      (st.queue.length > 1 ? ` · ${st.queue.length - 1} more waiting` : "");
+    box.classList.remove("hidden");
+  } else if (st.controlled >= 0) {
+    box.textContent = `you drive robot_${st.controlled}: arrows / WASD, H to hand back` +
+      (st.queue.length ? ` · ${st.queue.length} waiting` : "");
+    box.classList.remove("hidden");
+  } else box.classList.add("hidden");
+  const mem = st.robots.map((r, i) => [r, i]).filter(([r]) => r.op === "memory");
+  $("memory").classList.toggle("hidden", !mem.length);
+  $("memory").textContent = mem.map(([r, i]) =>
+    `the memory drives robot_${i} (KT${r.kb_memory >= 0 ? `, memory #${r.kb_memory}` : ""})`).join(" · ");
+}
+
+function note(text, bad) {
+  H.log.push(text);
+  const li = document.createElement("li");
+  li.textContent = `${H.state ? H.state.t.toFixed(2) : "0.00"} s  ${text}`;
+  if (bad) li.className = "bad";
+  $("log").prepend(li);
+  while ($("log").children.length > 60) $("log").lastChild.remove();
+}
+
+function setStatus(text, cls) {
+  const el = $("status");
+  el.textContent = text; el.className = `status ${cls}`;
+}
+
+// ------------------------------------------------------------------ the side panel
+const OPERATOR = { idle: "–", deciding: "waiting for you", human: "you drive (HT)",
+                   memory: "memory drives (KT)" };
+
+function buildRows() {
+  const body = document.querySelector("#robots tbody");
+  body.innerHTML = "";
+  H.scene.robots.forEach((name, i) => {
+    const tr = document.createElement("tr");
+    tr.innerHTML = `<td><kbd>${i}</kbd></td><td>${name}</td><td><span class="chip">–</span></td>` +
+      "<td></td><td></td><td></td><td></td><td></td><td></td>";
+    body.appendChild(tr);
+  });
+}
+
+function buildLegend() {
+  const c = H.scene.colours;
+  $("legend").innerHTML = H.scene.mode_names.map((m) => `<span><i style="background:${c[m]}"></i>${m}</span>`).join("") +
+    '<span>✕ desired point ρ_md</span><span>- - d_safe</span><span>★ target</span>';
+}
+
+function updatePanel(st) {
+  const rows = document.querySelectorAll("#robots tbody tr");
+  st.robots.forEach((r, i) => {
+    const td = rows[i].children, chip = td[2].firstChild;
+    chip.textContent = r.mode || "·"; chip.style.background = modeColour(r.mode);
+    td[3].textContent = OPERATOR[r.op] + (r.alive ? "" : " (stopped)");
+    td[4].textContent = r.err.toFixed(2);
+    td[5].textContent = r.distress_s.toFixed(1);
+    td[6].textContent = r.wait_s !== undefined ? r.wait_s.toFixed(1) : "–";
+    td[7].textContent = r.ht !== undefined ? r.ht : "–";
+    td[8].textContent = r.kt !== undefined ? r.kt : "–";
+    rows[i].className = r.op === "human" ? "driven" : r.op === "memory" ? "memory" :
+      st.queue.includes(i) ? "asking" : "";
+  });
+  $("queue").textContent = "queue: " + (st.queue.length ? st.queue.map((r) =>
+    `robot_${r} (${st.robots[r].distress_s.toFixed(1)} s)`).join(" → ") : "nobody waits");
+  $("time").textContent = st.t.toFixed(2);
+  $("stepms").textContent = st.step_ms.toFixed(2);
+  $("speed").textContent = st.speed;
+  setStatus(st.running ? "running" : st.reason, st.running ? "running" : st.reason &&
+            st.reason.includes("memorizing") ? "busy" : "");
+  $("play").textContent = st.running ? "pause" : "▶ " + (st.reason === "paused" ? "resume" : "start");
+}
+
+function showEnd(result) {
+  const ep = result.episodes[0], metrics = result.metrics;
+  const head = "<tr><th>robot</th>" + metrics.map((m) =>
+    `<th title="${m.description}">${m.name}${m.unit ? ` (${m.unit})` : ""}</th>`).join("") + "</tr>";
+  const fmt = (v) => v === null ? "–" : typeof v === "number" && !Number.isInteger(v) ? v.toFixed(2) : v;
+  const row = (name, vals) => `<tr><td>${name}</td>` + metrics.map((m) => `<td>${fmt(vals[m.name])}</td>`).join("") + "</tr>";
+  $("result").innerHTML = head + Object.entries(ep.robots).map(([n, v]) => row(n, v)).join("") +
+    row("<b>total</b>", ep.total);
+  $("end").classList.remove("hidden");
+  setStatus("the run has ended", "");
+}
+
+// ------------------------------------------------------------------ the scene
+let view = { scale: 1, ox: 0, oy: 0 };
+function resize() {
+  const rect = canvas.getBoundingClientRect(), dpr = window.devicePixelRatio || 1;
+  canvas.width = Math.round(rect.width * dpr); canvas.height = Math.round(rect.height * dpr);
+  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+  if (!H.scene) return;
+  const [lx, ly, hx, hy] = H.scene.bounds;
+  const scale = Math.min(rect.width / (hx - lx), rect.height / (hy - ly));
+  view = { scale, ox: (rect.width - scale * (hx - lx)) / 2 - scale * lx,
+           oy: (rect.height + scale * (hy - ly)) / 2 + scale * ly };
+  dirty = true;
+}
+window.addEventListener("resize", resize);
+
+const toPx = (x, y) => [view.ox + view.scale * x, view.oy - view.scale * y];
+const toWorld = (px, py) => [(px - view.ox) / view.scale, (view.oy - py) / view.scale];
+const modeColour = (m) => (H.scene && H.scene.colours[m || ""]) || "#7f7f7f";
+
+function extendTrails(st) {
+  const names = H.scene.mode_names;
+  st.robots.forEach((r, i) => {
+    const t = trails[i], m = names.indexOf(r.mode), last = t[t.length - 1];
+    if (!last || Math.hypot(r.p[0] - last[0], r.p[1] - last[1]) >= 0.05 || m !== last[2]) {
+      t.push([r.p[0], r.p[1], m]);
+    }
+  });
+}
+
+function draw(now) {
+  const sc = H.scene, st = H.state;
+  const rect = canvas.getBoundingClientRect();
+  ctx.clearRect(0, 0, rect.width, rect.height);
+  if (!sc) return;
+  const s = view.scale;
+  // grid every 5 m, with the metre scale
+  ctx.strokeStyle = "#eee"; ctx.lineWidth = 1; ctx.fillStyle = "#999"; ctx.font = "11px sans-serif";
+  const [lx, ly, hx, hy] = sc.bounds;
+  for (let x = Math.ceil(lx / 5) * 5; x <= hx; x += 5) {
+    const [px] = toPx(x, 0); ctx.beginPath(); ctx.moveTo(px, 0); ctx.lineTo(px, rect.height); ctx.stroke();
+    ctx.fillText(`${x} m`, px + 2, rect.height - 4);
+  }
+  for (let y = Math.ceil(ly / 5) * 5; y <= hy; y += 5) {
+    const [, py] = toPx(0, y); ctx.beginPath(); ctx.moveTo(0, py); ctx.lineTo(rect.width, py); ctx.stroke();
+    ctx.fillText(`${y} m`, 2, py - 2);
+  }
+  // obstacles and their d_safe circles (black once detected, light grey before)
+  sc.obstacles.forEach(([x, y], j) => {
+    const [px, py] = toPx(x, y), known = !st || st.detected[j];
+    ctx.strokeStyle = ctx.fillStyle = known ? "#111" : "#bbb";
+    ctx.setLineDash([5, 4]); ctx.lineWidth = 1;
+    ctx.beginPath(); ctx.arc(px, py, sc.d_safe * s, 0, 2 * Math.PI); ctx.stroke();
+    ctx.setLineDash([]);
+    ctx.beginPath(); ctx.arc(px, py, Math.max(sc.obstacle_radius * s, 3), 0, 2 * Math.PI); ctx.fill();
+    ctx.fillStyle = "#666"; ctx.fillText(`o${j + 1}`, px - 6, py + sc.obstacle_radius * s + 12);
+  });
+  // targets
+  sc.targets.forEach(([x, y]) => star(...toPx(x, y), 8, "#ffd700"));
+  // trails, coloured by each stretch's mode
+  trails.forEach((t) => {
+    ctx.lineWidth = 2;
+    for (let k = 1; k < t.length; k++) {
+      ctx.strokeStyle = modeColour(sc.mode_names[t[k][2]]);
+      ctx.beginPath(); ctx.moveTo(...toPx(t[k - 1][0], t[k - 1][1]));
+      let j = k;
+      while (j < t.length && t[j][2] === t[k][2]) { ctx.lineTo(...toPx(t[j][0], t[j][1])); j++; }
+      ctx.stroke(); k = j - 1;
+    }
+  });
+  if (!st) return;
+  const pulse = 0.5 + 0.5 * Math.sin(now / 150);
+  st.robots.forEach((r, i) => {
+    const [px, py] = toPx(r.p[0], r.p[1]), [dx, dy] = toPx(r.d[0], r.d[1]);
+    ctx.strokeStyle = "#0008"; ctx.lineWidth = 1;  // desired point and the tracking error
+    ctx.beginPath(); ctx.moveTo(px, py); ctx.lineTo(dx, dy); ctx.stroke();
+    ctx.lineWidth = 2; ctx.beginPath();
+    ctx.moveTo(dx - 5, dy - 5); ctx.lineTo(dx + 5, dy + 5); ctx.moveTo(dx - 5, dy + 5); ctx.lineTo(dx + 5, dy - 5);
+    ctx.stroke();
+    const rad = Math.max(sc.robot_radius * s, 8);
+    if (st.queue.includes(i)) {  // in distress, waiting: a pulsing red ring
+      ctx.strokeStyle = `rgba(211,47,47,${0.4 + 0.6 * pulse})`; ctx.lineWidth = 4;
+      ctx.beginPath(); ctx.arc(px, py, rad + 6 + 5 * pulse, 0, 2 * Math.PI); ctx.stroke();
+    }
+    if (i === st.controlled) {  // yours: a thick ring and the input's arrow
+      ctx.strokeStyle = "#4a148c"; ctx.lineWidth = 3;
+      ctx.beginPath(); ctx.arc(px, py, rad + 5, 0, 2 * Math.PI); ctx.stroke();
+      const v = st.input, L = 40;
+      if (v[0] || v[1]) {
+        ctx.beginPath(); ctx.moveTo(px, py); ctx.lineTo(px + L * v[0], py - L * v[1]); ctx.stroke();
+      }
+    }
+    ctx.fillStyle = modeColour(r.mode); ctx.strokeStyle = "#000"; ctx.lineWidth = 1;
+    ctx.beginPath(); ctx.arc(px, py, rad, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
+    ctx.fillStyle = "#fff"; ctx.font = "bold 11px sans-serif"; ctx.textAlign = "center";
+    ctx.fillText(String(i), px, py + 4); ctx.textAlign = "start"; ctx.font = "11px sans-serif";
+    ctx.fillStyle = "#000"; ctx.fillText(`robot_${i} ${r.mode || ""}`, px + rad + 3, py - rad);
+  });
+}
+
+function star(x, y, r, fill) {
+  ctx.beginPath();
+  for (let k = 0; k < 10; k++) {
+    const a = -Math.PI / 2 + (k * Math.PI) / 5, rr = k % 2 ? r / 2.4 : r;
+    ctx.lineTo(x + rr * Math.cos(a), y + rr * Math.sin(a));
+  }
+  ctx.closePath(); ctx.fillStyle = fill; ctx.fill(); ctx.strokeStyle = "#000"; ctx.lineWidth = 0.8; ctx.stroke();
+}
+
+function drawPad() {
+  const w = pad.width, c = w / 2;
+  padCtx.clearRect(0, 0, w, w);
+  padCtx.strokeStyle = "#90a4ae"; padCtx.beginPath(); padCtx.arc(c, c, c - 8, 0, 2 * Math.PI); padCtx.stroke();
+  const v = direction();
+  padCtx.fillStyle = H.state && H.state.controlled >= 0 ? "#4a148c" : "#90a4ae";
+  padCtx.beginPath(); padCtx.arc(c + v[0] * (c - 8), c - v[1] * (c - 8), 10, 0, 2 * Math.PI); padCtx.fill();
+}
+
+// ------------------------------------------------------------------ the frame loop
+let frames = 0, since = performance.now();
+function frame(now) {
+  frames++; H.stats.frames++;
+  if (now - since >= 1000) {
+    const fps = (1000 * frames) / (now - since);
+    H.stats.fps.push(fps); $("fps").textContent = fps.toFixed(0);
+    frames = 0; since = now;
+  }
+  if (H.state && dirty) { updatePanel(H.state); dirty = false; }
+  draw(now); drawPad();
+  requestAnimationFrame(frame);
+}
+connect();
+requestAnimationFrame(frame);

@@ -1,0 +1,772 @@
+"""A real person as the operator: :class:`WebOperator`, driven from a browser console.
+
+The person watches the robots on a web page (``hmrcs_marl/human_models/console/``: plain
+HTML, JavaScript and CSS served by the package, no build step, no CDN, works offline), is
+alerted when a robot is in distress, takes it over, drives it and hands it back. To the env
+the person is one more human model under the operator protocol (:mod:`.base`), so
+supervisors, the knowledge base, the metrics, recordings and traces work unchanged::
+
+    from hmrcs_marl.human_models.web_operator import WebOperator
+    human = WebOperator(port=8765)          # prints http://127.0.0.1:8765/?token=...
+    env = hmrcs_v0.parallel_env(scenario="paper_sim", human=human)
+
+``hmrcs operate`` (:mod:`hmrcs_marl.eval.operate`) is the usual way in: it runs the episode
+in the server's own event loop and shows the supervisor's modes and the metrics too.
+
+Why aiohttp: one dependency (the ``[operate]`` extra) gives the HTTP server, the WebSocket
+server and the test client, and the simulation tick runs as a task in the same asyncio loop
+as the server, so nothing needs a second process or a message queue.
+
+What the person's input means
+    While the person drives robot r, its answer is HUMAN with ρ_hd = p̂ and ρ̇_hd = v (eq 22,
+    as the scripted human's control): the human task's velocity reference is exactly the
+    person's ``v``. The page sends ``v`` as a direction of norm ≤ 1 (arrow keys / WASD, or
+    the joystick pad); the server scales it by the scenario's ``human.speed`` (paper_sim
+    0.6 m/s). No key held: ``v = 0``, the person holds the robot where it is.
+
+One person, one robot at a time
+    The person drives at most one robot. The others in distress wait in a queue, first come
+    first served (the page shows it; the person may pick any of them, as the person decides
+    whom to help), and their decision waiting time counts — the env measures it from each
+    robot's own distress onset, as for :class:`~.operators.SharedOperator`. A take-over is
+    refused (and the page says why) for a robot that is not in distress (the human only acts
+    when asked), while another robot is being driven (hand that one back first), and for a
+    robot the knowledge base is replaying (it is hidden from the person). Handing back is
+    the person's decision (key H or Esc): a robot stays driven after its distress ends
+    until the person hands it back.
+
+Safety and robustness
+    * The server binds 127.0.0.1 by default; every HTTP and WebSocket request needs the
+      session token (``?token=``, random per run): 403 without it.
+    * One controlling page at a time; more may watch, read-only (their commands are
+      refused). When the controlling page leaves, the next page to connect (or a watcher
+      that presses "take control") becomes the controller.
+    * Every message is validated (:func:`parse_message`): malformed JSON, an unknown type,
+      a missing, extra or ill-typed field, an out-of-range velocity, robot or speed is
+      rejected, logged (logger ``hmrcs_marl.operate``) and answered with a ``rejected``
+      message; the run goes on. A page may send at most :data:`RATE_LIMIT_PER_S` messages
+      per second (a token bucket of :data:`RATE_LIMIT_BURST`); more are rejected.
+    * Stale input bound: the controlling page sends its held input at :data:`INPUT_HZ` Hz
+      (and at once on every key change); a step runs only when the latest input is at most
+      :data:`STALE_INPUT_S` seconds old. Otherwise — the page closed, crashed, lost its
+      connection or stalled (a frozen or hidden tab) — the simulation pauses: no step runs,
+      so the robot under control holds where it is and no robot's clock advances, until
+      fresh input arrives. No step ever runs on input older than the bound.
+
+The run is real-time at the chosen speed: one step every ``dt / speed`` seconds (20 Hz × the
+speed for paper_sim), speed 0.25×–2× (:data:`SPEED_RANGE`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import json
+import logging
+import math
+import secrets
+import threading
+import time
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any
+
+import numpy as np
+
+from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, HumanModel, OperatorCommand
+
+__all__ = ["WebOperator", "Console", "PersonInput", "MessageError", "parse_message",
+           "MESSAGES", "STALE_INPUT_S", "INPUT_HZ", "SPEED_RANGE", "SPEEDS",
+           "RATE_LIMIT_PER_S", "RATE_LIMIT_BURST", "MAX_MESSAGE_BYTES", "require_aiohttp",
+           "mode_colours", "scene_of", "state_message", "DistressTimes", "check_speed"]
+
+log = logging.getLogger("hmrcs_marl.operate")
+
+#: A step runs only on input at most this old (s); older, the simulation pauses.
+STALE_INPUT_S = 0.25
+#: How often the controlling page sends its held input (Hz), as a heartbeat too.
+INPUT_HZ = 20
+#: The simulation speed range (× real time).
+SPEED_RANGE = (0.25, 2.0)
+#: The speeds the page's − / + step through.
+SPEEDS = (0.25, 0.5, 1.0, 1.5, 2.0)
+#: Messages a page may send per second (token bucket rate), and the bucket's size.
+RATE_LIMIT_PER_S = 60.0
+RATE_LIMIT_BURST = 60
+#: The largest message a page may send (bytes); a larger one closes its connection.
+MAX_MESSAGE_BYTES = 4096
+
+#: The messages a page may send: type → {field: kind} ("int", "num"). Nothing else is
+#: accepted.
+MESSAGES: dict[str, dict[str, str]] = {
+    "input": {"seq": "int", "vx": "num", "vy": "num"},  # held direction, norm <= 1
+    "take_over": {"robot": "int"},
+    "hand_back": {},
+    "start": {},
+    "pause": {},
+    "resume": {},
+    "speed": {"value": "num"},
+    "claim": {},  # a watcher asks to become the controller (when none is connected)
+}
+
+_STATIC = {"index.html": "text/html", "console.js": "text/javascript",
+           "console.css": "text/css"}
+
+
+def require_aiohttp(what: str = "the operator console") -> None:
+    """Import aiohttp, or raise the one-line ``MissingExtraError`` naming ``[operate]``."""
+    from hmrcs_marl.extras import require_extra
+
+    require_extra(what, "operate", ("aiohttp",))
+
+
+def mode_colours(mode_names: list[str]) -> dict[str, str]:
+    """Each mode's colour as ``#rrggbb`` (and ``""``: no mode yet), the renderer's
+    (:data:`~hmrcs_marl.envs.rendering.MODE_COLOURS`, a table of colours read here only), so
+    the page, the videos and the figures agree."""
+    from matplotlib.colors import to_hex
+
+    from hmrcs_marl.envs.rendering import _NO_MODE, MODE_COLOURS
+
+    return {n: to_hex(MODE_COLOURS.get(n, _NO_MODE)) for n in mode_names} | {
+        "": to_hex(_NO_MODE)}
+
+
+class MessageError(ValueError):
+    """A page's message is invalid; the message says what was expected."""
+
+
+def parse_message(text: str | bytes, num_robots: int) -> dict[str, Any]:
+    """A page's message, validated: the JSON object as a dict.
+
+    Raises:
+        MessageError: not JSON, not an object, an unknown ``type``, a missing, extra or
+            ill-typed field, a velocity of norm > 1, a robot outside ``0..num_robots − 1``,
+            a speed outside :data:`SPEED_RANGE`.
+    """
+    if isinstance(text, bytes):
+        raise MessageError("expected a JSON text message, got binary data")
+    try:
+        data = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as err:
+        raise MessageError(f"malformed JSON: {getattr(err, 'msg', err)}") from None
+    if not isinstance(data, dict):
+        raise MessageError(f"expected a JSON object, got {type(data).__name__}")
+    kind = data.get("type")
+    if kind not in MESSAGES:
+        raise MessageError(f"unknown type {kind!r} (expected one of {', '.join(MESSAGES)})")
+    want = MESSAGES[kind]
+    extra = sorted(set(data) - set(want) - {"type"})
+    if extra:
+        raise MessageError(f"{kind}: unknown field(s) {', '.join(extra)}")
+    for key, what in want.items():
+        if key not in data:
+            raise MessageError(f"{kind}: missing field {key!r}")
+        v = data[key]
+        ok = (isinstance(v, int) if what == "int" else isinstance(v, (int, float))
+              and math.isfinite(v)) and not isinstance(v, bool)
+        if not ok:
+            expected = "an integer" if what == "int" else "a finite number"
+            raise MessageError(f"{kind}: {key}: expected {expected}, got {v!r}")
+    if kind == "input":
+        if math.hypot(data["vx"], data["vy"]) > 1.0 + 1e-9:
+            raise MessageError(f"input: velocity ({data['vx']}, {data['vy']}) out of range: "
+                               "expected a direction of norm <= 1")
+        if data["seq"] < 0:
+            raise MessageError(f"input: seq: expected an integer >= 0, got {data['seq']}")
+    if kind == "take_over" and not 0 <= data["robot"] < num_robots:
+        raise MessageError(f"take_over: robot {data['robot']} out of range (robot_0.."
+                           f"robot_{num_robots - 1})")
+    if kind == "speed" and not SPEED_RANGE[0] <= data["value"] <= SPEED_RANGE[1]:
+        raise MessageError(f"speed: {data['value']} out of range (expected "
+                           f"{SPEED_RANGE[0]:g} to {SPEED_RANGE[1]:g})")
+    return data
+
+
+@dataclass
+class PersonInput:
+    """What the person asked for, latched for one step (:meth:`Console.next_tick`)."""
+
+    seq: int = -1  #: the latest input message's number
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  #: direction, norm ≤ 1
+    received: float = -math.inf  #: when it came (the event loop's clock, s)
+    take_over: int | None = None  #: a robot the person asked to take over
+    hand_back: bool = False  #: the person handed back
+
+
+@dataclass
+class _Client:
+    id: int
+    role: str  # "control" or "watch"
+    tokens: float = RATE_LIMIT_BURST
+    refilled: float = 0.0
+    last_limited_log: float = -math.inf
+
+
+class Console:
+    """The web server of the console: the page, its WebSocket, the person's input, the
+    pacing of the steps. Used by :class:`WebOperator` and :mod:`hmrcs_marl.eval.operate`.
+
+    Args:
+        host, port: where to listen (port 0: a free port; :attr:`url` has the real one).
+        token: the session token (default: a random one).
+        speed: the initial simulation speed (× real time, :data:`SPEED_RANGE`).
+    """
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0, token: str | None = None,
+                 speed: float = 1.0):
+        require_aiohttp()
+        check_speed(speed)
+        self.host, self.port = host, int(port)
+        self.token = token or secrets.token_urlsafe(16)
+        self.speed = float(speed)
+        self.dt = 0.05
+        self.num_robots = 0
+        self.scene: dict[str, Any] = {}  #: the "init" message's scene (set per episode)
+        self.last_state: dict[str, Any] | None = None
+        self.trail: list[list[list[float]]] = []  #: per robot [x, y, mode index] points
+        self.clients: dict[Any, _Client] = {}
+        self.controller: Any = None
+        self.input = PersonInput()
+        self.started = self.paused = self.ended = False
+        self.busy: str | None = None  #: a step that takes long (the knowledge base training)
+        self.rejected: list[tuple[int, str]] = []  #: (client id, reason) of each rejection
+        self.apply_delays: list[float] = []  #: input received → latched for a step (s)
+        self.input_ages: list[float] = []  #: each step's input age when it ran (s)
+        self.applied_seq = -1
+        self._next_id = 0
+        self._due: float | None = None
+        self._shown_reason: str | None = "unset"
+        self._runner = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._end_message: dict[str, Any] | None = None
+
+    # ------------------------------------------------------------------ serving
+    @property
+    def url(self) -> str:
+        """The console's address with its token (``http://127.0.0.1:PORT/?token=…``)."""
+        return f"http://{self.host}:{self.port}/?token={self.token}"
+
+    def app(self) -> Any:
+        """The aiohttp application (token check on every request, the page, the WebSocket)."""
+        from aiohttp import web
+
+        @web.middleware
+        async def need_token(request: web.Request, handler: Any) -> Any:
+            given = request.query.get("token", "")
+            if not hmac.compare_digest(given.encode(), self.token.encode()):
+                log.warning("refused %s %s from %s: %s session token", request.method,
+                            request.path, request.remote, "wrong" if given else "no")
+                raise web.HTTPForbidden(text="403 forbidden: this console needs its session "
+                                             "token: open the URL hmrcs operate printed\n")
+            return await handler(request)
+
+        app = web.Application(middlewares=[need_token])
+        app.router.add_get("/", self._page)
+        app.router.add_get("/ws", self._websocket)
+        for name in _STATIC:
+            if name != "index.html":
+                app.router.add_get(f"/{name}", self._static)
+        return app
+
+    async def start(self) -> str:
+        """Listen in the running event loop; returns :attr:`url`."""
+        from aiohttp import web
+
+        self._loop = asyncio.get_running_loop()
+        self._runner = web.AppRunner(self.app(), handle_signals=False)
+        await self._runner.setup()
+        site = web.TCPSite(self._runner, self.host, self.port)
+        try:
+            await site.start()
+        except OSError as err:
+            await self._runner.cleanup()
+            raise OSError(err.errno, f"cannot listen on {self.host}:{self.port} ({err.strerror}"
+                                     "): pass another --port") from None
+        self.port = site._server.sockets[0].getsockname()[1]  # (port 0: the one chosen)
+        return self.url
+
+    async def stop(self) -> None:
+        """Close every page's connection and stop listening."""
+        for ws in list(self.clients):
+            await ws.close()
+        if self._runner is not None:
+            await self._runner.cleanup()
+            self._runner = None
+
+    def start_in_thread(self) -> str:
+        """Serve from a background thread with its own event loop (:class:`WebOperator`
+        used from a plain Python loop); returns :attr:`url` once listening."""
+        if self._thread is not None:
+            return self.url
+        ready: dict[str, Any] = {}
+        started = threading.Event()
+
+        def serve() -> None:
+            loop = asyncio.new_event_loop()
+            try:
+                ready["url"] = loop.run_until_complete(self.start())
+            except BaseException as err:  # noqa: BLE001 - reported to the caller
+                ready["error"] = err
+                started.set()
+                loop.close()
+                return
+            started.set()
+            loop.run_forever()
+            loop.run_until_complete(self.stop())
+            loop.close()
+
+        self._thread = threading.Thread(target=serve, name="hmrcs-console", daemon=True)
+        self._thread.start()
+        started.wait()
+        if "error" in ready:
+            self._thread = None
+            raise ready["error"]
+        return ready["url"]
+
+    def stop_thread(self) -> None:
+        """Stop the background server of :meth:`start_in_thread`."""
+        if self._thread is not None and self._loop is not None:
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(timeout=5)
+            self._thread = None
+
+    async def _page(self, request: Any) -> Any:
+        from aiohttp import web
+
+        text = _read_static("index.html").replace("__TOKEN__", self.token)
+        return web.Response(text=text, content_type="text/html",
+                            headers={"Cache-Control": "no-store"})
+
+    async def _static(self, request: Any) -> Any:
+        from aiohttp import web
+
+        name = request.path.lstrip("/")
+        return web.Response(text=_read_static(name), content_type=_STATIC[name],
+                            headers={"Cache-Control": "no-store"})
+
+    # ------------------------------------------------------------------ the WebSocket
+    async def _websocket(self, request: Any) -> Any:
+        from aiohttp import WSMsgType, web
+
+        ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE_BYTES)
+        await ws.prepare(request)
+        self._next_id += 1
+        client = _Client(self._next_id, "watch", refilled=time.monotonic())
+        self.clients[ws] = client
+        if self.controller is None and not self.ended:
+            self._make_controller(ws, client)
+        log.info("page %d connected (%s)", client.id, client.role)
+        await self._send(ws, self._init_message(client))
+        if self._end_message is not None:
+            await self._send(ws, self._end_message)
+        elif self.last_state is not None:
+            await self._send(ws, self._with_status(self.last_state))
+        try:
+            async for msg in ws:
+                if msg.type == WSMsgType.TEXT:
+                    await self._handle(ws, client, msg.data)
+                elif msg.type == WSMsgType.BINARY:
+                    await self._reject(ws, client, "expected a JSON text message, got "
+                                                   "binary data")
+                elif msg.type == WSMsgType.ERROR:
+                    log.warning("page %d: connection error: %s", client.id, ws.exception())
+        finally:
+            del self.clients[ws]
+            if self.controller is ws:
+                self.controller = None
+                log.warning("page %d (the controller) disconnected: the simulation pauses "
+                            "until a page controls it again", client.id)
+        return ws
+
+    def _make_controller(self, ws: Any, client: _Client) -> None:
+        self.controller = ws
+        client.role = "control"
+        # input arrives from now on; until then the run waits (stale)
+        self.input.received = -math.inf
+
+    def _init_message(self, client: _Client) -> dict[str, Any]:
+        return {"type": "init", "role": client.role, "client": client.id, "scene": self.scene,
+                "trail": self.trail, "settings": {
+                    "stale_input_s": STALE_INPUT_S, "input_hz": INPUT_HZ,
+                    "speed_range": SPEED_RANGE, "speeds": SPEEDS, "speed": self.speed}}
+
+    async def _handle(self, ws: Any, client: _Client, text: str) -> None:
+        now = time.monotonic()
+        client.tokens = min(RATE_LIMIT_BURST,
+                            client.tokens + (now - client.refilled) * RATE_LIMIT_PER_S)
+        client.refilled = now
+        if client.tokens < 1.0:
+            reason = f"rate limit: at most {RATE_LIMIT_PER_S:g} messages per second"
+            self.rejected.append((client.id, reason))
+            if now - client.last_limited_log >= 1.0:  # one log line (and answer) per second
+                client.last_limited_log = now
+                log.warning("page %d: rejected message: %s", client.id, reason)
+                await self._send(ws, {"type": "rejected", "reason": reason})
+            return
+        client.tokens -= 1.0
+        try:
+            msg = parse_message(text, self.num_robots)
+        except MessageError as err:
+            await self._reject(ws, client, str(err))
+            return
+        kind = msg["type"]
+        if kind == "claim":
+            if self.controller is not None and self.controller is not ws:
+                await self._reject(ws, client, "claim: another page controls this run")
+                return
+            self._make_controller(ws, client)
+            log.info("page %d now controls the run", client.id)
+            await self._send(ws, {"type": "role", "role": "control"})
+            return
+        if ws is not self.controller:
+            await self._reject(ws, client, f"{kind}: read-only: another page controls this "
+                                           "run (this page watches)")
+            return
+        loop_now = asyncio.get_running_loop().time()
+        if kind == "input":
+            if msg["seq"] > self.input.seq or self.input.received == -math.inf:
+                self.input.seq = msg["seq"]
+                self.input.velocity = np.array([msg["vx"], msg["vy"]], dtype=float)
+            self.input.received = loop_now
+        elif kind == "take_over":
+            self.input.take_over = msg["robot"]
+        elif kind == "hand_back":
+            self.input.hand_back = True
+        elif kind in ("start", "resume"):
+            self.started, self.paused = True, False
+        elif kind == "pause":
+            self.paused = True
+        elif kind == "speed":
+            self.speed = float(msg["value"])
+            self._due = None  # the new pace from now
+        if kind != "input":
+            log.info("page %d: %s", client.id, json.dumps(msg))
+
+    async def _reject(self, ws: Any, client: _Client, reason: str) -> None:
+        self.rejected.append((client.id, reason))
+        log.warning("page %d: rejected message: %s", client.id, reason)
+        await self._send(ws, {"type": "rejected", "reason": reason})
+
+    async def _send(self, ws: Any, message: dict[str, Any] | str) -> None:
+        text = message if isinstance(message, str) else json.dumps(message, allow_nan=False)
+        try:
+            await ws.send_str(text)
+        except (ConnectionError, RuntimeError):  # closing: its handler removes it
+            pass
+
+    # ------------------------------------------------------------------ the pace
+    @property
+    def period(self) -> float:
+        """Wall seconds between two steps: ``dt / speed``."""
+        return self.dt / self.speed
+
+    def pause_reason(self, now: float) -> str | None:
+        """Why no step may run now (None: it may); ``now`` on the event loop's clock."""
+        if self.ended:
+            return "the run has ended"
+        if not self.started:
+            return "press Space (or ▶) to start"
+        if self.controller is None:
+            return "no controlling page: open the console's URL (the run waits)"
+        if self.paused:
+            return "paused"
+        if now - self.input.received > STALE_INPUT_S:
+            return (f"waiting for the person's input (none for more than "
+                    f"{STALE_INPUT_S * 1000:.0f} ms)")
+        return None
+
+    async def next_tick(self) -> PersonInput:
+        """Wait until the next step may run — its time has come at the current speed, the run
+        is started and not paused, a page controls it and its input is fresh — and return
+        the person's input latched for that step (a take-over or hand-back request is
+        consumed). While the run may not step, the pages get the reason at once."""
+        loop = asyncio.get_running_loop()
+        while True:
+            now = loop.time()
+            reason = self.pause_reason(now)
+            if reason is not None:
+                self._due = None
+                if reason != self._shown_reason:
+                    self._shown_reason = reason
+                    if self.last_state is not None:
+                        await self.publish(self.last_state, record=False)
+                await asyncio.sleep(0.005)
+                continue
+            if self._due is None:
+                self._due = now
+            if now < self._due - 2e-4:
+                await asyncio.sleep(self._due - now)
+                continue
+            break
+        self._shown_reason = None
+        tick = loop.time()
+        self._due += self.period
+        if tick - self._due > self.period:  # far behind (a long step): no burst to catch up
+            self._due = tick + self.period
+        latched = PersonInput(seq=self.input.seq, velocity=self.input.velocity.copy(),
+                              received=self.input.received, take_over=self.input.take_over,
+                              hand_back=self.input.hand_back)
+        self.input.take_over, self.input.hand_back = None, False
+        self.input_ages.append(tick - latched.received)
+        if latched.seq != self.applied_seq:
+            self.apply_delays.append(tick - latched.received)
+            self.applied_seq = latched.seq
+        return latched
+
+    def next_tick_blocking(self) -> PersonInput:
+        """:meth:`next_tick` from another thread than the server's (see
+        :meth:`start_in_thread`)."""
+        return asyncio.run_coroutine_threadsafe(self.next_tick(), self._loop).result()
+
+    # ------------------------------------------------------------------ publishing
+    def _with_status(self, state: dict[str, Any]) -> dict[str, Any]:
+        loop = self._loop
+        now = loop.time() if loop is not None else 0.0
+        reason = self.busy or self.pause_reason(now)
+        return {**state, "running": reason is None, "reason": reason, "speed": self.speed,
+                "applied_seq": self.applied_seq, "watchers": len(self.clients) - (
+                    self.controller is not None), "controlled_by_page": self.controller
+                is not None}
+
+    async def publish(self, state: dict[str, Any], record: bool = True) -> None:
+        """Send a ``state`` message to every page (and keep the trail, when ``record``)."""
+        if record:
+            self.last_state = state
+            self._extend_trail(state)
+        text = json.dumps(self._with_status(state), allow_nan=False)
+        for ws in list(self.clients):
+            await self._send(ws, text)
+
+    def publish_threadsafe(self, state: dict[str, Any]) -> None:
+        """:meth:`publish` from another thread than the server's."""
+        asyncio.run_coroutine_threadsafe(self.publish(state), self._loop).result()
+
+    async def finish(self, result: dict[str, Any]) -> None:
+        """The run has ended: send every page the ``end`` message (the Table 2 row)."""
+        self.ended = True
+        self._end_message = {"type": "end", "result": result}
+        for ws in list(self.clients):
+            await self._send(ws, self._end_message)
+
+    def _extend_trail(self, state: dict[str, Any]) -> None:
+        modes = self.scene.get("mode_names", [])
+        for r, robot in enumerate(state["robots"]):
+            while len(self.trail) <= r:
+                self.trail.append([])
+            pts = self.trail[r]
+            x, y = robot["p"]
+            m = modes.index(robot["mode"]) if robot["mode"] in modes else -1
+            if not pts or math.hypot(x - pts[-1][0], y - pts[-1][1]) >= 0.05 or m != pts[-1][2]:
+                pts.append([round(x, 3), round(y, 3), m])
+
+    def reset_episode(self, scene: dict[str, Any], num_robots: int, dt: float) -> None:
+        """A new episode: its scene, no trail."""
+        self.scene, self.num_robots, self.dt = scene, num_robots, dt
+        self.trail, self.last_state, self._end_message = [], None, None
+        self.ended = False
+
+
+def check_speed(speed: float) -> float:
+    """``speed`` if within :data:`SPEED_RANGE`, else a ValueError naming ``--speed``."""
+    if (isinstance(speed, bool) or not isinstance(speed, (int, float))
+            or not SPEED_RANGE[0] <= speed <= SPEED_RANGE[1]):
+        raise ValueError(f"--speed: expected {SPEED_RANGE[0]:g} to {SPEED_RANGE[1]:g} (× real "
+                         f"time), got {speed!r}")
+    return float(speed)
+
+
+def _read_static(name: str) -> str:
+    return (resources.files("hmrcs_marl.human_models") / "console" / name).read_text(
+        encoding="utf-8")
+
+
+class DistressTimes:
+    """Per robot: since when it has been in distress (the queue's order, the page's "time in
+    distress")."""
+
+    def __init__(self, num_robots: int):
+        self.since = np.full(num_robots, np.nan)
+
+    def update(self, t: float, distress: np.ndarray) -> np.ndarray:
+        """Seconds in distress per robot at time ``t`` (0 when not)."""
+        self.since = np.where(distress, np.where(np.isnan(self.since), t, self.since), np.nan)
+        return np.where(distress, t - self.since, 0.0)
+
+
+def state_message(t: float, step: int, positions: np.ndarray, desired: np.ndarray,
+                  modes: list[str | None], operator: np.ndarray, error: np.ndarray,
+                  distress: np.ndarray, distress_s: np.ndarray, since: np.ndarray,
+                  alive: np.ndarray, extra: dict[str, np.ndarray], detected: np.ndarray,
+                  controlled: int, velocity: np.ndarray, step_ms: float) -> dict[str, Any]:
+    """The ``state`` message of one step (arrays over robots). The queue: the robots in
+    distress that no one drives, first come first served."""
+    from hmrcs_marl.human_models.base import STATUS_NAMES
+
+    waiting = distress & alive & (operator == DECIDING)
+    order = np.argsort(np.where(waiting, since, np.inf), kind="stable")
+    robots = []
+    for r in range(len(positions)):
+        row = {"p": [float(positions[r, 0]), float(positions[r, 1])],
+               "d": [float(desired[r, 0]), float(desired[r, 1])], "mode": modes[r],
+               "op": STATUS_NAMES[int(operator[r])], "err": float(error[r]),
+               "distress": bool(distress[r]), "distress_s": float(distress_s[r]),
+               "alive": bool(alive[r])}
+        for key, arr in extra.items():
+            v = arr[r]
+            row[key] = v.item() if hasattr(v, "item") else v
+        robots.append(row)
+    return {"type": "state", "t": float(t), "step": int(step), "robots": robots,
+            "queue": [int(r) for r in order if waiting[r]], "controlled": int(controlled),
+            "input": [float(velocity[0]), float(velocity[1])],
+            "detected": [bool(d) for d in detected], "step_ms": round(float(step_ms), 3)}
+
+
+class WebOperator(HumanModel):
+    """A person at a browser as the operator (see the module docstring).
+
+    Args:
+        port, host: where the console listens (port 0: a free one).
+        speed: the initial simulation speed (× real time).
+        token: the session token (default: random).
+        open_browser: open the console in the default browser at the first reset.
+
+    Used on its own (``human=WebOperator(port=...)`` in any env loop), it serves the
+    console from a background thread at its first reset, prints the URL, and its
+    :meth:`step` waits for the next tick (real time, fresh input, not paused); the page then
+    shows what an operator sees (positions, distress, the operator's state; the
+    supervisor's own mode only as "WT" when it asks for help). :mod:`hmrcs_marl.eval.operate`
+    instead runs the console in its own event loop, paces the steps and sets
+    :attr:`paced_externally`.
+    """
+
+    name = "web"
+
+    def __init__(self, port: int = 0, host: str = "127.0.0.1", speed: float = 1.0,
+                 token: str | None = None, open_browser: bool = False):
+        self.console = Console(host, port, token, speed)
+        self.open_browser = open_browser
+        self.paced_externally = False
+        self.latched = PersonInput()
+        self.notes: list[str] = []  #: what the person asked for and could not have
+
+    def reset(self, scenario: Any, num_worlds: int, num_robots: int,
+              seeds: list[np.random.SeedSequence]) -> None:
+        super().reset(scenario, num_worlds, num_robots, seeds)
+        if num_worlds != 1:
+            raise ValueError(f"WebOperator: one person operates one world (num_worlds = 1), "
+                             f"got {num_worlds}")
+        self.driving = -1
+        self.human_speed = float(scenario.human.speed)
+        self.latched = PersonInput()
+        self.notes = []
+        self._step = 0
+        self._distress = DistressTimes(num_robots)
+        self._detected = np.zeros(len(scenario.obstacles), dtype=bool)
+        if not self.paced_externally:
+            self.console.reset_episode(scene_of(scenario, human=self.name), num_robots,
+                                       scenario.dt)
+            if self.console._thread is None:
+                url = self.console.start_in_thread()
+                print(f"hmrcs operator console: {url}", flush=True)
+                if self.open_browser:
+                    import webbrowser
+
+                    webbrowser.open(url)
+
+    def latch(self, person: PersonInput) -> None:
+        """The person's input for the next step (:meth:`Console.next_tick`'s answer)."""
+        self.latched = person
+
+    def close(self) -> None:
+        """Stop the console's background server (when this model started it)."""
+        self.console.stop_thread()
+
+    def step(self, s: Any) -> OperatorCommand:
+        if not self.paced_externally:
+            self.latch(self.console.next_tick_blocking())
+        cmd = self.command(s)
+        if not self.paced_externally:
+            self.console.publish_threadsafe(self._situation_state(s, cmd))
+        return cmd
+
+    def command(self, s: Any) -> OperatorCommand:
+        """The answer for one step from the latched input (see the module docstring)."""
+        person, R = self.latched, self.num_robots
+        asking = s.in_distress[0] & s.alive[0]
+        if person.hand_back and self.driving >= 0:
+            self.driving = -1
+        r = person.take_over
+        if r is not None and r != self.driving:
+            if self.driving >= 0:
+                self._note(f"robot_{r}: hand back robot_{self.driving} first (one robot at a "
+                           "time)")
+            elif not asking[r]:
+                self._note(f"robot_{r} is not asking for help (the operator acts only when "
+                           "asked, or the memory drives it)")
+            else:
+                self.driving = r
+        if self.driving >= 0 and not s.alive[0, self.driving]:
+            self._note(f"robot_{self.driving} has stopped: handed back")
+            self.driving = -1
+        status = np.where(asking, DECIDING, IDLE).astype(np.int8)
+        ref_pos, ref_vel = np.zeros((1, R, 2)), np.zeros((1, R, 2))
+        if self.driving >= 0:  # ρ_hd = p̂, ρ̇_hd = v: eq 22 gives v_h = v
+            d = self.driving
+            status[d] = HUMAN
+            ref_pos[0, d] = s.position[0, d]
+            ref_vel[0, d] = person.velocity * self.human_speed
+        return OperatorCommand(status=status[None], reference_position=ref_pos,
+                               reference_velocity=ref_vel)
+
+    def _note(self, text: str) -> None:
+        self.notes.append(text)
+        log.info("take-over refused: %s", text)
+
+    def _situation_state(self, s: Any, cmd: OperatorCommand) -> dict[str, Any]:
+        """The ``state`` message from what an operator sees (used on its own)."""
+        self._step += 1
+        t = float(s.time[0])
+        distress = s.in_distress[0]
+        self._detected |= s.obstacle_visible[0].any(axis=0)
+        op = np.asarray(cmd.status[0])
+        modes = ["HT" if o == HUMAN else "WT" if h else None
+                 for o, h in zip(op, s.help_requested[0])]
+        return state_message(t, self._step, s.position[0], s.desired_position[0], modes, op,
+                             s.decision_information[0], distress,
+                             self._distress.update(t, distress), self._distress.since,
+                             s.alive[0], {}, self._detected, self.driving,
+                             self.latched.velocity, 0.0) | {"notes": self._take_notes()}
+
+    def _take_notes(self) -> list[str]:
+        notes, self.notes = self.notes, []
+        return notes
+
+
+def scene_of(scenario: Any, *, supervisor: str | None = None, human: str | None = None,
+             seed: int | None = None) -> dict[str, Any]:
+    """The page's scene of a :class:`~hmrcs_marl.config.Scenario`: what does not change in an
+    episode, and the view's bounds (obstacles, starts, targets and the motion tasks' paths,
+    padded by d_safe + 0.5 m, as the videos frame it)."""
+    from hmrcs_marl.human_models.base import STATUS_NAMES
+
+    sc = scenario
+    offset = np.array([r.motion_offset for r in sc.robots], dtype=float)
+    velocity = np.array([r.motion_velocity for r in sc.robots], dtype=float)
+    obstacles = np.array([o.position for o in sc.obstacles], dtype=float).reshape(-1, 2)
+    starts = np.array([r.start for r in sc.robots], dtype=float)
+    targets = np.array([r.target for r in sc.robots], dtype=float)
+    pts = np.concatenate([obstacles, starts, targets, offset,
+                          offset + velocity * sc.scenario.horizon])
+    pad = sc.safety.d_safe + 0.5
+    lo, hi = pts.min(axis=0) - pad, pts.max(axis=0) + pad
+    return {"scenario": sc.name, "supervisor": supervisor, "human": human, "seed": seed,
+            "dt": sc.dt, "robots": [f"robot_{i}" for i in range(len(sc.robots))],
+            "mode_names": list(sc.mode_names), "operator_states": list(STATUS_NAMES),
+            "obstacles": obstacles.tolist(), "obstacle_radius": sc.safety.obstacle_radius,
+            "robot_radius": sc.safety.robot_radius, "d_safe": sc.safety.d_safe,
+            "alert_level": sc.decision.alert_level, "starts": starts.tolist(),
+            "targets": targets.tolist(), "human_speed": sc.human.speed,
+            "bounds": [float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])],
+            "colours": mode_colours(list(sc.mode_names))}

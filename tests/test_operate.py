@@ -1,0 +1,415 @@
+"""``hmrcs operate`` at the server level: a real aiohttp server on 127.0.0.1, real WebSocket
+clients (aiohttp's), a small trap scenario (one robot in distress within a second) and the FSA,
+so each test runs in a few seconds. The real browser: ``tests/test_operate_browser.py``."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+aiohttp = pytest.importorskip("aiohttp")
+
+from hmrcs_marl.eval.operate import OperateConfig, OperateSession  # noqa: E402
+from hmrcs_marl.human_models.recorded import load_recording  # noqa: E402
+from hmrcs_marl.human_models.web_operator import (  # noqa: E402
+    STALE_INPUT_S,
+    MessageError,
+    parse_message,
+)
+
+TRAP = """\
+help_orders = ["WT"]
+[scenario]
+name = "trap"
+description = "One robot in front of a two-obstacle trap, in distress within a second"
+sampling_frequency = 20.0
+horizon = 30.0
+[orders]
+MT = ["motion", "obstacle"]
+OT = ["obstacle", "motion"]
+WT = ["obstacle", "hold"]
+[operator_stacks]
+HT = ["human", "obstacle"]
+KT = ["memory", "obstacle"]
+[[robots]]
+start = [7.3, 7.7]
+target = [18.0, 7.7]
+motion_offset = [9.6, 7.7]
+motion_velocity = [0.3, 0.0]
+[[obstacles]]
+position = [8.8, 6.2]
+[[obstacles]]
+position = [8.8, 9.2]
+"""
+
+
+@pytest.fixture
+def trap(tmp_path: Path) -> Path:
+    path = tmp_path / "trap.toml"
+    path.write_text(TRAP, encoding="utf-8")
+    return path
+
+
+def config(trap: Path, **kw) -> OperateConfig:
+    return OperateConfig(**{"scenario": str(trap), "supervisor": "fsa", "port": 0,
+                            "speed": 2.0, "max_cycles": 400, "no_browser": True, **kw})
+
+
+class Page:
+    """A WebSocket client as a page would be: it keeps the latest state, sends the held
+    input at 20 Hz (``pump``), and collects what the server rejects."""
+
+    def __init__(self, ws):
+        self.ws, self.state, self.init, self.end = ws, None, None, None
+        self.rejected: list[str] = []
+        self.seq, self.velocity, self.pumping = 0, (0.0, 0.0), False
+        self.role = None
+        self._tasks = [asyncio.create_task(self._read())]
+
+    async def _read(self):
+        async for msg in self.ws:
+            if msg.type != aiohttp.WSMsgType.TEXT:
+                break
+            m = json.loads(msg.data)
+            if m["type"] == "init":
+                self.init, self.role = m, m["role"]
+            elif m["type"] == "state":
+                self.state = m
+            elif m["type"] == "rejected":
+                self.rejected.append(m["reason"])
+            elif m["type"] == "role":
+                self.role = m["role"]
+            elif m["type"] == "end":
+                self.end = m
+
+    async def send(self, **message):
+        await self.ws.send_str(json.dumps(message))
+
+    def pump(self):
+        async def loop():
+            while True:
+                vx, vy = self.velocity
+                await self.send(type="input", seq=self.seq, vx=vx, vy=vy)
+                await asyncio.sleep(0.05)
+        self._tasks.append(asyncio.create_task(loop()))
+
+    def drive(self, vx: float, vy: float):
+        self.seq += 1
+        self.velocity = (vx, vy)
+
+    async def until(self, what, timeout: float = 10.0):
+        deadline = time.monotonic() + timeout
+        while not what():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out; last state: {self.state}")
+            await asyncio.sleep(0.01)
+
+    async def close(self):
+        for t in self._tasks:
+            t.cancel()
+        await self.ws.close()
+
+
+@contextlib.asynccontextmanager
+async def serving(cfg: OperateConfig):
+    """A session running in this loop; yields (session, base url, query, http client)."""
+    session = OperateSession(cfg)
+    urls: list[str] = []
+    task = asyncio.create_task(session.run(urls.append))
+    while not urls:
+        await asyncio.sleep(0.01)
+    base, query = urls[0].split("/?")
+    async with aiohttp.ClientSession() as http:
+        try:
+            yield session, base, query, http, task
+        finally:
+            if not task.done():
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+
+
+async def page(http, base: str, query: str) -> Page:
+    return Page(await http.ws_connect(f"{base}/ws?{query}"))
+
+
+def run(coro):
+    return asyncio.run(coro)
+
+
+# ---------------------------------------------------------------------- messages
+@pytest.mark.parametrize("text, why", [
+    ("{not json", "malformed JSON"),
+    ("[1, 2]", "expected a JSON object"),
+    ('{"type": "fly"}', "unknown type 'fly'"),
+    ('{"type": "input", "seq": 1, "vx": 0.9, "vy": 0.9}', "out of range"),
+    ('{"type": "input", "seq": 1, "vx": "0", "vy": 0}', "vx: expected a finite number"),
+    ('{"type": "input", "seq": 1, "vx": NaN, "vy": 0}', "vx: expected a finite number"),
+    ('{"type": "input", "seq": true, "vx": 0, "vy": 0}', "seq: expected an integer"),
+    ('{"type": "input", "seq": 1, "vx": 0}', "missing field 'vy'"),
+    ('{"type": "take_over", "robot": 3}', "robot 3 out of range"),
+    ('{"type": "hand_back", "robot": 0}', "unknown field(s) robot"),
+    ('{"type": "speed", "value": 4}', "speed: 4 out of range"),
+])
+def test_a_bad_message_is_refused_with_what_was_expected(text, why):
+    with pytest.raises(MessageError, match=re.escape(why)):
+        parse_message(text, num_robots=3)
+
+
+def test_a_good_message_passes():
+    assert parse_message('{"type": "input", "seq": 3, "vx": 0.6, "vy": -0.8}', 3)["vy"] == -0.8
+
+
+# ---------------------------------------------------------------------- the server
+def test_every_request_needs_the_token(trap):
+    async def main():
+        async with serving(config(trap)) as (session, base, query, http, _):
+            for path in ("/", "/console.js", "/console.css", "/ws"):
+                for q in ("", "?token=wrong"):
+                    async with http.get(base + path + q) as r:
+                        assert r.status == 403, (path, q)
+            with pytest.raises(aiohttp.WSServerHandshakeError) as err:
+                await http.ws_connect(f"{base}/ws?token=wrong")
+            assert err.value.status == 403
+            for path in ("/", "/console.js", "/console.css"):
+                async with http.get(f"{base}{path}?{query}") as r:
+                    assert r.status == 200
+                    text = await r.text()
+            async with http.get(f"{base}/?{query}") as r:
+                html = await r.text()
+            assert session.console.token in html and "__TOKEN__" not in html
+            assert base.startswith("http://127.0.0.1:")
+            assert text  # the CSS
+    run(main())
+
+
+def test_a_second_page_watches_read_only(trap):
+    async def main():
+        async with serving(config(trap)) as (session, base, query, http, _):
+            first = await page(http, base, query)
+            second = await page(http, base, query)
+            await first.until(lambda: first.init and second.init)
+            assert (first.role, second.role) == ("control", "watch")
+            await second.send(type="start")
+            await second.send(type="claim")
+            await second.until(lambda: len(second.rejected) == 2)
+            assert "read-only" in second.rejected[0]
+            assert "another page controls" in second.rejected[1]
+            assert not session.console.started
+            first.pump()
+            await first.send(type="start")
+            await second.until(lambda: second.state and second.state["step"] >= 5)
+            await first.close()  # the controller leaves: a watcher may claim the run
+            await asyncio.sleep(0.1)
+            await second.send(type="claim")
+            await second.until(lambda: second.role == "control")
+            await second.close()
+    run(main())
+
+
+def test_bad_messages_are_rejected_and_logged_and_the_run_goes_on(trap, caplog):
+    caplog.set_level(logging.WARNING, logger="hmrcs_marl.operate")
+
+    async def main():
+        async with serving(config(trap)) as (session, base, query, http, _):
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            p.pump()
+            await p.send(type="start")
+            await p.until(lambda: p.state and p.state["step"] >= 3)
+            for text in ("{oops", '{"type": "teleport"}',
+                         '{"type": "input", "seq": 99, "vx": 5, "vy": 0}',
+                         '{"type": "take_over", "robot": 7}'):
+                await p.ws.send_str(text)
+            await p.ws.send_bytes(b"\x00\x01")
+            await p.until(lambda: len(p.rejected) == 5)
+            step = p.state["step"]
+            await p.until(lambda: p.state["step"] >= step + 5)  # still running
+            assert session.web.latched.seq != 99  # the out-of-range input was not used
+            await p.close()
+    run(main())
+    logged = [r.getMessage() for r in caplog.records if "rejected" in r.getMessage()]
+    assert len(logged) == 5
+    assert any("malformed JSON" in m for m in logged)
+    assert any("unknown type 'teleport'" in m for m in logged)
+    assert any("out of range" in m for m in logged)
+    assert any("binary" in m for m in logged)
+
+
+def test_input_is_rate_limited(trap):
+    async def main():
+        async with serving(config(trap)) as (session, base, query, http, _):
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            for k in range(200):
+                await p.send(type="input", seq=k, vx=0.0, vy=0.0)
+            await p.until(lambda: any("rate limit" in r for r in p.rejected))
+            limited = [r for _, r in session.console.rejected if "rate limit" in r]
+            assert 100 <= len(limited) <= 150  # a burst of 60 passes, then ~60/s
+            assert session.console.input.seq < 199
+            await p.close()
+    run(main())
+
+
+async def _take_over(p: Page, session) -> None:
+    """Start, wait for robot_0's distress, take it over."""
+    p.pump()
+    await p.send(type="start")
+    await p.until(lambda: p.state and 0 in p.state["queue"])
+    await p.send(type="take_over", robot=0)
+    await p.until(lambda: p.state["controlled"] == 0 and p.state["robots"][0]["op"] == "human")
+
+
+def test_a_disconnect_pauses_the_run_and_the_robot_holds_until_the_person_is_back(trap):
+    async def main():
+        async with serving(config(trap)) as (session, base, query, http, _):
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            await _take_over(p, session)
+            p.drive(1.0, 0.0)
+            x0 = p.state["robots"][0]["p"][0]
+            await p.until(lambda: p.state["robots"][0]["p"][0] > x0 + 0.1)
+            watcher = await page(http, base, query)
+            await p.close()  # the browser goes away mid-drive
+            await watcher.until(lambda: watcher.state and not watcher.state["running"])
+            assert "no controlling page" in watcher.state["reason"]
+            env = session.env
+            t, pos = env.engine.world.time[0], env.engine.world.position[0, 0].copy()
+            await asyncio.sleep(0.5)  # ten steps' time at 2×: none runs
+            assert env.engine.world.time[0] == t
+            assert np.array_equal(env.engine.world.position[0, 0], pos)
+            assert session.web.driving == 0  # still the person's
+            back = await page(http, base, query)  # the person reloads the page
+            await back.until(lambda: back.init)
+            assert back.role == "control" and watcher.role == "watch"
+            await asyncio.sleep(0.2)
+            assert env.engine.world.time[0] == t  # not before its first input
+            back.drive(1.0, 0.0)
+            back.pump()
+            await back.until(lambda: back.state["running"] and back.state["t"] > t + 0.2)
+            assert back.state["controlled"] == 0  # the robot is still the person's
+            assert back.state["robots"][0]["p"][0] > pos[0]
+            await watcher.close()
+            await back.close()
+    run(main())
+
+
+def test_no_step_runs_on_stale_input(trap):
+    async def main():
+        async with serving(config(trap)) as (session, base, query, http, _):
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            await _take_over(p, session)
+            p._tasks.pop().cancel()  # the page stalls: connected, but no input
+            await p.until(lambda: not p.state["running"])
+            assert "waiting for the person's input" in p.state["reason"]
+            t = session.env.engine.world.time[0]
+            await asyncio.sleep(0.4)
+            assert session.env.engine.world.time[0] == t
+            p.pump()  # fresh input: on again
+            await p.until(lambda: p.state["running"] and p.state["t"] > t)
+            await p.close()
+        ages = np.array(session.console.input_ages)
+        assert len(ages) > 5 and ages.max() <= STALE_INPUT_S
+    run(main())
+
+
+def test_the_recording_is_flushed_per_intervention_and_replays_bit_for_bit(trap, tmp_path):
+    from hmrcs_marl.eval.runner import run_episode
+    from hmrcs_marl.eval.trace import load_trace
+
+    record, trace = tmp_path / "me.jsonl", tmp_path / "me.npz"
+
+    async def main():
+        cfg = config(trap, record=str(record), trace=str(trace), max_cycles=200)
+        async with serving(cfg) as (session, base, query, http, task):
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            assert load_recording(record)[1] == []  # the header, from the start
+            await _take_over(p, session)
+            p.drive(1.0, 0.0)
+            await p.until(lambda: p.state["robots"][0]["p"][0] > 10.4)
+            p.drive(0.0, 0.0)
+            await p.send(type="hand_back")
+            await p.until(lambda: p.state["robots"][0]["op"] != "human")
+            _, ivs = load_recording(record)  # there before the episode ends
+            assert len(ivs) == 1 and ivs[0]["robot"] == "robot_0"
+            assert p.end is None
+            await p.until(lambda: p.end is not None, timeout=20)
+            await p.close()
+            return await task
+    result = run(main())
+    robot = result["episodes"][0]["robots"]["robot_0"]
+    assert robot["interventions"] == 1 and robot["collisions"] == 0
+    replay = tmp_path / "replay.npz"
+    again = run_episode(str(trap), "fsa", f"recorded:{record}", 0, record_trace=replay,
+                        max_cycles=200)
+    assert again["robots"] == result["episodes"][0]["robots"]
+    live, replayed = load_trace(trace), load_trace(replay)
+    assert np.array_equal(live["position"], replayed["position"])
+    assert np.array_equal(live["mode"], replayed["mode"])
+
+
+def test_outputs_are_checked_before_the_server_starts(trap, tmp_path):
+    from hmrcs_marl.fileio import OutputError
+
+    taken = tmp_path / "taken.jsonl"
+    taken.write_text("mine\n")
+    with pytest.raises(OutputError, match="pass --force"):
+        OperateSession(config(trap, record=str(taken)))
+    assert taken.read_text() == "mine\n"
+    with pytest.raises(OutputError, match="input file"):
+        OperateSession(config(trap, record=str(trap)))
+    with pytest.raises(ValueError, match="--speed: expected 0.25 to 2"):
+        config(trap, speed=3.0)
+
+
+@pytest.mark.slow  # (a fresh process importing torch: ~10 s on 2 cores)
+def test_ctrl_c_closes_the_recording_and_the_knowledge_base(trap, tmp_path):
+    pytest.importorskip("torch")
+    from hmrcs_marl.agents.kb_store import KnowledgeBaseStore
+
+    record, kb = tmp_path / "me.jsonl", tmp_path / "kb.sqlite"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hmrcs_marl.cli", "operate", "--scenario", str(trap),
+         "--supervisor", "fsa", "--kb", str(kb), "--record", str(record), "--port", "0",
+         "--speed", "2", "--no-browser"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        url = re.search(r"http://\S+", proc.stdout.readline()).group(0)
+        base, query = url.split("/?")
+
+        async def main():
+            async with aiohttp.ClientSession() as http:
+                p = await page(http, base, query)
+                await p.until(lambda: p.init)
+                await _take_over(p, None)
+                p.drive(1.0, 0.0)
+                await p.until(lambda: p.state["robots"][0]["p"][0] > 8.3)
+                proc.send_signal(signal.SIGINT)  # Ctrl-C mid-drive
+                await p.until(lambda: p.ws.closed, timeout=20)
+        run(main())
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted at t = " in err and "Traceback" not in err
+    assert "robot_0" in out  # the metrics so far
+    header, ivs = load_recording(record)
+    assert len(ivs) == 1 and len(ivs[0]["reference_velocity"]) > 5  # the drive in progress
+    assert not Path(f"{kb}-wal").exists()  # closed: SQLite folded its log back in
+    with KnowledgeBaseStore(kb, readonly=True) as store:
+        assert store.memories() == []  # (nothing was handed back, nothing memorized)
