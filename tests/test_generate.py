@@ -1,4 +1,4 @@
-"""The scene generator: determinism, validation, traps, paths and the CLI.
+"""The scene generator: determinism, validation, traps, paths, the CLI and the shipped fleet_100.
 
 The geometry is checked against oracles written here (a pair-by-pair loop and a linear solve
 for segment intersections), not against the generator's own helpers.
@@ -12,6 +12,7 @@ import hashlib
 import io
 import itertools
 import re
+import shlex
 from importlib import resources
 
 import numpy as np
@@ -265,6 +266,7 @@ def test_hmrcs_scenarios_lists_bare_and_with_list():
     for argv in (["scenarios"], ["scenarios", "list"]):
         code, out, _ = run(*argv)
         assert code == 0 and out.split() == available_scenarios()
+    assert "fleet_100" in available_scenarios()
 
 
 def test_cli_writes_refuses_without_force_and_replaces_with_it(tmp_path):
@@ -308,3 +310,49 @@ def test_cli_usage_errors_exit_2():
     code, _, err = run("scenarios", "generate", "--kind", "hexagon", "--robots", "3",
                        "--obstacles", "8", "--seed", "0", "--out", "x.toml")
     assert code == 2 and "invalid choice: 'hexagon'" in err
+
+
+# ----------------------------------------------------------------------------- fleet_100
+
+
+def _fleet_text():
+    return (resources.files("hmrcs_marl.scenarios") / "fleet_100.toml").read_text("utf-8")
+
+
+def test_fleet_100_regenerates_byte_for_byte_from_its_header(tmp_path):
+    text = _fleet_text()
+    (command,) = [line[4:] for line in text.splitlines()[:6] if line.startswith("#   hmrcs ")]
+    argv = shlex.split(command)[1:]  # without "hmrcs"
+    assert argv[-2:] == ["--out", "fleet_100.toml"]
+    code, _, err = run(*argv[:-1], tmp_path / "fleet_100.toml")
+    assert code == 0, err
+    assert (tmp_path / "fleet_100.toml").read_bytes() == text.encode("utf-8")
+
+
+def test_fleet_100_has_the_documented_size_and_traps():
+    sc = load_scenario("fleet_100")
+    assert (len(sc.robots), len(sc.obstacles)) == (100, 300)
+    traps = find_traps(sc)
+    assert len(traps) == 30 and len({r for _, _, r in traps}) == 30
+    assert _fleet_text().splitlines()[0] == (
+        "# fleet_100: a generated lanes scene, 100 robots and 300 obstacles with 30 traps.")
+
+
+def test_fleet_100_steps_in_hmrcs_v0_and_the_vector_env():
+    from hmrcs_marl.envs import hmrcs_v0
+    from hmrcs_marl.envs.vector import HMRCSVectorEnv
+
+    env = hmrcs_v0.parallel_env(scenario="fleet_100", max_cycles=5)
+    obs, _ = env.reset(seed=0)
+    assert len(env.agents) == 100
+    assert obs["robot_99"].shape == (3 + 300 + 3 + 5 + 99,)
+    while env.agents:
+        obs, rewards, terms, truncs, infos = env.step({a: 0 for a in env.agents})
+        assert all(env.observation_space(a).contains(obs[a]) for a in obs)
+    assert env.state().shape == env.state_space.shape
+    vec = HMRCSVectorEnv(2, scenario="fleet_100", max_cycles=5, auto_reset=False)
+    obs, _ = vec.reset(seed=0)
+    for _ in range(5):
+        obs, rewards, terminated, truncated, _ = vec.step(np.zeros((2, 100), dtype=np.int64))
+    assert obs.shape == (2, 100, 410) and rewards.shape == (2, 100) and truncated.all()
+    assert vec.single_observation_space.contains(obs[1, 99])
