@@ -1,0 +1,112 @@
+"""The operator pool: k = 1 with FIFO is the shared operator bit for bit; k operators attend
+to at most k robots at once; the allocation policies; the minimum intervention time; the fleet
+metrics."""
+
+import numpy as np
+import pytest
+
+from hmrcs_marl.envs.vector import HMRCSVectorEnv
+from hmrcs_marl.human_models import HUMAN, MEMORY, SharedOperator
+from hmrcs_marl.human_models.pool import (
+    FLEET_METRICS,
+    MostUrgent,
+    OperatorPool,
+    make_policy,
+)
+
+
+def _run(human, worlds=2, steps=900, seed=3, orders=1):
+    """Step the vector env with fixed orders (OT first: the human takes robots over at the
+    traps); the positions, statuses and queue flags of every step."""
+    env = HMRCSVectorEnv(worlds, human=human, max_cycles=steps + 1)  # no auto-reset
+    env.reset(seed=seed)
+    out = []
+    for _ in range(steps):
+        obs, rew, term, trunc, info = env.step(np.full((worlds, 3), orders))
+        out.append((obs.copy(), rew.copy(), info["intervention"].copy(),
+                    info.get("queued", np.zeros(1)).copy()))
+    return env, out
+
+
+@pytest.mark.parametrize("model", ["ddm", "scripted"])
+def test_one_operator_fifo_is_the_shared_operator_bit_for_bit(model):
+    _, shared = _run(SharedOperator(model))
+    _, pool = _run(OperatorPool(1, model, "fifo"))
+    for a, b in zip(shared, pool):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    assert any(step[2].max() >= HUMAN for step in pool)  # the operator did drive
+
+
+def test_k_operators_attend_at_most_k_robots_and_more_operators_queue_less():
+    """OT first for every robot: the scripted human takes robot_1 over for a long stretch and
+    robots 0 and 2 briefly; with one operator a robot waits, with two none does."""
+    idle = {}
+    for k in (1, 2, 3):
+        pool = OperatorPool(k, "scripted")
+        env, steps = _run(pool, worlds=1, steps=1500)
+        codes = np.stack([s[2][0] for s in steps])  # [T, R]
+        assert ((codes == HUMAN) | (codes == MEMORY)).sum(axis=-1).max() <= k
+        idle[k] = pool.fleet_metrics()
+    assert idle[1]["robot_idle_s"] > 0 and idle[1]["queue_length_max"] == 1
+    assert idle[2]["robot_idle_s"] == idle[3]["robot_idle_s"] == 0
+    assert idle[1]["operator_idle_s"] < idle[2]["operator_idle_s"] < idle[3]["operator_idle_s"]
+
+
+def test_minimum_intervention_time_keeps_the_operator_busy():
+    plain = OperatorPool(1, "scripted")
+    slow = OperatorPool(1, "scripted", min_intervention_s=20.0)
+    _run(plain, worlds=1, steps=1500)
+    _run(slow, worlds=1, steps=1500)
+    # held 20 s after each take-over: the others wait longer, and the operator is free less
+    p, s = plain.fleet_metrics(), slow.fleet_metrics()
+    assert s["robot_idle_s"] > p["robot_idle_s"] and s["queue_length_max"] == 2
+    assert s["operator_idle_s"] < p["operator_idle_s"]
+
+
+def test_fleet_metrics_are_counted_and_reset():
+    pool = OperatorPool(1, "scripted")
+    env, steps = _run(pool, worlds=2, steps=1500)
+    m = pool.fleet_metrics(0)
+    assert set(m) == set(FLEET_METRICS)
+    codes = np.stack([s[2][0] for s in steps])
+    assert m["human_actions"] == ((codes == HUMAN) | (codes == MEMORY)).sum() > 0
+    queued = np.stack([s[3][0] for s in steps])
+    assert m["robot_idle_s"] == pytest.approx(queued.sum() * env.scenario.dt)
+    assert m["queue_length_max"] == queued.sum(axis=-1).max() >= 1
+    assert m["queue_length_mean"] == pytest.approx(queued.sum(axis=-1).mean())
+    assert m["operator_switches"] >= 1 and m["constraint_violations"] > 0
+    env.reset(seed=4)
+    assert all(v == 0 for v in pool.fleet_metrics(0).values())
+
+
+def test_policies_rank_as_documented():
+    class S:  # a situation with two robots in view of obstacles, one inside d_safe
+        obstacle_visible = np.ones((1, 3, 1), dtype=bool)
+        obstacle_distance = np.array([[[2.0], [0.1], [0.5]]])
+        potential = np.array([[0.0, 0.0, 5.0]])
+        alive = np.ones((1, 3), dtype=bool)
+
+    class Sc:
+        class safety:
+            d_safe = 0.3
+
+    p = MostUrgent()
+    p.reset(Sc, 1, 3, [np.random.SeedSequence(0)])
+    keys = p.rank(S, np.array([[0.0, 1.0, 2.0]]))
+    order = np.lexsort(tuple(reversed(keys)), axis=-1)[0]
+    assert order.tolist() == [1, 2, 0]  # the breach, then the least margin, then the rest
+    with pytest.raises(ValueError, match="policy: unknown 'lifo'.*fifo, random, most_urgent"):
+        make_policy("lifo")
+    with pytest.raises(ValueError, match="k: expected a positive integer"):
+        OperatorPool(0)
+    with pytest.raises(ValueError, match="min_intervention_s: expected a number >= 0"):
+        OperatorPool(1, min_intervention_s=-1)
+
+
+@pytest.mark.parametrize("policy", ["random", "most_urgent"])
+def test_every_policy_is_deterministic_per_seed(policy):
+    _, a = _run(OperatorPool(1, "ddm", policy), worlds=2, steps=700)
+    _, b = _run(OperatorPool(1, "ddm", policy), worlds=2, steps=700)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x[0], y[0])
