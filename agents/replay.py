@@ -3,15 +3,76 @@
 Schaul et al. 2016: transition i is sampled with probability ``P(i) = p_i^α / Σ_k p_k^α`` and
 weighted by ``w_i = (N · P(i))^(−β) / max_j w_j`` (β annealed to 1). New transitions get the
 largest priority seen so far. K agents' buffers live in one set of arrays ``[K, capacity, ...]``
-and one sum tree ``[K, 2 · capacity]``; sampling and priority updates are vectorized over
-agents and batch (the only loops run over the tree's depth).
+and one sum tree ``[K, 2 · capacity]``.
+
+The tree's walks are compiled (numba): setting leaves and re-summing the nodes above them, and
+descending from the root to the leaf that holds a prefix-sum position, over every agent's whole
+batch in one call. In numpy each level of the tree costs a few array operations over the
+batch, ~14 levels deep for Table 1's capacity — most of a CPU step's replay time for one agent.
+The compiled walks do the same float64 additions and comparisons, so the tree and the sampled
+slots are the same bit for bit; the powers (``p^α``, ``(N P)^−β``) stay numpy's.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 __all__ = ["PrioritizedReplay"]
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def _set_leaves(tree: np.ndarray, slots: np.ndarray, priority: np.ndarray, leaves: int) -> None:
+    """``tree [K, 2L]``: leaves ``slots [K, n]`` (in order: a repeated slot keeps its last
+    value) set to ``priority [K, n]``, then every node above them re-summed from its two
+    children (``tree[i] = tree[2i] + tree[2i+1]``). A node's last re-sum comes after every
+    changed leaf below it is set, so each node ends as the sum of its final children. Many
+    changed leaves (more node updates than the tree has nodes): the whole tree re-summed, level
+    by level — the same sums."""
+    k, n = slots.shape
+    for a in range(k):
+        for j in range(n):
+            tree[a, slots[a, j] + leaves] = priority[a, j]
+    depth = 0
+    while (1 << depth) < leaves:
+        depth += 1
+    if n * depth > leaves:
+        for a in range(k):
+            lo = leaves
+            while lo > 1:
+                for i in range(lo // 2, lo):
+                    tree[a, i] = tree[a, 2 * i] + tree[a, 2 * i + 1]
+                lo //= 2
+        return
+    for a in range(k):
+        for j in range(n):
+            node = (slots[a, j] + leaves) // 2
+            while node >= 1:
+                tree[a, node] = tree[a, 2 * node] + tree[a, 2 * node + 1]
+                node //= 2
+
+
+@_jit
+def _find_leaves(tree: np.ndarray, mass: np.ndarray, leaves: int, size: int) -> np.ndarray:
+    """Leaf slots ``[K, n]`` holding the prefix-sum positions ``mass [K, n]`` (each walks down
+    from the root: right, less the left child's sum, where the position is past that sum)."""
+    k, n = mass.shape
+    out = np.empty((k, n), dtype=np.int64)
+    for a in range(k):
+        for j in range(n):
+            m = mass[a, j]
+            node = 1
+            while node < leaves:
+                left = 2 * node
+                if m > tree[a, left]:
+                    m = m - tree[a, left]
+                    node = left + 1
+                else:
+                    node = left
+            out[a, j] = min(node - leaves, size - 1)
+    return out
 
 
 class PrioritizedReplay:
@@ -45,56 +106,20 @@ class PrioritizedReplay:
         self.size = 0
         self.cursor = 0
         self.max_priority = 1.0
-        self._agents = np.arange(num_agents)[:, None]  # [K, 1]
+        agents = np.arange(num_agents)[:, None]  # [K, 1]
         # flat (1-D) indexing is much cheaper than [K, n] fancy indexing of a 2-D array
         self._flat_tree = self.tree.reshape(-1)  # a view
-        self._tree_offset = self._agents * (2 * self.leaves)  # [K, 1]
-        self._row_offset = self._agents * capacity  # [K, 1]
-        self._depth = self.leaves.bit_length() - 1  # every leaf is this many levels down
+        self._tree_offset = agents * (2 * self.leaves)  # [K, 1]
+        self._row_offset = agents * capacity  # [K, 1]
 
     def __len__(self) -> int:
         return self.size
 
     # ------------------------------------------------------------------ tree
     def _set(self, slots: np.ndarray, priority: np.ndarray) -> None:
-        """Set leaf priorities ``[K, n]`` (already raised to α) and refresh the sums above.
-
-        Either every inner node is re-summed level by level (``tree[i] = tree[2i] +
-        tree[2i+1]``, one vectorized add per level), or, when few leaves changed, only the
-        nodes above them are, walking up. Both give the same values bit for bit (each node is
-        the same sum of its two children): re-summing costs ~14 array operations over the whole
-        tree, walking ~6 per level over the K·n changed paths."""
-        self._flat_tree[slots + self.leaves + self._tree_offset] = priority
-        if slots.size * 8 < self.leaves:
-            self._walk_up(slots)
-            return
-        tree = self.tree
-        lo = self.leaves
-        while lo > 1:
-            half = lo // 2
-            np.add(tree[:, lo:2 * lo:2], tree[:, lo + 1:2 * lo:2], out=tree[:, half:lo])
-            lo = half
-
-    def _walk_up(self, slots: np.ndarray) -> None:
-        """Re-sum the ancestors of leaves ``slots [K, n]``, level by level up to the root."""
-        flat, off = self._flat_tree, self._tree_offset
-        node = (slots + self.leaves) // 2  # [K, n], parents
-        for _ in range(self._depth):
-            left = 2 * node + off
-            flat[node + off] = flat[left] + flat[left + 1]
-            node //= 2
-
-    def _find(self, mass: np.ndarray) -> np.ndarray:
-        """Leaf slots ``[K, n]`` holding the prefix-sum positions ``mass`` ``[K, n]``."""
-        tree, off = self._flat_tree, self._tree_offset
-        node = np.ones(mass.shape, dtype=np.int64)
-        for _ in range(self._depth):
-            left = 2 * node
-            left_mass = tree[left + off]
-            go_right = mass > left_mass
-            mass = np.where(go_right, mass - left_mass, mass)
-            node = left + go_right
-        return np.minimum(node - self.leaves, self.size - 1)
+        """Set leaf priorities ``[K, n]`` (already raised to α) and refresh the sums above."""
+        _set_leaves(self.tree, np.ascontiguousarray(slots, dtype=np.int64),
+                    np.ascontiguousarray(priority, dtype=np.float64), self.leaves)
 
     # ------------------------------------------------------------------ api
     def add(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
@@ -135,7 +160,7 @@ class PrioritizedReplay:
             raise RuntimeError("PrioritizedReplay: sample() from an empty buffer")
         total = self.tree[:, 1:2]  # [K, 1]
         edges = (np.arange(batch_size) + rng.random((self.k, batch_size))) / batch_size
-        slots = self._find(edges * total)
+        slots = _find_leaves(self.tree, edges * total, self.leaves, self.size)
         prob = self._flat_tree[slots + self.leaves + self._tree_offset] / total  # P(i)
         weights = (self.size * prob) ** (-beta)
         weights /= weights.max(axis=1, keepdims=True)

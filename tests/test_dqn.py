@@ -320,6 +320,26 @@ def test_sum_tree_nodes_are_the_sums_of_their_children():
                                   + buf.tree[:, 2 * inner + 1])
 
 
+def test_the_tree_descent_finds_the_leaf_of_each_prefix_sum_position():
+    """The compiled descent: a position m falls in the leaf i with cumsum[i-1] < m <= cumsum[i]
+    (the middle of each leaf's share, and 0 → the first leaf); never past the filled leaves."""
+    from hmrcs_marl.agents.replay import _find_leaves
+
+    buf = PrioritizedReplay(2, 11, 1, alpha=1.0)
+    buf.add(np.zeros((2, 9, 1)), np.zeros((2, 9), int), np.zeros((2, 9)), np.zeros((2, 9, 1)),
+            np.zeros((2, 9)))
+    td = np.array([[1, 2, 0.5, 4, 8, 0.25, 3, 1, 2], [0.01, 0.01, 5, 0.01, 1, 0.01, 0.01,
+                                                       0.01, 2]])
+    buf.update_priorities(np.tile(np.arange(9), (2, 1)), td - buf.eps)
+    leaves = buf.tree[:, buf.leaves:buf.leaves + 9]
+    mass = np.concatenate([np.cumsum(leaves, axis=1) - leaves / 2, np.zeros((2, 1))], axis=1)
+    slots = _find_leaves(buf.tree, mass, buf.leaves, len(buf))
+    np.testing.assert_array_equal(slots, np.tile([*range(9), 0], (2, 1)))
+    # a position past the filled leaves (rounding at the total) gives the last filled one
+    past = _find_leaves(buf.tree, buf.tree[:, 1:2] * 2, buf.leaves, len(buf))
+    np.testing.assert_array_equal(past, [[8], [8]])
+
+
 def test_transitions_that_do_not_count_leave_the_weights_alone_and_lose_their_priority():
     """``observe(..., valid=False)`` (a step an operator drove): once sampled, no loss, no
     gradient (Adam moves nothing on a zero gradient), the smallest priority; valid ones
