@@ -356,3 +356,19 @@ def test_fleet_100_steps_in_hmrcs_v0_and_the_vector_env():
         obs, rewards, terminated, truncated, _ = vec.step(np.zeros((2, 100), dtype=np.int64))
     assert obs.shape == (2, 100, 410) and rewards.shape == (2, 100) and truncated.all()
     assert vec.single_observation_space.contains(obs[1, 99])
+
+
+def test_hmrcs_scenarios_draw_writes_a_png_and_refuses_to_overwrite(tmp_path):
+    scene = tmp_path / "small.toml"
+    scene.write_text(generate("lanes", 4, 12, 0, trap_rate=0.5), encoding="utf-8")
+    png = tmp_path / "small.png"
+    code, out, err = run("scenarios", "draw", scene, "--out", png)
+    assert code == 0, err
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    first = png.read_bytes()
+    code, _, err = run("scenarios", "draw", "paper_sim", "--out", png)
+    assert code == 2 and "figure file exists; pass --force" in err and png.read_bytes() == first
+    code, _, err = run("scenarios", "draw", "paper_sim", "--out", png, "--force")
+    assert code == 0 and png.read_bytes() != first
+    code, _, err = run("scenarios", "draw", scene, "--out", tmp_path / "small.txt")
+    assert code == 2 and "--out: expected a .png file" in err
