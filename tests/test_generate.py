@@ -372,3 +372,16 @@ def test_hmrcs_scenarios_draw_writes_a_png_and_refuses_to_overwrite(tmp_path):
     assert code == 0 and png.read_bytes() != first
     code, _, err = run("scenarios", "draw", scene, "--out", tmp_path / "small.txt")
     assert code == 2 and "--out: expected a .png file" in err
+
+
+def test_docs_fleet_lists_every_option_and_kind():
+    from pathlib import Path
+
+    from hmrcs_marl.scenarios.generate import KINDS
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "fleet.md").read_text("utf-8")
+    for kind, cls in KINDS.items():
+        assert f"| `{kind}` |" in text, kind
+        for f in dataclasses.fields(cls):
+            assert re.search(rf"\| `{f.name}` \| {re.escape(str(f.default).lower())}", text) or (
+                f.name == "name" and "| `name` |" in text), f.name
