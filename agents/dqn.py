@@ -352,13 +352,14 @@ class DQNAgents:
         if obs.ndim != 3 or obs.shape[1:] != (self.num_agents, self.obs_dim):
             raise ValueError(f"DQNAgents: observations must be [worlds, {self.num_agents}, "
                              f"{self.obs_dim}], got {obs.shape}")
-        greedy = self.q_values(obs).argmax(axis=-1)
         if not self.explore:
-            return greedy
+            return self.q_values(obs).argmax(axis=-1)
         w = obs.shape[0]
         random = self.rng.integers(0, self.num_actions, (w, self.num_agents))
         explore = self.rng.random((w, self.num_agents)) < self.epsilon
-        return np.where(explore, random, greedy)
+        if explore.all():  # no order is greedy: no forward pass (the draws are the same)
+            return random
+        return np.where(explore, random, self.q_values(obs).argmax(axis=-1))
 
     def act(self, observations: Any, infos: Any = None) -> Any:
         """Orders for one step of a PettingZoo env (``{agent: obs}`` → ``{agent: order}``) or

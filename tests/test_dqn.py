@@ -101,6 +101,24 @@ def test_epsilon_schedule():
     np.testing.assert_allclose(agents.epsilon, 0.3)
 
 
+def test_exploring_orders_are_the_same_draws_with_or_without_a_greedy_pass():
+    """act_batch skips the Q forward pass when every agent explores; the orders are the same
+    draws as when some agents act greedily (same seed, same generator stream)."""
+    obs = np.random.default_rng(1).normal(size=(5, 2, 3)).astype(np.float32)
+    calls = []
+    every, some = DQNAgents(3, 4, 2, seed=9), DQNAgents(3, 4, 2, seed=9)
+    every.epsilon[:] = 1.0
+    some.epsilon[:] = [1.0, 0.0]  # agent 1 greedy: a forward pass
+    real = every.q_values
+    every.q_values = lambda o: calls.append(1) or real(o)
+    a, b = every.act_batch(obs), some.act_batch(obs)
+    assert calls == []
+    np.testing.assert_array_equal(a[:, 0], b[:, 0])
+    np.testing.assert_array_equal(b[:, 1], some.q_values(obs).argmax(-1)[:, 1])
+    expect = np.random.default_rng(np.random.SeedSequence(9).spawn(3)[1]).integers(0, 4, (5, 2))
+    np.testing.assert_array_equal(a, expect)
+
+
 def _fill(agents, rng, n):
     for _ in range(n):
         s = rng.integers(0, 2, agents.num_agents)
