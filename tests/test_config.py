@@ -17,7 +17,7 @@ from hmrcs_marl.config import (
 
 
 def test_shipped_scenarios_carry_the_paper_numbers():
-    assert available_scenarios() == ["paper_experiment", "paper_sim"]
+    assert available_scenarios() == ["fleet_100", "paper_experiment", "paper_sim"]
     sim = load_scenario("paper_sim")
     assert sim.scenario.sampling_frequency == 20.0
     assert (sim.gains.obstacle, sim.gains.motion, sim.safety.d_safe) == (5.0, 0.4, 1.8)
