@@ -47,7 +47,7 @@ def test_bad_arguments_give_one_clear_line(capsys):
 def test_console_script_is_installed():
     res = subprocess.run([sys.executable, "-m", "hmrcs_marl.cli", "scenarios"],
                          capture_output=True, text=True, check=True)
-    assert res.stdout.split() == ["paper_experiment", "paper_sim"]
+    assert res.stdout.split() == ["fleet_100", "paper_experiment", "paper_sim"]
 
 
 def test_record_humans_then_replay_from_the_cli(tmp_path, capsys):
