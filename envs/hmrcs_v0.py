@@ -183,6 +183,9 @@ class HMRCSParallelEnv(ParallelEnv):
         self.recorder = record_humans
         self.engine = Engine(sc, self.human, 1, max_cycles, filter_factory, record_humans)
         self.possible_agents = [f"robot_{i}" for i in range(len(sc.robots))]
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}  # agent → robot
+        self._agent_set = frozenset(self.possible_agents)
+        self._num_orders = len(sc.order_names)
         self.agents: list[str] = []
         self.observation_layout = self.engine.layout
         low, high = self.engine.obs_low, self.engine.obs_high  # finite: see _observations
@@ -243,21 +246,23 @@ class HMRCSParallelEnv(ParallelEnv):
             raise RuntimeError("hmrcs_v0: call reset() before step()")
         if self._done or not self.agents:
             raise RuntimeError("hmrcs_v0: step() called after the episode ended; call reset()")
-        order = self._validate(actions)
+        order = self._validate(actions)  # [1, R]
         eng = self.engine
-        eng.step(order[None, :])
+        eng.step(order)
         w = eng.world
         rewards_w = eng.reward()  # [1, R]
         if self._tracer is not None:
-            self._tracer.record(order[None, :], rewards_w)
-        rewards_all = rewards_w[0]
-        truncated = eng.world.step_count[0] >= eng.max_cycles
+            self._tracer.record(order, rewards_w)
         live = list(self.agents)
         obs, infos = self._observations(live), self._infos(live)
-        rewards = {a: float(rewards_all[self._idx(a)]) for a in live}
-        terms = {a: bool(not w.alive[0, self._idx(a)]) for a in live}
-        truncs = {a: bool(truncated) for a in live}
-        self.agents = [a for a in live if not (terms[a] or truncs[a])]
+        # the per-agent numbers as Python floats and bools, read once per array
+        rewards_all, alive = rewards_w[0].tolist(), w.alive[0].tolist()  # [R] each
+        truncated = bool(w.step_count[0] >= eng.max_cycles)
+        index = self._index
+        rewards = {a: rewards_all[index[a]] for a in live}
+        terms = {a: not alive[index[a]] for a in live}
+        truncs = dict.fromkeys(live, truncated)
+        self.agents = [a for a in live if not (terms[a] or truncated)]
         self._done = not self.agents
         if self._done and self.recorder is not None:
             self.recorder.save()  # atomic: the file always holds whole episodes
@@ -266,66 +271,96 @@ class HMRCSParallelEnv(ParallelEnv):
         return obs, rewards, terms, truncs, infos
 
     def _idx(self, agent: str) -> int:
-        return int(agent.rsplit("_", 1)[1])
+        return self._index[agent]
 
     def _validate(self, actions: dict[str, Any]) -> np.ndarray:
+        """The live agents' orders as ``[1, R]`` int64 (0 for the stopped robots), or the
+        error that names the bad agent or action."""
         if not isinstance(actions, dict):
             raise TypeError(f"hmrcs_v0: actions must be a dict {{agent: order}}, got "
                             f"{type(actions).__name__}")
-        unknown = sorted(set(actions) - set(self.possible_agents))
-        if unknown:
+        if not self._agent_set.issuperset(actions):
+            unknown = sorted(set(actions) - self._agent_set)
             raise KeyError(f"hmrcs_v0: unknown agent(s) {unknown}; agents are {self.agents}")
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise KeyError(f"hmrcs_v0: no action for live agent(s) {missing}")
-        k = len(self.scenario.order_names)
-        order = np.zeros(len(self.possible_agents), dtype=np.int64)
+        order = [0] * len(self.possible_agents)
+        k, index = self._num_orders, self._index
         for a in self.agents:
             v = actions[a]
-            ok = (isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))) or (
-                isinstance(v, np.ndarray) and v.shape == () and np.issubdtype(v.dtype, np.integer))
-            if not ok or not 0 <= int(v) < k:
-                raise ValueError(
-                    f"hmrcs_v0: action for {a} must be an integer in [0, {k}) "
-                    f"({', '.join(f'{i}={n}' for i, n in enumerate(self.scenario.order_names))}),"
-                    f" got {v!r}")
-            order[self._idx(a)] = int(v)
-        return order
+            if type(v) is not int:  # (the common case first: a plain int)
+                ok = (isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+                      ) or (isinstance(v, np.ndarray) and v.shape == ()
+                            and np.issubdtype(v.dtype, np.integer))
+                if not ok:
+                    self._bad_action(a, v)
+            v = int(v)
+            if not 0 <= v < k:
+                self._bad_action(a, actions[a])
+            order[index[a]] = v
+        return np.array([order], dtype=np.int64)
+
+    def _bad_action(self, agent: str, v: Any) -> None:
+        k = self._num_orders
+        raise ValueError(
+            f"hmrcs_v0: action for {agent} must be an integer in [0, {k}) "
+            f"({', '.join(f'{i}={n}' for i, n in enumerate(self.scenario.order_names))}),"
+            f" got {v!r}")
 
     def _observations(self, agents: list[str] | None = None) -> dict[str, np.ndarray]:
-        obs = self.engine.observations()[0]
-        return {a: obs[self._idx(a)] for a in (agents or self.agents)}
+        obs = self.engine.observations()[0]  # [R, D]; each agent's row is a view
+        index = self._index
+        return {a: obs[index[a]] for a in (agents or self.agents)}
 
     def _infos(self, agents: list[str] | None = None) -> dict[str, dict]:
         eng, w = self.engine, self.engine.world
         c = eng.counters
-        nearest = eng.nearest_detected_obstacle()[0]
+        # each [R] array read once into Python numbers (tolist: the same int, float and bool
+        # values as int(), float() and bool() of its elements), the [R, 2] ones copied once
+        # (each agent's value is its row of the copy)
+        mode = eng.prev_mode[0].tolist()  # index into scenario.mode_names, -1: none
+        position, estimated, desired, error = (a[0].copy() for a in (
+            w.position, w.est_position, w.desired_position, w.tracking_error))  # [R, 2]
+        decision = w.decision_information[0].tolist()
+        min_distance = w.min_obstacle_distance[0].tolist()
+        nearest = eng.nearest_detected_obstacle()[0].tolist()
+        help_requested, in_distress = eng.help_requested[0].tolist(), eng.in_distress[0].tolist()
+        status = eng.status[0].tolist()  # index into STATUS_NAMES
+        interventions, reloads = c.interventions[0].tolist(), c.reloads[0].tolist()
+        failed_reloads, switches = c.failed_reloads[0].tolist(), c.switches[0].tolist()
+        takeover_waiting, unanswered = (c.takeover_waiting_s[0].tolist(),
+                                        c.unanswered_distress_s[0].tolist())
+        last_wait = [_no_wait_yet(x) for x in eng.last_wait[0].tolist()]
+        collided = w.collided[0].tolist()
+        extra = [(key, np.asarray(arr)[0].tolist()) for key, arr in eng.command_info.items()]
         out = {}
+        index = self._index
         for a in agents or self.agents:
-            i = self._idx(a)
-            out[a] = {
-                "mode": int(eng.prev_mode[0, i]),  # index into scenario.mode_names, -1: none
-                "position": w.position[0, i].copy(),
-                "estimated_position": w.est_position[0, i].copy(),
-                "desired_position": w.desired_position[0, i].copy(),
-                "tracking_error": w.tracking_error[0, i].copy(),
-                "decision_information": float(w.decision_information[0, i]),
-                "min_obstacle_distance": float(w.min_obstacle_distance[0, i]),
-                "nearest_detected_obstacle": float(nearest[i]),
-                "help_requested": bool(eng.help_requested[0, i]),
-                "in_distress": bool(eng.in_distress[0, i]),
-                "intervention": int(eng.status[0, i]),  # index into STATUS_NAMES
-                "interventions": int(c.interventions[0, i]),
-                "reloads": int(c.reloads[0, i]),
-                "failed_reloads": int(c.failed_reloads[0, i]),
-                "waiting_s": float(c.takeover_waiting_s[0, i] + c.unanswered_distress_s[0, i]),
-                "unanswered_distress_s": float(c.unanswered_distress_s[0, i]),
-                "last_waiting_s": _no_wait_yet(float(eng.last_wait[0, i])),
-                "switches": int(c.switches[0, i]),
-                "collided": bool(w.collided[0, i]),
+            i = index[a]
+            info = out[a] = {
+                "mode": mode[i],
+                "position": position[i],
+                "estimated_position": estimated[i],
+                "desired_position": desired[i],
+                "tracking_error": error[i],
+                "decision_information": decision[i],
+                "min_obstacle_distance": min_distance[i],
+                "nearest_detected_obstacle": nearest[i],
+                "help_requested": help_requested[i],
+                "in_distress": in_distress[i],
+                "intervention": status[i],
+                "interventions": interventions[i],
+                "reloads": reloads[i],
+                "failed_reloads": failed_reloads[i],
+                "waiting_s": takeover_waiting[i] + unanswered[i],
+                "unanswered_distress_s": unanswered[i],
+                "last_waiting_s": last_wait[i],
+                "switches": switches[i],
+                "collided": collided[i],
             }
-            for key, arr in eng.command_info.items():
-                out[a][key] = np.asarray(arr)[0, i].item()
+            for key, values in extra:
+                info[key] = values[i]
         return out
 
     # ------------------------------------------------------------------ metrics

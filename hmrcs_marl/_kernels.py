@@ -406,3 +406,96 @@ def tracking_safety_reward(true_tracking_error, min_obstacle_distance, dt, track
         e = true_tracking_error[i]
         r1 = -tracking_scale * np.tanh(e * e * dt - k_r)
         out[i] = r1 + (-safety_penalty if min_obstacle_distance[i] < d_safe else 0.0)
+
+
+# --------------------------------------------------------------------------- composed passes
+# The step runs the kernels above through these: one compiled call per phase of the step,
+# which takes the [W, R, ...] arrays as they are and merges their world and robot axes
+# inside (at one world, a Python-level reshape costs as much as the work it feeds).
+
+
+@_jit
+def _flat(a):  # pragma: no cover - compiled
+    """``a [W, R, ...]`` (any layout) as a C-contiguous ``[W·R, ...]`` array: a view when
+    ``a`` is C-contiguous (every array the world allocates), else a copy (an input only)."""
+    return np.ascontiguousarray(a).reshape((a.shape[0] * a.shape[1],) + a.shape[2:])
+
+
+@_jit
+def fused_velocity(mode, mode_first_2d, mode_leads_2d, desired_velocity, tracking_error,
+                   est_position, hold_anchor, ref_pos, ref_vel, motion_gain, hold_gain,
+                   human_gain, memory_gain, cx, cy, cd, detected, candidates, activation_radius,
+                   robot_activation_radius, candidate_d_safe, obstacle_gain, max_rows,
+                   v):  # pragma: no cover - compiled (its parts are tested against numpy)
+    """The NSBC composite velocity ``v [W, R, 2]`` of each robot's ``mode [W, R]``
+    (:meth:`hmrcs_marl.world.World.fused_reference`): the own velocity of the mode's first
+    2-D task (``mode_first_2d [M]``, :func:`task_velocity_2d`), and for the modes that do not
+    lead with it (``mode_leads_2d [M]``) the active obstacle rows (:func:`obstacle_rows`, at
+    most ``max_rows``; candidates ``cx, cy, cd [C, W, R]``, ``detected [O, W, R]``,
+    ``candidates [W, R]``) fused above it (:func:`fuse_rows_then_2d`)."""
+    WR = mode.size
+    m = mode.reshape(WR)
+    first = np.empty(WR, dtype=np.int64)  # the first 2-D task's slot (0: none)
+    needs = np.empty(WR, dtype=np.bool_)  # obstacle rows above it
+    has_2d = np.empty(WR, dtype=np.bool_)
+    for i in range(WR):
+        first[i] = mode_first_2d[m[i]]
+        needs[i] = not mode_leads_2d[m[i]]
+        has_2d[i] = first[i] != 0
+    vf = v.reshape(WR, 2)
+    task_velocity_2d(first, _flat(desired_velocity), _flat(tracking_error), _flat(est_position),
+                     _flat(hold_anchor), _flat(ref_pos), _flat(ref_vel), motion_gain, hold_gain,
+                     human_gain, memory_gain, vf)
+    C, O = cd.shape[0], detected.shape[0]
+    row_x, row_y = np.empty((WR, max_rows)), np.empty((WR, max_rows))
+    vel_x, vel_y = np.empty((WR, max_rows)), np.empty((WR, max_rows))
+    count = obstacle_rows(cx.reshape(C, WR), cy.reshape(C, WR), cd.reshape(C, WR),
+                          detected.reshape(O, WR), candidates.reshape(WR), needs, activation_radius,
+                          robot_activation_radius, candidate_d_safe, obstacle_gain, row_x, row_y,
+                          vel_x, vel_y)
+    fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, count > 0, has_2d, vf)
+
+
+@_jit
+def sense_world(est_position, position, obs_x, obs_y, detected, sensor_range, gain,
+                influence_radius, activation_radius, robot_activation_radius, exact, time,
+                horizon, motion_offset, motion_velocity, cx, cy, cd, true_d, visible, potential,
+                min_distance, nearest_detected, near_obstacle, candidates, nearest_robot,
+                desired_position, desired_velocity, tracking_error, decision_information,
+                true_tracking_error):  # pragma: no cover - compiled (parts tested vs numpy)
+    """:meth:`hmrcs_marl.world.World.sense` in one call: :func:`sense_geometry` (p̂
+    ``est_position``, p ``position [W, R, 2]``; the ``[C, W, R]`` / ``[O, W, R]`` buffers
+    and ``[W, R]`` outputs as there; ``true_d`` not written when ``exact``), then
+    :func:`motion_reference` (``time [W]``; ``[W, R, 2]`` / ``[W, R]`` outputs)."""
+    W, R = est_position.shape[0], est_position.shape[1]
+    WR, C, O = W * R, cd.shape[0], detected.shape[0]
+    est, pos = _flat(est_position), _flat(position)
+    ex, ey = np.ascontiguousarray(est[:, 0]), np.ascontiguousarray(est[:, 1])
+    px, py = (ex, ey) if exact else (np.ascontiguousarray(pos[:, 0]),
+                                     np.ascontiguousarray(pos[:, 1]))
+    sense_geometry(ex, ey, px, py, obs_x, obs_y, detected.reshape(O, WR), sensor_range, gain,
+                   influence_radius, activation_radius, robot_activation_radius, exact,
+                   cx.reshape(C, WR), cy.reshape(C, WR), cd.reshape(C, WR),
+                   true_d.reshape(true_d.shape[0], WR), visible.reshape(O, WR),
+                   potential.reshape(WR), min_distance.reshape(WR),
+                   nearest_detected.reshape(WR), near_obstacle.reshape(WR),
+                   candidates.reshape(WR), nearest_robot.reshape(WR))
+    motion_reference(time, horizon, motion_offset, motion_velocity, est, pos, exact,
+                     desired_position.reshape(WR, 2), desired_velocity.reshape(WR, 2),
+                     tracking_error.reshape(WR, 2), decision_information.reshape(WR),
+                     true_tracking_error.reshape(WR))
+
+
+@_jit
+def collide(min_obstacle_distance, nearest_robot_distance, collision_radius, robot_contact,
+            terminate, collided, alive):  # pragma: no cover - compiled (tested against numpy)
+    """In place, ``[W, R]``: ``collided |= (d_obstacle < collision_radius | d_robot <
+    robot_contact) & alive``, then ``alive &= ~collided`` when ``terminate``."""
+    c, a = collided.reshape(collided.size), alive.reshape(alive.size)
+    d_o = min_obstacle_distance.reshape(a.size)
+    d_r = nearest_robot_distance.reshape(a.size)
+    for i in range(a.size):
+        hit = d_o[i] < collision_radius or d_r[i] < robot_contact
+        c[i] = c[i] or (hit and a[i])
+        if terminate:
+            a[i] = a[i] and not c[i]

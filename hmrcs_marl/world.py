@@ -35,14 +35,12 @@ from typing import Any
 import numpy as np
 
 from hmrcs_marl._kernels import (
-    fuse_rows_then_2d,
+    collide,
+    fused_velocity,
     integrate,
     latch_hold_anchor,
-    motion_reference,
-    obstacle_rows,
     rows,
-    sense_geometry,
-    task_velocity_2d,
+    sense_world,
     tracking_safety_reward,
 )
 from hmrcs_marl.config import Scenario
@@ -53,7 +51,6 @@ __all__ = ["World", "potential_field", "BANK_TASKS"]
 
 # The 2-D tasks by slot (slot 0: none), as hmrcs_marl._kernels.task_velocity_2d numbers them.
 BANK_TASKS = ("null", "motion", "hold", "human", "memory")
-_NULL = 0
 
 
 def _min_last(x: np.ndarray) -> np.ndarray:
@@ -145,6 +142,13 @@ class World:
         # d_safe of each obstacle candidate: the static obstacles, then the robots  [O + R]
         self._cand_safe = np.concatenate([np.full(O, sc.safety.d_safe),
                                           np.full(R, sc.safety.robot_d_safe)])
+        self._max_rows = min(sc.safety.max_obstacle_rows, O + R)  # k rows at most
+        self._exact = not sc.uwb.enabled
+        self._horizon = sc.scenario.horizon
+        self._sense_params = (sc.sensing.sensor_range, sc.potential.gain,
+                              sc.potential.influence_radius, sc.safety.activation_radius,
+                              sc.safety.robot_activation_radius)
+        self._no_disturbance = np.empty((0, 0, 2))
         self._alloc()
 
     # ------------------------------------------------------------------ setup
@@ -172,7 +176,8 @@ class World:
         self.velocity = np.zeros((W, R, 2))  # true (after the speed loop)
         self.est_position = np.zeros((W, R, 2))
         self.est_velocity = np.zeros((W, R, 2))
-        self.detected = np.zeros((O, W, R), dtype=bool).transpose(1, 2, 0)  # [W, R, O]
+        self._detected = np.zeros((O, W, R), dtype=bool)  # [O, W, R] (obstacle-major)
+        self.detected = self._detected.transpose(1, 2, 0)  # [W, R, O] view
         self.hold_anchor = np.zeros((W, R, 2))
         self.alive = np.ones((W, R), dtype=bool)
         self.collided = np.zeros((W, R), dtype=bool)
@@ -237,51 +242,37 @@ class World:
         The ``[W, R, O]`` obstacle arrays (and the ``[W, R, R]`` robot ones) are stored
         obstacle-major, as views of ``[O, W, R]`` buffers: their elementwise work and their
         reductions over obstacles run on contiguous ``[W, R]`` slabs, not on short rows."""
-        sc = self.scenario
         self._time = self.step_count * self.dt  # [W]
-        exact = not sc.uwb.enabled  # then p̂ = p: the estimated geometry is the true one
+        exact = self._exact  # p̂ = p (no UWB): the estimated geometry is the true one
         # p̂ − p_c of every obstacle candidate c (the obstacles, then the robots) and ‖p̂ − p_c‖,
         # [C, W, R] buffers; the obstacle and robot arrays are [W, R, O] / [W, R, R] views.
-        # One compiled pass (see hmrcs_marl._kernels) also latches the detections, and gives
-        # the visible obstacles, the potential of eq 10 and the nearest obstacle's distance.
+        # One compiled pass (hmrcs_marl._kernels.sense_world) latches the detections, gives
+        # the visible obstacles, the potential of eq 10 and the nearest obstacle's distance,
+        # and the motion task's ρ_md, ρ̇_md (eq 17-18) and tracking error ρ_md − p̂ (eq 23).
         W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
-        cx, cy, cd = np.empty((O + R, W, R)), np.empty((O + R, W, R)), np.empty((O + R, W, R))
-        true_d = cd[:O] if exact else np.empty((O, W, R))  # [O, W, R]
+        cx, cy, cd = np.empty((3, O + R, W, R))  # [C, W, R] each
+        true_d = cd if exact else np.empty((O, W, R))  # [O, W, R] (exact: cd[:O], unwritten)
         visible = np.empty((O, W, R), dtype=bool)
-        self.potential, self.min_obstacle_distance = np.empty((W, R)), np.empty((W, R))
-        self.nearest_detected_distance = np.empty((W, R))  # [W, R] inf if none detected
+        # [W, R] each; nearest_detected: inf if none detected; nearest_robot: estimated
+        (self.potential, self.min_obstacle_distance, self.nearest_detected_distance,
+         nearest_robot, self.decision_information) = np.empty((5, W, R))
+        self.true_tracking_error = self.decision_information if exact else np.empty((W, R))
         self.near_obstacle = np.empty((W, R), dtype=bool)  # a visible one within activation
-        self._row_candidates = np.empty((W, R), dtype=np.int64)  # (see _obstacle_rows)
-        nearest_robot = np.empty((W, R))  # [W, R] the nearest other robot (estimated)
-        WR, C = W * R, O + R
-        ex, ey = np.ascontiguousarray(self.est_position.reshape(WR, 2).T)  # [WR] each
-        px, py = (ex, ey) if exact else np.ascontiguousarray(self.position.reshape(WR, 2).T)
-        sense_geometry(ex, ey, px, py, self._obs_x, self._obs_y,
-                       self.detected.transpose(2, 0, 1).reshape(O, WR),  # (a contiguous view)
-                       sc.sensing.sensor_range, sc.potential.gain,
-                       sc.potential.influence_radius, sc.safety.activation_radius,
-                       sc.safety.robot_activation_radius, exact,
-                       cx.reshape(C, WR), cy.reshape(C, WR), cd.reshape(C, WR),
-                       true_d.reshape(O, WR), visible.reshape(O, WR),
-                       self.potential.reshape(WR), self.min_obstacle_distance.reshape(WR),
-                       self.nearest_detected_distance.reshape(WR),
-                       self.near_obstacle.reshape(WR), self._row_candidates.reshape(WR),
-                       nearest_robot.reshape(WR))
+        self._row_candidates = np.empty((W, R), dtype=np.int64)  # (see fused_reference)
+        self.desired_position, self.desired_velocity, self.tracking_error = np.empty(
+            (3, W, R, 2))
+        sense_world(self.est_position, self.position, self._obs_x, self._obs_y, self._detected,
+                    *self._sense_params, exact, self._time, self._horizon, self.motion_offset,
+                    self.motion_velocity, cx, cy, cd, true_d, visible, self.potential,
+                    self.min_obstacle_distance, self.nearest_detected_distance,
+                    self.near_obstacle, self._row_candidates, nearest_robot,
+                    self.desired_position, self.desired_velocity, self.tracking_error,
+                    self.decision_information, self.true_tracking_error)
         self._candidates = cx, cy, cd
         self.obstacle_distance = cd[:O].transpose(1, 2, 0)  # [W, R, O] (estimated)
         self.robot_distance = rd = cd[O:].transpose(1, 2, 0)  # [W, R, R], inf on the diagonal
-        self.true_obstacle_distance = true_d.transpose(1, 2, 0)  # [W, R, O]
+        self.true_obstacle_distance = true_d[:O].transpose(1, 2, 0)  # [W, R, O]
         self.obstacle_visible = visible.transpose(1, 2, 0)  # [W, R, O]
-        # the motion task's ρ_md, ρ̇_md (eq 17-18) and the tracking error ρ_md − p̂ (eq 23)
-        self.desired_position, self.desired_velocity, self.tracking_error = np.empty(
-            (3, W, R, 2))
-        self.decision_information = np.empty((W, R))  # ‖ρ_md − p̂‖
-        self.true_tracking_error = self.decision_information if exact else np.empty((W, R))
-        motion_reference(self.time, sc.scenario.horizon, self.motion_offset,
-                         self.motion_velocity, self.est_position.reshape(WR, 2),
-                         self.position.reshape(WR, 2), exact, rows(self.desired_position),
-                         rows(self.desired_velocity), rows(self.tracking_error),
-                         rows(self.decision_information), rows(self.true_tracking_error))
         if exact:
             self.true_robot_distance = rd
             self.nearest_robot_distance = nearest_robot  # [W, R] (true)
@@ -295,48 +286,35 @@ class World:
             self.nearest_robot_distance = _min_last(trd)  # [W, R] (true)
 
     # ------------------------------------------------------------------ tasks
-    def _obstacle_rows(self, needs: np.ndarray):
-        """The active obstacle rows (eq 19-20) of the robots ``needs`` ``[W, R]`` marks.
-
-        Candidates: the detected static obstacles within the activation radius, then the other
-        robots within theirs; the ``k`` nearest, nearest first (ties by candidate index).
-        Returns ``(count, row_x, row_y, vel_x, vel_y)`` on the merged world-robot axis: the
-        ``[W·R]`` number of active rows (0 where not marked) and the components ``[W·R, k]``
-        of the unit rows ``(p̂ − p_o)ᵀ/‖p̂ − p_o‖`` and of ``J⁺σ``, zero beyond ``count``
-        (undefined where it is 0). One compiled pass: :func:`hmrcs_marl._kernels.obstacle_rows`.
-        """
-        sc = self.scenario
-        cx, cy, cd = self._candidates  # [C, W, R]: p̂ − p_c and ‖p̂ − p_c‖ (see sense)
-        W, R, C, O = self.num_worlds, self.num_robots, cd.shape[0], self.num_obstacles
-        k = min(sc.safety.max_obstacle_rows, C)
-        row_x, row_y, vel_x, vel_y = out = np.empty((4, W * R, k))
-        count = obstacle_rows(cx.reshape(C, W * R), cy.reshape(C, W * R), cd.reshape(C, W * R),
-                              self.detected.transpose(2, 0, 1).reshape(O, W * R),
-                              self._row_candidates.reshape(-1), needs.reshape(-1),
-                              sc.safety.activation_radius, sc.safety.robot_activation_radius,
-                              self._cand_safe, sc.gains.obstacle, *out)
-        return count, row_x, row_y, vel_x, vel_y
-
     def fused_reference(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray):
         """The NSBC composite velocity ``[W, R, 2]`` for each robot's mode (eq 7-8).
 
         A stack that starts with its first 2-D task (J = I, full rank) executes that task
         alone: its projector is exactly I, so nothing below it gets any null space
         (``v = v_2d``). The others (see :meth:`_build_mode_table`) are their active obstacle
-        rows, nearest first, then that task (inactive, zero rows add and remove nothing),
-        fused in one compiled pass (:func:`hmrcs_marl._kernels.fuse_rows_then_2d`, which is
+        rows (eq 19-20: the detected static obstacles within the activation radius, then the
+        other robots within theirs; the ``safety.max_obstacle_rows`` nearest, nearest first,
+        ties by candidate index), then that task (inactive, zero rows add and remove
+        nothing), fused in one compiled pass (:func:`hmrcs_marl._kernels.fused_velocity`:
+        :func:`~hmrcs_marl._kernels.obstacle_rows`, then
+        :func:`~hmrcs_marl._kernels.fuse_rows_then_2d`, which is
         :func:`~hmrcs_marl.nsbc.fuse_planar` per robot).
         """
-        first = self.mode_first_2d[mode]  # [W, R] slot of each robot's first 2-D task
-        g = self.scenario.gains
-        v = np.empty(self.est_position.shape)  # [W, R, 2] that task's own velocity (0 if none)
-        task_velocity_2d(first.reshape(-1), *(a.reshape(-1, 2) for a in (
-            self.desired_velocity, self.tracking_error, self.est_position, self.hold_anchor,
-            ref_pos, ref_vel)), g.motion, g.hold, g.human, g.memory, rows(v))
-        count, row_x, row_y, vel_x, vel_y = self._obstacle_rows(~self.mode_leads_2d[mode])
-        fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, count > 0,
-                          first.reshape(-1) != _NULL, rows(v))
+        v = np.empty(self.est_position.shape)  # [W, R, 2]
+        self._fused_velocity(np.ascontiguousarray(mode, dtype=np.int64), ref_pos, ref_vel, v)
         return v
+
+    def _fused_velocity(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray,
+                        v: np.ndarray) -> None:
+        """:meth:`fused_reference` into ``v [W, R, 2]`` (``mode`` C-contiguous int64)."""
+        sc, g = self.scenario, self.scenario.gains
+        cx, cy, cd = self._candidates  # [C, W, R]: p̂ − p_c and ‖p̂ − p_c‖ (see sense)
+        fused_velocity(mode, self.mode_first_2d, self.mode_leads_2d, self.desired_velocity,
+                       self.tracking_error, self.est_position, self.hold_anchor, ref_pos,
+                       ref_vel, g.motion, g.hold, g.human, g.memory, cx, cy, cd,
+                       self._detected, self._row_candidates, sc.safety.activation_radius,
+                       sc.safety.robot_activation_radius, self._cand_safe, g.obstacle,
+                       self._max_rows, v)
 
     # ------------------------------------------------------------------ step
     def step(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray) -> None:
@@ -347,16 +325,16 @@ class World:
             ref_pos, ref_vel: ``[W, R, 2]`` the operator's reference (human / memory task).
         """
         sc = self.scenario
-        mode = np.asarray(mode, dtype=np.int64)
+        mode = np.ascontiguousarray(mode, dtype=np.int64)
         # robots entering a hold mode keep the position it began at
         latch_hold_anchor(self.hold_modes, mode.reshape(-1), self.mode.reshape(-1),
                           self.est_position.reshape(-1, 2), rows(self.hold_anchor))
         self.mode = mode
-        v_d = self.fused_reference(mode, ref_pos, ref_vel)  # [W, R, 2]
-        self.fused_velocity = v_d
+        self.fused_velocity = v_d = np.empty(self.est_position.shape)  # [W, R, 2]
+        self._fused_velocity(mode, ref_pos, ref_vel, v_d)
         normal, uniform = self._noise.next() if self._n_normal else (None, None)
         disturbance = (sc.dynamics.disturbance_std * normal[..., -2:]
-                       if sc.dynamics.disturbance_std > 0 else np.empty((0, 0, 2)))
+                       if sc.dynamics.disturbance_std > 0 else self._no_disturbance)
         # speed saturation, the first-order speed loop (the on-board PID), p += (v + w) Δt
         position = np.empty(self.position.shape)  # [W, R, 2]
         integrate(v_d.reshape(-1, 2), self.alive.reshape(-1), disturbance.reshape(-1, 2),
@@ -375,11 +353,9 @@ class World:
             self.est_position = self.position.copy()
             self.est_velocity = self.velocity.copy()
         self.sense()
-        hit = (self.min_obstacle_distance < self.collision_radius) | (
-            self.nearest_robot_distance < 2 * sc.safety.robot_radius)
-        self.collided |= hit & self.alive
-        if sc.episode.terminate_on_collision:
-            self.alive &= ~self.collided
+        collide(self.min_obstacle_distance, self.nearest_robot_distance, self.collision_radius,
+                2 * sc.safety.robot_radius, sc.episode.terminate_on_collision, self.collided,
+                self.alive)
 
     # ------------------------------------------------------------------ reward
     def reward(self) -> np.ndarray:
