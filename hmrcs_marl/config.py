@@ -242,6 +242,25 @@ class FSADefaults:
 
 
 @dataclass(frozen=True)
+class Operators:
+    """How many people supervise the robots of a world, and who is helped next
+    (:class:`~hmrcs_marl.human_models.pool.OperatorPool`)."""
+
+    count: int = field(
+        default=0, metadata=_nonneg("operators per world, each attending one robot at a time "
+                                    "(0: the human model attends every robot at once)")
+    )
+    policy: str = field(
+        default="fifo", metadata=_doc("which waiting robot a free operator takes: fifo | random "
+                                      "| most_urgent | a registered allocation policy")
+    )
+    min_intervention_time: float = field(
+        default=0.0, metadata=_nonneg("an operator is busy at least this long after a "
+                                      "take-over (s)")
+    )
+
+
+@dataclass(frozen=True)
 class Episode:
     terminate_on_collision: bool = field(
         default=True, metadata=_doc("a robot that collides is terminated (and stops)")
@@ -283,6 +302,7 @@ _SECTIONS = {
     "decision": Decision,
     "human": HumanDefaults,
     "fsa": FSADefaults,
+    "operators": Operators,
     "episode": Episode,
 }
 
@@ -313,6 +333,7 @@ class Scenario:
     decision: Decision = Decision()
     human: HumanDefaults = HumanDefaults()
     fsa: FSADefaults = FSADefaults()
+    operators: Operators = Operators()
     episode: Episode = Episode()
     source: str = "<memory>"
 
