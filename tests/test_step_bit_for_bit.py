@@ -8,7 +8,9 @@ global state at every step, the episode metrics and waits, and (where recording)
 
 How the reference digests were made: :func:`digests` below, run for each case of ``CASES``
 on the code of commit 7dcd7bb ("package data for the operator console's static page"),
-before the step was tuned, printed with ``python tests/test_step_bit_for_bit.py``. A
+before the step was tuned, printed with ``python tests/test_step_bit_for_bit.py``; the trace
+digests again on that code with commit f321ae6's ``config.py`` (a trace's header holds the
+resolved scenario, which gained an ``[operators]`` section; every array was unchanged). A
 mismatch names the case and the component that changed. (The digests hold on any machine
 where that commit reproduces itself bit for bit; a libm or numpy build that rounds ``exp`` or
 ``tanh`` differently would show up here first.)
@@ -59,6 +61,14 @@ class _Digest:
 
 _COMPONENTS = ("obs", "rewards", "dones", "infos", "state", "metrics", "trace")
 
+#: Header entries that describe the scenario, not the episode: they change when the scenario
+#: format gains a field (its hash is pinned by test_scenario_validation), so they are left out.
+_SCENARIO_HEADER = ("scenario_config", "scenario_hash")
+
+
+def _step_header(trace) -> dict[str, Any]:
+    return {k: v for k, v in trace.header.items() if k not in _SCENARIO_HEADER}
+
 
 def _episode(d: dict[str, _Digest], env, supervisor, seed: int, rng) -> None:
     """One ``hmrcs_v0`` episode into the digests ``d``: orders from ``supervisor`` (an FSA) or
@@ -85,7 +95,7 @@ def _episode(d: dict[str, _Digest], env, supervisor, seed: int, rng) -> None:
     d["metrics"].feed([list(c.waits[0][r]) for r in range(env.engine.num_robots)])
     if env._tracer is not None:
         trace = env.trace(supervisor="fsa")
-        d["trace"].feed([trace.header, trace.arrays, trace.events])
+        d["trace"].feed([_step_header(trace), trace.arrays, trace.events])
 
 
 def _vector(d: dict[str, _Digest], human: str, steps: int) -> None:
@@ -107,7 +117,7 @@ def _vector(d: dict[str, _Digest], human: str, steps: int) -> None:
         "switches", "interventions", "reloads", "collisions", "min_obstacle_distance",
         "tracking_error_sum", "max_tracking_error", "steps", "time_to_target")})
     for trace in env.pop_traces() + [env.trace(1)]:
-        d["trace"].feed([trace.header, trace.arrays, trace.events])
+        d["trace"].feed([_step_header(trace), trace.arrays, trace.events])
 
 
 class ReplayingOperator:
@@ -190,39 +200,39 @@ def digests(case: str) -> tuple[str, ...]:
 #: docstring). A case is ``orders/human/scenario/seeds[/max_cycles]`` (orders: ``fsa``,
 #: ``random`` or ``penalized``: random with :data:`PENALTIES`) or ``vector/human/steps``.
 CASES: dict[str, tuple[str, ...]] = {
-    "fsa/scripted/paper_sim/0": (
-        "2a52d919f1833d2f", "96eec237827fad6a", "3cf478b6f4999ac2", "01bd6c6507c882c2",
-        "25da65dcff67cc2c", "5c4d10a1e9b4f684", "01e94902a3979421"),
+    "fsa/ddm/paper_experiment/1/800": (
+        "dd98dafc065215c0", "582b122872af661f", "c58c833b42b00aa8", "7f58c471967285e6",
+        "5e8c1339f1a918b3", "7265a20b6efec251", "21decdd5ee237447"),
     "fsa/ddm/paper_sim/1": (
         "4e84ab790aaae182", "d28eaba9776ad314", "3cf478b6f4999ac2", "f7491dd47fcaa44e",
-        "5ccdd6a868269530", "261ab351ff477c11", "fb7fa3294e785956"),
-    "fsa/replaying/paper_sim/2": (
-        "62a602de47b97992", "62f89efc2014f1ad", "b48ab3327dd7d648", "4162fa6b901c5b0c",
-        "fefdb462694b953b", "249cbe76c404127c", "5af323793cd819ec"),
+        "5ccdd6a868269530", "261ab351ff477c11", "21d36db7f8ad4b67"),
     "fsa/per_robot/paper_sim/3": (
         "2a52d919f1833d2f", "96eec237827fad6a", "3cf478b6f4999ac2", "4d00f958bc23791f",
-        "25da65dcff67cc2c", "5c4d10a1e9b4f684", "1b2fdcb2433c5b6a"),
+        "25da65dcff67cc2c", "5c4d10a1e9b4f684", "7855101577f74af4"),
+    "fsa/replaying/paper_sim/2": (
+        "62a602de47b97992", "62f89efc2014f1ad", "b48ab3327dd7d648", "4162fa6b901c5b0c",
+        "fefdb462694b953b", "249cbe76c404127c", "b03c5827d8c23970"),
+    "fsa/scripted/paper_experiment/0/800": (
+        "0b3a7dc5dcead9df", "78be3571c5d090d1", "c58c833b42b00aa8", "2aeab007392b2e47",
+        "844633bdda44221f", "3adf90d33cd8c269", "05e9cd4e49f01e4f"),
+    "fsa/scripted/paper_sim/0": (
+        "2a52d919f1833d2f", "96eec237827fad6a", "3cf478b6f4999ac2", "01bd6c6507c882c2",
+        "25da65dcff67cc2c", "5c4d10a1e9b4f684", "0eea020fcff1b73c"),
+    "penalized/replaying/paper_sim/6/800": (
+        "762f9ad0e5b67710", "510f94960ff62170", "97fd00f53b4a9468", "ca439760c9332e79",
+        "7b97d569fd3ee069", "945b3f808a2b217f", "e3b0c44298fc1c14"),
     "random/ddm/paper_sim/4/1000": (
         "7a01513179edca15", "5a68cd9d2ff83ef8", "91deae0e4eb0a72a", "427b3a885559997d",
         "83bfc593bcd27959", "75e69658f1b4339c", "e3b0c44298fc1c14"),
     "random/shared/paper_sim/5/1000": (
         "598579591c989c5f", "461a5861dc22a501", "91deae0e4eb0a72a", "399f64109a1c1701",
         "488ec7035e0370df", "cb1fc96b209105c6", "e3b0c44298fc1c14"),
-    "penalized/replaying/paper_sim/6/800": (
-        "762f9ad0e5b67710", "510f94960ff62170", "97fd00f53b4a9468", "ca439760c9332e79",
-        "7b97d569fd3ee069", "945b3f808a2b217f", "e3b0c44298fc1c14"),
-    "fsa/scripted/paper_experiment/0/800": (
-        "0b3a7dc5dcead9df", "78be3571c5d090d1", "c58c833b42b00aa8", "2aeab007392b2e47",
-        "844633bdda44221f", "3adf90d33cd8c269", "81a877d08cfc6b42"),
-    "fsa/ddm/paper_experiment/1/800": (
-        "dd98dafc065215c0", "582b122872af661f", "c58c833b42b00aa8", "7f58c471967285e6",
-        "5e8c1339f1a918b3", "7265a20b6efec251", "7da041e068f6eea7"),
     "vector/ddm/2100": (
         "947c9331d6cbe8cf", "ffdc667149653216", "3e2d51db5858fcd3", "1bb0972bbd496fe2",
-        "690a74ffc24d927c", "20174a0cd2d76ff8", "277525c62a86617a"),
+        "690a74ffc24d927c", "20174a0cd2d76ff8", "42a8d2ac22054004"),
     "vector/replaying/300": (
         "a390514ce3419c62", "4d12993ece388507", "15cd4c150657124c", "36304c9e4d329455",
-        "dd06508911b2f355", "59a6be91a13a6fdc", "ac6e4cafa8fef64a"),
+        "dd06508911b2f355", "59a6be91a13a6fdc", "701b244cb9b0b496"),
 }
 
 
