@@ -8,11 +8,11 @@ global state at every step, the episode metrics and waits, and (where recording)
 
 How the reference digests were made: :func:`digests` below, run for each case of ``CASES``
 on the code of commit 7dcd7bb ("package data for the operator console's static page"),
-before the step was tuned, printed with ``python tests/test_step_bit_for_bit.py``; the trace
-digests again on that code with commit f321ae6's ``config.py`` (a trace's header holds the
-resolved scenario, which gained an ``[operators]`` section; every array was unchanged). A
-mismatch names the case and the component that changed. (The digests hold on any machine
-where that commit reproduces itself bit for bit; a libm or numpy build that rounds ``exp`` or
+before the step was tuned, printed with ``python tests/test_step_bit_for_bit.py`` (the
+trace digests leave out the header's description of the scenario, which changes whenever the
+scenario format gains a field, as the ``[operators]`` section of f321ae6 did). A mismatch
+names the case and the component that changed. (The digests hold on any machine where that
+commit reproduces itself bit for bit; a libm or numpy build that rounds ``exp`` or
 ``tanh`` differently would show up here first.)
 """
 
