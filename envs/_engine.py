@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from hmrcs_marl._kernels import rows, update_counters
+from hmrcs_marl._kernels import after_step, apply_command, distress
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.envs._arguments import check_max_cycles, world_roots
 from hmrcs_marl.envs._observations import (
@@ -82,6 +82,10 @@ class Engine:
         self._clip_low = self.obs_low.astype(np.float64)  # (the kernel's copies)
         self._clip_high = self.obs_high.astype(np.float64)
         self.counters = EpisodeCounters(num_worlds, self.num_robots)
+        self._shape = (num_worlds, self.num_robots)  # [W, R]
+        self._shape2 = (*self._shape, 2)  # [W, R, 2]
+        self._alert_level = sc.decision.alert_level
+        self._no_failure = np.zeros(0, dtype=bool)  # (no failed_reload in the answer)
 
     # ------------------------------------------------------------------ reset
     @staticmethod
@@ -109,7 +113,7 @@ class Engine:
         self.last_wait = np.full((W, R), np.nan)
         self.command_info: dict[str, np.ndarray] = {}
         self.counters.reset(np.arange(W))
-        self._update_counters_after_step(first=True)
+        self._start_counters()
         if self.recorder is not None:
             self.recorder.reset()
 
@@ -129,102 +133,108 @@ class Engine:
         self.crashed[worlds] = False
         self.last_wait[worlds] = np.nan
         self.counters.reset(worlds)
-        self._update_counters_after_step(first=True)
+        self._start_counters()
+
+    def _start_counters(self) -> None:
+        """The counters' view of the start state (the steps update it in :meth:`step`)."""
+        c = self.counters
+        c.min_obstacle_distance = np.minimum(c.min_obstacle_distance,
+                                             self.world.min_obstacle_distance)
 
     # ------------------------------------------------------------------ step
-    def situation(self, help_requested: np.ndarray) -> Situation:
-        w, sc = self.world, self.scenario
-        near = w.near_obstacle  # a visible obstacle within the activation radius, [W, R]
-        alert = (w.decision_information >= sc.decision.alert_level) & near
-        self.in_distress = w.alive & (help_requested | alert | self.under_control)
+    def situation(self) -> Situation:
+        """What the operator sees at this step (after :meth:`step` set ``help_requested`` and
+        ``in_distress``)."""
+        w = self.world
         return Situation(
             time=w.time.copy(), dt=w.dt, position=w.est_position,
             velocity=w.est_velocity, desired_position=w.desired_position,
             desired_velocity=w.desired_velocity, decision_information=w.decision_information,
-            in_distress=self.in_distress, help_requested=help_requested,
+            in_distress=self.in_distress, help_requested=self.help_requested,
             under_control=self.under_control, obstacle_positions=w.obstacles,
             obstacle_visible=w.obstacle_visible, obstacle_distance=w.obstacle_distance,
             potential=w.potential, alive=w.alive.copy(),
         )
 
     def _check_command(self, cmd: Any) -> OperatorCommand:
-        name = getattr(self.operator, "name", type(self.operator).__name__)
-        shape = (self.num_worlds, self.num_robots)
+        """The operator's answer, its type and shapes checked (its status values are checked
+        where they are applied, :meth:`step`)."""
         if not isinstance(cmd, OperatorCommand):
-            raise TypeError(f"operator {name!r}: step() must return an OperatorCommand, "
-                            f"got {type(cmd).__name__}")
-        for field, want in (("status", shape), ("reference_position", (*shape, 2)),
-                            ("reference_velocity", (*shape, 2))):
-            arr = np.asarray(getattr(cmd, field))
-            if arr.shape != want:
-                raise ValueError(f"operator {name!r}: {field} has shape {arr.shape}, "
-                                 f"expected {want}")
-        if cmd.status.min(initial=0) < 0 or cmd.status.max(initial=0) > 3:
-            raise ValueError(f"operator {name!r}: status values must be IDLE/DECIDING/HUMAN/"
-                             f"MEMORY (0-3), got {np.unique(cmd.status)}")
+            raise TypeError(f"operator {self._operator_name()!r}: step() must return an "
+                            f"OperatorCommand, got {type(cmd).__name__}")
+        shape, shape2 = self._shape, self._shape2
+        for field, want in (("status", shape), ("reference_position", shape2),
+                            ("reference_velocity", shape2)):
+            got = np.shape(getattr(cmd, field))
+            if got != want:
+                raise ValueError(f"operator {self._operator_name()!r}: {field} has shape "
+                                 f"{got}, expected {want}")
         return cmd
+
+    def _operator_name(self) -> str:
+        return getattr(self.operator, "name", type(self.operator).__name__)
 
     def step(self, actions: np.ndarray) -> None:
         """Advance all worlds one step with the supervisors' orders ``[W, R]``."""
         w = self.world
-        actions = np.asarray(actions, dtype=np.int64)
-        self.help_requested = self.help_mask[actions] & w.alive
-        sit = self.situation(self.help_requested)
-        cmd = self._check_command(self.operator.step(sit))
-        self.command_info = cmd.info
-        status = np.asarray(cmd.status)
-        human, memory = status == HUMAN, status == MEMORY  # [W, R]
-        takes = (human | memory) & (self.in_distress | self.under_control) & w.alive
-        mode = actions.copy()  # (the world keeps it: not the caller's array)
-        if takes.any():  # the operator imposes HT (human) or KT (memory)
-            mode = np.where(takes & human, self.ht, np.where(takes & memory, self.kt, actions))
-        # decision waiting time: distress onset → take-over
-        t = w.time[:, None]  # [W, 1]
-        wait = self.clock.update(t, self.in_distress, takes, self.under_control)
-        started = takes & ~self.under_control
-        self.taken_over = started
+        shape = self._shape
+        actions = np.ascontiguousarray(actions, dtype=np.int64)
+        # distress: the supervisor chose a help order (WT), or the decision information is at
+        # or above the alert level near a visible obstacle (within the activation radius),
+        # or the operator is driving the robot; for the robots alive, [W, R]
+        self.help_requested, self.in_distress = np.empty((2, *shape), dtype=bool)
+        distress(actions, self.help_mask, w.alive, w.decision_information, self._alert_level,
+                 w.near_obstacle, self.under_control, self.help_requested, self.in_distress)
+        cmd = self._check_command(self.operator.step(self.situation()))
+        status = np.ascontiguousarray(cmd.status)
+        info = cmd.info
+        failed = (np.ascontiguousarray(np.broadcast_to(
+            np.asarray(info["failed_reload"], dtype=bool), shape))
+            if "failed_reload" in info else self._no_failure)  # (a knowledge base's aborts)
+        # The answer applied in one compiled pass (hmrcs_marl._kernels.apply_command): the
+        # take-overs (HUMAN or MEMORY for a robot in distress or already driven) impose HT or
+        # KT, the supervisor's order otherwise; the decision waiting time (distress onset →
+        # take-over) and the counters (switches, interventions, reloads, …).
+        takes, started, switched = np.empty((3, *shape), dtype=bool)
+        mode = np.empty(shape, dtype=np.int64)
+        wait = np.empty(shape)
+        status_out = np.empty(shape, dtype=np.int8)
         c = self.counters
-        entered = mode != self.prev_mode
-        self.switched = entered & (self.prev_mode >= 0) & w.alive
-        c.switches += self.switched
-        c.interventions += (mode == self.ht) & entered
-        c.reloads += (mode == self.kt) & entered
-        if "failed_reload" in cmd.info:  # a knowledge base aborted a reload to the human
-            c.failed_reloads += np.asarray(cmd.info["failed_reload"], dtype=bool) & w.alive
-        if started.any():  # rare: one entry per take-over
-            c.takeover_waiting_s += np.where(started, wait, 0.0)
+        n_started = apply_command(status, HUMAN, MEMORY, actions, self.in_distress,
+                                  self.under_control, w.alive, self.prev_mode, w.time, self.ht,
+                                  self.kt, failed, self.clock.since, takes, mode, wait, started,
+                                  switched, status_out, c.switches, c.interventions, c.reloads,
+                                  c.failed_reloads, c.takeover_waiting_s, self.last_wait)
+        if n_started < 0:
+            raise ValueError(f"operator {self._operator_name()!r}: status values must be "
+                             f"IDLE/DECIDING/HUMAN/MEMORY (0-3), got {np.unique(status)}")
+        self.command_info = info
+        if n_started:  # rare: one entry per take-over
             for wi, ri in zip(*np.nonzero(started)):
                 c.waits[wi][ri].append(float(wait[wi, ri]))
-            self.last_wait = np.where(started, wait, self.last_wait)
-        self.status = (status * (takes | self.in_distress)).astype(np.int8)
+        self.taken_over, self.switched, self.status = started, switched, status_out
         self.under_control = takes
         was_alive = w.alive.copy()
         was_collided = w.collided.copy()
-        ref_pos = np.asarray(cmd.reference_position, dtype=float)
-        ref_vel = np.asarray(cmd.reference_velocity, dtype=float)
+        ref_pos = np.ascontiguousarray(cmd.reference_position, dtype=float)
+        ref_vel = np.ascontiguousarray(cmd.reference_velocity, dtype=float)
         if self.recorder is not None:
-            human = takes & human
-            self.recorder.step(float(t[0, 0]), human[0], started[0], wait[0], ref_pos[0],
+            human = takes & (status == HUMAN)
+            self.recorder.step(float(w.time[0]), human[0], started[0], wait[0], ref_pos[0],
                                ref_vel[0])
         w.step(mode, ref_pos, ref_vel)
-        self.crashed = w.collided & ~was_collided  # the step a robot collides
-        self.prev_mode = np.where(was_alive, mode, self.prev_mode)
-        self._update_counters_after_step(alive=was_alive)
-
-    def _update_counters_after_step(self, first: bool = False, alive=None) -> None:
-        w, c = self.world, self.counters
-        alive = w.alive if alive is None else alive
-        c.min_obstacle_distance = np.minimum(c.min_obstacle_distance, w.min_obstacle_distance)
-        if first:
-            return
-        # collisions, Σ / max tracking error, steps, the first arrival within 0.5 m of the
-        # target and the decision wait still open after the step (up to now; frozen once its
-        # robot stops), for the robots alive before the step (one compiled pass)
-        update_counters(alive.reshape(-1), w.collided.reshape(-1),
-                        w.true_tracking_error.reshape(-1), w.position.reshape(-1, 2), w.target,
-                        w.time, rows(self.clock.since), rows(c.collisions),
-                        rows(c.tracking_error_sum), rows(c.max_tracking_error), rows(c.steps),
-                        rows(c.time_to_target), rows(c.unanswered_distress_s))
+        self.crashed = np.empty(shape, dtype=bool)  # the step a robot collides
+        prev_mode = np.empty(shape, dtype=np.int64)
+        # the bookkeeping after the step (one compiled pass): collisions, Σ / max tracking
+        # error, steps, the first arrival within 0.5 m of the target and the decision wait
+        # still open after the step (up to now; frozen once its robot stops), for the robots
+        # alive before the step
+        after_step(was_alive, was_collided, w.collided, mode, self.prev_mode, self.crashed,
+                   prev_mode, w.min_obstacle_distance, c.min_obstacle_distance,
+                   w.true_tracking_error, w.position, w.target, w.time, self.clock.since,
+                   c.collisions, c.tracking_error_sum, c.max_tracking_error, c.steps,
+                   c.time_to_target, c.unanswered_distress_s)
+        self.prev_mode = prev_mode
 
     # ------------------------------------------------------------------ outputs
     def reward(self) -> np.ndarray:

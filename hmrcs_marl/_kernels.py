@@ -35,12 +35,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from hmrcs_marl.metrics import distress_clock
 from hmrcs_marl.nsbc import DAMPING, EPS, RANK_TOL
 
 __all__ = ["rows", "motion_reference", "sense_geometry", "obstacle_rows", "fuse_rows_then_2d",
            "task_velocity_2d", "integrate", "update_counters",
            "latch_hold_anchor",
-           "tracking_safety_reward"]
+           "tracking_safety_reward", "fused_velocity", "sense_world", "collide", "distress",
+           "apply_command", "after_step"]
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -499,3 +501,107 @@ def collide(min_obstacle_distance, nearest_robot_distance, collision_radius, rob
         c[i] = c[i] or (hit and a[i])
         if terminate:
             a[i] = a[i] and not c[i]
+
+
+@_jit
+def distress(actions, help_mask, alive, decision_information, alert_level, near_obstacle,
+             under_control, help_requested,
+             in_distress):  # pragma: no cover - compiled (tested against numpy)
+    """The env's question to the operator, ``[W, R]`` in place: ``help_requested =
+    help_mask[actions] & alive`` (the supervisor chose a help order, ``help_mask [K]``) and
+    ``in_distress = alive & (help_requested | (decision_information ≥ alert_level) &
+    near_obstacle | under_control)``."""
+    n = alive.size
+    a, al = actions.reshape(n), alive.reshape(n)
+    di, near = decision_information.reshape(n), near_obstacle.reshape(n)
+    uc, hr, dis = under_control.reshape(n), help_requested.reshape(n), in_distress.reshape(n)
+    for i in range(n):
+        hr[i] = help_mask[a[i]] and al[i]
+        alert = di[i] >= alert_level and near[i]
+        dis[i] = al[i] and (hr[i] or alert or uc[i])
+
+
+@_jit
+def apply_command(status, human_code, memory_code, actions, in_distress, under_control, alive,
+                  prev_mode, time, ht, kt, failed_reload, since, takes, mode, wait, started,
+                  switched, status_out, switches, interventions, reloads, failed_reloads,
+                  takeover_waiting_s, last_wait):  # pragma: no cover - compiled (tested vs numpy)
+    """The operator's answer ``status [W, R]`` applied, in place; returns the number of new
+    take-overs, or −1 (nothing written) if a status is not one of 0 (IDLE) to ``memory_code``
+    (MEMORY, the largest).
+
+    A take-over (``takes``) is ``human_code`` (HUMAN) or ``memory_code`` for a robot alive and
+    in distress or
+    already driven (``under_control``); its ``mode`` is ``ht`` or ``kt``, the supervisor's
+    order (``actions``) otherwise. Then the decision-waiting clock
+    (:func:`hmrcs_marl.metrics.distress_clock` on ``since``, ``wait``; ``time [W]``), the new
+    take-overs ``started = takes & ~under_control``, ``switched`` (the mode changed, after a
+    first step, alive), the counters (``switches``, ``interventions`` on entering ``ht``,
+    ``reloads`` on entering ``kt``; ``failed_reloads += failed_reload & alive`` where
+    ``failed_reload`` is not empty; with a new take-over ``takeover_waiting_s += where(started,
+    wait, 0)`` and ``last_wait = where(started, wait, last_wait)``) and ``status_out =
+    status · (takes | in_distress)`` (int8). Reference: the numpy steps in this function's
+    test (``tests/test_kernels.py``)."""
+    n = alive.size
+    st = status.reshape(n)
+    for i in range(n):
+        if st[i] < 0 or st[i] > memory_code:
+            return -1
+    a, dis, uc = actions.reshape(n), in_distress.reshape(n), under_control.reshape(n)
+    al, pm = alive.reshape(n), prev_mode.reshape(n)
+    tk, md, sw = takes.reshape(n), mode.reshape(n), switched.reshape(n)
+    so, stt = status_out.reshape(n), started.reshape(n)
+    c_sw, c_iv, c_rl = switches.reshape(n), interventions.reshape(n), reloads.reshape(n)
+    for i in range(n):
+        human, memory = st[i] == human_code, st[i] == memory_code
+        tk[i] = (human or memory) and (dis[i] or uc[i]) and al[i]
+        md[i] = (ht if human else kt) if tk[i] else a[i]
+    distress_clock(time, dis, tk, uc, since.reshape(n), wait.reshape(n))
+    w = wait.reshape(n)
+    count = 0
+    for i in range(n):
+        stt[i] = tk[i] and not uc[i]
+        count += stt[i]
+        entered = md[i] != pm[i]
+        sw[i] = entered and pm[i] >= 0 and al[i]
+        c_sw[i] += sw[i]
+        c_iv[i] += md[i] == ht and entered
+        c_rl[i] += md[i] == kt and entered
+        so[i] = st[i] * (tk[i] or dis[i])
+    if failed_reload.size:
+        fr, c_fr = failed_reload.reshape(n), failed_reloads.reshape(n)
+        for i in range(n):
+            c_fr[i] += fr[i] and al[i]
+    if count:  # (rare: a new take-over)
+        tws, lw = takeover_waiting_s.reshape(n), last_wait.reshape(n)
+        for i in range(n):
+            tws[i] += w[i] if stt[i] else 0.0
+            if stt[i]:
+                lw[i] = w[i]
+    return count
+
+
+@_jit
+def after_step(was_alive, was_collided, collided, mode, prev_mode, crashed, prev_mode_out,
+               min_obstacle_distance, counter_min_distance, true_tracking_error, position,
+               target, time, since, collisions, tracking_error_sum, max_tracking_error, steps,
+               time_to_target, unanswered):  # pragma: no cover - compiled (tested vs numpy)
+    """The engine's bookkeeping after the world stepped, ``[W, R]`` in place: ``crashed =
+    collided & ~was_collided`` (the step a robot collides), ``prev_mode_out = where(was_alive,
+    mode, prev_mode)``, ``counter_min_distance = minimum(counter_min_distance,
+    min_obstacle_distance)`` (numpy's ``minimum``: NaN propagates) and
+    :func:`update_counters` for the robots alive before the step."""
+    n = was_alive.size
+    wa, wc, c = was_alive.reshape(n), was_collided.reshape(n), collided.reshape(n)
+    md, pm = mode.reshape(n), prev_mode.reshape(n)
+    cr, po = crashed.reshape(n), prev_mode_out.reshape(n)
+    d, m = min_obstacle_distance.reshape(n), counter_min_distance.reshape(n)
+    for i in range(n):
+        cr[i] = c[i] and not wc[i]
+        po[i] = md[i] if wa[i] else pm[i]
+        x, y = m[i], d[i]
+        m[i] = x if (x < y or np.isnan(x)) else y
+    update_counters(wa, c, true_tracking_error.reshape(n), position.reshape(n, 2), target, time,
+                    since.reshape(n), collisions.reshape(n), tracking_error_sum.reshape(n),
+                    max_tracking_error.reshape(n), steps.reshape(n), time_to_target.reshape(n),
+                    unanswered.reshape(n))
