@@ -1,0 +1,362 @@
+"""BenchMARL on hmrcs_v0: a task per shipped scenario, so BenchMARL's algorithms (IPPO, MAPPO,
+IQL, QMIX, VDN, ...) train task supervisors on paper_sim.
+
+Follows BenchMARL's custom-task path: :class:`HMRCSClass` (a ``benchmarl.environments.TaskClass``)
+builds the TorchRL env and says what is in it; :data:`HMRCSTask` (a ``Task`` enum, one member per
+shipped scenario: ``PAPER_SIM``, ``PAPER_EXPERIMENT``) gives a task with
+``HMRCSTask.PAPER_SIM.get_task(config)``. :func:`make_experiment` puts one together with this
+page's defaults::
+
+    from hmrcs_marl.envs.benchmarl import make_experiment
+
+    experiment = make_experiment("mappo", save_folder="runs/benchmarl", max_n_iters=100)
+    experiment.run()      # BenchMARL's loop: collect, train, evaluate, log (CSV), checkpoint
+
+The env
+-------
+Each copy is ``torchrl.envs.PettingZooWrapper(hmrcs_v0.parallel_env(...), use_mask=True,
+return_state=True, done_on_any=False)``: one agent group ``"robot"`` of the scenario's robots
+(``robot_0`` …), ``("robot", "observation")`` (the robot's observation), ``"state"`` (the global
+state: MAPPO's critic and QMIX's mixer read it), ``("robot", "info", KEY)`` (every info, numeric),
+``("robot", "mask")`` (False once a robot has collided and left the episode, which goes on for
+the others until every robot is done). The discrete action is the priority order's index.
+
+``get_env_fun`` returns ``num_envs`` copies in a ``torchrl.envs.SerialEnv``, copy k seeded from
+child k of ``np.random.SeedSequence(seed)``, and every reset of a copy (TorchRL seeds only the
+first) from the next child of that copy's own sequence: the same seed gives the same episodes,
+and no two copies share one. (So BenchMARL's ``parallel_collection`` does not apply: the copies
+step in one process.) Each step's infos have the keys of the first reset's: TorchRL fixes its
+info spec there (with the DDM human, hmrcs_v0 reports ``ddm_evidence`` only from the first
+step on, so it is left out).
+
+Task config
+-----------
+:class:`HMRCSTaskConfig` (a dict to BenchMARL, checked by name): ``human`` (a human model name;
+None: the scenario's own, ``scripted`` for paper_sim) and ``max_cycles`` (None: the scenario's
+horizon, 2000 steps = 100 s at 20 Hz for paper_sim; it is also BenchMARL's evaluation rollout
+length). The same keys can come from a YAML file: ``HMRCSTask.PAPER_SIM.get_from_yaml(path)``.
+
+Experiment defaults
+-------------------
+:data:`EXPERIMENT_DEFAULTS` changes BenchMARL's experiment defaults where the paper's Table 1
+gives a value (taken from :class:`~hmrcs_marl.agents.dqn.DQNConfig`, the RLTS's own
+hyperparameters): the 128 × 128 hidden layers (the policy, the critic and the Q-networks),
+ε₀ = 0.8 and the ε decay γ_ε = 0.99985 per step (BenchMARL anneals ε linearly: over the
+frames γ_ε needs to take ε₀ to the floor 0.01, ≈ 29 200), hard target copies every N_C = 50
+optimizer steps and a replay memory of N_D = 5000 frames; and two practical ones: CSV logs
+(``wandb`` is no dependency) and no rendering. Everything else is BenchMARL's default
+(``benchmarl/conf``), and every field can be overridden by name: ``make_experiment(...,
+lr=3e-4, on_policy_collected_frames_per_batch=2000)``.
+
+:func:`HMRCSClass.log_info` adds ``collection/operator_driven`` to BenchMARL's logs: the
+fraction of robot-steps an operator (HT) or the knowledge base (KT) drove, on which the
+supervisor's order was ignored. BenchMARL's losses have no per-sample mask, so those steps stay
+in them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hmrcs_marl.extras import require_extra
+
+require_extra("the BenchMARL task (hmrcs_marl.envs.benchmarl)", "benchmarl",
+              ["torch", "torchrl", "benchmarl"])
+
+import torch  # noqa: E402
+import yaml  # noqa: E402  (hydra-core's dependency, so BenchMARL's)
+from benchmarl.algorithms import algorithm_config_registry  # noqa: E402
+from benchmarl.environments import Task, TaskClass  # noqa: E402
+from benchmarl.experiment import Callback, Experiment, ExperimentConfig  # noqa: E402
+from benchmarl.models.mlp import MlpConfig  # noqa: E402
+from pettingzoo.utils.wrappers import BaseParallelWrapper  # noqa: E402
+from tensordict import TensorDictBase  # noqa: E402
+from torchrl.data import Composite  # noqa: E402
+from torchrl.envs import EnvBase, PettingZooWrapper, SerialEnv  # noqa: E402
+
+from hmrcs_marl.agents.dqn import DQNConfig  # noqa: E402
+from hmrcs_marl.config import available_scenarios  # noqa: E402
+from hmrcs_marl.envs import hmrcs_v0  # noqa: E402
+from hmrcs_marl.envs._arguments import check_max_cycles  # noqa: E402
+from hmrcs_marl.human_models.base import STATUS_NAMES  # noqa: E402
+
+__all__ = ["GROUP", "ALGORITHMS", "EXPERIMENT_DEFAULTS", "HMRCSTaskConfig", "HMRCSClass",
+           "HMRCSTask", "experiment_config", "model_config", "make_experiment"]
+
+#: The one agent group: every robot of the scenario.
+GROUP = "robot"
+
+#: BenchMARL's algorithms that take a discrete action (the priority order), by name.
+ALGORITHMS = {name: cls for name, cls in sorted(algorithm_config_registry.items())
+              if cls.supports_discrete_actions()}
+
+#: Operator states (``infos["intervention"]``) in which the supervisor's order is ignored.
+_DRIVEN = torch.tensor([name in ("human", "memory") for name in STATUS_NAMES])
+
+_TABLE_1 = DQNConfig()
+
+#: BenchMARL's experiment defaults that this task changes (see the module docstring).
+EXPERIMENT_DEFAULTS: dict[str, Any] = {
+    "exploration_eps_init": _TABLE_1.epsilon_start,
+    "exploration_eps_end": _TABLE_1.epsilon_min,
+    "exploration_anneal_frames": math.ceil(
+        math.log(_TABLE_1.epsilon_min / _TABLE_1.epsilon_start)
+        / math.log(_TABLE_1.epsilon_decay)),
+    "soft_target_update": False,
+    "hard_target_update_frequency": _TABLE_1.target_update_interval,
+    "off_policy_memory_size": _TABLE_1.buffer_capacity,
+    "loggers": ["csv"],
+    "render": False,
+}
+
+
+@dataclass(frozen=True)
+class HMRCSTaskConfig:
+    """The task's config; BenchMARL holds it as a dict (``TaskClass.config``)."""
+
+    human: str | None = None
+    """A human model name (``scripted``, ``ddm``, ``recorded:FILE``); None: the scenario's."""
+    max_cycles: int | None = None
+    """Steps per episode; None: the scenario's horizon · F (2000 for paper_sim)."""
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None, source: str) -> HMRCSTaskConfig:
+        """From BenchMARL's config dict, rejecting unknown keys and wrong types by name."""
+        if data is None:
+            return cls()
+        if not isinstance(data, Mapping):
+            raise ValueError(f"{source}: expected a table of {', '.join(_FIELDS)}, got "
+                             f"{type(data).__name__}")
+        unknown = sorted(set(data) - set(_FIELDS))
+        if unknown:
+            raise ValueError(f"{source}: unknown key(s) {', '.join(map(str, unknown))} "
+                             f"(expected: {', '.join(_FIELDS)})")
+        human = data.get("human")
+        if human is not None and not isinstance(human, str):
+            raise ValueError(f"{source}: human: expected a human model name or null, got "
+                             f"{human!r}")
+        try:
+            max_cycles = check_max_cycles(data.get("max_cycles"))
+        except ValueError as err:
+            raise ValueError(f"{source}: {err}") from None
+        return cls(human=human, max_cycles=max_cycles)
+
+
+_FIELDS = tuple(f.name for f in dataclasses.fields(HMRCSTaskConfig))
+
+
+class _Copy(BaseParallelWrapper):
+    """One copy's hmrcs_v0 as TorchRL needs it.
+
+    Every reset draws its seed from the copy's own SeedSequence (an explicit integer seed, as
+    TorchRL's ``set_seed`` gives, restarts the sequence from it). Every step's infos keep only
+    the keys of the reset's infos: TorchRL fixes the info spec at the first reset and fails on
+    a key that appears later (hmrcs_v0 with the DDM human adds ``ddm_evidence`` from the first
+    step on).
+    """
+
+    def __init__(self, env: hmrcs_v0.HMRCSParallelEnv, root: np.random.SeedSequence):
+        super().__init__(env)
+        self.root = root
+        self.info_keys: frozenset[str] | None = None
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.root = np.random.SeedSequence(seed)
+        obs, infos = self.env.reset(seed=self.root.spawn(1)[0], options=options)
+        if self.info_keys is None:
+            self.info_keys = frozenset(infos[self.env.possible_agents[0]])
+        return obs, infos
+
+    def step(self, actions: dict[str, Any]):
+        obs, rewards, terms, truncs, infos = self.env.step(actions)
+        infos = {agent: {k: v for k, v in info.items() if k in self.info_keys}
+                 for agent, info in infos.items()}
+        return obs, rewards, terms, truncs, infos
+
+
+def _hmrcs_env(scenario: str, config: HMRCSTaskConfig) -> hmrcs_v0.HMRCSParallelEnv:
+    return hmrcs_v0.parallel_env(scenario=scenario, human=config.human,
+                                 max_cycles=config.max_cycles)
+
+
+def _make_copy(scenario: str, config: HMRCSTaskConfig, root: np.random.SeedSequence,
+               device: Any) -> PettingZooWrapper:
+    """One TorchRL env over one hmrcs_v0 (a module function, so that it pickles)."""
+    env = _hmrcs_env(scenario, config)
+    return PettingZooWrapper(_Copy(env, root), group_map={GROUP: env.possible_agents},
+                             use_mask=True, return_state=True, categorical_actions=True,
+                             done_on_any=False, device=device)
+
+
+def _make_copies(scenario: str, config: HMRCSTaskConfig, num_envs: int, seed: int | None,
+                 device: Any) -> SerialEnv:
+    roots = np.random.SeedSequence(seed).spawn(num_envs)
+    return SerialEnv(num_envs, [functools.partial(_make_copy, scenario, config, root, device)
+                                for root in roots], device=device)
+
+
+def _only(env: EnvBase, key: str) -> Composite:
+    """The unbatched observation spec with only ``(GROUP, key)``."""
+    spec = env.full_observation_spec_unbatched
+    return Composite({GROUP: Composite({key: spec[GROUP, key].clone()},
+                                       shape=spec[GROUP].shape)})
+
+
+class HMRCSClass(TaskClass):
+    """A BenchMARL task on one shipped scenario (``name``: its upper-case name)."""
+
+    def __init__(self, name: str, config: Mapping[str, Any] | None):
+        self.scenario = name.lower()
+        checked = HMRCSTaskConfig.from_dict(config, f"BenchMARL task hmrcs/{self.scenario}")
+        super().__init__(name, dataclasses.asdict(checked))
+
+    @property
+    def task_config(self) -> HMRCSTaskConfig:
+        """The config as a dataclass (``self.config`` is BenchMARL's dict)."""
+        return HMRCSTaskConfig.from_dict(self.config, f"BenchMARL task hmrcs/{self.scenario}")
+
+    def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
+                    device: Any) -> Callable[[], EnvBase]:
+        if continuous_actions:
+            raise ValueError("hmrcs_v0: the priority order is a discrete action; "
+                             "continuous_actions must be False")
+        return functools.partial(_make_copies, self.scenario, self.task_config, num_envs,
+                                 seed, device)
+
+    def supports_continuous_actions(self) -> bool:
+        return False
+
+    def supports_discrete_actions(self) -> bool:
+        return True
+
+    def max_steps(self, env: EnvBase) -> int:
+        return _hmrcs_env(self.scenario, self.task_config).engine.max_cycles
+
+    def has_render(self, env: EnvBase) -> bool:
+        return False
+
+    def group_map(self, env: EnvBase) -> dict[str, list[str]]:
+        return {GROUP: list(_hmrcs_env(self.scenario, self.task_config).possible_agents)}
+
+    def observation_spec(self, env: EnvBase) -> Composite:
+        return _only(env, "observation")
+
+    def info_spec(self, env: EnvBase) -> Composite:
+        return _only(env, "info")
+
+    def state_spec(self, env: EnvBase) -> Composite:
+        return Composite({"state": env.full_observation_spec_unbatched["state"].clone()})
+
+    def action_mask_spec(self, env: EnvBase) -> Composite | None:
+        if (GROUP, "action_mask") in env.full_observation_spec_unbatched.keys(True):
+            return _only(env, "action_mask")
+        return None  # every order is allowed in every state
+
+    def action_spec(self, env: EnvBase) -> Composite:
+        return env.full_action_spec_unbatched
+
+    @staticmethod
+    def env_name() -> str:
+        return "hmrcs"
+
+    @staticmethod
+    def log_info(batch: TensorDictBase) -> dict[str, float]:
+        status = batch.get(("next", GROUP, "info", "intervention")).long()
+        driven = _DRIVEN.to(status.device)[status.clamp(0, len(STATUS_NAMES) - 1)]
+        return {"collection/operator_driven": driven.float().mean().item()}
+
+
+class _HMRCSTaskBase(Task):
+    """The members' behaviour: their default config is :class:`HMRCSTaskConfig`'s, not a YAML
+    file inside BenchMARL's package."""
+
+    @staticmethod
+    def associated_class() -> type[TaskClass]:
+        return HMRCSClass
+
+    def get_task(self, config: Mapping[str, Any] | None = None) -> HMRCSClass:
+        """The task with ``config`` (a dict of :class:`HMRCSTaskConfig`'s keys; None: its
+        defaults)."""
+        return HMRCSClass(name=self.name, config=config)
+
+    def get_from_yaml(self, path: str | Path | None = None) -> HMRCSClass:
+        """The task with the config in the YAML file ``path`` (None: the defaults)."""
+        if path is None:
+            return self.get_task()
+        try:
+            data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+            raise ValueError(f"{path}: cannot read the task config: {err}") from None
+        return self.get_task(dataclasses.asdict(HMRCSTaskConfig.from_dict(data, str(path))))
+
+
+#: One member per shipped scenario (``HMRCSTask.PAPER_SIM``, ...).
+HMRCSTask: type[Enum] = _HMRCSTaskBase(
+    "HMRCSTask", [(name.upper(), None) for name in available_scenarios()], module=__name__)
+
+
+def experiment_config(**overrides: Any) -> ExperimentConfig:
+    """BenchMARL's ``ExperimentConfig`` with :data:`EXPERIMENT_DEFAULTS`, then ``overrides``
+    (its field names; an unknown one is a ValueError naming it). ``max_n_iters`` given without
+    ``max_n_frames`` replaces BenchMARL's default ``max_n_frames`` (the two are exclusive)."""
+    config = ExperimentConfig.get_from_yaml()
+    names = [f.name for f in dataclasses.fields(ExperimentConfig)]
+    unknown = sorted(set(overrides) - set(names))
+    if unknown:
+        raise ValueError(f"BenchMARL experiment: unknown field(s) {', '.join(unknown)} "
+                         f"(expected: {', '.join(names)})")
+    if overrides.get("max_n_iters") is not None and "max_n_frames" not in overrides:
+        overrides = {**overrides, "max_n_frames": None}
+    for key, value in {**EXPERIMENT_DEFAULTS, **overrides}.items():
+        setattr(config, key, value)
+    return config
+
+
+def model_config() -> MlpConfig:
+    """BenchMARL's MLP with the paper's hidden layers (Table 1: 128, 128)."""
+    config = MlpConfig.get_from_yaml()
+    config.num_cells = list(_TABLE_1.hidden_dims)
+    return config
+
+
+def make_experiment(algorithm: str = "mappo", *, task: str = "paper_sim",
+                    task_config: Mapping[str, Any] | None = None, seed: int = 0,
+                    save_folder: str | Path = ".", callbacks: list[Callback] | None = None,
+                    **overrides: Any) -> Experiment:
+    """A BenchMARL ``Experiment`` of ``algorithm`` (a key of :data:`ALGORITHMS`, with
+    BenchMARL's defaults for it) on the scenario ``task``.
+
+    Args:
+        task_config: :class:`HMRCSTaskConfig`'s keys (``human``, ``max_cycles``).
+        seed: BenchMARL's seed (torch's and numpy's global generators) and the envs' root.
+        save_folder: the experiment writes its own new sub-folder there (config, CSV logs,
+            checkpoints, marl-eval JSON); created if missing.
+        callbacks: BenchMARL ``Callback`` objects (``on_batch_collected``, ``on_train_end``).
+        overrides: ``ExperimentConfig`` fields over :data:`EXPERIMENT_DEFAULTS`.
+    """
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"BenchMARL experiment: algorithm: unknown {algorithm!r} (expected "
+                         f"one of {', '.join(ALGORITHMS)})")
+    scenarios = available_scenarios()
+    if task not in scenarios:
+        raise ValueError(f"BenchMARL experiment: task: unknown scenario {task!r} (expected one "
+                         f"of {', '.join(scenarios)})")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"BenchMARL experiment: seed: expected a non-negative integer, got "
+                         f"{seed!r}")
+    config = experiment_config(save_folder=str(Path(save_folder).resolve()), **overrides)
+    Path(config.save_folder).mkdir(parents=True, exist_ok=True)
+    return Experiment(task=HMRCSTask[task.upper()].get_task(task_config),
+                      algorithm_config=ALGORITHMS[algorithm].get_from_yaml(),
+                      model_config=model_config(), critic_model_config=model_config(),
+                      seed=seed, config=config, callbacks=callbacks)
