@@ -15,8 +15,10 @@ the person meets the same trap the memory drives (KT) and the page shows it.
 
 One episode (``--seed``), real-time at ``--speed`` (one step every dt / speed seconds; the page
 changes it from 0.25× to 2×). The simulation tick is a task in the server's asyncio loop
-(aiohttp); each step runs in one worker thread, so the page stays live while a long step runs
-(the knowledge base training its LSTM after a hand-back, ~10 s: the page says so).
+(aiohttp). A step takes about a millisecond and runs in the loop, except the one long step:
+with ``--kb``, the step of a hand-back memorizes the intervention (the knowledge base trains
+its LSTM, ~10 s on 2 cores), which runs in a worker thread, so the page stays live (and says
+so) meanwhile.
 
 Outputs, each checked before the server starts (an existing file is replaced only with
 ``--force``, never an input, never a knowledge base):
@@ -236,23 +238,31 @@ class OperateSession:
             due = self.console._due - self.console.period  # (the tick's own due time)
             self.lateness_ms.append(max(0.0, loop.time() - due) * 1e3)
             self.web.latch(person)
-            future = loop.run_in_executor(self.pool, self._step, obs, infos)
-            while not future.done():
-                done, _ = await asyncio.wait({future}, timeout=0.5)
-                if not done:  # a long step: tell the pages why nothing moves
-                    self.console.busy = ("the knowledge base is memorizing the intervention "
-                                         "(training its LSTM)…" if self.kb is not None
-                                         else "a long step is running…")
-                    await self.console.publish(self.console.last_state, record=False)
-            self.console.busy = None
-            obs, infos, step_s = future.result()
+            if self.kb is not None and person.hand_back and self.web.driving >= 0:
+                obs, infos, step_s = await self._long_step(obs, infos)
+            else:  # (the usual step, ~1 ms: in the loop, no thread hand-off)
+                obs, infos, step_s = self._step(obs, infos)
             self._infos.update(infos)
             await self.console.publish(self._state(step_s * 1e3))
             self.step_ms.append(step_s * 1e3)
             self.tick_overhead_ms.append((time.perf_counter() - start - step_s) * 1e3)
 
+    async def _long_step(self, obs: Any, infos: Any) -> tuple[Any, Any, float]:
+        """The step of a hand-back with a knowledge base, which memorizes the intervention
+        (trains its LSTM, seconds): in the worker thread, so the pages stay live and are
+        told why nothing moves."""
+        future = asyncio.get_running_loop().run_in_executor(self.pool, self._step, obs, infos)
+        while not future.done():
+            done, _ = await asyncio.wait({future}, timeout=0.5)
+            if not done:
+                self.console.busy = ("the knowledge base is memorizing the intervention "
+                                     "(training its LSTM)…")
+                await self.console.publish(self.console.last_state, record=False)
+        self.console.busy = None
+        return future.result()
+
     def _step(self, obs: Any, infos: Any) -> tuple[Any, Any, float]:
-        """One step (in the worker thread): the supervisor's orders, then env.step."""
+        """One step: the supervisor's orders, then env.step."""
         start = time.perf_counter()
         actions = self.supervisor.act(obs, infos)
         obs, _, _, _, infos = self.env.step(actions)

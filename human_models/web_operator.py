@@ -443,6 +443,8 @@ class Console:
             self._due = None  # the new pace from now
         if kind != "input":
             log.info("page %d: %s", client.id, json.dumps(msg))
+            if self.last_state is not None:  # every page sees the change at once
+                await self.publish(self.last_state, record=False)
 
     async def _reject(self, ws: Any, client: _Client, reason: str) -> None:
         self.rejected.append((client.id, reason))

@@ -413,3 +413,50 @@ def test_ctrl_c_closes_the_recording_and_the_knowledge_base(trap, tmp_path):
     assert not Path(f"{kb}-wal").exists()  # closed: SQLite folded its log back in
     with KnowledgeBaseStore(kb, readonly=True) as store:
         assert store.memories() == []  # (nothing was handed back, nothing memorized)
+
+
+def test_a_web_operator_runs_in_a_plain_python_env_loop(trap):
+    """``human=WebOperator(port=...)`` in anyone's env loop: its console serves from a
+    background thread, its step waits for the person's tick, the person takes over."""
+    import threading
+
+    from hmrcs_marl.agents.fsa import FSASupervisor
+    from hmrcs_marl.envs import hmrcs_v0
+    from hmrcs_marl.human_models.web_operator import WebOperator
+
+    human = WebOperator(port=0, speed=2.0)
+    env = hmrcs_v0.parallel_env(scenario=str(trap), human=human, max_cycles=60)
+    done = threading.Event()
+    ready = threading.Event()
+
+    def episode():
+        sup = FSASupervisor(env.scenario)
+        sup.reset()
+        obs, infos = env.reset(seed=0)
+        ready.set()
+        while env.agents:
+            obs, _, _, _, infos = env.step(sup.act(obs, infos))
+        done.set()
+
+    thread = threading.Thread(target=episode, daemon=True)
+    thread.start()
+    assert ready.wait(30)
+    base, query = human.console.url.split("/?")
+
+    async def main():
+        async with aiohttp.ClientSession() as http:
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            assert p.init["scene"]["robots"] == ["robot_0"]
+            await asyncio.sleep(0.2)
+            assert env.engine.world.step_count[0] == 0  # nobody started it: it waits
+            await _take_over(p, None)
+            p.drive(1.0, 0.0)
+            await p.until(lambda: done.is_set(), timeout=20)
+            await p.close()
+    run(main())
+    thread.join(5)
+    human.close()
+    metrics = env.episode_metrics()["robot_0"]
+    assert metrics["interventions"] == 1
+    assert env.engine.world.position[0, 0, 0] > 8.0  # driven to the right, into the gap

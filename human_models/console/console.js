@@ -35,12 +35,14 @@ function receive(m) {
   if (m.type === "init") {
     H.scene = m.scene; H.role = m.role; H.settings = m.settings;
     trails = m.scene.robots.map((_, r) => (m.trail[r] || []).slice());
+    trailDrawn = []; staticKey = "";
     $("who").textContent = `${m.scene.scenario} · supervisor ${m.scene.supervisor} · ` +
       `human ${m.scene.human} · seed ${m.scene.seed}`;
     setRole(m.role);
     buildRows(); buildLegend(); resize();
   } else if (m.type === "state") {
     H.state = m; H.stats.states++; dirty = true;
+    if (asked !== null && m.speed === asked) asked = null;
     extendTrails(m);
     for (const n of m.notes || []) note(n, true);
     if (m.applied_seq >= 0) {
@@ -87,13 +89,15 @@ function sendInput(changed) {
 }
 setInterval(() => sendInput(false), 50);  // the held input at 20 Hz: also the heartbeat
 
+let asked = null;  // the speed last asked for (until the server's state says it)
 function speedStep(dir) {
   const speeds = H.settings ? H.settings.speeds : [0.25, 0.5, 1, 1.5, 2];
-  const now = H.state ? H.state.speed : 1;
+  const now = asked !== null ? asked : H.state ? H.state.speed : H.settings.speed;
   let i = speeds.findIndex((s) => s >= now - 1e-9);
   if (i < 0) i = speeds.length - 1;
   i = Math.max(0, Math.min(speeds.length - 1, i + dir));
-  send({ type: "speed", value: speeds[i] });
+  asked = speeds[i];
+  send({ type: "speed", value: asked });
 }
 
 function playPause() {
@@ -281,7 +285,7 @@ function resize() {
            oy: (rect.height + scale * (hy - ly)) / 2 + scale * ly };
   dirty = true;
 }
-window.addEventListener("resize", resize);
+new ResizeObserver(resize).observe($("scene-box"));  // (any change of the canvas's box)
 
 const toPx = (x, y) => [view.ox + view.scale * x, view.oy - view.scale * y];
 const toWorld = (px, py) => [(px - view.ox) / view.scale, (view.oy - py) / view.scale];
@@ -297,48 +301,80 @@ function extendTrails(st) {
   });
 }
 
+// Two cached layers under the robots: the static scene (grid, obstacles and their d_safe
+// circles, targets; redrawn when an obstacle is first detected or the window resizes) and the
+// trails (extended by their new stretches only). Each frame copies both and draws the robots.
+const staticLayer = document.createElement("canvas"), trailLayer = document.createElement("canvas");
+let staticKey = "", trailDrawn = [];
+
+function layerContext(layer) {
+  const c = layer.getContext("2d");
+  if (layer.width !== canvas.width || layer.height !== canvas.height) {
+    layer.width = canvas.width; layer.height = canvas.height;
+  }
+  c.setTransform(canvas.width / canvas.getBoundingClientRect().width, 0, 0,
+                 canvas.height / canvas.getBoundingClientRect().height, 0, 0);
+  return c;
+}
+
+function drawStatic(st, rect) {
+  const sc = H.scene, s = view.scale, key = `${canvas.width}x${canvas.height}:` +
+    (st ? st.detected.join() : "");
+  if (key === staticKey) return;
+  staticKey = key;
+  const c = layerContext(staticLayer);
+  c.clearRect(0, 0, rect.width, rect.height);
+  c.strokeStyle = "#eee"; c.lineWidth = 1; c.fillStyle = "#999"; c.font = "11px sans-serif";
+  const [lx, ly, hx, hy] = sc.bounds;  // a grid every 5 m, labelled in metres
+  for (let x = Math.ceil(lx / 5) * 5; x <= hx; x += 5) {
+    const [px] = toPx(x, 0); c.beginPath(); c.moveTo(px, 0); c.lineTo(px, rect.height); c.stroke();
+    c.fillText(`${x} m`, px + 2, rect.height - 4);
+  }
+  for (let y = Math.ceil(ly / 5) * 5; y <= hy; y += 5) {
+    const [, py] = toPx(0, y); c.beginPath(); c.moveTo(0, py); c.lineTo(rect.width, py); c.stroke();
+    c.fillText(`${y} m`, 2, py - 2);
+  }
+  sc.obstacles.forEach(([x, y], j) => {  // black once detected, light grey before
+    const [px, py] = toPx(x, y), known = !st || st.detected[j];
+    c.strokeStyle = c.fillStyle = known ? "#111" : "#bbb";
+    c.setLineDash([5, 4]); c.lineWidth = 1;
+    c.beginPath(); c.arc(px, py, sc.d_safe * s, 0, 2 * Math.PI); c.stroke();
+    c.setLineDash([]);
+    c.beginPath(); c.arc(px, py, Math.max(sc.obstacle_radius * s, 3), 0, 2 * Math.PI); c.fill();
+    c.fillStyle = "#666"; c.fillText(`o${j + 1}`, px - 6, py + sc.obstacle_radius * s + 12);
+  });
+  sc.targets.forEach(([x, y]) => star(c, ...toPx(x, y), 8, "#ffd700"));
+}
+
+function drawTrails(rect) {
+  const sc = H.scene, c = layerContext(trailLayer);
+  if (trailDrawn.length !== trails.length || trailLayer.dataset.key !== staticKey.split(":")[0]) {
+    c.clearRect(0, 0, rect.width, rect.height);
+    trailDrawn = trails.map(() => 1);
+    trailLayer.dataset.key = staticKey.split(":")[0];
+  }
+  c.lineWidth = 2; c.lineJoin = "round";
+  trails.forEach((t, r) => {  // each stretch in its mode's colour
+    for (let k = trailDrawn[r]; k < t.length; k++) {
+      c.strokeStyle = modeColour(sc.mode_names[t[k][2]]);
+      c.beginPath(); c.moveTo(...toPx(t[k - 1][0], t[k - 1][1])); c.lineTo(...toPx(t[k][0], t[k][1]));
+      c.stroke();
+    }
+    trailDrawn[r] = Math.max(1, t.length);
+  });
+}
+
 function draw(now) {
   const sc = H.scene, st = H.state;
   const rect = canvas.getBoundingClientRect();
   ctx.clearRect(0, 0, rect.width, rect.height);
   if (!sc) return;
-  const s = view.scale;
-  // grid every 5 m, with the metre scale
-  ctx.strokeStyle = "#eee"; ctx.lineWidth = 1; ctx.fillStyle = "#999"; ctx.font = "11px sans-serif";
-  const [lx, ly, hx, hy] = sc.bounds;
-  for (let x = Math.ceil(lx / 5) * 5; x <= hx; x += 5) {
-    const [px] = toPx(x, 0); ctx.beginPath(); ctx.moveTo(px, 0); ctx.lineTo(px, rect.height); ctx.stroke();
-    ctx.fillText(`${x} m`, px + 2, rect.height - 4);
-  }
-  for (let y = Math.ceil(ly / 5) * 5; y <= hy; y += 5) {
-    const [, py] = toPx(0, y); ctx.beginPath(); ctx.moveTo(0, py); ctx.lineTo(rect.width, py); ctx.stroke();
-    ctx.fillText(`${y} m`, 2, py - 2);
-  }
-  // obstacles and their d_safe circles (black once detected, light grey before)
-  sc.obstacles.forEach(([x, y], j) => {
-    const [px, py] = toPx(x, y), known = !st || st.detected[j];
-    ctx.strokeStyle = ctx.fillStyle = known ? "#111" : "#bbb";
-    ctx.setLineDash([5, 4]); ctx.lineWidth = 1;
-    ctx.beginPath(); ctx.arc(px, py, sc.d_safe * s, 0, 2 * Math.PI); ctx.stroke();
-    ctx.setLineDash([]);
-    ctx.beginPath(); ctx.arc(px, py, Math.max(sc.obstacle_radius * s, 3), 0, 2 * Math.PI); ctx.fill();
-    ctx.fillStyle = "#666"; ctx.fillText(`o${j + 1}`, px - 6, py + sc.obstacle_radius * s + 12);
-  });
-  // targets
-  sc.targets.forEach(([x, y]) => star(...toPx(x, y), 8, "#ffd700"));
-  // trails, coloured by each stretch's mode
-  trails.forEach((t) => {
-    ctx.lineWidth = 2;
-    for (let k = 1; k < t.length; k++) {
-      ctx.strokeStyle = modeColour(sc.mode_names[t[k][2]]);
-      ctx.beginPath(); ctx.moveTo(...toPx(t[k - 1][0], t[k - 1][1]));
-      let j = k;
-      while (j < t.length && t[j][2] === t[k][2]) { ctx.lineTo(...toPx(t[j][0], t[j][1])); j++; }
-      ctx.stroke(); k = j - 1;
-    }
-  });
+  drawStatic(st, rect); drawTrails(rect);
+  ctx.drawImage(staticLayer, 0, 0, rect.width, rect.height);
+  ctx.drawImage(trailLayer, 0, 0, rect.width, rect.height);
   if (!st) return;
-  const pulse = 0.5 + 0.5 * Math.sin(now / 150);
+  const s = view.scale, pulse = 0.5 + 0.5 * Math.sin(now / 150);
+  ctx.font = "11px sans-serif";
   st.robots.forEach((r, i) => {
     const [px, py] = toPx(r.p[0], r.p[1]), [dx, dy] = toPx(r.d[0], r.d[1]);
     ctx.strokeStyle = "#0008"; ctx.lineWidth = 1;  // desired point and the tracking error
@@ -367,13 +403,13 @@ function draw(now) {
   });
 }
 
-function star(x, y, r, fill) {
-  ctx.beginPath();
+function star(c, x, y, r, fill) {
+  c.beginPath();
   for (let k = 0; k < 10; k++) {
     const a = -Math.PI / 2 + (k * Math.PI) / 5, rr = k % 2 ? r / 2.4 : r;
-    ctx.lineTo(x + rr * Math.cos(a), y + rr * Math.sin(a));
+    c.lineTo(x + rr * Math.cos(a), y + rr * Math.sin(a));
   }
-  ctx.closePath(); ctx.fillStyle = fill; ctx.fill(); ctx.strokeStyle = "#000"; ctx.lineWidth = 0.8; ctx.stroke();
+  c.closePath(); c.fillStyle = fill; c.fill(); c.strokeStyle = "#000"; c.lineWidth = 0.8; c.stroke();
 }
 
 function drawPad() {
