@@ -27,6 +27,7 @@ from hmrcs_marl.config import Scenario, load_scenario
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.eval.metrics import episode_total, summarize
 from hmrcs_marl.human_models import InterventionRecorder, make_human
+from hmrcs_marl.human_models.pool import find_pool, fleet_episode_metrics, with_operators
 from hmrcs_marl.human_models.recorded import input_files
 
 __all__ = ["make_supervisor", "run_episode", "evaluate", "evaluate_memory", "parse_seeds",
@@ -176,6 +177,8 @@ def run_episode(
         video_rows(1, speed)  # (checks speed)
         check_video_path(video, force=force, protect=_run_inputs(scenario, supervisor))
     sc = load_scenario(scenario)
+    if human is None or isinstance(human, str):  # the scenario's [operators]: a pool
+        human = with_operators(make_human(sc.human.model if human is None else human), sc)
     tracing = record_trace is not None or video is not None
     env = hmrcs_v0.parallel_env(scenario=sc, human=human, record_trace=tracing, **env_kwargs)
     sup = make_supervisor(supervisor, env.scenario, env)
@@ -188,12 +191,15 @@ def run_episode(
     waits = {a: list(counters.waits[0][env._idx(a)]) for a in env.possible_agents}
     duration = int(env.engine.world.step_count[0]) * env.scenario.dt
     operator = env.engine.operator
+    pool = find_pool(operator)
     trace = env.trace(supervisor_label or _label(supervisor)) if tracing else None
     env.close()
     out = {"seed": seed, "total": episode_total(robots, duration), "robots": robots,
            "waits": waits}
     if hasattr(operator, "episode_events"):  # a knowledge base: its matches and reloads
         out["knowledge_base"] = operator.episode_events(0)
+    if pool is not None:  # a pool of operators: the fleet metrics
+        out["fleet"] = fleet_episode_metrics(pool, robots)
     if record_trace is not None:
         from hmrcs_marl.eval.trace import save_trace
 
@@ -247,7 +253,7 @@ def evaluate(
     if kb is not None:
         require_rl("the knowledge base", ("torch",))
     name = sc.human.model if human is None else human
-    model = make_human(name)
+    model = with_operators(make_human(name), sc)  # the scenario's [operators]: a pool
     recorder = None
     if record_humans is not None:  # never onto what the run reads: a recording, a kb file
         inputs = input_files(model)
@@ -358,7 +364,7 @@ def evaluate_memory(
         episodes = []
         bar = None if progress is None else f"{progress}{_pass_suffix(k)}"
         for s in _progress(seeds, bar):
-            model = KnowledgeBaseAgent(make_human(name), store=files[s])
+            model = KnowledgeBaseAgent(with_operators(make_human(name), sc), store=files[s])
             episodes.append(run_episode(
                 sc, supervisor, model, s, record_trace=None if record_trace is None
                 else trace_file(record_trace, s, k + 1), force=force,

@@ -13,8 +13,9 @@ number):
   ``scenario_hash``, ``status`` = done | failed, ``error``, ``traceback``, ``wall_s``,
   ``worker``, ``finished_at``);
 * ``episodes`` — one row per (``cell_id``, ``seed``, ``kb_pass``): the ``task_id``, each
-  metric's per-episode total (``total`` of ``hmrcs eval --json``), ``waits`` and
-  ``knowledge_base`` (JSON);
+  metric's per-episode total (``total`` of ``hmrcs eval --json``), ``waits``,
+  ``knowledge_base`` and ``fleet`` (JSON; the operator pool's metrics where the scenario has
+  ``[operators]``);
 * ``robot_metrics`` — one row per (``cell_id``, ``seed``, ``kb_pass``, ``robot``): the
   ``task_id`` and each metric of that robot;
 * the view ``results`` — ``robot_metrics`` and ``episodes`` (as ``robot = 'total'``) with each
@@ -41,7 +42,7 @@ from hmrcs_marl.metrics import METRIC_KEYS
 __all__ = ["SweepStore", "SCHEMA_VERSION", "FORMAT"]
 
 FORMAT = "hmrcs-sweep-results"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: episodes.fleet (a store of schema 1 gains it when opened to write)
 
 _METRIC_COLS = ", ".join(f'"{k}"' for k in METRIC_KEYS)
 _SCHEMA = f"""
@@ -54,7 +55,7 @@ CREATE TABLE IF NOT EXISTS tasks (task_id TEXT PRIMARY KEY, cell_id TEXT NOT NUL
     error TEXT, traceback TEXT, wall_s REAL, worker TEXT, finished_at REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS episodes (cell_id TEXT NOT NULL REFERENCES cells,
     seed INTEGER NOT NULL, kb_pass INTEGER NOT NULL, task_id TEXT NOT NULL REFERENCES tasks,
-    {_METRIC_COLS}, waits TEXT NOT NULL, knowledge_base TEXT,
+    {_METRIC_COLS}, waits TEXT NOT NULL, knowledge_base TEXT, fleet TEXT,
     PRIMARY KEY (cell_id, seed, kb_pass));
 CREATE TABLE IF NOT EXISTS robot_metrics (cell_id TEXT NOT NULL REFERENCES cells,
     seed INTEGER NOT NULL, kb_pass INTEGER NOT NULL, robot TEXT NOT NULL,
@@ -95,6 +96,9 @@ class SweepStore:
                 self.db.executescript(_SCHEMA)
                 if not self.meta("format"):
                     self._set({"format": FORMAT, "schema_version": str(SCHEMA_VERSION)})
+                elif self.meta("schema_version") == "1":  # the fleet metrics' column
+                    self.db.execute("ALTER TABLE episodes ADD COLUMN fleet TEXT")
+                    self._set({"schema_version": str(SCHEMA_VERSION)})
             if self.meta("format") != FORMAT:
                 raise SweepError(f"{self.path}: not a sweep results store (no "
                                  f"format = {FORMAT} in its meta table)")
@@ -186,10 +190,11 @@ class SweepStore:
                 for ep in result["episodes"]:
                     key = (task.cell_id, ep["seed"], ep["kb_pass"])
                     self.db.execute(
-                        f"INSERT INTO episodes VALUES (?, ?, ?, ?, {marks}, ?, ?)",
+                        f"INSERT INTO episodes VALUES (?, ?, ?, ?, {marks}, ?, ?, ?)",
                         (*key, task.task_id, *(ep["total"][k] for k in METRIC_KEYS),
                          json.dumps(ep["waits"]),
-                         json.dumps(ep["knowledge_base"]) if "knowledge_base" in ep else None))
+                         json.dumps(ep["knowledge_base"]) if "knowledge_base" in ep else None,
+                         json.dumps(ep["fleet"]) if "fleet" in ep else None))
                     self.db.executemany(
                         f"INSERT INTO robot_metrics VALUES (?, ?, ?, ?, ?, {marks})",
                         [(*key, robot, task.task_id, *(row[k] for k in METRIC_KEYS))

@@ -45,6 +45,16 @@ the interactive fleet-learning benchmark names them where they match:
 ``queue_length_max``       the longest queue
 ``constraint_violations``  robot-steps closer than d_safe to an obstacle centre
 =========================  =================================================================
+
+Beside them an episode (``hmrcs eval --json``'s ``"fleet"``, :func:`fleet_episode_metrics`)
+reports ``task_successes`` (robots that reached their target) and the benchmark's *return on
+human effort*, ``return_on_human_effort`` = task successes / human actions.
+
+A scenario asks for a pool in its ``[operators]`` section (``count``, ``policy``,
+``min_intervention_time``; :func:`with_operators`), so ``hmrcs eval`` and ``hmrcs sweep`` can
+vary the number of people and the policy like any scenario field (``"operators.count" = [1,
+2, 4]``). Hard resets after a collision are not modelled yet: a robot that collides is
+terminated, as in the paper.
 """
 
 from __future__ import annotations
@@ -68,7 +78,8 @@ from hmrcs_marl.human_models.base import (
 from hmrcs_marl.streams import WorldStreams
 
 __all__ = ["OperatorPool", "AllocationPolicy", "FIFO", "RandomAllocation", "MostUrgent",
-           "ALLOCATION_POLICIES", "POLICY_ENTRY_POINT_GROUP", "make_policy", "FLEET_METRICS"]
+           "ALLOCATION_POLICIES", "POLICY_ENTRY_POINT_GROUP", "make_policy", "FLEET_METRICS",
+           "with_operators", "find_pool", "fleet_episode_metrics"]
 
 #: Entry-point group through which packages register allocation policies.
 POLICY_ENTRY_POINT_GROUP = "hmrcs_marl.allocation_policies"
@@ -308,3 +319,39 @@ class OperatorPool(HumanModel):
         """World ``world``'s fleet metrics since its last reset (the module docstring's
         table)."""
         return {name: float(arr[world]) for name, arr in self._metrics.items()}
+
+
+def with_operators(model: Any, scenario: Any) -> Any:
+    """``model`` as the scenario's ``[operators]`` section asks: an :class:`OperatorPool` of
+    ``operators.count`` people, or ``model`` itself for a count of 0 (or a model that is a
+    pool already). A knowledge base goes around the pool (its memory needs no operator)."""
+    ops = scenario.operators
+    if ops.count == 0 or isinstance(model, OperatorPool):
+        return model
+    return OperatorPool(ops.count, model, ops.policy, ops.min_intervention_time)
+
+
+def find_pool(operator: Any) -> OperatorPool | None:
+    """The :class:`OperatorPool` inside an env's operator (wrapped by a knowledge base, a
+    recorder, per-world copies ...), or None."""
+    seen = 0
+    while operator is not None and seen < 8:
+        if isinstance(operator, OperatorPool):
+            return operator
+        operator = getattr(operator, "human", None) or getattr(operator, "model", None)
+        seen += 1
+    return None
+
+
+def fleet_episode_metrics(pool: OperatorPool, robots: dict[str, dict], world: int = 0
+                          ) -> dict[str, float | None]:
+    """One episode's fleet metrics: the pool's (module docstring) plus ``task_successes``
+    (robots that reached their target: a ``time_to_target``) and ``return_on_human_effort``
+    (task successes per human action; None without a human action)."""
+    out: dict[str, float | None] = dict(pool.fleet_metrics(world))
+    successes = sum(1 for row in robots.values() if row.get("time_to_target") is not None
+                    and np.isfinite(row["time_to_target"]))
+    out["task_successes"] = float(successes)
+    out["return_on_human_effort"] = (successes / out["human_actions"]
+                                     if out["human_actions"] else None)
+    return out

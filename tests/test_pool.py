@@ -110,3 +110,28 @@ def test_every_policy_is_deterministic_per_seed(policy):
     _, b = _run(OperatorPool(1, "ddm", policy), worlds=2, steps=700)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x[0], y[0])
+
+
+def test_a_sweep_varies_the_number_of_operators_and_stores_the_fleet_metrics(tmp_path):
+    """``"operators.count"`` is a grid key like any scenario field; every episode row holds
+    the pool's fleet metrics: with the FSA only robot_1 needs help (its first trap, within
+    40 s), so three people help as much as one, and the two more idle the whole 40 s."""
+    import json
+    import sqlite3
+
+    from hmrcs_marl.eval.sweep import load_sweep, run_sweep
+
+    spec = tmp_path / "ops.toml"
+    spec.write_text('[sweep]\nname = "ops"\nseeds = "0"\nhuman = ["scripted"]\n'
+                    'scenario = "paper_sim"\n[sweep.grid]\n"operators.count" = [1, 3]\n'
+                    '"scenario.horizon" = [40.0]\n')
+    run_sweep(load_sweep(spec), tmp_path / "out", backend="serial", progress=False)
+    db = sqlite3.connect(tmp_path / "out" / "results.sqlite")
+    rows = db.execute("SELECT c.params, e.fleet FROM episodes e JOIN cells c USING (cell_id)"
+                      ).fetchall()
+    fleet = {json.loads(p)["operators.count"]: json.loads(f) for p, f in rows}
+    assert set(fleet) == {1, 3}
+    one, three = fleet[1], fleet[3]
+    assert one["human_actions"] == three["human_actions"] > 0
+    assert three["operator_idle_s"] == pytest.approx(one["operator_idle_s"] + 2 * 40.0)
+    assert one["return_on_human_effort"] == one["task_successes"] / one["human_actions"]
