@@ -135,3 +135,14 @@ def test_a_sweep_varies_the_number_of_operators_and_stores_the_fleet_metrics(tmp
     assert one["human_actions"] == three["human_actions"] > 0
     assert three["operator_idle_s"] == pytest.approx(one["operator_idle_s"] + 2 * 40.0)
     assert one["return_on_human_effort"] == one["task_successes"] / one["human_actions"]
+
+
+def test_the_doc_page_lists_every_fleet_metric_and_policy():
+    from pathlib import Path
+
+    from hmrcs_marl.human_models.pool import ALLOCATION_POLICIES
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "fleet.md").read_text("utf-8")
+    for name in [*FLEET_METRICS, "task_successes", "return_on_human_effort",
+                 *ALLOCATION_POLICIES]:
+        assert f"`{name}`" in text, name
