@@ -56,6 +56,7 @@ in them.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import math
@@ -217,7 +218,12 @@ class HMRCSClass(TaskClass):
 
     def __init__(self, name: str, config: Mapping[str, Any] | None):
         self.scenario = name.lower()
-        checked = HMRCSTaskConfig.from_dict(config, f"BenchMARL task hmrcs/{self.scenario}")
+        source = f"BenchMARL task hmrcs/{self.scenario}"
+        checked = HMRCSTaskConfig.from_dict(config, source)
+        try:
+            _hmrcs_env(self.scenario, checked)  # e.g. an unknown human model, named here
+        except ValueError as err:
+            raise ValueError(f"{source}: {err}") from None
         super().__init__(name, dataclasses.asdict(checked))
 
     @property
@@ -318,7 +324,7 @@ def experiment_config(**overrides: Any) -> ExperimentConfig:
     if overrides.get("max_n_iters") is not None and "max_n_frames" not in overrides:
         overrides = {**overrides, "max_n_frames": None}
     for key, value in {**EXPERIMENT_DEFAULTS, **overrides}.items():
-        setattr(config, key, value)
+        setattr(config, key, copy.deepcopy(value))  # EXPERIMENT_DEFAULTS' lists stay ours
     return config
 
 

@@ -101,6 +101,7 @@ def test_copies_are_seeded_apart_every_episode_and_the_same_seed_repeats():
     ({"max_cycles": 0}, "BenchMARL task hmrcs/paper_sim: max_cycles: expected a positive "
                         "integer, got 0"),
     ({"human": 3}, "human: expected a human model name or null, got 3"),
+    ({"human": "dmm"}, "BenchMARL task hmrcs/paper_sim: human: unknown model 'dmm'"),
 ])
 def test_a_bad_task_config_is_named(config, message):
     with pytest.raises(ValueError) as err:
@@ -130,6 +131,8 @@ def test_experiment_defaults_are_table_1s_and_bad_arguments_are_named(tmp_path):
     assert config.lr == 1e-4 and config.hard_target_update_frequency == 50
     assert config.off_policy_memory_size == 5000 and config.exploration_eps_init == 0.8
     assert not config.soft_target_update and config.loggers == ["csv"]
+    config.loggers.append("tensorboard")
+    assert EXPERIMENT_DEFAULTS["loggers"] == ["csv"]  # a config's lists are its own
     assert model_config().num_cells == [128, 128]
     with pytest.raises(ValueError, match="unknown field.*max_iters"):
         experiment_config(max_iters=3)
