@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
+import numba
 import numpy as np
 
 from hmrcs_marl.human_models.base import (
@@ -28,7 +29,7 @@ from hmrcs_marl.human_models.base import (
 )
 
 __all__ = ["Trigger", "Control", "ComposedHuman", "TrapClearedHandBack", "unit",
-           "motion_direction"]
+           "motion_direction", "hand_over_status"]
 
 
 def unit(v: np.ndarray) -> np.ndarray:
@@ -146,13 +147,36 @@ class ComposedHuman(HumanModel):
         if hasattr(self.trigger, "remember_trap"):
             self.trigger.remember_trap(s, started)
         self.driving = self.driving | started
-        # a take-over lasts at least the step it starts in
-        self.driving = self.driving & ~(self.trigger.hand_back(s, self.driving) & ~started)
-        if self.driving.any():
+        handed_back = self.trigger.hand_back(s, self.driving)
+        # a take-over lasts at least the step it starts in: driving &= ~(handed_back &
+        # ~started); status HUMAN where driving, else DECIDING in distress, else IDLE (one
+        # compiled pass, hand_over_status)
+        status = np.empty(self.driving.shape, dtype=np.int8)  # [W, R]
+        if hand_over_status(self.driving, handed_back, started, s.in_distress, HUMAN, DECIDING,
+                            IDLE, status):
             ref_pos, ref_vel = self.control.reference(s, self.driving)
         else:
             ref_pos, ref_vel = np.zeros((2, *s.position.shape))
-        status = np.where(self.driving, HUMAN, np.where(s.in_distress, DECIDING, IDLE))
         info = getattr(self.trigger, "info", dict)()
-        return OperatorCommand(status=status.astype(np.int8), reference_position=ref_pos,
+        return OperatorCommand(status=status, reference_position=ref_pos,
                                reference_velocity=ref_vel, info=info)
+
+
+@numba.njit(cache=True, nogil=True)
+def hand_over_status(driving, handed_back, started, in_distress, human, deciding, idle,
+                     status):  # pragma: no cover - compiled (tested against numpy)
+    """:meth:`ComposedHuman.step`'s bookkeeping over ``[W, R]``, in place: ``driving &=
+    ~(handed_back & ~started)``, ``status = where(driving, human, where(in_distress,
+    deciding, idle))`` (int8); returns whether any robot is driven."""
+    n = driving.size
+    dr = driving.reshape(n)  # (written: the model's own C-contiguous array)
+    hb = np.ascontiguousarray(handed_back).reshape(n)
+    st = np.ascontiguousarray(started).reshape(n)
+    dis = np.ascontiguousarray(in_distress).reshape(n)
+    out = status.reshape(n)
+    any_driven = False
+    for i in range(n):
+        dr[i] = dr[i] and not (hb[i] and not st[i])
+        out[i] = human if dr[i] else (deciding if dis[i] else idle)
+        any_driven |= dr[i]
+    return any_driven

@@ -26,6 +26,7 @@ test checks both against 20 000 simulated decisions.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from hmrcs_marl.human_models.base import Situation
@@ -33,8 +34,8 @@ from hmrcs_marl.human_models.composed import ComposedHuman, TrapClearedHandBack
 from hmrcs_marl.human_models.scripted import DetourControl
 from hmrcs_marl.streams import WorldStreams
 
-__all__ = ["ddm_step", "simulate_decisions", "ddm_error_rate", "ddm_decision_time",
-           "DDMTrigger", "DDMHuman"]
+__all__ = ["ddm_step", "ddm_advance", "ddm_decide", "simulate_decisions", "ddm_error_rate",
+           "ddm_decision_time", "DDMTrigger", "DDMHuman"]
 
 
 def ddm_step(
@@ -56,6 +57,57 @@ def ddm_step(
     bridge_up = inside & (u_up < p_up)
     bridge_down = inside & ~bridge_up & (u_down < p_down)
     return x_next, up | bridge_up, down | bridge_down
+
+
+@numba.njit(cache=True, nogil=True)
+def ddm_advance(x, drift_gain, decision_information, baseline, noise, sqrt_dt, bound, dt, normal,
+                x_next, exponent):  # pragma: no cover - compiled (tested against ddm_step)
+    """:func:`ddm_step`'s arithmetic before its ``exp``, over ``[W, R]``: the drift ``A =
+    drift_gain · (decision_information − baseline)``, ``x_next = x + A dt + noise·√dt ·
+    normal[..., 0]`` and the bridges' exponents ``exponent [2, W, R]``: ``−2 max(±bound ∓ x,
+    0) max(±bound ∓ x_next, 0) / (noise² dt)`` (up, then down)."""
+    n = x.size
+    xs = np.ascontiguousarray(x).reshape(n)
+    di = np.ascontiguousarray(decision_information).reshape(n)
+    z = np.ascontiguousarray(normal).reshape(n, normal.shape[-1])
+    xn, e = x_next.reshape(n), exponent.reshape(2, n)
+    scale = noise * sqrt_dt
+    s2dt = noise * noise * dt
+    for i in range(n):
+        drift = drift_gain * (di[i] - baseline)
+        xn[i] = xs[i] + drift * dt + scale * z[i, 0]
+        e[0, i] = -2.0 * _max0(bound - xs[i]) * _max0(bound - xn[i]) / s2dt
+        e[1, i] = -2.0 * _max0(bound + xs[i]) * _max0(bound + xn[i]) / s2dt
+
+
+@numba.njit(cache=True, nogil=True)
+def ddm_decide(x, x_next, p, bound, uniform, in_distress, alive, driving, up,
+               evidence):  # pragma: no cover - compiled (tested against ddm_step)
+    """:func:`ddm_step`'s absorption after its ``exp`` (``p = exp(exponent) [2, W, R]``, the
+    uniforms ``uniform[..., 0]`` up, ``[..., 1]`` down), then :class:`DDMTrigger`'s rule:
+    ``up = (x_next ≥ bound | bridge up) & watching`` (watching: in distress, alive, not
+    driven) and ``evidence = where(watching & ~up & ~down, x_next, 0)``."""
+    n = x.size
+    xn, pf = x_next.reshape(n), p.reshape(2, n)
+    u = np.ascontiguousarray(uniform).reshape(n, uniform.shape[-1])
+    dis, al = np.ascontiguousarray(in_distress).reshape(n), np.ascontiguousarray(alive).reshape(n)
+    dr = np.ascontiguousarray(driving).reshape(n)
+    out_up, out_x = up.reshape(n), evidence.reshape(n)
+    for i in range(n):
+        hit_up, hit_down = xn[i] >= bound, xn[i] <= -bound
+        inside = not (hit_up or hit_down)
+        bridge_up = inside and u[i, 0] < pf[0, i]
+        bridge_down = inside and not bridge_up and u[i, 1] < pf[1, i]
+        watching = dis[i] and al[i] and not dr[i]
+        out_up[i] = (hit_up or bridge_up) and watching
+        down = hit_down or bridge_down
+        out_x[i] = xn[i] if watching and not out_up[i] and not down else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _max0(v):  # pragma: no cover - compiled
+    """numpy's ``maximum(v, 0.0)`` (NaN propagates)."""
+    return v if (v >= 0.0 or np.isnan(v)) else 0.0
 
 
 def ddm_error_rate(drift: float, noise: float, bound: float) -> float:
@@ -128,13 +180,19 @@ class DDMTrigger(TrapClearedHandBack):
 
     def take_over(self, s: Situation, driving: np.ndarray) -> np.ndarray:
         normal, uniform = self.streams.next()  # drawn every step: streams stay aligned
-        watching = s.in_distress & s.alive & ~driving
-        drift = self.drift_gain * (s.decision_information - self.baseline)
-        x, up, down = ddm_step(self.evidence, drift, self.noise, self.threshold, s.dt,
-                               normal[..., 0], uniform[..., 0], uniform[..., 1])
-        up &= watching
-        # evidence only accumulates while watching; −ξ (robot judged fine) and take-over reset it
-        self.evidence = np.where(watching & ~up & ~down, x, 0.0)
+        # ddm_step, then: take over at +ξ while watching (in distress, alive, not driven);
+        # evidence only accumulates while watching, −ξ (robot judged fine) and a take-over
+        # reset it. Two compiled passes around numpy's exp (the bridge probabilities: the
+        # same exp as ddm_step's, bit for bit).
+        shape = driving.shape
+        x = np.empty(shape)  # [W, R] x_{k+1}
+        exponent = np.empty((2, *shape))  # [2, W, R] of the up and down bridges
+        ddm_advance(self.evidence, self.drift_gain, s.decision_information, self.baseline,
+                    self.noise, np.sqrt(s.dt), self.threshold, s.dt, normal, x, exponent)
+        up, evidence = np.empty(shape, dtype=bool), np.empty(shape)
+        ddm_decide(self.evidence, x, np.exp(exponent), self.threshold, uniform, s.in_distress,
+                   s.alive, driving, up, evidence)
+        self.evidence = evidence
         return up
 
     def info(self) -> dict[str, np.ndarray]:

@@ -29,7 +29,8 @@ import numpy as np
 from hmrcs_marl.human_models.base import Situation
 from hmrcs_marl.human_models.composed import ComposedHuman, TrapClearedHandBack
 
-__all__ = ["ScriptedHuman", "DetourControl", "ReactionDelayTrigger", "detour_velocity"]
+__all__ = ["ScriptedHuman", "DetourControl", "ReactionDelayTrigger", "detour_velocity",
+           "reaction_delay_step"]
 
 
 def _check(owner: str, **params: float | None) -> None:
@@ -151,10 +152,32 @@ class ReactionDelayTrigger(TrapClearedHandBack):
         self._reset_hand_back_worlds(worlds)
 
     def take_over(self, s: Situation, driving: np.ndarray) -> np.ndarray:
-        above = s.in_distress & s.alive & (s.decision_information >= self.threshold)
-        self.above_steps = np.where(above & ~driving, self.above_steps + 1, 0)
-        held = (self.above_steps - 1) * s.dt  # seconds since it first went above (0 at first)
-        return ~driving & above & (held >= self.reaction_delay - 1e-9)
+        # one compiled pass (reaction_delay_step, below): above = in distress, alive and
+        # decision information ≥ ξ; above_steps counts the steps above while not driven (else
+        # 0); take over once (above_steps − 1)·Δt ≥ reaction_delay (0 s at the first step)
+        started = np.empty(driving.shape, dtype=bool)  # [W, R]
+        reaction_delay_step(s.in_distress, s.alive, s.decision_information, self.threshold,
+                            driving, s.dt, self.reaction_delay - 1e-9,
+                            self.above_steps, started)
+        return started
+
+
+@numba.njit(cache=True, nogil=True)
+def reaction_delay_step(in_distress, alive, decision_information, threshold, driving, dt,
+                        delay, above_steps,
+                        started):  # pragma: no cover - compiled (tested against numpy)
+    """:class:`ReactionDelayTrigger`'s step over ``[W, R]``, in place: ``above = in_distress &
+    alive & (decision_information ≥ threshold)``, ``above_steps = where(above & ~driving,
+    above_steps + 1, 0)``, ``started = ~driving & above & ((above_steps − 1)·dt ≥ delay)``."""
+    n = driving.size
+    dis, al = np.ascontiguousarray(in_distress).reshape(n), np.ascontiguousarray(alive).reshape(n)
+    di = np.ascontiguousarray(decision_information).reshape(n)
+    dr = np.ascontiguousarray(driving).reshape(n)
+    steps, out = above_steps.reshape(n), started.reshape(n)  # (written: C-contiguous)
+    for i in range(n):
+        above = dis[i] and al[i] and di[i] >= threshold
+        steps[i] = steps[i] + 1 if above and not dr[i] else 0
+        out[i] = not dr[i] and above and (steps[i] - 1) * dt >= delay
 
 
 class ScriptedHuman(ComposedHuman):

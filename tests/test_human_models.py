@@ -259,3 +259,74 @@ def test_fsa_with_ddm_human_takes_robot_1_over_at_both_traps():
         assert ep["total"]["interventions"] == 2, ep["seed"]
         assert ep["total"]["collisions"] == 0
         assert all(w > 0 for w in ep["waits"]["robot_1"])
+
+
+# ------------------------------------------------------------------ the compiled steps
+def _situation_arrays(rng, shape):
+    """Random [W, R] inputs of a trigger step, with every combination of flags present."""
+    flags = {k: rng.random(shape) < 0.6 for k in ("in_distress", "alive", "driving")}
+    return flags, rng.uniform(0.0, 6.0, shape)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_ddm_kernels_are_ddm_step_and_the_trigger_rule_bit_for_bit(seed):
+    from hmrcs_marl.human_models.ddm import ddm_advance, ddm_decide, ddm_step
+
+    rng = np.random.default_rng(seed)
+    shape, bound, noise, dt, gain, baseline = (4, 50), 1.5, 0.7, 0.05, 1.5, 2.5
+    flags, info = _situation_arrays(rng, shape)
+    x = rng.uniform(-2 * bound, 2 * bound, shape)  # some already beyond a bound
+    normal, uniform = rng.standard_normal((*shape, 1)), rng.random((*shape, 2))
+    # the reference: ddm_step, then DDMTrigger's rule in numpy
+    drift = gain * (info - baseline)
+    want_x, up, down = ddm_step(x, drift, noise, bound, dt, normal[..., 0], uniform[..., 0],
+                                uniform[..., 1])
+    watching = flags["in_distress"] & flags["alive"] & ~flags["driving"]
+    want_up = up & watching
+    want_evidence = np.where(watching & ~want_up & ~down, want_x, 0.0)
+    x_next, exponent = np.empty(shape), np.empty((2, *shape))
+    ddm_advance(x, gain, info, baseline, noise, np.sqrt(dt), bound, dt, normal, x_next, exponent)
+    got_up, got_evidence = np.empty(shape, dtype=bool), np.empty(shape)
+    ddm_decide(x, x_next, np.exp(exponent), bound, uniform, flags["in_distress"],
+               flags["alive"], flags["driving"], got_up, got_evidence)
+    assert x_next.tobytes() == want_x.tobytes()
+    assert np.array_equal(got_up, want_up) and want_up.any() and (up & ~watching).any()
+    assert got_evidence.tobytes() == want_evidence.tobytes()
+
+
+def test_the_reaction_delay_kernel_is_the_numpy_rule():
+    from hmrcs_marl.human_models.scripted import reaction_delay_step
+
+    rng = np.random.default_rng(0)
+    shape, threshold, dt, delay = (5, 40), 4.0, 0.05, 1.0
+    steps = np.zeros(shape, dtype=np.int64)
+    fired = 0
+    for _ in range(40):  # flags that mostly persist, so robots stay above ξ for a while
+        flags = {k: rng.random(shape) < p for k, p in (
+            ("in_distress", 0.97), ("alive", 0.99), ("driving", 0.02))}
+        info = rng.uniform(3.5, 6.0, shape)
+        above = flags["in_distress"] & flags["alive"] & (info >= threshold)
+        want_steps = np.where(above & ~flags["driving"], steps + 1, 0)
+        want = ~flags["driving"] & above & ((want_steps - 1) * dt >= delay - 1e-9)
+        got = np.empty(shape, dtype=bool)
+        reaction_delay_step(flags["in_distress"], flags["alive"], info, threshold,
+                            flags["driving"], dt, delay - 1e-9, steps, got)
+        assert np.array_equal(steps, want_steps) and np.array_equal(got, want)
+        fired += int(want.sum())
+    assert fired > 0  # (take-overs after the delay happened)
+
+
+def test_the_hand_over_kernel_is_the_numpy_rule():
+    from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE
+    from hmrcs_marl.human_models.composed import hand_over_status
+
+    rng = np.random.default_rng(1)
+    shape = (6, 30)
+    driving, handed, started, distress = (rng.random((4, *shape)) < 0.5)
+    want_driving = driving & ~(handed & ~started)
+    want = np.where(want_driving, HUMAN, np.where(distress, DECIDING, IDLE)).astype(np.int8)
+    status = np.empty(shape, dtype=np.int8)
+    assert hand_over_status(driving, handed, started, distress, HUMAN, DECIDING, IDLE, status)
+    assert np.array_equal(driving, want_driving) and np.array_equal(status, want)
+    none = np.zeros(shape, dtype=bool)
+    assert not hand_over_status(none, handed, started, distress, HUMAN, DECIDING, IDLE, status)
