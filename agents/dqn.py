@@ -8,8 +8,17 @@ network is built (and initialised) as a :class:`DuelingQNetwork` on an rsl_rl ``
 K networks' parameters are stacked (``torch.func.stack_module_state``: one ``[K, ...]`` tensor per
 parameter) and every layer of all K networks is one batched matmul (``torch.bmm``). These are the
 same kernels ``torch.vmap(functional_call)`` dispatches to — bit for bit the same numbers — without
-its per-call pytree and module-swapping overhead. One Adam (``foreach``; elementwise, so it is K
-independent Adams) updates the stacked tensors; gradients are clipped per agent.
+its per-call pytree and module-swapping overhead. One Adam (elementwise, so it is K independent
+Adams) updates the stacked tensors; gradients are clipped per agent.
+
+For these small networks a gradient step is mostly per-operation overhead, not arithmetic, so
+the learner trims overhead without touching a number: the backward pass of a ReLU network is
+written out (the formulas of the autograd nodes it replaces, on the same tensors in the same
+order: autograd's gradients bit for bit, no graph recorded; other activations use autograd),
+Adam is ``torch.optim.Adam``'s arithmetic without its bookkeeping (:class:`_Adam`), the layers'
+transposed views and the normaliser's scale are made once, not per call, and acting skips the
+forward pass when every agent explores. Tests pin each against the plain form, and the shipped
+checkpoint regenerates bit for bit.
 
 Dueling head. The paper writes ``q = V + A``. That sum is not identifiable (adding a constant to
 V and subtracting it from A gives the same q), so, as Wang et al. 2016 do, we subtract the mean
@@ -230,6 +239,52 @@ class _Stats:
     losses: list[float] = field(default_factory=list)
 
 
+class _Adam:
+    """``torch.optim.Adam(params, lr, foreach=True)``'s update, on gradients given to ``step``.
+
+    The same kernels in the same order with the same scalars (the bias corrections from the
+    step count), so the parameters come out the same bit for bit (tested against torch's
+    Adam). Left out is torch.optim's per-step bookkeeping (grouping tensors by device and
+    dtype, reading step tensors, hooks, profiler records), which for these small networks
+    costs as much as the arithmetic. The steps of one IEEE operation each (``v ← β₂ v``,
+    ``√v``, ``/ √(1 − β₂ᵗ)``, ``+ ε``) run once over all parameters' second moments, kept in one
+    flat buffer: the same per-element results in one call instead of one per tensor. The
+    fused ones (``lerp``, ``addcmul``, ``addcdiv``) stay per tensor: their vectorised and
+    scalar code paths may round differently, and which elements take which depends on the
+    tensor's size. Elementwise throughout: the stacked ``[K, ...]`` tensors get K independent
+    Adams."""
+
+    def __init__(self, params: list[torch.Tensor], lr: float,
+                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
+        self.params, self.lr, self.betas, self.eps = params, lr, betas, eps
+        self.exp_avgs = [torch.zeros_like(p, memory_format=torch.contiguous_format)
+                         for p in params]
+        sizes = [p.numel() for p in params]
+        self._exp_avg_sq = torch.zeros(sum(sizes))  # flat; exp_avg_sqs are views into it
+        self._denominator = torch.zeros(sum(sizes))
+        self.exp_avg_sqs = [v.view(p.shape) for v, p in zip(self._exp_avg_sq.split(sizes),
+                                                             params)]
+        self._denominators = [v.view(p.shape) for v, p in zip(self._denominator.split(sizes),
+                                                              params)]
+        self.steps = 0
+
+    @torch.no_grad()
+    def step(self, grads: list[torch.Tensor]) -> None:
+        """One Adam step of every parameter with its gradient (``grads`` in ``params`` order)."""
+        beta1, beta2 = self.betas
+        self.steps += 1
+        torch._foreach_lerp_(self.exp_avgs, grads, 1 - beta1)
+        self._exp_avg_sq.mul_(beta2)
+        torch._foreach_addcmul_(self.exp_avg_sqs, grads, grads, 1 - beta2)
+        bias_correction1 = 1 - beta1 ** float(self.steps)
+        bias_correction2 = 1 - beta2 ** float(self.steps)
+        torch.sqrt(self._exp_avg_sq, out=self._denominator)
+        self._denominator.div_(bias_correction2 ** 0.5)
+        self._denominator.add_(self.eps)
+        torch._foreach_addcdiv_(self.params, self.exp_avgs, self._denominators,
+                                (self.lr / bias_correction1) * -1)
+
+
 class DQNAgents:
     """K independent dueling DQN agents (one per robot), batched.
 
@@ -268,14 +323,22 @@ class DQNAgents:
             torch.manual_seed(int(init_seq.generate_state(1)[0]))
             nets = [DuelingQNetwork(obs_dim, num_actions, cfg.hidden_dims, cfg.activation)
                     for _ in range(num_agents)]
-        self._trunk_plan = _trunk_plan(nets[0])
+        # a ReLU as torch.relu (the kernel nn.ReLU calls, without a module call per layer)
+        self._trunk_plan = [(w, b, torch.relu if isinstance(a, nn.ReLU) else a)
+                            for w, b, a in _trunk_plan(nets[0])]
+        #: gradients by the written-out backward (ReLU trunks) rather than autograd: the same
+        #: numbers (see :meth:`_explicit_loss_and_gradients`); other activations use autograd
+        self._explicit_backward = all(a is None or a is torch.relu for *_, a in self._trunk_plan)
         params, _ = torch.func.stack_module_state(nets)
         self.params = {k: v.detach().clone().requires_grad_(True) for k, v in params.items()}
         self.target = {k: v.detach().clone() for k, v in self.params.items()}
         self.normalizer = EmpiricalNormalization((num_agents, obs_dim))
-        # foreach: the same elementwise updates as the default single-tensor Adam, in fewer calls
-        self.optimizer = torch.optim.Adam(self.params.values(), lr=cfg.learning_rate,
-                                          foreach=True)
+        self.optimizer = _Adam(list(self.params.values()), lr=cfg.learning_rate)
+        with torch.no_grad():  # views made once: the tensors are only ever updated in place
+            self._online_layers = self._layers(self.params)
+            self._target_layers = self._layers(self.target)
+        self._normalizer_cache: tuple[Any, ...] = (None,)  # see _normalizer_stats
+        self._mean_gradient: dict[tuple[int, int], torch.Tensor] = {}
         self.replay = PrioritizedReplay(num_agents, cfg.buffer_capacity, obs_dim, cfg.per_alpha,
                                         cfg.per_eps)
         self.epsilon = np.full(num_agents, cfg.epsilon_start)
@@ -314,33 +377,51 @@ class DQNAgents:
         return agents
 
     # ------------------------------------------------------------------ networks
-    def _q(self, params: dict[str, torch.Tensor], obs: torch.Tensor) -> torch.Tensor:
-        """Q values of every agent: ``obs [K, n, D]`` → ``[K, n, A]``.
+    def _layers(self, params: dict[str, torch.Tensor]) -> list[tuple[Any, ...]]:
+        """``(Wᵀ [K, in, out], b [K, 1, out], activation or None)`` of every trunk layer, then
+        ``(Wᵀ, b)`` of the value and of the advantage head: the views :meth:`_q` multiplies
+        with (made once per network for acting and targets, fresh under autograd)."""
+        layers: list[tuple[Any, ...]] = [(params[w].mT, params[b][:, None], act)
+                                         for w, b, act in self._trunk_plan]
+        for head in ("value", "advantage"):
+            layers.append((params[f"{head}.weight"].mT, params[f"{head}.bias"][:, None]))
+        return layers
+
+    def _q(self, layers: list[tuple[Any, ...]], obs: torch.Tensor) -> torch.Tensor:
+        """Q values of every agent: ``obs [K, n, D]`` → ``[K, n, A]`` (``layers`` from
+        :meth:`_layers`).
 
         Layer by layer ``x W_kᵀ + b_k`` for all K agents in one ``bmm`` — the same operations,
         in the same order, as ``vmap(functional_call(DuelingQNetwork))``."""
+        *trunk, (value_w, value_b), (adv_w, adv_b) = layers
         x = obs
-        for weight, bias, act in self._trunk_plan:
-            x = torch.bmm(x, params[weight].mT) + params[bias][:, None]
+        for weight, bias, act in trunk:
+            x = torch.bmm(x, weight) + bias
             if act is not None:
                 x = act(x)
-        v = torch.bmm(x, params["value.weight"].mT) + params["value.bias"][:, None]
-        a = torch.bmm(x, params["advantage.weight"].mT) + params["advantage.bias"][:, None]
+        v = torch.bmm(x, value_w) + value_b
+        a = torch.bmm(x, adv_w) + adv_b
         return v + a - a.mean(dim=-1, keepdim=True)
 
     def _normalizer_stats(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``mean [K, 1, D]`` and ``std + eps [K, 1, D]`` of the normaliser: ``(x − mean) / that``
-        is ``EmpiricalNormalization.forward`` for per-agent batches ``[K, n, D]``."""
+        """``mean [1, K, D]`` and ``std + eps [1, K, D]`` of the normaliser: ``(x − mean) /
+        that`` is ``EmpiricalNormalization.forward``. Kept until the statistics change (an
+        update or a load bumps their tensors' version): acting and learning between two
+        updates share it."""
         nz = self.normalizer
-        return nz._mean[0, :, None], nz._std[0, :, None] + nz.eps
+        key = (nz._mean._version, nz._std._version, nz._mean.data_ptr(), nz._std.data_ptr())
+        if self._normalizer_cache[0] != key:
+            with torch.no_grad():
+                self._normalizer_cache = (key, nz._mean, nz._std + nz.eps)
+        return self._normalizer_cache[1:]
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Greedy Q values ``[W, K, A]`` for normalized-on-the-fly observations ``[W, K, D]``."""
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
-        nz = self.normalizer
+        mean, scale = self._normalizer_stats()
         with torch.inference_mode(), _intra_op_threads(self.num_threads):
-            x = (x - nz._mean) / (nz._std + nz.eps)  # EmpiricalNormalization.forward, [W, K, D]
-            return self._q(self.params, x.transpose(0, 1)).transpose(0, 1).numpy()
+            x = (x - mean) / scale  # EmpiricalNormalization.forward, [W, K, D]
+            return self._q(self._online_layers, x.transpose(0, 1)).transpose(0, 1).numpy()
 
     # ------------------------------------------------------------------ acting
     def reset(self) -> None:
@@ -448,39 +529,111 @@ class DQNAgents:
         slots, weights, (o, a, r, o2, d) = self.replay.sample(cfg.batch_size, self.beta(),
                                                               self.replay_rng)
         mean, scale = self._normalizer_stats()
-        obs = (torch.as_tensor(o) - mean) / scale  # [K, n, D], normalised
-        nxt = (torch.as_tensor(o2) - mean) / scale
-        act = torch.as_tensor(a)
+        mean, scale = mean[0, :, None], scale[0, :, None]  # [K, 1, D] for [K, n, D] batches
         with torch.no_grad():
-            q_next_target = self._q(self.target, nxt)  # q̂(s', ·), [K, n, A]
+            obs = (torch.from_numpy(o) - mean) / scale  # [K, n, D], normalised
+            nxt = (torch.from_numpy(o2) - mean) / scale
+            q_next_target = self._q(self._target_layers, nxt)  # q̂(s', ·), [K, n, A]
             if cfg.double_dqn:
-                pick = self._q(self.params, nxt).argmax(-1, keepdim=True)
+                pick = self._q(self._online_layers, nxt).argmax(-1, keepdim=True)
                 best = q_next_target.gather(-1, pick)[..., 0]
             else:
                 best = q_next_target.max(-1).values
-            y = torch.as_tensor(r) + cfg.gamma * (1.0 - torch.as_tensor(d)) * best  # TD goal
-        q = self._q(self.params, obs).gather(-1, act[..., None])[..., 0]  # q(s, b), [K, n]
-        td = y - q
-        if self.replay.has_invalid:  # transitions that do not count: no loss, least priority
-            td = td * torch.as_tensor(self.replay.valid_of(slots))
-        loss_per_agent = (torch.as_tensor(weights) * td.pow(2)).mean(dim=1)  # eq 3, weighted
-        self.optimizer.zero_grad(set_to_none=True)
-        loss_per_agent.sum().backward()
-        self._clip_per_agent(cfg.grad_clip)
-        self.optimizer.step()
-        self.replay.update_priorities(slots, td.detach().numpy())
+            y = torch.from_numpy(r) + cfg.gamma * (1.0 - torch.from_numpy(d)) * best  # TD goal
+        # transitions that do not count: no loss, least priority
+        valid = (torch.from_numpy(self.replay.valid_of(slots)) if self.replay.has_invalid
+                 else None)
+        loss_and_gradients = (self._explicit_loss_and_gradients if self._explicit_backward
+                              else self._autograd_loss_and_gradients)
+        td, loss_per_agent, grads = loss_and_gradients(obs, torch.from_numpy(a), y,
+                                                       torch.from_numpy(weights), valid)
+        self._clip_per_agent(grads, cfg.grad_clip)
+        self.optimizer.step(grads)
+        self.replay.update_priorities(slots, td.numpy())
         self.stats.grad_steps += 1
         if self.stats.grad_steps % cfg.target_update_interval == 0:
             self.sync_target()
-        loss = float(loss_per_agent.mean().detach())
+        loss = float(loss_per_agent.mean())
         self.stats.losses.append(loss)
         return loss
 
-    def _clip_per_agent(self, max_norm: float) -> None:
+    def _autograd_loss_and_gradients(self, obs: torch.Tensor, act: torch.Tensor,
+                                     y: torch.Tensor, weights: torch.Tensor,
+                                     valid: torch.Tensor | None
+                                     ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+        """TD errors ``δ = y − q(s, b)`` ``[K, n]`` (× ``valid`` where given), the per-agent
+        loss ``mean_n w δ²`` (eq 3) ``[K]`` and its gradient (one tensor per parameter, in
+        ``params`` order), by autograd."""
+        q = self._q(self._layers(self.params), obs).gather(-1, act[..., None])[..., 0]
+        td = y - q
+        if valid is not None:
+            td = td * valid
+        loss_per_agent = (weights * td.pow(2)).mean(dim=1)
+        for p in self.params.values():
+            p.grad = None
+        loss_per_agent.sum().backward()
+        return td.detach(), loss_per_agent.detach(), [p.grad for p in self.params.values()]
+
+    def _explicit_loss_and_gradients(self, obs: torch.Tensor, act: torch.Tensor,
+                                     y: torch.Tensor, weights: torch.Tensor,
+                                     valid: torch.Tensor | None
+                                     ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+        """:meth:`_autograd_loss_and_gradients` for a ReLU trunk with its backward pass written
+        out: each line is the formula of the autograd node it replaces (named in the comment),
+        on the same tensors in the same order, so the gradients are autograd's bit for bit
+        (tested, and the shipped checkpoint regenerates) — without recording a graph and
+        running autograd's engine, which for these small networks cost more than the
+        arithmetic. Gradients come out contiguous, as ``.grad`` holds them."""
+        p = self.params
+        *trunk, (value_w, value_b), (adv_w, adv_b) = self._online_layers
+        with torch.no_grad():
+            xs = [obs]  # each layer's input, then the trunk's output h
+            for weight_t, bias, relu in trunk:
+                x = torch.bmm(xs[-1], weight_t) + bias
+                xs.append(x if relu is None else torch.relu(x))
+            h = xs.pop()
+            v = torch.bmm(h, value_w) + value_b
+            a = torch.bmm(h, adv_w) + adv_b
+            q = v + a - a.mean(dim=-1, keepdim=True)
+            index = act[..., None]
+            td = y - q.gather(-1, index)[..., 0]
+            if valid is not None:
+                td = td * valid
+            loss_per_agent = (weights * td.pow(2)).mean(dim=1)
+            k, n, num_actions = q.shape
+            # ∂(Σ_k loss_k) / ∂δ: SumBackward, MeanBackward (1/n), MulBackward (w), PowBackward
+            g = self._mean_gradient.get((k, n))
+            if g is None:
+                g = self._mean_gradient[k, n] = torch.ones(k).unsqueeze(1).expand(k, n) / n
+            g = g * weights
+            g = g * (2 * td)
+            if valid is not None:
+                g = g * valid  # MulBackward (valid)
+            # SubBackward (y − q: −g), SelectBackward + GatherBackward (into the taken order)
+            g_q = torch.zeros_like(q).scatter_add_(-1, index, (-g)[..., None])
+            # q = (v + a) − mean_b a: Sub/AddBackward (broadcast dims summed), MeanBackward
+            g_v = g_q.sum(-1, keepdim=True)
+            g_mean = (-g_q).sum(-1, keepdim=True)
+            g_a = g_q + g_mean.expand(k, n, num_actions) / num_actions
+            grads = {"value.weight": torch.bmm(h.mT, g_v).mT.contiguous(),  # BmmBackward
+                     "value.bias": g_v.sum(1, keepdim=True)[:, 0],  # AddBackward (broadcast)
+                     "advantage.weight": torch.bmm(h.mT, g_a).mT.contiguous(),
+                     "advantage.bias": g_a.sum(1, keepdim=True)[:, 0]}
+            g_x = torch.bmm(g_v, p["value.weight"]) + torch.bmm(g_a, p["advantage.weight"])
+            out = h
+            for i in range(len(self._trunk_plan) - 1, -1, -1):
+                weight, bias, relu = self._trunk_plan[i]
+                # ReluBackward: the gradient where the layer's output is > 0
+                g_z = g_x if relu is None else torch.ops.aten.threshold_backward(g_x, out, 0)
+                grads[weight] = torch.bmm(xs[i].mT, g_z).mT.contiguous()
+                grads[bias] = g_z.sum(1, keepdim=True)[:, 0]
+                if i > 0:  # the observations need no gradient
+                    g_x = torch.bmm(g_z, p[weight])
+                    out = xs[i]
+        return td, loss_per_agent, [grads[name] for name in p]
+
+    def _clip_per_agent(self, grads: list[torch.Tensor], max_norm: float) -> None:
         """Scale each agent's gradient (all its parameters together) to norm ≤ ``max_norm``."""
-        grads = [p.grad for p in self.params.values() if p.grad is not None]
-        if not grads:
-            return
         # Cheap exit: every agent's norm is at most the norm over all agents; below the
         # threshold (with a margin for rounding) every scale below would be exactly 1.
         total = float(torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads))))

@@ -288,6 +288,71 @@ def test_one_learn_step_equals_k_separate_rsl_rl_networks_with_their_own_adam():
                                        atol=1e-6, msg=f"agent {k} {n}")
 
 
+@pytest.mark.parametrize("shape", [(1, 4, 2, 64, (128, 128)), (3, 21, 3, 16, (32, 32)),
+                                   (2, 7, 4, 13, (16, 8, 8))])
+def test_the_written_out_backward_is_autograds_bit_for_bit(shape):
+    """ReLU trunks: the gradients (and TD errors, losses) of the written-out backward equal
+    autograd's exactly, layout included, with and without a validity mask."""
+    k, d, a, n, hidden = shape
+    agents = DQNAgents(d, a, k, DQNConfig(hidden_dims=hidden), seed=k)
+    assert agents._explicit_backward
+    rng = np.random.default_rng(0)
+    for trial in range(4):
+        obs = torch.as_tensor(rng.normal(size=(k, n, d)).astype(np.float32))
+        act = torch.as_tensor(rng.integers(0, a, (k, n)))
+        y = torch.as_tensor(rng.normal(size=(k, n)).astype(np.float32) * 3)
+        w = torch.as_tensor(rng.random((k, n)).astype(np.float32))
+        valid = (torch.as_tensor((rng.random((k, n)) < 0.7).astype(np.float32)) if trial % 2
+                 else None)
+        td, loss, grads = agents._autograd_loss_and_gradients(obs, act, y, w, valid)
+        td2, loss2, grads2 = agents._explicit_loss_and_gradients(obs, act, y, w, valid)
+        assert torch.equal(td, td2) and torch.equal(loss, loss2)
+        for name, g, g2 in zip(agents.params, grads, grads2):
+            assert torch.equal(g, g2) and g.stride() == g2.stride(), (shape, trial, name)
+            assert g.abs().sum() > 0, name  # every layer gets a gradient
+
+
+def test_other_activations_take_their_gradients_from_autograd():
+    """A non-ReLU trunk (ELU) has no written-out backward: autograd's gradients, those of K
+    separate networks."""
+    agents = DQNAgents(5, 3, 2, DQNConfig(hidden_dims=(16, 16), activation="elu"), seed=2)
+    assert not agents._explicit_backward
+    rng = np.random.default_rng(1)
+    obs = torch.as_tensor(rng.normal(size=(2, 8, 5)).astype(np.float32))
+    act = torch.as_tensor(rng.integers(0, 3, (2, 8)))
+    y = torch.as_tensor(rng.normal(size=(2, 8)).astype(np.float32))
+    w = torch.as_tensor(rng.random((2, 8)).astype(np.float32))
+    _, _, grads = agents._autograd_loss_and_gradients(obs, act, y, w, None)
+    for k in range(2):
+        net = DuelingQNetwork(5, 3, (16, 16), "elu")
+        net.load_state_dict({n: agents.params[n][k].detach() for n in agents.params})
+        q = net(obs[k]).gather(-1, act[k][:, None])[:, 0]
+        (w[k] * (y[k] - q).pow(2)).mean().backward()
+        for (name, p), g in zip(net.named_parameters(), grads):
+            torch.testing.assert_close(g[k], p.grad, rtol=1e-5, atol=1e-7, msg=name)
+
+
+def test_the_adam_step_is_torch_adams_bit_for_bit():
+    """_Adam (one flat buffer for the second moments) = torch.optim.Adam(foreach=True) on the
+    same gradients, over many steps, for tensor sizes with and without vector tails."""
+    from hmrcs_marl.agents.dqn import _Adam
+
+    gen = torch.Generator().manual_seed(0)
+    shapes = [(3, 128, 21), (3, 128), (3, 1, 128), (3, 1), (3, 3, 128), (3, 3), (1, 7, 5), (37,)]
+    ours = [torch.randn(s, generator=gen) for s in shapes]
+    theirs = [p.clone().requires_grad_(True) for p in ours]
+    adam = _Adam(ours, lr=3e-3)
+    reference = torch.optim.Adam(theirs, lr=3e-3, foreach=True)
+    for step in range(60):
+        grads = [torch.randn(s, generator=gen) * (step % 4) for s in shapes]  # some all-zero
+        for p, g in zip(theirs, grads):
+            p.grad = g.clone()
+        adam.step(grads)
+        reference.step()
+    for p, q in zip(ours, theirs):
+        assert torch.equal(p, q.detach()), p.shape
+
+
 def test_acting_and_learning_restore_the_callers_thread_count():
     agents = DQNAgents(2, 2, 2, DQNConfig(hidden_dims=(8, 8), learning_starts=4, batch_size=4))
     _fill(agents, np.random.default_rng(0), 8)
