@@ -403,3 +403,119 @@ def test_hold_anchor_and_reward_kernels_equal_numpy():
                            rows(out))
     want = -15.0 * np.tanh(error ** 2 * 0.05 - 0.1) + np.where(nearest < 1.0, -12.0, 0.0)
     np.testing.assert_allclose(out, want, rtol=0, atol=1e-12)  # (numpy may use its own tanh)
+
+
+def test_distress_and_apply_command_equal_the_numpy_engine_step():
+    """The engine's question and its reading of the answer, against the numpy steps they
+    replace (the engine's code before it was compiled)."""
+    from hmrcs_marl._kernels import apply_command, distress
+    from hmrcs_marl.human_models.base import HUMAN, MEMORY
+    from hmrcs_marl.metrics import DistressClock
+
+    rng = np.random.default_rng(12)
+    W, R, K, ht, kt = 40, 3, 3, 3, 4
+    help_mask = np.array([False, False, True])
+    actions = rng.integers(0, K, (W, R))
+    alive, near, under = (rng.random((W, R)) < p for p in (0.9, 0.5, 0.3))
+    info = rng.uniform(0.0, 4.0, (W, R))
+    want_help = help_mask[actions] & alive
+    want_distress = alive & (want_help | (info >= 2.0) & near | under)
+    help_requested, in_distress = np.empty((2, W, R), dtype=bool)
+    distress(actions, help_mask, alive, info, 2.0, near, under, help_requested, in_distress)
+    assert np.array_equal(help_requested, want_help) and np.array_equal(in_distress,
+                                                                         want_distress)
+    # the answer
+    status = rng.integers(0, 4, (W, R)).astype(np.int8)
+    prev_mode = rng.integers(-1, 5, (W, R))
+    time = np.arange(W) * 0.05
+    clock = DistressClock((W, R))
+    clock.since[:] = np.where(rng.random((W, R)) < 0.5, 0.01, np.nan)
+    failed = rng.random((W, R)) < 0.3
+    counters = [rng.integers(0, 5, (W, R)) for _ in range(4)]
+    waiting, last_wait = rng.random((W, R)), np.where(rng.random((W, R)) < 0.5, 1.0, np.nan)
+    # reference (numpy), on copies
+    human, memory = status == HUMAN, status == MEMORY
+    takes = (human | memory) & (want_distress | under) & alive
+    mode = np.where(takes & human, ht, np.where(takes & memory, kt, actions))
+    ref_clock = DistressClock((W, R))
+    ref_clock.since[:] = clock.since
+    wait = ref_clock.update(time[:, None], want_distress, takes, under)
+    started = takes & ~under
+    entered = mode != prev_mode
+    switched = entered & (prev_mode >= 0) & alive
+    want_counters = [counters[0] + switched, counters[1] + ((mode == ht) & entered),
+                     counters[2] + ((mode == kt) & entered), counters[3] + (failed & alive)]
+    want_waiting = waiting + np.where(started, wait, 0.0)
+    want_last = np.where(started, wait, last_wait)
+    want_status = (status * (takes | want_distress)).astype(np.int8)
+    out = {k: np.empty((W, R), dtype=bool) for k in ("takes", "started", "switched")}
+    got_mode, got_wait = np.empty((W, R), dtype=np.int64), np.empty((W, R))
+    got_status = np.empty((W, R), dtype=np.int8)
+    n = apply_command(status, HUMAN, MEMORY, actions, in_distress, under, alive, prev_mode,
+                      time, ht, kt, failed, clock.since, out["takes"], got_mode, got_wait,
+                      out["started"], out["switched"], got_status, *counters, waiting,
+                      last_wait)
+    assert n == started.sum() > 0
+    for got, want in ((out["takes"], takes), (got_mode, mode), (out["started"], started),
+                      (out["switched"], switched), (got_status, want_status),
+                      *zip(counters, want_counters)):
+        assert np.array_equal(got, want)
+    assert np.array_equal(got_wait, wait, equal_nan=True)
+    assert np.array_equal(clock.since, ref_clock.since, equal_nan=True)
+    assert waiting.tobytes() == want_waiting.tobytes()
+    assert np.array_equal(last_wait, want_last, equal_nan=True)
+    # a status out of range: refused before anything is written
+    before = [a.copy() for a in counters]
+    bad = status.copy()
+    bad[3, 1] = 7
+    assert apply_command(bad, HUMAN, MEMORY, actions, in_distress, under, alive, prev_mode,
+                         time, ht, kt, failed, clock.since, out["takes"], got_mode, got_wait,
+                         out["started"], out["switched"], got_status, *counters, waiting,
+                         last_wait) == -1
+    assert all(np.array_equal(a, b) for a, b in zip(counters, before))
+
+
+def test_after_step_and_collide_equal_numpy():
+    from hmrcs_marl._kernels import after_step, collide, update_counters
+
+    rng = np.random.default_rng(13)
+    W, R = 30, 3
+    was_alive, was_collided, collided = (rng.random((W, R)) < p for p in (0.9, 0.1, 0.3))
+    collided |= was_collided
+    mode, prev_mode = rng.integers(0, 5, (W, R)), rng.integers(-1, 5, (W, R))
+    d = rng.uniform(0.0, 3.0, (W, R))
+    d[0, 0] = np.nan
+    counter_min = rng.uniform(0.0, 3.0, (W, R))
+    counter_min[1, 1] = np.nan
+    want_min = np.minimum(counter_min, d)
+    error, position = rng.random((W, R)), rng.normal(0, 0.4, (W, R, 2))
+    target, time = np.zeros((R, 2)), np.arange(W) * 0.05
+    since = np.where(rng.random((W, R)) < 0.5, 0.01, np.nan)
+
+    def counters():
+        r = np.random.default_rng(3)
+        return [np.zeros((W, R), np.int64), r.random((W, R)), r.random((W, R)),
+                np.zeros((W, R), np.int64), np.full((W, R), np.nan), r.random((W, R))]
+
+    want = counters()
+    update_counters(was_alive.reshape(-1), collided.reshape(-1), error.reshape(-1),
+                    rows(position), target, time, since.reshape(-1),
+                    *(a.reshape(-1) for a in want))
+    got = counters()
+    crashed, prev_out = np.empty((W, R), dtype=bool), np.empty((W, R), dtype=np.int64)
+    after_step(was_alive, was_collided, collided, mode, prev_mode, crashed, prev_out, d,
+               counter_min, error, position, target, time, since, *got)
+    assert np.array_equal(crashed, collided & ~was_collided) and crashed.any()
+    assert np.array_equal(prev_out, np.where(was_alive, mode, prev_mode))
+    assert np.array_equal(counter_min, want_min, equal_nan=True)
+    assert np.isnan(counter_min[0, 0]) and np.isnan(counter_min[1, 1])
+    assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(got, want))
+    # collide: contact with an obstacle or another robot, for the robots alive; stop them
+    d_o, d_r = rng.uniform(0.0, 2.0, (2, W, R))
+    for terminate in (False, True):
+        c, a = was_collided.copy(), was_alive.copy()
+        want_c = c | (((d_o < 0.5) | (d_r < 0.4)) & a)
+        want_a = a & ~want_c if terminate else a
+        collide(d_o, d_r, 0.5, 0.4, terminate, c, a)
+        assert np.array_equal(c, want_c) and np.array_equal(a, want_a)
+        assert (want_c & ~was_collided).any()
