@@ -9,6 +9,8 @@ ray       ``hmrcs sweep run --backend ray``                ray
 video     ``--video`` (MP4 through ffmpeg; GIF)            imageio, imageio_ffmpeg
 rllib     RLlib's PettingZoo wrapper and PPO (recipe)      ray.rllib
 torchrl   TorchRL's ``PettingZooWrapper``                  torchrl
+benchmarl ``hmrcs_marl.envs.benchmarl`` (BenchMARL task)   torch, torchrl, benchmarl
+operate   ``hmrcs operate`` (the browser console)          aiohttp
 ========  ==============================================  ===================================
 """
 
@@ -22,7 +24,8 @@ __all__ = ["MissingExtraError", "require_extra", "install_line"]
 #: The display name of each optional module (the PyPI project a user recognises).
 _NAMES = {"torch": "PyTorch", "rsl_rl": "rsl-rl-lib", "tensorboard": "TensorBoard",
           "scipy": "SciPy", "rliable": "rliable", "pyarrow": "pyarrow", "ray": "Ray",
-          "imageio": "imageio", "imageio_ffmpeg": "imageio-ffmpeg"}
+          "imageio": "imageio", "imageio_ffmpeg": "imageio-ffmpeg", "torchrl": "TorchRL",
+          "benchmarl": "BenchMARL", "aiohttp": "aiohttp"}
 
 
 class MissingExtraError(ImportError):

@@ -185,7 +185,7 @@ def test_without_benchmarl_the_import_names_the_extra():
                          timeout=300)
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == ("MissingExtraError the BenchMARL task "
-                                  "(hmrcs_marl.envs.benchmarl) needs benchmarl: "
+                                  "(hmrcs_marl.envs.benchmarl) needs BenchMARL: "
                                   "pip install 'hmrcs-marl[benchmarl]'")
 
 
