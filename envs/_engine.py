@@ -32,7 +32,7 @@ from hmrcs_marl.envs._observations import (
     observation_bounds,
     observation_layout,
     observation_offsets,
-    write_observations,
+    observe,
 )
 from hmrcs_marl.human_models.base import (
     HUMAN,
@@ -85,6 +85,7 @@ class Engine:
         self._shape = (num_worlds, self.num_robots)  # [W, R]
         self._shape2 = (*self._shape, 2)  # [W, R, 2]
         self._alert_level = sc.decision.alert_level
+        self._horizon, self._sensor_range = sc.scenario.horizon, sc.sensing.sensor_range
         self._no_failure = np.zeros(0, dtype=bool)  # (no failed_reload in the answer)
 
     # ------------------------------------------------------------------ reset
@@ -269,19 +270,13 @@ class Engine:
         robots' distances are clipped at it, the mode is one-hot (none before the first
         step); position, potential and tracking error are clipped to the bounds
         (:func:`~hmrcs_marl.envs._observations.observation_bounds`)."""
-        w, sc = self.world, self.scenario
-        obs = np.empty((*w.alive.shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
-        WR = w.alive.size
-        # World.sense stores the [W, R, ·] geometry obstacle-major: these are [·, W·R] views
-        obstacle_distance = w.obstacle_distance.transpose(2, 0, 1).reshape(-1, WR)
-        visible = w.obstacle_visible.transpose(2, 0, 1).reshape(-1, WR)
-        robot_distance = w.robot_distance.transpose(2, 0, 1).reshape(-1, WR)
-        write_observations(w.est_position.reshape(WR, 2), w.potential.reshape(WR),
-                           obstacle_distance, visible, robot_distance,
-                           w.tracking_error.reshape(WR, 2),
-                           np.minimum(w.time / sc.scenario.horizon, 1.0),
-                           self.prev_mode.reshape(WR), sc.sensing.sensor_range,
-                           self.obs_offsets, self._clip_low, self._clip_high, obs)
+        w = self.world
+        obs = np.empty((*self._shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
+        # (World.sense keeps the [W, R, ·] geometry obstacle-major: the kernel reads its
+        # [·, W, R] buffers)
+        observe(w.est_position, w.potential, w._candidates[2], w._visible, w.tracking_error,
+                w.time, self._horizon, self.prev_mode, self._sensor_range, self.obs_offsets,
+                self._clip_low, self._clip_high, obs)
         return obs
 
     def nearest_detected_obstacle(self) -> np.ndarray:

@@ -31,7 +31,7 @@ import numpy as np
 from hmrcs_marl.config import Scenario
 
 __all__ = ["observation_layout", "observation_bounds", "observation_offsets",
-           "write_observations", "OBSERVATION_BLOCKS", "DISTANCE_FLOOR"]
+           "write_observations", "observe", "OBSERVATION_BLOCKS", "DISTANCE_FLOOR"]
 
 #: The observation blocks, in order (:func:`observation_layout` gives their sizes).
 OBSERVATION_BLOCKS = ("position", "potential", "obstacle_distance", "tracking_error", "time",
@@ -182,3 +182,25 @@ def write_observations(position, potential, obstacle_distance, visible, robot_di
                     i = w * R + r
                     rows[i, r0 + (j if j < r else j - 1)] = min(robot_distance[j, i],
                                                                 sensor_range)
+
+
+@_jit
+def observe(est_position, potential, candidate_distance, visible, tracking_error, time, horizon,
+            prev_mode, sensor_range, offsets, low, high,
+            obs):  # pragma: no cover - compiled (write_observations is tested against numpy)
+    """:func:`write_observations` from the world's own arrays, in one call: p̂
+    ``est_position``, ``tracking_error [W, R, 2]``, ``potential``, ``prev_mode [W, R]``, the
+    ``candidate_distance [O + R, W, R]`` buffer of :meth:`hmrcs_marl.world.World.sense`
+    (obstacles, then robots), ``visible [O, W, R]`` and the time fraction ``min(time [W] /
+    horizon, 1)``."""
+    W, R = prev_mode.shape
+    WR, O = W * R, visible.shape[0]
+    cd = candidate_distance.reshape(candidate_distance.shape[0], WR)
+    time_fraction = np.empty(W)
+    for w in range(W):
+        f = time[w] / horizon
+        time_fraction[w] = f if f <= 1.0 else 1.0  # (numpy's minimum: f is never NaN)
+    write_observations(np.ascontiguousarray(est_position).reshape(WR, 2),
+                       potential.reshape(WR), cd[:O], visible.reshape(O, WR), cd[O:],
+                       tracking_error.reshape(WR, 2), time_fraction, prev_mode.reshape(WR),
+                       sensor_range, offsets, low, high, obs)

@@ -41,7 +41,8 @@ from hmrcs_marl.nsbc import DAMPING, EPS, RANK_TOL
 __all__ = ["rows", "motion_reference", "sense_geometry", "obstacle_rows", "fuse_rows_then_2d",
            "task_velocity_2d", "integrate", "update_counters",
            "latch_hold_anchor",
-           "tracking_safety_reward", "fused_velocity", "sense_world", "collide", "distress",
+           "tracking_safety_reward", "fused_velocity", "advance", "sense_world", "collide",
+           "distress",
            "apply_command", "after_step"]
 
 _jit = numba.njit(cache=True, nogil=True)
@@ -456,6 +457,29 @@ def fused_velocity(mode, mode_first_2d, mode_leads_2d, desired_velocity, trackin
                           robot_activation_radius, candidate_d_safe, obstacle_gain, row_x, row_y,
                           vel_x, vel_y)
     fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, count > 0, has_2d, vf)
+
+
+@_jit
+def advance(mode, previous_mode, hold_modes, mode_first_2d, mode_leads_2d, desired_velocity,
+            tracking_error, est_position, hold_anchor, ref_pos, ref_vel, motion_gain, hold_gain,
+            human_gain, memory_gain, cx, cy, cd, detected, candidates, activation_radius,
+            robot_activation_radius, candidate_d_safe, obstacle_gain, max_rows, alive,
+            disturbance, max_speed, alpha, dt, velocity, position, fused,
+            new_position):  # pragma: no cover - compiled (its parts are tested vs numpy)
+    """The motion of one step (:meth:`hmrcs_marl.world.World.step`), ``[W, R, ...]``:
+    :func:`latch_hold_anchor` (``mode`` against ``previous_mode``), the composite velocity
+    ``fused`` of :func:`fused_velocity`, then :func:`integrate` (``velocity`` in place,
+    ``new_position``; ``disturbance [W, R, 2]`` or empty)."""
+    WR = mode.size
+    latch_hold_anchor(hold_modes, mode.reshape(WR), previous_mode.reshape(WR),
+                      _flat(est_position), hold_anchor.reshape(WR, 2))
+    fused_velocity(mode, mode_first_2d, mode_leads_2d, desired_velocity, tracking_error,
+                   est_position, hold_anchor, ref_pos, ref_vel, motion_gain, hold_gain,
+                   human_gain, memory_gain, cx, cy, cd, detected, candidates, activation_radius,
+                   robot_activation_radius, candidate_d_safe, obstacle_gain, max_rows, fused)
+    integrate(fused.reshape(WR, 2), alive.reshape(WR),
+              np.ascontiguousarray(disturbance).reshape(disturbance.size // 2, 2), max_speed,
+              alpha, dt, velocity.reshape(WR, 2), _flat(position), new_position.reshape(WR, 2))
 
 
 @_jit

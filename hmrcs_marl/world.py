@@ -35,10 +35,9 @@ from typing import Any
 import numpy as np
 
 from hmrcs_marl._kernels import (
+    advance,
     collide,
     fused_velocity,
-    integrate,
-    latch_hold_anchor,
     rows,
     sense_world,
     tracking_safety_reward,
@@ -268,7 +267,7 @@ class World:
                     self.near_obstacle, self._row_candidates, nearest_robot,
                     self.desired_position, self.desired_velocity, self.tracking_error,
                     self.decision_information, self.true_tracking_error)
-        self._candidates = cx, cy, cd
+        self._candidates, self._visible = (cx, cy, cd), visible
         self.obstacle_distance = cd[:O].transpose(1, 2, 0)  # [W, R, O] (estimated)
         self.robot_distance = rd = cd[O:].transpose(1, 2, 0)  # [W, R, R], inf on the diagonal
         self.true_obstacle_distance = true_d[:O].transpose(1, 2, 0)  # [W, R, O]
@@ -324,22 +323,27 @@ class World:
             mode: ``[W, R]`` index into ``scenario.mode_names`` per robot.
             ref_pos, ref_vel: ``[W, R, 2]`` the operator's reference (human / memory task).
         """
-        sc = self.scenario
+        sc, g = self.scenario, self.scenario.gains
         mode = np.ascontiguousarray(mode, dtype=np.int64)
-        # robots entering a hold mode keep the position it began at
-        latch_hold_anchor(self.hold_modes, mode.reshape(-1), self.mode.reshape(-1),
-                          self.est_position.reshape(-1, 2), rows(self.hold_anchor))
-        self.mode = mode
-        self.fused_velocity = v_d = np.empty(self.est_position.shape)  # [W, R, 2]
-        self._fused_velocity(mode, ref_pos, ref_vel, v_d)
         normal, uniform = self._noise.next() if self._n_normal else (None, None)
         disturbance = (sc.dynamics.disturbance_std * normal[..., -2:]
                        if sc.dynamics.disturbance_std > 0 else self._no_disturbance)
-        # speed saturation, the first-order speed loop (the on-board PID), p += (v + w) Δt
+        # One compiled pass (hmrcs_marl._kernels.advance): robots entering a hold mode keep
+        # the position it began at; the NSBC composite velocity (see fused_reference); speed
+        # saturation, the first-order speed loop (the on-board PID), p += (v + w) Δt.
+        self.fused_velocity = v_d = np.empty(self.est_position.shape)  # [W, R, 2]
         position = np.empty(self.position.shape)  # [W, R, 2]
-        integrate(v_d.reshape(-1, 2), self.alive.reshape(-1), disturbance.reshape(-1, 2),
-                  sc.dynamics.max_speed, self.speed_alpha, self.dt, rows(self.velocity),
-                  self.position.reshape(-1, 2), rows(position))
+        cx, cy, cd = self._candidates  # [C, W, R] (see sense)
+        advance(mode, self.mode, self.hold_modes, self.mode_first_2d, self.mode_leads_2d,
+                self.desired_velocity, self.tracking_error, self.est_position, self.hold_anchor,
+                np.ascontiguousarray(ref_pos, dtype=float),
+                np.ascontiguousarray(ref_vel, dtype=float), g.motion, g.hold, g.human,
+                g.memory, cx, cy, cd, self._detected, self._row_candidates,
+                sc.safety.activation_radius, sc.safety.robot_activation_radius,
+                self._cand_safe, g.obstacle, self._max_rows, self.alive, disturbance,
+                sc.dynamics.max_speed, self.speed_alpha, self.dt, self.velocity, self.position,
+                v_d, position)
+        self.mode = mode
         self.position = position
         self.step_count += 1
         if sc.uwb.enabled:
