@@ -239,6 +239,32 @@ class _Stats:
     losses: list[float] = field(default_factory=list)
 
 
+def _update_normalizer(nz: EmpiricalNormalization, x: torch.Tensor) -> None:
+    """``nz.update(x)`` for a batch ``x [n, K, D]``: rsl_rl's running mean and variance update
+    with its elementwise steps done in numpy on views of the normaliser's buffers — the same
+    float32 operations in the same order, so the same values bit for bit (tested against
+    rsl_rl's), at a fraction of the cost of a dozen torch calls on tiny tensors. The batch's
+    mean and variance still come from torch (its reductions), the square root writes the
+    ``_std`` buffer through torch (so its version moves, as the cached scale expects).
+    Anything but a plain training normaliser (``until``, eval mode, torch.distributed) goes to
+    ``nz.update``."""
+    if (not nz.training or nz.until is not None
+            or (torch.distributed.is_available() and torch.distributed.is_initialized())):
+        nz.update(x)
+        return
+    n = x.shape[0]
+    var_x = torch.var(x, dim=0, unbiased=False, keepdim=True).numpy()
+    mean_x = torch.mean(x, dim=0, keepdim=True).numpy()
+    count = nz.count.numpy()  # 0-d views: written in place
+    count += n
+    rate = np.float32(n) / np.float32(count)  # rsl_rl: count_x / count, int64 → float32
+    mean, var = nz._mean.numpy(), nz._var.numpy()
+    delta_mean = mean_x - mean
+    mean += rate * delta_mean
+    var += rate * (var_x - var + delta_mean * (mean_x - mean))
+    torch.sqrt(nz._var, out=nz._std)
+
+
 class _Adam:
     """``torch.optim.Adam(params, lr, foreach=True)``'s update, on gradients given to ``step``.
 
@@ -510,7 +536,7 @@ class DQNAgents:
         transition, once sampled, adds nothing to the loss and gets the smallest priority."""
         self.replay.add(obs, action, reward, next_obs, done, valid)
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
-        self.normalizer.update(x[None] if x.dim() == 2 else x.transpose(0, 1))  # [n, K, D]
+        _update_normalizer(self.normalizer, x[None] if x.dim() == 2 else x.transpose(0, 1))
 
     def beta(self) -> float:
         cfg = self.config

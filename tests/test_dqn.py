@@ -332,6 +332,51 @@ def test_other_activations_take_their_gradients_from_autograd():
             torch.testing.assert_close(g[k], p.grad, rtol=1e-5, atol=1e-7, msg=name)
 
 
+def test_the_normaliser_update_is_rsl_rls_bit_for_bit():
+    """_update_normalizer (numpy on the buffers) = EmpiricalNormalization.update, every buffer
+    exactly, for one and for many rows per update, signed zeros and large values included."""
+    from rsl_rl.modules import EmpiricalNormalization
+
+    from hmrcs_marl.agents.dqn import _update_normalizer
+
+    ours, theirs = EmpiricalNormalization((3, 5)), EmpiricalNormalization((3, 5))
+    rng = np.random.default_rng(0)
+    for step in range(40):
+        x = rng.normal(size=(1 if step % 3 else 16, 3, 5)).astype(np.float32)
+        x *= 10.0 ** rng.integers(-3, 4, size=x.shape)
+        x[..., 0] = -0.0 if step < 5 else x[..., 0]
+        _update_normalizer(ours, torch.as_tensor(x))
+        theirs.update(torch.as_tensor(x))
+        for name, tensor in theirs.state_dict().items():
+            assert torch.equal(ours.state_dict()[name], tensor), (step, name)
+            assert not tensor.is_floating_point() or (torch.signbit(ours.state_dict()[name])
+                                                      == torch.signbit(tensor)).all()
+
+
+def test_q_values_follow_every_normaliser_change():
+    """The normaliser's scale is cached between changes: each update (and a loaded state)
+    shows in the next Q values."""
+    agents = DQNAgents(4, 2, 2, DQNConfig(hidden_dims=(8, 8)), seed=0)
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(3, 2, 4)).astype(np.float32)
+
+    def oracle():
+        nz = agents.normalizer
+        x = (torch.as_tensor(obs) - nz._mean) / (nz._std + nz.eps)
+        return agents._q(agents._online_layers, x.transpose(0, 1)).transpose(0, 1).detach()
+
+    seen = []
+    for _ in range(3):
+        o = rng.normal(size=(2, 5, 4)).astype(np.float32) * 3
+        agents.observe(o, np.zeros((2, 5), int), np.zeros((2, 5)), o, np.zeros((2, 5)))
+        seen.append(agents.q_values(obs))
+        np.testing.assert_array_equal(seen[-1], oracle().numpy())
+    assert not np.array_equal(seen[0], seen[1])
+    other = DQNAgents(4, 2, 2, DQNConfig(hidden_dims=(8, 8)), seed=0)
+    agents.normalizer.load_state_dict(other.normalizer.state_dict())
+    np.testing.assert_array_equal(agents.q_values(obs), oracle().numpy())
+
+
 def test_the_adam_step_is_torch_adams_bit_for_bit():
     """_Adam (one flat buffer for the second moments) = torch.optim.Adam(foreach=True) on the
     same gradients, over many steps, for tensor sizes with and without vector tails."""
