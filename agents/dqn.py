@@ -364,6 +364,11 @@ class DQNAgents:
             self._online_layers = self._layers(self.params)
             self._target_layers = self._layers(self.target)
         self._normalizer_cache: tuple[Any, ...] = (None,)  # see _normalizer_stats
+        # the written-out backward's gradients: views into one flat buffer (one norm for the clip)
+        sizes = [p.numel() for p in self.params.values()]
+        self._grad_flat = torch.zeros(sum(sizes))
+        self._grads = {name: g.view(p.shape) for (name, p), g in
+                       zip(self.params.items(), self._grad_flat.split(sizes))}
         self._mean_gradient: dict[tuple[int, int], torch.Tensor] = {}
         self.replay = PrioritizedReplay(num_agents, cfg.buffer_capacity, obs_dim, cfg.per_alpha,
                                         cfg.per_eps)
@@ -438,8 +443,11 @@ class DQNAgents:
         key = (nz._mean._version, nz._std._version, nz._mean.data_ptr(), nz._std.data_ptr())
         if self._normalizer_cache[0] != key:
             with torch.no_grad():
-                self._normalizer_cache = (key, nz._mean, nz._std + nz.eps)
-        return self._normalizer_cache[1:]
+                scale = nz._std + nz.eps
+                # and their [K, 1, D] views for per-agent batches [K, n, D]
+                self._normalizer_cache = (key, nz._mean, scale, nz._mean[0, :, None],
+                                          scale[0, :, None])
+        return self._normalizer_cache[1:3]
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Greedy Q values ``[W, K, A]`` for normalized-on-the-fly observations ``[W, K, D]``."""
@@ -554,8 +562,8 @@ class DQNAgents:
         cfg = self.config
         slots, weights, (o, a, r, o2, d) = self.replay.sample(cfg.batch_size, self.beta(),
                                                               self.replay_rng)
-        mean, scale = self._normalizer_stats()
-        mean, scale = mean[0, :, None], scale[0, :, None]  # [K, 1, D] for [K, n, D] batches
+        self._normalizer_stats()
+        mean, scale = self._normalizer_cache[3:]  # [K, 1, D] for [K, n, D] batches
         with torch.no_grad():
             obs = (torch.from_numpy(o) - mean) / scale  # [K, n, D], normalised
             nxt = (torch.from_numpy(o2) - mean) / scale
@@ -573,7 +581,8 @@ class DQNAgents:
                               else self._autograd_loss_and_gradients)
         td, loss_per_agent, grads = loss_and_gradients(obs, torch.from_numpy(a), y,
                                                        torch.from_numpy(weights), valid)
-        self._clip_per_agent(grads, cfg.grad_clip)
+        self._clip_per_agent(grads, cfg.grad_clip,
+                             self._grad_flat if self._explicit_backward else None)
         self.optimizer.step(grads)
         self.replay.update_priorities(slots, td.numpy())
         self.stats.grad_steps += 1
@@ -609,7 +618,8 @@ class DQNAgents:
         on the same tensors in the same order, so the gradients are autograd's bit for bit
         (tested, and the shipped checkpoint regenerates) — without recording a graph and
         running autograd's engine, which for these small networks cost more than the
-        arithmetic. Gradients come out contiguous, as ``.grad`` holds them."""
+        arithmetic. Gradients come out contiguous, as ``.grad`` holds them, in views of one
+        buffer overwritten by the next call."""
         p = self.params
         *trunk, (value_w, value_b), (adv_w, adv_b) = self._online_layers
         with torch.no_grad():
@@ -640,29 +650,34 @@ class DQNAgents:
             # q = (v + a) − mean_b a: Sub/AddBackward (broadcast dims summed), MeanBackward
             g_v = g_q.sum(-1, keepdim=True)
             g_mean = (-g_q).sum(-1, keepdim=True)
-            g_a = g_q + g_mean.expand(k, n, num_actions) / num_actions
-            grads = {"value.weight": torch.bmm(h.mT, g_v).mT.contiguous(),  # BmmBackward
-                     "value.bias": g_v.sum(1, keepdim=True)[:, 0],  # AddBackward (broadcast)
-                     "advantage.weight": torch.bmm(h.mT, g_a).mT.contiguous(),
-                     "advantage.bias": g_a.sum(1, keepdim=True)[:, 0]}
+            g_a = g_q + g_mean / num_actions  # (broadcast: the expanded gradient's values)
+            grads = self._grads  # written in place, contiguous (as .grad would hold them)
+            grads["value.weight"].copy_(torch.bmm(h.mT, g_v).mT)  # BmmBackward
+            torch.sum(g_v, 1, out=grads["value.bias"])  # AddBackward (broadcast dims summed)
+            grads["advantage.weight"].copy_(torch.bmm(h.mT, g_a).mT)
+            torch.sum(g_a, 1, out=grads["advantage.bias"])
             g_x = torch.bmm(g_v, p["value.weight"]) + torch.bmm(g_a, p["advantage.weight"])
             out = h
             for i in range(len(self._trunk_plan) - 1, -1, -1):
                 weight, bias, relu = self._trunk_plan[i]
                 # ReluBackward: the gradient where the layer's output is > 0
                 g_z = g_x if relu is None else torch.ops.aten.threshold_backward(g_x, out, 0)
-                grads[weight] = torch.bmm(xs[i].mT, g_z).mT.contiguous()
-                grads[bias] = g_z.sum(1, keepdim=True)[:, 0]
+                grads[weight].copy_(torch.bmm(xs[i].mT, g_z).mT)
+                torch.sum(g_z, 1, out=grads[bias])
                 if i > 0:  # the observations need no gradient
                     g_x = torch.bmm(g_z, p[weight])
                     out = xs[i]
         return td, loss_per_agent, [grads[name] for name in p]
 
-    def _clip_per_agent(self, grads: list[torch.Tensor], max_norm: float) -> None:
-        """Scale each agent's gradient (all its parameters together) to norm ≤ ``max_norm``."""
+    def _clip_per_agent(self, grads: list[torch.Tensor], max_norm: float,
+                        flat: torch.Tensor | None = None) -> None:
+        """Scale each agent's gradient (all its parameters together) to norm ≤ ``max_norm``
+        (``flat``: one tensor the ``grads`` are views of, for the norm over all agents)."""
         # Cheap exit: every agent's norm is at most the norm over all agents; below the
-        # threshold (with a margin for rounding) every scale below would be exactly 1.
-        total = float(torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads))))
+        # threshold (with a margin for rounding) every scale below would be exactly 1. That
+        # norm only decides whether to look closer, so its rounding changes no result.
+        total = float(torch.linalg.vector_norm(flat) if flat is not None else
+                      torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads))))
         if total * (1 + 1e-4) + 1e-6 < max_norm:
             return
         sq = sum(g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads)  # [K]

@@ -292,7 +292,8 @@ def test_one_learn_step_equals_k_separate_rsl_rl_networks_with_their_own_adam():
                                    (2, 7, 4, 13, (16, 8, 8))])
 def test_the_written_out_backward_is_autograds_bit_for_bit(shape):
     """ReLU trunks: the gradients (and TD errors, losses) of the written-out backward equal
-    autograd's exactly, layout included, with and without a validity mask."""
+    autograd's exactly, signed zeros and contiguity included, with and without a validity
+    mask."""
     k, d, a, n, hidden = shape
     agents = DQNAgents(d, a, k, DQNConfig(hidden_dims=hidden), seed=k)
     assert agents._explicit_backward
@@ -308,7 +309,9 @@ def test_the_written_out_backward_is_autograds_bit_for_bit(shape):
         td2, loss2, grads2 = agents._explicit_loss_and_gradients(obs, act, y, w, valid)
         assert torch.equal(td, td2) and torch.equal(loss, loss2)
         for name, g, g2 in zip(agents.params, grads, grads2):
-            assert torch.equal(g, g2) and g.stride() == g2.stride(), (shape, trial, name)
+            assert torch.equal(g, g2), (shape, trial, name)
+            assert torch.equal(torch.signbit(g), torch.signbit(g2)), name  # zeros' signs too
+            assert g.is_contiguous() and g2.is_contiguous(), name  # as Adam reads them
             assert g.abs().sum() > 0, name  # every layer gets a gradient
 
 
