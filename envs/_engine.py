@@ -166,7 +166,8 @@ class Engine:
         shape, shape2 = self._shape, self._shape2
         for field, want in (("status", shape), ("reference_position", shape2),
                             ("reference_velocity", shape2)):
-            got = np.shape(getattr(cmd, field))
+            arr = getattr(cmd, field)
+            got = arr.shape if isinstance(arr, np.ndarray) else np.shape(arr)
             if got != want:
                 raise ValueError(f"operator {self._operator_name()!r}: {field} has shape "
                                  f"{got}, expected {want}")

@@ -38,7 +38,6 @@ from hmrcs_marl._kernels import (
     advance,
     collide,
     fused_velocity,
-    rows,
     sense_world,
     tracking_safety_reward,
 )
@@ -143,6 +142,8 @@ class World:
                                           np.full(R, sc.safety.robot_d_safe)])
         self._max_rows = min(sc.safety.max_obstacle_rows, O + R)  # k rows at most
         self._exact = not sc.uwb.enabled
+        self._reward_params = (sc.reward.tracking_scale, sc.reward.k_r, sc.safety.d_safe,
+                               sc.reward.safety_penalty)  # eq 24-26
         self._horizon = sc.scenario.horizon
         self._sense_params = (sc.sensing.sensor_range, sc.potential.gain,
                               sc.potential.influence_radius, sc.safety.activation_radius,
@@ -364,11 +365,9 @@ class World:
     # ------------------------------------------------------------------ reward
     def reward(self) -> np.ndarray:
         """Eq 24-26 per robot ``[W, R]``: ``−15 tanh(eᵀe Δt − k_r) − 12·[inside d_safe]``."""
-        rw = self.scenario.reward
         out = np.empty(self.alive.shape)  # [W, R], one compiled pass (hmrcs_marl._kernels)
         tracking_safety_reward(self.true_tracking_error.reshape(-1),
                                self.min_obstacle_distance.reshape(-1), self.dt,
-                               rw.tracking_scale, rw.k_r, self.scenario.safety.d_safe,
-                               rw.safety_penalty, rows(out))
+                               *self._reward_params, out.reshape(-1))
         return out
 
