@@ -316,23 +316,23 @@ class HMRCSParallelEnv(ParallelEnv):
     def _infos(self, agents: list[str] | None = None) -> dict[str, dict]:
         eng, w = self.engine, self.engine.world
         c = eng.counters
-        # each [R] array read once into Python numbers (tolist: the same int, float and bool
-        # values as int(), float() and bool() of its elements), the [R, 2] ones copied once
-        # (each agent's value is its row of the copy)
-        mode = eng.prev_mode[0].tolist()  # index into scenario.mode_names, -1: none
-        position, estimated, desired, error = (a[0].copy() for a in (
-            w.position, w.est_position, w.desired_position, w.tracking_error))  # [R, 2]
-        decision = w.decision_information[0].tolist()
-        min_distance = w.min_obstacle_distance[0].tolist()
-        nearest = eng.nearest_detected_obstacle()[0].tolist()
-        help_requested, in_distress = eng.help_requested[0].tolist(), eng.in_distress[0].tolist()
-        status = eng.status[0].tolist()  # index into STATUS_NAMES
-        interventions, reloads = c.interventions[0].tolist(), c.reloads[0].tolist()
-        failed_reloads, switches = c.failed_reloads[0].tolist(), c.switches[0].tolist()
-        takeover_waiting, unanswered = (c.takeover_waiting_s[0].tolist(),
-                                        c.unanswered_distress_s[0].tolist())
-        last_wait = [_no_wait_yet(x) for x in eng.last_wait[0].tolist()]
-        collided = w.collided[0].tolist()
+        # each [1, R] array read once into Python numbers (tolist: the same int, float and
+        # bool values as int(), float() and bool() of its elements; [0]: the one world), the
+        # [1, R, 2] ones copied once (each agent's value is its row of the copy)
+        mode = eng.prev_mode.tolist()[0]  # index into scenario.mode_names, -1: none
+        position, estimated, desired, error = (list(a[0].copy()) for a in (
+            w.position, w.est_position, w.desired_position, w.tracking_error))  # R rows [2]
+        decision = w.decision_information.tolist()[0]
+        min_distance = w.min_obstacle_distance.tolist()[0]
+        nearest = w.nearest_detected_distance.tolist()[0]  # (nearest_detected_obstacle())
+        help_requested, in_distress = eng.help_requested.tolist()[0], eng.in_distress.tolist()[0]
+        status = eng.status.tolist()[0]  # index into STATUS_NAMES
+        interventions, reloads = c.interventions.tolist()[0], c.reloads.tolist()[0]
+        failed_reloads, switches = c.failed_reloads.tolist()[0], c.switches.tolist()[0]
+        takeover_waiting, unanswered = (c.takeover_waiting_s.tolist()[0],
+                                        c.unanswered_distress_s.tolist()[0])
+        last_wait = [_no_wait_yet(x) for x in eng.last_wait.tolist()[0]]
+        collided = w.collided.tolist()[0]
         extra = [(key, np.asarray(arr)[0].tolist()) for key, arr in eng.command_info.items()]
         out = {}
         index = self._index
