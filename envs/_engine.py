@@ -275,7 +275,7 @@ class Engine:
         obs = np.empty((*self._shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
         # (World.sense keeps the [W, R, ·] geometry obstacle-major: the kernel reads its
         # [·, W, R] buffers)
-        observe(w.est_position, w.potential, w._candidates[2], w._visible, w.tracking_error,
+        observe(w.est_position, w.potential, w._geometry[2], w._visible, w.tracking_error,
                 w.time, self._horizon, self.prev_mode, self._sensor_range, self.obs_offsets,
                 self._clip_low, self._clip_high, obs)
         return obs

@@ -427,14 +427,15 @@ def _flat(a):  # pragma: no cover - compiled
 @_jit
 def fused_velocity(mode, mode_first_2d, mode_leads_2d, desired_velocity, tracking_error,
                    est_position, hold_anchor, ref_pos, ref_vel, motion_gain, hold_gain,
-                   human_gain, memory_gain, cx, cy, cd, detected, candidates, activation_radius,
+                   human_gain, memory_gain, geometry, detected, candidates, activation_radius,
                    robot_activation_radius, candidate_d_safe, obstacle_gain, max_rows,
                    v):  # pragma: no cover - compiled (its parts are tested against numpy)
     """The NSBC composite velocity ``v [W, R, 2]`` of each robot's ``mode [W, R]``
     (:meth:`hmrcs_marl.world.World.fused_reference`): the own velocity of the mode's first
     2-D task (``mode_first_2d [M]``, :func:`task_velocity_2d`), and for the modes that do not
     lead with it (``mode_leads_2d [M]``) the active obstacle rows (:func:`obstacle_rows`, at
-    most ``max_rows``; candidates ``cx, cy, cd [C, W, R]``, ``detected [O, W, R]``,
+    most ``max_rows``; candidates ``geometry [3, C, W, R]`` = p̂ − p_c (x, y) and ‖p̂ − p_c‖
+    from :func:`sense_world`, ``detected [O, W, R]``,
     ``candidates [W, R]``) fused above it (:func:`fuse_rows_then_2d`)."""
     WR = mode.size
     m = mode.reshape(WR)
@@ -449,10 +450,11 @@ def fused_velocity(mode, mode_first_2d, mode_leads_2d, desired_velocity, trackin
     task_velocity_2d(first, _flat(desired_velocity), _flat(tracking_error), _flat(est_position),
                      _flat(hold_anchor), _flat(ref_pos), _flat(ref_vel), motion_gain, hold_gain,
                      human_gain, memory_gain, vf)
-    C, O = cd.shape[0], detected.shape[0]
+    C, O = geometry.shape[1], detected.shape[0]
+    g = geometry.reshape(3, C, WR)
     row_x, row_y = np.empty((WR, max_rows)), np.empty((WR, max_rows))
     vel_x, vel_y = np.empty((WR, max_rows)), np.empty((WR, max_rows))
-    count = obstacle_rows(cx.reshape(C, WR), cy.reshape(C, WR), cd.reshape(C, WR),
+    count = obstacle_rows(g[0], g[1], g[2],
                           detected.reshape(O, WR), candidates.reshape(WR), needs, activation_radius,
                           robot_activation_radius, candidate_d_safe, obstacle_gain, row_x, row_y,
                           vel_x, vel_y)
@@ -462,7 +464,7 @@ def fused_velocity(mode, mode_first_2d, mode_leads_2d, desired_velocity, trackin
 @_jit
 def advance(mode, previous_mode, hold_modes, mode_first_2d, mode_leads_2d, desired_velocity,
             tracking_error, est_position, hold_anchor, ref_pos, ref_vel, motion_gain, hold_gain,
-            human_gain, memory_gain, cx, cy, cd, detected, candidates, activation_radius,
+            human_gain, memory_gain, geometry, detected, candidates, activation_radius,
             robot_activation_radius, candidate_d_safe, obstacle_gain, max_rows, alive,
             disturbance, max_speed, alpha, dt, velocity, position, fused,
             new_position):  # pragma: no cover - compiled (its parts are tested vs numpy)
@@ -475,7 +477,7 @@ def advance(mode, previous_mode, hold_modes, mode_first_2d, mode_leads_2d, desir
                       _flat(est_position), hold_anchor.reshape(WR, 2))
     fused_velocity(mode, mode_first_2d, mode_leads_2d, desired_velocity, tracking_error,
                    est_position, hold_anchor, ref_pos, ref_vel, motion_gain, hold_gain,
-                   human_gain, memory_gain, cx, cy, cd, detected, candidates, activation_radius,
+                   human_gain, memory_gain, geometry, detected, candidates, activation_radius,
                    robot_activation_radius, candidate_d_safe, obstacle_gain, max_rows, fused)
     integrate(fused.reshape(WR, 2), alive.reshape(WR),
               np.ascontiguousarray(disturbance).reshape(disturbance.size // 2, 2), max_speed,
@@ -484,32 +486,33 @@ def advance(mode, previous_mode, hold_modes, mode_first_2d, mode_leads_2d, desir
 
 @_jit
 def sense_world(est_position, position, obs_x, obs_y, detected, sensor_range, gain,
-                influence_radius, activation_radius, robot_activation_radius, exact, time,
-                horizon, motion_offset, motion_velocity, cx, cy, cd, true_d, visible, potential,
-                min_distance, nearest_detected, near_obstacle, candidates, nearest_robot,
-                desired_position, desired_velocity, tracking_error, decision_information,
+                influence_radius, activation_radius, robot_activation_radius, exact, step_count,
+                dt, horizon, motion_offset, motion_velocity, time, geometry, true_d, visible,
+                distances, near_obstacle, candidates, motion,
                 true_tracking_error):  # pragma: no cover - compiled (parts tested vs numpy)
-    """:meth:`hmrcs_marl.world.World.sense` in one call: :func:`sense_geometry` (p̂
-    ``est_position``, p ``position [W, R, 2]``; the ``[C, W, R]`` / ``[O, W, R]`` buffers
-    and ``[W, R]`` outputs as there; ``true_d`` not written when ``exact``), then
-    :func:`motion_reference` (``time [W]``; ``[W, R, 2]`` / ``[W, R]`` outputs)."""
+    """:meth:`hmrcs_marl.world.World.sense` in one call: the time ``step_count [W] · dt``
+    into ``time [W]``; :func:`sense_geometry` (p̂ ``est_position``, p ``position [W, R,
+    2]``) into ``geometry [3, C, W, R]`` (cx, cy, cd), ``true_d [O, W, R]`` (not written when
+    ``exact``), ``visible [O, W, R]``, ``distances [5, W, R]`` (potential, nearest obstacle's
+    true distance, nearest detected obstacle's, nearest robot's, then the decision
+    information), ``near_obstacle``, ``candidates [W, R]``; then :func:`motion_reference`
+    into ``motion [3, W, R, 2]`` (ρ_md, ρ̇_md, e), ``distances[4]`` and
+    ``true_tracking_error [W, R]``."""
     W, R = est_position.shape[0], est_position.shape[1]
-    WR, C, O = W * R, cd.shape[0], detected.shape[0]
+    WR, C, O = W * R, geometry.shape[1], detected.shape[0]
+    for w in range(W):
+        time[w] = step_count[w] * dt
     est, pos = _flat(est_position), _flat(position)
     ex, ey = np.ascontiguousarray(est[:, 0]), np.ascontiguousarray(est[:, 1])
     px, py = (ex, ey) if exact else (np.ascontiguousarray(pos[:, 0]),
                                      np.ascontiguousarray(pos[:, 1]))
+    g, d, m = geometry.reshape(3, C, WR), distances.reshape(5, WR), motion.reshape(3, WR, 2)
     sense_geometry(ex, ey, px, py, obs_x, obs_y, detected.reshape(O, WR), sensor_range, gain,
-                   influence_radius, activation_radius, robot_activation_radius, exact,
-                   cx.reshape(C, WR), cy.reshape(C, WR), cd.reshape(C, WR),
-                   true_d.reshape(true_d.shape[0], WR), visible.reshape(O, WR),
-                   potential.reshape(WR), min_distance.reshape(WR),
-                   nearest_detected.reshape(WR), near_obstacle.reshape(WR),
-                   candidates.reshape(WR), nearest_robot.reshape(WR))
-    motion_reference(time, horizon, motion_offset, motion_velocity, est, pos, exact,
-                     desired_position.reshape(WR, 2), desired_velocity.reshape(WR, 2),
-                     tracking_error.reshape(WR, 2), decision_information.reshape(WR),
-                     true_tracking_error.reshape(WR))
+                   influence_radius, activation_radius, robot_activation_radius, exact, g[0],
+                   g[1], g[2], true_d.reshape(true_d.shape[0], WR), visible.reshape(O, WR),
+                   d[0], d[1], d[2], near_obstacle.reshape(WR), candidates.reshape(WR), d[3])
+    motion_reference(time, horizon, motion_offset, motion_velocity, est, pos, exact, m[0], m[1],
+                     m[2], d[4], true_tracking_error.reshape(WR))
 
 
 @_jit

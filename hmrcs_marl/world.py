@@ -242,39 +242,34 @@ class World:
         The ``[W, R, O]`` obstacle arrays (and the ``[W, R, R]`` robot ones) are stored
         obstacle-major, as views of ``[O, W, R]`` buffers: their elementwise work and their
         reductions over obstacles run on contiguous ``[W, R]`` slabs, not on short rows."""
-        self._time = self.step_count * self.dt  # [W]
         exact = self._exact  # p̂ = p (no UWB): the estimated geometry is the true one
-        # p̂ − p_c of every obstacle candidate c (the obstacles, then the robots) and ‖p̂ − p_c‖,
-        # [C, W, R] buffers; the obstacle and robot arrays are [W, R, O] / [W, R, R] views.
-        # One compiled pass (hmrcs_marl._kernels.sense_world) latches the detections, gives
-        # the visible obstacles, the potential of eq 10 and the nearest obstacle's distance,
-        # and the motion task's ρ_md, ρ̇_md (eq 17-18) and tracking error ρ_md − p̂ (eq 23).
+        # One compiled pass (hmrcs_marl._kernels.sense_world): p̂ − p_c of every obstacle
+        # candidate c (the obstacles, then the robots) and ‖p̂ − p_c‖; the detections latched,
+        # the visible obstacles, the potential of eq 10, the nearest obstacle's distance; the
+        # motion task's ρ_md, ρ̇_md (eq 17-18) and tracking error ρ_md − p̂ (eq 23). The
+        # [W, R, O] obstacle arrays (and [W, R, R] robot ones) are views of [·, W, R] buffers.
         W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
-        cx, cy, cd = np.empty((3, O + R, W, R))  # [C, W, R] each
-        true_d = cd if exact else np.empty((O, W, R))  # [O, W, R] (exact: cd[:O], unwritten)
-        visible = np.empty((O, W, R), dtype=bool)
-        # [W, R] each; nearest_detected: inf if none detected; nearest_robot: estimated
-        (self.potential, self.min_obstacle_distance, self.nearest_detected_distance,
-         nearest_robot, self.decision_information) = np.empty((5, W, R))
-        self.true_tracking_error = self.decision_information if exact else np.empty((W, R))
+        self._time = np.empty(W)  # [W] step_count · dt
+        self._geometry = geometry = np.empty((3, O + R, W, R))  # cx, cy, cd: [C, W, R] each
+        self._true_d = true_d = geometry[2] if exact else np.empty((O, W, R))  # (exact: cd)
+        self._visible = visible = np.empty((O, W, R), dtype=bool)
+        distances = np.empty((5, W, R))  # [W, R] each
         self.near_obstacle = np.empty((W, R), dtype=bool)  # a visible one within activation
         self._row_candidates = np.empty((W, R), dtype=np.int64)  # (see fused_reference)
-        self.desired_position, self.desired_velocity, self.tracking_error = np.empty(
-            (3, W, R, 2))
+        motion = np.empty((3, W, R, 2))  # ρ_md, ρ̇_md, e: [W, R, 2] each
+        (self.potential, self.min_obstacle_distance, self.nearest_detected_distance,
+         nearest_robot, self.decision_information) = distances  # inf if none (detected)
+        self.true_tracking_error = self.decision_information if exact else np.empty((W, R))
         sense_world(self.est_position, self.position, self._obs_x, self._obs_y, self._detected,
-                    *self._sense_params, exact, self._time, self._horizon, self.motion_offset,
-                    self.motion_velocity, cx, cy, cd, true_d, visible, self.potential,
-                    self.min_obstacle_distance, self.nearest_detected_distance,
-                    self.near_obstacle, self._row_candidates, nearest_robot,
-                    self.desired_position, self.desired_velocity, self.tracking_error,
-                    self.decision_information, self.true_tracking_error)
-        self._candidates, self._visible = (cx, cy, cd), visible
-        self.obstacle_distance = cd[:O].transpose(1, 2, 0)  # [W, R, O] (estimated)
-        self.robot_distance = rd = cd[O:].transpose(1, 2, 0)  # [W, R, R], inf on the diagonal
-        self.true_obstacle_distance = true_d[:O].transpose(1, 2, 0)  # [W, R, O]
+                    *self._sense_params, exact, self.step_count, self.dt, self._horizon,
+                    self.motion_offset, self.motion_velocity, self._time, geometry, true_d,
+                    visible, distances, self.near_obstacle, self._row_candidates, motion,
+                    self.true_tracking_error)
+        self.desired_position, self.desired_velocity, self.tracking_error = motion
+        self.obstacle_distance = geometry[2, :O].transpose(1, 2, 0)  # [W, R, O] (estimated)
         self.obstacle_visible = visible.transpose(1, 2, 0)  # [W, R, O]
         if exact:
-            self.true_robot_distance = rd
+            self._true_robot_distance = None  # (the estimated one: see true_robot_distance)
             self.nearest_robot_distance = nearest_robot  # [W, R] (true)
         else:
             px, py = self.position[..., 0], self.position[..., 1]  # [W, R]
@@ -282,8 +277,25 @@ class World:
             ty = (py - py.T[:, :, None]).transpose(1, 2, 0)
             trd = np.sqrt(tx * tx + ty * ty)
             trd[:, ~self._eye_other] = np.inf
-            self.true_robot_distance = trd  # [W, R, R]
+            self._true_robot_distance = trd  # [W, R, R]
             self.nearest_robot_distance = _min_last(trd)  # [W, R] (true)
+
+    @property
+    def robot_distance(self) -> np.ndarray:
+        """``[W, R, R]`` estimated distance to each other robot, inf on the diagonal (a view
+        of :meth:`sense`'s buffer)."""
+        return self._geometry[2, self.num_obstacles:].transpose(1, 2, 0)
+
+    @property
+    def true_robot_distance(self) -> np.ndarray:
+        """``[W, R, R]`` true distance to each other robot, inf on the diagonal."""
+        t = self._true_robot_distance
+        return self.robot_distance if t is None else t
+
+    @property
+    def true_obstacle_distance(self) -> np.ndarray:
+        """``[W, R, O]`` true distance to each obstacle (a view of :meth:`sense`'s buffer)."""
+        return self._true_d[:self.num_obstacles].transpose(1, 2, 0)
 
     # ------------------------------------------------------------------ tasks
     def fused_reference(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray):
@@ -308,10 +320,9 @@ class World:
                         v: np.ndarray) -> None:
         """:meth:`fused_reference` into ``v [W, R, 2]`` (``mode`` C-contiguous int64)."""
         sc, g = self.scenario, self.scenario.gains
-        cx, cy, cd = self._candidates  # [C, W, R]: p̂ − p_c and ‖p̂ − p_c‖ (see sense)
         fused_velocity(mode, self.mode_first_2d, self.mode_leads_2d, self.desired_velocity,
                        self.tracking_error, self.est_position, self.hold_anchor, ref_pos,
-                       ref_vel, g.motion, g.hold, g.human, g.memory, cx, cy, cd,
+                       ref_vel, g.motion, g.hold, g.human, g.memory, self._geometry,
                        self._detected, self._row_candidates, sc.safety.activation_radius,
                        sc.safety.robot_activation_radius, self._cand_safe, g.obstacle,
                        self._max_rows, v)
@@ -334,12 +345,11 @@ class World:
         # saturation, the first-order speed loop (the on-board PID), p += (v + w) Δt.
         self.fused_velocity = v_d = np.empty(self.est_position.shape)  # [W, R, 2]
         position = np.empty(self.position.shape)  # [W, R, 2]
-        cx, cy, cd = self._candidates  # [C, W, R] (see sense)
         advance(mode, self.mode, self.hold_modes, self.mode_first_2d, self.mode_leads_2d,
                 self.desired_velocity, self.tracking_error, self.est_position, self.hold_anchor,
                 np.ascontiguousarray(ref_pos, dtype=float),
                 np.ascontiguousarray(ref_vel, dtype=float), g.motion, g.hold, g.human,
-                g.memory, cx, cy, cd, self._detected, self._row_candidates,
+                g.memory, self._geometry, self._detected, self._row_candidates,
                 sc.safety.activation_radius, sc.safety.robot_activation_radius,
                 self._cand_safe, g.obstacle, self._max_rows, self.alive, disturbance,
                 sc.dynamics.max_speed, self.speed_alpha, self.dt, self.velocity, self.position,
