@@ -16,14 +16,26 @@ it computes (its reference):
 * :func:`integrate`, :func:`latch_hold_anchor` — the kinematics and the hold task's anchor.
 * :func:`tracking_safety_reward` — eq 24-26.
 * :func:`update_counters` — the episode counters of :mod:`hmrcs_marl.metrics`.
+* :func:`distress`, :func:`apply_command`, :func:`after_step` — the engine's question to the
+  operator, its reading of the answer (take-overs, modes, decision wait, counters) and the
+  bookkeeping after the world stepped; reference: the numpy steps in their kernel tests.
+* :func:`collide` — contacts and termination.
+
+The step calls them through a few *composed passes* — :func:`advance` (hold anchor, fused
+velocity, kinematics), :func:`sense_world` (geometry, detection, potential, motion
+reference), :func:`fused_velocity` — which take the ``[W, R, ...]`` arrays as they are: one
+compiled call per phase of the step, because at one world (``hmrcs_v0``) a Python-level
+call or reshape costs as much as the arithmetic it feeds (``hmrcs bench env``; every
+trajectory is pinned bit for bit by ``tests/test_step_bit_for_bit.py``).
 
 Each computes exactly what its numpy formula computes, in the same order of operations, so
 results are the same bit for bit (no fast-math: no reassociation, no fused multiply-add);
 ``tests/test_kernels.py`` checks each against that formula. The kernels that belong to
 their owners live there: the observation rows in :mod:`hmrcs_marl.envs._observations`
-(with the observation layout), the decision-waiting clock in :mod:`hmrcs_marl.metrics`
-and the scripted human's detour in
-:mod:`hmrcs_marl.human_models.scripted`.
+(with the observation layout), the decision-waiting clock in :mod:`hmrcs_marl.metrics`,
+the humans' rules in :mod:`hmrcs_marl.human_models.scripted` (detour, reaction delay),
+:mod:`~hmrcs_marl.human_models.composed` (hand-over) and
+:mod:`~hmrcs_marl.human_models.ddm` (the DDM step around numpy's ``exp``).
 
 Loops run over worlds and robots *inside* compiled code; nothing here is called per robot
 from Python. Per-robot arrays are passed with the world and robot axes merged (``WR = W·R``,
