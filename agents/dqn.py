@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 import torch
 from rsl_rl.modules import MLP, EmpiricalNormalization
@@ -239,30 +240,55 @@ class _Stats:
     losses: list[float] = field(default_factory=list)
 
 
-def _update_normalizer(nz: EmpiricalNormalization, x: torch.Tensor) -> None:
-    """``nz.update(x)`` for a batch ``x [n, K, D]``: rsl_rl's running mean and variance update
-    with its elementwise steps done in numpy on views of the normaliser's buffers — the same
-    float32 operations in the same order, so the same values bit for bit (tested against
-    rsl_rl's), at a fraction of the cost of a dozen torch calls on tiny tensors. The batch's
-    mean and variance still come from torch (its reductions), the square root writes the
-    ``_std`` buffer through torch (so its version moves, as the cached scale expects).
-    Anything but a plain training normaliser (``until``, eval mode, torch.distributed) goes to
-    ``nz.update``."""
-    if (not nz.training or nz.until is not None
-            or (torch.distributed.is_available() and torch.distributed.is_initialized())):
-        nz.update(x)
-        return
-    n = x.shape[0]
-    var_x = torch.var(x, dim=0, unbiased=False, keepdim=True).numpy()
-    mean_x = torch.mean(x, dim=0, keepdim=True).numpy()
-    count = nz.count.numpy()  # 0-d views: written in place
-    count += n
-    rate = np.float32(n) / np.float32(count)  # rsl_rl: count_x / count, int64 → float32
-    mean, var = nz._mean.numpy(), nz._var.numpy()
-    delta_mean = mean_x - mean
-    mean += rate * delta_mean
-    var += rate * (var_x - var + delta_mean * (mean_x - mean))
-    torch.sqrt(nz._var, out=nz._std)
+@numba.njit(cache=True, nogil=True)
+def _running_moments(mean_x: np.ndarray, var_x: np.ndarray, n: int, one_row: bool,
+                     count: np.ndarray, mean: np.ndarray, var: np.ndarray) -> bool:
+    """rsl_rl's ``EmpiricalNormalization.update`` after the batch statistics and before the
+    square root, element by element on its flat float32 buffers (``count`` a 1-element int64
+    view): the same float32 operations in the same order. ``one_row``: the batch is the
+    single row ``mean_x`` and its statistics are torch's for one row (mean ``0 + x``, variance
+    ``x − x``). Writes nothing and returns False if any input or buffer is not finite (the
+    caller lets rsl_rl do that update)."""
+    for i in range(mean.size):
+        if not (np.isfinite(mean_x[i]) and np.isfinite(var_x[i]) and np.isfinite(mean[i])
+                and np.isfinite(var[i])):
+            return False
+    count[0] += n
+    rate = np.float32(n) / np.float32(count[0])  # count_x / count: int64 → float32
+    zero = np.float32(0.0)
+    for i in range(mean.size):
+        mx = zero + mean_x[i] if one_row else mean_x[i]
+        vx = mean_x[i] - mean_x[i] if one_row else var_x[i]
+        delta_mean = mx - mean[i]
+        mean[i] += rate * delta_mean
+        var[i] += rate * (vx - var[i] + delta_mean * (mx - mean[i]))
+    return True
+
+
+def _update_normalizer(nz: EmpiricalNormalization, obs: np.ndarray) -> None:
+    """``nz.update`` with per-agent observations ``obs [K, n, D]`` (float32, any memory layout:
+    torch's reductions follow it, as they did on ``torch.as_tensor(obs).transpose(0, 1)``,
+    so it is kept): rsl_rl's running
+    mean and variance update compiled over its buffers (:func:`_running_moments`) — the same
+    values bit for bit (tested against rsl_rl's), without a dozen torch calls on ``[1, K, D]``
+    tensors per step. A batch of more than one row takes its mean and variance from torch (its
+    reductions). Anything else — ``until``, eval mode, torch.distributed, a value that is not
+    finite — goes to ``nz.update`` itself. The square root is torch's, whose float32 result is
+    not always the correctly rounded one numba or numpy give."""
+    n = obs.shape[1]
+    if (nz.training and nz.until is None
+            and not (torch.distributed.is_available() and torch.distributed.is_initialized())):
+        if n == 1:
+            mean_x = var_x = obs[:, 0].reshape(-1)
+        else:
+            x = torch.as_tensor(obs).transpose(0, 1)  # [n, K, D]
+            var_x = torch.var(x, dim=0, unbiased=False, keepdim=True).numpy().reshape(-1)
+            mean_x = torch.mean(x, dim=0, keepdim=True).numpy().reshape(-1)
+        if _running_moments(mean_x, var_x, n, n == 1, nz.count.numpy().reshape(1),
+                            nz._mean.numpy().reshape(-1), nz._var.numpy().reshape(-1)):
+            torch.sqrt(nz._var, out=nz._std)  # torch's square root (not IEEE's: MKL's)
+            return
+    nz.update(torch.as_tensor(obs).transpose(0, 1))
 
 
 class _Adam:
@@ -543,8 +569,8 @@ class DQNAgents:
         loss, e.g. a step an operator drove the robot (its order was ignored). Such a
         transition, once sampled, adds nothing to the loss and gets the smallest priority."""
         self.replay.add(obs, action, reward, next_obs, done, valid)
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
-        _update_normalizer(self.normalizer, x[None] if x.dim() == 2 else x.transpose(0, 1))
+        x = np.asarray(obs, dtype=np.float32)
+        _update_normalizer(self.normalizer, x[:, None] if x.ndim == 2 else x)
 
     def beta(self) -> float:
         cfg = self.config

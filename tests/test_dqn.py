@@ -345,13 +345,18 @@ def test_the_normaliser_update_is_rsl_rls_bit_for_bit():
     ours, theirs = EmpiricalNormalization((3, 5)), EmpiricalNormalization((3, 5))
     rng = np.random.default_rng(0)
     for step in range(40):
-        x = rng.normal(size=(1 if step % 3 else 16, 3, 5)).astype(np.float32)
+        x = rng.normal(size=(1 if step % 3 else 16, 3, 5)).astype(np.float32)  # [n, K, D]
         x *= 10.0 ** rng.integers(-3, 4, size=x.shape)
         x[..., 0] = -0.0 if step < 5 else x[..., 0]
-        _update_normalizer(ours, torch.as_tensor(x))
+        if step == 30:
+            x[0, 1, 2] = np.inf  # not finite: rsl_rl's own update, from then on
+        _update_normalizer(ours, x.transpose(1, 0, 2))  # [K, n, D], as observe() gets it
         theirs.update(torch.as_tensor(x))
         for name, tensor in theirs.state_dict().items():
-            assert torch.equal(ours.state_dict()[name], tensor), (step, name)
+            assert torch.equal(ours.state_dict()[name], tensor) or (
+                step >= 30 and torch.equal(ours.state_dict()[name].isnan(), tensor.isnan())
+                and torch.equal(ours.state_dict()[name].nan_to_num(), tensor.nan_to_num())
+            ), (step, name)
             assert not tensor.is_floating_point() or (torch.signbit(ours.state_dict()[name])
                                                       == torch.signbit(tensor)).all()
 
