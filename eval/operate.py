@@ -209,10 +209,10 @@ class OperateSession:
             result = self.result()
             from hmrcs_marl.metrics import METRICS
 
-            await self.console.finish({**result, "metrics": [
+            self.console.finish({**result, "metrics": [
                 {"name": m.name, "unit": m.unit, "description": m.description}
                 for m in METRICS]})
-            await asyncio.sleep(0.2)  # (the pages receive the end before the server stops)
+            await self.console.drain(2.0)  # (the pages receive the end before it stops)
             return result
         finally:
             await self.close()
@@ -230,7 +230,7 @@ class OperateSession:
         self.console.reset_episode(scene_of(env.scenario, supervisor=c.supervisor,
                                             human=self.human_label, seed=c.seed), R,
                                    env.scenario.dt)
-        await self.console.publish(self._state(0.0))
+        self.console.publish(self._state(0.0))
         loop = asyncio.get_running_loop()
         while env.agents:
             person = await self.console.next_tick()
@@ -243,7 +243,7 @@ class OperateSession:
             else:  # (the usual step, ~1 ms: in the loop, no thread hand-off)
                 obs, infos, step_s = self._step(obs, infos)
             self._infos.update(infos)
-            await self.console.publish(self._state(step_s * 1e3))
+            self.console.publish(self._state(step_s * 1e3))
             self.step_ms.append(step_s * 1e3)
             self.tick_overhead_ms.append((time.perf_counter() - start - step_s) * 1e3)
 
@@ -257,7 +257,7 @@ class OperateSession:
             if not done:
                 self.console.busy = ("the knowledge base is memorizing the intervention "
                                      "(training its LSTM)…")
-                await self.console.publish(self.console.last_state, record=False)
+                self.console.publish(self.console.last_state, record=False)
         self.console.busy = None
         return future.result()
 

@@ -52,6 +52,12 @@ Safety and robustness
       connection or stalled (a frozen or hidden tab) — the simulation pauses: no step runs,
       so the robot under control holds where it is and no robot's clock advances, until
       fresh input arrives. No step ever runs on input older than the bound.
+    * A page that stops reading cannot hold up the run: the tick never waits on a page.
+      Each page has its own writer task and outbox; a newer ``state`` replaces one the page
+      has not been sent yet (a slow page sees fewer states, never stale ones), and a page
+      whose send has not completed for :data:`PAGE_SEND_TIMEOUT_S` seconds (its socket's
+      buffers are full: it stopped reading) or whose outbox passes
+      :data:`PAGE_OUTBOX_LIMIT` messages is dropped (its connection aborted).
 
 The run is real-time at the chosen speed: one step every ``dt / speed`` seconds (20 Hz × the
 speed for paper_sim), speed 0.25×–2× (:data:`SPEED_RANGE`).
@@ -60,6 +66,7 @@ speed for paper_sim), speed 0.25×–2× (:data:`SPEED_RANGE`).
 from __future__ import annotations
 
 import asyncio
+import collections
 import hmac
 import json
 import logging
@@ -77,7 +84,8 @@ from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, HumanModel, Oper
 
 __all__ = ["WebOperator", "Console", "PersonInput", "MessageError", "parse_message",
            "MESSAGES", "STALE_INPUT_S", "INPUT_HZ", "SPEED_RANGE", "SPEEDS",
-           "RATE_LIMIT_PER_S", "RATE_LIMIT_BURST", "MAX_MESSAGE_BYTES", "require_aiohttp",
+           "RATE_LIMIT_PER_S", "RATE_LIMIT_BURST", "MAX_MESSAGE_BYTES", "PAGE_SEND_TIMEOUT_S",
+           "PAGE_OUTBOX_LIMIT", "require_aiohttp",
            "mode_colours", "scene_of", "state_message", "DistressTimes", "check_speed"]
 
 log = logging.getLogger("hmrcs_marl.operate")
@@ -95,6 +103,10 @@ RATE_LIMIT_PER_S = 60.0
 RATE_LIMIT_BURST = 60
 #: The largest message a page may send (bytes); a larger one closes its connection.
 MAX_MESSAGE_BYTES = 4096
+#: A page whose send has not completed for this long (s) has stopped reading: it is dropped.
+PAGE_SEND_TIMEOUT_S = 5.0
+#: A page with more messages than this waiting to be sent is dropped.
+PAGE_OUTBOX_LIMIT = 256
 
 #: The messages a page may send: type → {field: kind} ("int", "num"). Nothing else is
 #: accepted.
@@ -195,12 +207,35 @@ class PersonInput:
 
 
 @dataclass
-class _Client:
+class _Page:
+    """One connected page: its role, its rate-limit bucket and its outbox, which its own
+    writer task sends (so nothing else ever waits on the page's connection)."""
+
     id: int
-    role: str  # "control" or "watch"
+    ws: Any
+    transport: Any  #: the page's connection (aborted to drop the page)
+    role: str = "watch"  #: "control" or "watch"
     tokens: float = RATE_LIMIT_BURST
     refilled: float = 0.0
     last_limited_log: float = -math.inf
+    #: (is a state, text) in sending order; a newer state replaces an unsent last one
+    outbox: collections.deque = field(default_factory=collections.deque)
+    wake: asyncio.Event = field(default_factory=asyncio.Event)
+    sending: bool = False  #: a send is in flight
+    writer: asyncio.Task | None = None
+
+    def post(self, text: str, state: bool = False) -> None:
+        """Queue ``text`` for the writer (never waits)."""
+        if state and self.outbox and self.outbox[-1][0]:
+            self.outbox[-1] = (True, text)
+        else:
+            self.outbox.append((state, text))
+        self.wake.set()
+
+    @property
+    def idle(self) -> bool:
+        """Nothing left to send."""
+        return not self.outbox and not self.sending
 
 
 class Console:
@@ -225,7 +260,7 @@ class Console:
         self.scene: dict[str, Any] = {}  #: the "init" message's scene (set per episode)
         self.last_state: dict[str, Any] | None = None
         self.trail: list[list[list[float]]] = []  #: per robot [x, y, mode index] points
-        self.clients: dict[Any, _Client] = {}
+        self.clients: dict[Any, _Page] = {}  #: each connected page, by its WebSocket
         self.controller: Any = None
         self.input = PersonInput()
         self.started = self.paused = self.ended = False
@@ -234,6 +269,8 @@ class Console:
         self.apply_delays: list[float] = []  #: input received → latched for a step (s)
         self.input_ages: list[float] = []  #: each step's input age when it ran (s)
         self.applied_seq = -1
+        self.send_timeout_s = PAGE_SEND_TIMEOUT_S  #: see :data:`PAGE_SEND_TIMEOUT_S`
+        self.dropped: list[tuple[int, str]] = []  #: (page id, why) of each page dropped
         self._next_id = 0
         self._due: float | None = None
         self._shown_reason: str | None = "unset"
@@ -288,9 +325,18 @@ class Console:
         return self.url
 
     async def stop(self) -> None:
-        """Close every page's connection and stop listening."""
-        for ws in list(self.clients):
-            await ws.close()
+        """Close every page's connection (abort one that does not close within a second)
+        and stop listening."""
+        pages = list(self.clients.values())
+        writers = [page.writer for page in pages if page.writer is not None]
+        for task in writers:
+            task.cancel()
+        await asyncio.gather(*writers, return_exceptions=True)
+        for page in pages:
+            try:
+                await asyncio.wait_for(page.ws.close(), 1.0)
+            except (asyncio.TimeoutError, ConnectionError, RuntimeError):
+                page.transport.abort()
         if self._runner is not None:
             await self._runner.cleanup()
             self._runner = None
@@ -353,76 +399,104 @@ class Console:
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE_BYTES)
         await ws.prepare(request)
         self._next_id += 1
-        client = _Client(self._next_id, "watch", refilled=time.monotonic())
-        self.clients[ws] = client
+        page = _Page(self._next_id, ws, request.transport, refilled=time.monotonic())
+        self.clients[ws] = page
         if self.controller is None and not self.ended:
-            self._make_controller(ws, client)
-        log.info("page %d connected (%s)", client.id, client.role)
-        await self._send(ws, self._init_message(client))
+            self._make_controller(ws, page)
+        log.info("page %d connected (%s)", page.id, page.role)
+        self._send(page, self._init_message(page))
         if self._end_message is not None:
-            await self._send(ws, self._end_message)
+            self._send(page, self._end_message)
         elif self.last_state is not None:
-            await self._send(ws, self._with_status(self.last_state))
+            page.post(json.dumps(self._with_status(self.last_state), allow_nan=False), True)
+        page.writer = asyncio.create_task(self._write(page))
         try:
             async for msg in ws:
                 if msg.type == WSMsgType.TEXT:
-                    await self._handle(ws, client, msg.data)
+                    self._handle(ws, page, msg.data)
                 elif msg.type == WSMsgType.BINARY:
-                    await self._reject(ws, client, "expected a JSON text message, got "
-                                                   "binary data")
+                    self._reject(page, "expected a JSON text message, got binary data")
                 elif msg.type == WSMsgType.ERROR:
-                    log.warning("page %d: connection error: %s", client.id, ws.exception())
+                    log.warning("page %d: connection error: %s", page.id, ws.exception())
         finally:
+            page.writer.cancel()
             del self.clients[ws]
             if self.controller is ws:
                 self.controller = None
                 log.warning("page %d (the controller) disconnected: the simulation pauses "
-                            "until a page controls it again", client.id)
+                            "until a page controls it again", page.id)
         return ws
 
-    def _make_controller(self, ws: Any, client: _Client) -> None:
+    async def _write(self, page: _Page) -> None:
+        """The page's writer: send its outbox in order; drop the page when one send does
+        not complete within :attr:`send_timeout_s` (it stopped reading)."""
+        while True:
+            if not page.outbox:
+                page.wake.clear()
+                await page.wake.wait()
+                continue
+            _, text = page.outbox.popleft()
+            page.sending = True
+            try:
+                await asyncio.wait_for(page.ws.send_str(text), self.send_timeout_s)
+            except asyncio.TimeoutError:
+                self._drop(page, f"it has read nothing for {self.send_timeout_s:g} s")
+                return
+            except (ConnectionError, RuntimeError):  # closing: its handler removes it
+                return
+            finally:
+                page.sending = False
+
+    def _drop(self, page: _Page, why: str) -> None:
+        """Abort a page's connection (its handler then removes it)."""
+        self.dropped.append((page.id, why))
+        log.warning("page %d dropped: %s", page.id, why)
+        page.outbox.clear()
+        page.transport.abort()
+
+    def _make_controller(self, ws: Any, page: _Page) -> None:
         self.controller = ws
-        client.role = "control"
+        page.role = "control"
         # input arrives from now on; until then the run waits (stale)
         self.input.received = -math.inf
 
-    def _init_message(self, client: _Client) -> dict[str, Any]:
-        return {"type": "init", "role": client.role, "client": client.id, "scene": self.scene,
+    def _init_message(self, page: _Page) -> dict[str, Any]:
+        return {"type": "init", "role": page.role, "client": page.id, "scene": self.scene,
                 "trail": self.trail, "settings": {
                     "stale_input_s": STALE_INPUT_S, "input_hz": INPUT_HZ,
                     "speed_range": SPEED_RANGE, "speeds": SPEEDS, "speed": self.speed}}
 
-    async def _handle(self, ws: Any, client: _Client, text: str) -> None:
+    def _handle(self, ws: Any, page: _Page, text: str) -> None:
         now = time.monotonic()
-        client.tokens = min(RATE_LIMIT_BURST,
-                            client.tokens + (now - client.refilled) * RATE_LIMIT_PER_S)
-        client.refilled = now
-        if client.tokens < 1.0:
+        page.tokens = min(RATE_LIMIT_BURST,
+                          page.tokens + (now - page.refilled) * RATE_LIMIT_PER_S)
+        page.refilled = now
+        if page.tokens < 1.0:
             reason = f"rate limit: at most {RATE_LIMIT_PER_S:g} messages per second"
-            self.rejected.append((client.id, reason))
-            if now - client.last_limited_log >= 1.0:  # one log line (and answer) per second
-                client.last_limited_log = now
-                log.warning("page %d: rejected message: %s", client.id, reason)
-                await self._send(ws, {"type": "rejected", "reason": reason})
+            self.rejected.append((page.id, reason))
+            if now - page.last_limited_log >= 1.0:  # one log line (and answer) per second
+                page.last_limited_log = now
+                log.warning("page %d: rejected message: %s", page.id, reason)
+                self._send(page, {"type": "rejected", "reason": reason})
             return
-        client.tokens -= 1.0
+        page.tokens -= 1.0
         try:
             msg = parse_message(text, self.num_robots)
         except MessageError as err:
-            await self._reject(ws, client, str(err))
+            self._reject(page, str(err))
             return
         kind = msg["type"]
         if kind == "claim":
             if self.controller is not None and self.controller is not ws:
-                await self._reject(ws, client, "claim: another page controls this run")
+                self._reject(page, "claim: another page controls this run")
                 return
-            self._make_controller(ws, client)
-            log.info("page %d now controls the run", client.id)
-            await self._send(ws, {"type": "role", "role": "control"})
+            self._make_controller(ws, page)
+            log.info("page %d now controls the run", page.id)
+            self._send(page, {"type": "role", "role": "control"})
             return
         if ws is not self.controller:
-            await self._reject(ws, client, f"{kind}: read-only: another page controls this "
-                                           "run (this page watches)")
+            self._reject(page, f"{kind}: read-only: another page controls this run (this "
+                               "page watches)")
             return
         loop_now = asyncio.get_running_loop().time()
         if kind == "input":
@@ -442,21 +516,31 @@ class Console:
             self.speed = float(msg["value"])
             self._due = None  # the new pace from now
         if kind != "input":
-            log.info("page %d: %s", client.id, json.dumps(msg))
+            log.info("page %d: %s", page.id, json.dumps(msg))
             if self.last_state is not None:  # every page sees the change at once
-                await self.publish(self.last_state, record=False)
+                self.publish(self.last_state, record=False)
 
-    async def _reject(self, ws: Any, client: _Client, reason: str) -> None:
-        self.rejected.append((client.id, reason))
-        log.warning("page %d: rejected message: %s", client.id, reason)
-        await self._send(ws, {"type": "rejected", "reason": reason})
+    def _reject(self, page: _Page, reason: str) -> None:
+        self.rejected.append((page.id, reason))
+        log.warning("page %d: rejected message: %s", page.id, reason)
+        self._send(page, {"type": "rejected", "reason": reason})
 
-    async def _send(self, ws: Any, message: dict[str, Any] | str) -> None:
-        text = message if isinstance(message, str) else json.dumps(message, allow_nan=False)
-        try:
-            await ws.send_str(text)
-        except (ConnectionError, RuntimeError):  # closing: its handler removes it
-            pass
+    def _send(self, page: _Page, message: dict[str, Any]) -> None:
+        """Queue a message for one page (never waits); too many queued: the page is
+        dropped."""
+        page.post(json.dumps(message, allow_nan=False))
+        if len(page.outbox) > PAGE_OUTBOX_LIMIT:
+            self._drop(page, f"more than {PAGE_OUTBOX_LIMIT} messages wait to be sent to it")
+
+    async def drain(self, timeout: float) -> bool:
+        """Wait (at most ``timeout`` s) until every page has been sent all it has queued;
+        True if they have."""
+        deadline = asyncio.get_running_loop().time() + timeout
+        while not all(page.idle for page in self.clients.values()):
+            if asyncio.get_running_loop().time() > deadline:
+                return False
+            await asyncio.sleep(0.01)
+        return True
 
     # ------------------------------------------------------------------ the pace
     @property
@@ -493,7 +577,7 @@ class Console:
                 if reason != self._shown_reason:
                     self._shown_reason = reason
                     if self.last_state is not None:
-                        await self.publish(self.last_state, record=False)
+                        self.publish(self.last_state, record=False)
                 await asyncio.sleep(0.005)
                 continue
             if self._due is None:
@@ -532,25 +616,27 @@ class Console:
                     self.controller is not None), "controlled_by_page": self.controller
                 is not None}
 
-    async def publish(self, state: dict[str, Any], record: bool = True) -> None:
-        """Send a ``state`` message to every page (and keep the trail, when ``record``)."""
+    def publish(self, state: dict[str, Any], record: bool = True) -> None:
+        """Queue a ``state`` message for every page (and keep the trail, when ``record``);
+        never waits on a page: each page's writer sends the newest state it has."""
         if record:
             self.last_state = state
             self._extend_trail(state)
         text = json.dumps(self._with_status(state), allow_nan=False)
-        for ws in list(self.clients):
-            await self._send(ws, text)
+        for page in self.clients.values():
+            page.post(text, state=True)
 
     def publish_threadsafe(self, state: dict[str, Any]) -> None:
         """:meth:`publish` from another thread than the server's."""
-        asyncio.run_coroutine_threadsafe(self.publish(state), self._loop).result()
+        self._loop.call_soon_threadsafe(self.publish, state)
 
-    async def finish(self, result: dict[str, Any]) -> None:
-        """The run has ended: send every page the ``end`` message (the Table 2 row)."""
+    def finish(self, result: dict[str, Any]) -> None:
+        """The run has ended: queue the ``end`` message (the Table 2 row) for every page
+        (:meth:`drain` waits until they have it)."""
         self.ended = True
         self._end_message = {"type": "end", "result": result}
-        for ws in list(self.clients):
-            await self._send(ws, self._end_message)
+        for page in list(self.clients.values()):
+            self._send(page, self._end_message)
 
     def _extend_trail(self, state: dict[str, Any]) -> None:
         modes = self.scene.get("mode_names", [])

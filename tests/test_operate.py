@@ -5,12 +5,14 @@ so each test runs in a few seconds. The real browser: ``tests/test_operate_brows
 from __future__ import annotations
 
 import asyncio
+import base64
 import contextlib
 import json
 import logging
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -216,6 +218,56 @@ def test_a_second_page_watches_read_only(trap):
             await second.send(type="claim")
             await second.until(lambda: second.role == "control")
             await second.close()
+    run(main())
+
+
+async def _stuck_watcher(base: str, query: str) -> socket.socket:
+    """A page that connects and then never reads: a raw WebSocket handshake on a socket with
+    a small receive buffer. The server's end of the connection (in this process: found among
+    its descriptors by its peer address) gets a small send buffer too, so the kernel's buffers
+    fill within a second or two, as they fill after a minute with the default sizes."""
+    host, port = base.removeprefix("http://").split(":")
+    sock = socket.socket()
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    sock.connect((host, int(port)))
+    key = base64.b64encode(os.urandom(16)).decode()
+    sock.sendall(f"GET /ws?{query} HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\n"
+                 f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+                 "Sec-WebSocket-Version: 13\r\n\r\n".encode())
+    mine, deadline = sock.getsockname(), time.monotonic() + 10
+    while time.monotonic() < deadline:
+        await asyncio.sleep(0.01)  # (the server, in this loop, accepts meanwhile)
+        for fd in map(int, os.listdir("/proc/self/fd")):
+            with contextlib.suppress(OSError):
+                with socket.socket(fileno=os.dup(fd)) as other:
+                    if other.type == socket.SOCK_STREAM and other.getpeername() == mine:
+                        other.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+                        return sock
+    raise AssertionError("the server's end of the watcher's connection was not found")
+
+
+def test_a_page_that_stops_reading_does_not_stop_the_run(trap):
+    """The tick never waits on a page: a watcher that never reads (its buffers full after
+    a few dozen states) neither stalls the steps nor the controller's page, and is dropped
+    once a send to it has waited ``send_timeout_s``."""
+    async def main():
+        async with serving(config(trap, scenario="paper_sim")) as (session, base, query,
+                                                                   http, _):
+            session.console.send_timeout_s = 1.0
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            stuck = await _stuck_watcher(base, query)
+            await p.until(lambda: len(session.console.clients) == 2)
+            p.pump()
+            await p.send(type="start")
+            # 300 states of ~1.5 kB: several times what the watcher's buffers hold
+            await p.until(lambda: p.state and p.state["step"] >= 300, timeout=30)
+            await p.until(lambda: len(session.console.clients) == 1)
+            assert "read nothing" in session.console.dropped[0][1]
+            step = p.state["step"]
+            await p.until(lambda: p.state["step"] >= step + 20)  # it still runs
+            stuck.close()
+            await p.close()
     run(main())
 
 
