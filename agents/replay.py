@@ -5,12 +5,14 @@ weighted by ``w_i = (N · P(i))^(−β) / max_j w_j`` (β annealed to 1). New tr
 largest priority seen so far. K agents' buffers live in one set of arrays ``[K, capacity, ...]``
 and one sum tree ``[K, 2 · capacity]``.
 
-The tree's walks are compiled (numba): setting leaves and re-summing the nodes above them, and
-descending from the root to the leaf that holds a prefix-sum position, over every agent's whole
-batch in one call. In numpy each level of the tree costs a few array operations over the
-batch, ~14 levels deep for Table 1's capacity — most of a CPU step's replay time for one agent.
-The compiled walks do the same float64 additions and comparisons, so the tree and the sampled
-slots are the same bit for bit; the powers (``p^α``, ``(N P)^−β``) stay numpy's.
+The per-step work is compiled (numba), over every agent's whole batch in one call: storing
+transitions (and setting their leaves), re-summing the tree above changed leaves, descending
+from the root to the leaf that holds each prefix-sum position and gathering the sampled rows.
+In numpy each level of the tree costs a few array operations over the batch, ~14 levels deep
+for Table 1's capacity, and each buffer a fancy-indexing call — most of a CPU step's replay
+time for one agent. The compiled code does the same float64 additions, divisions and
+comparisons and numpy's casts, so the buffers, the tree and the samples are the same bit for
+bit; the powers (``p^α``, ``(N P)^−β``) stay numpy's.
 """
 
 from __future__ import annotations
@@ -24,17 +26,11 @@ _jit = numba.njit(cache=True, nogil=True)
 
 
 @_jit
-def _set_leaves(tree: np.ndarray, slots: np.ndarray, priority: np.ndarray, leaves: int) -> None:
-    """``tree [K, 2L]``: leaves ``slots [K, n]`` (in order: a repeated slot keeps its last
-    value) set to ``priority [K, n]``, then every node above them re-summed from its two
-    children (``tree[i] = tree[2i] + tree[2i+1]``). A node's last re-sum comes after every
-    changed leaf below it is set, so each node ends as the sum of its final children. Many
-    changed leaves (more node updates than the tree has nodes): the whole tree re-summed, level
-    by level — the same sums."""
+def _resum(tree: np.ndarray, slots: np.ndarray, leaves: int) -> None:
+    """Re-sum every node of ``tree [K, 2L]`` above the leaves ``slots [K, n]`` from its two
+    children (``tree[i] = tree[2i] + tree[2i+1]``), or, when that is more node updates than
+    the tree has nodes, the whole tree level by level — the same sums."""
     k, n = slots.shape
-    for a in range(k):
-        for j in range(n):
-            tree[a, slots[a, j] + leaves] = priority[a, j]
     depth = 0
     while (1 << depth) < leaves:
         depth += 1
@@ -52,6 +48,79 @@ def _set_leaves(tree: np.ndarray, slots: np.ndarray, priority: np.ndarray, leave
             while node >= 1:
                 tree[a, node] = tree[a, 2 * node] + tree[a, 2 * node + 1]
                 node //= 2
+
+
+@_jit
+def _store(obs_buf: np.ndarray, next_buf: np.ndarray, action_buf: np.ndarray,
+           reward_buf: np.ndarray, done_buf: np.ndarray, valid_buf: np.ndarray,
+           obs: np.ndarray, next_obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+           done: np.ndarray, valid: np.ndarray, write_valid: bool, cursor: int,
+           tree: np.ndarray, leaves: int, priority: float) -> None:
+    """Write ``[K, n]`` transitions (already in the buffers' dtypes) at slots ``cursor,
+    cursor + 1, …`` (mod capacity), each with leaf priority ``priority``, and re-sum the tree
+    above them; ``valid`` only where ``write_valid``."""
+    k, n = action.shape
+    capacity = action_buf.shape[1]
+    slots = np.empty((k, n), dtype=np.int64)
+    for a in range(k):
+        for j in range(n):
+            s = (cursor + j) % capacity
+            slots[a, j] = s
+            obs_buf[a, s, :] = obs[a, j, :]
+            next_buf[a, s, :] = next_obs[a, j, :]
+            action_buf[a, s] = action[a, j]
+            reward_buf[a, s] = reward[a, j]
+            done_buf[a, s] = done[a, j]
+            if write_valid:
+                valid_buf[a, s] = valid[a, j]
+            tree[a, s + leaves] = priority
+    _resum(tree, slots, leaves)
+
+
+@_jit
+def _set_leaves(tree: np.ndarray, slots: np.ndarray, priority: np.ndarray, leaves: int) -> None:
+    """``tree [K, 2L]``: leaves ``slots [K, n]`` (in order: a repeated slot keeps its last
+    value) set to ``priority [K, n]``, then every node above them re-summed from its two
+    children (``tree[i] = tree[2i] + tree[2i+1]``). A node's last re-sum comes after every
+    changed leaf below it is set, so each node ends as the sum of its final children. Many
+    changed leaves (more node updates than the tree has nodes): the whole tree re-summed, level
+    by level — the same sums."""
+    k, n = slots.shape
+    for a in range(k):
+        for j in range(n):
+            tree[a, slots[a, j] + leaves] = priority[a, j]
+    _resum(tree, slots, leaves)
+
+
+@_jit
+def _sample_rows(tree: np.ndarray, u: np.ndarray, leaves: int, size: int, obs: np.ndarray,
+                 action: np.ndarray, reward: np.ndarray, next_obs: np.ndarray,
+                 done: np.ndarray):
+    """The stratified sample of uniform draws ``u [K, n]``: positions ``(j + u) / n`` of each
+    agent's total priority, their leaf slots (:func:`_find_leaves`), those leaves' priorities
+    and the rows of the five buffers at them."""
+    k, n = u.shape
+    mass = np.empty((k, n))
+    for a in range(k):
+        for j in range(n):
+            mass[a, j] = (j + u[a, j]) / n * tree[a, 1]
+    slots = _find_leaves(tree, mass, leaves, size)
+    priority = np.empty((k, n))
+    out_obs = np.empty((k, n, obs.shape[2]), dtype=obs.dtype)
+    out_next = np.empty((k, n, obs.shape[2]), dtype=obs.dtype)
+    out_action = np.empty((k, n), dtype=action.dtype)
+    out_reward = np.empty((k, n), dtype=reward.dtype)
+    out_done = np.empty((k, n), dtype=done.dtype)
+    for a in range(k):
+        for j in range(n):
+            s = slots[a, j]
+            priority[a, j] = tree[a, s + leaves]
+            out_obs[a, j, :] = obs[a, s, :]
+            out_next[a, j, :] = next_obs[a, s, :]
+            out_action[a, j] = action[a, s]
+            out_reward[a, j] = reward[a, s]
+            out_done[a, j] = done[a, s]
+    return slots, priority, (out_obs, out_action, out_reward, out_next, out_done)
 
 
 @_jit
@@ -106,11 +175,7 @@ class PrioritizedReplay:
         self.size = 0
         self.cursor = 0
         self.max_priority = 1.0
-        agents = np.arange(num_agents)[:, None]  # [K, 1]
-        # flat (1-D) indexing is much cheaper than [K, n] fancy indexing of a 2-D array
-        self._flat_tree = self.tree.reshape(-1)  # a view
-        self._tree_offset = agents * (2 * self.leaves)  # [K, 1]
-        self._row_offset = agents * capacity  # [K, 1]
+        self._row_offset = np.arange(num_agents)[:, None] * capacity  # [K, 1] flat rows
 
     def __len__(self) -> int:
         return self.size
@@ -136,17 +201,21 @@ class PrioritizedReplay:
         n = obs.shape[1]
         if n > self.capacity:
             raise ValueError(f"PrioritizedReplay: {n} transitions exceed capacity {self.capacity}")
-        slots = (self.cursor + np.arange(n)) % self.capacity  # [n]
-        self.obs[:, slots], self.next_obs[:, slots] = obs, next_obs
-        self.action[:, slots], self.reward[:, slots], self.done[:, slots] = action, reward, done
-        if valid is None:
-            if self.has_invalid:
-                self.valid[:, slots] = 1.0
-        else:
-            self.valid[:, slots] = valid
+        k, d = self.k, self.obs.shape[2]
+
+        def cast(x: np.ndarray, buffer: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+            # numpy's cast and broadcast, as assigning into the buffer would do
+            return np.broadcast_to(np.asarray(x, dtype=buffer.dtype), shape)
+
+        write_valid = valid is not None or self.has_invalid
+        if valid is not None:
             self.has_invalid = self.has_invalid or not np.all(valid)
-        self._set(np.broadcast_to(slots, (self.k, n)),
-                  np.full((self.k, n), self.max_priority ** self.alpha))
+        _store(self.obs, self.next_obs, self.action, self.reward, self.done, self.valid,
+               cast(obs, self.obs, (k, n, d)), cast(next_obs, self.obs, (k, n, d)),
+               cast(action, self.action, (k, n)), cast(reward, self.reward, (k, n)),
+               cast(done, self.done, (k, n)),
+               cast(1.0 if valid is None else valid, self.valid, (k, n)), write_valid,
+               self.cursor, self.tree, self.leaves, float(self.max_priority ** self.alpha))
         self.cursor = int((self.cursor + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
 
@@ -158,17 +227,12 @@ class PrioritizedReplay:
         """
         if self.size == 0:
             raise RuntimeError("PrioritizedReplay: sample() from an empty buffer")
-        total = self.tree[:, 1:2]  # [K, 1]
-        edges = (np.arange(batch_size) + rng.random((self.k, batch_size))) / batch_size
-        slots = _find_leaves(self.tree, edges * total, self.leaves, self.size)
-        prob = self._flat_tree[slots + self.leaves + self._tree_offset] / total  # P(i)
+        slots, priority, batch = _sample_rows(self.tree, rng.random((self.k, batch_size)),
+                                              self.leaves, self.size, self.obs, self.action,
+                                              self.reward, self.next_obs, self.done)
+        prob = priority / self.tree[:, 1:2]  # P(i)
         weights = (self.size * prob) ** (-beta)
         weights /= weights.max(axis=1, keepdims=True)
-        rows = slots + self._row_offset  # [K, n] into the [K · capacity] flattened buffers
-        k, cap = self.k, self.capacity
-        batch = (self.obs.reshape(k * cap, -1)[rows], self.action.reshape(-1)[rows],
-                 self.reward.reshape(-1)[rows], self.next_obs.reshape(k * cap, -1)[rows],
-                 self.done.reshape(-1)[rows])
         return slots, weights.astype(np.float32), batch
 
     def valid_of(self, slots: np.ndarray) -> np.ndarray:
