@@ -84,7 +84,8 @@ from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, HumanModel, Oper
 
 __all__ = ["WebOperator", "Console", "PersonInput", "MessageError", "parse_message",
            "MESSAGES", "STALE_INPUT_S", "INPUT_HZ", "SPEED_RANGE", "SPEEDS",
-           "RATE_LIMIT_PER_S", "RATE_LIMIT_BURST", "MAX_MESSAGE_BYTES", "PAGE_SEND_TIMEOUT_S",
+           "RATE_LIMIT_PER_S", "RATE_LIMIT_BURST", "MAX_MESSAGE_BYTES", "MAX_INT",
+           "PAGE_SEND_TIMEOUT_S",
            "PAGE_OUTBOX_LIMIT", "require_aiohttp",
            "mode_colours", "scene_of", "state_message", "DistressTimes", "check_speed"]
 
@@ -108,6 +109,9 @@ PAGE_SEND_TIMEOUT_S = 5.0
 #: A page with more messages than this waiting to be sent is dropped.
 PAGE_OUTBOX_LIMIT = 256
 
+#: The largest integer a message may hold (2**53 − 1, JavaScript's largest exact
+#: integer): ``seq`` is 0 to this, a number ("num") a float or an integer within ± this.
+MAX_INT = 2**53 - 1
 #: The messages a page may send: type → {field: kind} ("int", "num"). Nothing else is
 #: accepted.
 MESSAGES: dict[str, dict[str, str]] = {
@@ -153,14 +157,15 @@ def parse_message(text: str | bytes, num_robots: int) -> dict[str, Any]:
 
     Raises:
         MessageError: not JSON, not an object, an unknown ``type``, a missing, extra or
-            ill-typed field, a velocity of norm > 1, a robot outside ``0..num_robots − 1``,
-            a speed outside :data:`SPEED_RANGE`.
+            ill-typed field (``seq`` an integer 0 to :data:`MAX_INT`; a number a float, or
+            an integer within ± :data:`MAX_INT`), a velocity of norm > 1, a robot outside
+            ``0..num_robots − 1``, a speed outside :data:`SPEED_RANGE`.
     """
     if isinstance(text, bytes):
         raise MessageError("expected a JSON text message, got binary data")
     try:
         data = json.loads(text)
-    except (json.JSONDecodeError, RecursionError) as err:
+    except (ValueError, RecursionError) as err:  # (ValueError: also an int of > 4300 digits)
         raise MessageError(f"malformed JSON: {getattr(err, 'msg', err)}") from None
     if not isinstance(data, dict):
         raise MessageError(f"expected a JSON object, got {type(data).__name__}")
@@ -175,17 +180,19 @@ def parse_message(text: str | bytes, num_robots: int) -> dict[str, Any]:
         if key not in data:
             raise MessageError(f"{kind}: missing field {key!r}")
         v = data[key]
-        ok = (isinstance(v, int) if what == "int" else isinstance(v, (int, float))
-              and math.isfinite(v)) and not isinstance(v, bool)
+        if what == "int":  # (robot is range-checked below, with its own message)
+            ok = type(v) is int and (key == "robot" or 0 <= v <= MAX_INT)
+            expected = "an integer" if key == "robot" else f"an integer from 0 to {MAX_INT}"
+        else:  # a JSON integer may be any size: only those a float holds exactly
+            ok = (type(v) is float and math.isfinite(v)) or (type(v) is int
+                                                             and abs(v) <= MAX_INT)
+            expected = "a finite number"
         if not ok:
-            expected = "an integer" if what == "int" else "a finite number"
-            raise MessageError(f"{kind}: {key}: expected {expected}, got {v!r}")
-    if kind == "input":
-        if math.hypot(data["vx"], data["vy"]) > 1.0 + 1e-9:
-            raise MessageError(f"input: velocity ({data['vx']}, {data['vy']}) out of range: "
-                               "expected a direction of norm <= 1")
-        if data["seq"] < 0:
-            raise MessageError(f"input: seq: expected an integer >= 0, got {data['seq']}")
+            shown = repr(v) if len(repr(v)) <= 40 else repr(v)[:30] + "…"
+            raise MessageError(f"{kind}: {key}: expected {expected}, got {shown}")
+    if kind == "input" and math.hypot(data["vx"], data["vy"]) > 1.0 + 1e-9:
+        raise MessageError(f"input: velocity ({data['vx']}, {data['vy']}) out of range: "
+                           "expected a direction of norm <= 1")
     if kind == "take_over" and not 0 <= data["robot"] < num_robots:
         raise MessageError(f"take_over: robot {data['robot']} out of range (robot_0.."
                            f"robot_{num_robots - 1})")
@@ -413,7 +420,11 @@ class Console:
         try:
             async for msg in ws:
                 if msg.type == WSMsgType.TEXT:
-                    self._handle(ws, page, msg.data)
+                    try:
+                        self._handle(ws, page, msg.data)
+                    except Exception:  # noqa: BLE001 - a bug must not drop the page
+                        log.exception("page %d: error handling %.80r", page.id, msg.data)
+                        self._reject(page, "the server failed on this message (logged)")
                 elif msg.type == WSMsgType.BINARY:
                     self._reject(page, "expected a JSON text message, got binary data")
                 elif msg.type == WSMsgType.ERROR:

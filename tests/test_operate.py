@@ -164,6 +164,14 @@ def run(coro):
     ('{"type": "take_over", "robot": 3}', "robot 3 out of range"),
     ('{"type": "hand_back", "robot": 0}', "unknown field(s) robot"),
     ('{"type": "speed", "value": 4}', "speed: 4 out of range"),
+    # JSON integers have no bound: one too large for a float, and a seq past 2**53 - 1
+    ('{"type": "input", "seq": 1, "vx": 1' + "0" * 400 + ', "vy": 0}',
+     "vx: expected a finite number"),
+    ('{"type": "speed", "value": ' + "9" * 400 + "}", "value: expected a finite number"),
+    ('{"type": "input", "seq": 1' + "0" * 400 + ', "vx": 0, "vy": 0}',
+     "seq: expected an integer from 0 to 9007199254740991"),
+    ('{"type": "input", "seq": 9007199254740992, "vx": 0, "vy": 0}', "seq: expected an"),
+    ('{"type": "take_over", "robot": -1}', "robot -1 out of range"),
 ])
 def test_a_bad_message_is_refused_with_what_was_expected(text, why):
     with pytest.raises(MessageError, match=re.escape(why)):
@@ -283,17 +291,22 @@ def test_bad_messages_are_rejected_and_logged_and_the_run_goes_on(trap, caplog):
             await p.until(lambda: p.state and p.state["step"] >= 3)
             for text in ("{oops", '{"type": "teleport"}',
                          '{"type": "input", "seq": 99, "vx": 5, "vy": 0}',
-                         '{"type": "take_over", "robot": 7}'):
+                         '{"type": "take_over", "robot": 7}',
+                         '{"type": "input", "seq": 98, "vx": 1' + "0" * 400 + ', "vy": 0}',
+                         '{"type": "input", "seq": 1' + "0" * 400 + ', "vx": 1, "vy": 0}'):
                 await p.ws.send_str(text)
             await p.ws.send_bytes(b"\x00\x01")
-            await p.until(lambda: len(p.rejected) == 5)
+            await p.until(lambda: len(p.rejected) == 7)
+            assert session.console.controller is not None  # the page still controls
             step = p.state["step"]
             await p.until(lambda: p.state["step"] >= step + 5)  # still running
-            assert session.web.latched.seq != 99  # the out-of-range input was not used
+            assert session.web.latched.seq < 98  # the rejected inputs were not used
+            p.drive(0.0, 1.0)  # a later input still steers
+            await p.until(lambda: p.state["input"] == [0.0, 1.0])
             await p.close()
     run(main())
     logged = [r.getMessage() for r in caplog.records if "rejected" in r.getMessage()]
-    assert len(logged) == 5
+    assert len(logged) == 7
     assert any("malformed JSON" in m for m in logged)
     assert any("unknown type 'teleport'" in m for m in logged)
     assert any("out of range" in m for m in logged)
