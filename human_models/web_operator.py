@@ -47,7 +47,9 @@ Safety and robustness
       message; the run goes on. A page may send at most :data:`RATE_LIMIT_PER_S` messages
       per second (a token bucket of :data:`RATE_LIMIT_BURST`); more are rejected.
     * Stale input bound: the controlling page sends its held input at :data:`INPUT_HZ` Hz
-      (and at once on every key change); a step runs only when the latest input is at most
+      when it has sent nothing else for that long (and at once on every key change; a
+      joystick drag at most :data:`PAD_HZ` times a second, so a drag stays within the rate
+      limit); a step runs only when the latest input is at most
       :data:`STALE_INPUT_S` seconds old. Otherwise — the page closed, crashed, lost its
       connection or stalled (a frozen or hidden tab) — the simulation pauses: no step runs,
       so the robot under control holds where it is and no robot's clock advances, until
@@ -83,7 +85,8 @@ import numpy as np
 from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, HumanModel, OperatorCommand
 
 __all__ = ["WebOperator", "Console", "PersonInput", "MessageError", "parse_message",
-           "MESSAGES", "STALE_INPUT_S", "INPUT_HZ", "SPEED_RANGE", "SPEEDS",
+           "MESSAGES", "STALE_INPUT_S", "INPUT_HZ", "PAD_HZ", "TRAIL_STEP_M", "SPEED_RANGE",
+           "SPEEDS",
            "RATE_LIMIT_PER_S", "RATE_LIMIT_BURST", "MAX_MESSAGE_BYTES", "MAX_INT",
            "PAGE_SEND_TIMEOUT_S",
            "PAGE_OUTBOX_LIMIT", "require_aiohttp",
@@ -95,6 +98,11 @@ log = logging.getLogger("hmrcs_marl.operate")
 STALE_INPUT_S = 0.25
 #: How often the controlling page sends its held input (Hz), as a heartbeat too.
 INPUT_HZ = 20
+#: The most joystick moves a page sends per second (the latest position, on a timer): with
+#: the heartbeat and key changes, well under :data:`RATE_LIMIT_PER_S`.
+PAD_HZ = 30
+#: A trail gains a point when its robot has moved this far (m) or changed mode.
+TRAIL_STEP_M = 0.05
 #: The simulation speed range (× real time).
 SPEED_RANGE = (0.25, 2.0)
 #: The speeds the page's − / + step through.
@@ -474,8 +482,9 @@ class Console:
     def _init_message(self, page: _Page) -> dict[str, Any]:
         return {"type": "init", "role": page.role, "client": page.id, "scene": self.scene,
                 "trail": self.trail, "settings": {
-                    "stale_input_s": STALE_INPUT_S, "input_hz": INPUT_HZ,
-                    "speed_range": SPEED_RANGE, "speeds": SPEEDS, "speed": self.speed}}
+                    "stale_input_s": STALE_INPUT_S, "input_hz": INPUT_HZ, "pad_hz": PAD_HZ,
+                    "trail_step_m": TRAIL_STEP_M, "speed_range": SPEED_RANGE,
+                    "speeds": SPEEDS, "speed": self.speed}}
 
     def _handle(self, ws: Any, page: _Page, text: str) -> None:
         now = time.monotonic()
@@ -657,7 +666,8 @@ class Console:
             pts = self.trail[r]
             x, y = robot["p"]
             m = modes.index(robot["mode"]) if robot["mode"] in modes else -1
-            if not pts or math.hypot(x - pts[-1][0], y - pts[-1][1]) >= 0.05 or m != pts[-1][2]:
+            if (not pts or math.hypot(x - pts[-1][0], y - pts[-1][1]) >= TRAIL_STEP_M
+                    or m != pts[-1][2]):
                 pts.append([round(x, 3), round(y, 3), m])
 
     def reset_episode(self, scene: dict[str, Any], num_robots: int, dt: float) -> None:

@@ -200,6 +200,57 @@ def test_a_person_helps_robot_1_through_its_first_trap(browser, tmp_path):
     assert len(at_1x) >= 12 and len(at_2x) >= 2 and len(frame_rates) >= 5
 
 
+@pytest.mark.slow  # (about 15 s: the command's start, then 5 s of dragging)
+def test_dragging_the_joystick_drives_the_robot_within_the_rate_limit(browser, tmp_path):
+    """A drag fires a pointermove per frame or more; the page sends the latest position at
+    most pad_hz times a second, so no input is rejected and the robot goes where dragged."""
+    trap = tmp_path / "trap.toml"
+    trap.write_text(TRAP, encoding="utf-8")
+    run = Operate("--scenario", str(trap), "--supervisor", "fsa", "--speed", "1",
+                  "--max-cycles", "200")
+    try:
+        page = browser.new_page(viewport={"width": 1400, "height": 800})
+        page.goto(run.url)
+        page.wait_for_function("window.hmrcs.scene !== null")
+        page.keyboard.press("Space")
+        page.wait_for_function("window.hmrcs.state && window.hmrcs.state.queue.includes(0)")
+        page.keyboard.press("0")
+        page.wait_for_function("window.hmrcs.state.controlled === 0")
+        x0 = state(page, "robots[0].p[0]")
+        box = page.locator("#joystick").bounding_box()
+        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        page.mouse.move(cx + 40, cy)
+        page.mouse.down()  # (the pad captures the pointer)
+        # the drag: small circles right of the centre, pointermoves at a 144 Hz screen's
+        # rate, fired in the page (Playwright's mouse.move takes ~25 ms a step here)
+        moves = page.evaluate("""([x, y]) => new Promise((done) => {
+          const pad = document.getElementById("joystick"), t0 = performance.now();
+          let k = 0;
+          const id = setInterval(() => {
+            for (let j = 0; j < 2; j++, k++) {
+              pad.dispatchEvent(new PointerEvent("pointermove", { bubbles: true, pointerId: 1,
+                clientX: x + 8 * Math.cos(0.7 * k), clientY: y + 8 * Math.sin(0.7 * k) }));
+            }
+            const ms = performance.now() - t0;
+            if (ms > 5000) { clearInterval(id); done((1000 * k) / ms); }
+          }, 1000 / 72);
+        })""", [cx + 40, cy])
+        page.mouse.up()
+        x1 = state(page, "robots[0].p[0]")
+        log = page.evaluate("window.hmrcs.log")
+        page.keyboard.press("h")
+        page.wait_for_function("window.hmrcs.ended", timeout=30_000)
+        result = run.result()
+    finally:
+        run.stop()
+    assert not [t for t in log if "rejected" in t], log
+    assert result["console"]["rejected_messages"] == 0
+    assert x1 > x0 + 1.0  # 5 s to the right at up to 0.6 m/s
+    assert moves > 90  # (the drag's moves alone would pass the limit)
+    print(f"\njoystick drag: {moves:.0f} pointermoves/s, x {x0:.2f} → {x1:.2f} m, "
+          "no message rejected")
+
+
 @pytest.mark.slow  # (about 12 s: mostly the command's start)
 def test_the_console_refuses_a_wrong_token_watchers_are_read_only_and_leaving_pauses(
         browser, tmp_path):

@@ -1,8 +1,12 @@
 // hmrcs operator console: the page of `hmrcs operate` (plain JavaScript, no build step, no
 // external files). It draws the scene the server sends over the WebSocket at every
-// animation frame, sends the person's input (the held direction at INPUT_HZ, and at once on
-// every change) and the take-over / hand-back / pause / speed commands. window.hmrcs holds
-// the page's state and its measured figures (frame rate, input latency) for the tests.
+// animation frame, sends the person's input and the take-over / hand-back / pause / speed
+// commands. The input: a key change at once; joystick moves coalesced to at most
+// settings.pad_hz per second (the latest position, on a timer); and, when nothing else was
+// sent for a period, the held direction at settings.input_hz as a heartbeat. Together they
+// stay under the server's rate limit. The numbers (rates, speeds, the trail's spacing) come
+// from the server's init message. window.hmrcs holds the page's state and its measured
+// figures (frame rate, input latency) for the tests.
 "use strict";
 
 const token = new URLSearchParams(location.search).get("token") || "";
@@ -34,6 +38,7 @@ function send(message) {
 function receive(m) {
   if (m.type === "init") {
     H.scene = m.scene; H.role = m.role; H.settings = m.settings;
+    startHeartbeat(1000 / m.settings.input_hz);
     trails = m.scene.robots.map((_, r) => (m.trail[r] || []).slice());
     trailDrawn = []; staticKey = "";
     $("who").textContent = `${m.scene.scenario} · supervisor ${m.scene.supervisor} · ` +
@@ -78,20 +83,28 @@ function direction() {
   return n > 0 ? [x / n, y / n] : [0, 0];
 }
 
-let lastSent = [0, 0];
+let lastSent = [0, 0], lastSentAt = -Infinity, heartbeat = null;
 function sendInput(changed) {
   if (H.role !== "control") return;
   const v = direction();
   if (changed || v[0] !== lastSent[0] || v[1] !== lastSent[1]) {
     seq++; keyTimes.set(seq, performance.now()); lastSent = v;
   }
+  lastSentAt = performance.now();
   send({ type: "input", seq, vx: v[0], vy: v[1] });
 }
-setInterval(() => sendInput(false), 50);  // the held input at 20 Hz: also the heartbeat
+
+function startHeartbeat(period) {  // the held input when nothing else went for a period
+  clearInterval(heartbeat);
+  heartbeat = setInterval(() => {
+    if (performance.now() - lastSentAt >= period - 5) sendInput(false);
+  }, period);
+}
 
 let asked = null;  // the speed last asked for (until the server's state says it)
 function speedStep(dir) {
-  const speeds = H.settings ? H.settings.speeds : [0.25, 0.5, 1, 1.5, 2];
+  if (!H.settings) return;
+  const speeds = H.settings.speeds;
   const now = asked !== null ? asked : H.state ? H.state.speed : H.settings.speed;
   let i = speeds.findIndex((s) => s >= now - 1e-9);
   if (i < 0) i = speeds.length - 1;
@@ -153,18 +166,28 @@ canvas.addEventListener("click", (ev) => {  // click a robot: take it over
   if (best >= 0) { unlockAudio(); send({ type: "take_over", robot: best }); }
 });
 
-function padEvent(ev) {  // the joystick pad: the drag's offset from the centre, norm <= 1
+// The joystick pad: the drag's offset from the centre, norm <= 1. A drag fires a pointermove
+// per frame or more (60-144/s): the latest position is sent at most pad_hz times a second.
+let padTimer = null, padSentAt = -Infinity;
+function padEvent(ev) {
   const rect = pad.getBoundingClientRect(), r = rect.width / 2 - 8;
   let x = (ev.clientX - rect.left - rect.width / 2) / r;
   let y = -(ev.clientY - rect.top - rect.height / 2) / r;
   const n = Math.hypot(x, y);
   if (n > 1) { x /= n; y /= n; }
   padVector = [x, y];
-  sendInput(true);
+  if (padTimer === null && H.settings) {
+    const wait = Math.max(0, padSentAt + 1000 / H.settings.pad_hz - performance.now());
+    padTimer = setTimeout(() => {
+      padTimer = null; padSentAt = performance.now(); sendInput(true);
+    }, wait);
+  }
 }
 pad.addEventListener("pointerdown", (ev) => { pad.setPointerCapture(ev.pointerId); padEvent(ev); });
 pad.addEventListener("pointermove", (ev) => { if (padVector) padEvent(ev); });
-pad.addEventListener("pointerup", () => { padVector = null; sendInput(true); });
+pad.addEventListener("pointerup", () => {  // the release at once
+  clearTimeout(padTimer); padTimer = null; padVector = null; sendInput(true);
+});
 
 // ------------------------------------------------------------------ alerts (visible, audible)
 function unlockAudio() {
@@ -291,11 +314,11 @@ const toPx = (x, y) => [view.ox + view.scale * x, view.oy - view.scale * y];
 const toWorld = (px, py) => [(px - view.ox) / view.scale, (view.oy - py) / view.scale];
 const modeColour = (m) => (H.scene && H.scene.colours[m || ""]) || "#7f7f7f";
 
-function extendTrails(st) {
-  const names = H.scene.mode_names;
+function extendTrails(st) {  // the server's rule (web_operator.Console._extend_trail)
+  const names = H.scene.mode_names, step = H.settings.trail_step_m;
   st.robots.forEach((r, i) => {
     const t = trails[i], m = names.indexOf(r.mode), last = t[t.length - 1];
-    if (!last || Math.hypot(r.p[0] - last[0], r.p[1] - last[1]) >= 0.05 || m !== last[2]) {
+    if (!last || Math.hypot(r.p[0] - last[0], r.p[1] - last[1]) >= step || m !== last[2]) {
       t.push([r.p[0], r.p[1], m]);
     }
   });
