@@ -78,6 +78,19 @@ def _intra_op_threads(n: int | None) -> Iterator[None]:
         torch.set_num_threads(old)
 
 
+def _with_threads(n: int | None, fn: Any, *args: Any) -> Any:
+    """``fn(*args)`` with ``n`` torch intra-op threads (:func:`_intra_op_threads` without a
+    generator per call: this runs twice per step)."""
+    old = torch.get_num_threads()
+    if n is None or n == old:
+        return fn(*args)
+    torch.set_num_threads(n)
+    try:
+        return fn(*args)
+    finally:
+        torch.set_num_threads(old)
+
+
 #: DQNConfig integers that must be >= 1 (the others must be >= 0).
 _POSITIVE_INTEGERS = ("buffer_capacity", "target_update_interval", "batch_size")
 #: (field, low, high, low excluded): the values a DQNConfig accepts
@@ -466,7 +479,7 @@ class DQNAgents:
         update or a load bumps their tensors' version): acting and learning between two
         updates share it."""
         nz = self.normalizer
-        key = (nz._mean._version, nz._std._version, nz._mean.data_ptr(), nz._std.data_ptr())
+        key = (id(nz._mean), id(nz._std), nz._std._version)  # (the mean is the live buffer)
         if self._normalizer_cache[0] != key:
             with torch.no_grad():
                 scale = nz._std + nz.eps
@@ -478,10 +491,12 @@ class DQNAgents:
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Greedy Q values ``[W, K, A]`` for normalized-on-the-fly observations ``[W, K, D]``."""
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
-        mean, scale = self._normalizer_stats()
-        with torch.inference_mode(), _intra_op_threads(self.num_threads):
-            x = (x - mean) / scale  # EmpiricalNormalization.forward, [W, K, D]
-            return self._q(self._online_layers, x.transpose(0, 1)).transpose(0, 1).numpy()
+        return _with_threads(self.num_threads, self._greedy_q, x, *self._normalizer_stats())
+
+    @torch.inference_mode()
+    def _greedy_q(self, x: torch.Tensor, mean: torch.Tensor, scale: torch.Tensor) -> np.ndarray:
+        x = (x - mean) / scale  # EmpiricalNormalization.forward, [W, K, D]
+        return self._q(self._online_layers, x.transpose(0, 1)).transpose(0, 1).numpy()
 
     # ------------------------------------------------------------------ acting
     def reset(self) -> None:
@@ -581,8 +596,7 @@ class DQNAgents:
         """One gradient step for every agent (None until ``learning_starts`` transitions)."""
         if len(self.replay) < max(self.config.learning_starts, 1):
             return None
-        with _intra_op_threads(self.num_threads):
-            return self._learn()
+        return _with_threads(self.num_threads, self._learn)
 
     def _learn(self) -> float:
         cfg = self.config

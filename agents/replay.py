@@ -180,12 +180,6 @@ class PrioritizedReplay:
     def __len__(self) -> int:
         return self.size
 
-    # ------------------------------------------------------------------ tree
-    def _set(self, slots: np.ndarray, priority: np.ndarray) -> None:
-        """Set leaf priorities ``[K, n]`` (already raised to α) and refresh the sums above."""
-        _set_leaves(self.tree, np.ascontiguousarray(slots, dtype=np.int64),
-                    np.ascontiguousarray(priority, dtype=np.float64), self.leaves)
-
     # ------------------------------------------------------------------ api
     def add(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
             next_obs: np.ndarray, done: np.ndarray, valid: np.ndarray | None = None) -> None:
@@ -243,7 +237,8 @@ class PrioritizedReplay:
         """New priorities ``|δ| + eps`` for sampled slots ``[K, n]``."""
         p = np.abs(td_error) + self.eps
         self.max_priority = max(self.max_priority, float(p.max()))
-        self._set(slots, p ** self.alpha)
+        _set_leaves(self.tree, np.ascontiguousarray(slots, dtype=np.int64),
+                    np.ascontiguousarray(p ** self.alpha, dtype=np.float64), self.leaves)
 
     def probabilities(self) -> np.ndarray:
         """``[K, size]`` the current sampling probabilities (for tests and diagnostics)."""
