@@ -481,11 +481,11 @@ class DQNAgents:
         nz = self.normalizer
         key = (id(nz._mean), id(nz._std), nz._std._version)  # (the mean is the live buffer)
         if self._normalizer_cache[0] != key:
-            with torch.no_grad():
-                scale = nz._std + nz.eps
-                # and their [K, 1, D] views for per-agent batches [K, n, D]
-                self._normalizer_cache = (key, nz._mean, scale, nz._mean[0, :, None],
-                                          scale[0, :, None])
+            scale = nz._std + nz.eps
+            # and their [K, 1, D] views for per-agent batches [K, n, D]
+            k, d = self.num_agents, self.obs_dim
+            self._normalizer_cache = (key, nz._mean, scale, nz._mean.view(k, 1, d),
+                                      scale.view(k, 1, d))
         return self._normalizer_cache[1:3]
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:

@@ -199,7 +199,8 @@ class PrioritizedReplay:
 
         def cast(x: np.ndarray, buffer: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
             # numpy's cast and broadcast, as assigning into the buffer would do
-            return np.broadcast_to(np.asarray(x, dtype=buffer.dtype), shape)
+            x = np.asarray(x, dtype=buffer.dtype)
+            return x if x.shape == shape else np.broadcast_to(x, shape)
 
         write_valid = valid is not None or self.has_invalid
         if valid is not None:
