@@ -13,6 +13,7 @@
     hmrcs reproduce            # Table 2 on paper_sim: FSA, RLTS, each without/with memory,
                                # and runs/reproduce/report.html
     hmrcs bench env|vector|dqn|train|kb|trace|sweep [--quick]  # benchmarks (ratios to a peer)
+    hmrcs bench fleet [--quick] [--json]   # cost per robot-step from 3 to 1 000 robots, vs VMAS
     hmrcs train --out runs/NAME [--resume]      # train the RLTS (flags: hmrcs train --help)
     hmrcs train --algo ppo --config ppo.toml --out runs/NAME   # the PPO supervisor (rsl_rl)
     hmrcs scenarios            # list the shipped scenarios
@@ -156,6 +157,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.steps < 0:
         raise ValueError(f"--steps: expected a positive number of steps, got {args.steps}")
     flags = ["--quick"] if args.quick else []
+    if args.json and args.what != "fleet":
+        raise ValueError("--json: only with hmrcs bench fleet")
+    if args.what == "fleet":
+        from hmrcs_marl.eval import bench_fleet
+
+        return bench_fleet.main([*flags, *(["--json"] if args.json else []),
+                                 *(["--steps", str(args.steps)] if args.steps else [])])
     if args.what == "kb":
         from hmrcs_marl.eval import bench_kb
 
@@ -368,7 +376,8 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     p.add_argument("--yes", action="store_true", help="clear: really empty the file")
     p.set_defaults(func=_cmd_kb)
     p = sub.add_parser("bench", help="benchmarks (ratios against a peer measured in the run)")
-    p.add_argument("what", choices=["env", "vector", "dqn", "train", "kb", "sweep", "trace"])
+    p.add_argument("what", choices=["env", "vector", "dqn", "train", "kb", "sweep", "trace",
+                                    "fleet"])
     p.add_argument("--steps", type=int, default=0,
                    help="steps per measurement (default: each benchmark's own)")
     p.add_argument("--quick", action="store_true",
@@ -376,6 +385,7 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
                         "mean little")
     p.add_argument("--algo", choices=["dqn", "ppo"], default="dqn",
                    help="train: the RLTS (dqn, default) or the PPO supervisor (ppo)")
+    p.add_argument("--json", action="store_true", help="fleet: print the result as JSON")
     p.set_defaults(func=_cmd_bench)
     p = sub.add_parser("train", help="train the RLTS (dueling DQN per robot)")
     if command == "train":
