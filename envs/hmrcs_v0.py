@@ -116,7 +116,12 @@ drawn from the episode's trace, so a render mode turns recording on;
 the batched Kalman filter), and scenario overrides as
 ``section__field=value`` (e.g. ``safety__d_safe=2.0``; numpy numbers are accepted).
 ``reset(seed=...)``: None, a non-negative integer, a one-element list of one, or a
-``np.random.SeedSequence``. Each bad argument (a negative, float, string or bool seed, a bool
+``np.random.SeedSequence``. ``reset()`` without a seed after a seeded reset continues from it
+(the next child of the last episode's root seed, as gymnasium's ``np_random`` goes on), so
+``reset(seed=0); reset(); reset()`` is the same three episodes every time; without any seed
+yet it draws fresh entropy. A human model given by name (or the scenario's default) is put
+under the scenario's ``[operators]`` pool (:func:`~hmrcs_marl.human_models.pool.with_operators`);
+an object is used as given. Each bad argument (a negative, float, string or bool seed, a bool
 action or ``max_cycles``, ``scenario=None``, ``step()`` or ``render()`` before ``reset()``)
 gets an error that names it and says what was expected.
 
@@ -142,6 +147,7 @@ from hmrcs_marl.envs._arguments import check_max_cycles, load_env_scenario
 from hmrcs_marl.envs._engine import Engine
 from hmrcs_marl.envs._state import global_state, state_bounds
 from hmrcs_marl.human_models import STATUS_NAMES, HumanOperator, make_human
+from hmrcs_marl.human_models.pool import with_operators
 from hmrcs_marl.human_models.recorded import InterventionRecorder
 
 __all__ = ["parallel_env", "env", "raw_env", "HMRCSParallelEnv"]
@@ -178,6 +184,9 @@ class HMRCSParallelEnv(ParallelEnv):
         self.metadata = {**self.metadata, "render_fps": sc.scenario.sampling_frequency}
         self.render_mode = render_mode
         self.human = make_human(sc.human.model if human is None else human)
+        if human is None or isinstance(human, str):  # the scenario's [operators]: a pool
+            self.human = with_operators(self.human, sc)
+        self._roots: list[np.random.SeedSequence] | None = None  # the last episode's root
         if record_humans is not None and not isinstance(record_humans, InterventionRecorder):
             record_humans = InterventionRecorder(record_humans, sc)
         self.recorder = record_humans
@@ -230,7 +239,11 @@ class HMRCSParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ api
     def reset(self, seed: int | None = None, options: dict | None = None):
-        self.engine.reset(seed)
+        if seed is None and self._roots is not None:  # go on from the last seeded episode
+            self._roots = [r.spawn(1)[0] for r in self._roots]
+        else:
+            self._roots = Engine.world_roots(seed, 1)
+        self.engine.reset(self._roots)
         self.agents = list(self.possible_agents)
         self._done = False
         self._reset_once = True

@@ -7,7 +7,9 @@ of the physics), with arrays shaped ``(B, robots, ...)``:
   (world w gets the w-th child of ``SeedSequence(seed)``), or a list of B per-world
   non-negative ints or SeedSequences (anything else: an error naming ``seed``). World w's
   first episode with per-world seed s is the same, bit for bit, as ``hmrcs_v0`` reset with
-  ``seed=s``.
+  ``seed=s``. ``reset()`` without a seed after a seeded reset continues from it (each world's
+  next child, as an auto-reset does); without any seed yet it draws fresh entropy. A human
+  model given by name is put under the scenario's ``[operators]`` pool.
 * ``step(actions [B, R] int)`` → ``obs, rewards [B, R], terminated [B, R], truncated [B, R],
   infos``. Actions of terminated robots are ignored.
 * Auto-reset: a world whose robots are all terminated or truncated is reset at the end of the
@@ -41,6 +43,7 @@ from hmrcs_marl.envs._arguments import check_max_cycles, load_env_scenario
 from hmrcs_marl.envs._engine import Engine
 from hmrcs_marl.envs._state import global_state, state_bounds
 from hmrcs_marl.human_models import HumanOperator, make_human
+from hmrcs_marl.human_models.pool import with_operators
 
 __all__ = ["HMRCSVectorEnv"]
 
@@ -77,6 +80,8 @@ class HMRCSVectorEnv:
         self.scenario = sc
         self.num_worlds = int(num_worlds)
         self.human = make_human(sc.human.model if human is None else human)
+        if human is None or isinstance(human, str):  # the scenario's [operators]: a pool
+            self.human = with_operators(self.human, sc)
         self.engine = Engine(sc, self.human, self.num_worlds, max_cycles)
         self.num_robots = self.engine.num_robots
         self.auto_reset = auto_reset
@@ -99,7 +104,10 @@ class HMRCSVectorEnv:
 
     # ------------------------------------------------------------------ api
     def reset(self, seed: int | list[int] | None = None) -> tuple[np.ndarray, dict]:
-        self._roots = Engine.world_roots(seed, self.num_worlds)
+        if seed is None and self._roots is not None:  # go on from the last episodes
+            self._roots = [r.spawn(1)[0] for r in self._episode_roots]
+        else:
+            self._roots = Engine.world_roots(seed, self.num_worlds)
         self._episode_roots = list(self._roots)
         self.engine.reset(self._episode_roots)
         self._world_seeds = (list(seed) if isinstance(seed, (list, tuple))

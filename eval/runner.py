@@ -177,8 +177,6 @@ def run_episode(
         video_rows(1, speed)  # (checks speed)
         check_video_path(video, force=force, protect=_run_inputs(scenario, supervisor))
     sc = load_scenario(scenario)
-    if human is None or isinstance(human, str):  # the scenario's [operators]: a pool
-        human = with_operators(make_human(sc.human.model if human is None else human), sc)
     tracing = record_trace is not None or video is not None
     env = hmrcs_v0.parallel_env(scenario=sc, human=human, record_trace=tracing, **env_kwargs)
     sup = make_supervisor(supervisor, env.scenario, env)

@@ -266,3 +266,43 @@ def test_collision_penalty_extension_is_off_by_default_and_hits_the_colliding_st
                     charged.append((t, a, i0[a]["collided"]))
         assert len(charged) == 1  # once, on the step robot_0 collides
         assert charged[0][1:] == ("robot_0", True)
+
+
+def test_reset_without_a_seed_goes_on_from_the_last_seeded_one():
+    """reset(seed=0); reset(); reset() is the same three episodes every time (gymnasium's
+    np_random goes on the same way), the unseeded ones differ from the first (paper_experiment:
+    its UWB noise makes every episode's estimates its own); the same in the vector env."""
+    from hmrcs_marl.envs.vector import HMRCSVectorEnv
+
+    def episode_starts(env, k=3):  # the observations after 5 steps of each episode
+        out = []
+        for i in range(k):
+            env.reset(seed=0) if i == 0 else env.reset()
+            for _ in range(5):
+                if isinstance(env, HMRCSVectorEnv):
+                    obs = env.step(np.ones((2, 3), dtype=int))[0]
+                else:
+                    obs = env.step({a: 1 for a in env.agents})[0]
+            out.append(np.stack([obs[a] for a in sorted(obs)]) if isinstance(obs, dict)
+                       else obs)
+        return out
+
+    for make in (lambda: hmrcs_v0.parallel_env(scenario="paper_experiment"),
+                 lambda: HMRCSVectorEnv(2, scenario="paper_experiment")):
+        a, b = episode_starts(make()), episode_starts(make())
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+        assert not np.array_equal(a[0], a[1]) and not np.array_equal(a[1], a[2])
+
+
+def test_a_named_human_gets_the_scenarios_operator_pool_an_object_does_not():
+    from hmrcs_marl.human_models import ScriptedHuman
+    from hmrcs_marl.human_models.pool import OperatorPool
+
+    env = hmrcs_v0.parallel_env(human="scripted", operators__count=2,
+                                operators__policy="most_urgent")
+    assert isinstance(env.human, OperatorPool) and env.human.k == 2
+    assert env.human.policy.name == "most_urgent"
+    mine = ScriptedHuman()
+    assert hmrcs_v0.parallel_env(human=mine, operators__count=2).human is mine
+    assert not isinstance(hmrcs_v0.parallel_env(human="scripted").human, OperatorPool)
