@@ -279,15 +279,15 @@ def _running_moments(mean_x: np.ndarray, var_x: np.ndarray, n: int, one_row: boo
 
 
 def _update_normalizer(nz: EmpiricalNormalization, obs: np.ndarray) -> None:
-    """``nz.update`` with per-agent observations ``obs [K, n, D]`` (float32, any memory layout:
-    torch's reductions follow it, as they did on ``torch.as_tensor(obs).transpose(0, 1)``,
-    so it is kept): rsl_rl's running
+    """``nz.update`` with per-agent observations ``obs [K, n, D]`` (float32): rsl_rl's running
     mean and variance update compiled over its buffers (:func:`_running_moments`) — the same
     values bit for bit (tested against rsl_rl's), without a dozen torch calls on ``[1, K, D]``
-    tensors per step. A batch of more than one row takes its mean and variance from torch (its
-    reductions). Anything else — ``until``, eval mode, torch.distributed, a value that is not
-    finite — goes to ``nz.update`` itself. The square root is torch's, whose float32 result is
-    not always the correctly rounded one numba or numpy give."""
+    tensors per step. A batch of more than one row takes its mean and variance from torch's
+    reductions over ``torch.as_tensor(obs).transpose(0, 1)``, as rsl_rl got it (the memory
+    layout decides their summation order, so it is kept). Anything else — ``until``, eval
+    mode, torch.distributed, a value that is not finite — goes to ``nz.update`` itself. The
+    square root is torch's, whose float32 result is not always the correctly rounded one numba
+    or numpy give."""
     n = obs.shape[1]
     if (nz.training and nz.until is None
             and not (torch.distributed.is_available() and torch.distributed.is_initialized())):
@@ -473,11 +473,11 @@ class DQNAgents:
         a = torch.bmm(x, adv_w) + adv_b
         return v + a - a.mean(dim=-1, keepdim=True)
 
-    def _normalizer_stats(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``mean [1, K, D]`` and ``std + eps [1, K, D]`` of the normaliser: ``(x − mean) /
-        that`` is ``EmpiricalNormalization.forward``. Kept until the statistics change (an
-        update or a load bumps their tensors' version): acting and learning between two
-        updates share it."""
+    def _normalizer_stats(self, per_agent: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """``mean [1, K, D]`` and ``std + eps [1, K, D]`` of the normaliser (``per_agent``:
+        ``[K, 1, D]`` views, for per-agent batches ``[K, n, D]``): ``(x − mean) / that`` is
+        ``EmpiricalNormalization.forward``. Kept until the statistics change (an update or a
+        load bumps the std's version): acting and learning between two updates share it."""
         nz = self.normalizer
         key = (id(nz._mean), id(nz._std), nz._std._version)  # (the mean is the live buffer)
         if self._normalizer_cache[0] != key:
@@ -486,7 +486,7 @@ class DQNAgents:
             k, d = self.num_agents, self.obs_dim
             self._normalizer_cache = (key, nz._mean, scale, nz._mean.view(k, 1, d),
                                       scale.view(k, 1, d))
-        return self._normalizer_cache[1:3]
+        return self._normalizer_cache[3:5] if per_agent else self._normalizer_cache[1:3]
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Greedy Q values ``[W, K, A]`` for normalized-on-the-fly observations ``[W, K, D]``."""
@@ -602,8 +602,7 @@ class DQNAgents:
         cfg = self.config
         slots, weights, (o, a, r, o2, d) = self.replay.sample(cfg.batch_size, self.beta(),
                                                               self.replay_rng)
-        self._normalizer_stats()
-        mean, scale = self._normalizer_cache[3:]  # [K, 1, D] for [K, n, D] batches
+        mean, scale = self._normalizer_stats(per_agent=True)  # [K, 1, D]
         with torch.no_grad():
             obs = (torch.from_numpy(o) - mean) / scale  # [K, n, D], normalised
             nxt = (torch.from_numpy(o2) - mean) / scale
