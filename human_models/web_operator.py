@@ -340,18 +340,20 @@ class Console:
         return self.url
 
     async def stop(self) -> None:
-        """Close every page's connection (abort one that does not close within a second)
-        and stop listening."""
+        """Close every page's connection (abort one that does not close within a second),
+        then end the pages' writers, and stop listening. (Closing first: with the writers
+        cancelled first, about one Ctrl-C in eight left a page that never saw its connection
+        close.)"""
         pages = list(self.clients.values())
-        writers = [page.writer for page in pages if page.writer is not None]
-        for task in writers:
-            task.cancel()
-        await asyncio.gather(*writers, return_exceptions=True)
         for page in pages:
             try:
                 await asyncio.wait_for(page.ws.close(), 1.0)
             except (asyncio.TimeoutError, ConnectionError, RuntimeError):
                 page.transport.abort()
+        writers = [page.writer for page in pages if page.writer is not None]
+        for task in writers:
+            task.cancel()
+        await asyncio.gather(*writers, return_exceptions=True)
         if self._runner is not None:
             await self._runner.cleanup()
             self._runner = None
