@@ -32,7 +32,10 @@ The points, each a scene of its own (:data:`FULL`; ``--quick``: :data:`QUICK`):
 
 Fewer worlds for larger scenes, so that each fits in memory; the steps of a round are
 ``ceil(WORK / (worlds · robots))``, about the same work (:data:`WORK` world-robot steps) at every
-point. All measured steps fall in the first episode (paper_sim's 2 000 steps).
+point. All measured steps fall in the first episode (paper_sim's 2 000 steps). A step also has
+a fixed cost (Python, numpy's calls) shared by its worlds · robots rows, so a small scene in few
+worlds costs more per robot than in many: the reference runs 64 worlds (192 robots a call), as
+issue 17's measurements did.
 
 The peer
 --------
@@ -43,7 +46,8 @@ LiDAR and collision forces see every other agent), on a spawning square that gro
 agents (``world_spawning_x = y = max(1, √agents / 2)``: one agent per m², 3 agents as in
 ``bench vector``), uniformly random continuous actions drawn before timing; µs per world-agent
 step, in the same interleaved rounds, one torch thread. VMAS runs the same worlds as ours up to
-100 agents; at 300 agents one world (one VMAS step of 300 agents takes seconds). At 1 000 agents
+100 agents; at 300 agents one world and one step a round (one VMAS step of 300 agents takes
+seconds). At 1 000 agents
 it is not run: its pairwise collision loop is quadratic in Python, and the run reports the
 cost it would take, extrapolated from the 300-agent point measured in the same run
 (``(1000/300)²``), instead of a measurement.
@@ -124,10 +128,13 @@ class Point:
 
 
 def _point(curve: str, kind: str, robots: int, obstacles: int, worlds: int,
-           vmas_worlds: int = 0, work: int = WORK, vmas_work: int = VMAS_WORK) -> Point:
-    """A point whose steps per round do about ``work`` world-robot steps."""
-    return Point(curve, kind, robots, obstacles, worlds, math.ceil(work / (worlds * robots)),
-                 vmas_worlds, math.ceil(vmas_work / (vmas_worlds * robots)) if vmas_worlds else 0)
+           vmas_worlds: int = 0, vmas_steps: int = 0) -> Point:
+    """A point whose steps per round do about :data:`WORK` world-robot steps (VMAS: about
+    :data:`VMAS_WORK` world-agent steps, unless ``vmas_steps`` is given)."""
+    if vmas_worlds and not vmas_steps:
+        vmas_steps = math.ceil(VMAS_WORK / (vmas_worlds * robots))
+    return Point(curve, kind, robots, obstacles, worlds, math.ceil(WORK / (worlds * robots)),
+                 vmas_worlds, vmas_steps)
 
 
 #: The full run's points: the paper scene, the robots curve (lanes), the obstacles curve.
@@ -136,7 +143,7 @@ FULL = (
     _point("robots", "lanes", 10, 30, 64, vmas_worlds=64),
     _point("robots", "lanes", 30, 90, 32, vmas_worlds=32),
     _point("robots", "lanes", 100, 300, 16, vmas_worlds=16),
-    _point("robots", "lanes", 300, 900, 4, vmas_worlds=1),
+    _point("robots", "lanes", 300, 900, 4, vmas_worlds=1, vmas_steps=1),  # VMAS: ~6 s a step
     _point("robots", "lanes", 1000, 3000, 1),
     _point("obstacles", "clutter", 3, 8, 64),
     _point("obstacles", "clutter", 3, 80, 64),
@@ -319,7 +326,8 @@ def table(result: dict[str, Any]) -> str:
         peer = peers.get(p["robots"]) if p["curve"] in ("paper", "robots") else None
         vm = ""
         if peer is not None and peer["us"] is not None:
-            vm = (f"{peer['us']:10.1f} ({peer['worlds']} worlds): "
+            worlds = f"{peer['worlds']} world{'s' if peer['worlds'] > 1 else ''}"
+            vm = (f"{peer['us']:10.1f} ({worlds}): "
                   f"{peer['vmas_over_hmrcs']:.1f}x ours")
         elif peer is not None:
             vm = peer["skipped"]
