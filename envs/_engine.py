@@ -33,6 +33,7 @@ from hmrcs_marl.envs._observations import (
     observation_layout,
     observation_offsets,
     observe,
+    observe_nearest,
 )
 from hmrcs_marl.human_models.base import (
     HUMAN,
@@ -77,7 +78,8 @@ class Engine:
         self.obs_dim = sum(size for _, size, _ in self.layout)
         ends = np.cumsum([size for _, size, _ in self.layout])
         self._block = {name: slice(e - size, e) for (name, size, _), e in zip(self.layout, ends)}
-        self.obs_offsets = observation_offsets(self.layout)  # [8] each block's first column
+        self._nearest = sc.observation.layout == "nearest"
+        self.obs_offsets = observation_offsets(self.layout)  # each block's first column, size
         self.obs_low, self.obs_high = observation_bounds(sc, self.max_cycles)  # [D] float32
         self._clip_low = self.obs_low.astype(np.float64)  # (the kernel's copies)
         self._clip_high = self.obs_high.astype(np.float64)
@@ -270,9 +272,17 @@ class Engine:
         obstacle undetected or beyond sensor range reads as the sensor range, the other
         robots' distances are clipped at it, the mode is one-hot (none before the first
         step); position, potential and tracking error are clipped to the bounds
-        (:func:`~hmrcs_marl.envs._observations.observation_bounds`)."""
+        (:func:`~hmrcs_marl.envs._observations.observation_bounds`). The scenario's
+        ``observation.layout = "nearest"`` writes the fixed-size layout instead
+        (:func:`~hmrcs_marl.envs._observations.observe_nearest`)."""
         w = self.world
         obs = np.empty((*self._shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
+        if self._nearest:
+            observe_nearest(w.est_position, w.potential, w._geometry, w._visible,
+                            w.tracking_error, w.desired_position, w.desired_velocity, w.time,
+                            self._horizon, self.prev_mode, self._sensor_range, self.obs_offsets,
+                            self._clip_low, self._clip_high, obs)
+            return obs
         # (World.sense keeps the [W, R, ·] geometry obstacle-major: the kernel reads its
         # [·, W, R] buffers)
         observe(w.est_position, w.potential, w._geometry[2], w._visible, w.tracking_error,

@@ -1,6 +1,12 @@
 """One robot's observation: its layout (blocks in order), its finite bounds, and the compiled
 pass that writes it for all robots of all worlds.
 
+Two layouts (the scenario's ``observation.layout``; the table of both: :mod:`hmrcs_marl.envs.
+hmrcs_v0`): ``paper`` — the distance to every obstacle and every other robot, so its size grows
+with the scene (:func:`write_observations`) — and ``nearest`` — the robot's own blocks, its
+frame and the k nearest visible obstacles and other robots in that frame with presence masks, a
+fixed size (:func:`observe_nearest`: a k-slot insertion per candidate, no sort of the scene).
+
 The bounds (:func:`observation_bounds`) are what the scenario allows:
 
 * ``position`` — the workspace: the box around the starts, the targets, the obstacles and the
@@ -12,7 +18,11 @@ The bounds (:func:`observation_bounds`) are what the scenario allows:
   distance, ``O · ½ λ (1/10⁻³ − 1/d_o)²``;
 * ``obstacle_distance``, ``robot_distance`` — 0 to the sensor range (farther reads as it);
 * ``tracking_error`` — ``ρ_md − p̂`` with ρ_md on the motion paths and p̂ in the workspace;
-* ``time`` 0 to 1; ``mode`` 0 or 1.
+* ``time`` 0 to 1; ``mode`` 0 or 1;
+* the ``nearest`` layout's (``[observation] layout = "nearest"``, :data:`NEAREST_BLOCKS`):
+  ``frame`` −1 to 1; each slot of ``nearest_obstacles`` / ``nearest_robots`` ``(x, y,
+  distance, present)`` within ``(±sensor range, ±sensor range, 0 … sensor range, 0 … 1)``
+  (x, y are clipped to ± the sensor range against rounding in the rotation).
 
 A true position never leaves the workspace; the *estimate* p̂ (UWB fixes through a Kalman
 filter) could, after outliers the filter's gate lets through. :func:`write_observations`
@@ -31,11 +41,17 @@ import numpy as np
 from hmrcs_marl.config import Scenario
 
 __all__ = ["observation_layout", "observation_bounds", "observation_offsets",
-           "write_observations", "observe", "OBSERVATION_BLOCKS", "DISTANCE_FLOOR"]
+           "write_observations", "observe", "observe_nearest", "OBSERVATION_BLOCKS",
+           "NEAREST_BLOCKS", "DISTANCE_FLOOR"]
 
 #: The observation blocks, in order (:func:`observation_layout` gives their sizes).
 OBSERVATION_BLOCKS = ("position", "potential", "obstacle_distance", "tracking_error", "time",
                       "mode", "robot_distance")
+
+#: The blocks of the fixed-size ``nearest`` layout, in order: the robot's own blocks of the paper
+#: layout, its frame, then k slots of (x, y, distance, present) per kind of neighbour.
+NEAREST_BLOCKS = ("position", "potential", "tracking_error", "time", "mode", "frame",
+                  "nearest_obstacles", "nearest_robots")
 
 #: The smallest distance eq 10 uses (m): :func:`hmrcs_marl.world.potential_field`'s floor.
 DISTANCE_FLOOR = 1e-3
@@ -44,29 +60,49 @@ _jit = numba.njit(cache=True, nogil=True)
 
 
 def observation_layout(scenario: Scenario) -> list[tuple[str, int, str]]:
-    """``(name, size, description)`` of each observation block, in order (the order
-    :func:`write_observations` writes, from :func:`observation_offsets`)."""
+    """``(name, size, description)`` of each observation block, in order (the order the
+    writers write, from :func:`observation_offsets`), for the scenario's
+    ``observation.layout``: :data:`OBSERVATION_BLOCKS` (``paper``) or :data:`NEAREST_BLOCKS`
+    (``nearest``)."""
     O, R, M = len(scenario.obstacles), len(scenario.robots), len(scenario.mode_names)
-    return [
-        ("position", 2, "estimated position P_i (m), eq 9"),
-        ("potential", 1, "potential field value V_i, eq 10"),
-        ("obstacle_distance", O, "distance to each obstacle D_i,o (m); undetected or beyond "
-         "sensor range → sensor range, eq 9"),
-        ("tracking_error", 2, "e_i = ρ_md − p̂ (m), eq 23"),
-        ("time", 1, "t / horizon"),
-        ("mode", M, "one-hot of the mode at the last step (" + ", ".join(scenario.mode_names)
-         + ")"),
-        ("robot_distance", R - 1, "distance to each other robot (m), clipped at sensor range"),
-    ]
+    modes = ("one-hot of the mode at the last step (" + ", ".join(scenario.mode_names) + ")")
+    own = {
+        "position": (2, "estimated position P_i (m), eq 9"),
+        "potential": (1, "potential field value V_i, eq 10"),
+        "tracking_error": (2, "e_i = ρ_md − p̂ (m), eq 23"),
+        "time": (1, "t / horizon"),
+        "mode": (M, modes),
+    }
+    if scenario.observation.layout == "nearest":
+        ko, kr = scenario.observation.nearest_obstacles, scenario.observation.nearest_robots
+        entry = ("(x, y, distance, present) each, in the robot's frame (m), nearest first; "
+                 "absent slots all 0")
+        blocks = {
+            **own,
+            "frame": (2, "the robot frame's x axis in world coordinates (cos θ, sin θ): the "
+                      "desired motion direction"),
+            "nearest_obstacles": (4 * ko, f"the {ko} nearest visible obstacles, {entry}"),
+            "nearest_robots": (4 * kr, f"the {kr} nearest other robots within sensor range, "
+                               f"{entry}"),
+        }
+        return [(name, *blocks[name]) for name in NEAREST_BLOCKS]
+    blocks = {
+        **own,
+        "obstacle_distance": (O, "distance to each obstacle D_i,o (m); undetected or beyond "
+                              "sensor range → sensor range, eq 9"),
+        "robot_distance": (R - 1, "distance to each other robot (m), clipped at sensor range"),
+    }
+    return [(name, *blocks[name]) for name in OBSERVATION_BLOCKS]
 
 
 def observation_offsets(layout: list[tuple[str, int, str]]) -> np.ndarray:
-    """``[8]`` int64: the first column of each block of :data:`OBSERVATION_BLOCKS`, then the
-    observation's size (the kernel reads every offset from here)."""
-    names = [name for name, _, _ in layout]
-    if tuple(names) != OBSERVATION_BLOCKS:
-        raise ValueError(f"observation layout: expected blocks {OBSERVATION_BLOCKS}, got "
-                         f"{tuple(names)}")
+    """int64: the first column of each block of :data:`OBSERVATION_BLOCKS` (``[8]``) or
+    :data:`NEAREST_BLOCKS` (``[9]``), then the observation's size (the kernels read every
+    offset from here)."""
+    names = tuple(name for name, _, _ in layout)
+    if names not in (OBSERVATION_BLOCKS, NEAREST_BLOCKS):
+        raise ValueError(f"observation layout: expected blocks {OBSERVATION_BLOCKS} or "
+                         f"{NEAREST_BLOCKS}, got {names}")
     ends = np.cumsum([size for _, size, _ in layout])
     return np.array([0, *ends], dtype=np.int64)
 
@@ -102,7 +138,12 @@ def observation_bounds(scenario: Scenario,
         "time": (0.0, 1.0),
         "mode": (0.0, 1.0),
         "robot_distance": (0.0, sensor),
+        "frame": (-1.0, 1.0),
     }
+    for name, k in (("nearest_obstacles", sc.observation.nearest_obstacles),
+                    ("nearest_robots", sc.observation.nearest_robots)):
+        block[name] = (np.tile([-sensor, -sensor, 0.0, 0.0], k),
+                       np.tile([sensor, sensor, sensor, 1.0], k))
     return block_bounds(observation_layout(sc), block, f"scenario {sc.name!r}: the observation")
 
 
@@ -131,6 +172,31 @@ def _clip(x, low, high):  # pragma: no cover - compiled
 
 
 @_jit
+def _own_columns(position, potential, tracking_error, time_fraction, prev_mode, p0, u0, e0, t0,
+                 m0, M, low, high, R, rows):  # pragma: no cover - compiled
+    """The robot's own columns of ``rows [WR, D]`` (both layouts): p̂, V, e (clipped to
+    ``low, high``), the time fraction of its world and the one-hot mode (``M`` columns)."""
+    # the clip bounds, read once (numba reloads them every row otherwise: obs may alias them)
+    px_lo, px_hi, py_lo, py_hi = low[p0], high[p0], low[p0 + 1], high[p0 + 1]
+    u_lo, u_hi = low[u0], high[u0]
+    ex_lo, ex_hi, ey_lo, ey_hi = low[e0], high[e0], low[e0 + 1], high[e0 + 1]
+    W = rows.shape[0] // R
+    for w in range(W):
+        for r in range(R):
+            i = w * R + r
+            rows[i, p0] = _clip(position[i, 0], px_lo, px_hi)
+            rows[i, p0 + 1] = _clip(position[i, 1], py_lo, py_hi)
+            rows[i, u0] = _clip(potential[i], u_lo, u_hi)
+            rows[i, e0] = _clip(tracking_error[i, 0], ex_lo, ex_hi)
+            rows[i, e0 + 1] = _clip(tracking_error[i, 1], ey_lo, ey_hi)
+            rows[i, t0] = time_fraction[w]
+            for m in range(M):
+                rows[i, m0 + m] = 0.0
+            if prev_mode[i] >= 0:
+                rows[i, m0 + prev_mode[i]] = 1.0
+
+
+@_jit
 def write_observations(position, potential, obstacle_distance, visible, robot_distance,
                        tracking_error, time_fraction, prev_mode, sensor_range, offsets, low,
                        high, obs):  # pragma: no cover - compiled (tested against numpy)
@@ -150,28 +216,11 @@ def write_observations(position, potential, obstacle_distance, visible, robot_di
     """
     W, R, D = obs.shape
     O = visible.shape[0]
-    p0, u0, o0, e0, t0, m0, r0 = (offsets[0], offsets[1], offsets[2], offsets[3], offsets[4],
-                                  offsets[5], offsets[6])
-    M = r0 - m0
+    o0, m0, r0 = offsets[2], offsets[5], offsets[6]
     rng32 = np.float32(sensor_range)
     rows = obs.reshape(W * R, D)  # (2-D indexing: measured 2x faster than obs[w, r, k])
-    # the clip bounds, read once (numba reloads them every row otherwise: obs may alias them)
-    px_lo, px_hi, py_lo, py_hi = low[p0], high[p0], low[p0 + 1], high[p0 + 1]
-    u_lo, u_hi = low[u0], high[u0]
-    ex_lo, ex_hi, ey_lo, ey_hi = low[e0], high[e0], low[e0 + 1], high[e0 + 1]
-    for w in range(W):  # the per-robot columns
-        for r in range(R):
-            i = w * R + r
-            rows[i, p0] = _clip(position[i, 0], px_lo, px_hi)
-            rows[i, p0 + 1] = _clip(position[i, 1], py_lo, py_hi)
-            rows[i, u0] = _clip(potential[i], u_lo, u_hi)
-            rows[i, e0] = _clip(tracking_error[i, 0], ex_lo, ex_hi)
-            rows[i, e0 + 1] = _clip(tracking_error[i, 1], ey_lo, ey_hi)
-            rows[i, t0] = time_fraction[w]
-            for m in range(M):
-                rows[i, m0 + m] = 0.0
-            if prev_mode[i] >= 0:
-                rows[i, m0 + prev_mode[i]] = 1.0
+    _own_columns(position, potential, tracking_error, time_fraction, prev_mode, offsets[0],
+                 offsets[1], offsets[3], offsets[4], m0, r0 - m0, low, high, R, rows)
     for o in range(O):  # the obstacle columns, one contiguous [W·R] row of cd at a time
         for i in range(W * R):
             rows[i, o0 + o] = obstacle_distance[o, i] if visible[o, i] else rng32
@@ -196,11 +245,112 @@ def observe(est_position, potential, candidate_distance, visible, tracking_error
     W, R = prev_mode.shape
     WR, O = W * R, visible.shape[0]
     cd = candidate_distance.reshape(candidate_distance.shape[0], WR)
-    time_fraction = np.empty(W)
-    for w in range(W):
-        f = time[w] / horizon
-        time_fraction[w] = f if f <= 1.0 else 1.0  # (numpy's minimum: f is never NaN)
+    time_fraction = _time_fraction(time, horizon)
     write_observations(np.ascontiguousarray(est_position).reshape(WR, 2),
                        potential.reshape(WR), cd[:O], visible.reshape(O, WR), cd[O:],
                        tracking_error.reshape(WR, 2), time_fraction, prev_mode.reshape(WR),
                        sensor_range, offsets, low, high, obs)
+
+
+@_jit
+def _time_fraction(time, horizon):  # pragma: no cover - compiled
+    """``[W]``: ``min(time / horizon, 1)``."""
+    out = np.empty(time.shape[0])
+    for w in range(time.shape[0]):
+        f = time[w] / horizon
+        out[w] = f if f <= 1.0 else 1.0  # (numpy's minimum: f is never NaN)
+    return out
+
+
+@_jit
+def _nearest_slots(cx, cy, cd, mask, has_mask, first, count, k, sensor_range, cos, sin, col,
+                   rows):  # pragma: no cover - compiled (tested against numpy's argsort)
+    """The ``k`` slots (x, y, distance, present) from column ``col`` of ``rows [WR, D]``:
+    of the candidates ``first … first + count − 1`` of the ``[C, WR]`` geometry (``cx, cy``
+    = p̂ − p_c, ``cd`` = ‖p̂ − p_c‖), those within ``sensor_range`` (and ``mask [count, WR]``
+    where ``has_mask``), nearest first (ties: the lower index first), their offset p_c − p̂
+    rotated into the robot's frame (x axis ``(cos, sin) [WR]``) and clipped to ±sensor range
+    (rounding); the slots past the last present one all 0. A k-slot insertion per candidate
+    (``O(count · k)``), candidate-major so each pass reads a contiguous ``[WR]`` row."""
+    WR = rows.shape[0]
+    if k == 0:
+        return
+    best_d = np.empty((WR, k))
+    best_c = np.empty((WR, k), dtype=np.int64)
+    n = np.zeros(WR, dtype=np.int64)
+    for c in range(first, first + count):
+        for i in range(WR):
+            d = cd[c, i]
+            if not d <= sensor_range or (has_mask and not mask[c - first, i]):
+                continue
+            m = n[i]
+            if m == k and not d < best_d[i, k - 1]:
+                continue
+            j = m if m < k else k - 1
+            while j > 0 and best_d[i, j - 1] > d:
+                best_d[i, j], best_c[i, j] = best_d[i, j - 1], best_c[i, j - 1]
+                j -= 1
+            best_d[i, j], best_c[i, j] = d, c
+            if m < k:
+                n[i] = m + 1
+    for i in range(WR):
+        for j in range(k):
+            s = col + 4 * j
+            if j < n[i]:
+                c = best_c[i, j]
+                rx, ry = -cx[c, i], -cy[c, i]  # p_c − p̂
+                rows[i, s] = _clip(cos[i] * rx + sin[i] * ry, -sensor_range, sensor_range)
+                rows[i, s + 1] = _clip(cos[i] * ry - sin[i] * rx, -sensor_range, sensor_range)
+                rows[i, s + 2] = best_d[i, j]
+                rows[i, s + 3] = 1.0
+            else:
+                rows[i, s] = rows[i, s + 1] = rows[i, s + 2] = rows[i, s + 3] = 0.0
+
+
+@_jit
+def observe_nearest(est_position, potential, geometry, visible, tracking_error,
+                    desired_position, desired_velocity, time, horizon, prev_mode, sensor_range,
+                    offsets, low, high,
+                    obs):  # pragma: no cover - compiled (tested against numpy)
+    """The ``nearest`` layout's rows ``obs [W, R, D]`` (float32) from the world's arrays, at the
+    columns ``offsets [9]`` (:data:`NEAREST_BLOCKS`): the own columns as :func:`observe`
+    writes them, the frame (x along ρ̇_md, or towards ρ_md when the motion task stands still,
+    the world's x axis when both are zero) and the k nearest visible obstacles and other
+    robots within sensor range of :func:`_nearest_slots`, from ``geometry [3, O + R, W, R]``
+    (:meth:`hmrcs_marl.world.World.sense`'s cx, cy, cd) and ``visible [O, W, R]``.
+    Reference (numpy, per robot)::
+
+        u = unit(ρ̇_md if |ρ̇_md| > 1e-9 else ρ_md − p̂) or (1, 0);  R_θ = [[ux, uy], [−uy, ux]]
+        order = argsort(D, stable) over the present candidates, first k
+        slot j = (R_θ (p_c − p̂), ‖p̂ − p_c‖, 1) for c = order[j], else (0, 0, 0, 0)
+    """
+    W, R, D = obs.shape
+    WR, O = W * R, visible.shape[0]
+    C = geometry.shape[1]
+    g = geometry.reshape(3, C, WR)
+    rows = obs.reshape(WR, D)
+    _own_columns(np.ascontiguousarray(est_position).reshape(WR, 2), potential.reshape(WR),
+                 tracking_error.reshape(WR, 2), _time_fraction(time, horizon),
+                 prev_mode.reshape(WR), offsets[0], offsets[1], offsets[2], offsets[3],
+                 offsets[4], offsets[5] - offsets[4], low, high, R, rows)
+    est = np.ascontiguousarray(est_position).reshape(WR, 2)
+    ref = np.ascontiguousarray(desired_position).reshape(WR, 2)
+    vel = np.ascontiguousarray(desired_velocity).reshape(WR, 2)
+    cos, sin = np.empty(WR), np.empty(WR)
+    f0 = offsets[5]
+    for i in range(WR):
+        ux, uy = vel[i, 0], vel[i, 1]
+        if not ux * ux + uy * uy > 1e-18:  # the motion task stands still: towards ρ_md
+            ux, uy = ref[i, 0] - est[i, 0], ref[i, 1] - est[i, 1]
+        norm = np.sqrt(ux * ux + uy * uy)
+        if norm > 1e-12:
+            cos[i], sin[i] = _clip(ux / norm, -1.0, 1.0), _clip(uy / norm, -1.0, 1.0)
+        else:  # no direction at all: the world's axes
+            cos[i], sin[i] = 1.0, 0.0
+        rows[i, f0], rows[i, f0 + 1] = cos[i], sin[i]
+    ko, kr = (offsets[7] - offsets[6]) // 4, (offsets[8] - offsets[7]) // 4
+    vis = visible.reshape(O, WR)
+    _nearest_slots(g[0], g[1], g[2], vis, True, 0, O, ko, sensor_range, cos, sin, offsets[6],
+                   rows)
+    _nearest_slots(g[0], g[1], g[2], vis, False, O, C - O, kr, sensor_range, cos, sin,
+                   offsets[7], rows)

@@ -34,6 +34,37 @@ mode                   M       one-hot of the robot's mode at the last step (MT,
 robot_distance         R − 1   distance to each other robot, clipped at sensor range (extra)
 =====================  ======  =========================================================
 
+For large scenes the scenario's ``[observation] layout = "nearest"`` gives a fixed-size
+observation instead, ``3 + 3 + M + 2 + 4·k_o + 4·k_r`` values (61 with the defaults
+``nearest_obstacles = k_o = 8``, ``nearest_robots = k_r = 4``) whatever the number of obstacles
+and robots (the paper's layout stays the default):
+
+=====================  ======  =========================================================
+block                  size    meaning
+=====================  ======  =========================================================
+position               2       as in the paper layout
+potential              1       as in the paper layout
+tracking_error         2       as in the paper layout
+time                   1       as in the paper layout
+mode                   M       as in the paper layout
+frame                  2       the robot frame's x axis in world coordinates (cos θ, sin θ):
+                               the desired motion direction — along ρ̇_md, or towards ρ_md
+                               when the motion task stands still, the world's x axis when
+                               both are zero
+nearest_obstacles      4 k_o   the k_o nearest *visible* obstacles (detected, within sensor
+                               range), nearest first (ties: lower index first), each
+                               ``(x, y, distance, present)``: x, y the obstacle's offset
+                               p_o − p̂ in the robot frame (m), distance ‖p̂ − p_o‖ (m),
+                               present 1; the slots past the last visible one all 0
+nearest_robots         4 k_r   the k_r nearest other robots within sensor range, likewise
+=====================  ======  =========================================================
+
+The offsets are in the robot's frame (x along its desired motion direction, the frame the
+knowledge base's situations use) rather than the world's, so a policy shared by robots whose
+lanes point in different directions sees the same picture for the same situation; ``frame``
+turns them back into world offsets. The bounds of x, y are ± the sensor range, of the distance
+0 to the sensor range, of ``present`` and ``frame`` 0/−1 to 1.
+
 ``env.unwrapped.observation_layout`` lists the blocks. The bounds are finite (the box's
 ``low``/``high``; :mod:`hmrcs_marl.envs._observations` derives them): position — the
 workspace, i.e. the box around starts, targets, obstacles and the motion tasks' paths,

@@ -283,6 +283,28 @@ class Obstacle:
     )
 
 
+#: The observation layouts (:mod:`hmrcs_marl.envs._observations`): the paper's, and a fixed-size
+#: one.
+OBSERVATION_LAYOUTS = ("paper", "nearest")
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Which observation each robot gets (layouts: :mod:`hmrcs_marl.envs.hmrcs_v0`)."""
+
+    layout: str = field(
+        default="paper", metadata=_doc("paper: the distance to every obstacle and robot (size "
+                                       "grows with the scene) | nearest: the k nearest in the "
+                                       "robot's frame, with presence masks (fixed size)")
+    )
+    nearest_obstacles: int = field(
+        default=8, metadata=_nonneg("nearest layout: how many visible obstacles it lists")
+    )
+    nearest_robots: int = field(
+        default=4, metadata=_nonneg("nearest layout: how many other robots it lists")
+    )
+
+
 #: The operator channel's stacks when a file has no [operator_stacks]: a human drives (HT), the
 #: knowledge base replays (KT); both keep obstacle avoidance below.
 DEFAULT_OPERATOR_STACKS = {"HT": ["human", "obstacle"], "KT": ["memory", "obstacle"]}
@@ -304,6 +326,7 @@ _SECTIONS = {
     "fsa": FSADefaults,
     "operators": Operators,
     "episode": Episode,
+    "observation": Observation,
 }
 
 
@@ -335,6 +358,7 @@ class Scenario:
     fsa: FSADefaults = FSADefaults()
     operators: Operators = Operators()
     episode: Episode = Episode()
+    observation: Observation = Observation()
     source: str = "<memory>"
 
     # ----------------------------------------------------------------- derived, read-only
@@ -580,6 +604,11 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Scenario:
     if s.robot_activation_radius <= s.robot_d_safe:
         raise ScenarioError(
             f"{source}: safety.robot_activation_radius: must exceed safety.robot_d_safe"
+        )
+    if sc.observation.layout not in OBSERVATION_LAYOUTS:
+        raise ScenarioError(
+            f"{source}: observation.layout: expected one of {', '.join(OBSERVATION_LAYOUTS)}, "
+            f"got {sc.observation.layout!r}"
         )
     _check_steps(sc, source)
     _check_geometry(sc, source)

@@ -33,6 +33,8 @@ def test_paper_scenarios_load_bit_identical(name):
     d = load_scenario(name).to_dict()
     # sections added later hold their defaults (the paper's setting); the rest is pinned
     assert d.pop("operators") == {"count": 0, "policy": "fifo", "min_intervention_time": 0.0}
+    assert d.pop("observation") == {"layout": "paper", "nearest_obstacles": 8,
+                                    "nearest_robots": 4}
     assert hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest() == PAPER_HASHES[name]
 
 
