@@ -15,10 +15,11 @@ the person meets the same trap the memory drives (KT) and the page shows it.
 
 One episode (``--seed``), real-time at ``--speed`` (one step every dt / speed seconds; the page
 changes it from 0.25× to 2×). The simulation tick is a task in the server's asyncio loop
-(aiohttp). A step takes about a millisecond and runs in the loop, except the one long step:
-with ``--kb``, the step of a hand-back memorizes the intervention (the knowledge base trains
-its LSTM, ~10 s on 2 cores), which runs in a worker thread, so the page stays live (and says
-so) meanwhile.
+(aiohttp). A step takes about a millisecond and runs in the loop. With ``--kb`` every step
+runs in one worker thread (the step thread), because one step is long: that of a hand-back
+memorizes the intervention (the knowledge base trains its LSTM, seconds), and the page stays
+live (and says so) meanwhile; the knowledge base is made, used and closed in that thread only
+(its SQLite connection belongs to the thread that opened it).
 
 Outputs, each checked before the server starts (an existing file is replaced only with
 ``--force``, never an input, never a knowledge base):
@@ -41,6 +42,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
+import functools
 import logging
 import sys
 import time
@@ -55,6 +57,8 @@ from hmrcs_marl.human_models.recorded import InterventionRecorder, save_recordin
 
 __all__ = ["OperateConfig", "OperateSession", "FlushingRecorder", "operate",
            "add_operate_parser", "DEFAULT_PORT"]
+
+log = logging.getLogger("hmrcs_marl.operate")
 
 #: The port ``hmrcs operate`` listens on unless ``--port`` says another (0: any free one).
 DEFAULT_PORT = 8765
@@ -146,13 +150,17 @@ class OperateSession:
     """One ``hmrcs operate`` run: the env, its supervisor, the person (behind the knowledge
     base with ``kb``), the console and the tick. Outputs are checked when it is made.
 
+    ``kb_config``: the knowledge base's :class:`~hmrcs_marl.agents.knowledge_base.
+    KnowledgeBaseConfig` (or a dict of its fields; default: Table 1's, as ``hmrcs eval
+    --kb``), e.g. fewer training epochs.
+
     Raises:
         OutputError: ``record`` or ``trace`` must not be written.
         MissingExtraError: aiohttp (``[operate]``) or, with ``kb`` or a learned supervisor,
             torch (``[rl]``) is missing.
     """
 
-    def __init__(self, config: OperateConfig):
+    def __init__(self, config: OperateConfig, kb_config: Any = None):
         from hmrcs_marl.config import load_scenario
         from hmrcs_marl.envs import hmrcs_v0
         from hmrcs_marl.eval.runner import _run_inputs, make_supervisor
@@ -176,25 +184,28 @@ class OperateSession:
         self.web = WebOperator(port=c.port, host=c.host, speed=c.speed)
         self.web.paced_externally = True
         self.console = self.web.console
+        #: the step thread (used with a knowledge base: see the module docstring)
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="hmrcs-step")
         human: Any = self.web
         self.kb = None
         if c.kb is not None:
             from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
 
-            human = self.kb = KnowledgeBaseAgent(self.web, store=c.kb)
+            human = self.kb = self.pool.submit(KnowledgeBaseAgent, self.web, store=c.kb,
+                                               config=kb_config).result()
         self.human_label = getattr(human, "name", "web")
         recorder = (FlushingRecorder(c.record, sc, force=c.force, protect=inputs)
                     if c.record is not None else None)
         self.env = hmrcs_v0.parallel_env(scenario=sc, human=human, record_humans=recorder,
                                          record_trace=True, max_cycles=c.max_cycles)
         self.supervisor = make_supervisor(c.supervisor, self.env.scenario, self.env)
-        self.pool = ThreadPoolExecutor(1, thread_name_prefix="hmrcs-step")
         self.step_ms: list[float] = []  #: the step itself: the supervisor and env.step
         self.tick_overhead_ms: list[float] = []  #: the rest of each tick (state, sending)
         self.lateness_ms: list[float] = []  #: a tick's start after its due time
         self.url: str | None = None
         self._infos: dict[str, dict[str, Any]] = {}
         self._reset = False
+        self._outputs_closed = False
         self._closed = False
 
     # ------------------------------------------------------------------ the run
@@ -221,15 +232,16 @@ class OperateSession:
         from hmrcs_marl.human_models.web_operator import DistressTimes, scene_of
 
         env, c = self.env, self.config
-        self.supervisor.reset()
-        obs, infos = env.reset(seed=c.seed)
-        self._reset = True
-        self._infos = dict(infos)
         R = len(env.possible_agents)
-        self._distress = DistressTimes(R)
+        # the scene first: a page may connect while the reset runs in the step thread
         self.console.reset_episode(scene_of(env.scenario, supervisor=c.supervisor,
                                             human=self.human_label, seed=c.seed), R,
                                    env.scenario.dt)
+        self.supervisor.reset()
+        obs, infos = await self._in_step_thread(functools.partial(env.reset, seed=c.seed))
+        self._reset = True
+        self._infos = dict(infos)
+        self._distress = DistressTimes(R)
         self.console.publish(self._state(0.0))
         loop = asyncio.get_running_loop()
         while env.agents:
@@ -238,8 +250,9 @@ class OperateSession:
             due = self.console._due - self.console.period  # (the tick's own due time)
             self.lateness_ms.append(max(0.0, loop.time() - due) * 1e3)
             self.web.latch(person)
-            if self.kb is not None and person.hand_back and self.web.driving >= 0:
-                obs, infos, step_s = await self._long_step(obs, infos)
+            if self.kb is not None:  # (in the step thread; a hand-back's trains)
+                obs, infos, step_s = await self._threaded_step(
+                    obs, infos, person.hand_back and self.web.driving >= 0)
             else:  # (the usual step, ~1 ms: in the loop, no thread hand-off)
                 obs, infos, step_s = self._step(obs, infos)
             self._infos.update(infos)
@@ -247,16 +260,24 @@ class OperateSession:
             self.step_ms.append(step_s * 1e3)
             self.tick_overhead_ms.append((time.perf_counter() - start - step_s) * 1e3)
 
-    async def _long_step(self, obs: Any, infos: Any) -> tuple[Any, Any, float]:
-        """The step of a hand-back with a knowledge base, which memorizes the intervention
-        (trains its LSTM, seconds): in the worker thread, so the pages stay live and are
-        told why nothing moves."""
+    async def _in_step_thread(self, fn: Any) -> Any:
+        """``fn()`` in the step thread with a knowledge base, else here."""
+        if self.kb is None:
+            return fn()
+        return await asyncio.get_running_loop().run_in_executor(self.pool, fn)
+
+    async def _threaded_step(self, obs: Any, infos: Any, hand_back: bool
+                             ) -> tuple[Any, Any, float]:
+        """One step in the step thread. A hand-back's memorizes the intervention (trains
+        the LSTM, seconds): the pages stay live and, after half a second, are told why
+        nothing moves."""
         future = asyncio.get_running_loop().run_in_executor(self.pool, self._step, obs, infos)
         while not future.done():
             done, _ = await asyncio.wait({future}, timeout=0.5)
             if not done:
                 self.console.busy = ("the knowledge base is memorizing the intervention "
-                                     "(training its LSTM)…")
+                                     "(training its LSTM)…" if hand_back else
+                                     "a step is taking long…")
                 self.console.publish(self.console.last_state, record=False)
         self.console.busy = None
         return future.result()
@@ -325,21 +346,44 @@ class OperateSession:
             "console": console})
 
     async def close(self) -> None:
-        """Stop the server, wait for a step in progress, close the env (its recording: the
-        intervention in progress is saved) and the knowledge base; then save the trace."""
+        """Stop the server; then, after a step in progress (in the step thread, with a
+        knowledge base), save the trace and close the env (its recording: the intervention in
+        progress is saved) and the knowledge base. Each is closed even when one before it
+        fails or is interrupted (a second Ctrl-C); the session counts as closed only once
+        all are, so a close that did not finish may be called again."""
         if self._closed:
             return
-        self._closed = True
-        await self.console.stop()
+        try:
+            await self.console.stop()
+        finally:
+            if self.kb is None:
+                self._close_outputs()
+            else:  # (queued behind a step in progress: the knowledge base may be training)
+                if self.console.busy:
+                    log.warning("waiting for the knowledge base to finish memorizing before "
+                                "it closes")
+                self.pool.submit(self._close_outputs).result()
         self.pool.shutdown(wait=True)
-        trace = self.env.trace(self.config.supervisor) if self._reset else None
-        self.env.close()
-        if self.kb is not None:
-            self.kb.close()
-        if self.config.trace is not None and trace is not None:
-            from hmrcs_marl.eval.trace import save_trace
+        self._closed = True
 
-            save_trace(self.config.trace, trace, force=self.config.force)
+    def _close_outputs(self) -> None:
+        """The trace, the env (the recording) and the knowledge base, each closed however
+        the others fare (once: a second call does nothing)."""
+        if self._outputs_closed:
+            return
+        try:
+            try:
+                trace = self.env.trace(self.config.supervisor) if self._reset else None
+            finally:
+                self.env.close()  # (the recording, with the intervention in progress)
+            if self.config.trace is not None and trace is not None:
+                from hmrcs_marl.eval.trace import save_trace
+
+                save_trace(self.config.trace, trace, force=self.config.force)
+        finally:
+            if self.kb is not None:
+                self.kb.close()
+        self._outputs_closed = True
 
 
 def operate(config: OperateConfig, on_url: Any = None) -> dict[str, Any]:

@@ -78,6 +78,7 @@ class Page:
         self.rejected: list[str] = []
         self.seq, self.velocity, self.pumping = 0, (0.0, 0.0), False
         self.role = None
+        self.reasons: set[str | None] = set()  # every state's reason for not running
         self._tasks = [asyncio.create_task(self._read())]
 
     async def _read(self):
@@ -89,6 +90,7 @@ class Page:
                 self.init, self.role = m, m["role"]
             elif m["type"] == "state":
                 self.state = m
+                self.reasons.add(m["reason"])
             elif m["type"] == "rejected":
                 self.rejected.append(m["reason"])
             elif m["type"] == "role":
@@ -125,9 +127,9 @@ class Page:
 
 
 @contextlib.asynccontextmanager
-async def serving(cfg: OperateConfig):
+async def serving(cfg: OperateConfig, **session_kw):
     """A session running in this loop; yields (session, base url, query, http client)."""
-    session = OperateSession(cfg)
+    session = OperateSession(cfg, **session_kw)
     urls: list[str] = []
     task = asyncio.create_task(session.run(urls.append))
     while not urls:
@@ -425,6 +427,76 @@ def test_the_recording_is_flushed_per_intervention_and_replays_bit_for_bit(trap,
     live, replayed = load_trace(trace), load_trace(replay)
     assert np.array_equal(live["position"], replayed["position"])
     assert np.array_equal(live["mode"], replayed["mode"])
+
+
+TWO_TRAPS = TRAP.replace('name = "trap"', 'name = "two_traps"').replace(
+    "motion_velocity = [0.3, 0.0]", "motion_velocity = [0.5, 0.0]").replace(
+    "target = [18.0, 7.7]", "target = [24.0, 7.7]") + """\
+[[obstacles]]
+position = [14.8, 6.2]
+[[obstacles]]
+position = [14.8, 9.2]
+"""
+
+
+@pytest.mark.slow  # (~15 s: two trainings of the LSTM, 16 s of episode at 2x)
+def test_with_a_knowledge_base_the_memory_takes_the_second_trap(tmp_path):
+    """``--kb`` end to end at the server: the person drives robot_0 through the first of two
+    equal traps and hands back; the knowledge base memorizes it (trains its LSTM, in the
+    step thread, the page kept live) and at the second trap the memory drives (KT). The
+    session replays bit for bit from its recording and a copy of the knowledge base as it
+    was before the session (here: none), as docs/operate.md says."""
+    pytest.importorskip("torch")
+    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.eval.runner import evaluate
+    from hmrcs_marl.eval.trace import load_trace
+    from hmrcs_marl.human_models import make_human
+
+    scenario = tmp_path / "two_traps.toml"
+    scenario.write_text(TWO_TRAPS, encoding="utf-8")
+    record, trace, kb = tmp_path / "me.jsonl", tmp_path / "me.npz", tmp_path / "kb.sqlite"
+    kb_config = {"epochs": 20}  # (Table 1's 200 take ten times as long)
+
+    async def main():
+        cfg = config(scenario, kb=str(kb), record=str(record), trace=str(trace),
+                     max_cycles=320)
+        async with serving(cfg, kb_config=kb_config) as (session, base, query, http, task):
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            assert p.init["scene"]["human"] == "kb+web"
+            await _take_over(p, session)
+            p.drive(1.0, 0.0)
+            await p.until(lambda: p.state["robots"][0]["p"][0] > 10.4)
+            p.drive(0.0, 0.0)
+            await p.send(type="hand_back")
+            await p.until(lambda: p.state["robots"][0]["op"] != "human", timeout=30)
+            assert p.state["robots"][0]["ht"] == 1
+            if max(session.step_ms) > 600:  # (a training that long: the page was told)
+                assert any(r and "memorizing" in r for r in p.reasons), p.reasons
+            # the second trap: the memory drives, and the page is told so
+            await p.until(lambda: p.state["robots"][0]["op"] == "memory", timeout=20)
+            robot = p.state["robots"][0]
+            assert robot["mode"] == "KT" and robot["kt"] == 1 and robot["kb_memory"] >= 0
+            assert 12.0 < robot["p"][0] < 14.8  # (at the second trap, not the first)
+            await p.until(lambda: p.end is not None, timeout=30)
+            await p.close()
+            return await task, session.step_ms
+    result, step_ms = run(main())
+    robot = result["episodes"][0]["robots"]["robot_0"]
+    assert (robot["interventions"], robot["reloads"], robot["failed_reloads"]) == (1, 1, 0)
+    assert robot["collisions"] == 0
+    events = [e["event"] for e in result["episodes"][0]["knowledge_base"]]
+    assert events.index("memorized") < events.index("reload")
+    # the replay: the recording (HT only) and the knowledge base as it was before (none)
+    replayed = KnowledgeBaseAgent(make_human(f"recorded:{record}"),
+                                  store=tmp_path / "replay_kb.sqlite", config=kb_config)
+    again = evaluate(str(scenario), "fsa", replayed, [0], record_trace=tmp_path / "replay",
+                     max_cycles=320)
+    replayed.close()
+    assert again["episodes"][0]["robots"] == result["episodes"][0]["robots"]
+    live, replay = load_trace(trace), load_trace(tmp_path / "replay" / "trace_seed0.npz")
+    assert np.array_equal(live["position"], replay["position"])
+    assert np.array_equal(live["mode"], replay["mode"])
 
 
 def test_outputs_are_checked_before_the_server_starts(trap, tmp_path):
