@@ -6,25 +6,21 @@
 * :class:`SharedOperator` — one human who can attend to one robot at a time (per world). Robots
   in distress queue first come, first served; the operator only sees the robot it attends to
   as in distress, the others wait — and their decision waiting time, measured by the env from
-  their own distress onset, includes the wait in the queue.
+  their own distress onset, includes the wait in the queue. It is the operator pool
+  (:mod:`.pool`) with one person; the pool has k people and other allocation policies.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
 from hmrcs_marl.human_models.base import (
-    DECIDING,
-    HUMAN,
-    IDLE,
-    MEMORY,
     HumanModel,
     OperatorCommand,
     spawn_each,
     with_world_resets,
 )
+from hmrcs_marl.human_models.pool import OperatorPool
 
 __all__ = ["PerRobotOperators", "SharedOperator"]
 
@@ -65,49 +61,12 @@ class PerRobotOperators(HumanModel):
         return out
 
 
-class SharedOperator(HumanModel):
-    """One operator attending to one robot at a time (per world); the others queue."""
+class SharedOperator(OperatorPool):
+    """One operator attending to one robot at a time (per world); the others queue, first come
+    first served: the operator pool with one person (:class:`~.pool.OperatorPool` ``(1,
+    model, "fifo")``, which also counts the fleet metrics)."""
 
     name = "shared"
 
     def __init__(self, model):
-        from hmrcs_marl.human_models import make_human
-
-        self.model = with_world_resets(make_human(model))
-
-    def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
-        super().reset(scenario, num_worlds, num_robots, seeds)
-        self.model.reset(scenario, num_worlds, num_robots, spawn_each(self.seeds, 1)[0])
-        self.attending = np.full(num_worlds, -1)  # robot index or -1, [W]
-        self.queued_since = np.full((num_worlds, num_robots), np.inf)  # arrival order
-
-    def reset_worlds(self, worlds, seeds) -> None:
-        self.model.reset_worlds(worlds, spawn_each(list(seeds), 1)[0])
-        self.attending[worlds] = -1
-        self.queued_since[worlds] = np.inf
-
-    def step(self, s) -> OperatorCommand:
-        W, R = self.num_worlds, self.num_robots
-        t = np.broadcast_to(s.time[:, None], (W, R))
-        asking = s.in_distress & s.alive
-        self.queued_since = np.where(asking, np.minimum(self.queued_since, t), np.inf)
-        free = self.attending < 0
-        if free.any():  # first come, first served (ties: lowest robot index)
-            nxt = np.argmin(self.queued_since, axis=1)
-            has = np.isfinite(self.queued_since[np.arange(W), nxt])
-            self.attending = np.where(free & has, nxt, self.attending)
-        focus = np.arange(R)[None, :] == self.attending[:, None]  # [W, R]
-        cmd = self.model.step(replace(s, in_distress=s.in_distress & focus,
-                                      under_control=s.under_control & focus))
-        status = np.where(focus, cmd.status, np.where(asking, DECIDING, IDLE))
-        # done with the robot once it no longer needs the operator
-        active = focus & ((status == HUMAN) | (status == MEMORY) | asking)
-        self.attending = np.where(active.any(axis=1), self.attending, -1)
-        info = dict(cmd.info)
-        info["queued"] = asking & ~focus
-        return OperatorCommand(status=status.astype(np.int8),
-                               reference_position=np.where(focus[..., None],
-                                                           cmd.reference_position, 0.0),
-                               reference_velocity=np.where(focus[..., None],
-                                                           cmd.reference_velocity, 0.0),
-                               info=info)
+        super().__init__(1, model, "fifo")

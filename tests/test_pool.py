@@ -30,12 +30,16 @@ def _run(human, worlds=2, steps=900, seed=3, orders=1):
 
 @pytest.mark.parametrize("model", ["ddm", "scripted"])
 def test_one_operator_fifo_is_the_shared_operator_bit_for_bit(model):
+    """SharedOperator is the pool with one person; its trajectories before it became one are
+    pinned by tests/test_step_bit_for_bit.py (``random/shared``); here the pool built by hand
+    equals it step for step, and the operator does drive."""
+    assert isinstance(SharedOperator(model), OperatorPool)
     _, shared = _run(SharedOperator(model))
     _, pool = _run(OperatorPool(1, model, "fifo"))
     for a, b in zip(shared, pool):
         for x, y in zip(a, b):
             np.testing.assert_array_equal(x, y)
-    assert any(step[2].max() >= HUMAN for step in pool)  # the operator did drive
+    assert any(step[2].max() >= HUMAN for step in pool)
 
 
 def test_k_operators_attend_at_most_k_robots_and_more_operators_queue_less():
