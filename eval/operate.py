@@ -205,7 +205,7 @@ class OperateSession:
         self.url: str | None = None
         self._infos: dict[str, dict[str, Any]] = {}
         self._reset = False
-        self._outputs_closed = False
+        self._outputs_closed: set[str] = set()  #: what close() has closed so far
         self._closed = False
 
     # ------------------------------------------------------------------ the run
@@ -347,14 +347,17 @@ class OperateSession:
 
     async def close(self) -> None:
         """Stop the server; then, after a step in progress (in the step thread, with a
-        knowledge base), save the trace and close the env (its recording: the intervention in
-        progress is saved) and the knowledge base. Each is closed even when one before it
-        fails or is interrupted (a second Ctrl-C); the session counts as closed only once
-        all are, so a close that did not finish may be called again."""
+        knowledge base), close the env (its recording: the intervention in progress is
+        saved), save the trace and close the knowledge base. Each is closed even when one
+        before it fails or is interrupted (a second Ctrl-C); the session counts as closed
+        only once all are, so a close that did not finish may be called again (as
+        :func:`operate` does)."""
         if self._closed:
             return
         try:
-            await self.console.stop()
+            if "console" not in self._outputs_closed:
+                await self.console.stop()
+                self._outputs_closed.add("console")
         finally:
             if self.kb is None:
                 self._close_outputs()
@@ -367,23 +370,30 @@ class OperateSession:
         self._closed = True
 
     def _close_outputs(self) -> None:
-        """The trace, the env (the recording) and the knowledge base, each closed however
-        the others fare (once: a second call does nothing)."""
-        if self._outputs_closed:
-            return
-        try:
+        """Close the env (its recording), the knowledge base and save the trace, each however
+        the others fare (an error or a second Ctrl-C in one is raised once all have run);
+        a step that completed is not run again by a later call."""
+        steps = [("env", self.env.close), ("trace", self._save_trace)]
+        if self.kb is not None:
+            steps.append(("kb", self.kb.close))
+        first: BaseException | None = None
+        for name, step in steps:
+            if name in self._outputs_closed:
+                continue
             try:
-                trace = self.env.trace(self.config.supervisor) if self._reset else None
-            finally:
-                self.env.close()  # (the recording, with the intervention in progress)
-            if self.config.trace is not None and trace is not None:
-                from hmrcs_marl.eval.trace import save_trace
+                step()
+                self._outputs_closed.add(name)
+            except BaseException as err:  # noqa: BLE001 - the others still close; raised below
+                first = first or err
+        if first is not None:
+            raise first
 
-                save_trace(self.config.trace, trace, force=self.config.force)
-        finally:
-            if self.kb is not None:
-                self.kb.close()
-        self._outputs_closed = True
+    def _save_trace(self) -> None:
+        if self.config.trace is not None and self._reset:
+            from hmrcs_marl.eval.trace import save_trace
+
+            save_trace(self.config.trace, self.env.trace(self.config.supervisor),
+                       force=self.config.force)
 
 
 def operate(config: OperateConfig, on_url: Any = None) -> dict[str, Any]:

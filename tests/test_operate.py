@@ -552,6 +552,65 @@ def test_ctrl_c_closes_the_recording_and_the_knowledge_base(trap, tmp_path):
         assert store.memories() == []  # (nothing was handed back, nothing memorized)
 
 
+@pytest.mark.parametrize("failing", ["console.stop", "env.close", "trace", "kb.close"])
+def test_a_close_step_that_fails_does_not_keep_the_others_open(trap, tmp_path, failing):
+    """The run ends mid-drive (as at Ctrl-C) and one close step fails (as a second Ctrl-C
+    or an error would make it): every other output is closed all the same, the error is
+    raised, and a second close completes the one that failed."""
+    pytest.importorskip("torch")
+    record, trace, kb = tmp_path / "me.jsonl", tmp_path / "me.npz", tmp_path / "kb.sqlite"
+    cfg = config(trap, kb=str(kb), record=str(record), trace=str(trace))
+    ran: list[str] = []
+
+    def spy(obj, name: str, label: str, is_async: bool = False) -> None:
+        real = getattr(obj, name)
+
+        def check() -> None:
+            ran.append(label)
+            if label == failing and ran.count(label) == 1:  # (the first time only)
+                raise RuntimeError(f"{label} fails")
+        if is_async:
+            async def wrapped(*a, **kw):
+                check()
+                return await real(*a, **kw)
+        else:
+            def wrapped(*a, **kw):
+                check()
+                return real(*a, **kw)
+        setattr(obj, name, wrapped)
+
+    async def main():
+        async with serving(cfg) as (session, base, query, http, task):
+            spy(session.console, "stop", "console.stop", is_async=True)
+            spy(session.env, "close", "env.close")
+            spy(session.env, "trace", "trace")
+            spy(session.kb, "close", "kb.close")
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            await _take_over(p, session)
+            p.drive(1.0, 0.0)
+            await p.until(lambda: p.state["robots"][0]["p"][0] > 8.0)
+            task.cancel()  # the run ends: its clean-up runs, and one step fails
+            with pytest.raises(RuntimeError, match=f"{failing} fails"):
+                await task
+            assert not session._closed
+            assert sorted(set(ran)) == sorted(["console.stop", "env.close", "trace",
+                                               "kb.close"])
+            if failing != "kb.close":
+                assert not Path(f"{kb}-wal").exists()  # closed: its log folded back in
+            if failing != "env.close":  # the recording holds the drive in progress
+                assert len(load_recording(record)[1]) == 1
+            if failing != "trace":
+                assert trace.exists()
+            await session.close()  # again: the failed step completes, nothing else reruns
+            assert session._closed and ran.count(failing) == 2
+            assert all(ran.count(step) == 1 for step in set(ran) - {failing})
+            await p.close()
+    run(main())
+    assert len(load_recording(record)[1]) == 1 and trace.exists()
+    assert not Path(f"{kb}-wal").exists()
+
+
 def test_a_web_operator_runs_in_a_plain_python_env_loop(trap):
     """``human=WebOperator(port=...)`` in anyone's env loop: its console serves from a
     background thread, its step waits for the person's tick, the person takes over."""
