@@ -28,7 +28,11 @@ Outputs, each checked before the server starts (an existing file is replaced onl
   (:mod:`hmrcs_marl.human_models.recorded`), the file rewritten atomically after every
   completed intervention (the header from the start), so a crash of the browser or the
   server loses nothing completed; replayed with ``--human recorded:FILE`` on the same seed
-  and supervisor it gives the same trajectories, bit for bit.
+  and supervisor it gives the same trajectories, bit for bit. The recording holds the
+  person's interventions (HT) only: a ``--kb`` session's KT stretches come from the knowledge
+  base, which the session changed, so it replays bit for bit with ``--kb`` on a copy of the
+  knowledge base as it was *before* the session (none, if the session created it), which
+  memorizes and trains as the session did (``docs/operate.md``).
 * ``--trace FILE``: the episode's trace (``docs/traces.md``; ``hmrcs plot``, ``hmrcs render``).
 
 At the end the page shows the episode's Table 2 row and the command prints it (the same metrics
