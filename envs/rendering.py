@@ -27,10 +27,8 @@ import numpy as np
 
 __all__ = ["MODE_COLOURS", "Renderer", "FRAME_SIZE"]
 
-#: Each mode's colour (a mode not listed is grey).
-MODE_COLOURS = {"MT": "tab:blue", "OT": "tab:orange", "WT": "tab:red", "HT": "tab:purple",
-                "KT": "tab:green"}
-_NO_MODE = "tab:gray"  # row 0, before any step
+from hmrcs_marl.style import MODE_COLOURS  # (re-exported: each mode's colour)
+from hmrcs_marl.style import NO_MODE_COLOUR as _NO_MODE  # row 0, before any step
 
 #: ``(width, height)`` of an ``rgb_array`` frame in pixels (both multiples of 16, as video
 #: encoders want them).

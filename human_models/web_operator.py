@@ -145,15 +145,13 @@ def require_aiohttp(what: str = "the operator console") -> None:
 
 
 def mode_colours(mode_names: list[str]) -> dict[str, str]:
-    """Each mode's colour as ``#rrggbb`` (and ``""``: no mode yet), the renderer's
-    (:data:`~hmrcs_marl.envs.rendering.MODE_COLOURS`, a table of colours read here only), so
-    the page, the videos and the figures agree."""
+    """Each mode's colour as ``#rrggbb`` (and ``""``: no mode yet), from the core's table
+    (:data:`hmrcs_marl.style.MODE_COLOURS`), so the page and the videos agree."""
     from matplotlib.colors import to_hex
 
-    from hmrcs_marl.envs.rendering import _NO_MODE, MODE_COLOURS
+    from hmrcs_marl.style import mode_colour
 
-    return {n: to_hex(MODE_COLOURS.get(n, _NO_MODE)) for n in mode_names} | {
-        "": to_hex(_NO_MODE)}
+    return {n: to_hex(mode_colour(n)) for n in mode_names} | {"": to_hex(mode_colour(None))}
 
 
 class MessageError(ValueError):

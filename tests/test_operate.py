@@ -184,6 +184,21 @@ def test_a_good_message_passes():
     assert parse_message('{"type": "input", "seq": 3, "vx": 0.6, "vy": -0.8}', 3)["vy"] == -0.8
 
 
+def test_the_web_operator_imports_only_the_core_and_the_human_models():
+    """docs/design.md's layers: core ← human_models ← envs. The page's mode colours (the
+    videos' and figures' own) come from the core, not from envs.rendering."""
+    code = ("import sys\n"
+            "from hmrcs_marl.config import load_scenario\n"
+            "from hmrcs_marl.human_models.web_operator import scene_of\n"
+            "scene = scene_of(load_scenario('paper_sim'))\n"
+            "assert scene['colours']['HT'] == '#9467bd', scene['colours']\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[:2] in (\n"
+            "    ['hmrcs_marl', 'envs'], ['hmrcs_marl', 'agents'], ['hmrcs_marl', 'eval'])))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]"
+
+
 # ---------------------------------------------------------------------- the server
 def test_every_request_needs_the_token(trap):
     async def main():
