@@ -79,6 +79,7 @@ class Page:
         self.seq, self.velocity, self.pumping = 0, (0.0, 0.0), False
         self.role = None
         self.reasons: set[str | None] = set()  # every state's reason for not running
+        self.notes: list[str] = []  # every state's notes (refused take-overs)
         self._tasks = [asyncio.create_task(self._read())]
 
     async def _read(self):
@@ -91,6 +92,7 @@ class Page:
             elif m["type"] == "state":
                 self.state = m
                 self.reasons.add(m["reason"])
+                self.notes += m.get("notes", [])
             elif m["type"] == "rejected":
                 self.rejected.append(m["reason"])
             elif m["type"] == "role":
@@ -512,6 +514,123 @@ def test_with_a_knowledge_base_the_memory_takes_the_second_trap(tmp_path):
     live, replay = load_trace(trace), load_trace(tmp_path / "replay" / "trace_seed0.npz")
     assert np.array_equal(live["position"], replay["position"])
     assert np.array_equal(live["mode"], replay["mode"])
+
+
+QUEUE = TRAP.replace('name = "trap"', 'name = "queue"') + """\
+[[robots]]
+start = [7.3, 17.7]
+target = [18.0, 17.7]
+motion_offset = [7.8, 17.7]
+motion_velocity = [0.3, 0.0]
+[[robots]]
+start = [7.3, 27.7]
+target = [18.0, 27.7]
+motion_offset = [7.3, 27.7]
+motion_velocity = [0.3, 0.0]
+[[obstacles]]
+position = [8.8, 16.2]
+[[obstacles]]
+position = [8.8, 19.2]
+"""
+
+
+def test_the_queue_and_refused_take_overs(tmp_path):
+    """Three robots: robot_0 in distress at once, robot_1 at its own trap at t ≈ 4 s,
+    robot_2 never. The queue is first come first served; the person may pick any robot in
+    it, only one at a time, and only one that asks for help."""
+    scenario = tmp_path / "queue.toml"
+    scenario.write_text(QUEUE, encoding="utf-8")
+
+    async def main():
+        async with serving(config(scenario)) as (session, base, query, http, _):
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            p.pump()
+            await p.send(type="start")
+            await p.until(lambda: p.state and p.state["queue"] == [0])
+            await p.send(type="take_over", robot=2)  # not asking for help
+            await p.until(lambda: any("robot_2 is not asking" in n for n in p.notes))
+            assert p.state["controlled"] == -1
+            await p.until(lambda: p.state["queue"] == [0, 1])  # first come, first served
+            assert p.state["robots"][0]["distress_s"] > p.state["robots"][1]["distress_s"]
+            await p.send(type="take_over", robot=1)  # the person picks the second
+            await p.until(lambda: p.state["controlled"] == 1)
+            assert p.state["queue"] == [0] and p.state["robots"][1]["op"] == "human"
+            await p.send(type="take_over", robot=0)  # one at a time
+            await p.until(lambda: any("hand back robot_1 first" in n for n in p.notes))
+            assert p.state["controlled"] == 1 and p.state["robots"][0]["op"] == "deciding"
+            await p.send(type="hand_back")
+            await p.send(type="take_over", robot=0)
+            await p.until(lambda: p.state["controlled"] == 0)
+            await p.close()
+    run(main())
+
+
+def _seen_inputs(session, n: int):
+    """A condition: the server has had ``n`` more input messages (heartbeats) than now."""
+    console, start = session.console, session.console.input.received
+    count = {"n": 0, "last": start}
+
+    def enough() -> bool:
+        if console.input.received != count["last"]:
+            count["n"], count["last"] = count["n"] + 1, console.input.received
+        return count["n"] >= n
+    return enough
+
+
+def test_pause_and_resume(trap):
+    async def main():
+        async with serving(config(trap)) as (session, base, query, http, _):
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            p.pump()
+            await p.send(type="start")
+            await p.until(lambda: p.state and p.state["step"] >= 3)
+            await p.send(type="pause")
+            await p.until(lambda: not p.state["running"] and p.state["reason"] == "paused")
+            t = session.env.engine.world.time[0]
+            await p.until(_seen_inputs(session, 6))  # (~0.3 s of heartbeats: fresh input)
+            assert session.env.engine.world.time[0] == t  # paused: no step ran
+            await p.send(type="resume")
+            await p.until(lambda: p.state["running"] and p.state["t"] > t)
+            await p.close()
+    run(main())
+
+
+def test_the_speed_sets_the_pace(trap):
+    """One step every dt / speed seconds: never faster (the bound holds under any load);
+    clearly slower at 0.5× than at 2×."""
+    async def main():
+        async with serving(config(trap)) as (session, base, query, http, _):
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            p.pump()
+            await p.send(type="start")
+            rates = {}
+            for speed in (0.5, 2.0):
+                await p.send(type="speed", value=speed)
+                await p.until(lambda s=speed: p.state and p.state["speed"] == s)
+                t0, w0 = p.state["t"], time.monotonic()
+                await p.until(lambda t0=t0: p.state["t"] >= t0 + 1.0)  # 1 s of the episode
+                rates[speed] = (p.state["t"] - t0) / (time.monotonic() - w0)
+            await p.close()
+            return rates
+    rates = run(main())
+    assert rates[0.5] <= 0.5 * 1.1 and rates[2.0] <= 2.0 * 1.1, rates
+    assert rates[2.0] > 2 * rates[0.5], rates
+
+
+def test_an_oversize_message_closes_its_page(trap):
+    async def main():
+        async with serving(config(trap)) as (session, base, query, http, _):
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            await p.ws.send_str(json.dumps({"type": "start", "pad": "x" * 5000}))
+            await p.until(lambda: p.ws.closed)
+            assert p.ws.close_code == aiohttp.WSCloseCode.MESSAGE_TOO_BIG
+            await p.until(lambda: session.console.controller is None)
+            assert not session.console.started  # (the message was not acted on)
+    run(main())
 
 
 def test_outputs_are_checked_before_the_server_starts(trap, tmp_path):
