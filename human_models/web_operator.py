@@ -214,7 +214,8 @@ class PersonInput:
 
     seq: int = -1  #: the latest input message's number
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  #: direction, norm ≤ 1
-    received: float = -math.inf  #: when it came (the event loop's clock, s)
+    received: float = -math.inf  #: when it last came, heartbeats too (the loop's clock, s)
+    seq_received: float = -math.inf  #: when this ``seq`` first came (the loop's clock, s)
     take_over: int | None = None  #: a robot the person asked to take over
     hand_back: bool = False  #: the person handed back
 
@@ -279,13 +280,18 @@ class Console:
         self.started = self.paused = self.ended = False
         self.busy: str | None = None  #: a step that takes long (the knowledge base training)
         self.rejected: list[tuple[int, str]] = []  #: (client id, reason) of each rejection
-        self.apply_delays: list[float] = []  #: input received → latched for a step (s)
+        #: a new input's first arrival → latched for a step (s), and the speed then
+        self.apply_delays: list[float] = []
+        self.apply_speeds: list[float] = []
         self.input_ages: list[float] = []  #: each step's input age when it ran (s)
         self.applied_seq = -1
         self.send_timeout_s = PAGE_SEND_TIMEOUT_S  #: see :data:`PAGE_SEND_TIMEOUT_S`
         self.dropped: list[tuple[int, str]] = []  #: (page id, why) of each page dropped
         self._next_id = 0
         self._due: float | None = None
+        self.tick_due = 0.0  #: when the tick :meth:`next_tick` last returned was due
+        #: each state message's send to a page (s; in the page's writer, not in the tick)
+        self.send_s: collections.deque[float] = collections.deque(maxlen=100_000)
         self._shown_reason: str | None = "unset"
         self._runner = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -454,10 +460,13 @@ class Console:
                 page.wake.clear()
                 await page.wake.wait()
                 continue
-            _, text = page.outbox.popleft()
+            is_state, text = page.outbox.popleft()
             page.sending = True
+            start = time.perf_counter()
             try:
                 await asyncio.wait_for(page.ws.send_str(text), self.send_timeout_s)
+                if is_state:
+                    self.send_s.append(time.perf_counter() - start)
             except asyncio.TimeoutError:
                 self._drop(page, f"it has read nothing for {self.send_timeout_s:g} s")
                 return
@@ -520,7 +529,10 @@ class Console:
             return
         loop_now = asyncio.get_running_loop().time()
         if kind == "input":
-            if msg["seq"] > self.input.seq or self.input.received == -math.inf:
+            fresh = self.input.received == -math.inf  # (a new controller's first input)
+            if msg["seq"] > self.input.seq or fresh:
+                if msg["seq"] != self.input.seq or fresh:
+                    self.input.seq_received = loop_now
                 self.input.seq = msg["seq"]
                 self.input.velocity = np.array([msg["vx"], msg["vy"]], dtype=float)
             self.input.received = loop_now
@@ -608,16 +620,19 @@ class Console:
             break
         self._shown_reason = None
         tick = loop.time()
+        self.tick_due = self._due
         self._due += self.period
         if tick - self._due > self.period:  # far behind (a long step): no burst to catch up
             self._due = tick + self.period
         latched = PersonInput(seq=self.input.seq, velocity=self.input.velocity.copy(),
-                              received=self.input.received, take_over=self.input.take_over,
-                              hand_back=self.input.hand_back)
+                              received=self.input.received,
+                              seq_received=self.input.seq_received,
+                              take_over=self.input.take_over, hand_back=self.input.hand_back)
         self.input.take_over, self.input.hand_back = None, False
         self.input_ages.append(tick - latched.received)
-        if latched.seq != self.applied_seq:
-            self.apply_delays.append(tick - latched.received)
+        if latched.seq != self.applied_seq:  # (from its first arrival, not a heartbeat)
+            self.apply_delays.append(tick - latched.seq_received)
+            self.apply_speeds.append(self.speed)
             self.applied_seq = latched.seq
         return latched
 

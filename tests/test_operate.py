@@ -437,6 +437,10 @@ def test_the_recording_is_flushed_per_intervention_and_replays_bit_for_bit(trap,
     result = run(main())
     robot = result["episodes"][0]["robots"]["robot_0"]
     assert robot["interventions"] == 1 and robot["collisions"] == 0
+    timing = result["console"]  # the tick's timings, all at 2x here
+    assert timing["at_speed"]["2"]["ticks"] == timing["ticks"] == len(timing["at_speed"]) * 200
+    assert timing["state_ms"]["max"] <= timing["tick_overhead_ms"]["max"]
+    assert timing["send_ms"]["n"] > 0 and timing["input_to_step_ms"]["n"] >= 3
     replay = tmp_path / "replay.npz"
     again = run_episode(str(trap), "fsa", f"recorded:{record}", 0, record_trace=replay,
                         max_cycles=200)
@@ -595,6 +599,27 @@ def test_pause_and_resume(trap):
             await p.until(lambda: p.state["running"] and p.state["t"] > t)
             await p.close()
     run(main())
+
+
+def test_input_to_step_counts_from_the_new_input_not_its_heartbeats(trap):
+    """A new input (seq 1) waits while the run is not started, its heartbeats coming every
+    50 ms: its delay to the step that applies it counts from its first arrival."""
+    async def main():
+        async with serving(config(trap)) as (session, base, query, http, _):
+            p = await page(http, base, query)
+            await p.until(lambda: p.init)
+            p.drive(1.0, 0.0)
+            p.pump()
+            await p.until(lambda: session.console.input.seq == 1)
+            waited = time.monotonic()
+            await p.until(_seen_inputs(session, 6))  # (~0.3 s of heartbeats of seq 1)
+            waited = time.monotonic() - waited
+            await p.send(type="start")
+            await p.until(lambda: p.state and p.state["applied_seq"] == 1)
+            await p.close()
+            return session.console.apply_delays, waited
+    delays, waited = run(main())
+    assert len(delays) == 1 and delays[0] >= waited
 
 
 def test_the_speed_sets_the_pace(trap):
