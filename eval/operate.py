@@ -203,9 +203,15 @@ class OperateSession:
         self.env = hmrcs_v0.parallel_env(scenario=sc, human=human, record_humans=recorder,
                                          record_trace=True, max_cycles=c.max_cycles)
         self.supervisor = make_supervisor(c.supervisor, self.env.scenario, self.env)
-        self.step_ms: list[float] = []  #: the step itself: the supervisor and env.step
-        self.tick_overhead_ms: list[float] = []  #: the rest of each tick (state, sending)
-        self.lateness_ms: list[float] = []  #: a tick's start after its due time
+        # per tick (ms): the step itself (the supervisor and env.step); the state message
+        # (built from the infos, json.dumps, queued for every page: sending is the pages'
+        # writers' work, outside the tick); the whole tick but the step (latching the input
+        # and the state); the tick's start after its due time; the speed it ran at
+        self.step_ms: list[float] = []
+        self.state_ms: list[float] = []
+        self.tick_overhead_ms: list[float] = []
+        self.lateness_ms: list[float] = []
+        self.tick_speed: list[float] = []
         self.url: str | None = None
         self._infos: dict[str, dict[str, Any]] = {}
         self._reset = False
@@ -251,8 +257,8 @@ class OperateSession:
         while env.agents:
             person = await self.console.next_tick()
             start = time.perf_counter()
-            due = self.console._due - self.console.period  # (the tick's own due time)
-            self.lateness_ms.append(max(0.0, loop.time() - due) * 1e3)
+            self.lateness_ms.append(max(0.0, loop.time() - self.console.tick_due) * 1e3)
+            self.tick_speed.append(self.console.speed)
             self.web.latch(person)
             if self.kb is not None:  # (in the step thread; a hand-back's trains)
                 obs, infos, step_s = await self._threaded_step(
@@ -260,9 +266,12 @@ class OperateSession:
             else:  # (the usual step, ~1 ms: in the loop, no thread hand-off)
                 obs, infos, step_s = self._step(obs, infos)
             self._infos.update(infos)
+            built = time.perf_counter()
             self.console.publish(self._state(step_s * 1e3))
+            end = time.perf_counter()
             self.step_ms.append(step_s * 1e3)
-            self.tick_overhead_ms.append((time.perf_counter() - start - step_s) * 1e3)
+            self.state_ms.append((end - built) * 1e3)
+            self.tick_overhead_ms.append((end - start - step_s) * 1e3)
 
     async def _in_step_thread(self, fn: Any) -> Any:
         """``fn()`` in the step thread with a knowledge base, else here."""
@@ -319,10 +328,24 @@ class OperateSession:
             world.detected[0].any(axis=0), self.web.driving, self.web.latched.velocity,
             step_ms) | {"steps": int(env.engine.max_cycles), "notes": self.web._take_notes()}
 
+    def _timings(self, speed: float | None) -> dict[str, Any]:
+        """The tick's timings (ms) at one speed (None: all)."""
+        c = self.console
+        keep = [speed is None or v == speed for v in self.tick_speed]
+        delays = [d * 1e3 for d, v in zip(c.apply_delays, c.apply_speeds)
+                  if speed is None or v == speed]
+        return {"ticks": int(sum(keep)),
+                **{name: _percentiles([x for x, k in zip(values, keep) if k]) for name, values
+                   in (("step_ms", self.step_ms), ("state_ms", self.state_ms),
+                       ("tick_overhead_ms", self.tick_overhead_ms))},
+                "input_to_step_ms": _percentiles(delays)}
+
     def result(self) -> dict[str, Any]:
         """The ``hmrcs eval --json`` object of the episode so far (one episode), plus
-        ``console``: the step, tick-overhead and input-to-step timings (ms) and the number of
-        rejected messages."""
+        ``console``: the tick's timings (ms: the step, the state message, the whole tick
+        beside the step, a new input's arrival to the step that applied it; also per speed,
+        ``at_speed``), each state's send to a page (in the page's writer, outside the tick)
+        and the number of rejected messages."""
         from hmrcs_marl.eval.metrics import episode_total, summarize
         from hmrcs_marl.eval.runner import strict_json_data
 
@@ -335,13 +358,13 @@ class OperateSession:
                    "waits": waits}
         if self.kb is not None:
             episode["knowledge_base"] = self.kb.episode_events(0)
-        console = {"step_ms": _percentiles(self.step_ms),
-                   "tick_overhead_ms": _percentiles(self.tick_overhead_ms),
+        console = {**self._timings(None),
                    "tick_lateness_ms": _percentiles(self.lateness_ms),
-                   "input_to_step_ms": _percentiles([d * 1e3 for d in
-                                                     self.console.apply_delays]),
                    "input_age_at_step_ms": _percentiles([d * 1e3 for d in
                                                          self.console.input_ages]),
+                   "send_ms": _percentiles([d * 1e3 for d in self.console.send_s]),
+                   "at_speed": {f"{v:g}": self._timings(v)
+                                for v in sorted(set(self.tick_speed))},
                    "rejected_messages": len(self.console.rejected),
                    "t_s": float(env.engine.world.time[0])}
         return strict_json_data({
@@ -467,8 +490,9 @@ def _cmd_operate(args: argparse.Namespace) -> int:
     print(_json(result) if config.json else _table(result))
     if not config.json:
         timing = result["console"]
-        print(f"console: step p99 {_ms(timing['step_ms']['p99'])}, tick overhead p99 "
-              f"{_ms(timing['tick_overhead_ms']['p99'])}, input → step p99 "
+        print(f"console: step p99 {_ms(timing['step_ms']['p99'])}, the tick beside the step "
+              f"p99 {_ms(timing['tick_overhead_ms']['p99'])} (its state message p99 "
+              f"{_ms(timing['state_ms']['p99'])}), input → step p99 "
               f"{_ms(timing['input_to_step_ms']['p99'])}, "
               f"{timing['rejected_messages']} message(s) rejected")
     return 130 if result.get("interrupted") else 0

@@ -5,11 +5,12 @@ The paper's episode: open the page with the token, wait for robot_1's alert at i
 (o3/o7 of paper_sim, t ≈ 15 s), take it over (key 1), drive it through the gap with the arrow
 keys, hand back (H); then the metrics (1 HT for robot_1, no collision), the recording
 (replayed by ``hmrcs eval``'s path with ``--human recorded:FILE`` it gives the same
-trajectories, bit for bit) and a screenshot (a test artifact under pytest's tmp_path). It
-measures, and prints, the server's tick overhead beside the step, the input latency (key →
-the step that applied it, as the page sees it confirmed) at 1× and at 2×, and the page's
-frame rate (requestAnimationFrame counting). Also: a wrong token is refused, a second page is
-read-only, and closing the controlling page pauses the run.
+trajectories, bit for bit) and screenshots (test artifacts, kept in runs/test-artifacts/).
+It measures, and prints, the server's tick at 20 Hz (1×, up to robot_1's alert) beside the
+step itself, the input latency (key → the step that applied it, as the page sees it
+confirmed) at 1× and at 2×, and the page's frame rate (requestAnimationFrame counting).
+Also: a joystick drag stays within the rate limit, a wrong token is refused, a second page
+is read-only, and closing the controlling page pauses the run.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import shutil
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,6 +33,10 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromiu
                                                          "installs it)")
 
 from test_operate import TRAP  # noqa: E402
+
+#: Where the screenshots go: a test artifact kept after the run (runs/ is git-ignored;
+#: pytest's tmp_path keeps only its last three runs).
+ARTIFACTS = Path(__file__).resolve().parents[1] / "runs" / "test-artifacts"
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +122,7 @@ def pct(values, q) -> float:
     return float(np.percentile(values, q)) if len(values) else float("nan")
 
 
-@pytest.mark.slow  # (about 25 s: the episode runs in real time at 2×, up to t = 35 s)
+@pytest.mark.slow  # (about 35 s: the episode in real time, at 1× to t ≈ 15 s, then 2×)
 def test_a_person_helps_robot_1_through_its_first_trap(browser, tmp_path):
     pytest.importorskip("torch")  # (the RLTS)
     from hmrcs_marl.eval.runner import evaluate
@@ -124,6 +130,7 @@ def test_a_person_helps_robot_1_through_its_first_trap(browser, tmp_path):
     from hmrcs_marl.human_models.recorded import load_recording
 
     record, trace = tmp_path / "me.jsonl", tmp_path / "me.npz"
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
     run = Operate("--scenario", "paper_sim", "--supervisor", "rlts", "--record", str(record),
                   "--trace", str(trace), "--speed", "2", "--max-cycles", "700")
     try:
@@ -144,10 +151,10 @@ def test_a_person_helps_robot_1_through_its_first_trap(browser, tmp_path):
             page.wait_for_timeout(90)
             page.keyboard.up("ArrowRight")
             page.wait_for_timeout(90)
-        at_1x = latencies(page)
+        page.wait_for_function("window.hmrcs.state.queue.includes(1)", timeout=40_000)
+        at_1x = latencies(page)  # (the ticks up to here ran at 20 Hz: 1×)
         page.keyboard.press("+")
-        page.keyboard.press("+")  # back to 2×
-        page.wait_for_function("window.hmrcs.state.queue.includes(1)", timeout=30_000)
+        page.keyboard.press("+")  # 2× for the rest
         alert = page.locator("#alert")
         assert alert.is_visible() and "robot_1 needs help" in alert.inner_text()
         assert state(page, "robots[1].op") == "deciding"
@@ -156,7 +163,7 @@ def test_a_person_helps_robot_1_through_its_first_trap(browser, tmp_path):
                                "window.hmrcs.state.robots[1].op === 'human'")
         latencies(page)
         drive_to(page, 1, [(9.3, 7.7), (10.4, 8.6)])  # into the gap, through it
-        page.screenshot(path=str(tmp_path / "operate_console.png"))
+        page.screenshot(path=str(ARTIFACTS / "operate_console.png"))
         drive_to(page, 1, [(11.2, 9.3)])
         at_2x = latencies(page)
         page.keyboard.press("h")  # hand back
@@ -165,7 +172,7 @@ def test_a_person_helps_robot_1_through_its_first_trap(browser, tmp_path):
         page.wait_for_function("window.hmrcs.ended", timeout=30_000)
         assert page.locator("#end").is_visible()
         assert "interventions" in page.locator("#result").inner_text()
-        page.screenshot(path=str(tmp_path / "operate_end.png"))
+        page.screenshot(path=str(ARTIFACTS / "operate_end.png"))
         fps = page.evaluate("window.hmrcs.stats.fps")
         assert not errors, errors
         result = run.result()
@@ -185,19 +192,25 @@ def test_a_person_helps_robot_1_through_its_first_trap(browser, tmp_path):
     assert np.array_equal(live["position"], again["position"])
     assert np.array_equal(live["mode"], again["mode"])
 
-    timing = result["console"]
+    one = result["console"]["at_speed"]["1"]  # the ticks at 20 Hz
     frame_rates = fps[1:] or fps  # (the first second includes the page's start)
-    print(f"\nscreenshots: {tmp_path / 'operate_console.png'}, {tmp_path / 'operate_end.png'}")
-    print(f"tick overhead beside the step (20 Hz × 2): p50 {timing['tick_overhead_ms']['p50']:.2f}"
-          f" ms, p99 {timing['tick_overhead_ms']['p99']:.2f} ms (goal p99 < 5 ms); the step "
-          f"itself p50 {timing['step_ms']['p50']:.2f} ms, p99 {timing['step_ms']['p99']:.2f} ms")
+
+    def p50_99(t: dict) -> str:
+        return f"p50 {t['p50']:.2f} ms, p99 {t['p99']:.2f} ms"
+    print(f"\nscreenshots: {ARTIFACTS / 'operate_console.png'}, {ARTIFACTS / 'operate_end.png'}")
+    print(f"at 20 Hz (1×, {one['ticks']} ticks): the tick beside the step "
+          f"{p50_99(one['tick_overhead_ms'])} (goal p99 < 5 ms), of which the state message "
+          f"(built, json.dumps, queued) {p50_99(one['state_ms'])}; the step itself "
+          f"{p50_99(one['step_ms'])}; each state's send to the page, in its writer, outside "
+          f"the tick: {p50_99(result['console']['send_ms'])}")
     print(f"input latency key → applied, confirmed on the page: at 1× p50 {pct(at_1x, 50):.0f} "
           f"ms, p99 {pct(at_1x, 99):.0f} ms ({len(at_1x)} changes; goal < 100 ms); at 2× "
           f"p50 {pct(at_2x, 50):.0f} ms, p99 {pct(at_2x, 99):.0f} ms ({len(at_2x)} changes); "
-          f"server receipt → step p99 {timing['input_to_step_ms']['p99']:.1f} ms")
+          f"server: a new input's arrival → its step at 1× {p50_99(one['input_to_step_ms'])}")
     print(f"page frame rate: median {np.median(frame_rates):.0f} fps, lowest "
           f"{min(frame_rates):.0f} fps over {len(frame_rates)} s (goal >= 30)")
     assert len(at_1x) >= 12 and len(at_2x) >= 2 and len(frame_rates) >= 5
+    assert one["ticks"] >= 200
 
 
 @pytest.mark.slow  # (about 15 s: the command's start, then 5 s of dragging)
