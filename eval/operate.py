@@ -365,7 +365,7 @@ class OperateSession:
                    "send_ms": _percentiles([d * 1e3 for d in self.console.send_s]),
                    "at_speed": {f"{v:g}": self._timings(v)
                                 for v in sorted(set(self.tick_speed))},
-                   "rejected_messages": len(self.console.rejected),
+                   "rejected_messages": self.console.rejected_count,
                    "t_s": float(env.engine.world.time[0])}
         return strict_json_data({
             "scenario": env.scenario.name, "supervisor": c.supervisor,

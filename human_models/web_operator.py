@@ -279,7 +279,10 @@ class Console:
         self.input = PersonInput()
         self.started = self.paused = self.ended = False
         self.busy: str | None = None  #: a step that takes long (the knowledge base training)
-        self.rejected: list[tuple[int, str]] = []  #: (client id, reason) of each rejection
+        #: (page id, reason) of the latest rejections (all are logged)
+        self.rejected: collections.deque[tuple[int, str]] = collections.deque(maxlen=1000)
+        self.rejected_count = 0  #: every rejected message
+        self.clock = time.monotonic  #: the rate limit's clock (s)
         #: a new input's first arrival → latched for a step (s), and the speed then
         self.apply_delays: list[float] = []
         self.apply_speeds: list[float] = []
@@ -420,7 +423,7 @@ class Console:
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE_BYTES)
         await ws.prepare(request)
         self._next_id += 1
-        page = _Page(self._next_id, ws, request.transport, refilled=time.monotonic())
+        page = _Page(self._next_id, ws, request.transport, refilled=self.clock())
         self.clients[ws] = page
         if self.controller is None and not self.ended:
             self._make_controller(ws, page)
@@ -496,13 +499,14 @@ class Console:
                     "speeds": SPEEDS, "speed": self.speed}}
 
     def _handle(self, ws: Any, page: _Page, text: str) -> None:
-        now = time.monotonic()
+        now = self.clock()
         page.tokens = min(RATE_LIMIT_BURST,
                           page.tokens + (now - page.refilled) * RATE_LIMIT_PER_S)
         page.refilled = now
         if page.tokens < 1.0:
             reason = f"rate limit: at most {RATE_LIMIT_PER_S:g} messages per second"
             self.rejected.append((page.id, reason))
+            self.rejected_count += 1
             if now - page.last_limited_log >= 1.0:  # one log line (and answer) per second
                 page.last_limited_log = now
                 log.warning("page %d: rejected message: %s", page.id, reason)
@@ -554,6 +558,7 @@ class Console:
 
     def _reject(self, page: _Page, reason: str) -> None:
         self.rejected.append((page.id, reason))
+        self.rejected_count += 1
         log.warning("page %d: rejected message: %s", page.id, reason)
         self._send(page, {"type": "rejected", "reason": reason})
 

@@ -241,7 +241,7 @@ def test_a_second_page_watches_read_only(trap):
             await first.send(type="start")
             await second.until(lambda: second.state and second.state["step"] >= 5)
             await first.close()  # the controller leaves: a watcher may claim the run
-            await asyncio.sleep(0.1)
+            await second.until(lambda: session.console.controller is None)
             await second.send(type="claim")
             await second.until(lambda: second.role == "control")
             await second.close()
@@ -333,16 +333,32 @@ def test_bad_messages_are_rejected_and_logged_and_the_run_goes_on(trap, caplog):
 
 
 def test_input_is_rate_limited(trap):
+    """A token bucket: a burst of 60, then 60 per second (on a clock the test moves)."""
     async def main():
         async with serving(config(trap)) as (session, base, query, http, _):
+            now = [1000.0]
+            session.console.clock = lambda: now[0]
             p = await page(http, base, query)
             await p.until(lambda: p.init)
-            for k in range(200):
+            for k in range(100):
                 await p.send(type="input", seq=k, vx=0.0, vy=0.0)
-            await p.until(lambda: any("rate limit" in r for r in p.rejected))
+            await p.until(lambda: session.console.rejected_count == 40)  # the burst: 60
+            assert session.console.input.seq == 59
+            assert p.rejected == [] or "rate limit" in p.rejected[0]
+            now[0] += 0.25  # a quarter of a second: 15 more
+            for k in range(100, 120):
+                await p.send(type="input", seq=k, vx=0.0, vy=0.0)
+            await p.until(lambda: session.console.rejected_count == 40 + 5)
+            assert session.console.input.seq == 114
+            now[0] += 0.75  # (a second since the first answer: another)
+            await p.send(type="input", seq=200, vx=0.0, vy=0.0)  # (45 tokens: accepted)
+            for k in range(201, 300):
+                await p.send(type="input", seq=k, vx=0.0, vy=0.0)
+            await p.until(lambda: session.console.rejected_count == 45 + 55)
+            assert session.console.input.seq == 244
             limited = [r for _, r in session.console.rejected if "rate limit" in r]
-            assert 100 <= len(limited) <= 150  # a burst of 60 passes, then ~60/s
-            assert session.console.input.seq < 199
+            assert len(limited) == 100
+            await p.until(lambda: len(p.rejected) == 2)  # answered once a second
             await p.close()
     run(main())
 
