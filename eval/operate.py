@@ -50,6 +50,8 @@ import functools
 import logging
 import sys
 import time
+import types
+import typing
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -326,7 +328,7 @@ class OperateSession:
             np.array([i["decision_information"] for i in rows]), distress,
             self._distress.update(t, distress), self._distress.since, alive, extra,
             world.detected[0].any(axis=0), self.web.driving, self.web.latched.velocity,
-            step_ms) | {"steps": int(env.engine.max_cycles), "notes": self.web._take_notes()}
+            step_ms) | {"steps": int(env.engine.max_cycles), "notes": self.web.take_notes()}
 
     def _timings(self, speed: float | None) -> dict[str, Any]:
         """The tick's timings (ms) at one speed (None: all)."""
@@ -352,7 +354,7 @@ class OperateSession:
         env, c = self.env, self.config
         robots = env.episode_metrics()
         counters = env.engine.counters
-        waits = {a: list(counters.waits[0][env._idx(a)]) for a in env.possible_agents}
+        waits = {a: list(counters.waits[0][i]) for i, a in enumerate(env.possible_agents)}
         duration = int(env.engine.world.step_count[0]) * env.scenario.dt
         episode = {"seed": c.seed, "total": episode_total(robots, duration), "robots": robots,
                    "waits": waits}
@@ -444,13 +446,16 @@ def add_operate_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("operate", help="be the operator: a browser console where you watch "
                                        "the robots, take one over and drive it",
                        description=__doc__.split("\n")[0].replace("``", ""))
+    hints = typing.get_type_hints(OperateConfig)
     for f in dataclasses.fields(OperateConfig):
         flag = "--" + f.name.replace("_", "-")
         doc = f.metadata["help"]
-        if f.type in ("bool", bool):
+        kind = hints[f.name]
+        if typing.get_origin(kind) in (typing.Union, types.UnionType):  # X | None: X
+            kind = next(a for a in typing.get_args(kind) if a is not type(None))
+        if kind is bool:
             p.add_argument(flag, dest=f.name, action="store_true", help=doc)
             continue
-        kind = {"int": int, "float": float, "int | None": int}.get(str(f.type), str)
         shown = "" if f.default is None else " (default: %(default)s)"
         p.add_argument(flag, dest=f.name, type=kind, default=f.default,
                        metavar=f.name.upper() if f.name not in ("kb", "record", "trace")

@@ -343,7 +343,7 @@ class Console:
             await self._runner.cleanup()
             raise OSError(err.errno, f"cannot listen on {self.host}:{self.port} ({err.strerror}"
                                      "): pass another --port") from None
-        self.port = site._server.sockets[0].getsockname()[1]  # (port 0: the one chosen)
+        self.port = self._runner.addresses[0][1]  # (port 0: the one chosen)
         return self.url
 
     async def stop(self) -> None:
@@ -394,6 +394,11 @@ class Console:
             self._thread = None
             raise ready["error"]
         return ready["url"]
+
+    @property
+    def serving_in_thread(self) -> bool:
+        """Whether :meth:`start_in_thread` serves the console."""
+        return self._thread is not None
 
     def stop_thread(self) -> None:
         """Stop the background server of :meth:`start_in_thread`."""
@@ -796,7 +801,7 @@ class WebOperator(HumanModel):
         if not self.paced_externally:
             self.console.reset_episode(scene_of(scenario, human=self.name), num_robots,
                                        scenario.dt)
-            if self.console._thread is None:
+            if not self.console.serving_in_thread:
                 url = self.console.start_in_thread()
                 print(f"hmrcs operator console: {url}", flush=True)
                 if self.open_browser:
@@ -866,9 +871,10 @@ class WebOperator(HumanModel):
                              s.decision_information[0], distress,
                              self._distress.update(t, distress), self._distress.since,
                              s.alive[0], {}, self._detected, self.driving,
-                             self.latched.velocity, 0.0) | {"notes": self._take_notes()}
+                             self.latched.velocity, 0.0) | {"notes": self.take_notes()}
 
-    def _take_notes(self) -> list[str]:
+    def take_notes(self) -> list[str]:
+        """The notes since the last call (the page shows them), emptied."""
         notes, self.notes = self.notes, []
         return notes
 
