@@ -273,6 +273,7 @@ async def _stuck_watcher(base: str, query: str) -> socket.socket:
     raise AssertionError("the server's end of the watcher's connection was not found")
 
 
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="finds sockets in /proc")
 def test_a_page_that_stops_reading_does_not_stop_the_run(trap):
     """The tick never waits on a page: a watcher that never reads (its buffers full after
     a few dozen states) neither stalls the steps nor the controller's page, and is dropped
