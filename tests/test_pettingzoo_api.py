@@ -101,3 +101,21 @@ def test_observations_in_space_over_an_episode():
         obs, *_ = env.step({a: int(rng.integers(3)) for a in env.agents})
         steps += 1
     assert steps == env.scenario.num_steps
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("layout", ["paper", "nearest"])
+def test_a_hundred_robot_fleet_passes_the_api_tests(layout):
+    """fleet_100 (100 robots, 300 obstacles) with either observation layout: the parallel,
+    AEC (observations inside their spaces) and state tests, a few dozen cycles each."""
+    kwargs = dict(scenario="fleet_100", max_cycles=25, observation__layout=layout)
+
+    def make():
+        return hmrcs_v0.parallel_env(**kwargs)
+
+    parallel_api_test(make(), num_cycles=25)
+    api_test(parallel_to_aec(make()), num_cycles=25)
+    state_test(hmrcs_v0.env(**kwargs), make(), num_cycles=25)
+    env = make()
+    assert len(env.possible_agents) == 100
+    assert env.observation_space("robot_0").shape == ((410,) if layout == "paper" else (61,))
