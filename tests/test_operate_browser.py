@@ -155,8 +155,10 @@ def test_a_person_helps_robot_1_through_its_first_trap(browser, tmp_path):
         at_1x = latencies(page)  # (the ticks up to here ran at 20 Hz: 1×)
         page.keyboard.press("+")
         page.keyboard.press("+")  # 2× for the rest
-        alert = page.locator("#alert")
-        assert alert.is_visible() and "robot_1 needs help" in alert.inner_text()
+        alert = page.locator("#alert")  # redrawn on the page's next frame: wait for it
+        page.wait_for_function(
+            "document.querySelector('#alert').innerText.includes('robot_1 needs help')")
+        assert alert.is_visible()
         assert state(page, "robots[1].op") == "deciding"
         page.keyboard.press("1")  # take it over
         page.wait_for_function("window.hmrcs.state.controlled === 1 && "
@@ -289,7 +291,9 @@ def test_the_console_refuses_a_wrong_token_watchers_are_read_only_and_leaving_pa
         second.wait_for_function("window.hmrcs.state.running && window.hmrcs.state.step > 5")
         first.close()  # the person's page goes away: the run pauses
         second.wait_for_function("!window.hmrcs.state.running")
-        assert "no controlling page" in second.locator("#status").inner_text()
+        # the status line is redrawn on the page's next frame, not with the state: wait for it
+        second.wait_for_function(
+            "document.querySelector('#status').innerText.includes('no controlling page')")
         t = state(second, "t")
         second.wait_for_timeout(500)
         assert state(second, "t") == t
