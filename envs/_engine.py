@@ -89,6 +89,15 @@ class Engine:
         self._alert_level = sc.decision.alert_level
         self._horizon, self._sensor_range = sc.scenario.horizon, sc.sensing.sensor_range
         self._no_failure = np.zeros(0, dtype=bool)  # (no failed_reload in the answer)
+        # hard resets (episode.hard_reset_time > 0): the operator's steps a reset takes
+        self.reset_steps_needed = sc.hard_reset_steps
+        self.hard_reset = self.reset_steps_needed > 0
+        # the kernels' inputs that one index does not read (hmrcs_marl.world.World.index)
+        O = len(sc.obstacles)
+        self._no_geometry = np.zeros((3, 0, num_worlds, self.num_robots))
+        self._no_visible = np.zeros((O, 0, 0), dtype=bool)
+        self._no_lists = self.world._no_neighbours
+        self._no_nb_visible = np.zeros((0, 0), dtype=bool)
 
     # ------------------------------------------------------------------ reset
     @staticmethod
@@ -114,6 +123,8 @@ class Engine:
         self.taken_over = np.zeros((W, R), dtype=bool)
         self.crashed = np.zeros((W, R), dtype=bool)
         self.last_wait = np.full((W, R), np.nan)
+        self.reset_steps = np.zeros((W, R), dtype=np.int64)  # an operator's steps on a reset
+        self.hard_resets = np.zeros((W, R), dtype=np.int64)  # resets done this episode
         self.command_info: dict[str, np.ndarray] = {}
         self.counters.reset(np.arange(W))
         self._start_counters()
@@ -135,6 +146,8 @@ class Engine:
         self.taken_over[worlds] = False
         self.crashed[worlds] = False
         self.last_wait[worlds] = np.nan
+        self.reset_steps[worlds] = 0
+        self.hard_resets[worlds] = 0
         self.counters.reset(worlds)
         self._start_counters()
 
@@ -157,6 +170,8 @@ class Engine:
             under_control=self.under_control, obstacle_positions=w.obstacles,
             obstacle_visible=w.obstacle_visible, obstacle_distance=w.obstacle_distance,
             potential=w.potential, alive=w.alive.copy(),
+            nearest_visible_obstacle=w.nearest_visible_distance,
+            awaiting_reset=w.awaiting_reset.copy() if self.hard_reset else None,
         )
 
     def _check_command(self, cmd: Any) -> OperatorCommand:
@@ -189,6 +204,8 @@ class Engine:
         self.help_requested, self.in_distress = np.empty((2, *shape), dtype=bool)
         distress(actions, self.help_mask, w.alive, w.decision_information, self._alert_level,
                  w.near_obstacle, self.under_control, self.help_requested, self.in_distress)
+        if self.hard_reset:  # a robot waiting for its hard reset asks for an operator too
+            self.in_distress |= w.awaiting_reset & w.alive
         cmd = self._check_command(self.operator.step(self.situation()))
         status = np.ascontiguousarray(cmd.status)
         info = cmd.info
@@ -220,6 +237,11 @@ class Engine:
         self.under_control = takes
         was_alive = w.alive.copy()
         was_collided = w.collided.copy()
+        if self.hard_reset:  # an operator (HUMAN, not the memory) spends steps on a reset
+            was_waiting = w.awaiting_reset.copy()
+            on_it = was_waiting & takes & (status == HUMAN)
+            self.reset_steps = np.where(was_waiting, self.reset_steps + on_it, 0)
+            reset_done = was_waiting & (self.reset_steps >= self.reset_steps_needed)
         ref_pos = np.ascontiguousarray(cmd.reference_position, dtype=float)
         ref_vel = np.ascontiguousarray(cmd.reference_velocity, dtype=float)
         if self.recorder is not None:
@@ -233,12 +255,18 @@ class Engine:
         # error, steps, the first arrival within 0.5 m of the target and the decision wait
         # still open after the step (up to now; frozen once its robot stops), for the robots
         # alive before the step
-        after_step(was_alive, was_collided, w.collided, mode, self.prev_mode, self.crashed,
+        # (with hard resets a robot waiting for one stays collided: its contact counts once)
+        collided = w.collided & ~was_waiting if self.hard_reset else w.collided
+        after_step(was_alive, was_collided, collided, mode, self.prev_mode, self.crashed,
                    prev_mode, w.min_obstacle_distance, c.min_obstacle_distance,
                    w.true_tracking_error, w.position, w.target, w.time, self.clock.since,
                    c.collisions, c.tracking_error_sum, c.max_tracking_error, c.steps,
                    c.time_to_target, c.unanswered_distress_s)
         self.prev_mode = prev_mode
+        if self.hard_reset and reset_done.any():  # back before its contact, standing
+            w.restore(reset_done)
+            self.reset_steps[reset_done] = 0
+            self.hard_resets += reset_done
 
     # ------------------------------------------------------------------ outputs
     def reward(self) -> np.ndarray:
@@ -278,14 +306,21 @@ class Engine:
         w = self.world
         obs = np.empty((*self._shape, self.obs_dim), dtype=np.float32)  # [W, R, D]
         if self._nearest:
-            observe_nearest(w.est_position, w.potential, w._geometry, w._visible,
+            if w.index == "grid":  # the spatial index's neighbour lists
+                lists, nb_visible = w.neighbours()
+                geometry, visible = self._no_geometry, self._no_visible
+            else:
+                (geometry, visible), lists = w.dense_geometry(), self._no_lists
+                nb_visible = self._no_nb_visible
+            observe_nearest(w.est_position, w.potential, geometry, visible, lists, nb_visible,
                             w.tracking_error, w.desired_position, w.desired_velocity, w.time,
                             self._horizon, self.prev_mode, self._sensor_range, self.obs_offsets,
                             self._clip_low, self._clip_high, obs)
             return obs
         # (World.sense keeps the [W, R, ·] geometry obstacle-major: the kernel reads its
-        # [·, W, R] buffers)
-        observe(w.est_position, w.potential, w._geometry[2], w._visible, w.tracking_error,
+        # [·, W, R] buffers; the grid computes them for this layout, whose size is O + R)
+        geometry, visible = w.dense_geometry()
+        observe(w.est_position, w.potential, geometry[2], visible, w.tracking_error,
                 w.time, self._horizon, self.prev_mode, self._sensor_range, self.obs_offsets,
                 self._clip_low, self._clip_high, obs)
         return obs

@@ -308,16 +308,60 @@ def _nearest_slots(cx, cy, cd, mask, has_mask, first, count, k, sensor_range, co
 
 
 @_jit
-def observe_nearest(est_position, potential, geometry, visible, tracking_error,
-                    desired_position, desired_velocity, time, horizon, prev_mode, sensor_range,
-                    offsets, low, high,
+def _nearest_slots_list(nb_count, nb_c, nb_x, nb_y, nb_d, nb_visible, obstacles, O, k,
+                        sensor_range, cos, sin, col,
+                        rows):  # pragma: no cover - compiled (tested against _nearest_slots)
+    """:func:`_nearest_slots` from the spatial index's neighbour lists
+    (:func:`hmrcs_marl._neighbours.sense_grid`: every candidate within sensor range, by
+    index) instead of the dense geometry: the obstacles (``obstacles``, candidates below
+    ``O``, visible ones) or the other robots; the same slots, bit for bit."""
+    WR = rows.shape[0]
+    if k == 0:
+        return
+    best_d = np.empty(k)
+    best_x = np.empty(k)
+    best_y = np.empty(k)
+    for i in range(WR):
+        n = 0
+        for a in range(nb_count[i]):
+            c, d = nb_c[i, a], nb_d[i, a]
+            if (c < O) != obstacles or not d <= sensor_range or (obstacles
+                                                                 and not nb_visible[i, a]):
+                continue
+            if n == k and not d < best_d[k - 1]:
+                continue
+            j = n if n < k else k - 1
+            while j > 0 and best_d[j - 1] > d:
+                best_d[j], best_x[j], best_y[j] = best_d[j - 1], best_x[j - 1], best_y[j - 1]
+                j -= 1
+            best_d[j], best_x[j], best_y[j] = d, nb_x[i, a], nb_y[i, a]
+            if n < k:
+                n += 1
+        for j in range(k):
+            s = col + 4 * j
+            if j < n:
+                rx, ry = -best_x[j], -best_y[j]  # p_c − p̂
+                rows[i, s] = _clip(cos[i] * rx + sin[i] * ry, -sensor_range, sensor_range)
+                rows[i, s + 1] = _clip(cos[i] * ry - sin[i] * rx, -sensor_range, sensor_range)
+                rows[i, s + 2] = best_d[j]
+                rows[i, s + 3] = 1.0
+            else:
+                rows[i, s] = rows[i, s + 1] = rows[i, s + 2] = rows[i, s + 3] = 0.0
+
+
+@_jit
+def observe_nearest(est_position, potential, geometry, visible, neighbours, nb_visible,
+                    tracking_error, desired_position, desired_velocity, time, horizon,
+                    prev_mode, sensor_range, offsets, low, high,
                     obs):  # pragma: no cover - compiled (tested against numpy)
     """The ``nearest`` layout's rows ``obs [W, R, D]`` (float32) from the world's arrays, at the
     columns ``offsets [9]`` (:data:`NEAREST_BLOCKS`): the own columns as :func:`observe`
     writes them, the frame (x along ρ̇_md, or towards ρ_md when the motion task stands still,
     the world's x axis when both are zero) and the k nearest visible obstacles and other
     robots within sensor range of :func:`_nearest_slots`, from ``geometry [3, O + R, W, R]``
-    (:meth:`hmrcs_marl.world.World.sense`'s cx, cy, cd) and ``visible [O, W, R]``.
+    (:meth:`hmrcs_marl.world.World.sense`'s cx, cy, cd) and ``visible [O, W, R]``; or, with
+    the spatial index (``neighbours``' count not empty), from its neighbour lists and
+    ``nb_visible`` (:func:`_nearest_slots_list`; ``geometry`` and ``visible`` not read).
     Reference (numpy, per robot)::
 
         u = unit(ρ̇_md if |ρ̇_md| > 1e-9 else ρ_md − p̂) or (1, 0);  R_θ = [[ux, uy], [−uy, ux]]
@@ -327,7 +371,6 @@ def observe_nearest(est_position, potential, geometry, visible, tracking_error,
     W, R, D = obs.shape
     WR, O = W * R, visible.shape[0]
     C = geometry.shape[1]
-    g = geometry.reshape(3, C, WR)
     rows = obs.reshape(WR, D)
     _own_columns(np.ascontiguousarray(est_position).reshape(WR, 2), potential.reshape(WR),
                  tracking_error.reshape(WR, 2), _time_fraction(time, horizon),
@@ -349,6 +392,13 @@ def observe_nearest(est_position, potential, geometry, visible, tracking_error,
             cos[i], sin[i] = 1.0, 0.0
         rows[i, f0], rows[i, f0 + 1] = cos[i], sin[i]
     ko, kr = (offsets[7] - offsets[6]) // 4, (offsets[8] - offsets[7]) // 4
+    nb_count, nb_c, nb_x, nb_y, nb_d = neighbours
+    if nb_count.size:  # the spatial index's lists (O: the obstacles' count)
+        for obstacles, k, col in ((True, ko, offsets[6]), (False, kr, offsets[7])):
+            _nearest_slots_list(nb_count, nb_c, nb_x, nb_y, nb_d, nb_visible, obstacles, O, k,
+                                sensor_range, cos, sin, col, rows)
+        return
+    g = geometry.reshape(3, C, WR)
     vis = visible.reshape(O, WR)
     _nearest_slots(g[0], g[1], g[2], vis, True, 0, O, ko, sensor_range, cos, sin, offsets[6],
                    rows)

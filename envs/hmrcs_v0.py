@@ -65,6 +65,11 @@ lanes point in different directions sees the same picture for the same situation
 turns them back into world offsets. The bounds of x, y are ± the sensor range, of the distance
 0 to the sensor range, of ``present`` and ``frame`` 0/−1 to 1.
 
+With this layout and 128 obstacles + robots or more, the scenario's ``[sensing] index =
+"auto"`` (the default) senses through a uniform grid (:mod:`hmrcs_marl._neighbours`): a robot
+measures only the obstacles and robots near it, so the cost of a step per robot does not grow
+with the scene. The results are those of the dense search (``index = "dense"``), bit for bit.
+
 ``env.unwrapped.observation_layout`` lists the blocks. The bounds are finite (the box's
 ``low``/``high``; :mod:`hmrcs_marl.envs._observations` derives them): position — the
 workspace, i.e. the box around starts, targets, obstacles and the motion tasks' paths,
@@ -103,7 +108,10 @@ Episode End
 Truncation after ``max_cycles`` steps (default: horizon · F = 2000). Termination of a robot
 that collides (closer than robot + obstacle radius, or 2 robot radii to another robot) when
 the scenario's ``episode.terminate_on_collision`` is true; a terminated robot stops and stays an
-obstacle for the others.
+obstacle for the others. With ``episode.hard_reset_time`` > 0 (an extension: the
+fleet-learning benchmark's hard reset) such a robot is not terminated: it stands still, in
+distress, until an operator has taken it over (HUMAN) for that time, and then stands again
+where it was before the contact, its supervisor's again.
 
 State
 -----
@@ -127,8 +135,10 @@ the step out of its loss), ``interventions``, ``reloads``, ``failed_reloads``, `
 (decision waiting time so far; a wait no take-over has ended counts up to now),
 ``unanswered_distress_s`` (that open part; frozen when the robot stops), ``last_waiting_s``
 (decision waiting time of the latest take-over; −1 before one — not NaN, which no equality
-test, PettingZoo's seed test included, can match), ``switches``, ``collided``;
-plus whatever the operator reports (e.g. ``ddm_evidence``, ``recording_exhausted``,
+test, PettingZoo's seed test included, can match), ``switches``, ``collided``; with hard
+resets (``episode.hard_reset_time > 0``) ``awaiting_reset`` (the robot collided and stands
+still until an operator has spent that time on it, taking it over) and ``hard_resets`` (done
+this episode); plus whatever the operator reports (e.g. ``ddm_evidence``, ``recording_exhausted``,
 ``queued``; a knowledge base: ``kb_match_distance``, ``kb_confidence``, ``kb_memory``,
 ``failed_reload``). ``env.describe(infos[agent])`` gives the names for a person:
 ``{"mode": "HT", "intervention": "human"}``. The same keys, as ``[B, R]`` arrays, are the vector
@@ -377,6 +387,9 @@ class HMRCSParallelEnv(ParallelEnv):
                                         c.unanswered_distress_s.tolist()[0])
         last_wait = [_no_wait_yet(x) for x in eng.last_wait.tolist()[0]]
         collided = w.collided.tolist()[0]
+        hard_reset = eng.hard_reset  # (episode.hard_reset_time > 0)
+        awaiting = w.awaiting_reset.tolist()[0] if hard_reset else None
+        resets = eng.hard_resets.tolist()[0] if hard_reset else None
         extra = [(key, np.asarray(arr)[0].tolist()) for key, arr in eng.command_info.items()]
         out = {}
         index = self._index
@@ -403,6 +416,8 @@ class HMRCSParallelEnv(ParallelEnv):
                 "switches": switches[i],
                 "collided": collided[i],
             }
+            if hard_reset:
+                info["awaiting_reset"], info["hard_resets"] = awaiting[i], resets[i]
             for key, values in extra:
                 info[key] = values[i]
         return out

@@ -211,6 +211,9 @@ class HMRCSVectorEnv:
             "switches": c.switches.copy(),
             "collided": w.collided.copy(),
         }
+        if eng.hard_reset:  # (episode.hard_reset_time > 0)
+            out["awaiting_reset"] = w.awaiting_reset.copy()
+            out["hard_resets"] = eng.hard_resets.copy()
         for key, arr in eng.command_info.items():
             out[key] = np.asarray(arr).copy()
         return out

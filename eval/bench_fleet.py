@@ -3,8 +3,12 @@
 Issue 17's goal: the cost per world-robot step at 100 robots / 300 obstacles and at 1 000 robots
 / 3 000 obstacles within **2×** of the 3-robot paper scene (paper_sim, 3 robots / 8 obstacles),
 measured in one run. This benchmark measures it and reports the check as measured: it does not
-assume that it is met. Today's step is dense (every robot measures every obstacle and every
-other robot), so the cost per robot grows with the scene; a spatial index would make it flat.
+assume that it is met. The generated scenes use the fixed-size ``nearest`` observation
+(:data:`FLEET_LAYOUT`), so ``[sensing] index = "auto"`` gives them the spatial index (a
+uniform grid, :mod:`hmrcs_marl._neighbours`) from 128 obstacles + robots on; each such scene
+is also measured with the dense sensing (``dense us``, ``grid_over_dense``), where every robot
+measures every obstacle and every other robot. The reference is paper_sim as shipped (the
+paper layout, dense).
 
 What is measured
 ----------------
@@ -71,8 +75,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Point", "FULL", "QUICK", "GOAL_RATIO", "GOAL_SIZES", "bench_fleet", "goal_check",
-           "main"]
+__all__ = ["Point", "FULL", "QUICK", "GOAL_RATIO", "GOAL_SIZES", "FLEET_LAYOUT", "bench_fleet",
+           "goal_check", "main"]
 
 #: The issue's goal: cost per world-robot step at most this many times the paper scene's.
 GOAL_RATIO = 2.0
@@ -88,6 +92,9 @@ VMAS_SCENARIO = "navigation"
 VMAS_MAX_AGENTS = 300
 #: Rounds of the full run.
 ROUNDS = 5
+#: The generated scenes' observation layout: the fixed-size one (the paper layout lists every
+#: obstacle and robot, so its observation alone grows with the scene).
+FLEET_LAYOUT = "nearest"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,18 +167,21 @@ QUICK_ROUNDS = 2
 
 
 class _Ours:
-    """One point's vector env, reset, with its random orders drawn."""
+    """One point's vector env, reset, with its random orders drawn (``index``: the scene's
+    ``[sensing] index``)."""
 
-    def __init__(self, point: Point, seed: int):
+    def __init__(self, point: Point, seed: int, index: str = "auto"):
         from hmrcs_marl.envs.vector import HMRCSVectorEnv
         from hmrcs_marl.scenarios import generate_scenario
 
         t = time.perf_counter()
         scenario = point.kind if point.kind == "paper_sim" else generate_scenario(
             point.kind, robots=point.robots, obstacles=point.obstacles, seed=seed,
-            **point.options())
+            observation_layout=FLEET_LAYOUT, **point.options())
         self.generate_s = time.perf_counter() - t if point.kind != "paper_sim" else 0.0
-        self.env = HMRCSVectorEnv(point.worlds, scenario=scenario, human="scripted")
+        self.env = HMRCSVectorEnv(point.worlds, scenario=scenario, human="scripted",
+                                  sensing__index=index)
+        self.index = self.env.engine.world.index
         if (self.env.num_robots, len(self.env.scenario.obstacles)) != (point.robots,
                                                                      point.obstacles):
             raise ValueError(f"{point.name}: the scene has {self.env.num_robots} robots and "
@@ -249,6 +259,9 @@ def bench_fleet(points: tuple[Point, ...] = FULL, rounds: int = ROUNDS,
     torch.set_num_threads(1)
     try:
         ours = [_Ours(p, seed) for p in points]
+        # the dense sensing beside each scene that takes the grid (the index's gain)
+        dense = {i: _Ours(p, seed, "dense") for i, (p, o) in enumerate(zip(points, ours))
+                 if o.index == "grid"}
         peers = {i: _Vmas(p.robots, p.vmas_worlds, p.vmas_steps, seed)
                  for i, p in enumerate(points)
                  if p.vmas_worlds and p.robots <= VMAS_MAX_AGENTS}
@@ -256,9 +269,12 @@ def bench_fleet(points: tuple[Point, ...] = FULL, rounds: int = ROUNDS,
         cpu = np.zeros_like(wall)
         vmas_wall = {i: np.zeros(rounds) for i in peers}
         vmas_cpu = {i: np.zeros(rounds) for i in peers}
+        dense_wall = {i: np.zeros(rounds) for i in dense}
         for r in range(rounds):
             for i, runner in enumerate(ours):
                 wall[r, i], cpu[r, i] = _timed(runner)
+                if i in dense:
+                    dense_wall[i][r] = _timed(dense[i])[0]
                 if i in peers:
                     vmas_wall[i][r], vmas_cpu[i][r] = _timed(peers[i])
     finally:
@@ -277,7 +293,12 @@ def bench_fleet(points: tuple[Point, ...] = FULL, rounds: int = ROUNDS,
             "us": float(np.median(us[:, i])), "us_cpu": float(np.median(us_cpu[:, i])),
             "us_rounds": us[:, i].tolist(), "us_cpu_rounds": us_cpu[:, i].tolist(),
             "ratio": float(np.median(us[:, i] / us[:, ref])),
-            "ratio_cpu": float(np.median(us_cpu[:, i] / us_cpu[:, ref]))})
+            "ratio_cpu": float(np.median(us_cpu[:, i] / us_cpu[:, ref])),
+            "index": runner.index,
+            "dense_us": (float(np.median(dense_wall[i] / work[i] * 1e6)) if i in dense
+                         else None),
+            "grid_over_dense": (float(np.median(wall[:, i] / dense_wall[i])) if i in dense
+                                else None)})
     peer_rows = []
     for i, p in enumerate(points):
         if not p.vmas_worlds and p.curve != "robots":
@@ -320,8 +341,8 @@ def table(result: dict[str, Any]) -> str:
              f"{result['rounds']} interleaved rounds; cost in us per world-robot step (wall; CPU), "
              f"ratio to {result['reference']} in the same round",
              f"{'curve':<10}{'scene':<18}{'robots':>7}{'obst.':>7}{'worlds':>7}{'steps':>6}"
-             f"{'us':>9}{'cpu us':>9}{'ratio':>8}{'ratio cpu':>10}   VMAS {result['vmas_scenario']}"
-             f" (us per world-agent step, worlds)"]
+             f"{'index':>6}{'us':>9}{'cpu us':>9}{'ratio':>8}{'ratio cpu':>10}{'dense us':>10}"
+             f"   VMAS {result['vmas_scenario']} (us per world-agent step, worlds)"]
     for p in result["points"]:
         peer = peers.get(p["robots"]) if p["curve"] in ("paper", "robots") else None
         vm = ""
@@ -331,9 +352,11 @@ def table(result: dict[str, Any]) -> str:
                   f"{peer['vmas_over_hmrcs']:.1f}x ours")
         elif peer is not None:
             vm = peer["skipped"]
+        dense_us = "" if p["dense_us"] is None else f"{p['dense_us']:.2f}"
         lines.append(f"{p['curve']:<10}{p['scene']:<18}{p['robots']:>7}{p['obstacles']:>7}"
-                     f"{p['worlds']:>7}{p['steps']:>6}{p['us']:>9.2f}{p['us_cpu']:>9.2f}"
-                     f"{p['ratio']:>8.2f}{p['ratio_cpu']:>10.2f}   {vm}")
+                     f"{p['worlds']:>7}{p['steps']:>6}{p['index']:>6}{p['us']:>9.2f}"
+                     f"{p['us_cpu']:>9.2f}{p['ratio']:>8.2f}{p['ratio_cpu']:>10.2f}"
+                     f"{dense_us:>10}   {vm}")
     goal = result["goal"]
     for c in goal["checks"]:
         lines.append(f"goal at {c['robots']} robots / {c['obstacles']} obstacles: ratio "

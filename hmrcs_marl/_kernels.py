@@ -9,7 +9,8 @@ it computes (its reference):
   docstring.
 * :func:`sense_geometry` — distances, detection, eq 10's potential; reference
   :func:`hmrcs_marl.world.potential_field` (and the numpy sensing in the kernel test).
-* :func:`obstacle_rows` — the active obstacle rows, nearest first (eq 19-20).
+* :func:`obstacle_rows` — the active obstacle rows, nearest first (eq 19-20);
+  :func:`obstacle_rows_list` the same from the spatial index's neighbour lists.
 * :func:`fuse_rows_then_2d` — the NSBC fusion (eq 7-8); reference
   :func:`hmrcs_marl.nsbc.fuse_planar` (the general stack: :func:`hmrcs_marl.nsbc.fuse`).
 * :func:`task_velocity_2d` — the 2-D tasks' own velocities (eq 18, 22).
@@ -50,7 +51,8 @@ import numpy as np
 from hmrcs_marl.metrics import distress_clock
 from hmrcs_marl.nsbc import DAMPING, EPS, RANK_TOL
 
-__all__ = ["rows", "motion_reference", "sense_geometry", "obstacle_rows", "fuse_rows_then_2d",
+__all__ = ["rows", "motion_reference", "sense_geometry", "obstacle_rows", "obstacle_rows_list",
+           "fuse_rows_then_2d",
            "task_velocity_2d", "integrate", "update_counters",
            "latch_hold_anchor",
            "tracking_safety_reward", "fused_velocity", "advance", "sense_world", "collide",
@@ -107,8 +109,8 @@ def motion_reference(time, horizon, motion_offset, motion_velocity, est_position
 def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
                    influence_radius, activation_radius, robot_activation_radius, exact, cx, cy,
                    cd, true_d, visible, potential, min_distance, nearest_detected,
-                   near_obstacle, candidates,
-                   nearest_robot):  # pragma: no cover - compiled (tested against numpy)
+                   near_obstacle, candidates, nearest_robot,
+                   nearest_visible):  # pragma: no cover - compiled (tested against numpy)
     """The obstacle geometry of one sensing pass, in place, over the flattened world-robot
     axis (``WR = W·R``; every inner loop runs over it, contiguous, so it vectorizes).
 
@@ -124,8 +126,9 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
     none), ``near_obstacle [WR]`` (a visible obstacle within ``activation_radius``) and
     ``candidates [WR]`` (the number of obstacle-row candidates: detected obstacles within
     ``activation_radius``, other robots within ``robot_activation_radius``; see
-    :func:`obstacle_rows`) and ``nearest_robot [WR]`` (the nearest other robot's estimated
-    distance).
+    :func:`obstacle_rows`), ``nearest_robot [WR]`` (the nearest other robot's estimated
+    distance) and ``nearest_visible [WR]`` (the nearest visible obstacle's estimated distance,
+    ``inf`` if none).
     """
     O, WR = detected.shape
     R = cx.shape[0] - O
@@ -136,7 +139,7 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
         min_distance[i] = nearest_detected[i] = np.inf
         near_obstacle[i] = False
         candidates[i] = 0
-        nearest_robot[i] = np.inf
+        nearest_robot[i] = nearest_visible[i] = np.inf
     for o in range(O):
         ox, oy = obs_x[o], obs_y[o]
         for i in range(WR):
@@ -158,6 +161,7 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
             u[o, i] = q * q * half_gain if known & (d <= influence_radius) else 0.0
             min_distance[i] = min(min_distance[i], t[i])
             nearest_detected[i] = min(nearest_detected[i], d if known else np.inf)
+            nearest_visible[i] = min(nearest_visible[i], d if seen else np.inf)
             near_obstacle[i] |= seen & (d < activation_radius)
             candidates[i] += known & (d < activation_radius)
     # Σ_o in numpy's order for a contiguous row (as hmrcs_marl.world._sum_last): sequential
@@ -199,6 +203,38 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
 
 
 @_jit
+def _insert_nearest(n, k, c, d, x, y, pick, pick_d, pick_x, pick_y):  # pragma: no cover
+    """Candidate ``c`` (distance ``d``, p̂ − p_c = ``x, y``) into the ``n`` nearest so far of
+    at most ``k`` (``pick*``, nearest first; stable: a tie keeps the earlier one); returns the
+    new count."""
+    if n == k and not d < pick_d[k - 1]:
+        return n
+    j = min(n, k - 1)
+    while j > 0 and d < pick_d[j - 1]:
+        pick_d[j], pick[j] = pick_d[j - 1], pick[j - 1]
+        pick_x[j], pick_y[j] = pick_x[j - 1], pick_y[j - 1]
+        j -= 1
+    pick_d[j], pick[j], pick_x[j], pick_y[j] = d, c, x, y
+    return min(n + 1, k)
+
+
+@_jit
+def _write_rows(i, n, pick, pick_d, pick_x, pick_y, candidate_d_safe, obstacle_gain, row_x,
+                row_y, vel_x, vel_y):  # pragma: no cover - compiled
+    """Robot ``i``'s ``n`` picked rows ``(p̂ − p_c)ᵀ/‖p̂ − p_c‖`` and their ``J⁺σ`` (eq 20),
+    zero beyond them."""
+    for j in range(row_x.shape[-1]):
+        if j < n:
+            c, d = pick[j], max(pick_d[j], 1e-9)
+            rx, ry = pick_x[j] / d, pick_y[j] / d
+            sigma = obstacle_gain * (candidate_d_safe[c] - d)  # eq 20
+            row_x[i, j], row_y[i, j] = rx, ry
+            vel_x[i, j], vel_y[i, j] = rx * sigma, ry * sigma
+        else:
+            row_x[i, j] = row_y[i, j] = vel_x[i, j] = vel_y[i, j] = 0.0
+
+
+@_jit
 def obstacle_rows(cx, cy, cd, detected, candidates, needs, activation_radius,
                   robot_activation_radius, candidate_d_safe, obstacle_gain, row_x, row_y, vel_x,
                   vel_y):  # pragma: no cover - compiled (tested against numpy)
@@ -218,12 +254,12 @@ def obstacle_rows(cx, cy, cd, detected, candidates, needs, activation_radius,
     O = detected.shape[0]
     k = row_x.shape[-1]
     count = np.zeros(WR, dtype=np.int64)
-    pick = np.empty(k, dtype=np.int64)
-    pick_d = np.empty(k)
+    pick, pick_d = np.empty(k, dtype=np.int64), np.empty(k)
+    pick_x, pick_y = np.empty(k), np.empty(k)
     for i in range(WR):
         if not needs[i] or candidates[i] == 0:
             continue
-        n = 0  # insertion into the k nearest so far (stable: a tie keeps the lower index)
+        n = 0
         for c in range(C):
             d = cd[c, i]
             if c < O:
@@ -231,24 +267,44 @@ def obstacle_rows(cx, cy, cd, detected, candidates, needs, activation_radius,
                     continue
             elif not d < robot_activation_radius:
                 continue
-            if n == k and not d < pick_d[k - 1]:
-                continue
-            j = min(n, k - 1)
-            while j > 0 and d < pick_d[j - 1]:
-                pick_d[j], pick[j] = pick_d[j - 1], pick[j - 1]
-                j -= 1
-            pick_d[j], pick[j] = d, c
-            n = min(n + 1, k)
+            n = _insert_nearest(n, k, c, d, cx[c, i], cy[c, i], pick, pick_d, pick_x, pick_y)
         count[i] = n
-        for j in range(k):
-            if j < n:
-                c, d = pick[j], max(pick_d[j], 1e-9)
-                rx, ry = cx[c, i] / d, cy[c, i] / d
-                sigma = obstacle_gain * (candidate_d_safe[c] - d)  # eq 20
-                row_x[i, j], row_y[i, j] = rx, ry
-                vel_x[i, j], vel_y[i, j] = rx * sigma, ry * sigma
-            else:
-                row_x[i, j] = row_y[i, j] = vel_x[i, j] = vel_y[i, j] = 0.0
+        _write_rows(i, n, pick, pick_d, pick_x, pick_y, candidate_d_safe, obstacle_gain, row_x,
+                    row_y, vel_x, vel_y)
+    return count
+
+
+@_jit
+def obstacle_rows_list(nb_count, nb_c, nb_x, nb_y, nb_d, O, detected, candidates, needs,
+                       activation_radius, robot_activation_radius, candidate_d_safe,
+                       obstacle_gain, row_x, row_y, vel_x,
+                       vel_y):  # pragma: no cover - compiled (tested against obstacle_rows)
+    """:func:`obstacle_rows` from the spatial index's neighbour lists
+    (:func:`hmrcs_marl._neighbours.sense_grid`: ``nb_count [WR]`` entries ``nb_c, nb_x, nb_y,
+    nb_d [WR, K]``, by candidate index) instead of the dense geometry: the same candidates
+    (every one within an activation radius is listed), visited in the same index order, so
+    the same rows, bit for bit."""
+    WR = nb_count.size
+    k = row_x.shape[-1]
+    count = np.zeros(WR, dtype=np.int64)
+    pick, pick_d = np.empty(k, dtype=np.int64), np.empty(k)
+    pick_x, pick_y = np.empty(k), np.empty(k)
+    for i in range(WR):
+        if not needs[i] or candidates[i] == 0:
+            continue
+        n = 0
+        for a in range(nb_count[i]):
+            c, d = nb_c[i, a], nb_d[i, a]
+            if c < O:
+                if not (d < activation_radius and detected[c, i]):
+                    continue
+            elif not d < robot_activation_radius:
+                continue
+            n = _insert_nearest(n, k, c, d, nb_x[i, a], nb_y[i, a], pick, pick_d, pick_x,
+                                pick_y)
+        count[i] = n
+        _write_rows(i, n, pick, pick_d, pick_x, pick_y, candidate_d_safe, obstacle_gain, row_x,
+                    row_y, vel_x, vel_y)
     return count
 
 
@@ -439,16 +495,19 @@ def _flat(a):  # pragma: no cover - compiled
 @_jit
 def fused_velocity(mode, mode_first_2d, mode_leads_2d, desired_velocity, tracking_error,
                    est_position, hold_anchor, ref_pos, ref_vel, motion_gain, hold_gain,
-                   human_gain, memory_gain, geometry, detected, candidates, activation_radius,
-                   robot_activation_radius, candidate_d_safe, obstacle_gain, max_rows,
-                   v):  # pragma: no cover - compiled (its parts are tested against numpy)
+                   human_gain, memory_gain, geometry, detected, candidates, neighbours,
+                   activation_radius, robot_activation_radius, candidate_d_safe, obstacle_gain,
+                   max_rows, v):  # pragma: no cover - compiled (its parts are tested vs numpy)
     """The NSBC composite velocity ``v [W, R, 2]`` of each robot's ``mode [W, R]``
     (:meth:`hmrcs_marl.world.World.fused_reference`): the own velocity of the mode's first
     2-D task (``mode_first_2d [M]``, :func:`task_velocity_2d`), and for the modes that do not
     lead with it (``mode_leads_2d [M]``) the active obstacle rows (:func:`obstacle_rows`, at
     most ``max_rows``; candidates ``geometry [3, C, W, R]`` = p̂ − p_c (x, y) and ‖p̂ − p_c‖
     from :func:`sense_world`, ``detected [O, W, R]``,
-    ``candidates [W, R]``) fused above it (:func:`fuse_rows_then_2d`)."""
+    ``candidates [W, R]``) fused above it (:func:`fuse_rows_then_2d`). With the spatial
+    index, ``neighbours`` is the grid's lists ``(count [WR], c, x, y, d [WR, K])`` of
+    :func:`hmrcs_marl._neighbours.sense_grid` and ``geometry`` is not read
+    (:func:`~hmrcs_marl._neighbours.obstacle_rows_list`); dense, ``count`` is empty."""
     WR = mode.size
     m = mode.reshape(WR)
     first = np.empty(WR, dtype=np.int64)  # the first 2-D task's slot (0: none)
@@ -463,20 +522,27 @@ def fused_velocity(mode, mode_first_2d, mode_leads_2d, desired_velocity, trackin
                      _flat(hold_anchor), _flat(ref_pos), _flat(ref_vel), motion_gain, hold_gain,
                      human_gain, memory_gain, vf)
     C, O = geometry.shape[1], detected.shape[0]
-    g = geometry.reshape(3, C, WR)
     row_x, row_y = np.empty((WR, max_rows)), np.empty((WR, max_rows))
     vel_x, vel_y = np.empty((WR, max_rows)), np.empty((WR, max_rows))
-    count = obstacle_rows(g[0], g[1], g[2],
-                          detected.reshape(O, WR), candidates.reshape(WR), needs, activation_radius,
-                          robot_activation_radius, candidate_d_safe, obstacle_gain, row_x, row_y,
-                          vel_x, vel_y)
+    nb_count, nb_c, nb_x, nb_y, nb_d = neighbours
+    if nb_count.size:  # the spatial index's lists
+        count = obstacle_rows_list(nb_count, nb_c, nb_x, nb_y, nb_d, O, detected.reshape(O, WR),
+                                   candidates.reshape(WR), needs, activation_radius,
+                                   robot_activation_radius, candidate_d_safe, obstacle_gain,
+                                   row_x, row_y, vel_x, vel_y)
+    else:
+        g = geometry.reshape(3, C, WR)
+        count = obstacle_rows(g[0], g[1], g[2], detected.reshape(O, WR), candidates.reshape(WR),
+                              needs, activation_radius, robot_activation_radius,
+                              candidate_d_safe, obstacle_gain, row_x, row_y, vel_x, vel_y)
     fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, count > 0, has_2d, vf)
 
 
 @_jit
 def advance(mode, previous_mode, hold_modes, mode_first_2d, mode_leads_2d, desired_velocity,
             tracking_error, est_position, hold_anchor, ref_pos, ref_vel, motion_gain, hold_gain,
-            human_gain, memory_gain, geometry, detected, candidates, activation_radius,
+            human_gain, memory_gain, geometry, detected, candidates, neighbours,
+            activation_radius,
             robot_activation_radius, candidate_d_safe, obstacle_gain, max_rows, alive,
             disturbance, max_speed, alpha, dt, velocity, position, fused,
             new_position):  # pragma: no cover - compiled (its parts are tested vs numpy)
@@ -489,8 +555,9 @@ def advance(mode, previous_mode, hold_modes, mode_first_2d, mode_leads_2d, desir
                       _flat(est_position), hold_anchor.reshape(WR, 2))
     fused_velocity(mode, mode_first_2d, mode_leads_2d, desired_velocity, tracking_error,
                    est_position, hold_anchor, ref_pos, ref_vel, motion_gain, hold_gain,
-                   human_gain, memory_gain, geometry, detected, candidates, activation_radius,
-                   robot_activation_radius, candidate_d_safe, obstacle_gain, max_rows, fused)
+                   human_gain, memory_gain, geometry, detected, candidates, neighbours,
+                   activation_radius, robot_activation_radius, candidate_d_safe, obstacle_gain,
+                   max_rows, fused)
     integrate(fused.reshape(WR, 2), alive.reshape(WR),
               np.ascontiguousarray(disturbance).reshape(disturbance.size // 2, 2), max_speed,
               alpha, dt, velocity.reshape(WR, 2), _flat(position), new_position.reshape(WR, 2))
@@ -505,10 +572,10 @@ def sense_world(est_position, position, obs_x, obs_y, detected, sensor_range, ga
     """:meth:`hmrcs_marl.world.World.sense` in one call: the time ``step_count [W] · dt``
     into ``time [W]``; :func:`sense_geometry` (p̂ ``est_position``, p ``position [W, R,
     2]``) into ``geometry [3, C, W, R]`` (cx, cy, cd), ``true_d [O, W, R]`` (not written when
-    ``exact``), ``visible [O, W, R]``, ``distances [5, W, R]`` (potential, nearest obstacle's
-    true distance, nearest detected obstacle's, nearest robot's, then the decision
-    information), ``near_obstacle``, ``candidates [W, R]``; then :func:`motion_reference`
-    into ``motion [3, W, R, 2]`` (ρ_md, ρ̇_md, e), ``distances[4]`` and
+    ``exact``), ``visible [O, W, R]``, ``distances [6, W, R]`` (potential, nearest obstacle's
+    true distance, nearest detected obstacle's, nearest robot's, the decision information,
+    nearest visible obstacle's), ``near_obstacle``, ``candidates [W, R]``; then
+    :func:`motion_reference` into ``motion [3, W, R, 2]`` (ρ_md, ρ̇_md, e), ``distances[4]`` and
     ``true_tracking_error [W, R]``."""
     W, R = est_position.shape[0], est_position.shape[1]
     WR, C, O = W * R, geometry.shape[1], detected.shape[0]
@@ -518,11 +585,12 @@ def sense_world(est_position, position, obs_x, obs_y, detected, sensor_range, ga
     ex, ey = np.ascontiguousarray(est[:, 0]), np.ascontiguousarray(est[:, 1])
     px, py = (ex, ey) if exact else (np.ascontiguousarray(pos[:, 0]),
                                      np.ascontiguousarray(pos[:, 1]))
-    g, d, m = geometry.reshape(3, C, WR), distances.reshape(5, WR), motion.reshape(3, WR, 2)
+    g, d, m = geometry.reshape(3, C, WR), distances.reshape(6, WR), motion.reshape(3, WR, 2)
     sense_geometry(ex, ey, px, py, obs_x, obs_y, detected.reshape(O, WR), sensor_range, gain,
                    influence_radius, activation_radius, robot_activation_radius, exact, g[0],
                    g[1], g[2], true_d.reshape(true_d.shape[0], WR), visible.reshape(O, WR),
-                   d[0], d[1], d[2], near_obstacle.reshape(WR), candidates.reshape(WR), d[3])
+                   d[0], d[1], d[2], near_obstacle.reshape(WR), candidates.reshape(WR), d[3],
+                   d[5])
     motion_reference(time, horizon, motion_offset, motion_velocity, est, pos, exact, m[0], m[1],
                      m[2], d[4], true_tracking_error.reshape(WR))
 

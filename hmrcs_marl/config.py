@@ -146,6 +146,13 @@ class Sensing:
     sensor_range: float = field(
         default=3.0, metadata=_pos("obstacles are seen (and newly detected) within this (m)")
     )
+    index: str = field(
+        default="auto", metadata=_doc("neighbour search: dense (every robot measures every "
+                                      "obstacle and robot) | grid (a uniform grid: only those "
+                                      "near it; the same results, bit for bit) | auto (grid "
+                                      "with the nearest observation layout from 128 obstacles "
+                                      "+ robots on, else dense)")
+    )
 
 
 @dataclass(frozen=True)
@@ -265,6 +272,11 @@ class Episode:
     terminate_on_collision: bool = field(
         default=True, metadata=_doc("a robot that collides is terminated (and stops)")
     )
+    hard_reset_time: float = field(
+        default=0.0, metadata=_nonneg("extension, not in the paper: a robot that collides "
+                                      "stops and waits for an operator, who resets it in this "
+                                      "time (s), instead of being terminated (0: terminated)")
+    )
 
 
 @dataclass(frozen=True)
@@ -282,6 +294,15 @@ class Obstacle:
         default=False, metadata=_doc("unknown until a robot's sensor sees it")
     )
 
+
+#: The neighbour searches of the world's sensing (:mod:`hmrcs_marl._neighbours`). ``auto``
+#: picks ``grid`` for the ``nearest`` observation layout from SPATIAL_INDEX_THRESHOLD
+#: candidates (obstacles plus robots) on, ``dense`` otherwise: the paper layout reads the
+#: distance to every obstacle and robot, which the grid would compute on top of its own pass
+#: (measured in docs/fleet.md: the grid is 1.5-2x the dense step below ~100 candidates, 0.6-0.9x
+#: at 160, 0.03x at 4 000 with the nearest layout; 1.1-2.8x with the paper layout up to 160).
+SPATIAL_INDEXES = ("auto", "dense", "grid")
+SPATIAL_INDEX_THRESHOLD = 128
 
 #: The observation layouts (:mod:`hmrcs_marl.envs._observations`): the paper's, and a fixed-size
 #: one.
@@ -375,6 +396,13 @@ class Scenario:
     def num_steps(self) -> int:
         """Steps in one episode: horizon · F."""
         return int(round(self.scenario.horizon * self.scenario.sampling_frequency))
+
+    @property
+    def hard_reset_steps(self) -> int:
+        """An operator's steps on a hard reset: ``ceil(episode.hard_reset_time · F)`` (0: no
+        hard resets; a robot that collides is terminated)."""
+        t_r = self.episode.hard_reset_time * self.scenario.sampling_frequency
+        return int(np.ceil(t_r - 1e-9)) if t_r > 0 else 0
 
     @property
     def order_names(self) -> tuple[str, ...]:
@@ -604,6 +632,16 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Scenario:
     if s.robot_activation_radius <= s.robot_d_safe:
         raise ScenarioError(
             f"{source}: safety.robot_activation_radius: must exceed safety.robot_d_safe"
+        )
+    if sc.episode.hard_reset_time > 0 and not sc.episode.terminate_on_collision:
+        raise ScenarioError(
+            f"{source}: episode.hard_reset_time: needs episode.terminate_on_collision = true "
+            "(a hard reset replaces the termination of a robot that collides)"
+        )
+    if sc.sensing.index not in SPATIAL_INDEXES:
+        raise ScenarioError(
+            f"{source}: sensing.index: expected one of {', '.join(SPATIAL_INDEXES)}, "
+            f"got {sc.sensing.index!r}"
         )
     if sc.observation.layout not in OBSERVATION_LAYOUTS:
         raise ScenarioError(

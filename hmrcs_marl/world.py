@@ -21,6 +21,16 @@ on-board PID, optional velocity disturbance. Positioning: exact, or UWB fixes fi
 constant-velocity Kalman filter (:mod:`hmrcs_marl.estimation`). Controllers and observations
 use the estimate ``p̂``; metrics and rewards use the truth.
 
+Hard resets (``episode.hard_reset_time`` > 0, an extension): a robot that collides is not
+terminated but stands still (``awaiting_reset``) until the engine calls :meth:`World.restore`,
+which puts it back where it stood before the contact.
+
+Neighbour search (``[sensing] index``): ``dense`` measures every obstacle and every other robot
+from every robot; ``grid`` (:mod:`hmrcs_marl._neighbours`) only those near it, through a
+uniform grid, with the same results bit for bit. With the grid the dense ``[W, R, O]`` and
+``[W, R, R]`` arrays are :class:`PairView` objects, computed when read (only the rows a key
+selects). ``auto`` picks the grid for large scenes with the fixed-size observation.
+
 The step runs the compiled kernels of :mod:`hmrcs_marl._kernels` (sensing, rows, fusion,
 kinematics, reward). :func:`potential_field` (eq 10) here, like :mod:`hmrcs_marl.nsbc`
 (eq 7-8), is the numpy reference formula the kernels are tested against
@@ -38,14 +48,17 @@ from hmrcs_marl._kernels import (
     advance,
     collide,
     fused_velocity,
+    motion_reference,
+    sense_geometry,
     sense_world,
     tracking_safety_reward,
 )
-from hmrcs_marl.config import Scenario
+from hmrcs_marl._neighbours import build_grid, sense_grid
+from hmrcs_marl.config import SPATIAL_INDEX_THRESHOLD, Scenario
 from hmrcs_marl.estimation import BatchedKalmanFilter, FilterpyBank, measure_uwb
 from hmrcs_marl.streams import WorldStreams
 
-__all__ = ["World", "potential_field", "BANK_TASKS"]
+__all__ = ["World", "PairView", "potential_field", "BANK_TASKS"]
 
 # The 2-D tasks by slot (slot 0: none), as hmrcs_marl._kernels.task_velocity_2d numbers them.
 BANK_TASKS = ("null", "motion", "hold", "human", "memory")
@@ -100,6 +113,53 @@ def potential_field(distance: np.ndarray, gain: float, influence_radius: float,
     return _sum_last(u)
 
 
+class PairView:
+    """A ``[W, R, N]`` array of robot-candidate pairs that the spatial index does not keep
+    (the distance to every obstacle, or to every other robot), computed when it is read.
+
+    Indexing the world and robot axes (``v[w]``, ``v[mask]`` with a ``[W, R]`` mask, ``v[wi,
+    ri]``, …) computes only the rows it selects; anything else (``np.asarray(v)``, numpy
+    functions, other keys) the whole array. Both give, bit for bit, what the dense sensing
+    holds. Valid until the world's next :meth:`World.sense`."""
+
+    def __init__(self, shape: tuple[int, int, int], dtype: Any,
+                 rows: Callable[[np.ndarray], np.ndarray], full: Callable[[], np.ndarray]):
+        self.shape, self.dtype = shape, np.dtype(dtype)
+        self._rows, self._full = rows, full  # flat rows (w·R + r) → [n, N]; → [W, R, N]
+        self._index = np.arange(shape[0] * shape[1]).reshape(shape[:2])
+
+    @property
+    def ndim(self) -> int:
+        return 3
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __repr__(self) -> str:
+        return f"PairView(shape={self.shape}, dtype={self.dtype})"
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        a = self._full()
+        return a if dtype is None else a.astype(dtype, copy=False)
+
+    def __getitem__(self, key: Any) -> np.ndarray:
+        key = key if isinstance(key, tuple) else (key,)
+        used = split = 0
+        for k in key:  # the part of the key on the [W, R] axes: key[:split]
+            if k is None or k is Ellipsis:
+                return np.asarray(self)[key]
+            used += k.ndim if isinstance(k, np.ndarray) and k.dtype == bool else 1
+            split += 1
+            if used >= 2:
+                break
+        head, tail = key[:split], key[split:]
+        if used > 2 or any(not isinstance(t, (int, np.integer, slice)) for t in tail):
+            return np.asarray(self)[key]
+        sel = self._index[head]
+        out = self._rows(np.ravel(sel)).reshape(*np.shape(sel), self.shape[2])
+        return out[(..., *tail)] if tail else out
+
+
 class World:
     """``num_worlds`` independent copies of one scenario, stepped together.
 
@@ -149,6 +209,25 @@ class World:
                               sc.potential.influence_radius, sc.safety.activation_radius,
                               sc.safety.robot_activation_radius)
         self._no_disturbance = np.empty((0, 0, 2))
+        self._hard_reset = sc.episode.hard_reset_time > 0  # (restore(): the engine's call)
+        # the neighbour search (module hmrcs_marl._neighbours): "auto" takes the grid for the
+        # nearest observation layout from SPATIAL_INDEX_THRESHOLD candidates (obstacles +
+        # robots) on (the paper layout reads every pair: see hmrcs_marl.config)
+        index = sc.sensing.index
+        if index == "auto":
+            large = O + R >= SPATIAL_INDEX_THRESHOLD
+            index = "grid" if large and sc.observation.layout == "nearest" else "dense"
+        self.index = index  # "dense" or "grid"
+        self._search_radius = max(sc.sensing.sensor_range, sc.potential.influence_radius,
+                                  sc.safety.activation_radius, sc.safety.robot_activation_radius)
+        self._no_geometry = np.zeros((3, 0, 0, 0))
+        self._no_neighbours = (np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=np.int64),
+                               np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((0, 0)))
+        if self.index == "grid":
+            x0, y0, h, nx, ny, self._o_start, self._o_items = build_grid(
+                self._obs_x, self._obs_y, self._search_radius)
+            self._o_grid = np.array([x0, y0, h, nx, ny], dtype=float)
+            self._capacity = max(1, min(O + R, 16))  # entries per robot's list (grows)
         self._alloc()
 
     # ------------------------------------------------------------------ setup
@@ -181,6 +260,10 @@ class World:
         self.hold_anchor = np.zeros((W, R, 2))
         self.alive = np.ones((W, R), dtype=bool)
         self.collided = np.zeros((W, R), dtype=bool)
+        # hard resets (episode.hard_reset_time > 0): the robots that collided and stand still
+        # until restore(); where each stood before its contact
+        self.awaiting_reset = np.zeros((W, R), dtype=bool)
+        self.pre_contact_position = np.zeros((W, R, 2))
         self.mode = np.zeros((W, R), dtype=np.int64)
         self.fused_velocity = np.zeros((W, R, 2))
         self.uwb_outlier = np.zeros((W, R), dtype=bool)
@@ -200,6 +283,7 @@ class World:
         self.hold_anchor[worlds] = self.start
         self.alive[worlds] = True
         self.collided[worlds] = False
+        self.awaiting_reset[worlds] = False
         self.mode[worlds] = 0
         self.fused_velocity[worlds] = 0.0
         self._noise.reset(worlds, rngs)
@@ -242,6 +326,9 @@ class World:
         The ``[W, R, O]`` obstacle arrays (and the ``[W, R, R]`` robot ones) are stored
         obstacle-major, as views of ``[O, W, R]`` buffers: their elementwise work and their
         reductions over obstacles run on contiguous ``[W, R]`` slabs, not on short rows."""
+        if self.index == "grid":
+            self._sense_grid()
+            return
         exact = self._exact  # p̂ = p (no UWB): the estimated geometry is the true one
         # One compiled pass (hmrcs_marl._kernels.sense_world): p̂ − p_c of every obstacle
         # candidate c (the obstacles, then the robots) and ‖p̂ − p_c‖; the detections latched,
@@ -253,12 +340,13 @@ class World:
         self._geometry = geometry = np.empty((3, O + R, W, R))  # cx, cy, cd: [C, W, R] each
         self._true_d = true_d = geometry[2] if exact else np.empty((O, W, R))  # (exact: cd)
         self._visible = visible = np.empty((O, W, R), dtype=bool)
-        distances = np.empty((5, W, R))  # [W, R] each
+        distances = np.empty((6, W, R))  # [W, R] each
         self.near_obstacle = np.empty((W, R), dtype=bool)  # a visible one within activation
         self._row_candidates = np.empty((W, R), dtype=np.int64)  # (see fused_reference)
         motion = np.empty((3, W, R, 2))  # ρ_md, ρ̇_md, e: [W, R, 2] each
         (self.potential, self.min_obstacle_distance, self.nearest_detected_distance,
-         nearest_robot, self.decision_information) = distances  # inf if none (detected)
+         nearest_robot, self.decision_information,
+         self.nearest_visible_distance) = distances  # inf if none (detected, visible)
         self.true_tracking_error = self.decision_information if exact else np.empty((W, R))
         sense_world(self.est_position, self.position, self._obs_x, self._obs_y, self._detected,
                     *self._sense_params, exact, self.step_count, self.dt, self._horizon,
@@ -280,21 +368,171 @@ class World:
             self._true_robot_distance = trd  # [W, R, R]
             self.nearest_robot_distance = _min_last(trd)  # [W, R] (true)
 
+    def _sense_grid(self) -> None:
+        """:meth:`sense` with the spatial index (:func:`hmrcs_marl._neighbours.sense_grid`):
+        the same ``[W, R]`` results, each robot's neighbour list instead of the dense
+        ``[·, W, R]`` geometry, and the dense views as :class:`PairView` objects."""
+        exact = self._exact
+        W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
+        sc = self.scenario
+        self._time = self.step_count * self.dt  # [W]
+        distances = np.empty((6, W, R))  # [W, R] each, as in the dense sense
+        (self.potential, self.min_obstacle_distance, self.nearest_detected_distance,
+         nearest_robot, self.decision_information, self.nearest_visible_distance) = distances
+        self.near_obstacle = np.empty((W, R), dtype=bool)
+        self._row_candidates = np.empty((W, R), dtype=np.int64)
+        true_robot = nearest_robot if exact else np.empty((W, R))
+        est = np.ascontiguousarray(self.est_position).reshape(W * R, 2)  # [WR, 2]
+        pos = np.ascontiguousarray(self.position).reshape(W * R, 2)
+        ex, ey = np.ascontiguousarray(est[:, 0]), np.ascontiguousarray(est[:, 1])
+        px, py = (ex, ey) if exact else (np.ascontiguousarray(pos[:, 0]),
+                                         np.ascontiguousarray(pos[:, 1]))
+        d = distances.reshape(6, W * R)
+        while True:
+            K = self._capacity
+            lists = (np.empty(W * R, dtype=np.int64), np.empty((W * R, K), dtype=np.int64),
+                     np.empty((W * R, K)), np.empty((W * R, K)), np.empty((W * R, K)))
+            visible = np.empty((W * R, K), dtype=bool)
+            longest = sense_grid(ex, ey, px, py, R, self._obs_x, self._obs_y, self._o_grid,
+                                 self._o_start, self._o_items, self._detected.reshape(O, W * R),
+                                 sc.sensing.sensor_range, sc.potential.gain,
+                                 sc.potential.influence_radius, sc.safety.activation_radius,
+                                 sc.safety.robot_activation_radius, self._search_radius, exact,
+                                 d[0], d[1], d[2], self.near_obstacle.reshape(-1),
+                                 self._row_candidates.reshape(-1), d[3], true_robot.reshape(-1),
+                                 d[5], *lists, visible)
+            if longest <= K:
+                break
+            self._capacity = 2 * longest  # (then again: the latches are idempotent)
+        self._neighbours, self._neighbour_visible = lists, visible
+        motion = np.empty((3, W, R, 2))  # ρ_md, ρ̇_md, e: [W, R, 2] each
+        self.true_tracking_error = self.decision_information if exact else np.empty((W, R))
+        m = motion.reshape(3, W * R, 2)
+        motion_reference(self._time, self._horizon, self.motion_offset, self.motion_velocity,
+                         est, pos, exact, m[0], m[1], m[2], d[4],
+                         self.true_tracking_error.reshape(-1))
+        self.desired_position, self.desired_velocity, self.tracking_error = motion
+        self.nearest_robot_distance = true_robot  # [W, R] (true)
+        self._dense_cache = None
+        shape_o, shape_r = (W, R, O), (W, R, R)
+        self.obstacle_distance = PairView(shape_o, float, self._obstacle_rows,
+                                          lambda: self._dense_views()[0])
+        self.obstacle_visible = PairView(shape_o, bool, self._visible_rows,
+                                         lambda: self._dense_views()[1])
+        self._grid_views = {
+            "robot_distance": PairView(shape_r, float, self._robot_rows,
+                                       lambda: self._dense_views()[2]),
+            "true_obstacle_distance": PairView(
+                shape_o, float, lambda f: self._obstacle_rows(f, true=True),
+                lambda: self._dense_views()[3]),
+            "true_robot_distance": PairView(shape_r, float,
+                                            lambda f: self._robot_rows(f, true=True),
+                                            lambda: self._dense_views()[4])}
+
+    # the dense arrays with the grid: rows on demand, or the whole of them
+
+    def _obstacle_rows(self, flat: np.ndarray, true: bool = False) -> np.ndarray:
+        """``[n, O]`` distance of the flat rows ``flat`` (w·R + r) to each obstacle (the dense
+        formula: ``dx = p̂_x − o_x``, ``sqrt(dx·dx + dy·dy)``)."""
+        p = self.position if true and not self._exact else self.est_position
+        p = p.reshape(-1, 2)[flat]  # [n, 2]
+        dx = p[:, :1] - self._obs_x
+        dy = p[:, 1:] - self._obs_y
+        return np.sqrt(dx * dx + dy * dy)
+
+    def _visible_rows(self, flat: np.ndarray) -> np.ndarray:
+        """``[n, O]``: detected and within sensor range (estimated distance)."""
+        W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
+        detected = self._detected.reshape(O, W * R)[:, flat].T
+        return detected & (self._obstacle_rows(flat) <= self.scenario.sensing.sensor_range)
+
+    def _robot_rows(self, flat: np.ndarray, true: bool = False) -> np.ndarray:
+        """``[n, R]`` distance of the flat rows ``flat`` to each robot of their world, inf to
+        themselves (``dx = p̂_i − p̂_j``)."""
+        R = self.num_robots
+        p = self.position if true and not self._exact else self.est_position  # [W, R, 2]
+        w, r = np.divmod(flat, R)
+        own = p.reshape(-1, 2)[flat]  # [n, 2]
+        dx = own[:, :1] - p[w, :, 0]
+        dy = own[:, 1:] - p[w, :, 1]
+        d = np.sqrt(dx * dx + dy * dy)
+        d[np.arange(flat.size), r] = np.inf
+        return d
+
+    def _dense_views(self) -> tuple[np.ndarray, ...]:
+        """The dense sensing's ``[W, R, ·]`` arrays at this state (computed once per
+        :meth:`sense`, by the dense kernel on a copy of the latches, which the grid pass
+        already set): obstacle distance, visible, robot distance, true obstacle distance, true
+        robot distance. Also kept: ``geometry [3, C, W, R]`` and ``visible [O, W, R]`` for the
+        paper observation (:meth:`dense_geometry`)."""
+        if self._dense_cache is None:
+            W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
+            WR, sc = W * R, self.scenario
+            exact = self._exact
+            geometry = np.empty((3, O + R, W, R))
+            true_d = geometry[2] if exact else np.empty((O, W, R))
+            visible = np.empty((O, W, R), dtype=bool)
+            scratch = np.empty((5, WR))
+            est = np.ascontiguousarray(self.est_position).reshape(WR, 2)
+            pos = np.ascontiguousarray(self.position).reshape(WR, 2)
+            ex, ey = np.ascontiguousarray(est[:, 0]), np.ascontiguousarray(est[:, 1])
+            px, py = (ex, ey) if exact else (np.ascontiguousarray(pos[:, 0]),
+                                             np.ascontiguousarray(pos[:, 1]))
+            g = geometry.reshape(3, O + R, WR)
+            sense_geometry(ex, ey, px, py, self._obs_x, self._obs_y,
+                           self._detected.reshape(O, WR).copy(), sc.sensing.sensor_range,
+                           sc.potential.gain, sc.potential.influence_radius,
+                           sc.safety.activation_radius, sc.safety.robot_activation_radius,
+                           exact, g[0], g[1], g[2], true_d.reshape(true_d.shape[0], WR),
+                           visible.reshape(O, WR), scratch[0], scratch[1], scratch[2],
+                           np.empty(WR, dtype=bool), np.empty(WR, dtype=np.int64), scratch[3],
+                           scratch[4])
+            robot = geometry[2, O:].transpose(1, 2, 0)
+            true_robot = robot if exact else np.asarray(
+                self._robot_rows(np.arange(WR), true=True)).reshape(W, R, R)
+            self._dense_cache = (geometry[2, :O].transpose(1, 2, 0), visible.transpose(1, 2, 0),
+                                 robot, true_d[:O].transpose(1, 2, 0), true_robot, geometry,
+                                 visible)
+        return self._dense_cache
+
+    def dense_geometry(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(geometry [3, O + R, W, R], visible [O, W, R])``: the dense sensing's buffers
+        (cx, cy, cd of every candidate; visible obstacles), with either index (the grid
+        computes them on the first call after a :meth:`sense`)."""
+        if self.index == "grid":
+            views = self._dense_views()
+            return views[5], views[6]
+        return self._geometry, self._visible
+
+    def neighbours(self) -> tuple[tuple[np.ndarray, ...], np.ndarray] | None:
+        """The grid's neighbour lists ``((count [WR], c, x, y, d [WR, K]), visible [WR, K])``
+        (see :func:`hmrcs_marl._neighbours.sense_grid`), or ``None`` with the dense index."""
+        if self.index == "grid":
+            return self._neighbours, self._neighbour_visible
+        return None
+
     @property
-    def robot_distance(self) -> np.ndarray:
+    def robot_distance(self) -> np.ndarray | PairView:
         """``[W, R, R]`` estimated distance to each other robot, inf on the diagonal (a view
-        of :meth:`sense`'s buffer)."""
+        of :meth:`sense`'s buffer; a :class:`PairView` with the grid)."""
+        if self.index == "grid":
+            return self._grid_views["robot_distance"]
         return self._geometry[2, self.num_obstacles:].transpose(1, 2, 0)
 
     @property
-    def true_robot_distance(self) -> np.ndarray:
+    def true_robot_distance(self) -> np.ndarray | PairView:
         """``[W, R, R]`` true distance to each other robot, inf on the diagonal."""
+        if self.index == "grid":
+            return self._grid_views["true_robot_distance"]
         t = self._true_robot_distance
         return self.robot_distance if t is None else t
 
     @property
-    def true_obstacle_distance(self) -> np.ndarray:
-        """``[W, R, O]`` true distance to each obstacle (a view of :meth:`sense`'s buffer)."""
+    def true_obstacle_distance(self) -> np.ndarray | PairView:
+        """``[W, R, O]`` true distance to each obstacle (a view of :meth:`sense`'s buffer; a
+        :class:`PairView` with the grid)."""
+        if self.index == "grid":
+            return self._grid_views["true_obstacle_distance"]
         return self._true_d[:self.num_obstacles].transpose(1, 2, 0)
 
     # ------------------------------------------------------------------ tasks
@@ -322,10 +560,19 @@ class World:
         sc, g = self.scenario, self.scenario.gains
         fused_velocity(mode, self.mode_first_2d, self.mode_leads_2d, self.desired_velocity,
                        self.tracking_error, self.est_position, self.hold_anchor, ref_pos,
-                       ref_vel, g.motion, g.hold, g.human, g.memory, self._geometry,
-                       self._detected, self._row_candidates, sc.safety.activation_radius,
+                       ref_vel, g.motion, g.hold, g.human, g.memory, self._geometry_or_none(),
+                       self._detected, self._row_candidates, self._neighbour_lists(),
+                       sc.safety.activation_radius,
                        sc.safety.robot_activation_radius, self._cand_safe, g.obstacle,
                        self._max_rows, v)
+
+    def _geometry_or_none(self) -> np.ndarray:
+        """The dense geometry for the kernels (an empty one with the grid: not read)."""
+        return self._no_geometry if self.index == "grid" else self._geometry
+
+    def _neighbour_lists(self) -> tuple[np.ndarray, ...]:
+        """The grid's lists for the kernels (empty ones with the dense index: not read)."""
+        return self._neighbours if self.index == "grid" else self._no_neighbours
 
     # ------------------------------------------------------------------ step
     def step(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray) -> None:
@@ -349,28 +596,64 @@ class World:
                 self.desired_velocity, self.tracking_error, self.est_position, self.hold_anchor,
                 np.ascontiguousarray(ref_pos, dtype=float),
                 np.ascontiguousarray(ref_vel, dtype=float), g.motion, g.hold, g.human,
-                g.memory, self._geometry, self._detected, self._row_candidates,
-                sc.safety.activation_radius, sc.safety.robot_activation_radius,
-                self._cand_safe, g.obstacle, self._max_rows, self.alive, disturbance,
-                sc.dynamics.max_speed, self.speed_alpha, self.dt, self.velocity, self.position,
-                v_d, position)
+                g.memory, self._geometry_or_none(), self._detected, self._row_candidates,
+                self._neighbour_lists(), sc.safety.activation_radius,
+                sc.safety.robot_activation_radius,
+                self._cand_safe, g.obstacle, self._max_rows,
+                self.alive & ~self.awaiting_reset if self._hard_reset else self.alive,
+                disturbance, sc.dynamics.max_speed, self.speed_alpha, self.dt, self.velocity,
+                self.position, v_d, position)
         self.mode = mode
-        self.position = position
+        before, self.position = self.position, position
         self.step_count += 1
         if sc.uwb.enabled:
             z, self.uwb_outlier = measure_uwb(self.position, sc.uwb, uniform[..., 0],
                                               normal[..., :4])
             self.kf.predict()
             self.kf.update(z)
+        self._read_estimate()
+        self.sense()
+        collide(self.min_obstacle_distance, self.nearest_robot_distance, self.collision_radius,
+                2 * sc.safety.robot_radius,
+                sc.episode.terminate_on_collision and not self._hard_reset, self.collided,
+                self.alive)
+        if self._hard_reset:  # a robot that collided stands still until an operator resets it
+            contact = self.collided & ~self.awaiting_reset & self.alive
+            if contact.any():
+                self.awaiting_reset |= contact
+                self.pre_contact_position[contact] = before[contact]
+
+    def restore(self, where: np.ndarray) -> None:
+        """The hard reset of the robots ``where [W, R]`` marks (``episode.hard_reset_time``;
+        the engine calls it once an operator has spent that time on them): back where each
+        stood before its contact, standing still, no longer collided nor waiting; the
+        positioning filter restarts there (UWB); then :meth:`sense` again."""
+        where = np.asarray(where, dtype=bool)
+        self.position = self.position.copy()
+        self.position[where] = self.pre_contact_position[where]
+        self.velocity[where] = 0.0
+        self.collided[where] = False
+        self.awaiting_reset[where] = False
+        if self.scenario.uwb.enabled:
+            if isinstance(self.kf, FilterpyBank):
+                for w, r in zip(*np.nonzero(where)):
+                    self.kf.filters[w][r] = self.filter_factory(int(w), int(r),
+                                                                self.position[w, r].copy())
+            else:  # the CV state [x, vx, y, vy] at the robot's place, standing
+                self.kf.x[where] = 0.0
+                self.kf.x[where, 0] = self.position[where, 0]
+                self.kf.x[where, 2] = self.position[where, 1]
+        self._read_estimate()
+        self.sense()
+
+    def _read_estimate(self) -> None:
+        """p̂ and its velocity: the positioning filter's (UWB), else the truth (copies)."""
+        if self.scenario.uwb.enabled:
             self.est_position = self.kf.position
             self.est_velocity = self.kf.velocity
         else:
             self.est_position = self.position.copy()
             self.est_velocity = self.velocity.copy()
-        self.sense()
-        collide(self.min_obstacle_distance, self.nearest_robot_distance, self.collision_radius,
-                2 * sc.safety.robot_radius, sc.episode.terminate_on_collision, self.collided,
-                self.alive)
 
     # ------------------------------------------------------------------ reward
     def reward(self) -> np.ndarray:

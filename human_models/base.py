@@ -86,6 +86,12 @@ class Situation:
     obstacle_distance: np.ndarray  #: [W, R, O] estimated distances to obstacle centres (m)
     potential: np.ndarray  #: [W, R] eq 10 potential value
     alive: np.ndarray  #: [W, R] bool: robot still running
+    #: [W, R] the nearest visible obstacle's estimated distance (m; inf: none), the minimum of
+    #: ``obstacle_distance`` over ``obstacle_visible`` (None: compute it from them)
+    nearest_visible_obstacle: np.ndarray | None = None
+    #: [W, R] bool: the robot collided and stands still until an operator resets it
+    #: (``episode.hard_reset_time``: taking it over as HUMAN for that long); None: no resets
+    awaiting_reset: np.ndarray | None = None
 
 
 @dataclass
@@ -226,7 +232,7 @@ class PerWorldCopies:
         cmds = []
         for w, m in enumerate(self.models):
             cut = {f.name: getattr(situation, f.name)[w:w + 1] for f in fields(situation)
-                   if f.name not in _STATIC_FIELDS}
+                   if f.name not in _STATIC_FIELDS and getattr(situation, f.name) is not None}
             cmd = m.step(replace(situation, **cut))
             if not isinstance(cmd, OperatorCommand):
                 raise TypeError(f"operator {self.name!r}: step() must return an "

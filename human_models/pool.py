@@ -23,10 +23,11 @@ group ``hmrcs_marl.allocation_policies``, or any object with ``reset`` and ``ran
 =================  ==========================================================================
 ``fifo``           first come, first served (ties: the lower robot index) — the default
 ``random``         a uniformly random waiting robot (one generator per world)
-``most_urgent``    the fleet-learning benchmark's constraint-then-risk priority: robots
-                   breaching d_safe first, then the smallest margin to d_safe
-                   (min obstacle distance − d_safe), then the highest potential (eq 10),
-                   then the longest wait
+``most_urgent``    the fleet-learning benchmark's constraint, uncertainty, risk priority:
+                   robots breaching d_safe first, then (given an ``uncertainty``, e.g.
+                   :func:`q_gap_uncertainty` of a DQN supervisor) the least sure, then
+                   the smallest margin to d_safe (min obstacle distance − d_safe), then
+                   the highest potential (eq 10), then the longest wait
 =================  ==========================================================================
 
 A policy's ``rank(situation, queued_since)`` returns sort keys ``[W, R]`` (a tuple of them,
@@ -36,7 +37,7 @@ Fleet metrics (per world, since the last reset; :meth:`OperatorPool.fleet_metric
 the interactive fleet-learning benchmark names them where they match:
 
 =========================  =================================================================
-``human_actions``          operator-steps spent driving a robot (HT or KT)
+``human_actions``          operator-steps spent driving a robot (HT or KT) or resetting one
 ``operator_switches``      times an operator started attending a robot other than their last
 ``operator_idle_s``        Σ over operators of the time free (no robot, not held by the
                            minimum intervention time) (s)
@@ -44,6 +45,7 @@ the interactive fleet-learning benchmark names them where they match:
 ``queue_length_mean``      mean number of robots waiting, over the steps
 ``queue_length_max``       the longest queue
 ``constraint_violations``  robot-steps closer than d_safe to an obstacle centre
+``hard_resets``            robots that collided and were reset by an operator
 =========================  =================================================================
 
 Beside them an episode (``hmrcs eval --json``'s ``"fleet"``, :func:`fleet_episode_metrics`)
@@ -53,8 +55,15 @@ human effort*, ``return_on_human_effort`` = task successes / human actions.
 A scenario asks for a pool in its ``[operators]`` section (``count``, ``policy``,
 ``min_intervention_time``; :func:`with_operators`), so ``hmrcs eval`` and ``hmrcs sweep`` can
 vary the number of people and the policy like any scenario field (``"operators.count" = [1,
-2, 4]``). Hard resets after a collision are not modelled yet: a robot that collides is
-terminated, as in the paper.
+2, 4]``).
+
+Hard resets (the benchmark's *t_R*): with ``[episode] hard_reset_time`` > 0, a robot that
+collides is not terminated (the paper's rule) but stands still, in distress, until an operator
+has spent that time on it; then it stands again where it was before the contact. The pool
+gives such robots to free operators before any other (whatever the policy), and the operator
+resets it (HUMAN, holding it in place) without asking their model; the steps count as human
+actions. A reset is one job: once it is done the operator is free, and the robot, if it still
+needs help, queues again at the back.
 """
 
 from __future__ import annotations
@@ -79,14 +88,14 @@ from hmrcs_marl.streams import WorldStreams
 
 __all__ = ["OperatorPool", "AllocationPolicy", "FIFO", "RandomAllocation", "MostUrgent",
            "ALLOCATION_POLICIES", "POLICY_ENTRY_POINT_GROUP", "make_policy", "FLEET_METRICS",
-           "with_operators", "find_pool", "fleet_episode_metrics"]
+           "with_operators", "find_pool", "fleet_episode_metrics", "q_gap_uncertainty"]
 
 #: Entry-point group through which packages register allocation policies.
 POLICY_ENTRY_POINT_GROUP = "hmrcs_marl.allocation_policies"
 
 #: The pool's per-episode metrics (name → what it counts); the module docstring's table.
 FLEET_METRICS = {
-    "human_actions": "operator-steps spent driving a robot (HT or KT)",
+    "human_actions": "operator-steps spent driving a robot (HT or KT) or resetting one",
     "operator_switches": "times an operator started attending a robot other than their last",
     "operator_idle_s": "time operators were free (no robot, not held by the minimum "
                        "intervention time), summed over operators (s)",
@@ -94,6 +103,8 @@ FLEET_METRICS = {
     "queue_length_mean": "mean number of robots waiting, over the steps",
     "queue_length_max": "the longest queue",
     "constraint_violations": "robot-steps closer than d_safe to an obstacle centre",
+    "hard_resets": "robots that collided and were reset by an operator "
+                   "(episode.hard_reset_time)",
 }
 
 
@@ -143,10 +154,20 @@ class RandomAllocation:
 
 
 class MostUrgent:
-    """Constraint violation, then risk: breaching d_safe first, then the least margin to
-    d_safe, then the highest potential, then the longest wait (module docstring)."""
+    """Constraint violation, then (where the supervisor has one) its uncertainty, then risk:
+    breaching d_safe first, then the most uncertain, then the least margin to d_safe, then the
+    highest potential, then the longest wait (module docstring).
+
+    Args:
+        uncertainty: ``uncertainty(situation) -> [W, R]``, higher = less sure (e.g.
+            :func:`q_gap_uncertainty` of a DQN supervisor); None: no uncertainty key (the
+            env does not see the supervisor, which acts outside it).
+    """
 
     name = "most_urgent"
+
+    def __init__(self, uncertainty: Any = None):
+        self.uncertainty = uncertainty
 
     def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
         self.d_safe = float(scenario.safety.d_safe)
@@ -156,7 +177,29 @@ class MostUrgent:
 
     def rank(self, s, queued_since):
         margin = _nearest_obstacle(s) - self.d_safe  # [W, R] m (inf: nothing in view)
-        return (~(margin < 0), margin, -s.potential, queued_since)
+        if self.uncertainty is None:
+            return (~(margin < 0), margin, -s.potential, queued_since)
+        unsure = np.asarray(self.uncertainty(s), dtype=float)
+        if unsure.shape != margin.shape:
+            raise ValueError(f"MostUrgent: uncertainty: expected shape {margin.shape} [W, R], "
+                             f"got {unsure.shape}")
+        return (~(margin < 0), -unsure, margin, -s.potential, queued_since)
+
+
+def q_gap_uncertainty(supervisor: Any, env: Any) -> Any:
+    """A DQN supervisor's uncertainty for :class:`MostUrgent`: minus the gap between its two
+    best Q values at the env's current observations (``[W, R]``, at most 0; 0 when two
+    orders look equally good). ``supervisor``: an object with ``q_values(obs [W, R, D]) ->
+    [W, R, A]`` (:class:`hmrcs_marl.agents.dqn.DQNAgents`); ``env``: the env (``hmrcs_v0`` or
+    the vector env) whose ``engine`` writes the observations."""
+
+    def uncertainty(s: Situation) -> np.ndarray:
+        engine = getattr(env, "unwrapped", env).engine
+        q = np.asarray(supervisor.q_values(engine.observations()))
+        top = np.sort(q, axis=-1)
+        return top[..., -2] - top[..., -1]
+
+    return uncertainty
 
 
 #: The built-in allocation policies by name.
@@ -187,6 +230,8 @@ def make_policy(spec: str | AllocationPolicy) -> AllocationPolicy:
 
 def _nearest_obstacle(s: Situation) -> np.ndarray:
     """Distance from each robot to its nearest visible obstacle centre ``[W, R]`` (inf: none)."""
+    if s.nearest_visible_obstacle is not None:  # (the world's, from its sensing pass)
+        return s.nearest_visible_obstacle
     if s.obstacle_distance.shape[-1] == 0:
         return np.full(s.alive.shape, np.inf)
     return np.where(s.obstacle_visible, s.obstacle_distance, np.inf).min(axis=-1)
@@ -232,6 +277,10 @@ class OperatorPool(HumanModel):
         self.queued_since = np.full((W, R), np.inf)  # [W, R] arrival in the queue
         self._metrics = {name: np.zeros(W) for name in FLEET_METRICS}
         self._steps = np.zeros(W)
+        self._resetting = np.zeros((W, R), dtype=bool)  # [W, R] attended, waiting for a reset
+        self._reset_progress = np.zeros((W, R), dtype=np.int64)  # [W, R] its operator's steps
+        self.hard_reset_steps = scenario.hard_reset_steps
+        self._no_resets = np.zeros((W, R), dtype=bool)
 
     def reset_worlds(self, worlds, seeds) -> None:
         model_seeds, policy_seeds = spawn_each(list(seeds), 2)
@@ -244,21 +293,40 @@ class OperatorPool(HumanModel):
         for arr in self._metrics.values():
             arr[worlds] = 0.0
         self._steps[worlds] = 0.0
+        self._resetting[worlds] = False
+        self._reset_progress[worlds] = 0
 
     # ------------------------------------------------------------------ step
     def step(self, s: Situation) -> OperatorCommand:
         t = s.time  # [W]
         asking = s.in_distress & s.alive  # [W, R]
+        # hard resets (episode.hard_reset_time): a robot that collided waits for one; the
+        # operator who attends to it resets it (HUMAN, holding it) without their model
+        resetting = (s.awaiting_reset & s.alive if s.awaiting_reset is not None
+                     else self._no_resets)  # [W, R]
+        finished = self._resetting & ~resetting & s.alive  # [W, R] reset since the last step
+        if finished.any():  # a reset is one job: its operator is free, the robot queues anew
+            robot = np.maximum(self.attending, 0)
+            done = (self.attending >= 0) & np.take_along_axis(finished, robot, axis=1)
+            self.attending = np.where(done, -1, self.attending)
+            self.queued_since[finished] = np.inf
         self.queued_since = np.where(asking, np.minimum(self.queued_since, t[:, None]), np.inf)
         free = (self.attending < 0) & (t[:, None] >= self.busy_until)  # [W, K]
         attended = self._attended()  # [W, R]
         waiting = asking & ~attended
         if (free.any(axis=1) & waiting.any(axis=1)).any():
-            self._allocate(s, free, waiting)
+            self._allocate(s, free, waiting, resetting)
             attended = self._attended()
-        cmd = self.model.step(replace(s, in_distress=s.in_distress & attended,
-                                      under_control=s.under_control & attended))
-        status = np.where(attended, cmd.status, np.where(asking, DECIDING, IDLE))
+        by_model = attended & ~resetting
+        cmd = self.model.step(replace(s, in_distress=s.in_distress & by_model,
+                                      under_control=s.under_control & by_model))
+        status = np.where(attended, np.where(resetting, HUMAN, cmd.status),
+                          np.where(asking, DECIDING, IDLE))
+        self._resetting = attended & resetting
+        if self._resetting.any() or self._reset_progress.any():  # the engine's count of steps
+            self._reset_progress = np.where(resetting, self._reset_progress + self._resetting, 0)
+            self._metrics["hard_resets"] += (self._reset_progress
+                                             == self.hard_reset_steps).sum(axis=1)
         driving = attended & ((status == HUMAN) | (status == MEMORY))  # [W, R]
         # an operator keeps a robot while it needs them (driven, or still in distress)
         keep = driving | (attended & asking)
@@ -272,10 +340,11 @@ class OperatorPool(HumanModel):
         self._count(s, driving, queued)
         info = dict(cmd.info)
         info["queued"] = queued
-        return OperatorCommand(status=status.astype(np.int8),
-                               reference_position=np.where(attended[..., None],
-                                                           cmd.reference_position, 0.0),
-                               reference_velocity=np.where(attended[..., None],
+        ref_pos = np.where(by_model[..., None], cmd.reference_position, 0.0)
+        if self._resetting.any():  # (the robot stands still: held where it is)
+            ref_pos = np.where(self._resetting[..., None], s.position, ref_pos)
+        return OperatorCommand(status=status.astype(np.int8), reference_position=ref_pos,
+                               reference_velocity=np.where(by_model[..., None],
                                                            cmd.reference_velocity, 0.0),
                                info=info)
 
@@ -286,11 +355,14 @@ class OperatorPool(HumanModel):
         out[np.arange(W)[:, None], np.where(self.attending < 0, R, self.attending)] = True
         return out[:, :R]
 
-    def _allocate(self, s: Situation, free: np.ndarray, waiting: np.ndarray) -> None:
-        """The free operators (in operator order) take the waiting robots in the policy's
-        order, as many as there are of both."""
+    def _allocate(self, s: Situation, free: np.ndarray, waiting: np.ndarray,
+                  resetting: np.ndarray) -> None:
+        """The free operators (in operator order) take the waiting robots — those waiting
+        for a hard reset first, then in the policy's order — as many as there are of both."""
         keys = tuple(np.broadcast_to(k, waiting.shape)
                      for k in self.policy.rank(s, self.queued_since))
+        if resetting.any():
+            keys = (~resetting, *keys)
         # np.lexsort: last key most significant; robot index breaks the remaining ties
         order = np.lexsort((np.broadcast_to(np.arange(self.num_robots), waiting.shape),
                             *reversed(keys), ~waiting), axis=-1)  # [W, R]

@@ -41,9 +41,18 @@ def test_the_quick_run_measures_every_size(quick):
         assert math.isfinite(p["ratio_cpu"]) and p["ratio_cpu"] > 0, p
         assert 0.0 <= p["alive_at_end"] <= 1.0
     assert quick["reference"] == "paper_sim"
-    # the observation grows with the scene (paper layout: every obstacle and robot)
+    # the generated scenes have the fixed-size nearest layout (paper_sim: the paper's, 21
+    # values), and auto gives the grid to those with 128 obstacles + robots or more, each of
+    # them measured dense too
     sizes = {p["scene"]: p["observation_size"] for p in quick["points"]}
-    assert sizes["paper_sim"] == 21 and sizes["lanes_100x300"] > sizes["lanes_10x30"]
+    assert sizes["paper_sim"] == 21 and sizes["lanes_100x300"] == sizes["lanes_10x30"] == 61
+    index = {p["scene"]: p["index"] for p in quick["points"]}
+    assert index == {"paper_sim": "dense", "lanes_10x30": "dense", "lanes_100x300": "grid",
+                     "clutter_3x80": "dense"}
+    for p in quick["points"]:
+        assert (p["dense_us"] is not None) == (p["index"] == "grid")
+        if p["index"] == "grid":
+            assert p["dense_us"] > 0 and p["grid_over_dense"] > 0
 
 
 def test_ratios_and_the_goal_come_from_the_measured_rounds(quick):

@@ -345,7 +345,9 @@ def test_fleet_100_steps_in_hmrcs_v0_and_the_vector_env():
     env = hmrcs_v0.parallel_env(scenario="fleet_100", max_cycles=5)
     obs, _ = env.reset(seed=0)
     assert len(env.agents) == 100
-    assert obs["robot_99"].shape == (3 + 300 + 3 + 5 + 99,)
+    # fleet_100 ships the nearest layout (8 obstacles, 4 robots: 61 values), so "auto" takes
+    # the spatial index
+    assert obs["robot_99"].shape == (61,) and env.engine.world.index == "grid"
     while env.agents:
         obs, rewards, terms, truncs, infos = env.step({a: 0 for a in env.agents})
         assert all(env.observation_space(a).contains(obs[a]) for a in obs)
@@ -354,7 +356,7 @@ def test_fleet_100_steps_in_hmrcs_v0_and_the_vector_env():
     obs, _ = vec.reset(seed=0)
     for _ in range(5):
         obs, rewards, terminated, truncated, _ = vec.step(np.zeros((2, 100), dtype=np.int64))
-    assert obs.shape == (2, 100, 410) and rewards.shape == (2, 100) and truncated.all()
+    assert obs.shape == (2, 100, 61) and rewards.shape == (2, 100) and truncated.all()
     assert vec.single_observation_space.contains(obs[1, 99])
 
 

@@ -28,16 +28,16 @@ def _sense(est, true, obstacles, detected, exact, sensor_range=3.0, gain=1.5, in
     visible = np.empty((O, WR), dtype=bool)
     potential, nearest, nearest_detected = np.empty(WR), np.empty(WR), np.empty(WR)
     near, candidates = np.empty(WR, dtype=bool), np.empty(WR, dtype=np.int64)
-    nearest_robot = np.empty(WR)
+    nearest_robot, nearest_visible = np.empty(WR), np.empty(WR)
     det = detected.reshape(O, WR).copy()
     ex, ey = np.ascontiguousarray(est.reshape(WR, 2).T)
     px, py = np.ascontiguousarray(true.reshape(WR, 2).T)
     sense_geometry(ex, ey, px, py, obstacles[:, 0].copy(), obstacles[:, 1].copy(), det,
                    sensor_range, gain, influence, activation, robot_activation, exact, cx, cy,
                    cd, true_d, visible, potential, nearest, nearest_detected, near, candidates,
-                   nearest_robot)
+                   nearest_robot, nearest_visible)
     return (cx, cy, cd, true_d, visible, potential, nearest, det, nearest_detected, near,
-            candidates, nearest_robot)
+            candidates, nearest_robot, nearest_visible)
 
 
 @pytest.mark.parametrize("O", [3, 8, 13, 21])  # sequential sum; 8 running sums; + the rest
@@ -46,7 +46,7 @@ def test_sense_geometry_equals_numpy(O, exact):
     W, R = 5, 3
     est, true, obstacles, detected = _geometry(W, R, O, O, exact)
     (cx, cy, cd, true_d, visible, potential, nearest, det, nearest_detected, near,
-     candidates, nearest_robot) = _sense(est, true, obstacles, detected, exact)
+     candidates, nearest_robot, nearest_visible) = _sense(est, true, obstacles, detected, exact)
     d_est = est[:, :, None, :] - obstacles  # [W, R, O, 2]
     want_cd = np.sqrt(d_est[..., 0] * d_est[..., 0] + d_est[..., 1] * d_est[..., 1])
     d_true = true[:, :, None, :] - obstacles
@@ -61,6 +61,9 @@ def test_sense_geometry_equals_numpy(O, exact):
     assert np.array_equal(nearest.reshape(W, R), want_true.min(-1))
     assert np.array_equal(nearest_detected.reshape(W, R),
                           np.where(want_det, want_cd, np.inf).min(-1))
+    want_visible = np.where(want_det & (want_cd <= 3.0), want_cd, np.inf).min(-1)
+    assert np.array_equal(nearest_visible.reshape(W, R), want_visible)
+    assert np.isfinite(want_visible).any()
     want_near = (want_det & (want_cd <= 3.0) & (want_cd < 1.5)).any(-1)
     assert np.array_equal(near.reshape(W, R), want_near) and want_near.any()
     assert not want_near.all()

@@ -53,8 +53,8 @@ def _reference(world, ko: int, kr: int, sensor_range: float) -> tuple[np.ndarray
     W, R = p.shape[:2]
     obstacles = np.broadcast_to(world.obstacles, (W, R, *world.obstacles.shape))
     robots = np.broadcast_to(p[:, None, :, :], (W, R, R, 2))
-    robot_d = world.robot_distance  # [W, R, R], inf on the diagonal
-    return (slots(obstacles, world.obstacle_visible, ko),
+    robot_d = np.asarray(world.robot_distance)  # [W, R, R], inf on the diagonal
+    return (slots(obstacles, np.asarray(world.obstacle_visible), ko),
             slots(robots, robot_d <= sensor_range, kr))
 
 
@@ -65,8 +65,10 @@ def test_the_size_is_fixed_whatever_the_scene():
     shape = small.observation_space("robot_0").shape
     # 2 + 1 + 2 + 1 + 5 modes + 2 (frame) + 4·8 + 4·4
     assert shape == large.observation_space("robot_99").shape == (61,)
-    # the paper layout grows with the scene, and stays the default
-    paper = hmrcs_v0.parallel_env(scenario="fleet_100")
+    # the paper layout grows with the scene, and stays the default (fleet_100 ships the
+    # nearest layout)
+    assert hmrcs_v0.parallel_env(scenario="fleet_100").observation_space("robot_0").shape == (61,)
+    paper = hmrcs_v0.parallel_env(scenario="fleet_100", observation__layout="paper")
     assert [n for n, _, _ in paper.observation_layout] == list(OBSERVATION_BLOCKS)
     assert paper.observation_space("robot_0").shape == (3 + 300 + 3 + 5 + 99,)
     k = hmrcs_v0.parallel_env(scenario="fleet_100", observation__nearest_obstacles=2,

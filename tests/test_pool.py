@@ -90,6 +90,7 @@ def test_policies_rank_as_documented():
         obstacle_distance = np.array([[[2.0], [0.1], [0.5]]])
         potential = np.array([[0.0, 0.0, 5.0]])
         alive = np.ones((1, 3), dtype=bool)
+        nearest_visible_obstacle = None  # (computed from the two arrays above)
 
     class Sc:
         class safety:
@@ -150,3 +151,53 @@ def test_the_doc_page_lists_every_fleet_metric_and_policy():
     for name in [*FLEET_METRICS, "task_successes", "return_on_human_effort",
                  *ALLOCATION_POLICIES]:
         assert f"`{name}`" in text, name
+
+
+def test_most_urgent_ranks_the_least_sure_after_the_breaches():
+    """C.U.R.: constraint, then the supervisor's uncertainty, then risk."""
+
+    class S:  # robot 1 breaches d_safe; robot 2 is the least sure of the others
+        obstacle_visible = np.ones((1, 3, 1), dtype=bool)
+        obstacle_distance = np.array([[[0.5], [0.1], [2.0]]])
+        potential = np.zeros((1, 3))
+        alive = np.ones((1, 3), dtype=bool)
+        nearest_visible_obstacle = None
+
+    class Sc:
+        class safety:
+            d_safe = 0.3
+
+    p = MostUrgent(uncertainty=lambda s: np.array([[0.1, 0.0, 0.9]]))
+    p.reset(Sc, 1, 3, [np.random.SeedSequence(0)])
+    keys = p.rank(S, np.zeros((1, 3)))
+    assert np.lexsort(tuple(reversed(keys)), axis=-1).tolist() == [[1, 2, 0]]
+    # without it, the margin decides among the others
+    plain = MostUrgent()
+    plain.reset(Sc, 1, 3, [np.random.SeedSequence(0)])
+    assert np.lexsort(tuple(reversed(plain.rank(S, np.zeros((1, 3))))), axis=-1).tolist() == [
+        [1, 0, 2]]
+    bad = MostUrgent(uncertainty=lambda s: np.zeros(3))
+    bad.reset(Sc, 1, 3, [np.random.SeedSequence(0)])
+    with pytest.raises(ValueError, match=r"uncertainty: expected shape \(1, 3\)"):
+        bad.rank(S, np.zeros((1, 3)))
+
+
+def test_a_dqn_supervisors_q_gap_drives_the_pool():
+    from hmrcs_marl.agents.dqn import DQNAgents
+    from hmrcs_marl.envs.vector import HMRCSVectorEnv
+    from hmrcs_marl.human_models.pool import find_pool, q_gap_uncertainty
+
+    policy = MostUrgent()  # (its uncertainty needs the env, made with the pool)
+    env = HMRCSVectorEnv(2, scenario="paper_sim", max_cycles=800, auto_reset=False,
+                         human=OperatorPool(1, "scripted", policy))
+    dqn = DQNAgents(env.single_observation_space.shape[0], env.single_action_space.n, 3, seed=0)
+    gap_of = q_gap_uncertainty(dqn, env)
+    calls = []
+    policy.uncertainty = lambda s: calls.append(1) or gap_of(s)
+    obs, _ = env.reset(seed=0)
+    gap = gap_of(None)
+    assert gap.shape == (2, 3) and (gap <= 0).all() and (gap < 0).any()
+    for _ in range(800):
+        obs, *_ = env.step(dqn.act_batch(obs))
+    assert calls  # the pool ranked by it
+    assert find_pool(env.engine.operator).fleet_metrics(0)["human_actions"] > 0

@@ -35,6 +35,8 @@ def test_paper_scenarios_load_bit_identical(name):
     assert d.pop("operators") == {"count": 0, "policy": "fifo", "min_intervention_time": 0.0}
     assert d.pop("observation") == {"layout": "paper", "nearest_obstacles": 8,
                                     "nearest_robots": 4}
+    assert d["sensing"].pop("index") == "auto"
+    assert d["episode"].pop("hard_reset_time") == 0.0
     assert hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest() == PAPER_HASHES[name]
 
 

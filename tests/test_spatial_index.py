@@ -54,6 +54,7 @@ WORLD_ARRAYS = (
     "mode", "potential", "min_obstacle_distance", "nearest_detected_distance",
     "nearest_robot_distance", "near_obstacle", "decision_information", "true_tracking_error",
     "desired_position", "desired_velocity", "tracking_error", "fused_velocity", "hold_anchor",
+    "awaiting_reset", "pre_contact_position", "nearest_visible_distance",
 )
 
 #: The dense ``[W, R, O]`` and ``[W, R, R]`` arrays; the grid may give lazy objects for them.
@@ -117,13 +118,7 @@ def assert_same_digests(d: list[dict[str, _Digest]], where: str) -> None:
 
 
 def check_index(world: World, want: str) -> None:
-    """The world resolved ``[sensing] index`` to ``want``.
-
-    Guard: until the grid is implemented, ``World`` has no ``index`` and this check is the
-    only one left out (the comparisons below run regardless); it is to go with the grid.
-    """
-    if not hasattr(world, "index"):
-        return
+    """The world resolved ``[sensing] index`` to ``want``."""
     assert world.index == want, f"world.index is {world.index!r}, expected {want!r}"
 
 
@@ -416,8 +411,6 @@ def test_auto_resolves_by_the_number_of_candidates_and_the_layout(scenario, want
     sc = load_scenario(scenario)
     assert sc.sensing.index == "auto"
     world = World(sc)
-    if not hasattr(world, "index"):  # (the guard of check_index: goes with the grid)
-        pytest.skip("World.index is not implemented yet")
     assert world.index == want
     for ix in INDEXES:
         assert World(sc.replace(sensing__index=ix)).index == ix
@@ -604,6 +597,19 @@ def test_robots_in_contact(orders, terminate):
     assert seen.robots_near
     if orders == "mt":  # (random orders: the avoidance rows may keep them apart)
         assert seen.collisions and seen.contact
+
+
+def test_robots_in_contact_with_hard_resets():
+    """Hard resets (episode.hard_reset_time): the robots that collide stand still, the
+    operator resets them, and they stand again before their contact (a sense after the
+    step)."""
+    sc = PAPER.replace(
+        robots=[_robot((0.0, 0.0), (0.5, 0.0)), _robot((10.0, 0.0), (-0.5, 0.0)),
+                _robot((5.0, -5.0), (0.0, 0.5)), _robot((0.0, 5.0), (0.5, 0.0))],
+        obstacles=[{"position": [5.0, 5.0]}, {"position": [12.0, 3.0]}],
+        episode__hard_reset_time=0.5)
+    seen = run_parallel_pair(sc, human="scripted", orders="mt", seeds=(0,), max_cycles=400)
+    assert seen.collisions and seen.contact
 
 
 def test_one_robot():

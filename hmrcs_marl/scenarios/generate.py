@@ -83,6 +83,7 @@ from hmrcs_marl.config import (
     _SECTIONS,
     DEFAULT_HELP_ORDERS,
     DEFAULT_OPERATOR_STACKS,
+    OBSERVATION_LAYOUTS,
     Dynamics,
     Safety,
     Scenario,
@@ -163,6 +164,9 @@ class SceneOptions:
     crossing: bool = field(default=False, metadata=_doc(
         "let motion tasks cross: lanes alternate +x and +y, warehouse robots use the cross "
         "aisles too, clutter paths are not kept apart"))
+    observation_layout: str = field(default="paper", metadata=_doc(
+        "the scene's [observation] layout: paper (the distance to every obstacle and robot) | "
+        "nearest (the k nearest, fixed size; large scenes then take the spatial index)"))
 
 
 @dataclass(frozen=True)
@@ -248,6 +252,9 @@ def _check_option_values(o: SceneOptions) -> None:
     reach = _SAFETY.robot_radius + _SAFETY.obstacle_radius
     if o.name and not re.fullmatch(r"[A-Za-z0-9_.-]+", o.name):
         raise GeneratorError(f"name: expected letters, digits, '_', '.' or '-', got {o.name!r}")
+    if o.observation_layout not in OBSERVATION_LAYOUTS:
+        raise GeneratorError(f"observation_layout: expected one of "
+                             f"{', '.join(OBSERVATION_LAYOUTS)}, got {o.observation_layout!r}")
     if not 2 * reach < o.trap_gap < 2 * _SAFETY.d_safe:
         raise GeneratorError(
             f"trap_gap: expected more than {2 * reach:g} m (2·(robot_radius + obstacle_radius): "
@@ -676,11 +683,14 @@ def command_line(kind: str, robots: int, obstacles: int, seed: int,
 
 
 def _default_lines(cls: type, instance: Any) -> list[str]:
-    """``key = value  # default: doc`` for every field of a physics section."""
+    """``key = value  # default: doc`` for every field of a physics section (``# set by
+    the generator: doc`` where the value is not the default)."""
     lines = []
     for f in dataclasses.fields(cls):
-        assignment = f"{f.name} = {_toml_value(getattr(instance, f.name))}"
-        lines.append(f"{assignment:<30}# default: {f.metadata['doc']}")
+        value = getattr(instance, f.name)
+        assignment = f"{f.name} = {_toml_value(value)}"
+        said = "default" if value == f.default else "set by the generator"
+        lines.append(f"{assignment:<30}# {said}: {f.metadata['doc']}")
     return lines
 
 
@@ -716,7 +726,9 @@ def _write(kind: str, robots: int, obstacles: int, seed: int, o: SceneOptions,
     ]
     lines = header
     for section, cls in _SECTIONS.items():
-        if section != "scenario":
+        if section == "observation":
+            lines += ["", f"[{section}]", *_default_lines(cls, cls(layout=o.observation_layout))]
+        elif section != "scenario":
             lines += ["", f"[{section}]", *_default_lines(cls, cls())]
     paper = load_scenario("paper_sim")
     lines += ["", "[orders]                      # paper_sim's: sec 4.3 / Fig. 8"]
