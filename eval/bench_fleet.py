@@ -5,10 +5,11 @@ Issue 17's goal: the cost per world-robot step at 100 robots / 300 obstacles and
 measured in one run. This benchmark measures it and reports the check as measured: it does not
 assume that it is met. The generated scenes use the fixed-size ``nearest`` observation
 (:data:`FLEET_LAYOUT`), so ``[sensing] index = "auto"`` gives them the spatial index (a
-uniform grid, :mod:`hmrcs_marl._neighbours`) from 128 obstacles + robots on; each such scene
-is also measured with the dense sensing (``dense us``, ``grid_over_dense``), where every robot
-measures every obstacle and every other robot. The reference is paper_sim as shipped (the
-paper layout, dense).
+uniform grid, :mod:`hmrcs_marl._neighbours`) from 128 obstacles + robots on. Each generated
+scene is also measured with the other index (``other us``; ``grid_over_dense``, the grid's
+cost over the dense search's in the same rounds), which shows where the threshold lies: the
+dense search measures every obstacle and every other robot, the grid has a fixed cost per
+world. The reference is paper_sim as shipped (the paper layout, dense).
 
 What is measured
 ----------------
@@ -259,9 +260,9 @@ def bench_fleet(points: tuple[Point, ...] = FULL, rounds: int = ROUNDS,
     torch.set_num_threads(1)
     try:
         ours = [_Ours(p, seed) for p in points]
-        # the dense sensing beside each scene that takes the grid (the index's gain)
-        dense = {i: _Ours(p, seed, "dense") for i, (p, o) in enumerate(zip(points, ours))
-                 if o.index == "grid"}
+        # each generated scene with the other index too (where the threshold lies)
+        other = {i: _Ours(p, seed, "dense" if o.index == "grid" else "grid")
+                 for i, (p, o) in enumerate(zip(points, ours)) if p.kind != "paper_sim"}
         peers = {i: _Vmas(p.robots, p.vmas_worlds, p.vmas_steps, seed)
                  for i, p in enumerate(points)
                  if p.vmas_worlds and p.robots <= VMAS_MAX_AGENTS}
@@ -269,12 +270,12 @@ def bench_fleet(points: tuple[Point, ...] = FULL, rounds: int = ROUNDS,
         cpu = np.zeros_like(wall)
         vmas_wall = {i: np.zeros(rounds) for i in peers}
         vmas_cpu = {i: np.zeros(rounds) for i in peers}
-        dense_wall = {i: np.zeros(rounds) for i in dense}
+        other_wall = {i: np.zeros(rounds) for i in other}
         for r in range(rounds):
             for i, runner in enumerate(ours):
                 wall[r, i], cpu[r, i] = _timed(runner)
-                if i in dense:
-                    dense_wall[i][r] = _timed(dense[i])[0]
+                if i in other:
+                    other_wall[i][r] = _timed(other[i])[0]
                 if i in peers:
                     vmas_wall[i][r], vmas_cpu[i][r] = _timed(peers[i])
     finally:
@@ -295,10 +296,12 @@ def bench_fleet(points: tuple[Point, ...] = FULL, rounds: int = ROUNDS,
             "ratio": float(np.median(us[:, i] / us[:, ref])),
             "ratio_cpu": float(np.median(us_cpu[:, i] / us_cpu[:, ref])),
             "index": runner.index,
-            "dense_us": (float(np.median(dense_wall[i] / work[i] * 1e6)) if i in dense
+            "other_index": other[i].index if i in other else None,
+            "other_us": (float(np.median(other_wall[i] / work[i] * 1e6)) if i in other
                          else None),
-            "grid_over_dense": (float(np.median(wall[:, i] / dense_wall[i])) if i in dense
-                                else None)})
+            "grid_over_dense": (float(np.median((wall[:, i] / other_wall[i])
+                                                ** (1 if runner.index == "grid" else -1)))
+                                if i in other else None)})
     peer_rows = []
     for i, p in enumerate(points):
         if not p.vmas_worlds and p.curve != "robots":
@@ -341,7 +344,8 @@ def table(result: dict[str, Any]) -> str:
              f"{result['rounds']} interleaved rounds; cost in us per world-robot step (wall; CPU), "
              f"ratio to {result['reference']} in the same round",
              f"{'curve':<10}{'scene':<18}{'robots':>7}{'obst.':>7}{'worlds':>7}{'steps':>6}"
-             f"{'index':>6}{'us':>9}{'cpu us':>9}{'ratio':>8}{'ratio cpu':>10}{'dense us':>10}"
+             f"{'index':>6}{'us':>9}{'cpu us':>9}{'ratio':>8}{'ratio cpu':>10}{'other us':>15}"
+             f"{'grid/dense':>11}"
              f"   VMAS {result['vmas_scenario']} (us per world-agent step, worlds)"]
     for p in result["points"]:
         peer = peers.get(p["robots"]) if p["curve"] in ("paper", "robots") else None
@@ -352,11 +356,13 @@ def table(result: dict[str, Any]) -> str:
                   f"{peer['vmas_over_hmrcs']:.1f}x ours")
         elif peer is not None:
             vm = peer["skipped"]
-        dense_us = "" if p["dense_us"] is None else f"{p['dense_us']:.2f}"
+        other = ("" if p["other_us"] is None
+                 else f"{p['other_us']:.2f} ({p['other_index']})")
+        ratio = "" if p["grid_over_dense"] is None else f"{p['grid_over_dense']:.2f}"
         lines.append(f"{p['curve']:<10}{p['scene']:<18}{p['robots']:>7}{p['obstacles']:>7}"
                      f"{p['worlds']:>7}{p['steps']:>6}{p['index']:>6}{p['us']:>9.2f}"
                      f"{p['us_cpu']:>9.2f}{p['ratio']:>8.2f}{p['ratio_cpu']:>10.2f}"
-                     f"{dense_us:>10}   {vm}")
+                     f"{other:>15}{ratio:>11}   {vm}")
     goal = result["goal"]
     for c in goal["checks"]:
         lines.append(f"goal at {c['robots']} robots / {c['obstacles']} obstacles: ratio "

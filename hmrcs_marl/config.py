@@ -299,8 +299,8 @@ class Obstacle:
 #: picks ``grid`` for the ``nearest`` observation layout from SPATIAL_INDEX_THRESHOLD
 #: candidates (obstacles plus robots) on, ``dense`` otherwise: the paper layout reads the
 #: distance to every obstacle and robot, which the grid would compute on top of its own pass
-#: (measured in docs/fleet.md: the grid is 1.5-2x the dense step below ~100 candidates, 0.6-0.9x
-#: at 160, 0.03x at 4 000 with the nearest layout; 1.1-2.8x with the paper layout up to 160).
+#: (``hmrcs bench fleet``'s grid/dense column, docs/fleet.md: the crossover is near 100
+#: candidates with the nearest layout; 1.6x at 40, 0.9x at 120, 0.3x at 400).
 SPATIAL_INDEXES = ("auto", "dense", "grid")
 SPATIAL_INDEX_THRESHOLD = 128
 

@@ -49,10 +49,15 @@ def test_the_quick_run_measures_every_size(quick):
     index = {p["scene"]: p["index"] for p in quick["points"]}
     assert index == {"paper_sim": "dense", "lanes_10x30": "dense", "lanes_100x300": "grid",
                      "clutter_3x80": "dense"}
-    for p in quick["points"]:
-        assert (p["dense_us"] is not None) == (p["index"] == "grid")
-        if p["index"] == "grid":
-            assert p["dense_us"] > 0 and p["grid_over_dense"] > 0
+    for p in quick["points"]:  # each generated scene with the other index too
+        if p["scene"] == "paper_sim":
+            assert p["other_us"] is None and p["grid_over_dense"] is None
+            continue
+        assert p["other_index"] == {"grid": "dense", "dense": "grid"}[p["index"]]
+        assert p["other_us"] > 0 and p["grid_over_dense"] > 0
+        grid, dense = ((p["us"], p["other_us"]) if p["index"] == "grid"
+                       else (p["other_us"], p["us"]))
+        assert 0.2 < p["grid_over_dense"] / (grid / dense) < 5  # (a median of round ratios)
 
 
 def test_ratios_and_the_goal_come_from_the_measured_rounds(quick):

@@ -102,7 +102,7 @@ def test_spec_file_errors(tmp_path):
 
 def test_every_grid_key_is_a_scenario_field_and_the_shipped_sweeps_load():
     assert "human.ddm_noise" in grid_keys() and "safety.d_safe" in grid_keys()
-    for f in ("human_models", "d_safe"):
+    for f in ("human_models", "d_safe", "fleet_operators"):
         spec = load_sweep(ROOT / "sweeps" / f"{f}.toml")
         assert spec.name == f and len(plan_tasks(spec)) > 0
 
