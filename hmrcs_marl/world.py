@@ -354,6 +354,8 @@ class World:
                     visible, distances, self.near_obstacle, self._row_candidates, motion,
                     self.true_tracking_error)
         self.desired_position, self.desired_velocity, self.tracking_error = motion
+        # what the step's kernels read: the dense geometry (the grid's lists: empty)
+        self._kernel_geometry, self._kernel_lists = geometry, self._no_neighbours
         self.obstacle_distance = geometry[2, :O].transpose(1, 2, 0)  # [W, R, O] (estimated)
         self.obstacle_visible = visible.transpose(1, 2, 0)  # [W, R, O]
         if exact:
@@ -405,6 +407,8 @@ class World:
                 break
             self._capacity = 2 * longest  # (then again: the latches are idempotent)
         self._neighbours, self._neighbour_visible = lists, visible
+        # what the step's kernels read: the lists (the dense geometry: empty)
+        self._kernel_geometry, self._kernel_lists = self._no_geometry, lists
         motion = np.empty((3, W, R, 2))  # ρ_md, ρ̇_md, e: [W, R, 2] each
         self.true_tracking_error = self.decision_information if exact else np.empty((W, R))
         m = motion.reshape(3, W * R, 2)
@@ -560,19 +564,11 @@ class World:
         sc, g = self.scenario, self.scenario.gains
         fused_velocity(mode, self.mode_first_2d, self.mode_leads_2d, self.desired_velocity,
                        self.tracking_error, self.est_position, self.hold_anchor, ref_pos,
-                       ref_vel, g.motion, g.hold, g.human, g.memory, self._geometry_or_none(),
-                       self._detected, self._row_candidates, self._neighbour_lists(),
+                       ref_vel, g.motion, g.hold, g.human, g.memory, self._kernel_geometry,
+                       self._detected, self._row_candidates, self._kernel_lists,
                        sc.safety.activation_radius,
                        sc.safety.robot_activation_radius, self._cand_safe, g.obstacle,
                        self._max_rows, v)
-
-    def _geometry_or_none(self) -> np.ndarray:
-        """The dense geometry for the kernels (an empty one with the grid: not read)."""
-        return self._no_geometry if self.index == "grid" else self._geometry
-
-    def _neighbour_lists(self) -> tuple[np.ndarray, ...]:
-        """The grid's lists for the kernels (empty ones with the dense index: not read)."""
-        return self._neighbours if self.index == "grid" else self._no_neighbours
 
     # ------------------------------------------------------------------ step
     def step(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray) -> None:
@@ -596,8 +592,8 @@ class World:
                 self.desired_velocity, self.tracking_error, self.est_position, self.hold_anchor,
                 np.ascontiguousarray(ref_pos, dtype=float),
                 np.ascontiguousarray(ref_vel, dtype=float), g.motion, g.hold, g.human,
-                g.memory, self._geometry_or_none(), self._detected, self._row_candidates,
-                self._neighbour_lists(), sc.safety.activation_radius,
+                g.memory, self._kernel_geometry, self._detected, self._row_candidates,
+                self._kernel_lists, sc.safety.activation_radius,
                 sc.safety.robot_activation_radius,
                 self._cand_safe, g.obstacle, self._max_rows,
                 self.alive & ~self.awaiting_reset if self._hard_reset else self.alive,
