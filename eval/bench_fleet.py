@@ -63,6 +63,7 @@ wall-time ratio to the paper scene and whether it is at most :data:`GOAL_RATIO`.
 ``--quick``: a smoke run of seconds (small sizes, few steps, two rounds; the goal's 100 / 300
 point with one world), so ``make test`` runs the command; its numbers mean little. ``--json``
 prints the result as JSON instead of the table. ``--steps N``: N steps per round at every point.
+``--plot FILE``: also draw the curves (:func:`curve_figure`; ``--force`` overwrites FILE).
 """
 
 from __future__ import annotations
@@ -77,7 +78,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["Point", "FULL", "QUICK", "GOAL_RATIO", "GOAL_SIZES", "FLEET_LAYOUT", "bench_fleet",
-           "goal_check", "main"]
+           "goal_check", "curve_figure", "main"]
 
 #: The issue's goal: cost per world-robot step at most this many times the paper scene's.
 GOAL_RATIO = 2.0
@@ -374,6 +375,49 @@ def table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def curve_figure(result: dict[str, Any]) -> Any:
+    """The run's curves: µs per world-robot step over the robots (lanes scenes, with the dense
+    and grid searches and VMAS) and over the obstacles (3 robots), the goal's line at
+    :data:`GOAL_RATIO` × the paper scene."""
+    from hmrcs_marl.eval.plots import new_figure
+
+    fig = new_figure(11, 4.2)
+    by_robots, by_obstacles = fig.subplots(1, 2)
+    ref = next(p for p in result["points"] if p["curve"] == "paper")
+    for ax, curve, x_key, xlabel in (
+            (by_robots, "robots", "robots", "robots (3 obstacles per robot, lanes scenes)"),
+            (by_obstacles, "obstacles", "obstacles", "obstacles (3 robots, clutter scenes)")):
+        rows = [p for p in result["points"] if p["curve"] == curve]
+        x = [p[x_key] for p in rows]
+        for index, style in (("dense", "o--"), ("grid", "s-")):
+            y = [p["us"] if p["index"] == index else p["other_us"] for p in rows]
+            ax.plot(x, y, style, label=f"hmrcs, {index} search")
+        chosen = [p["us"] for p in rows]
+        ax.plot(x, chosen, "k.", markersize=10, label="hmrcs, auto (what a user gets)")
+        ax.axhline(ref["us"], color="grey", lw=1, label=f"paper_sim ({ref['us']:.2f} us)")
+        ax.axhline(GOAL_RATIO * ref["us"], color="tab:red", lw=1, ls=":",
+                   label=f"goal: {GOAL_RATIO:g}x paper_sim")
+        if curve == "robots":
+            peers = [r for r in result["vmas"] if r.get("us") is not None and r["agents"] > 3]
+            if peers:
+                ax.plot([r["agents"] for r in peers], [r["us"] for r in peers], "^-",
+                        color="tab:purple", label="VMAS navigation (as many agents)")
+        ax.set_xscale("log")
+        if curve == "robots":  # (the obstacles curve spans less than a decade: linear)
+            ax.set_yscale("log")
+        else:
+            ax.set_ylim(bottom=0)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("cost per world-robot step (us, wall)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    by_robots.set_title("over the fleet size")
+    by_obstacles.set_title("over the obstacles")
+    fig.suptitle(f"hmrcs bench fleet: scripted human, random orders, median of "
+                 f"{result['rounds']} rounds" + (" (--quick)" if result.get("quick") else ""))
+    return fig
+
+
 def main(argv: list[str] | None = None) -> int:
     from hmrcs_marl.eval.bench import _require
     from hmrcs_marl.eval.runner import strict_json_data
@@ -383,15 +427,26 @@ def main(argv: list[str] | None = None) -> int:
                         help="a smoke run of seconds (its numbers mean little)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     parser.add_argument("--steps", type=int, default=0, help="steps per round at every point")
+    parser.add_argument("--plot", metavar="FILE", help="also draw the curves to FILE (.png "
+                        "or .svg)")
+    parser.add_argument("--force", action="store_true", help="overwrite --plot's FILE")
     args = parser.parse_args(argv)
     if args.steps < 0:
         raise ValueError(f"--steps: expected a positive number of steps, got {args.steps}")
+    if args.plot:  # (refused before the run, not after it)
+        from hmrcs_marl.fileio import check_output
+
+        check_output(args.plot, force=args.force, what="figure")
     _require("fleet", "torch", "vmas")
     points = QUICK if args.quick else FULL
     if args.steps:
         points = tuple(dataclasses.replace(p, steps=args.steps) for p in points)
     result = bench_fleet(points, rounds=QUICK_ROUNDS if args.quick else ROUNDS)
     result["quick"] = args.quick
+    if args.plot:
+        from hmrcs_marl.eval.plots import save_figure
+
+        save_figure(curve_figure(result), args.plot, force=args.force)
     print(json.dumps(strict_json_data(result), indent=2, allow_nan=False) if args.json
           else table(result))
     return 0

@@ -13,7 +13,7 @@
     hmrcs reproduce            # Table 2 on paper_sim: FSA, RLTS, each without/with memory,
                                # and runs/reproduce/report.html
     hmrcs bench env|vector|dqn|train|kb|trace|sweep [--quick]  # benchmarks (ratios to a peer)
-    hmrcs bench fleet [--quick] [--json]   # cost per robot-step from 3 to 1 000 robots, vs VMAS
+    hmrcs bench fleet [--quick] [--json] [--plot F]  # cost per robot-step, 3 to 1 000 robots
     hmrcs train --out runs/NAME [--resume]      # train the RLTS (flags: hmrcs train --help)
     hmrcs train --algo ppo --config ppo.toml --out runs/NAME   # the PPO supervisor (rsl_rl)
     hmrcs scenarios            # list the shipped scenarios
@@ -157,12 +157,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.steps < 0:
         raise ValueError(f"--steps: expected a positive number of steps, got {args.steps}")
     flags = ["--quick"] if args.quick else []
-    if args.json and args.what != "fleet":
-        raise ValueError("--json: only with hmrcs bench fleet")
+    for flag, given in (("--json", args.json), ("--plot", args.plot), ("--force", args.force)):
+        if given and args.what != "fleet":
+            raise ValueError(f"{flag}: only with hmrcs bench fleet")
     if args.what == "fleet":
         from hmrcs_marl.eval import bench_fleet
 
         return bench_fleet.main([*flags, *(["--json"] if args.json else []),
+                                 *(["--plot", args.plot] if args.plot else []),
+                                 *(["--force"] if args.force else []),
                                  *(["--steps", str(args.steps)] if args.steps else [])])
     if args.what == "kb":
         from hmrcs_marl.eval import bench_kb
@@ -386,6 +389,8 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     p.add_argument("--algo", choices=["dqn", "ppo"], default="dqn",
                    help="train: the RLTS (dqn, default) or the PPO supervisor (ppo)")
     p.add_argument("--json", action="store_true", help="fleet: print the result as JSON")
+    p.add_argument("--plot", metavar="FILE", help="fleet: also draw the curves to FILE")
+    p.add_argument("--force", action="store_true", help="fleet: overwrite --plot's FILE")
     p.set_defaults(func=_cmd_bench)
     p = sub.add_parser("train", help="train the RLTS (dueling DQN per robot)")
     if command == "train":

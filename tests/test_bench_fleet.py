@@ -127,6 +127,18 @@ def test_the_command_prints_the_table_and_the_json():
     assert result["goal"]["checks"][0]["robots"] == 100
 
 
+def test_the_command_draws_the_curves_and_refuses_to_overwrite(tmp_path):
+    png = tmp_path / "fleet.png"
+    code, _, err = run("bench", "fleet", "--quick", "--steps", "2", "--plot", png)
+    assert code == 0, err
+    first = png.read_bytes()
+    assert first[:8] == b"\x89PNG\r\n\x1a\n"
+    code, _, err = run("bench", "fleet", "--quick", "--steps", "2", "--plot", png)
+    assert code == 2 and "figure file exists; pass --force" in err and png.read_bytes() == first
+    code, _, err = run("bench", "fleet", "--quick", "--steps", "2", "--plot", png, "--force")
+    assert code == 0, err
+
+
 def test_bad_flags_are_one_line():
     code, _, err = run("bench", "fleet", "--steps", "-1")
     assert code == 2 and "--steps" in err
