@@ -657,6 +657,8 @@ class KnowledgeBaseAgent:
         self.blocked &= self.calm_steps * s.dt < cfg.retry_after
         ask = (s.in_distress & alive & ~self.reloading & ~self.human_driving & ~s.under_control
                & ~self.blocked)
+        if s.awaiting_reset is not None:  # a robot waiting for its hard reset: a person's job
+            ask &= ~s.awaiting_reset
         heading = None
         if ask.any():
             heading = situation_frame(s)  # [W, R, 2]
@@ -842,8 +844,11 @@ class KnowledgeBaseAgent:
 
     def _record(self, s: Situation, h_status: np.ndarray, ref_pos: np.ndarray,
                 ref_vel: np.ndarray) -> None:
-        """Keep Γ and the control of every human intervention; store it at hand-back."""
+        """Keep Γ and the control of every human intervention; store it at hand-back (a hard
+        reset, where the person holds a robot that collided, is none)."""
         driving = (h_status == HUMAN) & s.alive
+        if s.awaiting_reset is not None:
+            driving &= ~s.awaiting_reset
         started = driving & ~self.human_driving
         ended = self.human_driving & ~driving
         if not (driving.any() or ended.any()):

@@ -43,6 +43,7 @@ from hmrcs_marl.human_models.base import (
     Situation,
     with_world_resets,
 )
+from hmrcs_marl.human_models.pool import OwnOperatorResets, find_pool
 from hmrcs_marl.human_models.recorded import InterventionRecorder
 from hmrcs_marl.metrics import DistressClock, EpisodeCounters
 from hmrcs_marl.world import World
@@ -66,6 +67,8 @@ class Engine:
         self.recorder = recorder
         # a model without reset_worlds runs as one copy per world (human_models.base)
         self.operator = with_world_resets(operator)
+        if sc.hard_reset_steps and find_pool(operator) is None:  # each robot's own operator
+            self.operator = OwnOperatorResets(self.operator)  # resets it (a pool: its own)
         self.world = World(sc, num_worlds, filter_factory=filter_factory)
         self.num_worlds, self.num_robots = num_worlds, self.world.num_robots
         max_cycles = check_max_cycles(max_cycles)
@@ -244,8 +247,10 @@ class Engine:
             reset_done = was_waiting & (self.reset_steps >= self.reset_steps_needed)
         ref_pos = np.ascontiguousarray(cmd.reference_position, dtype=float)
         ref_vel = np.ascontiguousarray(cmd.reference_velocity, dtype=float)
-        if self.recorder is not None:
+        if self.recorder is not None:  # (a hard reset is no intervention to replay)
             human = takes & (status == HUMAN)
+            if self.hard_reset:
+                human &= ~w.awaiting_reset
             self.recorder.step(float(w.time[0]), human[0], started[0], wait[0], ref_pos[0],
                                ref_vel[0])
         w.step(mode, ref_pos, ref_vel)
@@ -263,10 +268,27 @@ class Engine:
                    c.collisions, c.tracking_error_sum, c.max_tracking_error, c.steps,
                    c.time_to_target, c.unanswered_distress_s)
         self.prev_mode = prev_mode
-        if self.hard_reset and reset_done.any():  # back before its contact, standing
-            w.restore(reset_done)
-            self.reset_steps[reset_done] = 0
+        if self.hard_reset and reset_done.any():  # back where it last stood safe, standing
+            back = self._with_partners(reset_done)
+            w.restore(back)
+            self.reset_steps[back] = 0
             self.hard_resets += reset_done
+
+    def _with_partners(self, done: np.ndarray) -> np.ndarray:
+        """``done [W, R]`` and the robots waiting for a reset that touch one of them (two
+        robots that collided with each other): a person separates them together, else the
+        first back would stand in contact with the other (rare: only where a reset ends)."""
+        w = self.world
+        reach = 2 * self.scenario.safety.robot_radius
+        out = done.copy()
+        while True:
+            p = w.position  # [W, R, 2]
+            d = np.sqrt(((p[:, :, None, :] - p[:, None, :, :]) ** 2).sum(-1))  # [W, R, R]
+            touching = ((d < reach) & out[:, None, :]).any(axis=2)
+            more = w.awaiting_reset & touching & ~out
+            if not more.any():
+                return out
+            out |= more
 
     # ------------------------------------------------------------------ outputs
     def reward(self) -> np.ndarray:

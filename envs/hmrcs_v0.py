@@ -110,8 +110,8 @@ that collides (closer than robot + obstacle radius, or 2 robot radii to another 
 the scenario's ``episode.terminate_on_collision`` is true; a terminated robot stops and stays an
 obstacle for the others. With ``episode.hard_reset_time`` > 0 (an extension: the
 fleet-learning benchmark's hard reset) such a robot is not terminated: it stands still, in
-distress, until an operator has taken it over (HUMAN) for that time, and then stands again
-where it was before the contact, its supervisor's again.
+distress, until an operator has taken it over (HUMAN) for that time (without a pool, its own
+operator at once), and then stands again where it last stood safe, its supervisor's again.
 
 State
 -----

@@ -47,15 +47,16 @@ _CELL_MARGIN = 1e-6
 
 @_jit
 def grid_shape(xmin, ymin, xmax, ymax, h_min, points):  # pragma: no cover - compiled
-    """``(h, nx, ny)`` of a grid over the box ``[xmin, xmax] × [ymin, ymax]``: cells ``h_min``
-    wide, or wider (×1.5 at a time) while they would number more than ``4·points + 16``."""
+    """``(h, nx, ny)`` of a grid over the (finite) box ``[xmin, xmax] × [ymin, ymax]``: cells
+    ``h_min`` wide, or wider (×1.5 at a time) while they would number more than ``4·points +
+    16`` (counted in floats: no integer overflow for a huge box)."""
     h = h_min
     limit = 4 * points + 16
     while True:
-        nx = int(np.floor((xmax - xmin) / h)) + 1
-        ny = int(np.floor((ymax - ymin) / h)) + 1
-        if nx * ny <= limit:
-            return h, nx, ny
+        fx = np.floor((xmax - xmin) / h) + 1.0
+        fy = np.floor((ymax - ymin) / h) + 1.0
+        if fx * fy <= limit:
+            return h, int(fx), int(fy)
         h *= 1.5
 
 
@@ -202,7 +203,7 @@ def potential_from_list(n, i, O, nb_c, nb_d, detected, influence_radius,
 
 
 @_jit
-def sense_grid(ex, ey, px, py, R, obs_x, obs_y, o_grid, o_start, o_items, detected,
+def sense_grid(ex, ey, px, py, R, obs_x, obs_y, o_grid, o_start, o_items, detected, known_count,
                sensor_range, gain, influence_radius, activation_radius, robot_activation_radius,
                search_radius, exact, potential, min_distance, nearest_detected, near_obstacle,
                candidates, nearest_robot, nearest_true_robot, nearest_visible, nb_count, nb_c,
@@ -213,14 +214,16 @@ def sense_grid(ex, ey, px, py, R, obs_x, obs_y, o_grid, o_start, o_items, detect
     ``[C, WR]`` geometry, plus each robot's **neighbour list**.
 
     Inputs as ``sense_geometry``'s (p̂ ``ex, ey``, p ``px, py [WR]``, ``detected [O, WR]``
-    latched here), with the obstacles' grid ``o_grid = (x0, y0, h)``, ``(nx, ny)`` in
-    ``o_start``'s companions (see :func:`build_grid`; ``o_grid`` holds ``x0, y0, h, nx,
-    ny`` as floats). Writes ``potential``, ``min_distance``, ``nearest_detected``,
-    ``near_obstacle``, ``candidates``, ``nearest_robot``, ``nearest_visible [WR]`` as
-    ``sense_geometry`` does,
+    latched here), ``known_count [WR]`` (each robot's number of detected obstacles, kept up
+    to date here: a robot that knows of none skips the search for the nearest known one) and
+    the obstacles' grid ``o_grid = (x0, y0, h, nx, ny)`` (floats) with its cell lists
+    ``o_start``, ``o_items`` (:func:`build_grid`).
+
+    Writes ``potential``, ``min_distance``, ``nearest_detected``, ``near_obstacle``,
+    ``candidates``, ``nearest_robot``, ``nearest_visible [WR]`` as ``sense_geometry`` does;
     ``nearest_true_robot [WR]`` (the nearest robot's true distance; not written when
-    ``exact``), and the list: ``nb_count [WR]`` entries ``nb_c, nb_x, nb_y, nb_d [WR, K]``
-    (candidate c, p̂ − p_c, ‖p̂ − p_c‖ for every obstacle and other robot within
+    ``exact``); and the neighbour list: ``nb_count [WR]`` entries ``nb_c, nb_x, nb_y, nb_d
+    [WR, K]`` (candidate c, p̂ − p_c, ‖p̂ − p_c‖ for every obstacle and other robot within
     ``search_radius``, by candidate index: the obstacles, then robot j as ``O + j``) and
     ``nb_visible [WR, K]`` (an obstacle detected and within sensor range). Returns the
     longest list needed: when it exceeds ``K``, the lists are cut short and the caller
@@ -281,8 +284,10 @@ def sense_grid(ex, ey, px, py, R, obs_x, obs_y, o_grid, o_start, o_items, detect
                             else:
                                 ux, uy = tqx - obs_x[o], tqy - obs_y[o]
                                 td = np.sqrt(ux * ux + uy * uy)
-                            known = detected[o, i] | (td <= sensor_range)
-                            detected[o, i] = known
+                            known = detected[o, i]
+                            if not known and td <= sensor_range:  # newly detected
+                                known = detected[o, i] = True
+                                known_count[i] += 1
                             best_true = min(best_true, td)
                             if known:
                                 best_known = min(best_known, d)
@@ -305,7 +310,7 @@ def sense_grid(ex, ey, px, py, R, obs_x, obs_y, o_grid, o_start, o_items, detect
                 if not best_true <= sensor_range:  # the nearest lies beyond the box's reach
                     best_true = ring_min(tqx, tqy, obs_x, obs_y, x0, y0, h, nx, ny, o_start,
                                          o_items, no_mask, 0, False, -1)
-                if not best_known <= search_radius:
+                if not best_known <= search_radius and known_count[i] > 0:
                     best_known = ring_min(qx, qy, obs_x, obs_y, x0, y0, h, nx, ny, o_start,
                                           o_items, detected, i, True, -1)
             else:

@@ -23,7 +23,8 @@ use the estimate ``p̂``; metrics and rewards use the truth.
 
 Hard resets (``episode.hard_reset_time`` > 0, an extension): a robot that collides is not
 terminated but stands still (``awaiting_reset``) until the engine calls :meth:`World.restore`,
-which puts it back where it stood before the contact.
+which puts it back where it last stood safe (outside d_safe of every obstacle and robot_d_safe
+of every other robot).
 
 Neighbour search (``[sensing] index``): ``dense`` measures every obstacle and every other robot
 from every robot; ``grid`` (:mod:`hmrcs_marl._neighbours`) only those near it, through a
@@ -113,14 +114,15 @@ def potential_field(distance: np.ndarray, gain: float, influence_radius: float,
     return _sum_last(u)
 
 
-class PairView:
+class PairView(np.lib.mixins.NDArrayOperatorsMixin):
     """A ``[W, R, N]`` array of robot-candidate pairs that the spatial index does not keep
     (the distance to every obstacle, or to every other robot), computed when it is read.
 
     Indexing the world and robot axes (``v[w]``, ``v[mask]`` with a ``[W, R]`` mask, ``v[wi,
-    ri]``, …) computes only the rows it selects; anything else (``np.asarray(v)``, numpy
-    functions, other keys) the whole array. Both give, bit for bit, what the dense sensing
-    holds. Valid until the world's next :meth:`World.sense`."""
+    ri]``, …) computes only the rows it selects; anything else — ``np.asarray(v)``, numpy
+    functions and operators (``v < 3``, ``~v``), ndarray methods and attributes (``v.min()``,
+    ``v.reshape(…)``, ``v.T``), other keys — the whole array. Both give, bit for bit, what the
+    dense sensing holds. Valid until the world's next :meth:`World.sense`."""
 
     def __init__(self, shape: tuple[int, int, int], dtype: Any,
                  rows: Callable[[np.ndarray], np.ndarray], full: Callable[[], np.ndarray]):
@@ -142,8 +144,18 @@ class PairView:
         a = self._full()
         return a if dtype is None else a.astype(dtype, copy=False)
 
+    def __array_ufunc__(self, ufunc: Any, method: str, *inputs: Any, **kwargs: Any) -> Any:
+        inputs = tuple(np.asarray(x) if isinstance(x, PairView) else x for x in inputs)
+        return getattr(ufunc, method)(*inputs, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:  # (ndarray's methods and attributes: the whole)
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(np.asarray(self), name)
+
     def __getitem__(self, key: Any) -> np.ndarray:
         key = key if isinstance(key, tuple) else (key,)
+        key = tuple(np.asarray(k) if isinstance(k, list) else k for k in key)
         used = split = 0
         for k in key:  # the part of the key on the [W, R] axes: key[:split]
             if k is None or k is Ellipsis:
@@ -261,9 +273,10 @@ class World:
         self.alive = np.ones((W, R), dtype=bool)
         self.collided = np.zeros((W, R), dtype=bool)
         # hard resets (episode.hard_reset_time > 0): the robots that collided and stand still
-        # until restore(); where each stood before its contact
+        # until restore(); where each last stood safe (the place restore() puts it back)
         self.awaiting_reset = np.zeros((W, R), dtype=bool)
-        self.pre_contact_position = np.zeros((W, R, 2))
+        self.last_safe_position = np.zeros((W, R, 2))
+        self._known_count = np.zeros((W, R), dtype=np.int64)  # detected obstacles (the grid)
         self.mode = np.zeros((W, R), dtype=np.int64)
         self.fused_velocity = np.zeros((W, R, 2))
         self.uwb_outlier = np.zeros((W, R), dtype=bool)
@@ -280,10 +293,12 @@ class World:
         self.position[worlds] = self.start
         self.velocity[worlds] = 0.0
         self.detected[worlds] = ~self.newly_detected
+        self._known_count[worlds] = np.count_nonzero(~self.newly_detected)
         self.hold_anchor[worlds] = self.start
         self.alive[worlds] = True
         self.collided[worlds] = False
         self.awaiting_reset[worlds] = False
+        self.last_safe_position[worlds] = self.start
         self.mode[worlds] = 0
         self.fused_velocity[worlds] = 0.0
         self._noise.reset(worlds, rngs)
@@ -389,6 +404,14 @@ class World:
         ex, ey = np.ascontiguousarray(est[:, 0]), np.ascontiguousarray(est[:, 1])
         px, py = (ex, ey) if exact else (np.ascontiguousarray(pos[:, 0]),
                                          np.ascontiguousarray(pos[:, 1]))
+        if not (np.isfinite(est).all() and np.isfinite(pos).all()):
+            w, r = np.argwhere(~(np.isfinite(self.est_position).all(-1)
+                                 & np.isfinite(self.position).all(-1)))[0]
+            raise ValueError(
+                f"World.sense: world {w}, robot {r}: position {self.position[w, r].tolist()} "
+                f"(estimated {self.est_position[w, r].tolist()}) is not finite; the spatial "
+                "index ([sensing] index = \"grid\") places every robot in a cell (a NaN "
+                "reference from a human model or a supervisor?)")
         d = distances.reshape(6, W * R)
         while True:
             K = self._capacity
@@ -397,9 +420,10 @@ class World:
             visible = np.empty((W * R, K), dtype=bool)
             longest = sense_grid(ex, ey, px, py, R, self._obs_x, self._obs_y, self._o_grid,
                                  self._o_start, self._o_items, self._detected.reshape(O, W * R),
-                                 sc.sensing.sensor_range, sc.potential.gain,
-                                 sc.potential.influence_radius, sc.safety.activation_radius,
-                                 sc.safety.robot_activation_radius, self._search_radius, exact,
+                                 self._known_count.reshape(-1), sc.sensing.sensor_range,
+                                 sc.potential.gain, sc.potential.influence_radius,
+                                 sc.safety.activation_radius, sc.safety.robot_activation_radius,
+                                 self._search_radius, exact,
                                  d[0], d[1], d[2], self.near_obstacle.reshape(-1),
                                  self._row_candidates.reshape(-1), d[3], true_robot.reshape(-1),
                                  d[5], *lists, visible)
@@ -600,7 +624,7 @@ class World:
                 disturbance, sc.dynamics.max_speed, self.speed_alpha, self.dt, self.velocity,
                 self.position, v_d, position)
         self.mode = mode
-        before, self.position = self.position, position
+        self.position = position
         self.step_count += 1
         if sc.uwb.enabled:
             z, self.uwb_outlier = measure_uwb(self.position, sc.uwb, uniform[..., 0],
@@ -614,19 +638,21 @@ class World:
                 sc.episode.terminate_on_collision and not self._hard_reset, self.collided,
                 self.alive)
         if self._hard_reset:  # a robot that collided stands still until an operator resets it
-            contact = self.collided & ~self.awaiting_reset & self.alive
-            if contact.any():
-                self.awaiting_reset |= contact
-                self.pre_contact_position[contact] = before[contact]
+            self.awaiting_reset |= self.collided & self.alive
+            safe = ((self.min_obstacle_distance >= sc.safety.d_safe)
+                    & (self.nearest_robot_distance >= sc.safety.robot_d_safe))
+            self.last_safe_position = np.where(safe[..., None], self.position,
+                                               self.last_safe_position)
 
     def restore(self, where: np.ndarray) -> None:
         """The hard reset of the robots ``where [W, R]`` marks (``episode.hard_reset_time``;
         the engine calls it once an operator has spent that time on them): back where each
-        stood before its contact, standing still, no longer collided nor waiting; the
+        last stood safe (outside d_safe of every obstacle and robot_d_safe of every other
+        robot; true distances), standing still, no longer collided nor waiting; the
         positioning filter restarts there (UWB); then :meth:`sense` again."""
         where = np.asarray(where, dtype=bool)
         self.position = self.position.copy()
-        self.position[where] = self.pre_contact_position[where]
+        self.position[where] = self.last_safe_position[where]
         self.velocity[where] = 0.0
         self.collided[where] = False
         self.awaiting_reset[where] = False
@@ -635,10 +661,10 @@ class World:
                 for w, r in zip(*np.nonzero(where)):
                     self.kf.filters[w][r] = self.filter_factory(int(w), int(r),
                                                                 self.position[w, r].copy())
-            else:  # the CV state [x, vx, y, vy] at the robot's place, standing
-                self.kf.x[where] = 0.0
-                self.kf.x[where, 0] = self.position[where, 0]
-                self.kf.x[where, 2] = self.position[where, 1]
+            else:  # the CV state [x, vx, y, vy] at the robot's place, standing, as at reset
+                fresh = BatchedKalmanFilter(self.dt, self.scenario.uwb, self.position,
+                                            self.scenario.uwb.noise_std)
+                self.kf.x[where], self.kf.P[where] = fresh.x[where], fresh.P[where]
         self._read_estimate()
         self.sense()
 

@@ -82,7 +82,11 @@ class Situation:
     help_requested: np.ndarray  #: [W, R] bool: the supervisor chose a help order (WT)
     under_control: np.ndarray  #: [W, R] bool: the operator drove this robot at the last step
     obstacle_positions: np.ndarray  #: [O, 2] obstacle centres (static)
-    obstacle_visible: np.ndarray  #: [W, R, O] bool: detected and within sensor range
+    #: [W, R, O] bool: detected and within sensor range. With the spatial index ([sensing]
+    #: index = "grid") this and obstacle_distance are :class:`hmrcs_marl.world.PairView`
+    #: objects: indexing the world and robot axes computes only the rows selected; numpy,
+    #: operators and ndarray methods see the whole array
+    obstacle_visible: np.ndarray
     obstacle_distance: np.ndarray  #: [W, R, O] estimated distances to obstacle centres (m)
     potential: np.ndarray  #: [W, R] eq 10 potential value
     alive: np.ndarray  #: [W, R] bool: robot still running

@@ -44,7 +44,8 @@ the interactive fleet-learning benchmark names them where they match:
 ``robot_idle_s``           Σ over robots of the time waiting in the queue (s)
 ``queue_length_mean``      mean number of robots waiting, over the steps
 ``queue_length_max``       the longest queue
-``constraint_violations``  robot-steps closer than d_safe to an obstacle centre
+``constraint_violations``  robot-steps closer than d_safe to an obstacle centre (a robot
+                           waiting for its hard reset: the first step only)
 ``hard_resets``            robots that collided and were reset by an operator
 =========================  =================================================================
 
@@ -59,7 +60,7 @@ vary the number of people and the policy like any scenario field (``"operators.c
 
 Hard resets (the benchmark's *t_R*): with ``[episode] hard_reset_time`` > 0, a robot that
 collides is not terminated (the paper's rule) but stands still, in distress, until an operator
-has spent that time on it; then it stands again where it was before the contact. The pool
+has spent that time on it; then it stands again where it last stood safe. The pool
 gives such robots to free operators before any other (whatever the policy), and the operator
 resets it (HUMAN, holding it in place) without asking their model; the steps count as human
 actions. A reset is one job: once it is done the operator is free, and the robot, if it still
@@ -88,7 +89,8 @@ from hmrcs_marl.streams import WorldStreams
 
 __all__ = ["OperatorPool", "AllocationPolicy", "FIFO", "RandomAllocation", "MostUrgent",
            "ALLOCATION_POLICIES", "POLICY_ENTRY_POINT_GROUP", "make_policy", "FLEET_METRICS",
-           "with_operators", "find_pool", "fleet_episode_metrics", "q_gap_uncertainty"]
+           "with_operators", "find_pool", "fleet_episode_metrics", "q_gap_uncertainty",
+           "OwnOperatorResets"]
 
 #: Entry-point group through which packages register allocation policies.
 POLICY_ENTRY_POINT_GROUP = "hmrcs_marl.allocation_policies"
@@ -102,7 +104,8 @@ FLEET_METRICS = {
     "robot_idle_s": "time robots waited in the queue, summed over robots (s)",
     "queue_length_mean": "mean number of robots waiting, over the steps",
     "queue_length_max": "the longest queue",
-    "constraint_violations": "robot-steps closer than d_safe to an obstacle centre",
+    "constraint_violations": "robot-steps closer than d_safe to an obstacle centre (a robot "
+                             "waiting for its hard reset: the first step only)",
     "hard_resets": "robots that collided and were reset by an operator "
                    "(episode.hard_reset_time)",
 }
@@ -281,6 +284,7 @@ class OperatorPool(HumanModel):
         self._reset_progress = np.zeros((W, R), dtype=np.int64)  # [W, R] its operator's steps
         self.hard_reset_steps = scenario.hard_reset_steps
         self._no_resets = np.zeros((W, R), dtype=bool)
+        self._waiting_before = np.zeros((W, R), dtype=bool)  # [W, R] awaiting_reset last step
 
     def reset_worlds(self, worlds, seeds) -> None:
         model_seeds, policy_seeds = spawn_each(list(seeds), 2)
@@ -295,6 +299,7 @@ class OperatorPool(HumanModel):
         self._steps[worlds] = 0.0
         self._resetting[worlds] = False
         self._reset_progress[worlds] = 0
+        self._waiting_before[worlds] = False
 
     # ------------------------------------------------------------------ step
     def step(self, s: Situation) -> OperatorCommand:
@@ -385,12 +390,46 @@ class OperatorPool(HumanModel):
         m["queue_length_mean"] += (q - m["queue_length_mean"]) / self._steps
         m["queue_length_max"] = np.maximum(m["queue_length_max"], q)
         breach = (_nearest_obstacle(s) < self.d_safe) & s.alive
+        if s.awaiting_reset is not None:  # (a robot waiting for its reset: its contact, once)
+            breach &= ~(s.awaiting_reset & self._waiting_before)
+            self._waiting_before = s.awaiting_reset.copy()
         m["constraint_violations"] += breach.sum(axis=1)
 
     def fleet_metrics(self, world: int = 0) -> dict[str, float]:
         """World ``world``'s fleet metrics since its last reset (the module docstring's
         table)."""
         return {name: float(arr[world]) for name, arr in self._metrics.items()}
+
+
+class OwnOperatorResets:
+    """Hard resets (``episode.hard_reset_time``) for an operator that is not a pool: each
+    robot's own operator resets it at once. A robot that waits for its reset is taken over
+    (HUMAN, held where it stands) without asking the model, which meanwhile sees it neither in
+    distress nor driven; once it is reset, the model sees it again as any other robot. The
+    engine puts it around such an operator (a pool serves resets itself)."""
+
+    def __init__(self, operator: Any):
+        self.operator = operator
+        self.name = getattr(operator, "name", type(operator).__name__)
+
+    def reset(self, scenario, num_worlds, num_robots, seeds) -> None:
+        self.operator.reset(scenario, num_worlds, num_robots, seeds)
+
+    def reset_worlds(self, worlds, seeds) -> None:
+        self.operator.reset_worlds(worlds, seeds)
+
+    def step(self, s: Situation) -> OperatorCommand:
+        waiting = s.awaiting_reset & s.alive if s.awaiting_reset is not None else None
+        if waiting is None or not waiting.any():
+            return self.operator.step(s)
+        cmd = self.operator.step(replace(s, in_distress=s.in_distress & ~waiting,
+                                         help_requested=s.help_requested & ~waiting,
+                                         under_control=s.under_control & ~waiting))
+        held = waiting[..., None]
+        return OperatorCommand(
+            status=np.where(waiting, HUMAN, cmd.status).astype(np.int8),
+            reference_position=np.where(held, s.position, cmd.reference_position),
+            reference_velocity=np.where(held, 0.0, cmd.reference_velocity), info=cmd.info)
 
 
 def with_operators(model: Any, scenario: Any) -> Any:

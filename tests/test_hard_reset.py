@@ -1,9 +1,9 @@
 """Hard resets (``[episode] hard_reset_time``, the fleet-learning benchmark's t_R).
 
 A robot that collides is not terminated: it stands still, in distress, until an operator has
-taken it over (HUMAN) for that time; then it stands again where it was before the contact,
-and its contact counts once. An operator pool gives such robots to free operators first and
-frees the operator when the reset is done.
+taken it over (HUMAN) for that time; then it stands again where it last stood safe, and its
+contact counts once. Without a pool each robot's own operator resets it at once; a pool gives
+such robots to free operators first and frees the operator when the reset is done.
 """
 
 from __future__ import annotations
@@ -20,18 +20,34 @@ from hmrcs_marl.human_models.pool import find_pool
 T_R = 2.0  # s: 40 steps at 20 Hz
 
 
-def _mt_episode(**overrides):
-    """paper_sim with every order MT (no avoidance: robot_2 drives into an obstacle), the
-    scripted human; per step: robot_2's info and true position."""
-    env = hmrcs_v0.parallel_env(scenario="paper_sim", human="scripted", **overrides)
+def _mt_episode(human="scripted", **overrides):
+    """paper_sim with every order MT (no avoidance: robot_2 drives into an obstacle); per
+    step: robot_2's info, true position, and whether it stood safe (outside d_safe of every
+    obstacle and robot_d_safe of every robot)."""
+    env = hmrcs_v0.parallel_env(scenario="paper_sim", human=human, **overrides)
     _, infos = env.reset(seed=0)
-    rows = [(infos["robot_2"], env.engine.world.position[0, 2].copy())]
+    w, safety = env.engine.world, env.scenario.safety
+
+    def row(info):
+        safe = (w.min_obstacle_distance[0, 2] >= safety.d_safe
+                and w.nearest_robot_distance[0, 2] >= safety.robot_d_safe)
+        return info, w.position[0, 2].copy(), bool(safe)
+
+    rows = [row(infos["robot_2"])]
     while env.agents:
         _, _, terms, _, infos = env.step({a: 0 for a in env.agents})
         if "robot_2" not in infos:
             break
-        rows.append((infos["robot_2"], env.engine.world.position[0, 2].copy()))
+        rows.append(row(infos["robot_2"]))
     return env, rows
+
+
+def _first_wait(rows):
+    """(the step robot_2 first collided, the step its reset was done)."""
+    waiting = np.array([info["awaiting_reset"] for info, _, _ in rows])
+    assert waiting.any() and not waiting[0]
+    first = int(np.argmax(waiting))
+    return first, first + int(np.argmax(~waiting[first:]))
 
 
 def test_hard_reset_time_is_validated_naming_the_field():
@@ -52,27 +68,27 @@ def test_without_hard_resets_the_robot_is_terminated():
     assert "awaiting_reset" not in rows[-1][0] and "hard_resets" not in rows[-1][0]
 
 
-def test_a_robot_that_collides_stands_still_until_an_operator_resets_it():
-    env, rows = _mt_episode(episode__hard_reset_time=T_R)
-    assert "robot_2" in env.agents or env.engine.world.alive[0, 2]  # never terminated
-    waiting = np.array([info["awaiting_reset"] for info, _ in rows])
-    assert waiting.any() and not waiting[0]
-    first = int(np.argmax(waiting))  # the step robot_2 collided
-    end = first + int(np.argmax(~waiting[first:]))  # the step its reset was done
-    info, at_contact = rows[first]
+@pytest.mark.parametrize("human", ["scripted", "ddm"])
+def test_a_robot_that_collides_stands_still_until_its_operator_resets_it(human):
+    env, rows = _mt_episode(human, episode__hard_reset_time=T_R)
+    assert env.engine.world.alive[0, 2]  # never terminated
+    waiting = np.array([info["awaiting_reset"] for info, _, _ in rows])
+    first, end = _first_wait(rows)  # the step robot_2 collided, the step its reset was done
+    info, at_contact, _ = rows[first]
     assert info["collided"] and info["min_obstacle_distance"] < 0.5  # inside robot + obstacle
     # it stands still while it waits, in distress (the operator is asked), not terminated
-    for info, p in rows[first:end]:
+    for info, p, _ in rows[first:end]:
         assert np.array_equal(p, at_contact) and info["awaiting_reset"] and info["collided"]
-    assert all(info["in_distress"] for info, _ in rows[first + 1:end])
-    # the operator took it over (HUMAN) and spent T_R on it: 40 steps, at the end of the last
-    # of which (row `end`) it was restored
-    human = [info["intervention"] == 2 for info, _ in rows[first:end + 1]]
-    assert sum(human) == 40 and human[-40:] == [True] * 40
-    info, restored = rows[end]
-    before = rows[first - 1][1]  # where it stood before the contact
-    assert np.array_equal(restored, before) and not info["collided"]
-    assert info["hard_resets"] == 1 and info["min_obstacle_distance"] >= 0.5
+    assert all(info["in_distress"] for info, _, _ in rows[first + 1:end])
+    # its own operator (no pool) took it over at once, whatever the model would have decided,
+    # and spent T_R on it: 40 HUMAN steps, at the end of the last of which (row `end`) it was
+    # put back where it last stood safe
+    assert end - first == 40
+    assert all(info["intervention"] == 2 for info, _, _ in rows[first + 1:end + 1])
+    info, restored, _ = rows[end]
+    last_safe = max(t for t in range(first) if rows[t][2])
+    assert np.array_equal(restored, rows[last_safe][1]) and not info["collided"]
+    assert info["hard_resets"] == 1 and info["min_obstacle_distance"] >= 1.8  # d_safe
     # each contact counts once, however long the robot waits
     contacts = int(np.sum(waiting[1:] & ~waiting[:-1]))
     assert env.episode_metrics()["robot_2"]["collisions"] == contacts >= 1
@@ -80,15 +96,81 @@ def test_a_robot_that_collides_stands_still_until_an_operator_resets_it():
 
 def test_restore_restarts_the_positioning_filter_where_the_robot_stands():
     env, rows = _mt_episode(episode__hard_reset_time=T_R, uwb__enabled=True)
-    waiting = np.array([info["awaiting_reset"] for info, _ in rows])
-    assert waiting.any()
-    first = int(np.argmax(waiting))
-    end = first + int(np.argmax(~waiting[first:]))
+    first, end = _first_wait(rows)
     assert end > first
-    info, restored = rows[end]
+    info, restored, _ = rows[end]
     # the estimate restarts at the restored place, then follows the next UWB fixes
-    assert np.array_equal(np.asarray(rows[first - 1][1]), restored)
     assert np.hypot(*np.subtract(info["estimated_position"], restored)) < 0.5
+    kf = env.engine.world.kf
+    assert kf.P.shape[-2:] == (4, 4)  # (the batched filter: its covariance restarts too)
+
+
+def _robot(start, v):
+    return {"start": list(start), "target": [start[0] + 100 * v[0], start[1] + 100 * v[1]],
+            "motion_offset": list(start), "motion_velocity": list(v)}
+
+
+def test_two_robots_that_collided_with_each_other_come_back_together():
+    sc = load_scenario("paper_sim").replace(
+        robots=[_robot((0.0, 0.0), (0.5, 0.0)), _robot((10.0, 0.0), (-0.5, 0.0))],
+        obstacles=[{"position": [5.0, 30.0]}], episode__hard_reset_time=0.5)
+    env = hmrcs_v0.parallel_env(scenario=sc, human="ddm", operators__count=1, max_cycles=400)
+    env.reset(seed=0)
+    w = env.engine.world
+    while not w.awaiting_reset.all():  # head on (MT orders): they touch
+        env.step({a: 0 for a in env.agents})
+    while w.awaiting_reset.any():  # one operator resets one of them; both come back
+        env.step({a: 2 for a in env.agents})  # (then WT: they hold)
+    assert env.engine.hard_resets[0].tolist() in ([1, 0], [0, 1])
+    assert w.nearest_robot_distance[0, 0] >= sc.safety.robot_d_safe
+    for _ in range(20):  # held apart: no new contact
+        env.step({a: 2 for a in env.agents})
+    assert env.engine.counters.collisions[0].tolist() == [1, 1]
+    assert not w.awaiting_reset.any()
+
+
+@pytest.mark.slow
+def test_the_knowledge_base_memorizes_no_reset_and_reloads_on_no_waiting_robot():
+    """FSA orders, robot_2 always MT (it keeps hitting o5): the person's take-overs at the
+    traps are memorized and reloaded; the resets (T_R · F = 20 steps of holding) are not, and
+    no memory is reloaded on a robot that waits for its reset (about 10 s)."""
+    from hmrcs_marl.agents.fsa import FSASupervisor
+    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.human_models.pool import OperatorPool
+
+    kb = KnowledgeBaseAgent(OperatorPool(1, "scripted"), store=None,
+                            config={"epochs": 20, "hidden_units": 16})  # (a quick LSTM)
+    env = hmrcs_v0.parallel_env(scenario="paper_sim", human=kb, episode__hard_reset_time=1.0)
+    sup = FSASupervisor(env.scenario)
+    obs, infos = env.reset(seed=0)
+    sup.reset()
+    w = env.engine.world
+    memory_on_a_waiting_robot = 0
+    while env.agents:
+        orders = sup.act(obs, infos)
+        orders["robot_2"] = 0
+        waiting = w.awaiting_reset.copy()
+        obs, _, _, _, infos = env.step(orders)
+        memory_on_a_waiting_robot += sum(waiting[0, int(a[-1])] and infos[a]["intervention"] == 3
+                                         for a in infos)
+    assert env.engine.hard_resets[0, 2] >= 2
+    events = kb.episode_events()
+    memorized = [e for e in events if e["event"] == "memorized"]
+    assert memorized and all(e["steps"] != 20 for e in memorized)
+    assert any(e["event"] == "reload" for e in events)
+    assert memory_on_a_waiting_robot == 0
+
+
+def test_a_nan_reference_is_refused_by_the_grid_naming_the_robot():
+    from hmrcs_marl.world import World
+
+    sc = load_scenario("paper_sim").replace(sensing__index="grid")
+    world = World(sc, 2)
+    world.reset()
+    world.est_position = world.est_position.copy()
+    world.est_position[1, 2] = np.nan
+    with pytest.raises(ValueError, match=r"world 1, robot 2: position .* is not finite"):
+        world.sense()
 
 
 @pytest.mark.parametrize("k", [1, 2])

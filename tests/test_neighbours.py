@@ -76,7 +76,9 @@ def test_sense_grid_equals_sense_geometry(exact, O, capacity):
                  np.empty((WR, K)), np.empty((WR, K)), np.empty((WR, K)))
         nb_vis = np.empty((WR, K), dtype=bool)
         det_grid = detected.copy()
-        longest = sense_grid(ex, ey, px, py, R, ox, oy, grid, start, items, det_grid, *radii,
+        known = detected.sum(axis=0)
+        longest = sense_grid(ex, ey, px, py, R, ox, oy, grid, start, items, det_grid, known,
+                             *radii,
                              3.0, exact, out[0], out[1], out[2], near_g, cand_g, out[3], out[4],
                              out[5], *lists, nb_vis)
         if longest <= K:
@@ -84,6 +86,7 @@ def test_sense_grid_equals_sense_geometry(exact, O, capacity):
         K = 2 * longest
     assert capacity == 64 or O == 0 or K > capacity  # (the overflow path ran)
     assert np.array_equal(det_grid, det_dense)
+    assert np.array_equal(known, det_dense.sum(axis=0))  # (kept up to date)
     for a, b in ((out[0], dense[0]), (out[1], dense[1]), (out[2], dense[2]), (out[3], dense[3]),
                  (out[5], dense[4]), (near_g, near), (cand_g, cand)):
         assert a.tobytes() == b.tobytes()
@@ -113,3 +116,44 @@ def test_sense_grid_equals_sense_geometry(exact, O, capacity):
     assert np.array_equal(n_dense, n_list) and n_dense.any()
     for i in range(WR):
         assert rows_dense[:, i, :n_dense[i]].tobytes() == rows_list[:, i, :n_list[i]].tobytes()
+
+
+def test_a_pair_view_acts_as_the_dense_array():
+    """Operators, numpy functions, ndarray methods and keys give the dense arrays' values."""
+    from hmrcs_marl.config import load_scenario
+    from hmrcs_marl.human_models.scripted import DetourControl
+    from hmrcs_marl.world import PairView, World
+
+    sc = load_scenario("fleet_100")
+    grid, dense = World(sc, 2), World(sc.replace(sensing__index="dense"), 2)
+    assert (grid.index, dense.index) == ("grid", "dense")
+    for w in (grid, dense):
+        w.reset()
+    vis, dist = grid.obstacle_visible, grid.obstacle_distance
+    assert isinstance(vis, PairView) and isinstance(dist, PairView)
+    d_vis, d_dist = dense.obstacle_visible, dense.obstacle_distance
+    mask = np.zeros((2, 100), dtype=bool)
+    mask[1, ::7] = True
+    for got, want in (
+            (dist < 3.0, d_dist < 3.0), (dist * 2, d_dist * 2), (~vis, ~d_vis),
+            (vis & True, d_vis & True),
+            (np.where(vis, dist, np.inf), np.where(d_vis, d_dist, np.inf)),
+            (dist.min(-1), d_dist.min(-1)), (dist.reshape(-1, 300), d_dist.reshape(-1, 300)),
+            (dist.T, d_dist.T), (vis.sum(), d_vis.sum()), (dist.astype(np.float32),
+                                                          d_dist.astype(np.float32)),
+            (dist[(mask.tolist(), 3)], d_dist[(mask.tolist(), 3)]), (dist[1, -1], d_dist[1, -1]),
+            (grid.robot_distance[mask], dense.robot_distance[mask])):
+        got, want = np.asarray(got), np.asarray(want)
+        assert got.shape == want.shape and got.tobytes() == want.tobytes()
+    assert dist.size == d_dist.size and vis.dtype == bool and dist.ndim == 3
+    # a user's human model that reads the whole arrays (the scripted detour over every robot)
+    detour = DetourControl()
+    detour.reset(sc, 2, 100, None)
+
+    class S:  # the situation's fields the detour reads
+        position, desired_position = grid.est_position, grid.desired_position
+        obstacle_visible, obstacle_positions = vis, grid.obstacles
+
+    v = detour.velocity(S)
+    S.obstacle_visible = d_vis
+    assert v.tobytes() == detour.velocity(S).tobytes()

@@ -237,12 +237,14 @@ def test_dragging_the_joystick_drives_the_robot_within_the_rate_limit(browser, t
         page.mouse.move(cx + 40, cy)
         page.mouse.down()  # (the pad captures the pointer)
         # the drag: small circles right of the centre, pointermoves at a 144 Hz screen's
-        # rate, fired in the page (Playwright's mouse.move takes ~25 ms a step here)
+        # rate and more (4 a timer tick, so a loaded machine whose timer runs at half rate
+        # still fires them well past the limit), fired in the page (Playwright's mouse.move
+        # takes ~25 ms a step here)
         moves = page.evaluate("""([x, y]) => new Promise((done) => {
           const pad = document.getElementById("joystick"), t0 = performance.now();
           let k = 0;
           const id = setInterval(() => {
-            for (let j = 0; j < 2; j++, k++) {
+            for (let j = 0; j < 4; j++, k++) {
               pad.dispatchEvent(new PointerEvent("pointermove", { bubbles: true, pointerId: 1,
                 clientX: x + 8 * Math.cos(0.7 * k), clientY: y + 8 * Math.sin(0.7 * k) }));
             }

@@ -54,7 +54,7 @@ WORLD_ARRAYS = (
     "mode", "potential", "min_obstacle_distance", "nearest_detected_distance",
     "nearest_robot_distance", "near_obstacle", "decision_information", "true_tracking_error",
     "desired_position", "desired_velocity", "tracking_error", "fused_velocity", "hold_anchor",
-    "awaiting_reset", "pre_contact_position", "nearest_visible_distance",
+    "awaiting_reset", "last_safe_position", "nearest_visible_distance",
 )
 
 #: The dense ``[W, R, O]`` and ``[W, R, R]`` arrays; the grid may give lazy objects for them.
