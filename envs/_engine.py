@@ -16,6 +16,13 @@ step), per robot and step:
 
 An operator without ``reset_worlds`` runs as one copy per world
 (:class:`~hmrcs_marl.human_models.base.PerWorldCopies`).
+
+Hard resets (``episode.hard_reset_time`` > 0): a robot that collided stands still and is in
+distress until an operator has answered HUMAN for it on ``scenario.hard_reset_steps`` steps;
+then :meth:`~hmrcs_marl.world.World.restore` puts it back where it last stood safe (with any
+waiting robot it touches). An operator that is not a pool is wrapped in
+:class:`~hmrcs_marl.human_models.pool.OwnOperatorResets`: each robot's own operator resets it
+at once.
 """
 
 from __future__ import annotations
