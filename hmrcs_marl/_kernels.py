@@ -203,6 +203,17 @@ def sense_geometry(ex, ey, px, py, obs_x, obs_y, detected, sensor_range, gain,
 
 
 @_jit
+def _active_row(c, d, O, detected, i, activation_radius,
+                robot_activation_radius):  # pragma: no cover - compiled
+    """Candidate ``c`` at distance ``d`` of robot ``i`` gives an obstacle row (eq 19-20): a
+    detected obstacle (``c < O``) within ``activation_radius``, or another robot within
+    ``robot_activation_radius``."""
+    if c < O:
+        return d < activation_radius and detected[c, i]
+    return d < robot_activation_radius
+
+
+@_jit
 def _insert_nearest(n, k, c, d, x, y, pick, pick_d, pick_x, pick_y):  # pragma: no cover
     """Candidate ``c`` (distance ``d``, p̂ − p_c = ``x, y``) into the ``n`` nearest so far of
     at most ``k`` (``pick*``, nearest first; stable: a tie keeps the earlier one); returns the
@@ -262,12 +273,9 @@ def obstacle_rows(cx, cy, cd, detected, candidates, needs, activation_radius,
         n = 0
         for c in range(C):
             d = cd[c, i]
-            if c < O:
-                if not (d < activation_radius and detected[c, i]):
-                    continue
-            elif not d < robot_activation_radius:
-                continue
-            n = _insert_nearest(n, k, c, d, cx[c, i], cy[c, i], pick, pick_d, pick_x, pick_y)
+            if _active_row(c, d, O, detected, i, activation_radius, robot_activation_radius):
+                n = _insert_nearest(n, k, c, d, cx[c, i], cy[c, i], pick, pick_d, pick_x,
+                                    pick_y)
         count[i] = n
         _write_rows(i, n, pick, pick_d, pick_x, pick_y, candidate_d_safe, obstacle_gain, row_x,
                     row_y, vel_x, vel_y)
@@ -295,13 +303,9 @@ def obstacle_rows_list(nb_count, nb_c, nb_x, nb_y, nb_d, O, detected, candidates
         n = 0
         for a in range(nb_count[i]):
             c, d = nb_c[i, a], nb_d[i, a]
-            if c < O:
-                if not (d < activation_radius and detected[c, i]):
-                    continue
-            elif not d < robot_activation_radius:
-                continue
-            n = _insert_nearest(n, k, c, d, nb_x[i, a], nb_y[i, a], pick, pick_d, pick_x,
-                                pick_y)
+            if _active_row(c, d, O, detected, i, activation_radius, robot_activation_radius):
+                n = _insert_nearest(n, k, c, d, nb_x[i, a], nb_y[i, a], pick, pick_d, pick_x,
+                                    pick_y)
         count[i] = n
         _write_rows(i, n, pick, pick_d, pick_x, pick_y, candidate_d_safe, obstacle_gain, row_x,
                     row_y, vel_x, vel_y)
