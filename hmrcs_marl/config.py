@@ -399,10 +399,10 @@ class Scenario:
 
     @property
     def hard_reset_steps(self) -> int:
-        """An operator's steps on a hard reset: ``ceil(episode.hard_reset_time · F)`` (0: no
-        hard resets; a robot that collides is terminated)."""
+        """An operator's steps on a hard reset: ``ceil(episode.hard_reset_time · F)``, at least
+        1 (0: no hard resets; a robot that collides is terminated)."""
         t_r = self.episode.hard_reset_time * self.scenario.sampling_frequency
-        return int(np.ceil(t_r - 1e-9)) if t_r > 0 else 0
+        return max(1, int(np.ceil(t_r - 1e-9))) if self.episode.hard_reset_time > 0 else 0
 
     @property
     def order_names(self) -> tuple[str, ...]:

@@ -221,7 +221,7 @@ class World:
                               sc.potential.influence_radius, sc.safety.activation_radius,
                               sc.safety.robot_activation_radius)
         self._no_disturbance = np.empty((0, 0, 2))
-        self._hard_reset = sc.episode.hard_reset_time > 0  # (restore(): the engine's call)
+        self._hard_reset = sc.hard_reset_steps > 0  # (restore(): the engine's call)
         # the neighbour search (module hmrcs_marl._neighbours): "auto" takes the grid for the
         # nearest observation layout from SPATIAL_INDEX_THRESHOLD candidates (obstacles +
         # robots) on (the paper layout reads every pair: see hmrcs_marl.config)

@@ -241,6 +241,8 @@ def test_the_paper_scenarios_are_unchanged_bit_for_bit():
     (lambda: generate("lanes", 3, 8, 0, endpoint_clearance=0.1),
      r"^endpoint_clearance: expected at least robot_radius \+ obstacle_radius = 0\.5"),
     (lambda: generate("lanes", 3, 8, 0, name="my scene"), r"^name: expected letters"),
+    (lambda: generate("lanes", 3, 8, 0, observation_layout="k_nearest"),
+     r"^observation_layout: expected one of paper, nearest, got 'k_nearest'"),
     (lambda: generate("lanes", 10, 8, 0, trap_rate=0.5),
      r"^obstacles: 5 traps .* need 10 obstacles, got 8"),
     (lambda: generate("lanes", 3, 8, 0, lane_length=150.0),

@@ -60,6 +60,7 @@ def test_hard_reset_time_is_validated_naming_the_field():
     assert sc.hard_reset_steps == 0
     assert sc.replace(episode__hard_reset_time=T_R).hard_reset_steps == 40
     assert sc.replace(episode__hard_reset_time=0.01).hard_reset_steps == 1  # (a whole step)
+    assert sc.replace(episode__hard_reset_time=1e-12).hard_reset_steps == 1  # (never 0)
 
 
 def test_without_hard_resets_the_robot_is_terminated():
