@@ -1,28 +1,15 @@
 """``hmrcs bench fleet``: the quick run measures every size, its ratios and its goal check come
 from the measured numbers, and the command line prints the table and the JSON."""
 
-import contextlib
-import io
 import json
 import math
 import statistics
 
 import pytest
+from cli_runner import run
 
-from hmrcs_marl.cli import main
 from hmrcs_marl.eval import bench_fleet
 from hmrcs_marl.eval.bench_fleet import FULL, GOAL_RATIO, GOAL_SIZES, QUICK, Point
-
-
-def run(*argv):
-    """``hmrcs ARGV`` in this process: (exit code, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main([str(a) for a in argv])
-        except SystemExit as stop:
-            code = stop.code
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")

@@ -5,26 +5,13 @@ that the ``kb`` verbs then inspect, export and clear.
 """
 
 import ast
-import contextlib
-import io
 import json
 import sqlite3
 
 import pytest
+from cli_runner import run
 
-from hmrcs_marl.cli import main
 from hmrcs_marl.config import available_scenarios
-
-
-def run(*argv):
-    """``hmrcs ARGV`` in this process: (exit code, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main([str(a) for a in argv])
-        except SystemExit as stop:  # argparse's own usage errors
-            code = stop.code
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")

@@ -6,10 +6,8 @@ for segment intersections), not against the generator's own helpers.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
-import io
 import itertools
 import re
 import shlex
@@ -17,8 +15,8 @@ from importlib import resources
 
 import numpy as np
 import pytest
+from cli_runner import run
 
-from hmrcs_marl.cli import main
 from hmrcs_marl.config import available_scenarios, load_scenario
 from hmrcs_marl.scenarios import GeneratorError, find_traps, generate, generate_scenario
 from hmrcs_marl.scenarios.generate import TRAP_SPAN
@@ -36,17 +34,6 @@ CASES = [
     ("clutter", 40, 200, {"trap_rate": 0.3, "path_length": 15.0}),
 ]
 IDS = [f"{k}-{r}r-{m}o" for k, r, m, _ in CASES]
-
-
-def run(*argv):
-    """``hmrcs ARGV`` in this process: (exit code, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main([str(a) for a in argv])
-        except SystemExit as stop:  # argparse's own usage errors
-            code = stop.code
-    return code, out.getvalue(), err.getvalue()
 
 
 def _paths(sc):

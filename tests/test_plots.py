@@ -7,15 +7,13 @@ take-over) traced by the runner and read back with ``load_trace``, not arrays ma
 test.
 """
 
-import contextlib
-import io
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_runner import run
 
-from hmrcs_marl.cli import main
 from hmrcs_marl.eval import plots
 from hmrcs_marl.eval.figures import lstm_loss_figure, read_td_loss, td_loss_figure
 from hmrcs_marl.eval.runner import run_episode
@@ -53,16 +51,6 @@ def lines(fig, prefix):
             if gid.startswith(prefix + ":"):
                 out.setdefault(gid.split(":", 1)[1], []).append(line)
     return out
-
-
-def run(*argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main([str(a) for a in argv])
-        except SystemExit as stop:
-            code = stop.code
-    return code, out.getvalue(), err.getvalue()
 
 
 def test_the_short_episode_holds_a_take_over(fsa):
