@@ -122,7 +122,9 @@ class PairView(np.lib.mixins.NDArrayOperatorsMixin):
     ri]``, …) computes only the rows it selects; anything else — ``np.asarray(v)``, numpy
     functions and operators (``v < 3``, ``~v``), ndarray methods and attributes (``v.min()``,
     ``v.reshape(…)``, ``v.T``), other keys — the whole array. Both give, bit for bit, what the
-    dense sensing holds. Valid until the world's next :meth:`World.sense`."""
+    dense sensing holds. It reads the world's last :meth:`World.sense` each time it is read
+    (where the dense index gives new arrays after each step): to keep a step's values, keep
+    ``np.asarray(v)``, not the view."""
 
     def __init__(self, shape: tuple[int, int, int], dtype: Any,
                  rows: Callable[[np.ndarray], np.ndarray], full: Callable[[], np.ndarray]):
@@ -240,6 +242,7 @@ class World:
                 self._obs_x, self._obs_y, self._search_radius)
             self._o_grid = np.array([x0, y0, h, nx, ny], dtype=float)
             self._capacity = max(1, min(O + R, 16))  # entries per robot's list (grows)
+            self._make_pair_views()
         self._alloc()
 
     # ------------------------------------------------------------------ setup
@@ -441,7 +444,14 @@ class World:
                          self.true_tracking_error.reshape(-1))
         self.desired_position, self.desired_velocity, self.tracking_error = motion
         self.nearest_robot_distance = true_robot  # [W, R] (true)
-        self._dense_cache = None
+        self._dense_cache = None  # (the PairViews compute from this sensing when read)
+
+    # the dense arrays with the grid: rows on demand, or the whole of them
+
+    def _make_pair_views(self) -> None:
+        """The grid's :class:`PairView` objects, made once: each reads the world's state (its
+        last :meth:`sense`) when it is read."""
+        W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
         shape_o, shape_r = (W, R, O), (W, R, R)
         self.obstacle_distance = PairView(shape_o, float, self._obstacle_rows,
                                           lambda: self._dense_views()[0])
@@ -456,8 +466,6 @@ class World:
             "true_robot_distance": PairView(shape_r, float,
                                             lambda f: self._robot_rows(f, true=True),
                                             lambda: self._dense_views()[4])}
-
-    # the dense arrays with the grid: rows on demand, or the whole of them
 
     def _obstacle_rows(self, flat: np.ndarray, true: bool = False) -> np.ndarray:
         """``[n, O]`` distance of the flat rows ``flat`` (w·R + r) to each obstacle (the dense
