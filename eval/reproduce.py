@@ -77,11 +77,11 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
 
 # ---------------------------------------------------------------------------- the tables
 def _paper_cell(column: str, key: str) -> str:
+    """The paper's value of a row, or a dash where its Table 2 has no such row (failed
+    reloads, collisions, the unanswered wait, the tracking error: this package's metrics)."""
     from hmrcs_marl.eval.metrics import PAPER_TABLE2
 
-    paper = PAPER_TABLE2[column.split()[1]]
-    default = 0 if key in ("collisions", "failed_reloads") else None
-    return _fmt(paper.get(key, default))
+    return _fmt(PAPER_TABLE2[column.split()[1]].get(key))
 
 
 #: The count metrics: a mean that is a whole number is shown as one (224, not 224.00).
@@ -164,8 +164,9 @@ def differences(results: dict[str, dict[str, Any]]) -> list[str]:
         "(17.26 s over 2 interventions). Our DDM integrates the decision information until its "
         "evidence reaches ξ (Figs. 5/6), which takes longer; a reload (KT) starts the step the "
         "robot asks for help, so it adds no waiting.",
-        "Not in the paper: the failed reloads, the unanswered part of the waiting time and the "
-        "mean tracking error are this package's metrics (a dash in the paper's columns).",
+        "Not in the paper: the failed reloads, the unanswered part of the waiting time, the "
+        "collisions and the mean tracking error are this package's metrics (a dash in the "
+        "paper's columns: its Table 2 has no such rows).",
     ]
     return out
 

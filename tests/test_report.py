@@ -122,3 +122,23 @@ def test_table_2_and_the_spread_come_from_the_results():
     spread = dict(spread_table(results))
     assert spread["number of task switches"][0] == "22.00 ± 2.00 [20–24]"
     assert spread["decision waiting time (s)"][0] == "1.00 (every seed)"
+
+
+def test_table_2_shows_a_dash_in_the_paper_columns_for_rows_the_paper_does_not_have():
+    """The paper's Table 2 has five rows (switch frequency and count, HT, KT, waiting): its
+    columns show those, and a dash — not a 0 — for failed reloads, collisions, the unanswered
+    wait and the tracking error, this package's metrics."""
+    from hmrcs_marl.eval.metrics import PAPER_TABLE2
+
+    ours = [c for c in TABLE2_COLUMNS if not c.startswith("paper")]
+    rows = dict(table2({c: _result([{}]) for c in ours}))
+    for label, key in TABLE2_ROWS:
+        for column in ("paper FSA", "paper RLTS"):
+            cell = rows[label][TABLE2_COLUMNS.index(column)]
+            paper = PAPER_TABLE2[column.split()[1]]
+            assert cell == ("-" if key not in paper else str(paper[key])), (label, column)
+    for label in ("failed reloads", "collisions", "mean tracking error (m)"):
+        assert [rows[label][TABLE2_COLUMNS.index(c)] for c in ("paper FSA", "paper RLTS")] == [
+            "-", "-"], label
+    # ours keep their zeros
+    assert rows["collisions"][TABLE2_COLUMNS.index("RLTS+ddm")] == "0"
