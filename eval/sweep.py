@@ -39,6 +39,7 @@ and commits each result as it arrives.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import dataclasses
 import hashlib
 import itertools
@@ -46,8 +47,10 @@ import json
 import math
 import multiprocessing
 import os
+import signal
 import socket
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -65,13 +68,29 @@ else:  # pragma: no cover
 
 __all__ = ["SweepError", "SweepSpec", "Task", "load_sweep", "spec_from_dict", "expand_cells",
            "plan_tasks", "run_task", "run_sweep", "SweepRun", "BACKENDS", "KB_SUFFIX",
-           "grid_keys", "cell_id", "scenario_hash"]
+           "grid_keys", "cell_id", "scenario_hash", "MAX_CELLS", "LOCK_FILE"]
 
 #: Where a sweep's tasks run: in this process, a local process pool, Ray core tasks.
 BACKENDS = ("serial", "local", "ray")
 
 #: The suffix of a human model wrapped by the knowledge base (``"ddm+kb"``).
 KB_SUFFIX = "+kb"
+
+#: The most cells a sweep may have (scenario x supervisor x human x each grid key x each zip
+#: group): each is validated before anything runs (about 16 ms a cell), so a larger grid is
+#: refused at once, naming the count; split it into several sweep files (docs/sweeps.md).
+MAX_CELLS = 10_000
+
+#: The lock file of a results folder: one driver at a time (an exclusive ``flock``, released
+#: by the kernel when the driver ends, however it ends), holding the driver's pid.
+LOCK_FILE = ".lock"
+
+#: How often (s) a pool worker checks that its driver and its forkserver are alive.
+WATCH_INTERVAL_S = 0.5
+
+#: Set in a driver's environment while it starts its process pool: the pool's forkserver (a
+#: child of the driver that imports this module) then dies with the driver.
+_DRIVER_ENV = "HMRCS_SWEEP_DRIVER"
 
 
 class SweepError(ValueError):
@@ -198,9 +217,47 @@ def _values(key: str, value: Any, where: str) -> tuple[Any, ...]:
     if any(isinstance(v, (dict, list)) for v in value):
         raise SweepError(f"{where}.{key}: expected plain values (numbers, strings, "
                          f"true/false), got {value!r}")
-    if len({json.dumps(v) for v in value}) != len(value):
-        raise SweepError(f"{where}.{key}: lists a value twice: {value!r}")
+    seen: dict[tuple[str, Any], Any] = {}
+    for v in value:
+        same = seen.setdefault(_same(v), v)
+        if same is not v:
+            raise SweepError(f"{where}.{key}: lists a value twice: {same!r} and {v!r} are the "
+                             f"same value (two identical cells): {value!r}")
+    choices = _choices().get(key)
+    if choices is not None:
+        bad = [v for v in value if v not in choices]
+        if bad:
+            raise SweepError(f"{where}.{key}: unknown value(s) {', '.join(map(repr, bad))} "
+                             f"(expected one of {', '.join(choices)})")
     return tuple(value)
+
+
+def _same(value: Any) -> tuple[str, Any]:
+    """What makes two grid values the same: ``2`` and ``2.0`` are one number."""
+    if isinstance(value, bool):
+        return ("bool", value)
+    if isinstance(value, (int, float)):
+        return ("number", float(value))
+    return (type(value).__name__, value)
+
+
+def _choices() -> dict[str, tuple[str, ...]]:
+    """The scenario fields with a fixed set of values, and those values."""
+    from hmrcs_marl.config import OBSERVATION_LAYOUTS, SPATIAL_INDEXES
+    from hmrcs_marl.human_models import registered_humans
+
+    return {"human.model": tuple(registered_humans()), "sensing.index": SPATIAL_INDEXES,
+            "observation.layout": OBSERVATION_LAYOUTS}
+
+
+def count_cells(spec: SweepSpec) -> int:
+    """The number of cells :func:`expand_cells` gives, without building them."""
+    n = len(spec.scenario) * len(spec.supervisor) * len(spec.human)
+    for _, values in spec.grid:
+        n *= len(values)
+    for group in spec.zip:
+        n *= len(group[0][1])
+    return n
 
 
 def spec_from_dict(raw: dict[str, Any], source: str = "<dict>") -> SweepSpec:
@@ -278,6 +335,11 @@ def spec_from_dict(raw: dict[str, Any], source: str = "<dict>") -> SweepSpec:
     if spec.kb_chains > len(spec.seeds):
         raise SweepError(f"{source}: sweep.kb_chains: {spec.kb_chains} chains for "
                          f"{len(spec.seeds)} seeds (at most one chain per seed)")
+    n = count_cells(spec)
+    if n > MAX_CELLS:
+        raise SweepError(f"{source}: {n} cells (scenario x supervisor x human x each grid key "
+                         f"x each zip group) exceed the limit of {MAX_CELLS} (MAX_CELLS, "
+                         "docs/sweeps.md): split the sweep into several files")
     _check_models(spec)
     cells = expand_cells(spec)  # builds every cell's scenario: refuses a bad value here
     if not cells:  # pragma: no cover - every dimension is non-empty
@@ -314,6 +376,8 @@ def _check_models(spec: SweepSpec) -> None:
                              f"{', '.join(SUPERVISORS)})")
         if _needs_torch(sup):
             require_rl(f"{src}: supervisor {sup!r}", ("torch",))
+        if prefix is not None:
+            _check_checkpoint(spec, sup, f"{prefix}{file}")
     known = list(registered_humans())
     for human in spec.human:
         base = human.removesuffix(KB_SUFFIX)
@@ -326,9 +390,29 @@ def _check_models(spec: SweepSpec) -> None:
             require_rl(f"{src}: human {human!r} (the knowledge base)", ("torch",))
 
 
+def _check_checkpoint(spec: SweepSpec, supervisor: str, resolved: str) -> None:
+    """A ``PREFIX:FILE`` supervisor loads (the runner's loader checks every field and tensor)
+    and fits each of the sweep's scenarios."""
+    from hmrcs_marl.eval.runner import make_supervisor
+
+    src = spec.source
+    for name in spec.scenario:
+        try:
+            make_supervisor(resolved, load_scenario(_relative(name, src)))
+        except ValueError as err:  # CheckpointError included
+            raise SweepError(f"{src}: sweep.supervisor {supervisor!r} (scenario {name!r}): "
+                             f"{err}") from None
+
+
 def _needs_torch(supervisor: str) -> bool:
     """Every supervisor but the FSA is a torch network."""
     return supervisor != "fsa"
+
+
+def _resolve_supervisor(supervisor: str, source: str) -> str:
+    """``PREFIX:FILE`` with FILE relative to the sweep file's folder; a name as it is."""
+    prefix, colon, file = supervisor.partition(":")
+    return f"{prefix}:{_relative(file, source)}" if colon else supervisor
 
 
 def _relative(name: str, source: str) -> str:
@@ -435,12 +519,13 @@ def _chains(seeds: tuple[int, ...], k: int) -> list[tuple[int, ...]]:
     return out
 
 
-def plan_tasks(spec: SweepSpec) -> list[Task]:
-    """The sweep's tasks, in cell order (see the module)."""
+def plan_tasks(spec: SweepSpec, cells: list[dict[str, Any]] | None = None) -> list[Task]:
+    """The sweep's tasks, in cell order (see the module); ``cells``: its
+    :func:`expand_cells`, where already made."""
     tasks = []
     # workers resolve the spec's relative paths against its folder, wherever their cwd is
     source = spec.source if spec.source.startswith("<") else str(Path(spec.source).resolve())
-    for params in expand_cells(spec):
+    for params in expand_cells(spec) if cells is None else cells:
         h = scenario_hash(resolve_scenario(params, spec.source))
         if params["human"].endswith(KB_SUFFIX):
             tasks += [Task(params, chain, spec.kb_passes, h, source=source)
@@ -487,7 +572,7 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
                 f"this worker ({worker}) runs hmrcs-marl {__version__} with scenario hash "
                 f"{scenario_hash(sc)}; the driver planned {t.version} / {t.scenario_hash}: "
                 "install the same version and scenario files on every worker")
-        supervisor = _relative(t.params["supervisor"], t.source)
+        supervisor = _resolve_supervisor(t.params["supervisor"], t.source)
         human = t.params["human"]
         episodes = []
         if human.endswith(KB_SUFFIX):
@@ -524,17 +609,86 @@ def _serial(tasks: list[Task], workers: int, address: str | None
         yield t, run_task(t.to_dict())
 
 
+def _die_with_parent() -> None:
+    """Linux: this process is sent SIGKILL when its parent ends (``prctl(PR_SET_PDEATHSIG)``);
+    elsewhere nothing (the worker's watcher thread still ends it)."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):  # pragma: no cover - no prctl in this libc
+        pass
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        if Path("/proc/self/stat").exists():
+            return False
+    except OSError:
+        pass
+    else:
+        return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    try:  # no /proc
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
+
+
+def _watch(driver: int, parent: int) -> None:
+    """A worker's watcher thread: end the worker once its driver or its parent (the
+    forkserver) is gone, whatever killed them."""
+    while os.getppid() == parent and _alive(driver):
+        time.sleep(WATCH_INTERVAL_S)
+    os._exit(1)
+
+
+def _worker_init(driver: int) -> None:
+    """A pool worker's initializer: it dies with its forkserver (PDEATHSIG) and, through a
+    watcher thread, with the driver, however they die (a SIGKILL included)."""
+    parent = os.getppid()
+    _die_with_parent()
+    if os.getppid() != parent or not _alive(driver):  # gone before PDEATHSIG was set
+        os._exit(1)
+    threading.Thread(target=_watch, args=(driver, parent), daemon=True,
+                     name="hmrcs-sweep-watch").start()
+
+
+@contextlib.contextmanager
+def _forkserver_dies_with(driver: int) -> Iterator[None]:
+    """While the pool starts: a forkserver this process starts dies with it (it imports this
+    module, which then sets its PDEATHSIG, see the end of the module)."""
+    before = os.environ.get(_DRIVER_ENV)
+    os.environ[_DRIVER_ENV] = str(driver)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(_DRIVER_ENV, None)
+        else:
+            os.environ[_DRIVER_ENV] = before
+
+
 def _local(tasks: list[Task], workers: int, address: str | None
            ) -> Iterator[tuple[Task, dict[str, Any]]]:
     """A process pool of ``workers`` processes (forkserver: the package is imported once
     and every worker forks from it). At most ``workers`` tasks are in flight, so a worker
     killed by a signal loses those: they are reported as failures and a new pool runs the
-    rest."""
+    rest. The workers and the forkserver end when the driver ends, however it ends."""
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(["hmrcs_marl.eval.sweep", "hmrcs_marl.eval.runner"])
     queue = list(reversed(tasks))
     while queue:
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        with _forkserver_dies_with(os.getpid()), cf.ProcessPoolExecutor(
+                max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                initargs=(os.getpid(),)) as pool:
             running: dict[cf.Future, Task] = {}
             broken = False
             while (queue or running) and not broken:
@@ -603,6 +757,40 @@ assert tuple(_BACKEND_RUNNERS) == BACKENDS
 # --------------------------------------------------------------------------- a whole sweep
 
 
+@contextlib.contextmanager
+def _driver_lock(out: Path) -> Iterator[None]:
+    """One driver per results folder: an exclusive ``flock`` on ``OUT/.lock``, which holds the
+    driver's pid; the kernel releases it when the driver ends, however it ends. A second
+    driver is refused at once, naming the first one's pid. A read-only folder without the
+    file is not locked (nothing can write there)."""
+    import fcntl
+
+    lock = out / LOCK_FILE
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:
+        try:
+            fd = os.open(lock, os.O_RDONLY)
+        except OSError:
+            yield
+            return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            pid = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "?"
+            raise SweepError(f"{out}: another hmrcs sweep run (pid {pid}) is running on this "
+                             f"results folder ({lock} is locked): wait for it to end, stop it "
+                             f"(kill {pid}), or use another --out") from None
+        mine = f"{os.getpid()}\n".encode()
+        with contextlib.suppress(OSError):  # a read-only lock file: locked, pid not shown
+            os.pwrite(fd, mine, 0)
+            os.ftruncate(fd, len(mine))
+        yield
+    finally:
+        os.close(fd)
+
+
 @dataclass
 class SweepRun:
     """What :func:`run_sweep` did: tasks planned, already stored, run, failed."""
@@ -645,24 +833,40 @@ def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "local",
         from hmrcs_marl.extras import require_extra
 
         require_extra("hmrcs sweep run --backend ray", "ray", ("ray",))
-    tasks = plan_tasks(spec)
     cells = expand_cells(spec)
+    tasks = plan_tasks(spec, cells)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"--out {out}: is a file, expected the results folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise SweepError(f"--out {out}: cannot create the results folder: "
+                         f"{err.strerror or err}") from None
     t0 = time.perf_counter()
-    with SweepStore(out / "results.sqlite") as store:
-        store.begin(spec, cells, tasks)
+    with _driver_lock(out), SweepStore(out / "results.sqlite") as store:
         done = store.done_task_ids()
         todo = [t for t in tasks if t.task_id not in done]
+        if store.writable and (todo or not store.recorded(spec, tasks)):
+            store.begin(spec, cells, tasks)
+        else:  # nothing to record (or nothing may be written): only read
+            store.check(spec, tasks)
+            if todo:
+                raise SweepError(f"{store.path}: {store.read_only_reason()}, and "
+                                 f"{len(todo)} of {len(tasks)} task(s) are still to run: make "
+                                 "it writable (chmod u+w, and its folder), or use another "
+                                 "--out")
         run = SweepRun(planned=len(tasks), skipped=len(tasks) - len(todo))
         episodes = len(cells) * len(spec.seeds)
         if announce is not None:
             kb = sum(c["human"].endswith(KB_SUFFIX) for c in cells)
             passes = f" x {spec.kb_passes} passes on {kb} knowledge-base cell(s)" if (
                 kb and spec.kb_passes > 1) else ""
+            ro = f" (read-only: {store.read_only_reason()}; nothing written)" if (
+                not store.writable) else ""
             announce(f"{spec.name}: {len(cells)} cells x {len(spec.seeds)} seeds = {episodes} "
                      f"episodes{passes}; {len(tasks)} tasks, {run.skipped} already in {out}, "
-                     f"{len(todo)} to run ({backend}, {workers} worker(s))")
+                     f"{len(todo)} to run ({backend}, {workers} worker(s)){ro}")
         bar = None
         if progress:
             from tqdm import tqdm
@@ -685,3 +889,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "local",
                 bar.close()
     run.wall_s = time.perf_counter() - t0
     return run
+
+
+if os.environ.get(_DRIVER_ENV) == str(os.getppid()):  # the forkserver of a sweep's pool
+    _die_with_parent()

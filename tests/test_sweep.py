@@ -226,15 +226,19 @@ def test_rows_of_another_version_are_never_mixed(tmp_path):
 
 
 def test_a_failing_task_is_recorded_and_the_rest_completes(tmp_path, capsys):
+    from hmrcs_marl.checkpoints import shipped_checkpoint
+
     bad = tmp_path / "bad.pt"
-    bad.write_bytes(b"not a checkpoint")
+    bad.write_bytes(shipped_checkpoint().read_bytes())  # valid when the sweep is validated
     spec = _write(tmp_path, '[sweep]\nname = "f"\nseeds = "0-1"\nsupervisor = ["fsa", '
                             '"rlts:bad.pt"]\n[sweep.grid]\n"scenario.horizon" = [2.0]\n')
     out = tmp_path / "out"
-    assert main(["sweep", "run", str(spec), "--out", str(out), "--backend", "serial",
-                 "--quiet"]) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1].startswith("hmrcs sweep: 2 of 4 task(s) failed (first: ") and "bad.pt" in err[-1]
+    loaded = load_sweep(spec)
+    bad.write_bytes(b"not a checkpoint")  # then damaged: its tasks fail, the others run
+    run = run_sweep(loaded, out, backend="serial", progress=False)
+    assert (run.planned, run.failed) == (4, 2) and "bad.pt" in run.failures[0][1]
+    assert main(["sweep", "run", str(spec), "--out", str(out), "--quiet"]) == 2
+    assert "not a readable checkpoint" in capsys.readouterr().err  # rerun: refused at once
     db = sqlite3.connect(out / "results.sqlite")
     status = db.execute("SELECT c.supervisor, t.status, t.error, t.traceback FROM tasks t "
                         "JOIN cells c USING (cell_id) ORDER BY t.rowid").fetchall()
