@@ -27,6 +27,7 @@ import io
 import json
 import math
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,8 +37,8 @@ import numpy as np
 from hmrcs_marl.fileio import atomic_write, check_output
 
 __all__ = ["TRACE_VERSION", "TraceVersionError", "TraceError", "Trace", "ArraySpec", "ARRAYS",
-           "HEADER_FIELDS", "EVENT_KINDS", "save_trace", "load_trace", "trace_header",
-           "trace_events", "TraceRecorder"]
+           "HEADER_FIELDS", "EVENT_KINDS", "DEFLATE_MAX_RATIO", "save_trace", "load_trace",
+           "trace_header", "trace_events", "TraceRecorder"]
 
 #: The version of the trace format this package writes and reads. A change that renames,
 #: removes or re-means an array or header field raises it; adding one does not.
@@ -55,16 +56,22 @@ class TraceVersionError(TraceError):
 
 @dataclass(frozen=True)
 class ArraySpec:
-    """One array of a trace: its axes after the step axis, dtype kind, unit and meaning.
+    """One array of a trace: its axes after the step axis, dtype kind, unit, meaning and the
+    values :func:`load_trace` accepts.
 
     ``axes`` names each axis: ``"T"`` steps + 1, ``"R"`` robots, ``"O"`` obstacles, a number
     a fixed size. ``kind`` is the numpy dtype kind (``"f"`` float64, ``"i"`` int64, ``"b"``
-    bool)."""
+    bool). A float array holds finite numbers, NaN too where ``nan``, none below ``minimum``
+    (None: no bound). An integer array is an index into the header list ``index``, from
+    ``minimum`` (-1: "none") to the list's last."""
 
     axes: tuple[str | int, ...]
     kind: str
     unit: str
     doc: str
+    nan: bool = False
+    minimum: float | None = None
+    index: str | None = None
 
 
 #: Every array of a trace (version 1), in the order ``docs/traces.md`` lists them.
@@ -79,21 +86,25 @@ ARRAYS: dict[str, ArraySpec] = {
     "velocity": ArraySpec(("T", "R", 2), "f", "m/s", "true velocity"),
     "mode": ArraySpec(("T", "R"), "i", "",
                       "the mode that drove the step into this row, an index into "
-                      "header['mode_names'] (MT, OT, WT, HT, KT); -1 in row 0"),
+                      "header['mode_names'] (MT, OT, WT, HT, KT); -1 in row 0",
+                      minimum=-1, index="mode_names"),
     "operator_state": ArraySpec(("T", "R"), "i", "",
                                 "the operator's state for the robot, an index into "
-                                "header['operator_states'] (idle, deciding, human, memory)"),
+                                "header['operator_states'] (idle, deciding, human, memory)",
+                                minimum=0, index="operator_states"),
     "action": ArraySpec(("T", "R"), "i", "",
                         "the supervisor's priority order for the step, an index into "
-                        "header['order_names']; -1 in row 0 and for a stopped robot"),
-    "tracking_error": ArraySpec(("T", "R"), "f", "m", "true task tracking error ‖ρ_md − p‖"),
+                        "header['order_names']; -1 in row 0 and for a stopped robot",
+                        minimum=-1, index="order_names"),
+    "tracking_error": ArraySpec(("T", "R"), "f", "m", "true task tracking error ‖ρ_md − p‖",
+                                minimum=0.0),
     "decision_information": ArraySpec(("T", "R"), "f", "m",
                                       "what the human's decision watches: ‖ρ_md − p̂‖ (the "
-                                      "estimated tracking error)"),
+                                      "estimated tracking error)", minimum=0.0),
     "ddm_evidence": ArraySpec(("T", "R"), "f", "",
                               "the DDM's accumulated evidence x, in the units of its threshold "
                               "±ξ (header['ddm_threshold']: take-over at +ξ); NaN when the "
-                              "human is not a DDM, and in row 0"),
+                              "human is not a DDM, and in row 0", nan=True),
     "in_distress": ArraySpec(("T", "R"), "b", "",
                              "the robot was in distress at the step (asked for help, or its "
                              "decision information was at the alert level near an obstacle, "
@@ -106,14 +117,16 @@ ARRAYS: dict[str, ArraySpec] = {
                                "without one)"),
     "obstacle_distance": ArraySpec(("T", "R", "O"), "f", "m",
                                    "true distance to each obstacle the robot has detected; NaN "
-                                   "where not (yet) detected"),
+                                   "where not (yet) detected", nan=True, minimum=0.0),
     "min_obstacle_distance": ArraySpec(("T", "R"), "f", "m",
                                        "true distance to the nearest obstacle, detected or not "
-                                       "(NaN in a scenario without obstacles)"),
+                                       "(NaN in a scenario without obstacles)", nan=True,
+                                       minimum=0.0),
     "potential": ArraySpec(("T", "R"), "f", "",
                            "the potential field value of eq 10 at the robot (detected "
-                           "obstacles, estimated position)"),
-    "reward": ArraySpec(("T", "R"), "f", "", "the step's reward; NaN in row 0"),
+                           "obstacles, estimated position)", minimum=0.0),
+    "reward": ArraySpec(("T", "R"), "f", "", "the step's reward; NaN in row 0 and for a "
+                        "stopped robot", nan=True),
 }
 
 #: The header's fields (a JSON object); :func:`load_trace` requires every one.
@@ -215,6 +228,15 @@ class Trace:
 # --------------------------------------------------------------------------- file format
 _HEADER_MEMBER, _EVENTS_MEMBER = "header.json", "events.json"
 
+#: The most bytes one compressed byte of a deflated member can give (deflate's limit is about
+#: 1032:1): a member whose ``.npy`` header claims more data than its compressed bytes can hold
+#: is refused before anything is allocated.
+DEFLATE_MAX_RATIO = 1032
+
+#: The header fields that are distances (m): finite and not negative.
+_DISTANCE_FIELDS = ("obstacle_radius", "robot_radius", "d_safe", "activation_radius",
+                    "sensor_range", "alert_level")
+
 
 def _json_text(data: Any, what: str) -> str:
     try:
@@ -223,29 +245,113 @@ def _json_text(data: Any, what: str) -> str:
         raise TraceError(f"trace {what}: not strict JSON data ({err})") from None
 
 
-def _check_arrays(arrays: dict[str, np.ndarray], header: dict[str, Any], where: str) -> None:
-    """The arrays are exactly :data:`ARRAYS`, with the right kinds and shapes."""
-    missing = [n for n in ARRAYS if n not in arrays]
-    extra = [n for n in arrays if n not in ARRAYS]
+def _short(value: Any) -> str:
+    """``repr(value)``, cut to a length an error line can hold."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _is_point(value: Any) -> bool:
+    """An ``[x, y]`` pair of finite numbers."""
+    return (isinstance(value, list) and len(value) == 2
+            and all(_is_number(v) and math.isfinite(v) for v in value))
+
+
+def _sizes(header: dict[str, Any]) -> dict[str, int]:
+    """The axis sizes a (checked) header gives: ``T`` steps + 1, ``R`` robots, ``O``
+    obstacles."""
+    return {"T": header["steps"] + 1, "R": len(header["robots"]), "O": len(header["obstacles"])}
+
+
+def _check_layout(name: str, shape: tuple[int, ...], dtype: np.dtype, sizes: dict[str, int],
+                  where: str) -> None:
+    """Array ``name`` of ``shape`` and ``dtype`` has the axes and kind of its :data:`ARRAYS`
+    spec (``sizes`` from the header)."""
+    spec = ARRAYS[name]
+    want = tuple(sizes[ax] if isinstance(ax, str) else ax for ax in spec.axes)
+    if tuple(shape) != want or dtype.kind != spec.kind:
+        axes = ", ".join(str(ax) for ax in spec.axes)
+        raise TraceError(f"{where}: array {name!r} is {dtype} {tuple(shape)}, expected "
+                         f"[{axes}] = {want} of kind {spec.kind!r} (T = steps + 1, R = robots, "
+                         f"O = obstacles of the header)")
+
+
+def _check_names(names: Any, where: str) -> None:
+    """The arrays are exactly :data:`ARRAYS`."""
+    missing = [n for n in ARRAYS if n not in names]
+    extra = [n for n in names if n not in ARRAYS]
     if missing:
         raise TraceError(f"{where}: missing array(s) {', '.join(missing)}")
     if extra:
         raise TraceError(f"{where}: unknown array(s) {', '.join(extra)} (a trace of version "
                          f"{TRACE_VERSION} holds {', '.join(ARRAYS)})")
-    T = len(arrays["t"]) if np.ndim(arrays["t"]) == 1 else -1
-    sizes = {"T": T, "R": len(header["robots"]), "O": len(header["obstacles"])}
+
+
+def _check_arrays(arrays: dict[str, np.ndarray], header: dict[str, Any], where: str) -> None:
+    """The arrays are exactly :data:`ARRAYS`, with the right kinds, shapes and values."""
+    _check_names(arrays, where)
+    sizes = _sizes(header)
+    for name in ARRAYS:
+        _check_layout(name, arrays[name].shape, arrays[name].dtype, sizes, where)
+    _check_values(arrays, header, where)
+
+
+def _at(spec: ArraySpec, header: dict[str, Any], index: tuple[int, ...]) -> str:
+    """``step 3, robot_1`` (``, obstacle 2`` / ``, y``): where ``index`` is in an array."""
+    parts = []
+    for ax, i in zip(spec.axes, index):
+        if ax == "T":
+            parts.append(f"step {i}")
+        elif ax == "R":
+            parts.append(str(header["robots"][i]))
+        elif ax == "O":
+            parts.append(f"obstacle {i}")
+        else:
+            parts.append("xy"[i] if ax == 2 else f"component {i}")
+    return ", ".join(parts)
+
+
+def _check_values(arrays: dict[str, np.ndarray], header: dict[str, Any], where: str) -> None:
+    """Every array's values are what its spec allows (finite numbers, NaN only where it may,
+    no value below its minimum, indices into their header lists), and ``t`` increases."""
     for name, spec in ARRAYS.items():
         a = arrays[name]
-        want = tuple(sizes[ax] if isinstance(ax, str) else ax for ax in spec.axes)
-        if a.shape != want or a.dtype.kind != spec.kind:
-            axes = ", ".join(str(ax) for ax in spec.axes)
-            raise TraceError(f"{where}: array {name!r} is {a.dtype} {a.shape}, expected "
-                             f"[{axes}] = {want} of kind {spec.kind!r}")
-    if T < 1:
-        raise TraceError(f"{where}: array 't' must hold at least row 0 (the reset)")
+        if spec.kind == "i":
+            last = len(header[spec.index]) - 1
+            bad = (a < spec.minimum) | (a > last)
+            what = f"is not an index into {spec.index} ({spec.minimum}..{last})"
+        elif spec.kind == "f":
+            bad = np.isinf(a) if spec.nan else ~np.isfinite(a)
+            if spec.minimum is not None:
+                bad |= a < spec.minimum
+            what = ("is not a finite number" + (" (or NaN)" if spec.nan else "")
+                    + (f" >= {spec.minimum:g}" if spec.minimum is not None else "")
+                    + (f" ({spec.unit})" if spec.unit else ""))
+        else:
+            continue
+        if bad.any():
+            index = tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), a.shape))
+            raise TraceError(f"{where}: {name}: value {a[index].item()!r} at "
+                             f"{_at(spec, header, index)} {what}")
+    t = arrays["t"]
+    back = np.flatnonzero(t[1:] <= t[:-1])
+    if len(back):
+        k = int(back[0]) + 1
+        raise TraceError(f"{where}: t: not increasing at step {k} ({t[k]:g} s after "
+                         f"{t[k - 1]:g} s)")
 
 
 def _check_header(header: Any, where: str) -> None:
+    """The header is a JSON object of this version with every field, each of its type and
+    range (the scenario's own data checked as a scenario file would be)."""
     if not isinstance(header, dict):
         raise TraceError(f"{where}: {_HEADER_MEMBER} must be a JSON object")
     version = header.get("version")
@@ -256,20 +362,81 @@ def _check_header(header: Any, where: str) -> None:
     missing = [k for k in HEADER_FIELDS if k not in header]
     if missing:
         raise TraceError(f"{where}: header field(s) missing: {', '.join(missing)}")
-    for key in ("robots", "obstacles", "mode_names", "operator_states", "order_names"):
+    for key in ("robots", "obstacles", "mode_names", "operator_states", "order_names",
+                "starts", "targets"):
         if not isinstance(header[key], list):
             raise TraceError(f"{where}: header field {key!r} must be a list")
 
+    def bad(key: str, expected: str) -> TraceError:
+        return TraceError(f"{where}: header field {key!r}: expected {expected}, got "
+                          f"{_short(header[key])}")
 
-def _check_events(events: Any, where: str) -> None:
+    for key in ("steps", "world", "episode"):
+        if not (_is_int(header[key]) and header[key] >= 0):
+            raise bad(key, "an integer >= 0")
+    if not (header["seed"] is None or _is_int(header["seed"])):
+        raise bad("seed", "an integer or null")
+    dt = header["dt"]
+    if not (_is_number(dt) and math.isfinite(dt) and dt > 0):
+        raise bad("dt", "a positive number of seconds")
+    for key in ("robots", "mode_names", "operator_states", "order_names"):
+        names = header[key]
+        if not names or not all(isinstance(n, str) for n in names) or len(set(names)) < len(
+                names):
+            raise bad(key, "a non-empty list of distinct names")
+    for i, point in enumerate(header["obstacles"]):
+        if not _is_point(point):
+            raise TraceError(f"{where}: header field 'obstacles': obstacle {i} is "
+                             f"{_short(point)}, expected [x, y] (m, finite)")
+    for key in ("starts", "targets"):
+        points = header[key]
+        if len(points) != len(header["robots"]) or not all(map(_is_point, points)):
+            raise bad(key, f"{len(header['robots'])} points [x, y] (m, finite), one per robot")
+    for key in _DISTANCE_FIELDS:
+        value = header[key]
+        if not (_is_number(value) and math.isfinite(value) and value >= 0):
+            raise bad(key, "a finite distance >= 0 (m)")
+    xi = header["ddm_threshold"]
+    if not (xi is None or (_is_number(xi) and math.isfinite(xi) and xi > 0)):
+        raise bad("ddm_threshold", "a positive number (m) or null")
+    _check_scenario_config(header, where)
+
+
+def _check_scenario_config(header: dict[str, Any], where: str) -> None:
+    """The header's scenario is a valid scenario (:func:`~hmrcs_marl.config
+    .scenario_from_dict`) of the header's robots."""
+    from hmrcs_marl.config import scenario_from_dict
+
+    config = header["scenario_config"]
+    try:
+        sc = scenario_from_dict(config, source=f"{where}: header field 'scenario_config'")
+    except (ValueError, TypeError, KeyError) as err:
+        raise TraceError(str(err).splitlines()[0]) from None
+    if len(sc.robots) != len(header["robots"]):
+        raise TraceError(f"{where}: header field 'scenario_config': {len(sc.robots)} robots, "
+                         f"the header's robots are {len(header['robots'])}")
+
+
+def _check_events(events: Any, header: dict[str, Any], where: str) -> None:
+    """Events are objects of a known kind, at a step of the trace, of one of its robots."""
     if not isinstance(events, list):
         raise TraceError(f"{where}: {_EVENTS_MEMBER} must be a JSON list")
+    robots, steps = set(header["robots"]), header["steps"]
     for i, e in enumerate(events):
         if not isinstance(e, dict) or not {"step", "t", "robot", "kind"} <= set(e):
             raise TraceError(f"{where}: event {i} must be an object with step, t, robot, kind")
         if e["kind"] not in EVENT_KINDS:
             raise TraceError(f"{where}: event {i} has kind {e['kind']!r}, expected one of "
                              f"{', '.join(EVENT_KINDS)}")
+        if not (_is_int(e["step"]) and 0 <= e["step"] <= steps):
+            raise TraceError(f"{where}: event {i}: step {_short(e['step'])} is not a step of "
+                             f"the trace (0..{steps})")
+        if not (isinstance(e["robot"], str) and e["robot"] in robots):
+            raise TraceError(f"{where}: event {i}: robot {_short(e['robot'])} is not one of "
+                             f"the trace's robots ({', '.join(header['robots'][:5])}"
+                             f"{', ...' if len(robots) > 5 else ''})")
+        if not (_is_number(e["t"]) and math.isfinite(e["t"])):
+            raise TraceError(f"{where}: event {i}: t {_short(e['t'])} is not a finite time (s)")
 
 
 def save_trace(path: str | Path, trace: Trace, *, force: bool = False,
@@ -282,7 +449,7 @@ def save_trace(path: str | Path, trace: Trace, *, force: bool = False,
     _check_header(trace.header, where)
     arrays = {k: np.asarray(v) for k, v in trace.arrays.items()}
     _check_arrays(arrays, trace.header, where)
-    _check_events(trace.events, where)
+    _check_events(trace.events, trace.header, where)
     members = {**arrays, _HEADER_MEMBER: np.array(_json_text(trace.header, "header")),
                _EVENTS_MEMBER: np.array(_json_text(trace.events, "events"))}
     atomic_write(p, _npz_bytes(members))
@@ -302,34 +469,110 @@ def _npz_bytes(members: dict[str, np.ndarray]) -> bytes:
     return buf.getvalue()
 
 
+#: Errors the zip and ``.npy`` readers raise for a damaged member.
+_READ_ERRORS = (ValueError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError)
+
+
+class _Archive:
+    """An ``.npz`` archive read member by member, each ``.npy`` header checked before its
+    data is read (so a member claiming more than the file can hold allocates nothing)."""
+
+    def __init__(self, zf: zipfile.ZipFile, where: str):
+        self.zf, self.where = zf, where
+        self.infos = {(i.filename[:-4] if i.filename.endswith(".npy") else i.filename): i
+                      for i in zf.infolist()}
+
+    def header(self, name: str) -> tuple[tuple[int, ...], np.dtype]:
+        """Member ``name``'s shape and dtype, from its ``.npy`` header alone."""
+        info, where = self.infos[name], f"{self.where}: {name}"
+        if info.flag_bits & 0x1:
+            raise TraceError(f"{where}: the member is encrypted")
+        if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+            raise TraceError(f"{where}: compressed with zip method {info.compress_type}; a "
+                             "trace's members are stored or deflated (np.savez, "
+                             "np.savez_compressed)")
+        try:
+            with self.zf.open(info) as f:
+                version = np.lib.format.read_magic(f)
+                if version == (1, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+                elif version == (2, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+                else:
+                    raise ValueError(f".npy format version {version[0]}.{version[1]}, "
+                                     "expected 1.0 or 2.0")
+        except _READ_ERRORS as err:
+            raise TraceError(f"{where}: not a .npy array ({err})") from None
+        if dtype.hasobject:
+            raise TraceError(f"{where}: holds Python objects (a pickled array), not numbers "
+                             "or text; a trace holds no objects")
+        return tuple(shape), dtype
+
+    def read(self, name: str) -> np.ndarray:
+        """Member ``name``'s array; first its header's claim against the bytes the member
+        holds (deflated: at most :data:`DEFLATE_MAX_RATIO` per compressed byte)."""
+        info = self.infos[name]
+        shape, dtype = self.header(name)
+        need = math.prod(shape) * dtype.itemsize
+        room = info.compress_size * (DEFLATE_MAX_RATIO if info.compress_type else 1)
+        if need > min(room, info.file_size):
+            raise TraceError(f"{self.where}: {name}: its .npy header claims {dtype} {shape} "
+                             f"({need} bytes), more than the member's {info.compress_size} "
+                             "compressed bytes hold")
+        try:
+            with self.zf.open(self.infos[name]) as f:
+                return np.lib.format.read_array(f, allow_pickle=False)
+        except _READ_ERRORS as err:
+            raise TraceError(f"{self.where}: {name}: damaged ({err})") from None
+
+    def json(self, name: str) -> Any:
+        """The JSON data of text member ``name`` (a 0-d unicode array)."""
+        if name not in self.infos:
+            raise TraceError(f"{self.where}: no {name} in the archive: not a trace file")
+        shape, dtype = self.header(name)
+        if shape != () or dtype.kind != "U":
+            raise TraceError(f"{self.where}: {name}: expected JSON text (a 0-d unicode "
+                             f"array), got {dtype} {shape}")
+        try:
+            return json.loads(str(self.read(name)))
+        except json.JSONDecodeError as err:
+            raise TraceError(f"{self.where}: {name} is not JSON: {err}") from None
+
+
 def load_trace(path: str | Path) -> Trace:
     """Read and validate a trace file.
+
+    Every member's ``.npy`` header is checked against the trace header's steps, robots and
+    obstacles before its data is read; then every value (:data:`ARRAYS`' rules, the header's
+    fields, the events' steps and robots).
 
     Raises:
         TraceVersionError: the file is a trace of another format version.
         TraceError: not a trace (not an ``.npz``, a missing or extra array, a wrong shape or
-            dtype, a missing header field, a bad event), naming the file and what is wrong.
+            dtype, a value out of range, a missing or bad header field, a bad event), in one
+            line naming the file and what is wrong.
         OSError: the file cannot be read.
     """
     p = Path(path)
+    where = str(p)
     try:
-        with np.load(p, allow_pickle=False) as npz:
-            members = {k: npz[k] for k in npz.files}
-    except (zipfile.BadZipFile, ValueError, EOFError) as err:
+        zf = zipfile.ZipFile(p)
+    except _READ_ERRORS as err:
         raise TraceError(f"{p}: not a trace file (.npz archive): {err}") from None
-    texts = {}
-    for member in (_HEADER_MEMBER, _EVENTS_MEMBER):
-        if member not in members:
-            raise TraceError(f"{p}: no {member} in the archive: not a trace file")
-        try:
-            texts[member] = json.loads(str(members.pop(member)))
-        except json.JSONDecodeError as err:
-            raise TraceError(f"{p}: {member} is not JSON: {err}") from None
-    header, events = texts[_HEADER_MEMBER], texts[_EVENTS_MEMBER]
-    _check_header(header, str(p))
-    _check_arrays(members, header, str(p))
-    _check_events(events, str(p))
-    return Trace(header=header, arrays={n: members[n] for n in ARRAYS}, events=events)
+    with zf:
+        archive = _Archive(zf, where)
+        header = archive.json(_HEADER_MEMBER)
+        events = archive.json(_EVENTS_MEMBER)
+        _check_header(header, where)
+        names = [n for n in archive.infos if n not in (_HEADER_MEMBER, _EVENTS_MEMBER)]
+        _check_names(names, where)
+        sizes = _sizes(header)
+        for name in ARRAYS:  # every shape against the header's, before any array is read
+            _check_layout(name, *archive.header(name), sizes, where)
+        arrays = {name: archive.read(name) for name in ARRAYS}
+    _check_values(arrays, header, where)
+    _check_events(events, header, where)
+    return Trace(header=header, arrays=arrays, events=events)
 
 
 def finite_or_none(x: float) -> float | None:

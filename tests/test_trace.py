@@ -32,6 +32,8 @@ def _synthetic_trace(steps=5, seed=0) -> Trace:
         shape = tuple(sizes[a] if isinstance(a, str) else a for a in spec.axes)
         arrays[name] = {"f": lambda s: rng.normal(size=s), "i": lambda s: rng.integers(0, 3, s),
                         "b": lambda s: rng.random(s) < 0.5}[spec.kind](shape)
+        if spec.minimum is not None and spec.kind == "f":  # (distances, the potential)
+            arrays[name] = np.abs(arrays[name])
     arrays["t"] = np.arange(T) * sc.dt
     events = [{"step": 2, "t": 2 * sc.dt, "robot": "robot_1", "kind": "take_over"}]
     return Trace(trace_header(sc, human="ddm", seed=3, steps=steps), arrays, events)
