@@ -63,12 +63,19 @@ import numpy as np
 
 from hmrcs_marl.fileio import check_output
 
-__all__ = ["FORMAT", "SCHEMA_VERSION", "KnowledgeBaseError", "Memory", "KnowledgeBaseStore",
-           "export_recording", "fingerprint"]
+__all__ = ["FORMAT", "SCHEMA_VERSION", "MAX_ARRAY_BYTES", "KnowledgeBaseError", "Memory",
+           "Summary", "KnowledgeBaseStore", "export_recording", "fingerprint"]
 
 FORMAT = "hmrcs-knowledge-base"
 SCHEMA_VERSION = 3
 _SQLITE_MAGIC = b"SQLite format 3\x00"
+
+#: The largest array blob (bytes) read from a knowledge base (a memory's arrays are
+#: kilobytes): a larger one is a damaged file, refused before it is read. A fixed-shape field
+#: (``origin``, ``heading``, ``key_error``) may hold only its own few bytes.
+MAX_ARRAY_BYTES = 64 * 2**20
+#: The largest ``.npy`` header (``np.save`` writes 128 bytes for these arrays).
+_NPY_HEADER_MAX = 4096
 
 _SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -227,19 +234,82 @@ def _to_blob(arr: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def _from_blob(path: str, row_id: int, name: str, blob: bytes) -> np.ndarray:
-    try:
-        arr = np.load(io.BytesIO(blob), allow_pickle=False)
-    except Exception as err:  # noqa: BLE001 - any decoding failure is a corrupt field
-        raise KnowledgeBaseError(f"{path}: intervention {row_id}: {name}: not a stored array "
-                                 f"({err})") from None
+def _size_limit(name: str) -> int:
+    """The most bytes the ``.npy`` blob of array field ``name`` may have: a fixed shape's
+    exact data and the largest header, else :data:`MAX_ARRAY_BYTES`."""
     want = _ARRAYS[name]
-    if arr.ndim != len(want) or any(w is not None and s != w for s, w in zip(arr.shape, want)):
-        raise KnowledgeBaseError(f"{path}: intervention {row_id}: {name}: shape {arr.shape}, "
-                                 f"expected {tuple('n' if w is None else w for w in want)}")
+    if all(w is not None for w in want):
+        return _NPY_HEADER_MAX + 8 * math.prod(want)
+    return MAX_ARRAY_BYTES
+
+
+def _shape_text(name: str) -> str:
+    """The shape of array field ``name``, as ``[n, 2]``."""
+    return f"[{', '.join('n' if w is None else str(w) for w in _ARRAYS[name])}]"
+
+
+def _expected(name: str) -> str:
+    return f"a float64 array of shape {_shape_text(name)}"
+
+
+def _check_size(path: str, row_id: int, name: str, size: int) -> None:
+    """Refuse, before it is read, a blob larger than its field's shape allows."""
+    limit = _size_limit(name)
+    if size > limit:
+        raise KnowledgeBaseError(
+            f"{path}: interventions.{name} of intervention {row_id}: {size} bytes, expected "
+            f"{_expected(name)} (at most {limit} bytes): the file is damaged; restore a copy "
+            "or start a new knowledge base")
+
+
+def _from_blob(path: str, row_id: int, name: str, blob: bytes) -> np.ndarray:
+    """A stored array, parsed as float64 ``.npy`` bytes (never unpickled), of the field's
+    shape and finite; any other bytes are a :class:`KnowledgeBaseError` naming the field."""
+    where = f"{path}: interventions.{name} of intervention {row_id}"
+    damaged = "the file is damaged; restore a copy or start a new knowledge base"
+    _check_size(path, row_id, name, len(blob))
+    buf = io.BytesIO(blob)
+    try:
+        version = np.lib.format.read_magic(buf)
+        read = {(1, 0): np.lib.format.read_array_header_1_0,
+                (2, 0): np.lib.format.read_array_header_2_0}[version]
+        shape, fortran, dtype = read(buf)
+    except Exception:  # noqa: BLE001 - any header that does not parse is a damaged field
+        raise KnowledgeBaseError(f"{where}: not a stored array (expected {_expected(name)} "
+                                 f"in .npy bytes): {damaged}") from None
+    if dtype != np.dtype("<f8"):
+        raise KnowledgeBaseError(f"{where}: dtype {dtype}, expected {_expected(name)}: "
+                                 f"{damaged}")
+    want = _ARRAYS[name]
+    if len(shape) != len(want) or any(w is not None and s != w for s, w in zip(shape, want)):
+        raise KnowledgeBaseError(f"{where}: shape {list(shape)}, expected "
+                                 f"{_shape_text(name)}")
+    body = blob[buf.tell():]
+    if len(body) != 8 * math.prod(shape):
+        raise KnowledgeBaseError(f"{where}: {len(body)} bytes of data for shape {shape} "
+                                 f"({8 * math.prod(shape)} expected): {damaged}")
+    arr = np.frombuffer(body, dtype="<f8").reshape(shape, order="F" if fortran else "C")
+    arr = np.array(arr, dtype=np.float64)  # writable, native, C order
     if not np.isfinite(arr).all():
-        raise KnowledgeBaseError(f"{path}: intervention {row_id}: {name}: non-finite values")
+        raise KnowledgeBaseError(f"{where}: non-finite values")
     return arr
+
+
+@dataclass(frozen=True)
+class Summary:
+    """One stored intervention without its arrays (``hmrcs kb list``): read without loading
+    a blob (``key_obstacles`` is its length, from the blob's size)."""
+
+    id: int
+    robot: str
+    scenario: str
+    episode: int
+    time_s: float
+    onset_to_takeover_s: float
+    duration_s: float
+    situation: int
+    confidence: float
+    key_obstacles: int  #: the number of key obstacles
 
 
 class KnowledgeBaseStore:
@@ -279,14 +349,14 @@ class KnowledgeBaseStore:
         uri = "file::memory:" if memory else f"{p.resolve().as_uri()}?mode={mode}"
         if readonly and exists and self._on_read_only_media(p):
             uri += "&immutable=1"  # nothing can change it, and SQLite could not make its -shm
+        self.version = SCHEMA_VERSION
+        if exists:  # identified read-only first: a file that is not ours is never written
+            self.version = self._identify(p, timeout)
         try:
             self.conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=timeout)
         except sqlite3.Error as err:
             raise KnowledgeBaseError(f"{self.path}: cannot open: {err}") from None
-        self.version = SCHEMA_VERSION
         try:
-            if exists:
-                self.version = self._check_database()
             if not readonly:
                 self._prepare_writing(exists)
             if not exists:
@@ -302,6 +372,26 @@ class KnowledgeBaseStore:
             raise
 
     # ------------------------------------------------------------------ open / validate
+    def _identify(self, p: Path, timeout: float) -> int:
+        """Validate the file through a ``mode=ro`` connection (``immutable`` where no writer
+        has a ``-wal`` or ``-journal`` beside it, so no file is made beside it either);
+        returns its schema version."""
+        file = p.resolve()
+        uri = f"{file.as_uri()}?mode=ro"
+        if not any(os.path.lexists(f"{file}{s}") for s in ("-wal", "-journal")):
+            uri += "&immutable=1"
+        try:
+            self.conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=timeout)
+        except sqlite3.Error as err:
+            raise KnowledgeBaseError(f"{self.path}: cannot open: {err}") from None
+        try:
+            return self._check_database()
+        except sqlite3.DatabaseError as err:
+            raise KnowledgeBaseError(f"{self.path}: corrupt or not a knowledge base: {err}"
+                                     ) from None
+        finally:
+            self.conn.close()
+
     def _check_header(self, p: Path) -> None:
         try:
             with p.open("rb") as f:
@@ -504,9 +594,66 @@ class KnowledgeBaseStore:
         return int(self.conn.execute(
             "SELECT COALESCE(MAX(situation), 0) + 1 FROM interventions").fetchone()[0])
 
+    def _check_sizes(self, ids: tuple[int, ...] = ()) -> None:
+        """Every array blob's size (read without the blob) fits its field."""
+        sizes = ", ".join(f'length("{a}")' for a in _ARRAYS)
+        where = f" WHERE id IN ({', '.join('?' * len(ids))})" if ids else ""
+        for rid, *lengths in self.conn.execute(
+                f"SELECT id, {sizes} FROM interventions{where} ORDER BY id", ids):
+            for name, n in zip(_ARRAYS, lengths):
+                _check_size(self.path, rid, name, n)
+
+    def summaries(self) -> list[Summary]:
+        """Every stored intervention without its arrays, oldest first: no blob is read
+        (``hmrcs kb list``)."""
+        self._check_sizes()
+        situation = "situation" if self.version >= 2 else "0"
+        header = _NPY_HEADER_MAX
+        rows = self.conn.execute(
+            "SELECT id, robot, scenario, episode, time_s, onset_to_takeover_s, duration_s, "
+            f"{situation}, confidence, length(key_obstacles) FROM interventions ORDER BY id")
+        out = []
+        for rid, *rest, size in rows:
+            out.append(Summary(rid, *rest[:-1], math.nan if rest[-1] is None else rest[-1],
+                               self._obstacle_count(rid, size, header)))
+        return out
+
+    def _obstacle_count(self, rid: int, size: int, header: int) -> int:
+        """The rows of a ``key_obstacles`` blob, from its header (the first bytes only)."""
+        with self.conn.blobopen("interventions", "key_obstacles", rid, readonly=True) as blob:
+            head = blob.read(min(size, header))
+        buf = io.BytesIO(head)
+        try:
+            version = np.lib.format.read_magic(buf)
+            shape = {(1, 0): np.lib.format.read_array_header_1_0,
+                     (2, 0): np.lib.format.read_array_header_2_0}[version](buf)[0]
+        except Exception:  # noqa: BLE001 - the full check names the damage
+            return _from_blob(self.path, rid, "key_obstacles", head).shape[0]
+        if len(shape) != 2 or size - buf.tell() != 8 * math.prod(shape):
+            raise KnowledgeBaseError(
+                f"{self.path}: interventions.key_obstacles of intervention {rid}: {size} "
+                f"bytes for shape {shape}: the file is damaged; restore a copy or start a new "
+                "knowledge base")
+        return int(shape[0])
+
+    def memory(self, memory_id: int) -> Memory | None:
+        """The stored intervention ``memory_id`` (validated), or ``None``."""
+        self._check_sizes((int(memory_id),))
+        found = self._memories(" WHERE id = ?", (int(memory_id),))
+        return found[0] if found else None
+
+    def ids(self) -> list[int]:
+        """The stored interventions' ids, in order."""
+        return [r[0] for r in self.conn.execute("SELECT id FROM interventions ORDER BY id")]
+
     def memories(self) -> list[Memory]:
-        """Every stored intervention, oldest first (validated)."""
-        cur = self.conn.execute("SELECT * FROM interventions ORDER BY id")
+        """Every stored intervention, oldest first (validated; each blob's size is checked
+        before any is read)."""
+        self._check_sizes()
+        return self._memories("", ())
+
+    def _memories(self, where: str, args: tuple[Any, ...]) -> list[Memory]:
+        cur = self.conn.execute(f"SELECT * FROM interventions{where} ORDER BY id", args)
         names = [d[0] for d in cur.description]
         out = []
         for row in cur:

@@ -765,8 +765,12 @@ def _driver_lock(out: Path) -> Iterator[None]:
     file is not locked (nothing can write there)."""
     import fcntl
 
+    from hmrcs_marl.eval.sweep_store import _folder_read_only
+
     lock = out / LOCK_FILE
     try:
+        if _folder_read_only(out) is not None:  # no write bit: not even root makes the file
+            raise PermissionError
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
     except OSError:
         try:

@@ -391,7 +391,7 @@ def test_a_bad_field_names_the_intervention(tmp_path):
         store.conn.execute("UPDATE interventions SET control = ? WHERE id = 1",
                            (b"\x93NUMPY garbage",))
     with KnowledgeBaseStore(path) as store, pytest.raises(
-            KnowledgeBaseError, match="intervention 1: control"):
+            KnowledgeBaseError, match=r"interventions\.control of intervention 1: not a stored"):
         store.memories()
 
 
