@@ -839,22 +839,31 @@ _CHECKPOINT_FIELDS: dict[str, tuple[Any, str]] = {
 }
 
 
-def _read_checkpoint(p: str) -> dict[str, Any]:
-    """The checkpoint's dict (``weights_only``), or a CheckpointError naming the file and why."""
+def read_torch_file(p: str, what: str = "checkpoint") -> Any:
+    """What ``torch.save`` wrote to ``p``, loaded safely (tensors and plain data only, no
+    code run), or a one-line :class:`CheckpointError` naming the file and why: never torch's
+    own message, which suggests loading the file unsafely. ``what`` names the file's kind
+    (``checkpoint``, ``PPO supervisor``)."""
     try:
-        state = torch.load(p, map_location="cpu", weights_only=True)
+        return torch.load(p, map_location="cpu", weights_only=True)
     except FileNotFoundError:
-        raise CheckpointError(f"{p}: no such checkpoint") from None
+        raise CheckpointError(f"{p}: no such {what}") from None
     except OSError as err:
         reason = err.strerror or type(err).__name__
         raise CheckpointError(f"{p}: cannot read: {reason[:1].lower()}{reason[1:]}") from None
     except Exception as err:  # torch raises many kinds for a non-checkpoint file
         if isinstance(err, pickle.UnpicklingError) and zipfile.is_zipfile(p):
-            why = ("it holds objects other than tensors and plain data, which a weights-only "
-                   "load refuses")
+            why = ("it holds objects other than tensors and plain data, which are never "
+                   "loaded: they could run code")
         else:
             why = f"not a torch file, or truncated: {type(err).__name__}"
-        raise CheckpointError(f"{p}: not a readable checkpoint ({why})") from None
+        raise CheckpointError(f"{p}: not a readable {what} ({why})") from None
+
+
+def _read_checkpoint(p: str) -> dict[str, Any]:
+    """The checkpoint's dict (:func:`read_torch_file`), or a CheckpointError naming the file
+    and why."""
+    state = read_torch_file(p)
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{p}: format: not an {CHECKPOINT_FORMAT} file")
     return state

@@ -391,6 +391,29 @@ def save_supervisor(actor: nn.Module, env: Any, cfg: PPOConfig, path: Path) -> P
 # ---------------------------------------------------------------------- the supervisor
 
 
+def _check_supervisor_fields(p: str, state: dict[str, Any]) -> None:
+    """A PPO supervisor file's fields are present and of their types (one line naming the
+    file and the field otherwise)."""
+    def positive(v: Any) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+
+    fields = {"obs_dim": (positive, "a positive integer"),
+              "num_orders": (positive, "a positive integer"),
+              "hidden_dims": (lambda v: isinstance(v, (list, tuple)) and all(map(positive, v)),
+                              "a list of positive integers"),
+              "actor": (lambda v: isinstance(v, dict), "a table (dict) of tensors"),
+              "decision_interval": (positive, "a positive integer")}
+    for name, (ok, expected) in fields.items():
+        if name not in state:
+            if name == "decision_interval":  # (optional: 1)
+                continue
+            raise ValueError(f"{p}: missing field {name!r}")
+        if not ok(state[name]):
+            value = state[name]
+            shown = repr(value) if len(repr(value)) <= 40 else type(value).__name__
+            raise ValueError(f"{p}: {name}: expected {expected}, got {shown}")
+
+
 class PPOSupervisor:
     """The trained PPO actor as a task supervisor: greedy (argmax) orders for every robot.
 
@@ -417,28 +440,42 @@ class PPOSupervisor:
         from rsl_rl.models import MLPModel
         from tensordict import TensorDict
 
+        from hmrcs_marl.agents.dqn import read_torch_file
+
         p = str(path)
-        try:
-            state = torch.load(p, map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise ValueError(f"{p}: no such PPO supervisor file") from None
-        except Exception as err:
-            raise ValueError(f"{p}: not a readable PPO supervisor ({type(err).__name__})"
-                             ) from None
+        state = read_torch_file(p, "PPO supervisor")
         if not isinstance(state, dict) or state.get("format") != SUPERVISOR_FORMAT:
             raise ValueError(f"{p}: format: not an {SUPERVISOR_FORMAT} file")
+        _check_supervisor_fields(p, state)
         d, k = state["obs_dim"], state["num_orders"]
         if obs_dim is not None and obs_dim != d:
             raise ValueError(f"{p}: obs_dim: the supervisor was made for {d}, the env has "
                              f"{obs_dim}")
-        obs = TensorDict({"policy": torch.zeros(1, d)}, batch_size=[1])
-        actor = MLPModel(obs, {"actor": ["policy"]}, "actor", 1,
-                         hidden_dims=state["hidden_dims"], activation="elu",
-                         obs_normalization=True,
-                         distribution_cfg={"class_name": CategoricalDistribution,
-                                           "num_categories": k})
-        actor.load_state_dict(state["actor"])
-        return cls(actor, d, k, int(state.get("decision_interval", 1)))
+        def build() -> nn.Module:
+            obs = TensorDict({"policy": torch.zeros(1, d)}, batch_size=[1])
+            return MLPModel(obs, {"actor": ["policy"]}, "actor", 1,
+                            hidden_dims=list(state["hidden_dims"]), activation="elu",
+                            obs_normalization=True,
+                            distribution_cfg={"class_name": CategoricalDistribution,
+                                              "num_categories": k})
+
+        with torch.device("meta"):  # shapes only, no memory: checked before the real one
+            shapes = {name: tuple(t.shape) for name, t in build().state_dict().items()}
+        weights = state["actor"]
+        for name, shape in shapes.items():
+            w = weights.get(name)
+            if not isinstance(w, torch.Tensor) or tuple(w.shape) != shape:
+                got = (f"shape {list(w.shape)}" if isinstance(w, torch.Tensor)
+                       else "nothing" if w is None else type(w).__name__)
+                raise ValueError(f"{p}: actor.{name}: expected a tensor of shape "
+                                 f"{list(shape)} (obs_dim {d}, hidden_dims "
+                                 f"{list(state['hidden_dims'])}, {k} orders), got {got}")
+        extra = sorted(set(weights) - set(shapes))
+        if extra:
+            raise ValueError(f"{p}: actor: unknown tensor(s) {', '.join(map(str, extra[:3]))}")
+        actor = build()
+        actor.load_state_dict(weights)
+        return cls(actor, d, k, state.get("decision_interval", 1))
 
     def reset(self) -> None:
         """Supervisor protocol: a new episode (the decision count starts again)."""

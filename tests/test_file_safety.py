@@ -321,3 +321,58 @@ def test_a_robot_in_distress_in_an_episode_the_recording_holds_nothing_for_warns
         while env.agents:
             obs, _, _, _, infos = env.step(fsa.act(obs, infos))
     assert len([w for w in caught if issubclass(w.category, RecordingWarning)]) == 1  # once
+
+
+# ---------------------------------------------------------------------- checkpoints
+def _not_checkpoints(tmp_path) -> dict[str, object]:
+    """Files that are no checkpoint: text, a plain pickle, torch files holding objects."""
+    import pickle
+
+    import torch
+
+    files = {"text": tmp_path / "notes.pt", "pickle": tmp_path / "pickled.pt",
+             "objects": tmp_path / "objects.pt", "numpy": tmp_path / "numpy.pt"}
+    files["text"].write_text("step,loss\n0,1.0\n")
+    files["pickle"].write_bytes(pickle.dumps({"format": "hmrcs-rlts-checkpoint"}))
+    torch.save({"format": "hmrcs-ppo-supervisor", "hook": pickle.PicklingError},
+               files["objects"])
+    torch.save({"format": "hmrcs-rlts-checkpoint", "epsilon": np.zeros(3)}, files["numpy"])
+    return files
+
+
+@pytest.mark.parametrize("kind", ["rlts", "ppo"])
+def test_a_file_that_is_no_checkpoint_is_named_without_torchs_unsafe_advice(tmp_path, kind):
+    from cli_runner import run
+
+    for what, path in _not_checkpoints(tmp_path).items():
+        code, out, err = run("eval", "--supervisor", f"{kind}:{path}", "--seeds", "0")
+        assert code == 2 and out == "", what
+        assert err.startswith(f"hmrcs eval: error: {path}: not a readable ") and err.count(
+            "\n") == 1, err
+        assert "weights_only" not in err and "allow_pickle" not in err, err
+
+
+@pytest.mark.parametrize("state, message", [
+    ({}, "missing field 'obs_dim'"),
+    ({"obs_dim": "21"}, "obs_dim: expected a positive integer, got '21'"),
+    ({"hidden_dims": [64, 0]}, "hidden_dims: expected a list of positive integers"),
+    ({"decision_interval": 0}, "decision_interval: expected a positive integer, got 0"),
+    ({"actor": {}}, "actor.obs_normalizer._mean: expected a tensor of shape [1, 21]"),
+    ({"obs_dim": 10**9, "hidden_dims": [10**9]}, "obs_dim: the supervisor was made for "
+                                                 "1000000000, the env has 21"),
+])
+def test_a_ppo_supervisor_with_a_bad_field_is_one_line_naming_file_and_field(tmp_path, state,
+                                                                            message):
+    import torch
+    from cli_runner import run
+
+    from hmrcs_marl.checkpoints import shipped_checkpoint
+
+    good = torch.load(shipped_checkpoint("ppo_paper_sim.pt"), map_location="cpu",
+                      weights_only=True)
+    bad = {**good, **state} if state else {"format": good["format"]}
+    path = tmp_path / "supervisor.pt"
+    torch.save(bad, path)
+    code, out, err = run("eval", "--supervisor", f"ppo:{path}", "--seeds", "0")
+    assert code == 2 and err.startswith(f"hmrcs eval: error: {path}: {message}"), err
+    assert err.count("\n") == 1 and "weights_only" not in err, err
