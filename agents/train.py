@@ -9,7 +9,8 @@ target network is copied every N_C gradient steps. It writes into ``out``:
 * ``best.pt`` — the best of the greedy evaluations on the full scenario (every
   ``eval_every`` steps), by collisions, extra interventions, switches and tracking error;
 * ``tb/`` — TensorBoard scalars (TD loss, ε, return, switches, interventions);
-* ``td_loss.csv`` and ``td_loss.png`` — the TD-loss curve (the paper's Fig. 12).
+* ``td_loss.csv`` and ``td_loss.png`` — the TD-loss curve (the paper's Fig. 12, drawn by
+  :func:`td_loss_figure`, titled with the run's scenario, human and seed).
 
 ``--resume`` continues from ``out/checkpoint.pt`` (weights, normaliser, ε, step counters; the
 replay buffer starts empty again). A folder that already holds a checkpoint is refused unless
@@ -44,7 +45,7 @@ from hmrcs_marl.envs.vector import HMRCSVectorEnv
 from hmrcs_marl.fileio import OutputError, atomic_write
 from hmrcs_marl.human_models.base import HUMAN
 
-__all__ = ["TrainConfig", "train", "config_help"]
+__all__ = ["TrainConfig", "train", "config_help", "run_label", "td_loss_figure"]
 
 
 @dataclass(frozen=True)
@@ -193,32 +194,62 @@ def _prepare_run_folder(out: Path, resume: bool, force: bool) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
 
-def _save_loss_curve(out: Path, losses: list[float]) -> None:
+def run_label(config: dict[str, Any]) -> str:
+    """``paper_sim, RLTS + scripted, seed 2``: the scenario, the supervisor trained, the human
+    and the seed of a training run, from its ``train_config.json`` (or
+    ``dataclasses.asdict(TrainConfig)``)."""
+    scenario = str(config.get("scenario", "?"))
+    if scenario.endswith(".toml"):
+        scenario = Path(scenario).stem
+    return f"{scenario}, RLTS + {config.get('human', '?')}, seed {config.get('seed', '?')}"
+
+
+def td_loss_figure(losses: Any, title: str) -> Any:
+    """Fig. 12, the one place it is drawn (``hmrcs train``'s ``td_loss.png``, ``hmrcs plot
+    --td-loss`` and the report's, through :func:`hmrcs_marl.eval.figures.td_loss_figure`): the
+    TD loss per gradient step (line gid ``td``) and its running mean over about a
+    two-hundredth of the steps (gid ``td_mean``), log scale, titled ``title`` (the run's
+    :func:`run_label`).
+
+    Raises:
+        ValueError: no loss to draw.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    y = np.asarray(losses, dtype=float)
+    if y.size == 0:
+        raise ValueError(f"{title}: no TD loss to draw")
+    k = max(1, len(y) // 200)
+    fig = Figure(figsize=(6.5, 3.8), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    steps = np.arange(1, len(y) + 1)
+    ax.plot(steps, y, lw=0.4, alpha=0.4, label="TD loss", gid="td")
+    ax.plot(steps[k - 1:], np.convolve(y, np.ones(k) / k, mode="valid"), lw=1.4,
+            label=f"running mean of {k} steps", gid="td_mean")
+    ax.set_yscale("log")
+    ax.set_xlabel("gradient step")
+    ax.set_ylabel("TD loss (weighted mean squared TD error, eq 3)")
+    ax.set_title(f"{title}\nRLTS training loss (paper Fig. 12)", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def _save_loss_curve(out: Path, losses: list[float], cfg: TrainConfig) -> None:
+    """``td_loss.csv`` and, when there is a loss, its Fig. 12 ``td_loss.png``."""
     text = io.StringIO()
     w = csv.writer(text)
     w.writerow(["grad_step", "td_loss"])
     w.writerows(enumerate(losses, start=1))
     atomic_write(out / "td_loss.csv", text.getvalue())
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6, 3.5), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    if losses:
-        y = np.asarray(losses)
-        k = max(1, len(y) // 200)
-        smooth = np.convolve(y, np.ones(k) / k, mode="valid")
-        ax.plot(np.arange(1, len(y) + 1), y, lw=0.3, alpha=0.4, label="TD loss")
-        ax.plot(np.arange(k, len(y) + 1), smooth, lw=1.2, label=f"mean of {k}")
-        ax.set_yscale("log")
-        ax.legend()
-    ax.set_xlabel("gradient step")
-    ax.set_ylabel("TD loss")
-    ax.set_title("RLTS training loss (paper Fig. 12)")
-    fig.tight_layout()
+    if not losses:  # (interrupted before the first gradient step: no curve to draw)
+        (out / "td_loss.png").unlink(missing_ok=True)
+        return
+    fig = td_loss_figure(losses, run_label(dataclasses.asdict(cfg)))
     png = io.BytesIO()
-    fig.savefig(png, format="png")
+    fig.savefig(png, format="png", dpi=110)
     atomic_write(out / "td_loss.png", png.getvalue())
 
 
@@ -330,7 +361,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     finally:
         bar.close()
         agents.save(ckpt)
-        _save_loss_curve(out, agents.stats.losses)
+        _save_loss_curve(out, agents.stats.losses, cfg)
         writer.close()
     return agents
 

@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["save_loss_curve", "lstm_loss_figure", "td_loss_figure", "read_td_loss",
-           "read_lstm_losses"]
+__all__ = ["save_loss_curve", "lstm_loss_figure", "td_loss_figure", "td_loss_title",
+           "td_loss_trend", "td_loss_summary", "read_td_loss", "read_lstm_losses"]
 
 
 def lstm_loss_figure(runs: dict[int, list[tuple[int, float, float]]], title: str) -> Any:
@@ -54,30 +54,69 @@ def lstm_loss_figure(runs: dict[int, list[tuple[int, float, float]]], title: str
 
 def td_loss_figure(losses: np.ndarray, title: str) -> Any:
     """Fig. 12: the TD loss per gradient step (gid ``td``) and its running mean over about a
-    two-hundredth of the steps (gid ``td_mean``), log scale.
+    two-hundredth of the steps (gid ``td_mean``), log scale. Drawn in one place,
+    :func:`hmrcs_marl.agents.train.td_loss_figure` (the ``td_loss.png`` that ``hmrcs train``
+    writes is the same figure); ``title`` should be the run's :func:`td_loss_title`.
 
     Raises:
         ValueError: no loss to draw.
+        MissingExtraError: no PyTorch (the training module needs it; so did the run).
     """
-    from hmrcs_marl.eval.plots import new_figure
+    from hmrcs_marl.agents.base import require_rl
 
+    require_rl("Fig. 12 (an RLTS training run's TD loss)")
+    from hmrcs_marl.agents.train import td_loss_figure as draw
+
+    return draw(losses, title)
+
+
+def td_loss_title(path: str | Path) -> str:
+    """The title of a ``td_loss.csv``'s Fig. 12: its run's scenario, supervisor, human and seed
+    (``paper_sim, RLTS + scripted, seed 2``), read from the ``train_config.json`` that ``hmrcs
+    train`` writes beside it; without one, the CSV's path, saying so."""
+    import json
+
+    config = Path(path).parent / "train_config.json"
+    try:
+        data = json.loads(config.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return f"training run {path} (no readable train_config.json beside it)"
+    if not isinstance(data, dict):
+        return f"training run {path} (no readable train_config.json beside it)"
+    from hmrcs_marl.agents.train import run_label
+
+    return run_label(data)
+
+
+def td_loss_trend(losses: np.ndarray) -> tuple[int, float, float, float, int]:
+    """What Fig. 12's running mean does: ``(k, first, last, peak, peak_step)`` — the window of
+    the running mean (as drawn), its first and last values, its largest and the gradient step
+    where that window ends.
+
+    Raises:
+        ValueError: no loss.
+    """
     y = np.asarray(losses, dtype=float)
     if y.size == 0:
-        raise ValueError(f"{title}: no TD loss to draw")
+        raise ValueError("no TD loss")
     k = max(1, len(y) // 200)
-    fig = new_figure(6.5, 3.8)
-    ax = fig.add_subplot(1, 1, 1)
-    steps = np.arange(1, len(y) + 1)
-    ax.plot(steps, y, lw=0.4, alpha=0.4, label="TD loss", gid="td")
-    ax.plot(steps[k - 1:], np.convolve(y, np.ones(k) / k, mode="valid"), lw=1.4,
-            label=f"running mean of {k} steps", gid="td_mean")
-    ax.set_yscale("log")
-    ax.set_xlabel("gradient step")
-    ax.set_ylabel("TD loss (weighted mean squared TD error, eq 3)")
-    ax.set_title(f"{title}\nRLTS training loss (paper Fig. 12)", fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    return fig
+    mean = np.convolve(y, np.ones(k) / k, mode="valid")
+    top = int(np.argmax(mean))
+    return k, float(mean[0]), float(mean[-1]), float(mean[top]), top + k
+
+
+def td_loss_summary(losses: np.ndarray) -> str:
+    """One sentence on Fig. 12's curve, from its numbers: where the running mean starts and
+    ends, and whether that is the paper's convergence (the paper's Fig. 12 falls and
+    flattens)."""
+    k, first, last, peak, at = td_loss_trend(losses)
+    n = len(np.asarray(losses))
+    verb = "rises" if last > first else "falls"
+    text = (f"Over {n} gradient steps the TD loss's running mean ({k} steps) {verb} from "
+            f"{first:.3g} to {last:.3g} (largest {peak:.3g}, at step {at})")
+    if last > first:
+        text += "; it does not fall and flatten as the paper's Fig. 12 does (its convergence)"
+    return text + "."
 
 
 def read_td_loss(path: str | Path) -> np.ndarray:
@@ -117,9 +156,11 @@ def read_lstm_losses(path: str | Path) -> dict[int, list[tuple[int, float, float
 
 
 def save_loss_curve(rows: list[tuple[int, float, float]], out_prefix: str | Path,
-                    title: str, *, force: bool = False) -> tuple[Path, Path]:
+                    title: str, *, force: bool = False, run: int = 0) -> tuple[Path, Path]:
     """Write one LSTM training's ``(epoch, loss, learning_rate)`` rows to ``PREFIX.csv`` and
-    its Fig. 11 (:func:`lstm_loss_figure`) to ``PREFIX.png``. Returns both paths.
+    its Fig. 11 (:func:`lstm_loss_figure`) to ``PREFIX.png``, the curve labelled with its
+    ``run`` (the knowledge base's run id, as :func:`read_lstm_losses` gives it, so this figure
+    and the report's name the same training). Returns both paths.
 
     Both are checked before either is written (:func:`~hmrcs_marl.fileio.check_output`: an
     existing file is replaced only with ``force``) and written atomically.
@@ -139,7 +180,7 @@ def save_loss_curve(rows: list[tuple[int, float, float]], out_prefix: str | Path
     writer = csv.writer(text)
     writer.writerow(["epoch", "loss", "learning_rate"])
     writer.writerows(rows)
-    png = figure_bytes(lstm_loss_figure({0: rows}, title))
+    png = figure_bytes(lstm_loss_figure({run: rows}, title))
     atomic_write(csv_path, text.getvalue())
     atomic_write(png_path, png)
     return csv_path, png_path

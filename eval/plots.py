@@ -47,11 +47,15 @@ MODE_COLOURS = {"MT": "tab:blue", "OT": "tab:orange", "WT": "gold", "HT": "tab:r
 #: One colour per robot (paths, error curves); mode colours are kept apart from these.
 ROBOT_COLOURS = ("tab:green", "tab:cyan", "tab:brown", "tab:pink", "tab:olive", "tab:gray",
                  "darkblue", "darkgreen")
-#: Marker colour of each event kind on the time plots.
-EVENT_STYLE = {"take_over": ("tab:red", "take-over (HT)"),
-               "reload": ("tab:purple", "reload (KT)"),
-               "failed_reload": ("black", "failed reload"),
-               "hand_back": ("tab:green", "hand-back")}
+#: Each event kind on the time plots: (colour, marker at the top of the axes, legend text).
+#: Neither colour is a robot's (:data:`ROBOT_COLOURS`) or a threshold's (:data:`LEVEL_COLOUR`).
+EVENT_STYLE = {"take_over": ("tab:red", "v", "take-over (HT)"),
+               "reload": ("tab:purple", "D", "reload (KT)"),
+               "failed_reload": ("black", "X", "failed reload"),
+               "hand_back": ("tab:blue", "^", "hand-back")}
+#: The colour of the levels the curves are judged by: the alert level, the DDM's ±ξ (told
+#: apart by line style).
+LEVEL_COLOUR = "tab:orange"
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -177,21 +181,26 @@ def _masked(xy: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def _event_lines(ax: Any, trace: Any, shown: set[str], *, names: bool = True) -> None:
-    """Vertical lines at the take-over, hand-back and reload times (the robot's name at the
-    top, with ``names``)."""
+    """Vertical lines at the take-over, hand-back and reload times, each kind in its colour
+    with its marker at the top of the axes (gid ``event:KIND``); with ``names`` the robot's
+    name beside the marker."""
     for ev in trace.events:
         style = EVENT_STYLE.get(ev.get("kind"))
         if style is None:
             continue
-        colour, text = style
-        ax.axvline(ev["t"], color=colour, lw=1.0, ls=":", zorder=1,
-                   label=None if text in shown else text)
+        colour, marker, text = style
+        first = text not in shown
+        ax.axvline(ev["t"], color=colour, lw=1.2, ls=":", zorder=1, gid=f"event:{ev['kind']}")
+        ax.plot([ev["t"]], [1.0], marker=marker, ms=7, color=colour, mec="white", mew=0.6,
+                ls="none", transform=ax.get_xaxis_transform(), clip_on=False, zorder=6,
+                label=text if first else None, gid=f"event_marker:{ev['kind']}")
         shown.add(text)
         if not names:
             continue
-        ax.annotate(str(ev.get("robot", "")).replace("robot_", "r"), (ev["t"], 0.99),
-                    xycoords=("data", "axes fraction"), fontsize=6, color=colour,
-                    ha="left", va="top", xytext=(2, 0), textcoords="offset points")
+        ax.annotate(str(ev.get("robot", "")).replace("robot_", "r"), (ev["t"], 0.97),
+                    xycoords=("data", "axes fraction"), fontsize=8, fontweight="bold",
+                    color=colour, ha="left", va="top", xytext=(3, 0),
+                    textcoords="offset points")
 
 
 # ---------------------------------------------------------------------------- Fig. 2
@@ -226,8 +235,9 @@ def potential_field(trace: Any, *, resolution: int = 240) -> Any:
     _draw_obstacles(ax, trace, d_safe=False)
     from matplotlib.patches import Circle
 
-    for j, (x, y) in enumerate(obstacles):
-        ax.add_patch(Circle((x, y), influence, fill=False, lw=0.8, color="tab:red", ls=":",
+    for j, (x, y) in enumerate(obstacles):  # (black on the white beyond d_o and the dark edge)
+        ax.add_patch(Circle((x, y), influence, fill=False, lw=1.6, color="black", ls="--",
+                            zorder=4, gid="influence",
                             label=f"influence radius d_o = {influence:g} m" if j == 0 else None))
     _draw_starts_targets(ax, trace)
     ax.set_xlim(x0, x1)
@@ -241,15 +251,19 @@ def potential_field(trace: Any, *, resolution: int = 240) -> Any:
 
 
 def _draw_starts_targets(ax: Any, trace: Any) -> None:
+    """Each robot's start (o) and target (*) in its colour; the legend's entries are the
+    marker shapes in white (one entry for all robots: the colour is the robot's)."""
     for key, marker, text in (("starts", "o", "start"), ("targets", "*", "target")):
         pts = trace.header.get(key)
         if not pts:
             continue
+        size = 9 if marker == "*" else 6
         p = np.asarray(pts, dtype=float).reshape(-1, 2)
         for i, (x, y) in enumerate(p):
-            ax.plot([x], [y], marker=marker, ms=9 if marker == "*" else 6, ls="none",
-                    color=_robot_colour(i), mec="black", mew=0.6, zorder=6,
-                    label=text if i == 0 else None)
+            ax.plot([x], [y], marker=marker, ms=size, ls="none", color=_robot_colour(i),
+                    mec="black", mew=0.6, zorder=6, gid=f"{key}:{i}")
+        ax.plot([], [], marker=marker, ms=size, ls="none", color="white", mec="black",
+                mew=0.6, label=f"{text} (robot's colour)")
 
 
 # ---------------------------------------------------------------------------- Figs 3/4
@@ -342,7 +356,7 @@ def tracking_error(*traces: Any) -> Any:
                     gid=f"tracking:{robot}", label="true tracking error" if i == 0 else None)
         alert = trace.header.get("alert_level")
         if alert is not None:
-            ax.axhline(alert, color="tab:red", ls="--", lw=1.0,
+            ax.axhline(alert, color=LEVEL_COLOUR, ls="--", lw=1.2,
                        label=f"alert level {alert:g} m")
         _event_lines(ax, trace, shown)
         ax.set_ylabel(f"decision information ({_unit('decision_information')})")
@@ -360,9 +374,9 @@ def tracking_error(*traces: Any) -> Any:
                              gid=f"evidence:{robot}")
                 xi = trace.header.get("ddm_threshold")
                 if xi is not None:
-                    ax2.axhline(xi, color="tab:red", ls="--", lw=1.0,
+                    ax2.axhline(xi, color=LEVEL_COLOUR, ls="--", lw=1.2,
                                 label=f"DDM threshold ξ = {xi:g} (take over)")
-                    ax2.axhline(-xi, color="tab:green", ls="--", lw=1.0,
+                    ax2.axhline(-xi, color=LEVEL_COLOUR, ls="-.", lw=1.2,
                                 label="−ξ (robot judged fine)")
                     ax2.set_ylim(-1.15 * xi, 1.6 * xi)
                 _event_lines(ax2, trace, set(shown), names=False)  # (named above)
@@ -448,8 +462,8 @@ def modes(*traces: Any) -> Any:
             ax.set_ylabel("mode")
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize=7, loc="upper right", framealpha=0.85)
-            if i == 0:
-                ax.set_title(trace_label(trace), fontsize=10)
+            panel = f"({chr(ord('a') + i)}) {robot}"  # the paper's (a) robot 1, (b) robot 2, ...
+            ax.set_title(f"{trace_label(trace)}\n{panel}" if i == 0 else panel, fontsize=10)
         axes[-1, c].set_xlabel("time (s)")
     fig.suptitle("Task mode of each robot (paper Figs. 8/10: MT motion, OT obstacle, "
                  "WT waiting, HT human, KT knowledge-base reload)", fontsize=10)
@@ -514,8 +528,11 @@ def snapshots(trace: Any, times: Sequence[float] | None = None) -> Any:
             text = f"r{i}: {m}, {op}"
             if evidence is not None and np.isfinite(evidence[k, i]):
                 text += f", x={evidence[k, i]:+.1f}"
-            ax.annotate(text, (pos[k, i, 0], pos[k, i, 1]), xytext=(6, 6),
+            # toward the middle of the panel, so a robot near an edge keeps its label inside
+            right = pos[k, i, 0] > (x0 + x1) / 2
+            ax.annotate(text, (pos[k, i, 0], pos[k, i, 1]), xytext=(-7 if right else 7, 6),
                         textcoords="offset points", fontsize=7,
+                        ha="right" if right else "left", gid=f"label:{robot}",
                         bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.75, lw=0))
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)

@@ -309,3 +309,122 @@ def test_docs_list_every_figure_file():
     for spec in plots.FIGURES:
         assert f"`{spec.stem}.png`" in doc, spec.stem
         assert spec.numbers.replace("/", ", ") in doc, spec.numbers
+
+
+# ---------------------------------------------------------------------- legibility
+def _rgba(colour):
+    from matplotlib.colors import to_rgba
+
+    return to_rgba(colour)
+
+
+def test_event_colours_are_their_own_not_a_robot_s_or_a_threshold_s(fsa):
+    """Figs. 5/6: each event kind has its own colour and marker, none a robot's curve colour
+    and none the alert / ±ξ lines' colour (the old hand-back was robot_0's green and −ξ's, the
+    take-over the alert's red)."""
+    colours = [_rgba(c) for c, _, _ in plots.EVENT_STYLE.values()]
+    markers = [m for _, m, _ in plots.EVENT_STYLE.values()]
+    assert len(set(colours)) == len(colours) and len(set(markers)) == len(markers)
+    fig = plots.tracking_error(fsa)
+    top, bottom = fig.axes[0], fig.axes[1]
+    robots = {_rgba(ln.get_color()) for ax in (top, bottom) for ln in ax.get_lines()
+              if (ln.get_gid() or "").split(":")[0] in ("decision", "evidence")}
+    levels = {_rgba(ln.get_color()) for ax in (top, bottom) for ln in ax.get_lines()
+              if "alert" in ln.get_label() or "ξ" in ln.get_label()}
+    events = {_rgba(ln.get_color()) for ax in (top, bottom) for ln in ax.get_lines()
+              if (ln.get_gid() or "").startswith("event")}
+    assert robots and levels and events  # (the take-over of this episode is drawn)
+    assert not events & robots and not events & levels and not levels & robots
+    # the robot's name by the event is readable (not 6 pt)
+    names = [t for t in top.texts if t.get_text() == "r1"]
+    assert names and all(t.get_fontsize() >= 8 for t in names)
+    legend = [t.get_text() for t in top.get_legend().get_texts()]
+    assert "take-over (HT)" in legend
+
+
+def test_the_start_and_target_legend_is_not_one_robot_s_colour(fsa):
+    for fig in (plots.trajectories(fsa), plots.potential_field(fsa, resolution=40)):
+        ax = fig.axes[0]
+        handles, labels = ax.get_legend_handles_labels()
+        for text in ("start", "target"):
+            (handle,) = [h for h, lab in zip(handles, labels) if lab.startswith(text)]
+            assert _rgba(handle.get_markerfacecolor()) == _rgba("white"), text
+        # the points themselves are each robot's colour
+        starts = [ln for ln in ax.get_lines() if (ln.get_gid() or "").startswith("starts:")]
+        assert [_rgba(ln.get_color()) for ln in starts] == [
+            _rgba(plots.ROBOT_COLOURS[i]) for i in range(len(fsa.robots))]
+
+
+def test_fig_2_draws_each_obstacle_s_influence_circle_visibly_above_the_field(fsa):
+    fig = plots.potential_field(fsa, resolution=40)
+    ax = fig.axes[0]
+    image = next(im for im in ax.get_images() if im.get_gid() == "potential")
+    circles = [p for p in ax.patches if p.get_gid() == "influence"]
+    d_o = fsa.header["scenario_config"]["potential"]["influence_radius"]
+    assert len(circles) == len(fsa.obstacles)
+    for c in circles:
+        assert c.get_radius() == d_o and c.get_zorder() > image.get_zorder()
+        assert c.get_linewidth() >= 1.5 and not c.get_fill()
+        # black: the field's colour map (viridis) never reaches it, nor does the white beyond
+        assert _rgba(c.get_edgecolor()) == _rgba("black")
+
+
+def test_mode_panels_are_lettered_as_the_paper_s(fsa):
+    fig = plots.modes(fsa)
+    titles = [ax.get_title().splitlines()[-1] for ax in fig.axes]
+    assert titles == [f"({'abc'[i]}) {robot}" for i, robot in enumerate(fsa.robots)]
+    assert fig.axes[0].get_title().splitlines()[0] == plots.trace_label(fsa)
+
+
+def test_snapshot_labels_stay_inside_their_panels(fsa):
+    """Fig. 16: at the end of the episode the robots are at the right edge of the scene; each
+    label is drawn toward the middle of its panel, inside the axes."""
+    times = plots.default_snapshot_times(fsa)
+    fig = plots.snapshots(fsa, times)
+    renderer = fig.canvas.get_renderer()
+    fig.draw(renderer)
+    for ax in fig.axes[:len(times)]:
+        box = ax.get_window_extent(renderer)
+        labels = [t for t in ax.texts if (t.get_gid() or "").startswith("label:")]
+        assert len(labels) == len(fsa.robots)
+        for t in labels:
+            ext = t.get_window_extent(renderer)
+            assert box.x0 <= ext.x0 and ext.x1 <= box.x1, (ax.get_title(), t.get_text())
+            assert box.y0 <= ext.y0 and ext.y1 <= box.y1, (ax.get_title(), t.get_text())
+
+
+def test_fig_11_names_the_knowledge_base_s_own_run(tmp_path):
+    """The top-level lstm_loss_*.png and the report draw the same training with the same run
+    number (the old top-level figure said "run 0" for the report's "run 1")."""
+    from hmrcs_marl.eval.figures import save_loss_curve
+
+    rows = [(0, 1.0, 1e-3), (1, 0.5, 1e-3)]
+    _, png = save_loss_curve(rows, tmp_path / "lstm_loss_fsa", "kb", run=3)
+    fig = lstm_loss_figure({3: rows}, "kb")
+    assert "run 3" in fig.axes[0].get_legend().get_texts()[0].get_text()
+    assert png.read_bytes() == plots.figure_bytes(fig)
+
+
+def test_fig_12_without_its_run_s_config_says_so(tmp_path):
+    from hmrcs_marl.eval.figures import td_loss_title
+
+    csv = tmp_path / "td_loss.csv"
+    csv.write_text("grad_step,td_loss\n1,4.0\n")
+    assert td_loss_title(csv) == f"training run {csv} (no readable train_config.json beside it)"
+    (tmp_path / "train_config.json").write_text('{"scenario": "paper_sim", "human": "ddm", '
+                                                '"seed": 7}')
+    assert td_loss_title(csv) == "paper_sim, RLTS + ddm, seed 7"
+    fig = td_loss_figure(read_td_loss(csv), td_loss_title(csv))
+    assert fig.axes[0].get_title().splitlines()[0] == "paper_sim, RLTS + ddm, seed 7"
+
+
+def test_fig_12_s_summary_says_what_the_curve_does():
+    from hmrcs_marl.eval.figures import td_loss_summary, td_loss_trend
+
+    rising = np.concatenate([np.full(200, 6.0), np.full(200, 150.0)])
+    k, first, last, peak, at = td_loss_trend(rising)
+    assert (k, first, last, peak) == (2, 6.0, 150.0, 150.0) and at == 202  # steps 201-202
+    text = td_loss_summary(rising)
+    assert "rises from 6 to 150" in text and "does not fall and flatten" in text
+    assert "falls from 150 to 6" in td_loss_summary(rising[::-1])
+    assert "does not" not in td_loss_summary(rising[::-1])

@@ -268,3 +268,20 @@ def test_bad_training_options_are_one_line_and_make_no_run_folder(tmp_path, caps
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and field in err, err
     assert not out.exists()
+
+
+def test_the_run_s_fig_12_is_the_one_fig_12_titled_with_the_run(tiny_run):
+    """Fig. 12 is drawn in one place: the run's td_loss.png is, byte for byte, the figure that
+    ``hmrcs plot --td-loss`` and the report draw from its td_loss.csv, and its title names
+    the run's scenario, supervisor, human and seed (read from train_config.json beside it),
+    not the CSV's path."""
+    from hmrcs_marl.eval.figures import read_td_loss, td_loss_figure, td_loss_title
+    from hmrcs_marl.eval.plots import figure_bytes
+
+    out, cfg, _ = tiny_run
+    csv_path = out / "td_loss.csv"
+    title = td_loss_title(csv_path)
+    assert title == f"{cfg.scenario}, RLTS + {cfg.human}, seed {cfg.seed}"
+    fig = td_loss_figure(read_td_loss(csv_path), title)
+    assert fig.axes[0].get_title().splitlines() == [title, "RLTS training loss (paper Fig. 12)"]
+    assert (out / "td_loss.png").read_bytes() == figure_bytes(fig)
