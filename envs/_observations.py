@@ -7,28 +7,45 @@ with the scene (:func:`write_observations`) — and ``nearest`` — the robot's 
 frame and the k nearest visible obstacles and other robots in that frame with presence masks, a
 fixed size (:func:`observe_nearest`: a k-slot insertion per candidate, no sort of the scene).
 
-The bounds (:func:`observation_bounds`) are what the scenario allows:
+The bounds (:func:`observation_bounds`) are each block's range in the scenario's episodes,
+within a small factor, so that a normalising wrapper that maps the bounds to [0, 1]
+(SuperSuit's ``normalize_obs_v0``) sees every block vary (``tests/test_observation_bounds.py``:
+over an FSA episode each column of the blocks below spans more than 5 % of its range, the
+position more than 25 %, in every shipped scenario and both layouts). Three blocks are
+saturated (clipped) at their bounds:
 
 * ``position`` — the workspace: the box around the starts, the targets, the obstacles and the
-  motion tasks' paths over the horizon, widened on every side by the farthest a robot moves
-  in the longest episode, ``(max_speed + 8 σ_disturbance) · max_cycles · Δt`` (a robot starts
-  at rest inside the box and its speed is saturated at ``max_speed``; 8 σ: a velocity
-  disturbance that a normal draw exceeds with probability ~1e-15);
-* ``potential`` — 0 to the largest value of eq 10: every obstacle at the 1 mm floor of the
-  distance, ``O · ½ λ (1/10⁻³ − 1/d_o)²``;
+  motion tasks' paths over the horizon, widened on every side by the scene margin
+  (:func:`scene_margin`): the sensor range plus the largest of ``d_safe``, the activation
+  radius and the human's clearance, 5.2 m in the shipped scenarios. A robot leaves the box
+  only pushed by an obstacle's avoidance or driven round one; a position farther out reads as
+  the workspace's edge;
+* ``potential`` — 0 to :func:`potential_ceiling`: one obstacle's potential (eq 10) at the
+  collision distance (robot + obstacle radius), ``½ λ (1/d_c − 1/d_o)²`` (1.19 in paper_sim,
+  2.89 in paper_experiment); a robot short of a collision is above it only when several
+  obstacles are that close at once, and reads it then (``min(V, ceiling)``);
+* ``tracking_error`` — ``ρ_md − p̂``, each component within ± twice the decision threshold ξ
+  (8 m in the shipped scenarios: the human takes over at ξ), or the motion paths minus the
+  workspace where that is narrower;
+
+and the others cannot leave theirs:
+
 * ``obstacle_distance``, ``robot_distance`` — 0 to the sensor range (farther reads as it);
-* ``tracking_error`` — ``ρ_md − p̂`` with ρ_md on the motion paths and p̂ in the workspace;
 * ``time`` 0 to 1; ``mode`` 0 or 1;
 * the ``nearest`` layout's (``[observation] layout = "nearest"``, :data:`NEAREST_BLOCKS`):
   ``frame`` −1 to 1; each slot of ``nearest_obstacles`` / ``nearest_robots`` ``(x, y,
   distance, present)`` within ``(±sensor range, ±sensor range, 0 … sensor range, 0 … 1)``
   (x, y are clipped to ± the sensor range against rounding in the rotation).
 
-A true position never leaves the workspace; the *estimate* p̂ (UWB fixes through a Kalman
-filter) could, after outliers the filter's gate lets through. :func:`write_observations`
-clips the position, potential and tracking-error columns to the bounds, so every observation
-lies in the observation space. The paper's runs stay far inside them (the clip changes
-nothing there: same observations, bit for bit).
+The paper's runs (the FSA, the shipped RLTS and PPO supervisors, random orders; the scripted
+and the DDM human) stay inside the saturated blocks' bounds: the clip changes nothing there
+(the same observations, bit for bit, as the earlier, wider bounds). paper_sim's episodes
+(seed 0, 4 worlds, FSA and random orders, scripted and DDM human) reach positions 1 … 31 m
+(bound −4.2 … 36.2), potentials up to 0.24 (bound 1.19) and tracking errors −0.8 … 4.1 m
+(bound ±8); fleet_100's (one world, scripted human) positions −1.3 … 170 m (−7.7 … 177.1),
+potentials up to 0.24, tracking errors −1.7 … 4.6 m. Outliers of the UWB fixes that the
+filter's gate lets through can drag the *estimate* p̂ out of the workspace:
+:func:`write_observations` clips it, so every observation lies in the observation space.
 """
 
 from __future__ import annotations
@@ -42,7 +59,8 @@ from hmrcs_marl.config import Scenario
 
 __all__ = ["observation_layout", "observation_bounds", "observation_offsets",
            "write_observations", "observe", "observe_nearest", "OBSERVATION_BLOCKS",
-           "NEAREST_BLOCKS", "DISTANCE_FLOOR"]
+           "NEAREST_BLOCKS", "DISTANCE_FLOOR", "scene_margin", "potential_ceiling",
+           "tracking_error_bounds", "workspace"]
 
 #: The observation blocks, in order (:func:`observation_layout` gives their sizes).
 OBSERVATION_BLOCKS = ("position", "potential", "obstacle_distance", "tracking_error", "time",
@@ -107,9 +125,19 @@ def observation_offsets(layout: list[tuple[str, int, str]]) -> np.ndarray:
     return np.array([0, *ends], dtype=np.int64)
 
 
+def scene_margin(scenario: Scenario) -> float:
+    """The margin (m) of the workspace around the scene's box: the sensor range plus the
+    largest avoidance radius (:attr:`~hmrcs_marl.config.Safety.d_safe`, the activation radius,
+    the human's clearance): 5.2 m in the shipped scenarios (see the module docstring)."""
+    sc = scenario
+    return sc.sensing.sensor_range + max(sc.safety.d_safe, sc.safety.activation_radius,
+                                         sc.human.clearance)
+
+
 def workspace(scenario: Scenario, max_cycles: int | None = None) -> tuple[np.ndarray, ...]:
-    """``(lo, hi)`` ``[2]`` of the positions a robot can reach, and ``(path_lo, path_hi)``
-    ``[2]`` of the motion tasks' paths ρ_md(t) (see the module docstring)."""
+    """``(lo, hi)`` ``[2]`` of the positions observed (the workspace), and ``(path_lo,
+    path_hi)`` ``[2]`` of the motion tasks' paths ρ_md(t) (see the module docstring);
+    ``max_cycles`` is accepted for the callers' sake and changes nothing."""
     sc = scenario
     horizon = sc.scenario.horizon
     offset = np.array([r.motion_offset for r in sc.robots], dtype=float)  # [R, 2]
@@ -117,9 +145,29 @@ def workspace(scenario: Scenario, max_cycles: int | None = None) -> tuple[np.nda
     path = np.concatenate([offset, offset + velocity * horizon])  # ρ_md(0), ρ_md(horizon)
     points = np.concatenate([path, [r.start for r in sc.robots], [r.target for r in sc.robots],
                              np.reshape([o.position for o in sc.obstacles], (-1, 2))])
-    seconds = max(sc.num_steps, max_cycles or 0) * sc.dt  # the longest episode
-    reach = (sc.dynamics.max_speed + 8.0 * sc.dynamics.disturbance_std) * seconds
-    return (points.min(0) - reach, points.max(0) + reach, path.min(0), path.max(0))
+    margin = scene_margin(sc)
+    return (points.min(0) - margin, points.max(0) + margin, path.min(0), path.max(0))
+
+
+def potential_ceiling(scenario: Scenario) -> float:
+    """The potential's bound (eq 10 units): one obstacle's potential at the collision distance
+    ``d_c`` = robot + obstacle radius, ``½ λ (1/d_c − 1/d_o)²`` (1.19 in paper_sim); with
+    ``d_c ≥ d_o`` (no potential short of a collision) one obstacle's at the 1 mm floor."""
+    sc = scenario
+    p = sc.potential
+    d_c = max(sc.safety.robot_radius + sc.safety.obstacle_radius, DISTANCE_FLOOR)
+    if d_c >= p.influence_radius:
+        d_c = DISTANCE_FLOOR
+    return 0.5 * p.gain * (1.0 / d_c - 1.0 / p.influence_radius) ** 2
+
+
+def tracking_error_bounds(scenario: Scenario, lo: np.ndarray, hi: np.ndarray,
+                          path_lo: np.ndarray, path_hi: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``(low, high)`` ``[2]`` of the tracking error e = ρ_md − p̂: ± twice the decision
+    threshold ξ (8 m in the shipped scenarios), or the motion paths minus the workspace
+    ``(lo, hi)`` where that is narrower (see the module docstring)."""
+    cap = 2.0 * scenario.decision.threshold
+    return np.maximum(path_lo - hi, -cap), np.minimum(path_hi - lo, cap)
 
 
 def observation_bounds(scenario: Scenario,
@@ -127,14 +175,12 @@ def observation_bounds(scenario: Scenario,
     """``(low, high)`` ``[D]`` float32 bounds of the observation (see the module docstring)."""
     sc = scenario
     lo, hi, path_lo, path_hi = workspace(sc, max_cycles)
-    p = sc.potential
-    term = 0.5 * p.gain * (1.0 / DISTANCE_FLOOR - 1.0 / p.influence_radius) ** 2
     sensor = sc.sensing.sensor_range
     block = {
         "position": (lo, hi),
-        "potential": (0.0, len(sc.obstacles) * term),
+        "potential": (0.0, potential_ceiling(sc)),
         "obstacle_distance": (0.0, sensor),
-        "tracking_error": (path_lo - hi, path_hi - lo),
+        "tracking_error": tracking_error_bounds(sc, lo, hi, path_lo, path_hi),
         "time": (0.0, 1.0),
         "mode": (0.0, 1.0),
         "robot_distance": (0.0, sensor),

@@ -19,7 +19,8 @@ block                       size   what (true values, not the robots' estimates)
 ==========================  =====  ==========================================================
 
 Bounds (:func:`state_bounds`): the workspace of the observation bounds for positions
-(:func:`hmrcs_marl.envs._observations.workspace`), ``±(max_speed + 8 σ_disturbance)`` for each
+(:func:`hmrcs_marl.envs._observations.workspace`: the scene's box widened by 5.2 m in the
+shipped scenarios), ``±(max_speed + 8 σ_disturbance)`` for each
 velocity component, 0 to the largest distance between the motion paths and the workspace for
 the tracking error, 0 to the sensor range for distances, 0 to 1 otherwise. Values are clipped to
 them, so every state lies in the state space.

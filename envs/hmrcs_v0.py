@@ -23,11 +23,16 @@ Observation Space
 =====================  ======  =========================================================
 block                  size    meaning
 =====================  ======  =========================================================
-position               2       estimated position P_i (m) — eq 9
-potential              1       potential field value V_i — eq 10
+position               2       estimated position P_i (m) — eq 9; saturated at the
+                               workspace's edge (the scene's box ± 5.2 m, see below)
+potential              1       potential field value V_i — eq 10, saturated:
+                               ``min(V_i, V_c)``, V_c = ½ λ (1/d_c − 1/d_o)² one
+                               obstacle's potential at the collision distance d_c
+                               (robot + obstacle radius; 1.19 in paper_sim)
 obstacle_distance      O       distance to each obstacle D_i,o (m) — eq 9; an obstacle not
                                detected or beyond the sensor range reads the sensor range
-tracking_error         2       e_i = ρ_md − p̂ (m) — eq 23 (extra: makes the state Markov)
+tracking_error         2       e_i = ρ_md − p̂ (m) — eq 23 (extra: makes the state Markov);
+                               each component saturated at ± 2ξ (8 m)
 time                   1       t / horizon (extra)
 mode                   M       one-hot of the robot's mode at the last step (MT, OT, WT, HT,
                                KT) (extra)
@@ -70,15 +75,17 @@ With this layout and 128 obstacles + robots or more, the scenario's ``[sensing] 
 measures only the obstacles and robots near it, so the cost of a step per robot does not grow
 with the scene. The results are those of the dense search (``index = "dense"``), bit for bit.
 
-``env.unwrapped.observation_layout`` lists the blocks. The bounds are finite (the box's
-``low``/``high``; :mod:`hmrcs_marl.envs._observations` derives them): position — the
-workspace, i.e. the box around starts, targets, obstacles and the motion tasks' paths,
-widened by the farthest a robot moves at ``dynamics.max_speed`` (plus 8 σ of the velocity
-disturbance) in the longest episode; potential — 0 to eq 10 with every obstacle at the 1 mm
-distance floor; distances — 0 to the sensor range; tracking error — the motion paths minus the
-workspace; time, mode — 0 to 1. Position, potential and tracking error are clipped to their
-bounds, so every observation lies in the space even when outliers drag the estimate away (the
-paper's runs never reach them: the clip changes nothing there).
+``env.unwrapped.observation_layout`` lists the blocks. The bounds are finite and each
+block's range is within a small factor of what the episodes reach, so a normalising wrapper
+(SuperSuit's ``normalize_obs_v0``) sees every block vary (:mod:`hmrcs_marl.envs._observations`
+derives them): position — the workspace, i.e. the box around starts, targets, obstacles and
+the motion tasks' paths, widened by the sensor range plus the largest of ``d_safe``, the
+activation radius and the human's clearance (5.2 m in the shipped scenarios); potential — 0 to
+V_c; distances — 0 to the sensor range; tracking error — ± 2ξ (or the motion paths minus the
+workspace where that is narrower); time, mode — 0 to 1. Position, potential and tracking error
+are clipped to their bounds (the saturation above), so every observation lies in the space
+even when outliers drag the estimate away; the paper's runs (FSA, the shipped RLTS and PPO
+supervisors, random orders) never reach them: the clip changes nothing there.
 
 Rewards
 -------
