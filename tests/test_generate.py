@@ -376,3 +376,53 @@ def test_docs_fleet_lists_every_option_and_kind():
         for f in dataclasses.fields(cls):
             assert re.search(rf"\| `{f.name}` \| {re.escape(str(f.default).lower())}", text) or (
                 f.name == "name" and "| `name` |" in text), f.name
+
+
+# ----------------------------------------------------------------------------- limits
+
+
+@pytest.mark.parametrize("kind", ["lanes", "clutter", "warehouse"])
+def test_counts_beyond_the_limits_are_refused_at_once_by_name(kind):
+    from hmrcs_marl.scenarios.generate import MAX_OBSTACLES, MAX_ROBOTS
+
+    with pytest.raises(GeneratorError, match=rf"^robots: expected at most {MAX_ROBOTS} \(the "
+                                             r"generator's limit, MAX_ROBOTS\), got 10000000$"):
+        generate(kind, 10_000_000, 0, 0)
+    with pytest.raises(GeneratorError, match=rf"^obstacles: expected at most {MAX_OBSTACLES} "
+                                             r"\(the generator's limit, MAX_OBSTACLES\)"):
+        generate(kind, 3, 10_000_000, 0)
+    with pytest.raises(GeneratorError, match=r"^obstacles: expected at most"):
+        generate(kind, 3, MAX_OBSTACLES + 1, 0)
+
+
+def test_a_warehouse_block_beyond_the_obstacle_limit_is_refused_before_it_is_built():
+    with pytest.raises(GeneratorError, match=r"^shelf_length: a block of 100000 x 100000 "
+                                             r"obstacles holds more than the generator's limit"):
+        generate("warehouse", 3, 8, 0, shelf_length=100_000, shelf_depth=100_000)
+
+
+@pytest.mark.parametrize(("kind", "flag", "value"), [
+    ("lanes", "--robots", "10000000"), ("clutter", "--robots", "10000000"),
+    ("lanes", "--obstacles", "10000000"), ("clutter", "--obstacles", "10000000"),
+])
+def test_cli_caps_robots_and_obstacles_naming_the_flag_and_the_limit(tmp_path, kind, flag,
+                                                                     value):
+    from hmrcs_marl.scenarios.generate import MAX_OBSTACLES, MAX_ROBOTS
+
+    counts = {"--robots": "3", "--obstacles": "8", flag: value}
+    out = tmp_path / "big.toml"
+    code, text, err = run("scenarios", "generate", "--kind", kind, *itertools.chain(
+        *counts.items()), "--seed", "0", "--out", out)
+    limit = MAX_ROBOTS if flag == "--robots" else MAX_OBSTACLES
+    assert code == 2 and text == ""
+    assert err == (f"hmrcs scenarios: error: {flag}: expected at most {limit} (the generator's "
+                   f"limit, MAX_{flag[2:].upper()}), got {value}\n")
+    assert not out.exists()
+
+
+def test_cli_help_gives_the_limits():
+    from hmrcs_marl.scenarios.generate import MAX_OBSTACLES, MAX_ROBOTS
+
+    code, text, _ = run("scenarios", "generate", "--help")
+    text = " ".join(text.split())  # (argparse wraps the help)
+    assert code == 0 and f"(1 to {MAX_ROBOTS})" in text and f"(0 to {MAX_OBSTACLES})" in text

@@ -11,8 +11,10 @@
 ``generate``'s kind options are flags derived from the fields of the kinds' option
 dataclasses (:data:`hmrcs_marl.scenarios.generate.KINDS`): ``trap_rate`` is ``--trap-rate``,
 a bool such as ``crossing`` is ``--crossing`` / ``--no-crossing``. A flag of another kind is
-refused by name. The scenario's name defaults to the ``--out`` file's name. The file is
-written atomically, never over an existing file without ``--force``.
+refused by name. ``--robots`` and ``--obstacles`` are capped at the generator's limits
+(:data:`~hmrcs_marl.scenarios.generate.MAX_ROBOTS`, :data:`~hmrcs_marl.scenarios.generate
+.MAX_OBSTACLES`), refused at once by flag. The scenario's name defaults to the ``--out``
+file's name. The file is written atomically, never over an existing file without ``--force``.
 """
 
 from __future__ import annotations
@@ -47,8 +49,9 @@ def _kind_fields() -> dict[str, tuple[dataclasses.Field, type, list[str]]]:
 def _cmd_generate(args: argparse.Namespace) -> int:
     from hmrcs_marl.config import scenario_from_dict, tomllib
     from hmrcs_marl.fileio import atomic_write, check_output
-    from hmrcs_marl.scenarios.generate import KINDS, find_traps, generate
+    from hmrcs_marl.scenarios.generate import KINDS, check_counts, find_traps, generate
 
+    check_counts(args.robots, args.obstacles, args.seed, prefix="--")  # the limits, at once
     out = Path(args.out)
     if out.suffix != ".toml":
         raise ValueError(f"--out: expected a .toml file, got {args.out}")
@@ -90,15 +93,16 @@ def _cmd_draw(args: argparse.Namespace) -> int:
 
 
 def _add_generate_parser(actions: argparse._SubParsersAction) -> None:
-    from hmrcs_marl.scenarios.generate import KINDS
+    from hmrcs_marl.scenarios.generate import KINDS, MAX_OBSTACLES, MAX_ROBOTS
 
     p = actions.add_parser(
         "generate", help="write a generated scene (lanes, warehouse, clutter) as a scenario "
                          "file")
     p.add_argument("--kind", required=True, choices=list(KINDS), help="the kind of scene")
-    p.add_argument("--robots", type=int, required=True, help="number of robots")
+    p.add_argument("--robots", type=int, required=True,
+                   help=f"number of robots (1 to {MAX_ROBOTS})")
     p.add_argument("--obstacles", type=int, required=True,
-                   help="number of obstacles (a trap's two included)")
+                   help=f"number of obstacles, a trap's two included (0 to {MAX_OBSTACLES})")
     p.add_argument("--seed", type=int, required=True, help="the generator's root seed")
     p.add_argument("--out", required=True, metavar="FILE.toml", help="the scenario file")
     p.add_argument("--force", action="store_true", help="replace an existing FILE")

@@ -59,6 +59,18 @@ half. It places no other trap: an obstacle that would form one with another is r
 file's header says how many traps it holds and each trap's obstacles carry a comment
 ``# trap K: robots[I]``.
 
+Limits
+------
+A scene holds at most :data:`MAX_ROBOTS` robots and :data:`MAX_OBSTACLES` obstacles (a
+warehouse block too): larger counts are refused at once, naming the argument and the limit.
+Every rejection-sampling loop is bounded: an obstacle's place after
+``_REJECTIONS_WHEN_FULL`` refusals in a row or ``_CANDIDATES_PER_OBSTACLE`` candidates per
+obstacle in all, a clutter path after ``_TRIES_PER_PATH`` tries, a trap after
+``_TRIES_PER_TRAP`` tries per path, a heading after ``_HEADING_TRIES`` draws; each ends in a
+:class:`GeneratorError` that says what to change. Generation takes
+seconds at the fleet benchmark's 1 000 robots / 3 000 obstacles and grows with robots ×
+obstacles: minutes near the limits.
+
 Determinism
 -----------
 One ``np.random.SeedSequence(seed)`` spawns the generators of the paths, the traps and the
@@ -102,6 +114,9 @@ __all__ = [
     "LanesOptions",
     "SceneOptions",
     "WarehouseOptions",
+    "MAX_OBSTACLES",
+    "MAX_ROBOTS",
+    "check_counts",
     "command_line",
     "find_traps",
     "generate",
@@ -123,8 +138,28 @@ _TOLERANCE = 1e-9
 #: Tries of a trap's place on one path before the next robot is tried.
 _TRIES_PER_TRAP = 20
 
+#: Tries of a clutter path's place before the generator says the field is full.
+_TRIES_PER_PATH = 1000
+
 #: Candidate places refused in a row after which the generator says the scene is full.
 _REJECTIONS_WHEN_FULL = 5000
+
+#: Candidate places drawn per obstacle asked for (beyond :data:`_REJECTIONS_WHEN_FULL`) after
+#: which the generator gives up on a scene that is filling too slowly.
+_CANDIDATES_PER_OBSTACLE = 200
+
+#: Draws of a random heading before the generator gives up (each is kept with probability
+#: about 0.78: never reached but by a broken random generator).
+_HEADING_TRIES = 1000
+
+#: The most robots a generated scene holds (5 × the 1 000 of the fleet benchmark's largest
+#: scene): more makes a file no env steps in useful time, and the generator's own checks
+#: grow with robots × obstacles.
+MAX_ROBOTS = 5_000
+
+#: The most obstacles a generated scene holds (a warehouse block included), about 7 × the
+#: 3 000 of the fleet benchmark's largest scene.
+MAX_OBSTACLES = 20_000
 
 
 class GeneratorError(ValueError):
@@ -236,15 +271,26 @@ def _options(kind: str, options: dict[str, Any]) -> SceneOptions:
     return cls(**values)
 
 
-def _check_arguments(kind: Any, robots: Any, obstacles: Any, seed: Any) -> None:
-    if kind not in KINDS:
-        raise GeneratorError(f"kind: expected one of {', '.join(KINDS)}, got {kind!r}")
-    for name, value, least in (("robots", robots, 1), ("obstacles", obstacles, 0),
-                               ("seed", seed, 0)):
+def check_counts(robots: Any, obstacles: Any, seed: Any = 0, *, prefix: str = "") -> None:
+    """The scene's counts are integers within the generator's limits (:data:`MAX_ROBOTS`,
+    :data:`MAX_OBSTACLES`); the error names each argument with ``prefix`` (the CLI's
+    ``--``)."""
+    for name, value, least, most in (("robots", robots, 1, MAX_ROBOTS),
+                                     ("obstacles", obstacles, 0, MAX_OBSTACLES),
+                                     ("seed", seed, 0, None)):
         if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer))
                 or value < least):
             what = "a positive" if least else "a non-negative"
-            raise GeneratorError(f"{name}: expected {what} integer, got {value!r}")
+            raise GeneratorError(f"{prefix}{name}: expected {what} integer, got {value!r}")
+        if most is not None and value > most:
+            raise GeneratorError(f"{prefix}{name}: expected at most {most} (the generator's "
+                                 f"limit, MAX_{name.upper()}), got {value}")
+
+
+def _check_arguments(kind: Any, robots: Any, obstacles: Any, seed: Any) -> None:
+    if kind not in KINDS:
+        raise GeneratorError(f"kind: expected one of {', '.join(KINDS)}, got {kind!r}")
+    check_counts(robots, obstacles, seed)
 
 
 def _check_option_values(o: SceneOptions) -> None:
@@ -270,6 +316,10 @@ def _check_option_values(o: SceneOptions) -> None:
                 f"aisle_width: expected at least 2·d_safe = {2 * _SAFETY.d_safe:g} m (facing "
                 f"shelves closer than that trap every robot of the aisle), got "
                 f"{o.aisle_width:g}")
+        if o.shelf_length * o.shelf_depth > MAX_OBSTACLES:
+            raise GeneratorError(
+                f"shelf_length: a block of {o.shelf_length} x {o.shelf_depth} obstacles holds "
+                f"more than the generator's limit of {MAX_OBSTACLES} obstacles (MAX_OBSTACLES)")
         if o.shelf_pitch < 2 * _SAFETY.obstacle_radius:
             raise GeneratorError(
                 f"shelf_pitch: expected at least 2·obstacle_radius = "
@@ -478,11 +528,16 @@ def _unit_vectors(rng: np.random.Generator, n: int) -> np.ndarray:
     """``n`` uniform headings: points of the unit disc, normalised (arithmetic and sqrt only,
     so the same bits on every platform)."""
     out = []
-    while len(out) < n:
+    for _ in range(_HEADING_TRIES * n):
+        if len(out) == n:
+            break
         v = rng.uniform(-1.0, 1.0, size=2)
         r = math.sqrt(v[0] * v[0] + v[1] * v[1])
         if 0.1 < r <= 1.0:
             out.append(v / r)
+    if len(out) < n:
+        raise GeneratorError(f"seed: drew no heading in {_HEADING_TRIES} tries (the random "
+                             "generator is broken)")
     return np.array(out).reshape(-1, 2)
 
 
@@ -496,7 +551,7 @@ def _clutter(robots: int, fill: int, o: ClutterOptions, rng: np.random.Generator
     start = np.zeros((0, 2))
     target = np.zeros((0, 2))
     for i in range(robots):
-        for _ in range(1000):
+        for _ in range(_TRIES_PER_PATH):
             s = _mm(rng.uniform(0.0, side, size=2))
             t = _mm(s + length * _unit_vectors(rng, 1)[0])
             if not ((0 <= t) & (t <= side)).all():
@@ -620,13 +675,15 @@ def _candidates(layout: _Layout, rng: np.random.Generator, count: int):
 def _place_obstacles(placer: _Placer, rng: np.random.Generator, count: int,
                      layout: _Layout, kind: str) -> None:
     """``count`` more obstacles, each candidate kept only where it keeps the rules; the scene
-    is full after :data:`_REJECTIONS_WHEN_FULL` candidates in a row are refused."""
+    is full after :data:`_REJECTIONS_WHEN_FULL` candidates in a row are refused, or after
+    :data:`_CANDIDATES_PER_OBSTACLE` · ``count`` more candidates in all."""
     goal = placer.count + count
     refused = 0
+    budget = _REJECTIONS_WHEN_FULL + _CANDIDATES_PER_OBSTACLE * count  # candidates in all
     for batch in _candidates(layout, rng, count):
         if placer.count == goal:
             return
-        for p, clear in zip(batch, placer.clear_of_paths(batch)):
+        for p, clear in zip(batch[:budget], placer.clear_of_paths(batch[:budget])):
             if clear and placer.fits(p):
                 placer.add(p)
                 refused = 0
@@ -636,7 +693,8 @@ def _place_obstacles(placer: _Placer, rng: np.random.Generator, count: int,
                 refused += 1
                 if refused == _REJECTIONS_WHEN_FULL:
                     break
-        if refused == _REJECTIONS_WHEN_FULL:
+        budget -= len(batch)
+        if refused == _REJECTIONS_WHEN_FULL or budget <= 0:
             break
     if placer.count < goal:
         raise GeneratorError(
