@@ -287,6 +287,7 @@ class OperateSession:
         the LSTM, seconds): the pages stay live and, after half a second, are told why
         nothing moves."""
         future = asyncio.get_running_loop().run_in_executor(self.pool, self._step, obs, infos)
+        loop = asyncio.get_running_loop()
         while not future.done():
             done, _ = await asyncio.wait({future}, timeout=0.5)
             if not done:
@@ -294,6 +295,8 @@ class OperateSession:
                                      "(training its LSTM)…" if hand_back else
                                      "a step is taking long…")
                 self.console.publish(self.console.last_state, record=False)
+        if self.console.busy is not None:  # (input sent meanwhile waited for the step)
+            self.console.held_at = loop.time()
         self.console.busy = None
         return future.result()
 
@@ -473,12 +476,11 @@ def _cmd_operate(args: argparse.Namespace) -> int:
     logger = logging.getLogger("hmrcs_marl.operate")
     logger.addHandler(handler)
     logger.setLevel(logging.WARNING)
-    out = sys.stderr if config.json else sys.stdout
 
-    def on_url(url: str) -> None:
-        print(f"hmrcs operate: the console is at {url}", file=out, flush=True)
+    def on_url(url: str) -> None:  # (on stderr: stdout holds the result, with --json or not)
+        print(f"hmrcs operate: the console is at {url}", file=sys.stderr, flush=True)
         print("hmrcs operate: press Space on the page to start; Ctrl-C here stops the run",
-              file=out, flush=True)
+              file=sys.stderr, flush=True)
         if not config.no_browser:
             import webbrowser
 

@@ -36,8 +36,20 @@ One person, one robot at a time
     until the person hands it back.
 
 Safety and robustness
-    * The server binds 127.0.0.1 by default; every HTTP and WebSocket request needs the
-      session token (``?token=``, random per run): 403 without it.
+    * The server binds 127.0.0.1 by default (another address logs a warning: anyone on the
+      network who has the URL can drive). Every HTTP and WebSocket request needs the session
+      token (``?token=``, random per run, given exactly once, compared in constant time):
+      403 without it. Refusals are logged at a bounded rate (:data:`REFUSAL_LOG_BURST` lines
+      per :data:`REFUSAL_LOG_PERIOD_S` s, then one count).
+    * A request must name this server in its ``Host`` (the loopback names and the bound
+      address with the port: a DNS-rebinding page's own name is refused), and an
+      ``Origin``, when sent, must be the page's own (``Origin: null`` or another site: 403).
+    * Every response carries a Content-Security-Policy (:data:`CONTENT_SECURITY_POLICY`:
+      scripts, styles and connections only from the page's own origin, no inline script, no
+      framing), ``Referrer-Policy: no-referrer`` and ``X-Content-Type-Options: nosniff``.
+      The page puts every string it is sent (scenario, mode, robot and metric names,
+      reasons) into the document as text, never as HTML.
+    * At most :data:`MAX_PAGES` pages connect at once; more are refused (503).
     * One controlling page at a time; more may watch, read-only (their commands are
       refused). When the controlling page leaves, the next page to connect (or a watcher
       that presses "take control") becomes the controller.
@@ -69,7 +81,9 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import hashlib
 import hmac
+import ipaddress
 import json
 import logging
 import math
@@ -89,7 +103,8 @@ __all__ = ["WebOperator", "Console", "PersonInput", "MessageError", "parse_messa
            "SPEEDS",
            "RATE_LIMIT_PER_S", "RATE_LIMIT_BURST", "MAX_MESSAGE_BYTES", "MAX_INT",
            "PAGE_SEND_TIMEOUT_S",
-           "PAGE_OUTBOX_LIMIT", "require_aiohttp",
+           "PAGE_OUTBOX_LIMIT", "MAX_PAGES", "REFUSAL_LOG_BURST", "REFUSAL_LOG_PERIOD_S",
+           "ALERT_HOLD_S", "CONTENT_SECURITY_POLICY", "require_aiohttp",
            "mode_colours", "scene_of", "state_message", "DistressTimes", "check_speed"]
 
 log = logging.getLogger("hmrcs_marl.operate")
@@ -116,6 +131,21 @@ MAX_MESSAGE_BYTES = 4096
 PAGE_SEND_TIMEOUT_S = 5.0
 #: A page with more messages than this waiting to be sent is dropped.
 PAGE_OUTBOX_LIMIT = 256
+#: The most pages connected at once (controller and watchers); more are refused (503).
+MAX_PAGES = 16
+#: Refused requests (a wrong token, Host or Origin) logged per period (s); then one count.
+REFUSAL_LOG_BURST = 10
+REFUSAL_LOG_PERIOD_S = 60.0
+#: A robot that was waiting or driven within this many simulated seconds does not raise a
+#: new alert (beep, "needs help" line) when it is queued again: its distress flickers.
+ALERT_HOLD_S = 2.0
+#: Every response's Content-Security-Policy: nothing but the page's own script, style and
+#: WebSocket; no inline script or style markup, no plugins, no framing, no form posts.
+CONTENT_SECURITY_POLICY = ("default-src 'none'; script-src 'self'; style-src 'self'; "
+                           "img-src 'self' data:; connect-src 'self' ws://{host}; "
+                           "base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
+#: Host names that mean this machine (the console listens on them with any address).
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
 
 #: The largest integer a message may hold (2**53 − 1, JavaScript's largest exact
 #: integer): ``seq`` is 0 to this, a number ("num") a float or an integer within ± this.
@@ -300,6 +330,12 @@ class Console:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
         self._end_message: dict[str, Any] | None = None
+        #: when the run last could not step for a reason other than stale input (not
+        #: started, paused, no controller, a long step): input delays count from then
+        self.held_at = -math.inf
+        self.refused_count = 0  #: requests refused (token, Host, Origin, too many pages)
+        self._refusals_logged: collections.deque[float] = collections.deque()
+        self._refusals_unlogged = 0
 
     # ------------------------------------------------------------------ serving
     @property
@@ -308,20 +344,29 @@ class Console:
         return f"http://{self.host}:{self.port}/?token={self.token}"
 
     def app(self) -> Any:
-        """The aiohttp application (token check on every request, the page, the WebSocket)."""
+        """The aiohttp application: every request's Host, Origin and token checked (see
+        :meth:`refusal`), the security headers on every response, the page, the WebSocket."""
         from aiohttp import web
 
         @web.middleware
-        async def need_token(request: web.Request, handler: Any) -> Any:
-            given = request.query.get("token", "")
-            if not hmac.compare_digest(given.encode(), self.token.encode()):
-                log.warning("refused %s %s from %s: %s session token", request.method,
-                            request.path, request.remote, "wrong" if given else "no")
-                raise web.HTTPForbidden(text="403 forbidden: this console needs its session "
-                                             "token: open the URL hmrcs operate printed\n")
+        async def guard(request: web.Request, handler: Any) -> Any:
+            why = self.refusal(request)
+            if why is not None:
+                self._log_refusal(f"refused {request.method} {request.path} from "
+                                  f"{request.remote}: {why}")
+                raise web.HTTPForbidden(text=f"403 forbidden: {why}\n")
             return await handler(request)
 
-        app = web.Application(middlewares=[need_token])
+        async def headers(request: web.Request, response: web.StreamResponse) -> None:
+            host = request.host if self._host_allowed(request) else f"{self.host}:{self.port}"
+            response.headers["Content-Security-Policy"] = CONTENT_SECURITY_POLICY.format(
+                host=host)
+            response.headers["Referrer-Policy"] = "no-referrer"
+            response.headers["X-Content-Type-Options"] = "nosniff"
+            response.headers["X-Frame-Options"] = "DENY"
+
+        app = web.Application(middlewares=[guard])
+        app.on_response_prepare.append(headers)
         app.router.add_get("/", self._page)
         app.router.add_get("/ws", self._websocket)
         for name in _STATIC:
@@ -329,10 +374,71 @@ class Console:
                 app.router.add_get(f"/{name}", self._static)
         return app
 
+    def refusal(self, request: Any) -> str | None:
+        """Why a request is refused (None: it is not): a Host that is not this server, an
+        Origin that is not the page's own, a token missing, given more than once or wrong
+        (compared in constant time)."""
+        if not self._host_allowed(request):
+            return (f"Host {request.host!r} is not this console (open the URL hmrcs operate "
+                    "printed)")
+        origin = request.headers.get("Origin")
+        if origin is not None and origin != f"http://{request.host}":
+            return f"Origin {origin!r} is not this console's page"
+        given = request.query.getall("token", [])
+        if len(given) != 1:
+            return ("this console needs its session token (once): open the URL hmrcs "
+                    "operate printed" if not given else "the session token is given "
+                    f"{len(given)} times")
+        digest = hashlib.sha256(given[0].encode("utf-8", "surrogatepass")).digest()
+        if not hmac.compare_digest(digest, hashlib.sha256(self.token.encode()).digest()):
+            return ("a wrong session token: this console needs its session token: open the "
+                    "URL hmrcs operate printed")
+        return None
+
+    def _host_allowed(self, request: Any) -> bool:
+        """Whether the request's ``Host`` names this server: a loopback name or the bound
+        address with the port (bound to all addresses: the address the request came to,
+        or this machine's name)."""
+        host = request.host or ""
+        name, _, port = host.rpartition(":")
+        if port != str(self.port):
+            return False
+        names = {*LOOPBACK_NAMES, self.host, f"[{self.host}]"}
+        if self.host in ("0.0.0.0", "::", ""):
+            import socket
+
+            names |= {socket.gethostname(), socket.getfqdn()}
+            sockname = request.transport.get_extra_info("sockname") if request.transport \
+                else None
+            if sockname:
+                names |= {sockname[0], f"[{sockname[0]}]"}
+        return name in names
+
+    def _log_refusal(self, text: str) -> None:
+        """Log a refused request, at most :data:`REFUSAL_LOG_BURST` lines per
+        :data:`REFUSAL_LOG_PERIOD_S` s; the lines left out are counted in the next one."""
+        self.refused_count += 1
+        now, logged = self.clock(), self._refusals_logged
+        while logged and now - logged[0] >= REFUSAL_LOG_PERIOD_S:
+            logged.popleft()
+        if len(logged) >= REFUSAL_LOG_BURST:
+            self._refusals_unlogged += 1
+            return
+        logged.append(now)
+        if self._refusals_unlogged:
+            text += (f" (and {self._refusals_unlogged} more refused requests not logged: at "
+                     f"most {REFUSAL_LOG_BURST} lines per {REFUSAL_LOG_PERIOD_S:g} s)")
+            self._refusals_unlogged = 0
+        log.warning("%s", text)
+
     async def start(self) -> str:
-        """Listen in the running event loop; returns :attr:`url`."""
+        """Listen in the running event loop; returns :attr:`url`. An address other than a
+        loopback one logs a warning: anyone on that network with the URL can drive."""
         from aiohttp import web
 
+        if not _is_loopback(self.host):
+            log.warning("listening on %s, not on a loopback address: anyone on the network "
+                        "who has the URL (with its token) can drive the robots", self.host)
         self._loop = asyncio.get_running_loop()
         self._runner = web.AppRunner(self.app(), handle_signals=False)
         await self._runner.setup()
@@ -425,6 +531,11 @@ class Console:
     async def _websocket(self, request: Any) -> Any:
         from aiohttp import WSMsgType, web
 
+        if len(self.clients) >= MAX_PAGES:
+            self._log_refusal(f"refused a page from {request.remote}: {MAX_PAGES} pages are "
+                              "connected already")
+            raise web.HTTPServiceUnavailable(text=f"503: {MAX_PAGES} pages are connected "
+                                                  "already; close one\n")
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE_BYTES)
         await ws.prepare(request)
         self._next_id += 1
@@ -501,7 +612,7 @@ class Console:
                 "trail": self.trail, "settings": {
                     "stale_input_s": STALE_INPUT_S, "input_hz": INPUT_HZ, "pad_hz": PAD_HZ,
                     "trail_step_m": TRAIL_STEP_M, "speed_range": SPEED_RANGE,
-                    "speeds": SPEEDS, "speed": self.speed}}
+                    "speeds": SPEEDS, "speed": self.speed, "alert_hold_s": ALERT_HOLD_S}}
 
     def _handle(self, ws: Any, page: _Page, text: str) -> None:
         now = self.clock()
@@ -601,7 +712,7 @@ class Console:
         if self.paused:
             return "paused"
         if now - self.input.received > STALE_INPUT_S:
-            return (f"waiting for the person's input (none for more than "
+            return (f"{_WAITING_FOR_INPUT} (none for more than "
                     f"{STALE_INPUT_S * 1000:.0f} ms)")
         return None
 
@@ -616,6 +727,8 @@ class Console:
             reason = self.pause_reason(now)
             if reason is not None:
                 self._due = None
+                if not reason.startswith(_WAITING_FOR_INPUT):  # (not the person's own delay)
+                    self.held_at = now
                 if reason != self._shown_reason:
                     self._shown_reason = reason
                     if self.last_state is not None:
@@ -640,8 +753,10 @@ class Console:
                               take_over=self.input.take_over, hand_back=self.input.hand_back)
         self.input.take_over, self.input.hand_back = None, False
         self.input_ages.append(tick - latched.received)
-        if latched.seq != self.applied_seq:  # (from its first arrival, not a heartbeat)
-            self.apply_delays.append(tick - latched.seq_received)
+        if latched.seq != self.applied_seq:  # from its first arrival (not a heartbeat), or
+            # from when the run could step again (input sent before the start, while paused
+            # or during a long step waits for the run, not for the console)
+            self.apply_delays.append(tick - max(latched.seq_received, self.held_at))
             self.apply_speeds.append(self.speed)
             self.applied_seq = latched.seq
         return latched
@@ -656,7 +771,8 @@ class Console:
         loop = self._loop
         now = loop.time() if loop is not None else 0.0
         reason = self.busy or self.pause_reason(now)
-        return {**state, "running": reason is None, "reason": reason, "speed": self.speed,
+        return {**state, "running": reason is None, "reason": reason,
+                "busy": self.busy is not None, "speed": self.speed,
                 "applied_seq": self.applied_seq, "watchers": len(self.clients) - (
                     self.controller is not None), "controlled_by_page": self.controller
                 is not None}
@@ -700,6 +816,19 @@ class Console:
         self.scene, self.num_robots, self.dt = scene, num_robots, dt
         self.trail, self.last_state, self._end_message = [], None, None
         self.ended = False
+
+
+_WAITING_FOR_INPUT = "waiting for the person's input"
+
+
+def _is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an address) is this machine's loopback."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 def check_speed(speed: float) -> float:

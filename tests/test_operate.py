@@ -619,24 +619,28 @@ def test_pause_and_resume(trap):
 
 
 def test_input_to_step_counts_from_the_new_input_not_its_heartbeats(trap):
-    """A new input (seq 1) waits while the run is not started, its heartbeats coming every
-    50 ms: its delay to the step that applies it counts from its first arrival."""
+    """A new input (seq 1) waits, its heartbeats coming every 50 ms, for the first step
+    (the run is held until the start): its delay counts from the start, the moment it could
+    be applied, not from a later heartbeat. (Before the start it waits for the run, which
+    ``test_console_security`` checks.)"""
     async def main():
+        loop = asyncio.get_running_loop()
         async with serving(config(trap)) as (session, base, query, http, _):
             p = await page(http, base, query)
             await p.until(lambda: p.init)
             p.drive(1.0, 0.0)
             p.pump()
             await p.until(lambda: session.console.input.seq == 1)
-            waited = time.monotonic()
             await p.until(_seen_inputs(session, 6))  # (~0.3 s of heartbeats of seq 1)
-            waited = time.monotonic() - waited
+            sent = loop.time()
             await p.send(type="start")
             await p.until(lambda: p.state and p.state["applied_seq"] == 1)
+            held_at = session.console.held_at
             await p.close()
-            return session.console.apply_delays, waited
-    delays, waited = run(main())
-    assert len(delays) == 1 and delays[0] >= waited
+            return session.console.apply_delays, held_at, sent
+    delays, held_at, sent = run(main())
+    assert len(delays) == 1 and delays[0] >= 0.0
+    assert held_at >= sent - 0.01  # held until the start came, then counted from there
 
 
 def test_the_speed_sets_the_pace(trap):

@@ -34,6 +34,8 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromiu
 
 from test_operate import TRAP  # noqa: E402
 
+from hmrcs_marl.human_models.web_operator import RATE_LIMIT_BURST  # noqa: E402
+
 #: Where the screenshots go: a test artifact kept after the run (runs/ is git-ignored;
 #: pytest's tmp_path keeps only its last three runs).
 ARTIFACTS = Path(__file__).resolve().parents[1] / "runs" / "test-artifacts"
@@ -138,30 +140,30 @@ def test_a_person_helps_robot_1_through_its_first_trap(browser, tmp_path):
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.goto(run.url)
-        page.wait_for_function("window.hmrcs.scene !== null")
+        page.wait_for_function("() => window.hmrcs.scene !== null")
         page.keyboard.press("-")
         page.keyboard.press("-")  # 2× → 1.5× → 1×: the latency at 1×
         page.keyboard.press("Space")
-        page.wait_for_function("window.hmrcs.state && window.hmrcs.state.running "
+        page.wait_for_function("() => window.hmrcs.state && window.hmrcs.state.running "
                                "&& window.hmrcs.state.speed === 1")
-        page.wait_for_function("window.hmrcs.state.t > 1.0")  # (past the first steps' warm-up)
+        page.wait_for_function("() => window.hmrcs.state.t > 1.0")  # (past the warm-up)
         latencies(page)
         for _ in range(12):  # a key pressed and released: each change is one input message
             page.keyboard.down("ArrowRight")
             page.wait_for_timeout(90)
             page.keyboard.up("ArrowRight")
             page.wait_for_timeout(90)
-        page.wait_for_function("window.hmrcs.state.queue.includes(1)", timeout=40_000)
+        page.wait_for_function("() => window.hmrcs.state.queue.includes(1)", timeout=40_000)
         at_1x = latencies(page)  # (the ticks up to here ran at 20 Hz: 1×)
         page.keyboard.press("+")
         page.keyboard.press("+")  # 2× for the rest
         alert = page.locator("#alert")  # redrawn on the page's next frame: wait for it
         page.wait_for_function(
-            "document.querySelector('#alert').innerText.includes('robot_1 needs help')")
+            "() => document.querySelector('#alert').innerText.includes('robot_1 needs help')")
         assert alert.is_visible()
         assert state(page, "robots[1].op") == "deciding"
         page.keyboard.press("1")  # take it over
-        page.wait_for_function("window.hmrcs.state.controlled === 1 && "
+        page.wait_for_function("() => window.hmrcs.state.controlled === 1 && "
                                "window.hmrcs.state.robots[1].op === 'human'")
         latencies(page)
         drive_to(page, 1, [(9.3, 7.7), (10.4, 8.6)])  # into the gap, through it
@@ -169,9 +171,9 @@ def test_a_person_helps_robot_1_through_its_first_trap(browser, tmp_path):
         drive_to(page, 1, [(11.2, 9.3)])
         at_2x = latencies(page)
         page.keyboard.press("h")  # hand back
-        page.wait_for_function("window.hmrcs.state.controlled === -1")
+        page.wait_for_function("() => window.hmrcs.state.controlled === -1")
         assert state(page, "robots[1].op") != "human"
-        page.wait_for_function("window.hmrcs.ended", timeout=30_000)
+        page.wait_for_function("() => window.hmrcs.ended", timeout=30_000)
         assert page.locator("#end").is_visible()
         assert "interventions" in page.locator("#result").inner_text()
         page.screenshot(path=str(ARTIFACTS / "operate_end.png"))
@@ -218,7 +220,8 @@ def test_a_person_helps_robot_1_through_its_first_trap(browser, tmp_path):
 @pytest.mark.slow  # (about 15 s: the command's start, then 5 s of dragging)
 def test_dragging_the_joystick_drives_the_robot_within_the_rate_limit(browser, tmp_path):
     """A drag fires a pointermove per frame or more; the page sends the latest position at
-    most pad_hz times a second, so no input is rejected and the robot goes where dragged."""
+    most pad_hz times a second, so no input is rejected and the robot goes where dragged.
+    What is asserted is that behaviour, never how fast this machine's timers fire."""
     trap = tmp_path / "trap.toml"
     trap.write_text(TRAP, encoding="utf-8")
     run = Operate("--scenario", str(trap), "--supervisor", "fsa", "--speed", "1",
@@ -226,46 +229,51 @@ def test_dragging_the_joystick_drives_the_robot_within_the_rate_limit(browser, t
     try:
         page = browser.new_page(viewport={"width": 1400, "height": 800})
         page.goto(run.url)
-        page.wait_for_function("window.hmrcs.scene !== null")
+        page.wait_for_function("() => window.hmrcs.scene !== null")
         page.keyboard.press("Space")
-        page.wait_for_function("window.hmrcs.state && window.hmrcs.state.queue.includes(0)")
+        page.wait_for_function("() => window.hmrcs.state && window.hmrcs.state.queue.includes(0)")
         page.keyboard.press("0")
-        page.wait_for_function("window.hmrcs.state.controlled === 0")
+        page.wait_for_function("() => window.hmrcs.state.controlled === 0")
         x0 = state(page, "robots[0].p[0]")
         box = page.locator("#joystick").bounding_box()
         cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
         page.mouse.move(cx + 40, cy)
         page.mouse.down()  # (the pad captures the pointer)
-        # the drag: small circles right of the centre, pointermoves at a 144 Hz screen's
-        # rate and more (4 a timer tick, so a loaded machine whose timer runs at half rate
-        # still fires them well past the limit), fired in the page (Playwright's mouse.move
-        # takes ~25 ms a step here)
-        moves = page.evaluate("""([x, y]) => new Promise((done) => {
+        # the drag: small circles right of the centre, fired in the page. It opens with a
+        # burst of 3 × the server's bucket at once (no timer involved: the moves alone would
+        # pass the rate limit however fast this machine is), then goes on 4 moves a timer
+        # tick for 5 s. (Playwright's mouse.move takes ~25 ms a step here.)
+        moves, sent = page.evaluate("""([x, y, burst]) => new Promise((done) => {
           const pad = document.getElementById("joystick"), t0 = performance.now();
+          const sent0 = window.hmrcs.stats.sent;
           let k = 0;
+          const move = () => {
+            pad.dispatchEvent(new PointerEvent("pointermove", { bubbles: true, pointerId: 1,
+              clientX: x + 8 * Math.cos(0.7 * k), clientY: y + 8 * Math.sin(0.7 * k) }));
+            k++;
+          };
+          for (let j = 0; j < burst; j++) move();
           const id = setInterval(() => {
-            for (let j = 0; j < 4; j++, k++) {
-              pad.dispatchEvent(new PointerEvent("pointermove", { bubbles: true, pointerId: 1,
-                clientX: x + 8 * Math.cos(0.7 * k), clientY: y + 8 * Math.sin(0.7 * k) }));
+            for (let j = 0; j < 4; j++) move();
+            if (performance.now() - t0 > 5000) {
+              clearInterval(id); done([k, window.hmrcs.stats.sent - sent0]);
             }
-            const ms = performance.now() - t0;
-            if (ms > 5000) { clearInterval(id); done((1000 * k) / ms); }
           }, 1000 / 72);
-        })""", [cx + 40, cy])
+        })""", [cx + 40, cy, 3 * RATE_LIMIT_BURST])
         page.mouse.up()
         x1 = state(page, "robots[0].p[0]")
         log = page.evaluate("window.hmrcs.log")
         page.keyboard.press("h")
-        page.wait_for_function("window.hmrcs.ended", timeout=30_000)
+        page.wait_for_function("() => window.hmrcs.ended", timeout=30_000)
         result = run.result()
     finally:
         run.stop()
     assert not [t for t in log if "rejected" in t], log
     assert result["console"]["rejected_messages"] == 0
     assert x1 > x0 + 1.0  # 5 s to the right at up to 0.6 m/s
-    assert moves > 90  # (the drag's moves alone would pass the limit)
-    print(f"\njoystick drag: {moves:.0f} pointermoves/s, x {x0:.2f} → {x1:.2f} m, "
-          "no message rejected")
+    assert moves >= 3 * RATE_LIMIT_BURST and sent < moves  # coalesced: fewer sends than moves
+    print(f"\njoystick drag: {moves} pointermoves, {sent} messages sent, x {x0:.2f} → "
+          f"{x1:.2f} m, no message rejected")
 
 
 @pytest.mark.slow  # (about 12 s: mostly the command's start)
@@ -283,24 +291,24 @@ def test_the_console_refuses_a_wrong_token_watchers_are_read_only_and_leaving_pa
         first, second = browser.new_page(), browser.new_page()
         for p in (first, second):
             p.goto(run.url)
-            p.wait_for_function("window.hmrcs.state !== null")
+            p.wait_for_function("() => window.hmrcs.state !== null")
         assert first.locator("#role").inner_text() == "you control this run"
         assert second.locator("#role").inner_text() == "watching (read-only)"
         second.keyboard.press("Space")  # a watcher cannot start the run
-        second.wait_for_function("window.hmrcs.log.some(t => t.includes('read-only'))")
+        second.wait_for_function("() => window.hmrcs.log.some(t => t.includes('read-only'))")
         assert not state(second, "running")
         first.keyboard.press("Space")
-        second.wait_for_function("window.hmrcs.state.running && window.hmrcs.state.step > 5")
+        second.wait_for_function("() => window.hmrcs.state.running && window.hmrcs.state.step > 5")
         first.close()  # the person's page goes away: the run pauses
-        second.wait_for_function("!window.hmrcs.state.running")
+        second.wait_for_function("() => !window.hmrcs.state.running")
         # the status line is redrawn on the page's next frame, not with the state: wait for it
         second.wait_for_function(
-            "document.querySelector('#status').innerText.includes('no controlling page')")
+            "() => document.querySelector('#status').innerText.includes('no controlling page')")
         t = state(second, "t")
         second.wait_for_timeout(500)
         assert state(second, "t") == t
         second.locator("#claim").click()  # the watcher takes control: the run goes on
-        second.wait_for_function(f"window.hmrcs.state.running && window.hmrcs.state.t > {t}")
+        second.wait_for_function(f"() => window.hmrcs.state.running && window.hmrcs.state.t > {t}")
         second.close()
     finally:
         run.stop()

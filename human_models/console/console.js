@@ -11,28 +11,29 @@
 
 const token = new URLSearchParams(location.search).get("token") || "";
 const H = (window.hmrcs = {
-  scene: null, state: null, role: null, settings: null, ended: false, result: null,
-  log: [], stats: { fps: [], latencies: [], frames: 0, states: 0 },
+  scene: null, state: null, role: null, settings: null, ended: false, closed: false,
+  result: null,
+  log: [], stats: { fps: [], latencies: [], frames: 0, states: 0, sent: 0 },
 });
 const $ = (id) => document.getElementById(id);
 const canvas = $("scene"), ctx = canvas.getContext("2d");
 const pad = $("joystick"), padCtx = pad.getContext("2d");
 let ws = null, trails = [], seq = 0, sentSeq = 0, keyTimes = new Map(), dirty = true;
 let held = new Set(), padVector = null, audio = null, wasQueued = new Set();
+let lastNeeded = new Map();  // robot → the last time (s, simulated) it waited or was driven
 
 // ------------------------------------------------------------------ the connection
 function connect() {
   ws = new WebSocket(`ws://${location.host}/ws?token=${encodeURIComponent(token)}`);
   ws.onmessage = (ev) => receive(JSON.parse(ev.data));
-  ws.onclose = () => {
-    setStatus(H.ended ? "the run has ended (server stopped)" : "disconnected: reload the page",
-              "");
+  ws.onclose = () => {  // (the panel keeps this status: nothing runs without the server)
+    H.closed = true; dirty = true;
     note(H.ended ? "the server has stopped" : "connection closed", !H.ended);
   };
 }
 
 function send(message) {
-  if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(message));
+  if (ws && ws.readyState === WebSocket.OPEN) { ws.send(JSON.stringify(message)); H.stats.sent++; }
 }
 
 function receive(m) {
@@ -69,6 +70,7 @@ function setRole(role) {
   H.role = role;
   $("role").textContent = role === "control" ? "you control this run" : "watching (read-only)";
   $("claim").classList.toggle("hidden", role === "control");
+  dirty = true;  // (the controls' state is redrawn with the panel)
 }
 
 // ------------------------------------------------------------------ the person's input
@@ -203,12 +205,27 @@ function beep() {
   osc.start(); osc.stop(audio.currentTime + 0.18);
 }
 
+// A robot's alert (beep, "needs help" line) when it joins the queue, unless it waited or was
+// driven within settings.alert_hold_s simulated seconds: a distress that flickers (or goes
+// on for a step after a hand-back) does not alert faster than a person can act.
 function alerts(st) {
-  const queued = new Set(st.queue);
-  for (const r of queued) if (!wasQueued.has(r)) { beep(); note(`robot_${r} needs help`, true); }
+  const queued = new Set(st.queue), hold = H.settings.alert_hold_s;
+  for (const r of queued) {
+    const last = lastNeeded.get(r);
+    if (!wasQueued.has(r) && !(last !== undefined && st.t - last <= hold)) {
+      beep(); note(`robot_${r} needs help`, true);
+    }
+  }
+  for (const r of queued) lastNeeded.set(r, st.t);
+  if (st.controlled >= 0) lastNeeded.set(st.controlled, st.t);
   wasQueued = queued;
   const box = $("alert");
-  if (st.queue.length && st.controlled < 0) {
+  box.classList.toggle("busy", Boolean(st.busy));
+  if (st.busy && st.controlled >= 0) {
+    box.textContent = `you handed back robot_${st.controlled}: the knowledge base is ` +
+      "memorizing your intervention; the run waits";
+    box.classList.remove("hidden");
+  } else if (st.queue.length && st.controlled < 0) {
     const r = st.queue[0];
     box.textContent = `⚠ robot_${r} needs help — press ${r} (or click it) to take over` +
       (st.queue.length > 1 ? ` · ${st.queue.length - 1} more waiting` : "");
@@ -242,29 +259,61 @@ function setStatus(text, cls) {
 const OPERATOR = { idle: "–", deciding: "waiting for you", human: "you drive (HT)",
                    memory: "memory drives (KT)" };
 
+// Every string from the server (scenario, robot, mode and metric names, reasons) enters the
+// page as text (textContent, createTextNode), never as HTML: a scenario file, a recording or a
+// knowledge base may hold any characters.
+function el(tag, text, attrs) {
+  const e = document.createElement(tag);
+  if (text !== undefined && text !== null) e.textContent = String(text);
+  for (const [k, v] of Object.entries(attrs || {})) e[k] = v;
+  return e;
+}
+
 function buildRows() {
   const body = document.querySelector("#robots tbody");
-  body.innerHTML = "";
+  body.replaceChildren();
   H.scene.robots.forEach((name, i) => {
-    const tr = document.createElement("tr");
-    tr.innerHTML = `<td><kbd>${i}</kbd></td><td>${name}</td><td><span class="chip">–</span></td>` +
-      "<td></td><td></td><td></td><td></td><td></td><td></td>";
+    const tr = el("tr"), key = el("td"), mode = el("td");
+    key.appendChild(el("kbd", i));
+    mode.appendChild(el("span", "–", { className: "chip" }));
+    tr.append(key, el("td", name), mode);
+    for (let k = 0; k < 6; k++) tr.appendChild(el("td"));
     body.appendChild(tr);
   });
 }
 
 function buildLegend() {
-  const c = H.scene.colours;
-  $("legend").innerHTML = H.scene.mode_names.map((m) => `<span><i style="background:${c[m]}"></i>${m}</span>`).join("") +
-    '<span>✕ desired point ρ_md</span><span>- - d_safe</span><span>★ target</span>';
+  const legend = $("legend"), c = H.scene.colours;
+  legend.replaceChildren();
+  for (const m of H.scene.mode_names) {
+    const swatch = el("i");
+    swatch.style.background = c[m];  // (CSSOM: not markup, allowed by the page's CSP)
+    const item = el("span");
+    item.append(swatch, document.createTextNode(m));
+    legend.appendChild(item);
+  }
+  for (const text of ["✕ desired point ρ_md", "- - d_safe", "★ target"]) {
+    legend.appendChild(el("span", text));
+  }
+}
+
+// Black or white text, whichever reads better on a mode's colour (WCAG relative luminance).
+function inkOn(hex) {
+  const lin = (c) => { c /= 255; return c <= 0.03928 ? c / 12.92 : ((c + 0.055) / 1.055) ** 2.4; };
+  const n = parseInt(hex.slice(1), 16);
+  const L = 0.2126 * lin(n >> 16) + 0.7152 * lin((n >> 8) & 255) + 0.0722 * lin(n & 255);
+  return (L + 0.05) / 0.05 >= 1.05 / (L + 0.05) ? "#000" : "#fff";
 }
 
 function updatePanel(st) {
   const rows = document.querySelectorAll("#robots tbody tr");
   st.robots.forEach((r, i) => {
-    const td = rows[i].children, chip = td[2].firstChild;
-    chip.textContent = r.mode || "·"; chip.style.background = modeColour(r.mode);
-    td[3].textContent = OPERATOR[r.op] + (r.alive ? "" : " (stopped)");
+    const td = rows[i].children, chip = td[2].firstChild, colour = modeColour(r.mode);
+    chip.textContent = r.mode || "·"; chip.style.background = colour;
+    chip.style.color = inkOn(colour);
+    const handedBack = st.busy && i === st.controlled;
+    td[3].textContent = (handedBack ? "handed back: memorizing" : OPERATOR[r.op]) +
+      (r.alive ? "" : " (stopped)");
     td[4].textContent = r.err.toFixed(2);
     td[5].textContent = r.distress_s.toFixed(1);
     td[6].textContent = r.wait_s !== undefined ? r.wait_s.toFixed(1) : "–";
@@ -278,21 +327,39 @@ function updatePanel(st) {
   $("time").textContent = st.t.toFixed(2);
   $("stepms").textContent = st.step_ms.toFixed(2);
   $("speed").textContent = st.speed;
-  setStatus(st.running ? "running" : st.reason, st.running ? "running" : st.reason &&
-            st.reason.includes("memorizing") ? "busy" : "");
-  $("play").textContent = st.running ? "pause" : "▶ " + (st.reason === "paused" ? "resume" : "start");
+  const live = !H.closed && !H.ended;
+  if (H.closed) setStatus(H.ended ? "the run has ended (server stopped)" :
+                          "disconnected: the server stopped or the connection broke", "");
+  else if (H.ended) setStatus("the run has ended", "");
+  else setStatus(st.running ? "running" : st.reason, st.running ? "running" : st.busy ? "busy" : "");
+  const play = $("play");
+  play.textContent = !live ? "ended" : st.busy ? "wait…" : st.running ? "pause" :
+    "▶ " + (st.reason === "paused" ? "resume" : "start");
+  // a watcher's (and a stopped run's) controls are off: they would only be refused
+  const control = live && H.role === "control";
+  for (const id of ["play", "slower", "faster", "handback"]) $(id).disabled = !control;
+  play.disabled = !control || st.busy;
 }
 
 function showEnd(result) {
-  const ep = result.episodes[0], metrics = result.metrics;
-  const head = "<tr><th>robot</th>" + metrics.map((m) =>
-    `<th title="${m.description}">${m.name}${m.unit ? ` (${m.unit})` : ""}</th>`).join("") + "</tr>";
+  const ep = result.episodes[0], metrics = result.metrics, table = $("result");
   const fmt = (v) => v === null ? "–" : typeof v === "number" && !Number.isInteger(v) ? v.toFixed(2) : v;
-  const row = (name, vals) => `<tr><td>${name}</td>` + metrics.map((m) => `<td>${fmt(vals[m.name])}</td>`).join("") + "</tr>";
-  $("result").innerHTML = head + Object.entries(ep.robots).map(([n, v]) => row(n, v)).join("") +
-    row("<b>total</b>", ep.total);
+  const head = el("tr");
+  head.appendChild(el("th", "robot"));
+  for (const m of metrics) {
+    const name = m.name.replaceAll("_", "_\u200b");  // (a header may wrap after "_")
+    head.appendChild(el("th", name + (m.unit ? ` (${m.unit})` : ""), { title: m.description }));
+  }
+  const row = (name, vals, cls) => {
+    const tr = el("tr", null, { className: cls || "" });
+    tr.appendChild(el("td", name));
+    for (const m of metrics) tr.appendChild(el("td", fmt(vals[m.name])));
+    return tr;
+  };
+  table.replaceChildren(head, ...Object.entries(ep.robots).map(([n, v]) => row(n, v)),
+                        row("total", ep.total, "total"));
   $("end").classList.remove("hidden");
-  setStatus("the run has ended", "");
+  dirty = true;
 }
 
 // ------------------------------------------------------------------ the scene
@@ -454,6 +521,7 @@ function frame(now) {
     frames = 0; since = now;
   }
   if (H.state && dirty) { updatePanel(H.state); dirty = false; }
+  else if (!H.state && dirty && H.closed) { setStatus("disconnected", ""); dirty = false; }
   draw(now); drawPad();
   requestAnimationFrame(frame);
 }
