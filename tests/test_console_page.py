@@ -79,14 +79,6 @@ position = [8.8, 9.2]
 """
 
 
-@pytest.fixture(scope="module")
-def browser():
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"])
-        yield b
-        b.close()
-
-
 @pytest.fixture
 def console(tmp_path):
     path = tmp_path / "hostile.toml"

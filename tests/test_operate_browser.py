@@ -41,14 +41,6 @@ from hmrcs_marl.human_models.web_operator import RATE_LIMIT_BURST  # noqa: E402
 ARTIFACTS = Path(__file__).resolve().parents[1] / "runs" / "test-artifacts"
 
 
-@pytest.fixture(scope="module")
-def browser():
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"])
-        yield b
-        b.close()
-
-
 class Operate:
     """``hmrcs operate ... --no-browser --port 0 --json`` in a subprocess; ``url`` from its
     stderr."""
