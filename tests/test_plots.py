@@ -376,9 +376,11 @@ def test_mode_panels_are_lettered_as_the_paper_s(fsa):
     assert fig.axes[0].get_title().splitlines()[0] == plots.trace_label(fsa)
 
 
-def test_snapshot_labels_stay_inside_their_panels(fsa):
-    """Fig. 16: at the end of the episode the robots are at the right edge of the scene; each
-    label is drawn toward the middle of its panel, inside the axes."""
+def test_snapshot_labels_stay_inside_their_panels():
+    """Fig. 16 over a whole episode: at its end the robots are at the right edge of the scene
+    (the old labels, always right of the robot, ran past the axes in (d)-(f)); each label is
+    drawn toward the middle of its panel, inside the axes."""
+    fsa = record("fsa", human="scripted", steps=2000)
     times = plots.default_snapshot_times(fsa)
     fig = plots.snapshots(fsa, times)
     renderer = fig.canvas.get_renderer()
