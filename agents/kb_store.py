@@ -14,7 +14,12 @@ What one file holds
 * ``training_loss`` — the loss of every epoch of every training run, with the situation it
   trained (the paper's Fig. 11).
 
-Arrays are stored as ``.npy`` bytes (``np.save``, read with ``allow_pickle=False``).
+Arrays are stored as float64 ``.npy`` bytes (``np.save``), read back by parsing the header and
+the data (never unpickled). Every blob's size is checked, without reading it, before any is
+read: a fixed-shape field (``origin``, ``heading``, ``key_error``) holds its few bytes, any
+other array and an LSTM's state at most :data:`MAX_ARRAY_BYTES`; a larger one is a
+:class:`KnowledgeBaseError` naming the file, the table and field, and the row.
+:meth:`KnowledgeBaseStore.summaries` (``hmrcs kb list``) reads no blob at all.
 
 Safety
 ------
@@ -25,7 +30,10 @@ committed intervention in it (tested). Storing is idempotent: an intervention al
 :func:`fingerprint`) is not stored again, so a run killed before its LSTM was trained and run
 again leaves one memory, then trained (tested).
 
-Opening never creates tables in an existing file: an empty file, a file that is not SQLite, an
+Opening never writes to an existing file before it is identified through a read-only
+(``mode=ro``) connection, so nothing is written to, or made beside, a file that is not a
+knowledge base (a sweep's results store, any other file). It never creates tables in an
+existing file: an empty file, a file that is not SQLite, an
 SQLite file that is not a knowledge base, a corrupt file, one of a newer schema version, one
 whose tables lack or add columns, or one holding a value of the wrong type (text in a REAL
 column, …; one query per table) raises :class:`KnowledgeBaseError` naming the file (and the
@@ -689,6 +697,12 @@ class KnowledgeBaseStore:
         """``{situation: (state bytes, number of memories it was trained on)}`` of the
         trained situations."""
         key = "situation" if self.version >= 2 else "0"
+        for sit, size in self.conn.execute(f"SELECT {key}, length(state) FROM lstm"):
+            if size > MAX_ARRAY_BYTES:  # checked before any state is read
+                raise KnowledgeBaseError(
+                    f"{self.path}: lstm.state of situation {sit}: {size} bytes, more than an "
+                    f"LSTM's state may have ({MAX_ARRAY_BYTES}): the file is damaged; restore "
+                    "a copy or start a new knowledge base")
         return {int(sit): (bytes(state), int(n)) for sit, state, n in self.conn.execute(
             f"SELECT {key}, state, trained_on FROM lstm ORDER BY 1")}
 

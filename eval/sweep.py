@@ -448,17 +448,23 @@ def expand_cells(spec: SweepSpec) -> list[dict[str, Any]]:
         if params["human"].endswith(KB_SUFFIX) and spec.kb_chains > 1:
             params["kb_chains"] = spec.kb_chains
         cells.append(params)
+    bases: dict[str, Scenario] = {}
     for params in cells:  # every value checked by the scenario before anything runs
-        resolve_scenario(params, spec.source)
+        resolve_scenario(params, spec.source, bases)
     return cells
 
 
-def resolve_scenario(params: dict[str, Any], source: str = "<sweep>") -> Scenario:
-    """The cell's scenario with its grid values applied."""
+def resolve_scenario(params: dict[str, Any], source: str = "<sweep>",
+                     bases: dict[str, Scenario] | None = None) -> Scenario:
+    """The cell's scenario with its grid values applied; ``bases``: the scenarios already
+    loaded, by name (each file is read once per call of :func:`expand_cells`)."""
     name = _relative(params["scenario"], source)
     overrides = {k.replace(".", "__"): v for k, v in params.items() if "." in k}
+    bases = {} if bases is None else bases
     try:
-        return load_scenario(name).replace(**overrides) if overrides else load_scenario(name)
+        if name not in bases:
+            bases[name] = load_scenario(name)
+        return bases[name].replace(**overrides) if overrides else bases[name]
     except ScenarioError as err:
         keys = ", ".join(f"{k} = {v!r}" for k, v in params.items() if "." in k)
         raise SweepError(f"{source}: the cell {keys} of scenario {params['scenario']!r}: "
@@ -525,8 +531,9 @@ def plan_tasks(spec: SweepSpec, cells: list[dict[str, Any]] | None = None) -> li
     tasks = []
     # workers resolve the spec's relative paths against its folder, wherever their cwd is
     source = spec.source if spec.source.startswith("<") else str(Path(spec.source).resolve())
+    bases: dict[str, Scenario] = {}
     for params in expand_cells(spec) if cells is None else cells:
-        h = scenario_hash(resolve_scenario(params, spec.source))
+        h = scenario_hash(resolve_scenario(params, spec.source, bases))
         if params["human"].endswith(KB_SUFFIX):
             tasks += [Task(params, chain, spec.kb_passes, h, source=source)
                       for chain in _chains(spec.seeds, spec.kb_chains)]

@@ -441,3 +441,22 @@ def test_a_supervisor_file_that_is_not_a_checkpoint_is_refused_at_validation(tmp
     msg = str(err.value)
     assert msg.startswith(f"{spec}: sweep.supervisor 'rlts:notes.pt'") and "notes.pt" in msg
     assert "not a readable checkpoint" in msg
+
+
+def test_an_lstm_state_past_the_limit_is_refused_by_its_size(tmp_path):
+    path = tmp_path / "kb.sqlite"
+    with KnowledgeBaseStore(path) as store:
+        store.add(memory(0))
+        store.save_lstm(1, b"state", 1, [0.5], [0.01], {})
+        store.conn.execute(f"UPDATE lstm SET state = zeroblob({MAX_ARRAY_BYTES + 1})")
+    with KnowledgeBaseStore(path, readonly=True) as store:
+        tracemalloc.start()
+        try:
+            with pytest.raises(KnowledgeBaseError) as err:
+                store.load_lstms()
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: lstm.state of situation 1: {MAX_ARRAY_BYTES + 1} bytes")
+    assert peak < MAX_ARRAY_BYTES // 8
