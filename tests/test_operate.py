@@ -646,20 +646,24 @@ def test_input_to_step_counts_from_the_new_input_not_its_heartbeats(trap):
 def test_the_speed_sets_the_pace(trap):
     """One step every dt / speed seconds: never faster (the bound holds under any load);
     slower at 0.5× than at 2× (how much faster 2× gets depends on the machine's load: not
-    asserted)."""
+    asserted). The episode's time and the wall clock are read together in the server's own
+    loop (a state's trip to the page, late on a loaded machine, is not in the figure)."""
     async def main():
         async with serving(config(trap)) as (session, base, query, http, _):
             p = await page(http, base, query)
             await p.until(lambda: p.init)
             p.pump()
             await p.send(type="start")
+            world, loop = session.env.engine.world, asyncio.get_running_loop()
             rates = {}
             for speed in (0.5, 2.0):
                 await p.send(type="speed", value=speed)
                 await p.until(lambda s=speed: p.state and p.state["speed"] == s)
-                t0, w0 = p.state["t"], time.monotonic()
-                await p.until(lambda t0=t0: p.state["t"] >= t0 + 1.0)  # 1 s of the episode
-                rates[speed] = (p.state["t"] - t0) / (time.monotonic() - w0)
+                first = float(world.time[0])
+                await p.until(lambda first=first: float(world.time[0]) > first)
+                t0, w0 = float(world.time[0]), loop.time()  # (just after a step at the speed)
+                await p.until(lambda t0=t0: float(world.time[0]) >= t0 + 1.0)  # 1 s of it
+                rates[speed] = (float(world.time[0]) - t0) / (loop.time() - w0)
             await p.close()
             return rates
     rates = run(main())
