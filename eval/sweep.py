@@ -68,7 +68,7 @@ else:  # pragma: no cover
 
 __all__ = ["SweepError", "SweepSpec", "Task", "load_sweep", "spec_from_dict", "expand_cells",
            "plan_tasks", "run_task", "run_sweep", "SweepRun", "BACKENDS", "KB_SUFFIX",
-           "grid_keys", "cell_id", "scenario_hash", "MAX_CELLS", "LOCK_FILE"]
+           "grid_keys", "cell_id", "scenario_hash", "count_cells", "MAX_CELLS", "LOCK_FILE"]
 
 #: Where a sweep's tasks run: in this process, a local process pool, Ray core tasks.
 BACKENDS = ("serial", "local", "ray")

@@ -362,6 +362,16 @@ def test_a_huge_blob_is_refused_by_its_size_before_it_is_read(tmp_path):
     assert peak < size // 4
 
 
+def test_kb_commands_on_a_huge_blob_are_one_line_naming_the_file_field_and_row(tmp_path):
+    path = _kb(tmp_path / "kb.sqlite")
+    _set_blob(path, "origin", f"zeroblob({MAX_ARRAY_BYTES // 4})")
+    for cmd in (("list", path), ("show", path, "1"), ("export", path, tmp_path / "m.jsonl")):
+        code, _, err = run("kb", *cmd)
+        line = _one_line(err)
+        assert code == 2 and str(path) in line, line
+        assert "interventions.origin of intervention 1" in line and "allow_pickle" not in line
+
+
 def test_list_reads_no_blob_and_a_huge_variable_length_blob_is_refused_by_size(tmp_path):
     import io
 
