@@ -37,8 +37,8 @@ import numpy as np
 from hmrcs_marl.fileio import atomic_write, check_output
 
 __all__ = ["TRACE_VERSION", "TraceVersionError", "TraceError", "Trace", "ArraySpec", "ARRAYS",
-           "HEADER_FIELDS", "EVENT_KINDS", "DEFLATE_MAX_RATIO", "save_trace", "load_trace",
-           "trace_header", "trace_events", "TraceRecorder"]
+           "HEADER_FIELDS", "EVENT_KINDS", "DEFLATE_MAX_RATIO", "MAX_VALUE", "save_trace",
+           "load_trace", "trace_header", "trace_events", "TraceRecorder"]
 
 #: The version of the trace format this package writes and reads. A change that renames,
 #: removes or re-means an array or header field raises it; adding one does not.
@@ -233,6 +233,11 @@ _HEADER_MEMBER, _EVENTS_MEMBER = "header.json", "events.json"
 #: is refused before anything is allocated.
 DEFLATE_MAX_RATIO = 1032
 
+#: The largest magnitude of a trace's numbers, in their units: a scenario's numbers lie within
+#: ±1e6 (:data:`hmrcs_marl.config.MAX_MAGNITUDE`), so no robot gets farther than max_speed ·
+#: horizon ≤ 1e12 m; a value beyond is no episode's (and overflows the figures' arithmetic).
+MAX_VALUE = 1e12
+
 #: The header fields that are distances (m): finite and not negative.
 _DISTANCE_FIELDS = ("obstacle_radius", "robot_radius", "d_safe", "activation_radius",
                     "sensor_range", "alert_level")
@@ -329,17 +334,20 @@ def _check_values(arrays: dict[str, np.ndarray], header: dict[str, Any], where: 
             bad = (a < spec.minimum) | (a > last)
             what = f"is not an index into {spec.index} ({spec.minimum}..{last})"
         elif spec.kind == "f":
-            bad = np.isinf(a) if spec.nan else ~np.isfinite(a)
-            if spec.minimum is not None:
-                bad |= a < spec.minimum
-            what = ("is not a finite number" + (" (or NaN)" if spec.nan else "")
-                    + (f" >= {spec.minimum:g}" if spec.minimum is not None else "")
-                    + (f" ({spec.unit})" if spec.unit else ""))
+            lo = -MAX_VALUE if spec.minimum is None else spec.minimum
+            with np.errstate(invalid="ignore"):
+                bad = (a < lo) | (a > MAX_VALUE)  # (False for NaN)
+            if not spec.nan:
+                bad |= np.isnan(a)
+            what = (f"is not a number in [{lo:g}, {MAX_VALUE:g}]"
+                    + (f" {spec.unit}" if spec.unit else "") + (" (or NaN)" if spec.nan else ""))
         else:
             continue
         if bad.any():
             index = tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), a.shape))
-            raise TraceError(f"{where}: {name}: value {a[index].item()!r} at "
+            value = a[index].item()
+            shown = f"{value:g}" if isinstance(value, float) else repr(value)
+            raise TraceError(f"{where}: {name}: value {shown} at "
                              f"{_at(spec, header, index)} {what}")
     t = arrays["t"]
     back = np.flatnonzero(t[1:] <= t[:-1])
@@ -415,6 +423,10 @@ def _check_scenario_config(header: dict[str, Any], where: str) -> None:
     if len(sc.robots) != len(header["robots"]):
         raise TraceError(f"{where}: header field 'scenario_config': {len(sc.robots)} robots, "
                          f"the header's robots are {len(header['robots'])}")
+    if not math.isclose(header["dt"], sc.dt, rel_tol=1e-9):
+        raise TraceError(f"{where}: header field 'dt': {header['dt']:g} s, but the scenario's "
+                         f"sampling_frequency of {sc.scenario.sampling_frequency:g} Hz gives "
+                         f"{sc.dt:g} s")
 
 
 def _check_events(events: Any, header: dict[str, Any], where: str) -> None:

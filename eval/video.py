@@ -32,10 +32,16 @@ import numpy as np
 from hmrcs_marl.extras import require_extra
 from hmrcs_marl.fileio import atomic_write, check_output
 
-__all__ = ["VIDEO_FORMATS", "video_rows", "video_fps", "check_video_path", "write_video"]
+__all__ = ["VIDEO_FORMATS", "VIDEO_FPS_RANGE", "video_rows", "video_fps", "check_video_path",
+           "write_video"]
 
 #: File suffix → the modules its encoder needs (``[video]`` extra).
 VIDEO_FORMATS = {".mp4": ("imageio", "imageio_ffmpeg"), ".gif": ("imageio",)}
+
+#: The frame rates (frames per second) a video is written at: outside them the encoders fail
+#: (a GIF frame lasts at most 655.35 s, MP4's muxer refuses rates far below one frame a
+#: second) or the frames are too brief to see.
+VIDEO_FPS_RANGE = (0.1, 1000.0)
 
 
 def _check_speed(speed: Any) -> float:
@@ -59,8 +65,20 @@ def video_rows(num_rows: int, speed: float = 1.0) -> np.ndarray:
 
 
 def video_fps(dt: float, speed: float = 1.0) -> float:
-    """Frames per second: the sampling frequency 1/dt, times ``speed`` when it is below 1."""
-    return (1.0 / dt) * min(_check_speed(speed), 1.0)
+    """Frames per second: the sampling frequency 1/dt, times ``speed`` when it is below 1.
+
+    Raises:
+        ValueError: a bad speed, or a rate outside :data:`VIDEO_FPS_RANGE`.
+    """
+    fps = (1.0 / dt) * min(_check_speed(speed), 1.0)
+    lo, hi = VIDEO_FPS_RANGE
+    if not lo <= fps <= hi:
+        hint = ("a --speed below 1 slows it" if fps > hi else
+                "a --speed of at least 1 keeps the sampling frequency" if speed < 1 else
+                "no speed makes a video of so slow a sampling")
+        raise ValueError(f"video: {fps:g} frames per second (dt = {dt:g} s, speed "
+                         f"{speed:g}), expected {lo:g} to {hi:g}: {hint}")
+    return fps
 
 
 def check_video_path(path: str | Path, *, force: bool = False,

@@ -142,6 +142,8 @@ def test_a_huge_header_text_claim_is_refused(good, tmp_path):
     ({"dt": -0.05}, ["header field 'dt'", "got -0.05"]),
     ({"dt": float("nan")}, ["header field 'dt'", "got nan"]),
     ({"dt": "0.05"}, ["header field 'dt'"]),
+    ({"dt": 1e6}, ["header field 'dt': 1e+06 s, but the scenario's sampling_frequency of 20 "
+                   "Hz gives 0.05 s"]),
     ({"mode_names": []}, ["header field 'mode_names': expected a non-empty list of distinct "
                           "names, got []"]),
     ({"operator_states": ["idle", "idle"]}, ["header field 'operator_states'"]),
@@ -177,15 +179,17 @@ R1 = 1  # robot_1
     ("action", (4, 2), 3, ["action: value 3 at step 4, robot_2 is not an index into "
                            "order_names (-1..2)"]),
     ("position", (3, R1, 1), np.nan, ["position: value nan at step 3, robot_1, y is not a "
-                                      "finite number (m)"]),
+                                      "number in [-1e+12, 1e+12] m"]),
+    ("position", (3, R1, 0), 1e300, ["position: value 1e+300 at step 3, robot_1, x"]),
     ("position", (0, 0, 0), np.inf, ["position: value inf at step 0, robot_0, x"]),
     ("velocity", (1, 2, 0), -np.inf, ["velocity: value -inf"]),
     ("desired_position", (5, 0, 0), np.nan, ["desired_position: value nan"]),
-    ("tracking_error", (2, 0), -1.0, ["tracking_error: value -1.0 at step 2, robot_0 is not "
-                                      "a finite number >= 0 (m)"]),
+    ("tracking_error", (2, 0), -1.0, ["tracking_error: value -1 at step 2, robot_0 is not "
+                                      "a number in [0, 1e+12] m"]),
     ("obstacle_distance", (2, 0, 4), np.inf, ["obstacle_distance: value inf at step 2, "
-                                              "robot_0, obstacle 4 is not a finite number "
-                                              "(or NaN) >= 0 (m)"]),
+                                              "robot_0, obstacle 4 is not a number in [0, "
+                                              "1e+12] m (or NaN)"]),
+    ("ddm_evidence", (2, 0), -1e13, ["ddm_evidence: value -1e+13"]),
     ("reward", (2, 0), np.inf, ["reward: value inf"]),
     ("t", (3,), np.nan, ["t: value nan at step 3"]),
 ])
@@ -278,3 +282,23 @@ def test_hmrcs_plot_and_render_print_the_one_line(good, tmp_path):
     code, out, err = run("render", bad, "--video", tmp_path / "v.gif", "--quiet")
     assert code == 2 and err.count("\n") == 1 and f"{bad}: header field 'dt'" in err
     assert not (tmp_path / "v.gif").exists()
+
+
+def test_a_video_beyond_the_encoders_frame_rates_is_refused_before_any_frame(tmp_path):
+    from hmrcs_marl.eval.video import VIDEO_FPS_RANGE, video_fps
+
+    slow = SC.replace(scenario__sampling_frequency=1e-6, scenario__horizon=1e6)  # dt 1e6 s
+    trace = _trace()
+    trace = Trace(trace_header(slow, human="ddm", steps=STEPS),
+                  {**trace.arrays, "t": np.arange(STEPS + 1) * slow.dt}, trace.events)
+    path = save_trace(tmp_path / "slow.npz", trace)
+    code, out, err = run("render", path, "--video", tmp_path / "slow.gif", "--quiet")
+    assert code == 2 and err == ("hmrcs render: error: video: 1e-06 frames per second (dt = "
+                                 "1e+06 s, speed 1), expected 0.1 to 1000: no speed makes a "
+                                 "video of so slow a sampling\n")  # (was an OverflowError)
+    assert not (tmp_path / "slow.gif").exists()
+    lo, hi = VIDEO_FPS_RANGE
+    assert video_fps(1 / hi) == pytest.approx(hi) and video_fps(1 / lo) == pytest.approx(lo)
+    with pytest.raises(ValueError, match=r"a --speed below 1 slows it"):
+        video_fps(1e-6)
+    assert video_fps(1e-6, 1e-3) == pytest.approx(1000)
