@@ -18,7 +18,9 @@ The cells are the Cartesian product of ``scenario × supervisor × human × each
 each zip group`` (:func:`expand_cells`). Every key is checked before anything runs
 (:func:`load_sweep`): an unknown key, a value the scenario refuses, an unknown model or a
 missing checkpoint is a :class:`SweepError` naming the sweep file, the key and the valid
-choices; an empty grid is refused.
+choices; so are a value listed twice (``[2, 2.0]``), a value outside a field's choices
+(``human.model``), a ``rlts:FILE`` that is not a checkpoint fitting the scenario, and a grid of
+more than :data:`MAX_CELLS` cells (counted before any is built); an empty grid is refused.
 
 Tasks (:func:`plan_tasks`): a cell's seed is one task, and its row is what ``hmrcs eval
 --seeds SEED`` gives for the same settings (each episode's seed is the task's seed). A
@@ -33,7 +35,9 @@ returns plain data; it catches the task's own error and returns it with its trac
 runs one thread per task, so a row is the same bit for bit on every backend.
 :func:`run_sweep` runs the tasks that the results store (:mod:`.sweep_store`) does not hold
 yet — ``serial`` (in this process), ``local`` (a process pool) or ``ray`` (Ray core tasks) —
-and commits each result as it arrives.
+and commits each result as it arrives. One driver runs on a results folder at a time (a
+lock on ``OUT/.lock``); the local pool's workers and forkserver end with the driver, however
+it ends.
 """
 
 from __future__ import annotations
@@ -828,7 +832,10 @@ def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "local",
 
     Raises:
         SweepError: an unknown backend, a bad ``workers``, or ``out`` holding another sweep
-            (or this sweep's cells from another package version or scenario).
+            (or this sweep's cells from another package version or scenario), a file that is
+            not a results store or a corrupt one, a read-only store with tasks to run, or
+            another driver on ``out`` (naming its pid). A read-only store with nothing to run
+            is reported, not written.
     """
     from hmrcs_marl.eval.sweep_store import SweepStore
 

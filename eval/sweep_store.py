@@ -153,9 +153,12 @@ class SweepStore:
     def _connect(self, mode: str) -> sqlite3.Connection:
         from hmrcs_marl.eval.sweep import SweepError
 
+        file = self.path.resolve()
+        uri = f"{file.as_uri()}?mode={mode}"
+        if mode == "ro" and not any(os.path.lexists(f"{file}{s}") for s in ("-wal", "-journal")):
+            uri += "&immutable=1"  # no writer: read without making a -wal and -shm beside it
         try:
-            return sqlite3.connect(f"{self.path.resolve().as_uri()}?mode={mode}", uri=True,
-                                   isolation_level=None, timeout=30)
+            return sqlite3.connect(uri, uri=True, isolation_level=None, timeout=30)
         except sqlite3.Error as err:
             raise SweepError(f"{self.path}: cannot open: {err}") from None
 
@@ -187,6 +190,9 @@ class SweepStore:
                 os.link(tmp, self.path)
             except FileExistsError:  # made meanwhile: identified as any existing file
                 pass
+            except OSError:  # no hard links here: a rename, unless a file appeared
+                if not os.path.lexists(self.path):
+                    os.replace(tmp, self.path)
         except sqlite3.Error as err:
             raise SweepError(f"{self.path}: cannot create the results store: {err}") from None
         finally:
