@@ -470,3 +470,16 @@ def test_an_lstm_state_past_the_limit_is_refused_by_its_size(tmp_path):
     msg = str(err.value)
     assert msg.startswith(f"{path}: lstm.state of situation 1: {MAX_ARRAY_BYTES + 1} bytes")
     assert peak < MAX_ARRAY_BYTES // 8
+
+
+def test_a_ppo_file_that_is_not_a_ppo_supervisor_is_refused_at_validation(tmp_path):
+    pytest.importorskip("rsl_rl")
+    from hmrcs_marl.checkpoints import shipped_checkpoint
+
+    (tmp_path / "rlts.pt").write_bytes(shipped_checkpoint().read_bytes())  # an RLTS file
+    spec = _spec(tmp_path, '[sweep]\nname = "c"\nseeds = "0"\nsupervisor = "ppo:rlts.pt"\n')
+    with pytest.raises(SweepError) as err:
+        load_sweep(spec)
+    msg = str(err.value)
+    assert msg.startswith(f"{spec}: sweep.supervisor 'ppo:rlts.pt' (scenario 'paper_sim'): ")
+    assert f"{tmp_path / 'rlts.pt'}: format: not an hmrcs-ppo-supervisor file" in msg
