@@ -706,6 +706,12 @@ class KnowledgeBaseStore:
         return {int(sit): (bytes(state), int(n)) for sit, state, n in self.conn.execute(
             f"SELECT {key}, state, trained_on FROM lstm ORDER BY 1")}
 
+    def trained(self) -> dict[int, int]:
+        """``{situation: number of memories its LSTM was trained on}``, reading no state."""
+        key = "situation" if self.version >= 2 else "0"
+        return {int(sit): int(n) for sit, n in self.conn.execute(
+            f"SELECT {key}, trained_on FROM lstm ORDER BY 1")}
+
     def training_losses(self) -> dict[int, list[tuple[int, float, float]]]:
         """``{run: [(epoch, loss, learning_rate), ...]}``."""
         out: dict[int, list[tuple[int, float, float]]] = {}

@@ -460,6 +460,7 @@ def test_an_lstm_state_past_the_limit_is_refused_by_its_size(tmp_path):
         store.save_lstm(1, b"state", 1, [0.5], [0.01], {})
         store.conn.execute(f"UPDATE lstm SET state = zeroblob({MAX_ARRAY_BYTES + 1})")
     with KnowledgeBaseStore(path, readonly=True) as store:
+        assert store.trained() == {1: 1}  # hmrcs kb list's count: no state read
         tracemalloc.start()
         try:
             with pytest.raises(KnowledgeBaseError) as err:
