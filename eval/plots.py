@@ -465,8 +465,8 @@ def modes(*traces: Any) -> Any:
             panel = f"({chr(ord('a') + i)}) {robot}"  # the paper's (a) robot 1, (b) robot 2, ...
             ax.set_title(f"{trace_label(trace)}\n{panel}" if i == 0 else panel, fontsize=10)
         axes[-1, c].set_xlabel("time (s)")
-    fig.suptitle("Task mode of each robot (paper Figs. 8/10: MT motion, OT obstacle, "
-                 "WT waiting, HT human, KT knowledge-base reload)", fontsize=10)
+    fig.suptitle("Task mode of each robot (paper Figs. 8/10)\nMT motion, OT obstacle, "
+                 "WT waiting, HT human, KT knowledge-base reload", fontsize=10)
     return fig
 
 
@@ -528,11 +528,14 @@ def snapshots(trace: Any, times: Sequence[float] | None = None) -> Any:
             text = f"r{i}: {m}, {op}"
             if evidence is not None and np.isfinite(evidence[k, i]):
                 text += f", x={evidence[k, i]:+.1f}"
-            # toward the middle of the panel, so a robot near an edge keeps its label inside
-            right = pos[k, i, 0] > (x0 + x1) / 2
-            ax.annotate(text, (pos[k, i, 0], pos[k, i, 1]), xytext=(-7 if right else 7, 6),
+            # toward the middle of the panel, so a robot near an edge keeps its label inside;
+            # above the robot for even robots, below for odd ones, so neighbours' labels part
+            right, low = pos[k, i, 0] > (x0 + x1) / 2, i % 2 == 1
+            ax.annotate(text, (pos[k, i, 0], pos[k, i, 1]),
+                        xytext=(-7 if right else 7, -7 if low else 6),
                         textcoords="offset points", fontsize=7,
-                        ha="right" if right else "left", gid=f"label:{robot}",
+                        ha="right" if right else "left", va="top" if low else "baseline",
+                        gid=f"label:{robot}",
                         bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.75, lw=0))
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
