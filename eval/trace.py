@@ -412,7 +412,8 @@ def _check_header(header: Any, where: str) -> None:
 
 def _check_scenario_config(header: dict[str, Any], where: str) -> None:
     """The header's scenario is a valid scenario (:func:`~hmrcs_marl.config
-    .scenario_from_dict`) of the header's robots."""
+    .scenario_from_dict`) and the header's copies of its numbers (dt, robots, obstacles,
+    radii, ...) are its own."""
     from hmrcs_marl.config import scenario_from_dict
 
     config = header["scenario_config"]
@@ -420,13 +421,22 @@ def _check_scenario_config(header: dict[str, Any], where: str) -> None:
         sc = scenario_from_dict(config, source=f"{where}: header field 'scenario_config'")
     except (ValueError, TypeError, KeyError) as err:
         raise TraceError(str(err).splitlines()[0]) from None
-    if len(sc.robots) != len(header["robots"]):
-        raise TraceError(f"{where}: header field 'scenario_config': {len(sc.robots)} robots, "
-                         f"the header's robots are {len(header['robots'])}")
-    if not math.isclose(header["dt"], sc.dt, rel_tol=1e-9):
-        raise TraceError(f"{where}: header field 'dt': {header['dt']:g} s, but the scenario's "
-                         f"sampling_frequency of {sc.scenario.sampling_frequency:g} Hz gives "
-                         f"{sc.dt:g} s")
+    for key, value in _scene_fields(sc).items():
+        given = header[key]
+        if given == value:
+            continue
+        if isinstance(value, list) and len(given) != len(value):
+            raise TraceError(f"{where}: header field {key!r}: {len(given)} entries, its "
+                             f"scenario_config has {len(value)}")
+        if isinstance(value, list):  # the first entry that differs
+            i = next(i for i, (a, b) in enumerate(zip(given, value)) if a != b)
+            key, given, value = f"{key}[{i}]", given[i], value[i]
+        raise TraceError(f"{where}: header field {key!r}: {_short(given)} is not its "
+                         f"scenario_config's {_short(value)}")
+    xi = header["ddm_threshold"]
+    if xi is not None and xi != sc.decision.threshold:
+        raise TraceError(f"{where}: header field 'ddm_threshold': {_short(xi)} is not its "
+                         f"scenario_config's decision.threshold {sc.decision.threshold!r}")
 
 
 def _check_events(events: Any, header: dict[str, Any], where: str) -> None:
@@ -615,14 +625,21 @@ def trace_header(scenario: Any, *, human: str | None = None, ddm_threshold: floa
         "scenario": sc.name, "scenario_source": str(sc.source), "scenario_config": config,
         "scenario_hash": scenario_hash(config), "supervisor": supervisor, "human": human,
         "seed": seed, "world": int(world), "episode": int(episode), "steps": int(steps),
+        "operator_states": list(STATUS_NAMES), "ddm_threshold": ddm_threshold,
+        **_scene_fields(sc),
+    }
+
+
+def _scene_fields(sc: Any) -> dict[str, Any]:
+    """The header fields copied from the scenario (what :func:`load_trace` checks against the
+    header's ``scenario_config``)."""
+    return {
         "dt": sc.dt, "robots": [f"robot_{i}" for i in range(len(sc.robots))],
         "mode_names": list(sc.mode_names), "order_names": list(sc.order_names),
-        "operator_states": list(STATUS_NAMES),
         "obstacles": [list(map(float, o.position)) for o in sc.obstacles],
         "obstacle_radius": sc.safety.obstacle_radius, "robot_radius": sc.safety.robot_radius,
         "d_safe": sc.safety.d_safe, "activation_radius": sc.safety.activation_radius,
         "sensor_range": sc.sensing.sensor_range, "alert_level": sc.decision.alert_level,
-        "ddm_threshold": ddm_threshold,
         "starts": [list(map(float, r.start)) for r in sc.robots],
         "targets": [list(map(float, r.target)) for r in sc.robots],
     }

@@ -142,8 +142,16 @@ def test_a_huge_header_text_claim_is_refused(good, tmp_path):
     ({"dt": -0.05}, ["header field 'dt'", "got -0.05"]),
     ({"dt": float("nan")}, ["header field 'dt'", "got nan"]),
     ({"dt": "0.05"}, ["header field 'dt'"]),
-    ({"dt": 1e6}, ["header field 'dt': 1e+06 s, but the scenario's sampling_frequency of 20 "
-                   "Hz gives 0.05 s"]),
+    ({"dt": 1e6}, ["header field 'dt': 1000000.0 is not its scenario_config's 0.05"]),
+    ({"d_safe": 1e300}, ["header field 'd_safe': 1e+300 is not its scenario_config's 1.8"]),
+    ({"obstacles": [[1e300, 0.0]] * 8}, ["header field 'obstacles[0]': [1e+300, 0.0] is not "
+                                         "its scenario_config's [10.2, 12.3]"]),
+    ({"obstacles": [[1.0, 2.0]] * 9}, ["header field 'obstacles': 9 entries, its "
+                                       "scenario_config has 8"]),
+    ({"robots": ["robot_0", "b", "c"]}, ["header field 'robots[1]': 'b' is not its "
+                                         "scenario_config's 'robot_1'"]),
+    ({"ddm_threshold": 7.0}, ["header field 'ddm_threshold': 7.0 is not its scenario_config's "
+                              "decision.threshold"]),
     ({"mode_names": []}, ["header field 'mode_names': expected a non-empty list of distinct "
                           "names, got []"]),
     ({"operator_states": ["idle", "idle"]}, ["header field 'operator_states'"]),
