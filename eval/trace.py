@@ -620,7 +620,7 @@ def trace_header(scenario: Any, *, human: str | None = None, ddm_threshold: floa
 
     sc = scenario
     config = sc.to_dict()
-    return {
+    values = {
         "version": TRACE_VERSION, "package_version": __version__,
         "scenario": sc.name, "scenario_source": str(sc.source), "scenario_config": config,
         "scenario_hash": scenario_hash(config), "supervisor": supervisor, "human": human,
@@ -628,6 +628,7 @@ def trace_header(scenario: Any, *, human: str | None = None, ddm_threshold: floa
         "operator_states": list(STATUS_NAMES), "ddm_threshold": ddm_threshold,
         **_scene_fields(sc),
     }
+    return {key: values[key] for key in HEADER_FIELDS}  # (in the documented order)
 
 
 def _scene_fields(sc: Any) -> dict[str, Any]:
