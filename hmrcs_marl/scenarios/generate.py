@@ -586,7 +586,12 @@ _LENGTH_ARGUMENT = {"lanes": "lane_length", "warehouse": "obstacles", "clutter":
 
 
 class _Placer:
-    """The obstacles placed so far and the rules a new one must keep (module docstring)."""
+    """The obstacles placed so far and the rules a new one must keep (module docstring).
+
+    The placed obstacles are also filed in a grid of square cells ``trap_span`` wide: every
+    obstacle closer than that to a point lies in the point's 3 × 3 cells, so a candidate is
+    compared with its neighbours only (the same comparisons, each on the same numbers, as
+    with every placed obstacle: the same scene)."""
 
     def __init__(self, layout: _Layout, o: SceneOptions, capacity: int):
         self.start, self.target, self.o = layout.start, layout.target, o
@@ -595,6 +600,19 @@ class _Placer:
         self.count = 0
         self.trap_span = 2 * _SAFETY.d_safe
         self.spacing = 2 * _SAFETY.obstacle_radius
+        assert self.spacing <= self.trap_span
+        self.cells: dict[tuple[int, int], list[int]] = {}  # cell → placed obstacles in it
+
+    def _cell(self, p: np.ndarray) -> tuple[int, int]:
+        return math.floor(p[0] / self.trap_span), math.floor(p[1] / self.trap_span)
+
+    def neighbours(self, p: np.ndarray) -> np.ndarray:
+        """``[N, 2]`` the placed obstacles in the 3 × 3 cells around point ``p [2]``, in the
+        order they were placed (every one closer than ``trap_span`` among them)."""
+        cx, cy = self._cell(p)
+        found = [i for dx in (-1, 0, 1) for dy in (-1, 0, 1)
+                 for i in self.cells.get((cx + dx, cy + dy), ())]
+        return self.points[sorted(found)]
 
     @property
     def placed(self) -> np.ndarray:
@@ -612,8 +630,8 @@ class _Placer:
     def fits(self, p: np.ndarray) -> bool:
         """Whether point ``p [2]`` keeps the spacing to the placed obstacles and forms no trap
         with any of them."""
-        placed = self.placed
-        d = _norm(placed - p)  # [M]
+        placed = self.neighbours(p)
+        d = _norm(placed - p)  # [N]
         if (d < self.spacing - _TOLERANCE).any():
             return False
         near = placed[d < self.trap_span - _TOLERANCE]
@@ -622,6 +640,7 @@ class _Placer:
 
     def add(self, p: np.ndarray) -> int:
         self.points[self.count] = p
+        self.cells.setdefault(self._cell(p), []).append(self.count)
         self.count += 1
         return self.count - 1
 
