@@ -132,6 +132,7 @@ from hmrcs_marl.human_models.base import (
     HumanOperator,
     OperatorCommand,
     Situation,
+    initial_info,
     with_world_resets,
 )
 from hmrcs_marl.human_models.composed import TrapClearedHandBack, motion_direction
@@ -727,6 +728,18 @@ class KnowledgeBaseAgent:
             reference_position=np.where(m, ref_pos, cmd.reference_position),
             reference_velocity=np.where(m, ref_vel, cmd.reference_velocity),
             info=info)
+
+    def initial_info(self) -> dict[str, np.ndarray]:
+        """The human's info before the first step and the knowledge base's: no match yet
+        (``kb_match_distance``, ``kb_confidence`` NaN), no memory reloaded (``kb_memory``
+        −1), no failed reload (the same keys and dtypes as :meth:`step`'s)."""
+        W, R = self.num_worlds, self.num_robots
+        info = initial_info(self.human)
+        info.update({"kb_match_distance": self.match_distance.copy(),
+                     "kb_confidence": self.match_confidence.copy(),
+                     "kb_memory": np.full((W, R), -1, dtype=np.int64),
+                     "failed_reload": np.zeros((W, R), dtype=bool)})
+        return info
 
     def _fix_reload_frame(self, s: Situation, started: np.ndarray) -> None:
         """What the reloads that start need per step, fixed at their match: the map of raw

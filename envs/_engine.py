@@ -48,6 +48,7 @@ from hmrcs_marl.human_models.base import (
     HumanOperator,
     OperatorCommand,
     Situation,
+    initial_info,
     with_world_resets,
 )
 from hmrcs_marl.human_models.pool import OwnOperatorResets, find_pool
@@ -135,7 +136,9 @@ class Engine:
         self.last_wait = np.full((W, R), np.nan)
         self.reset_steps = np.zeros((W, R), dtype=np.int64)  # an operator's steps on a reset
         self.hard_resets = np.zeros((W, R), dtype=np.int64)  # resets done this episode
-        self.command_info: dict[str, np.ndarray] = {}
+        # the operator's info arrays as they read before its first step: the infos at reset
+        # have the keys of every step's (trainers build their specs from them)
+        self.command_info: dict[str, np.ndarray] = initial_info(self.operator)
         self.counters.reset(np.arange(W))
         self._start_counters()
         if self.recorder is not None:

@@ -130,9 +130,12 @@ true obstacle distances (layout and bounds: :mod:`hmrcs_marl.envs._state`, ``doc
 
 Info
 ----
-``infos[agent]``, every value a number, a bool or a small float array from the first step on
-(trainers such as TorchRL turn infos into specs): ``mode`` (the mode at the last step, an index
-into ``env.scenario.mode_names`` — MT, OT, WT, HT, KT — and −1 before the first step),
+``infos[agent]``, every value a number, a bool or a small float array, with the same keys,
+types and shapes at the reset and at every step, whatever the human model, pool or knowledge
+base (trainers such as TorchRL build their specs from the reset's infos; the operator's keys
+come from its ``initial_info()``, :mod:`hmrcs_marl.human_models.base`): ``mode`` (the mode
+at the last step, an index into ``env.scenario.mode_names`` — MT, OT, WT, HT, KT — and −1
+before the first step),
 ``position`` (true), ``estimated_position``, ``desired_position``, ``tracking_error``,
 ``decision_information``, ``min_obstacle_distance`` (true), ``nearest_detected_obstacle``
 (estimated; inf if none), ``help_requested``, ``in_distress``, ``intervention`` (the operator

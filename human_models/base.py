@@ -29,6 +29,12 @@ The protocol is ``name`` and two methods:
   worlds. Models may be stateful; ``reset`` clears all state.
 * ``step(situation) -> OperatorCommand`` — batched over ``[worlds, robots]``.
 
+Optional: ``initial_info()`` — the ``info`` arrays (``[W, R]``) the operator reports, as they
+read after ``reset`` and before the first step: the same keys, dtypes and shapes as every
+``step``'s ``OperatorCommand.info`` (e.g. ``ddm_evidence`` 0, ``queued`` False). The env's infos
+at reset carry them, so that a trainer that builds its specs from the reset's infos (TorchRL)
+finds every key of the steps (:func:`initial_info`; a model without it reports none at reset).
+
 Optional: ``reset_worlds(worlds, seeds)`` resets some worlds only, each from its own
 SeedSequence (the vector env's auto-reset). A model without it still runs everywhere: the
 env gives it :class:`PerWorldCopies` (see :func:`with_world_resets`). With one world that is
@@ -61,6 +67,8 @@ __all__ = [
     "HumanModel",
     "PerWorldCopies",
     "with_world_resets",
+    "initial_info",
+    "merge_info",
 ]
 
 IDLE, DECIDING, HUMAN, MEMORY = 0, 1, 2, 3
@@ -174,6 +182,30 @@ class HumanModel:
     def step(self, situation: Situation) -> OperatorCommand:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def initial_info(self) -> dict[str, np.ndarray]:
+        """The info arrays before the first step (module docstring): none by default."""
+        return {}
+
+
+def initial_info(operator: Any) -> dict[str, np.ndarray]:
+    """``operator.initial_info()`` (the info arrays ``[W, R]`` it reports, as they read before
+    its first step), or ``{}`` for an operator without it."""
+    method = getattr(operator, "initial_info", None)
+    return dict(method()) if callable(method) else {}
+
+
+def merge_info(parts: list[dict[str, Any]], axis: int) -> dict[str, np.ndarray]:
+    """The info arrays of several operators' answers joined along ``axis`` (0: worlds, one
+    answer per world; each key in the order first seen); a key one answer lacks reads 0 there
+    (its dtype and shape from an answer that has it)."""
+    keys = dict.fromkeys(k for p in parts for k in p)
+    info = {}
+    for k in keys:
+        like = next(np.asarray(p[k]) for p in parts if k in p)
+        info[k] = np.concatenate([np.asarray(p[k]) if k in p else np.zeros_like(like)
+                                  for p in parts], axis=axis)
+    return info
+
 
 def _has_own_reset_worlds(model: Any) -> bool:
     """Whether ``model`` implements ``reset_worlds`` for many worlds (HumanModel's default
@@ -242,17 +274,17 @@ class PerWorldCopies:
                 raise TypeError(f"operator {self.name!r}: step() must return an "
                                 f"OperatorCommand, got {type(cmd).__name__}")
             cmds.append(cmd)
-        keys = dict.fromkeys(k for c in cmds for k in c.info)
-        info = {}
-        for k in keys:
-            like = next(np.asarray(c.info[k]) for c in cmds if k in c.info)
-            info[k] = np.concatenate([np.asarray(c.info[k]) if k in c.info
-                                      else np.zeros_like(like) for c in cmds])
+        info = merge_info([c.info for c in cmds], axis=0)
         return OperatorCommand(
             status=np.concatenate([np.asarray(c.status) for c in cmds]),
             reference_position=np.concatenate([np.asarray(c.reference_position) for c in cmds]),
             reference_velocity=np.concatenate([np.asarray(c.reference_velocity) for c in cmds]),
             info=info)
+
+    def initial_info(self) -> dict[str, np.ndarray]:
+        if len(self.models) == 1:
+            return initial_info(self.model)
+        return merge_info([initial_info(m) for m in self.models], axis=0)
 
     def __getattr__(self, key: str) -> Any:  # the model's own attributes (e.g. its events)
         if key == "model":

@@ -161,6 +161,10 @@ class ComposedHuman(HumanModel):
         return OperatorCommand(status=status, reference_position=ref_pos,
                                reference_velocity=ref_vel, info=info)
 
+    def initial_info(self) -> dict[str, np.ndarray]:
+        """The trigger's info (e.g. the DDM's evidence, 0) as it reads after the reset."""
+        return getattr(self.trigger, "info", dict)()
+
 
 @numba.njit(cache=True, nogil=True)
 def hand_over_status(driving, handed_back, started, in_distress, human, deciding, idle,

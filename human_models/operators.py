@@ -17,6 +17,7 @@ import numpy as np
 from hmrcs_marl.human_models.base import (
     HumanModel,
     OperatorCommand,
+    initial_info,
     spawn_each,
     with_world_resets,
 )
@@ -58,6 +59,16 @@ class PerRobotOperators(HumanModel):
             out.reference_velocity[:, r] = cmd.reference_velocity[:, r]
             for key, arr in cmd.info.items():
                 out.info.setdefault(key, np.zeros(arr.shape, dtype=arr.dtype))[:, r] = arr[:, r]
+        return out
+
+    def initial_info(self) -> dict[str, np.ndarray]:
+        """Robot r's columns of model r's info before the first step (as :meth:`step` joins
+        the answers)."""
+        out: dict[str, np.ndarray] = {}
+        for r, m in enumerate(self.models):
+            for key, arr in initial_info(m).items():
+                arr = np.asarray(arr)
+                out.setdefault(key, np.zeros(arr.shape, dtype=arr.dtype))[:, r] = arr[:, r]
         return out
 
 

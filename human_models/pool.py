@@ -82,6 +82,7 @@ from hmrcs_marl.human_models.base import (
     HumanModel,
     OperatorCommand,
     Situation,
+    initial_info,
     spawn_each,
     with_world_resets,
 )
@@ -353,6 +354,12 @@ class OperatorPool(HumanModel):
                                                            cmd.reference_velocity, 0.0),
                                info=info)
 
+    def initial_info(self) -> dict[str, np.ndarray]:
+        """The model's info before the first step, and ``queued`` (nobody yet)."""
+        info = initial_info(self.model)
+        info["queued"] = np.zeros((self.num_worlds, self.num_robots), dtype=bool)
+        return info
+
     def _attended(self) -> np.ndarray:
         """``[W, R]`` bool: some operator attends to the robot."""
         W, R = self.num_worlds, self.num_robots
@@ -417,6 +424,9 @@ class OwnOperatorResets:
 
     def reset_worlds(self, worlds, seeds) -> None:
         self.operator.reset_worlds(worlds, seeds)
+
+    def initial_info(self) -> dict[str, np.ndarray]:
+        return initial_info(self.operator)
 
     def step(self, s: Situation) -> OperatorCommand:
         waiting = s.awaiting_reset & s.alive if s.awaiting_reset is not None else None

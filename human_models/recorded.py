@@ -425,6 +425,10 @@ class RecordedHuman(HumanModel):
                       "over", RecordingWarning, stacklevel=3)
         self._warned_empty = True
 
+    def initial_info(self) -> dict[str, np.ndarray]:
+        """``recording_exhausted`` (False after the reset)."""
+        return {"recording_exhausted": self.exhausted.copy()}
+
     def step(self, s) -> OperatorCommand:
         robots = np.arange(self.num_robots)
         t = s.time[:, None]

@@ -1,8 +1,10 @@
 """TorchRL's PettingZoo wrapper over hmrcs_v0: its specs pass check_env_specs (one group of the
-three robots, the mask, the state, every info numeric) and a collector gathers frames."""
+three robots, the mask, the state, every info numeric) with every human model, the operator
+pool and the knowledge base, and a collector gathers frames."""
 
 import pytest
 import torch
+from test_info_keys import CONFIGS, make_config
 from torchrl.collectors import Collector
 from torchrl.envs import PettingZooWrapper
 from torchrl.envs.utils import check_env_specs
@@ -41,3 +43,23 @@ def test_a_collector_runs_over_an_episode_end():
     assert torch.isfinite(batch["next", "state"]).all()
     intervention = batch["next", "robot", "info", "intervention"]
     assert ((intervention >= 0) & (intervention <= 3)).all()
+
+
+@pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested")
+@pytest.mark.parametrize("config", CONFIGS)
+def test_check_env_specs_passes_with_every_human_model(config, tmp_path):
+    # docs/trainers.md's recipe with human="ddm" raised "'NoneType' object does not support
+    # item assignment": ddm_evidence was in the infos from step 1 but not at reset
+    human, overrides = make_config(config, tmp_path)
+    env = PettingZooWrapper(hmrcs_v0.parallel_env(human=human, max_cycles=40, **overrides),
+                            use_mask=True, return_state=True, seed=0)
+    check_env_specs(env)
+    keys = set(env.observation_spec["robot", "info"].keys())
+    if config in ("ddm", "composed", "per_robot", "shared", "pool", "kb", "kb_pool"):
+        assert "ddm_evidence" in keys
+    if config in ("shared", "pool", "kb_pool", "pool_hard_reset"):
+        assert "queued" in keys
+    if config.startswith("kb"):
+        assert {"kb_match_distance", "kb_confidence", "kb_memory", "failed_reload"} <= keys
+    if config == "recorded":
+        assert "recording_exhausted" in keys
