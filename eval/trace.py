@@ -37,8 +37,8 @@ import numpy as np
 from hmrcs_marl.fileio import atomic_write, check_output
 
 __all__ = ["TRACE_VERSION", "TraceVersionError", "TraceError", "Trace", "ArraySpec", "ARRAYS",
-           "HEADER_FIELDS", "EVENT_KINDS", "DEFLATE_MAX_RATIO", "MAX_VALUE", "save_trace",
-           "load_trace", "trace_header", "trace_events", "TraceRecorder"]
+           "HEADER_FIELDS", "EVENT_KINDS", "DEFLATE_MAX_RATIO", "MAX_VALUE", "NPY_HEADER_MAX",
+           "save_trace", "load_trace", "trace_header", "trace_events", "TraceRecorder"]
 
 #: The version of the trace format this package writes and reads. A change that renames,
 #: removes or re-means an array or header field raises it; adding one does not.
@@ -491,6 +491,19 @@ def _npz_bytes(members: dict[str, np.ndarray]) -> bytes:
     return buf.getvalue()
 
 
+#: The longest ``.npy`` header a member may have (bytes; numpy's own default limit): a shape
+#: and a dtype take a few dozen.
+NPY_HEADER_MAX = 10_000
+
+
+def _reason(err: BaseException) -> str:
+    """A reader's error as one line, never its advice to load the file unsafely."""
+    text = str(err).splitlines()[0] if str(err) else ""
+    if not text or "allow_pickle" in text or "weights_only" in text:
+        return type(err).__name__
+    return text
+
+
 #: Errors the zip and ``.npy`` readers raise for a damaged member.
 _READ_ERRORS = (ValueError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError)
 
@@ -513,18 +526,26 @@ class _Archive:
             raise TraceError(f"{where}: compressed with zip method {info.compress_type}; a "
                              "trace's members are stored or deflated (np.savez, "
                              "np.savez_compressed)")
+        readers = {(1, 0): (2, np.lib.format.read_array_header_1_0),
+                   (2, 0): (4, np.lib.format.read_array_header_2_0)}
         try:
             with self.zf.open(info) as f:
                 version = np.lib.format.read_magic(f)
-                if version == (1, 0):
-                    shape, _, dtype = np.lib.format.read_array_header_1_0(f)
-                elif version == (2, 0):
-                    shape, _, dtype = np.lib.format.read_array_header_2_0(f)
-                else:
+                if version not in readers:
                     raise ValueError(f".npy format version {version[0]}.{version[1]}, "
                                      "expected 1.0 or 2.0")
+                size, reader = readers[version]
+                length = int.from_bytes(f.read(size), "little")
+                if length > NPY_HEADER_MAX:  # (numpy's own refusal advises an unsafe load)
+                    raise TraceError(f"{where}: its .npy header is {length} bytes, more than "
+                                     f"the {NPY_HEADER_MAX} an array's shape and dtype take")
+            with self.zf.open(info) as f:
+                np.lib.format.read_magic(f)
+                shape, _, dtype = reader(f, max_header_size=NPY_HEADER_MAX)
+        except TraceError:
+            raise
         except _READ_ERRORS as err:
-            raise TraceError(f"{where}: not a .npy array ({err})") from None
+            raise TraceError(f"{where}: not a .npy array ({_reason(err)})") from None
         if dtype.hasobject:
             raise TraceError(f"{where}: holds Python objects (a pickled array), not numbers "
                              "or text; a trace holds no objects")
@@ -545,7 +566,7 @@ class _Archive:
             with self.zf.open(self.infos[name]) as f:
                 return np.lib.format.read_array(f, allow_pickle=False)
         except _READ_ERRORS as err:
-            raise TraceError(f"{self.where}: {name}: damaged ({err})") from None
+            raise TraceError(f"{self.where}: {name}: damaged ({_reason(err)})") from None
 
     def json(self, name: str) -> Any:
         """The JSON data of text member ``name`` (a 0-d unicode array)."""
@@ -558,7 +579,7 @@ class _Archive:
         try:
             return json.loads(str(self.read(name)))
         except json.JSONDecodeError as err:
-            raise TraceError(f"{self.where}: {name} is not JSON: {err}") from None
+            raise TraceError(f"{self.where}: {name} is not JSON: {_reason(err)}") from None
 
 
 def load_trace(path: str | Path) -> Trace:
@@ -580,7 +601,7 @@ def load_trace(path: str | Path) -> Trace:
     try:
         zf = zipfile.ZipFile(p)
     except _READ_ERRORS as err:
-        raise TraceError(f"{p}: not a trace file (.npz archive): {err}") from None
+        raise TraceError(f"{p}: not a trace file (.npz archive): {_reason(err)}") from None
     with zf:
         archive = _Archive(zf, where)
         header = archive.json(_HEADER_MEMBER)

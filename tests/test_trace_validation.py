@@ -136,6 +136,14 @@ def test_a_huge_header_text_claim_is_refused(good, tmp_path):
     _refused(bad, "header.json: its .npy header claims <U100000000 () (400000000 bytes)")
 
 
+def test_a_member_with_a_huge_npy_header_is_refused_without_numpys_unsafe_advice(good,
+                                                                                 tmp_path):
+    text = "{'descr': '<f8', 'fortran_order': False, 'shape': (6,), }" + " " * 20_000 + "\n"
+    raw = b"\x93NUMPY\x02\x00" + len(text).to_bytes(4, "little") + text.encode() + bytes(48)
+    bad = _with_raw_members(good, tmp_path / "long.npz", {"t": raw})
+    _refused(bad, "t: its .npy header is 20058 bytes, more than the 10000")  # (not numpy's)
+
+
 # ------------------------------------------------------------------------- the header
 @pytest.mark.parametrize("header, fragments", [
     ({"dt": 0}, ["header field 'dt': expected a positive number of seconds, got 0"]),
