@@ -330,6 +330,11 @@ def test_a_grid_past_the_cell_limit_is_refused_at_once_naming_the_count(tmp_path
     assert str(spec) in msg and "1000000 cells" in msg and f"limit of {MAX_CELLS}" in msg
 
 
+def test_the_cell_limit_is_the_one_docs_sweeps_md_gives():
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "sweeps.md").read_text()
+    assert f"**{MAX_CELLS:,} cells** (`MAX_CELLS`".replace(",", " ") in doc
+
+
 def _set_blob(path: Path, column: str, sql: str, *args) -> None:
     with sqlite3.connect(path) as con:
         con.execute(f"UPDATE interventions SET {column} = {sql} WHERE id = 1", args)
