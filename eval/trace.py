@@ -363,7 +363,7 @@ def _check_header(header: Any, where: str) -> None:
     if not isinstance(header, dict):
         raise TraceError(f"{where}: {_HEADER_MEMBER} must be a JSON object")
     version = header.get("version")
-    if version != TRACE_VERSION:
+    if not _is_int(version) or version != TRACE_VERSION:
         raise TraceVersionError(f"{where}: trace format version {version!r}; this package "
                                 f"reads version {TRACE_VERSION} (write the trace again with "
                                 f"this version)")

@@ -146,6 +146,7 @@ def test_a_member_with_a_huge_npy_header_is_refused_without_numpys_unsafe_advice
 
 # ------------------------------------------------------------------------- the header
 @pytest.mark.parametrize("header, fragments", [
+    ({"version": True}, ["trace format version True; this package reads version 1"]),
     ({"dt": 0}, ["header field 'dt': expected a positive number of seconds, got 0"]),
     ({"dt": -0.05}, ["header field 'dt'", "got -0.05"]),
     ({"dt": float("nan")}, ["header field 'dt'", "got nan"]),
