@@ -553,7 +553,7 @@ def snapshots(trace: Any, times: Sequence[float] | None = None) -> Any:
                  f"operator state ({', '.join(states)})"
                  + (", DDM evidence x" if evidence is not None
                     and np.isfinite(evidence).any() else ""), fontsize=10)
-    fig.get_layout_engine().set(rect=(0, 0.06, 1, 0.94))
+    fig.get_layout_engine().set(rect=(0, 0.06, 1, 0.94), h_pad=0.12)  # (titles clear x labels)
     return fig
 
 
