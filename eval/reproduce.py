@@ -33,7 +33,7 @@ import numpy as np
 from hmrcs_marl.eval.metrics import format_value as _fmt
 
 __all__ = ["add_reproduce_parser", "TABLE2_ROWS", "TABLE2_COLUMNS", "table2",
-           "spread_table", "differences", "PAPER_SNAPSHOTS"]
+           "spread_table", "differences", "wt_steps", "PAPER_SNAPSHOTS"]
 
 #: Table 2's rows: (label, metric key).
 TABLE2_ROWS = (("task-switch frequency (Hz)", "switch_hz"),
@@ -134,8 +134,36 @@ def _mean_wait(result: dict[str, Any]) -> float:
     return sum(waits) / max(len(waits), 1)
 
 
-def differences(results: dict[str, dict[str, Any]]) -> list[str]:
-    """Where and why our numbers differ from the paper's, each with this run's numbers."""
+def wt_steps(trace: Any) -> dict[str, int]:
+    """Each robot's steps in WT (the supervisor's order: stop and request help) in a trace."""
+    mode = np.asarray(trace["mode"])[1:]  # row k: the mode of the step ending at t[k]
+    if "WT" not in trace.mode_names:
+        return {robot: 0 for robot in trace.robots}
+    k = trace.mode_names.index("WT")
+    return {robot: int((mode[:, i] == k).sum()) for i, robot in enumerate(trace.robots)}
+
+
+def _rlts_orders(trace: Any | None) -> str:
+    """What the RLTS's orders are at robot_1's traps, from a trace of it (empty: no trace)."""
+    if trace is None:
+        return ""
+    from hmrcs_marl.eval.plots import trace_label
+
+    steps, label = wt_steps(trace), trace_label(trace)
+    if steps.get("robot_1", 0) == 0:
+        text = (f" In the trace of {label}, robot_1 is never in WT (it does not ask for help): "
+                "it holds OT at its traps until the human takes over (or the memory reloads)")
+    else:
+        text = (f" In the trace of {label}, robot_1 asks for help (WT) for {steps['robot_1']} "
+                f"steps ({steps['robot_1'] * trace.dt:.2f} s)")
+    others = [f"{r} {n} steps" for r, n in steps.items() if r != "robot_1" and n]
+    text += ("; in WT: " + ", ".join(others) + "." if others else "; no robot is in WT.")
+    return text
+
+
+def differences(results: dict[str, dict[str, Any]], rlts_trace: Any | None = None) -> list[str]:
+    """Where and why our numbers differ from the paper's, each with this run's numbers (and
+    what the RLTS's orders are at robot_1's traps, from ``rlts_trace``, a trace of it)."""
     from hmrcs_marl.eval.metrics import PAPER_TABLE2
 
     fsa, rlts = PAPER_TABLE2["FSA"], PAPER_TABLE2["RLTS"]
@@ -154,8 +182,9 @@ def differences(results: dict[str, dict[str, Any]]) -> list[str]:
         f"follow from its 28 switches in 100 s (0.28 Hz); it does not say how it measured it.",
         f"Task switches, RLTS: ours {mean('RLTS+ddm+KB', 'switches'):.0f} against the "
         f"paper's {rlts['switches']}. Our RLTS is the shipped checkpoint trained by this "
-        "package, not the paper's network; it keeps d_safe at robot_1's two traps with OT and "
-        "asks for help there (WT), with about a tenth of the FSA's switches.",
+        f"package, not the paper's network; it keeps d_safe at robot_1's two traps, with "
+        f"{mean('RLTS+ddm', 'switches') / max(mean('FSA+ddm', 'switches'), 1):.2f} of the "
+        f"FSA's switches (RLTS + DDM against FSA + DDM).{_rlts_orders(rlts_trace)}",
         _memory_difference(results),
         f"Decision waiting time: ours {mean('FSA+ddm', 'waiting_s'):.2f} s (FSA + DDM) and "
         f"{mean('RLTS+ddm+KB', 'waiting_s'):.2f} s (RLTS + DDM + KB) against the paper's "
@@ -307,9 +336,11 @@ def _save_lstm_losses(out: Path, seeds: list[int], results: dict[str, dict[str, 
     for label in _SUPERVISORS:
         lstm[label] = losses = read_lstm_losses(results[f"{label}+ddm+KB"]["kb_files"][0])
         if losses:
+            first = min(losses)
             csv_path, png_path = save_loss_curve(
-                losses[min(losses)], out / f"lstm_loss_{label.lower()}",
-                f"paper_sim, {label} + ddm + KB, seed {seeds[0]}: first training", force=force)
+                losses[first], out / f"lstm_loss_{label.lower()}",
+                f"paper_sim, {label} + ddm + KB, seed {seeds[0]}: first training", force=force,
+                run=first)
             print(f"LSTM loss curve ({label}, seed {seeds[0]}): {csv_path} {png_path}")
     return lstm
 
@@ -362,7 +393,12 @@ def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
 
     from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
     from hmrcs_marl.eval import plots
-    from hmrcs_marl.eval.figures import lstm_loss_figure, td_loss_figure
+    from hmrcs_marl.eval.figures import (
+        lstm_loss_figure,
+        td_loss_figure,
+        td_loss_summary,
+        td_loss_title,
+    )
     from hmrcs_marl.eval.report import Report, ReportFigure, Section, Table, write_report
     from hmrcs_marl.eval.runner import run_episode, trace_file
     from hmrcs_marl.eval.trace import load_trace
@@ -405,8 +441,10 @@ def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
                 "(one curve per training).",
                 lstm_loss_figure(runs, f"paper_sim, {label} + ddm + KB, seed {seed}")))
     if td_loss is not None:
-        losses.append(figure(by_key["td_loss"].stem, f"Fig. 12: the TD loss of {args.td_loss}.",
-                             td_loss_figure(td_loss, f"training run {args.td_loss}")))
+        run = td_loss_title(args.td_loss)
+        losses.append(figure(by_key["td_loss"].stem,
+                             f"Fig. 12: the TD loss of the training run {run} "
+                             f"({args.td_loss}).", td_loss_figure(td_loss, run)))
     exp = traces["experiment"]
     snaps = [figure(by_key["snapshots"].stem,
                     f"Fig. 16: paper_experiment, RLTS + DDM + KB, seed {seed}, at "
@@ -432,14 +470,15 @@ def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
                                   tuple((label, *cells) for label, cells
                                         in spread_table(results)))]),
             Section("Where and why our numbers differ from the paper's",
-                    bullets=differences(results)),
+                    bullets=differences(results, rlts)),
             Section("The scene (Fig. 2)", figures=scene),
             Section(f"FSA + DDM beside RLTS + DDM + KB, seed {seed} (Figs. 3-10)",
                     ["The paper draws the FSA in Figs. 3, 5, 7, 8 and the RLTS with memory in "
                      "Figs. 4, 6, 9, 10; here each figure holds both, FSA on the left."],
                     figures=paired),
             Section("Loss curves (Figs. 11, 12)",
-                    [] if td_loss is not None else [
+                    [f"Fig. 12, {td_loss_title(args.td_loss)}: {td_loss_summary(td_loss)}"]
+                    if td_loss is not None else [
                         "Fig. 12 (the RLTS's TD loss) is not drawn: the shipped checkpoint holds "
                         "no loss history. hmrcs train --out runs/NAME writes "
                         "runs/NAME/td_loss.csv; hmrcs reproduce --td-loss runs/NAME/td_loss.csv "
