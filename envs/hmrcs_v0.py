@@ -174,7 +174,10 @@ yet it draws fresh entropy. A human model given by name (or the scenario's defau
 under the scenario's ``[operators]`` pool (:func:`~hmrcs_marl.human_models.pool.with_operators`);
 an object is used as given. Each bad argument (a negative, float, string or bool seed, a bool
 action or ``max_cycles``, ``scenario=None``, ``step()`` or ``render()`` before ``reset()``)
-gets an error that names it and says what was expected.
+gets an error that names it and says what was expected. The AEC env (``env()``,
+``raw_env()``: :class:`HMRCSAECEnv`) checks each action at its agent's turn: ``step(None)`` is
+for a terminated or truncated agent only (PettingZoo's API), and for a live one it raises a
+``ValueError`` naming the agent, as a bad order does.
 
 Version History
 ---------------
@@ -191,7 +194,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
-from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.envs._arguments import check_max_cycles, load_env_scenario
@@ -201,7 +205,7 @@ from hmrcs_marl.human_models import STATUS_NAMES, HumanOperator, make_human
 from hmrcs_marl.human_models.pool import with_operators
 from hmrcs_marl.human_models.recorded import InterventionRecorder
 
-__all__ = ["parallel_env", "env", "raw_env", "HMRCSParallelEnv"]
+__all__ = ["parallel_env", "env", "raw_env", "HMRCSParallelEnv", "HMRCSAECEnv"]
 
 
 def _no_wait_yet(wait: float) -> float:
@@ -350,20 +354,23 @@ class HMRCSParallelEnv(ParallelEnv):
         if missing:
             raise KeyError(f"hmrcs_v0: no action for live agent(s) {missing}")
         order = [0] * len(self.possible_agents)
-        k, index = self._num_orders, self._index
+        index = self._index
         for a in self.agents:
-            v = actions[a]
-            if type(v) is not int:  # (the common case first: a plain int)
-                ok = (isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
-                      ) or (isinstance(v, np.ndarray) and v.shape == ()
-                            and np.issubdtype(v.dtype, np.integer))
-                if not ok:
-                    self._bad_action(a, v)
-            v = int(v)
-            if not 0 <= v < k:
-                self._bad_action(a, actions[a])
-            order[index[a]] = v
+            order[index[a]] = self._order(a, actions[a])
         return np.array([order], dtype=np.int64)
+
+    def _order(self, agent: str, v: Any) -> int:
+        """A live agent's action as an order index, or the error that names the agent."""
+        if type(v) is not int:  # (the common case first: a plain int)
+            ok = (isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+                  ) or (isinstance(v, np.ndarray) and v.shape == ()
+                        and np.issubdtype(v.dtype, np.integer))
+            if not ok:
+                self._bad_action(agent, v)
+        order = int(v)
+        if not 0 <= order < self._num_orders:
+            self._bad_action(agent, v)
+        return order
 
     def _bad_action(self, agent: str, v: Any) -> None:
         k = self._num_orders
@@ -478,11 +485,31 @@ def parallel_env(**kwargs: Any) -> HMRCSParallelEnv:
     return HMRCSParallelEnv(**kwargs)
 
 
+class HMRCSAECEnv(parallel_to_aec_wrapper):
+    """PettingZoo's ``parallel_to_aec_wrapper`` of the ParallelEnv that checks each action
+    when it is given: ``step(None)`` is only for an agent that is terminated or truncated
+    (PettingZoo's API), and any other bad action is refused at its own agent's turn (the
+    plain wrapper only collects them and hands them to the ParallelEnv at the last agent's)."""
+
+    def step(self, action: Any) -> None:
+        agent = self.agent_selection
+        if (agent in self.terminations and not self.terminations[agent]
+                and not self.truncations[agent]):
+            if action is None:
+                raise ValueError(
+                    f"hmrcs_v0: step(None) for {agent}, which is neither terminated nor "
+                    f"truncated: None is the action of a dead agent only; give {agent} an "
+                    f"order, an integer in [0, {self.env._num_orders})")
+            self.env._order(agent, action)  # (raises, naming the agent)
+        super().step(action)
+
+
 def raw_env(**kwargs: Any):
-    """The AEC env without PettingZoo's order-enforcing wrapper."""
-    return parallel_to_aec_wrapper(parallel_env(**kwargs))
+    """The AEC env without PettingZoo's order-enforcing wrapper (:class:`HMRCSAECEnv`)."""
+    return HMRCSAECEnv(parallel_env(**kwargs))
 
 
 def env(**kwargs: Any):
-    """The AEC env: ``parallel_to_aec`` of the ParallelEnv (order-enforcing)."""
-    return parallel_to_aec(parallel_env(**kwargs))
+    """The AEC env: :class:`HMRCSAECEnv` (``parallel_to_aec``'s conversion, which checks each
+    action at its agent's turn) inside PettingZoo's order-enforcing wrapper."""
+    return OrderEnforcingWrapper(raw_env(**kwargs))

@@ -119,3 +119,29 @@ def test_a_hundred_robot_fleet_passes_the_api_tests(layout):
     env = make()
     assert len(env.possible_agents) == 100
     assert env.observation_space("robot_0").shape == ((410,) if layout == "paper" else (61,))
+
+
+@pytest.mark.parametrize("make", [hmrcs_v0.env, hmrcs_v0.raw_env])
+def test_aec_step_none_for_a_live_agent_is_refused_naming_it(make):
+    # None is the action of a terminated or truncated agent only (PettingZoo's API); it was
+    # accepted for live agents and failed later, at the last agent's turn, naming another
+    env = make(max_cycles=2)
+    env.reset(seed=0)
+    assert env.agent_selection == "robot_0"
+    with pytest.raises(ValueError, match=r"step\(None\) for robot_0, which is neither "
+                                         r"terminated nor truncated"):
+        env.step(None)
+    assert env.agent_selection == "robot_0"  # nothing was taken
+    env.step(0)
+    with pytest.raises(ValueError, match=r"step\(None\) for robot_1"):
+        env.step(None)
+    # a bad order is refused at its own agent's turn too, naming it
+    with pytest.raises(ValueError, match=r"action for robot_1 must be an integer in \[0, 3\)"):
+        env.step(7)
+    env.step(1)
+    env.step(2)
+    for _ in range(3):  # the second cycle: every robot is then truncated
+        env.step(0)
+    assert all(env.truncations.values())
+    while env.agents:  # None for a dead agent: accepted
+        env.step(None)
