@@ -358,6 +358,27 @@ def _point_distance(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return np.sqrt(dx * dx + dy * dy)
 
 
+def _block(n: int) -> int:
+    """Rows of a ``[rows, n]`` block of pairs that stays small (2**18 entries)."""
+    return max(1, 2**18 // max(n, 1))
+
+
+def _min_point_distance(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Distance from each point ``p [K, 2]`` to the nearest point of ``q [N, 2]``: ``[K]``
+    (``_point_distance(p, q).min(1)``, block by block: no ``[K, N]`` array)."""
+    step = _block(len(q))
+    return np.concatenate([_point_distance(p[lo:lo + step], q).min(1)
+                           for lo in range(0, len(p), step)] or [np.zeros(0)])
+
+
+def _min_point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from each point ``p [K, 2]`` to the nearest segment ``a [N, 2] → b [N, 2]``:
+    ``[K]``, block by block."""
+    step = _block(len(a))
+    return np.concatenate([_point_segment_distance(p[lo:lo + step], a, b).min(1)
+                           for lo in range(0, len(p), step)] or [np.zeros(0)])
+
+
 def _orient(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Twice the signed area of the triangles (a, b, c), broadcast."""
     return ((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1])
@@ -620,11 +641,11 @@ class _Placer:
 
     def clear_of_ends(self, p: np.ndarray) -> np.ndarray:
         """Which of the candidates ``p [K, 2]`` keep the endpoint clearance."""
-        return _point_distance(p, self.ends).min(1) >= self.o.endpoint_clearance - _TOLERANCE
+        return _min_point_distance(p, self.ends) >= self.o.endpoint_clearance - _TOLERANCE
 
     def clear_of_paths(self, p: np.ndarray) -> np.ndarray:
         """Which of the candidates ``p [K, 2]`` keep the endpoint and path clearances."""
-        paths = _point_segment_distance(p, self.start, self.target).min(1)
+        paths = _min_point_segment_distance(p, self.start, self.target)
         return self.clear_of_ends(p) & (paths >= self.o.path_clearance - _TOLERANCE)
 
     def fits(self, p: np.ndarray) -> bool:
@@ -881,13 +902,18 @@ def _verify(sc: Scenario, o: SceneOptions, traps: list[tuple[int, int, int]]) ->
     points = np.array([ob.position for ob in sc.obstacles]).reshape(-1, 2)
     if len(points):
         ends = np.concatenate([start, target])
-        if _point_distance(points, ends).min() < o.endpoint_clearance - _TOLERANCE:
+        if _min_point_distance(points, ends).min() < o.endpoint_clearance - _TOLERANCE:
             problems.append("an obstacle inside endpoint_clearance")
-        paths = _point_segment_distance(points, start, target)  # [M, R]
-        for i, j, r in traps:
-            paths[[i, j], r] = np.inf
-        if paths.min() < o.path_clearance - _TOLERANCE:
-            problems.append("an obstacle inside path_clearance")
+        own = np.array([(i, r) for i, j, r in traps] + [(j, r) for i, j, r in traps],
+                       dtype=np.int64).reshape(-1, 2)  # a trap's obstacles and their path
+        step = _block(len(start))
+        for lo in range(0, len(points), step):
+            paths = _point_segment_distance(points[lo:lo + step], start, target)  # [m, R]
+            mine = own[(own[:, 0] >= lo) & (own[:, 0] < lo + step)]
+            paths[mine[:, 0] - lo, mine[:, 1]] = np.inf
+            if paths.min() < o.path_clearance - _TOLERANCE:
+                problems.append("an obstacle inside path_clearance")
+                break
         if len(_close_pairs(points, 2 * _SAFETY.obstacle_radius - _TOLERANCE)):
             problems.append("two obstacles closer than 2·obstacle_radius")
     if not o.crossing and len(start) > 1:
