@@ -11,7 +11,11 @@ documented in ``docs/traces.md``; in short:
   step ``k``; the robot axis is second: ``position[k, r]`` is robot ``r``'s position after
   step ``k``;
 * ``header["version"]`` is :data:`TRACE_VERSION`; :func:`load_trace` refuses any other with a
-  :class:`TraceVersionError`.
+  :class:`TraceVersionError`, and a file holding impossible values (a size its header does not
+  give, an index beyond its list, NaN or inf where none may be, a reversed time, an event of
+  no robot or step of the trace) with a one-line :class:`TraceError` naming the file and the
+  field: each member's size is checked before it is read (``docs/traces.md``, "What loading
+  checks").
 
 Recording (:class:`TraceRecorder`) copies the traced worlds' rows of the engine's arrays into
 buffers preallocated for the longest episode; it reads the state and never changes it, so a
