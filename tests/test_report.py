@@ -142,3 +142,31 @@ def test_table_2_shows_a_dash_in_the_paper_columns_for_rows_the_paper_does_not_h
             "-", "-"], label
     # ours keep their zeros
     assert rows["collisions"][TABLE2_COLUMNS.index("RLTS+ddm")] == "0"
+
+
+def test_the_rlts_bullet_says_what_its_trace_shows_at_robot_1_s_traps(tmp_path):
+    """The report's word on the RLTS's orders comes from its trace: the shipped RLTS holds OT
+    at robot_1's first trap until the human takes over and never asks for help (WT), while
+    robot_2 does for a moment at its own obstacle (t ≈ 30 s) — not "asks for help there"."""
+    from hmrcs_marl.eval.reproduce import differences, wt_steps
+    from hmrcs_marl.eval.runner import run_episode
+    from hmrcs_marl.eval.trace import load_trace
+
+    path = tmp_path / "rlts.npz"
+    run_episode("paper_sim", "rlts", "ddm", 0, record_trace=path, max_cycles=700)  # 35 s
+    trace = load_trace(path)
+    k = trace.mode_names.index("WT")
+    counts = {r: int((trace["mode"][1:, i] == k).sum()) for i, r in enumerate(trace.robots)}
+    assert wt_steps(trace) == counts
+    assert counts["robot_1"] == 0 and counts["robot_2"] > 0  # (what this episode holds)
+    assert trace.events_of("take_over", "robot_1")
+    ours = [c for c in TABLE2_COLUMNS if not c.startswith("paper")]
+    results = {c: _result([{"switches": 22}]) for c in ours}
+    for res in results.values():
+        for ep in res["episodes"]:
+            ep.update(robots={"robot_1": {"interventions": 1, "reloads": 1}}, waits={})
+    (bullet,) = [b for b in differences(results, trace) if b.startswith("Task switches, RLTS")]
+    assert "robot_1 is never in WT" in bullet and "asks for help there" not in bullet
+    assert f"robot_2 {counts['robot_2']} steps" in bullet and "robot_0" not in bullet
+    (plain,) = [b for b in differences(results) if b.startswith("Task switches, RLTS")]
+    assert "WT" not in plain  # no trace, no claim about the orders
