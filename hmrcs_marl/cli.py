@@ -98,9 +98,9 @@ def _cmd_kb(args: argparse.Namespace) -> int:
             print(f"{args.target}: {n} intervention(s) (replay with --human "
                   f"recorded:{args.target})")
             return 0
-        mems = store.memories()
-        if args.action == "list":
-            lstms = store.load_lstms()
+        if args.action == "list":  # no blob is read (kb_store.summaries)
+            mems = store.summaries()
+            lstms = store.trained()
             situations = sorted({m.situation for m in mems})
             print(f"{args.file}: {len(mems)} intervention(s) in {len(situations)} "
                   f"situation(s); {len(lstms)} LSTM(s) trained")
@@ -110,7 +110,7 @@ def _cmd_kb(args: argparse.Namespace) -> int:
             for m in mems:
                 print(f"{m.id:>4} {m.robot:<8} {m.scenario:<17} {m.episode:>7} "
                       f"{m.time_s:>7.2f} {m.onset_to_takeover_s:>7.2f} {m.duration_s:>6.2f} "
-                      f"{len(m.key_obstacles):>9} {m.situation:>9} {_fmt(m.confidence):>10}")
+                      f"{m.key_obstacles:>9} {m.situation:>9} {_fmt(m.confidence):>10}")
             return 0
         # show
         try:
@@ -118,11 +118,10 @@ def _cmd_kb(args: argparse.Namespace) -> int:
         except (TypeError, ValueError):
             raise ValueError(f"kb show: expected an intervention id, got {args.target!r}"
                              ) from None
-        found = [m for m in mems if m.id == wanted]
-        if not found:
+        m = store.memory(wanted)  # only this one's blobs are read
+        if m is None:
             raise ValueError(f"kb show: {args.file} has no intervention {wanted} (ids: "
-                             f"{', '.join(str(m.id) for m in mems) or 'none'})")
-        m = found[0]
+                             f"{', '.join(map(str, store.ids())) or 'none'})")
         info = {
             "id": m.id, "robot": m.robot, "scenario": m.scenario, "episode": m.episode,
             "time_s": m.time_s, "onset_to_takeover_s": m.onset_to_takeover_s,

@@ -596,11 +596,31 @@ def test_a_missing_column_is_refused_at_open(tmp_path):
     assert "kb.sqlite: interventions: missing column(s) handback" in msg
 
 
-def test_type_validation_is_fast_for_ten_thousand_memories(tmp_path):
-    """One query per table: opening 10 000 memories costs a fraction of reading them."""
+def test_type_validation_takes_as_many_queries_for_ten_thousand_memories_as_for_one(
+        tmp_path, monkeypatch):
+    """One query per table, not one per row: opening a knowledge base of 10 000 memories
+    runs the same SQL statements as opening one of a single memory (counted on every
+    connection the store makes; no timer, which a loaded machine would make flaky)."""
+    statements: list[str] = []
+    connect = sqlite3.connect
+
+    def counted(*args, **kw):
+        con = connect(*args, **kw)
+        con.set_trace_callback(statements.append)
+        return con
+
+    def opened(path) -> list[str]:
+        statements.clear()
+        with monkeypatch.context() as m:
+            m.setattr(sqlite3, "connect", counted)
+            with KnowledgeBaseStore(path, readonly=True) as store:
+                n = store.count()
+        return [n, *statements]
+
     path = tmp_path / "kb.sqlite"
     with KnowledgeBaseStore(path) as store:
         store.add(memory(0, n=5))
+    one = opened(path)
     con = sqlite3.connect(path)
     cols = [r[1] for r in con.execute("PRAGMA table_info(interventions)")
             if r[1] not in ("id", "fingerprint")]
@@ -609,11 +629,6 @@ def test_type_validation_is_fast_for_ten_thousand_memories(tmp_path):
                     "FROM interventions LIMIT 10000 - (SELECT COUNT(*) FROM interventions)")
     con.commit()
     con.close()
-    start = time.perf_counter()
-    with KnowledgeBaseStore(path, readonly=True) as store:
-        opened = time.perf_counter() - start
-        assert store.count() == 10_000
-        start = time.perf_counter()
-        store.memories()
-        read = time.perf_counter() - start
-    assert opened < 0.25 * read, (opened, read)
+    many = opened(path)
+    assert (one[0], many[0]) == (1, 10_000)
+    assert many[1:] == one[1:] and len(one) > 3, (len(one), len(many))

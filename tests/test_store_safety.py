@@ -402,6 +402,32 @@ def test_list_reads_no_blob_and_a_huge_variable_length_blob_is_refused_by_size(t
         store.memory(1)
 
 
+def test_hmrcs_kb_list_reads_no_blob(tmp_path):
+    """The command, not only the store: ``kb list`` over an intervention whose path blob is
+    large (and valid) allocates far less than the blob; ``kb show`` still reads it."""
+    import io
+
+    from cli_runner import run
+
+    path = _kb(tmp_path / "kb.sqlite")
+    rows = MAX_ARRAY_BYTES // 32
+    buf = io.BytesIO()
+    np.save(buf, np.zeros((rows, 2)), allow_pickle=False)
+    _set_blob(path, "path", "?", buf.getvalue())
+    del buf
+    tracemalloc.start()
+    try:
+        code, out, err = run("kb", "list", path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert code == 0, err
+    assert "1 intervention(s)" in out and "robot_0" in out
+    assert peak < rows, peak  # far less than the blob's 16 * rows bytes
+    code, out, err = run("kb", "show", path, "1")
+    assert code == 0 and f'"path_points": {rows}' in out, (code, err)
+
+
 def test_a_pickled_array_is_refused_without_numpys_allow_pickle_advice(tmp_path):
     import io
 
