@@ -319,3 +319,18 @@ def test_a_video_beyond_the_encoders_frame_rates_is_refused_before_any_frame(tmp
     with pytest.raises(ValueError, match=r"a --speed below 1 slows it"):
         video_fps(1e-6)
     assert video_fps(1e-6, 1e-3) == pytest.approx(1000)
+
+
+def test_a_trace_of_zeros_compressed_near_deflates_limit_still_loads(tmp_path):
+    """Constant arrays deflate about 1028:1, just under DEFLATE_MAX_RATIO: no valid file is
+    refused by the size check."""
+    steps, T = 2000, 2001
+    trace = _trace()
+    arrays = {n: np.zeros((T, *a.shape[1:]), dtype=a.dtype) for n, a in trace.arrays.items()}
+    arrays["t"] = np.arange(T) * SC.dt
+    header = trace_header(SC, human="ddm", steps=steps)
+    path = save_trace(tmp_path / "zeros.npz", Trace(header, arrays, []))
+    with zipfile.ZipFile(path) as zf:
+        info = zf.getinfo("obstacle_distance.npy")
+        assert info.file_size / info.compress_size > 500  # (deflate at its best)
+    assert load_trace(path).num_steps == steps
