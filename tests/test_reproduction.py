@@ -67,21 +67,46 @@ def test_shipped_ppo_supervisor_meets_its_goal_against_the_fsa():
 
 
 @pytest.mark.slow
-def test_shipped_rlts_waits_at_robot_1_traps_and_the_knowledge_base_reloads_the_second(
+def test_shipped_rlts_holds_robot_1_at_its_traps_and_the_knowledge_base_reloads_the_second(
         tmp_path):
-    """The shipped RLTS keeps d_safe at robot_1's two traps and asks for help there, as the FSA
-    does (HT per robot (0, 2, 0), no collision); with the knowledge base robot_1 gets one HT
-    (first trap) and one KT (second trap), and a second run on the same file reloads both."""
-    from hmrcs_marl.eval.runner import evaluate_memory
+    """The shipped RLTS keeps d_safe at robot_1's two traps, as the FSA does (HT per robot
+    (0, 2, 0), no collision); with the knowledge base robot_1 gets one HT (first trap) and one
+    KT (second trap), and a second run on the same file reloads both. What the README says of
+    its orders there is this run's trace: robot_1 is never in WT (it holds OT until the human
+    takes over), robot_2 is, for the README's number of steps."""
+    import re
+    from pathlib import Path
 
+    from hmrcs_marl.eval.runner import evaluate_memory, trace_file
+    from hmrcs_marl.eval.trace import load_trace
+
+    readme = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text(
+        encoding="utf-8").split())
     seeds = [0, 1]
     for human in ("ddm", "scripted"):
-        res = evaluate("paper_sim", "rlts", human, seeds)
+        traces = tmp_path / f"traces_{human}"
+        res = evaluate("paper_sim", "rlts", human, seeds,
+                       record_trace=traces if human == "ddm" else None)
         for ep in res["episodes"]:
             robots = ep["robots"]
             assert [robots[f"robot_{i}"]["interventions"] for i in range(3)] == [0, 2, 0]
             assert ep["total"]["collisions"] == 0
-    first, second = evaluate_memory("paper_sim", "rlts", "ddm", seeds, kb_dir=tmp_path)
+    wt = set()
+    for seed in seeds:
+        trace = load_trace(trace_file(tmp_path / "traces_ddm", seed))
+        mode = trace["mode"][1:]  # row k: the mode of the step ending at t[k]
+        k = trace.mode_names.index("WT")
+        steps = tuple(int((mode[:, i] == k).sum()) for i in range(len(trace.robots)))
+        assert trace["help_requested"][1:, 1].sum() == 0  # robot_1 never asks
+        assert len(trace.events_of("take_over", "robot_1")) == 2
+        wt.add(steps)
+    ((r0, r1, r2),) = wt  # the same in both seeds
+    assert r1 == 0
+    said = re.search(r"robot_1 is never in WT.*?robot_2 asks for help \(WT\) for (\d+) steps",
+                     readme)
+    assert said, "the README does not say what the shipped RLTS's orders are at the traps"
+    assert int(said.group(1)) == r2 and r0 == 0
+    first, second = evaluate_memory("paper_sim", "rlts", "ddm", seeds, kb_dir=tmp_path / "kb")
     for ep1, ep2 in zip(first["episodes"], second["episodes"]):
         r1, r2 = ep1["robots"]["robot_1"], ep2["robots"]["robot_1"]
         assert (r1["interventions"], r1["reloads"], r1["failed_reloads"]) == (1, 1, 0)
