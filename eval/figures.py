@@ -4,9 +4,12 @@
   one curve per training (each follows a human intervention). The losses are in the
   knowledge-base file: :meth:`KnowledgeBaseStore.training_losses
   <hmrcs_marl.agents.kb_store.KnowledgeBaseStore.training_losses>`.
-* Fig. 12, :func:`td_loss_figure`: the RLTS's TD loss per gradient step with its running mean.
-  The losses are the ``td_loss.csv`` that ``hmrcs train`` writes into its run folder
-  (:func:`read_td_loss`); the shipped checkpoint holds no loss history.
+* Fig. 12, :func:`td_loss_figure`: the RLTS's TD loss per gradient step with its running mean,
+  drawn by :func:`hmrcs_marl.agents.train.td_loss_figure` (the one place: ``hmrcs train``'s
+  own ``td_loss.png`` is the same figure), titled with :func:`td_loss_title` (the run's
+  scenario, human and seed, from its ``train_config.json``) and said in words by
+  :func:`td_loss_summary`. The losses are the ``td_loss.csv`` that ``hmrcs train`` writes
+  into its run folder (:func:`read_td_loss`); the shipped checkpoint holds no loss history.
 
 Both use the style of the trace figures (:mod:`hmrcs_marl.eval.plots`): a title that names
 what was trained, labelled axes, a legend, a log-scale loss. :func:`save_loss_curve` writes a
