@@ -70,10 +70,13 @@ lanes point in different directions sees the same picture for the same situation
 turns them back into world offsets. The bounds of x, y are ± the sensor range, of the distance
 0 to the sensor range, of ``present`` and ``frame`` 0/−1 to 1.
 
-With this layout and 128 obstacles + robots or more, the scenario's ``[sensing] index =
-"auto"`` (the default) senses through a uniform grid (:mod:`hmrcs_marl._neighbours`): a robot
-measures only the obstacles and robots near it, so the cost of a step per robot does not grow
-with the scene. The results are those of the dense search (``index = "dense"``), bit for bit.
+With this layout, where the grid spares each robot 100 or more of the obstacles and robots the
+dense search measures (from their number and the area they spread over:
+:func:`hmrcs_marl._neighbours.auto_index`; e.g. fleet_100, or paper_sim tiled 11 times, 33
+robots and 88 obstacles), the scenario's ``[sensing] index = "auto"`` (the default) senses
+through a uniform grid (:mod:`hmrcs_marl._neighbours`): a robot measures only the obstacles
+and robots near it, so the cost of a step per robot does not grow with the scene. The results
+are those of the dense search (``index = "dense"``), bit for bit.
 
 ``env.unwrapped.observation_layout`` lists the blocks. The bounds are finite and each
 block's range is within a small factor of what the episodes reach, so a normalising wrapper

@@ -4,8 +4,10 @@ Issue 17's goal: the cost per world-robot step at 100 robots / 300 obstacles and
 / 3 000 obstacles within **2×** of the 3-robot paper scene (paper_sim, 3 robots / 8 obstacles),
 measured in one run. This benchmark measures it and reports the check as measured: it does not
 assume that it is met. The generated scenes use the fixed-size ``nearest`` observation
-(:data:`FLEET_LAYOUT`), so ``[sensing] index = "auto"`` gives them the spatial index (a
-uniform grid, :mod:`hmrcs_marl._neighbours`) from 128 obstacles + robots on. Each generated
+(:data:`FLEET_LAYOUT`), so ``[sensing] index = "auto"`` gives the larger ones the spatial index
+(a uniform grid, :mod:`hmrcs_marl._neighbours`: where it spares each robot enough of the
+candidates the dense search measures, :func:`~hmrcs_marl._neighbours.auto_index`). Each
+generated
 scene is also measured with the other index (``other us``; ``grid_over_dense``, the grid's
 cost over the dense search's in the same rounds), which shows where the threshold lies: the
 dense search measures every obstacle and every other robot, the grid has a fixed cost per
@@ -34,6 +36,10 @@ The points, each a scene of its own (:data:`FULL`; ``--quick``: :data:`QUICK`):
 * ``obstacles`` — generated clutter scenes, 3 robots with 8, 80 and 800 obstacles, on a square
   field of :data:`OBSTACLE_AREA_M2` per obstacle (the lanes scenes' density; at least the
   paths' 20 m).
+* ``tiled`` — paper_sim tiled t times (:func:`tiled_paper`: copies :data:`TILE_PITCH` apart in
+  a near-square grid, the ``nearest`` layout), t = 8 and 11 (24 robots / 64 obstacles, 33 /
+  88): either side of where ``auto`` turns to the grid (:func:`hmrcs_marl._neighbours.
+  auto_index`), each run with both indexes.
 
 Fewer worlds for larger scenes, so that each fits in memory; the steps of a round are
 ``ceil(WORK / (worlds · robots))``, about the same work (:data:`WORK` world-robot steps) at every
@@ -78,7 +84,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["Point", "FULL", "QUICK", "GOAL_RATIO", "GOAL_SIZES", "FLEET_LAYOUT", "bench_fleet",
-           "goal_check", "curve_figure", "main"]
+           "goal_check", "curve_figure", "main", "tiled_paper", "TILE_PITCH"]
 
 #: The issue's goal: cost per world-robot step at most this many times the paper scene's.
 GOAL_RATIO = 2.0
@@ -97,6 +103,30 @@ ROUNDS = 5
 #: The generated scenes' observation layout: the fixed-size one (the paper layout lists every
 #: obstacle and robot, so its observation alone grows with the scene).
 FLEET_LAYOUT = "nearest"
+#: The offset (m) between the copies of paper_sim in a ``tiled`` scene (its box is 30 × 22 m).
+TILE_PITCH = (40.0, 30.0)
+
+
+def tiled_paper(tiles: int, layout: str = FLEET_LAYOUT) -> Any:
+    """paper_sim tiled ``tiles`` times: copies :data:`TILE_PITCH` apart, ``ceil(√tiles)`` to a
+    row, each with its 3 robots (starts, targets, motion paths) and 8 obstacles, in the
+    observation ``layout``."""
+    from hmrcs_marl.config import load_scenario
+
+    sc = load_scenario("paper_sim")
+    cols = math.ceil(math.sqrt(tiles))
+    robots, obstacles = [], []
+    for t in range(tiles):
+        dx, dy = (t % cols) * TILE_PITCH[0], (t // cols) * TILE_PITCH[1]
+        for r in sc.robots:
+            robots.append({"start": [r.start[0] + dx, r.start[1] + dy],
+                           "target": [r.target[0] + dx, r.target[1] + dy],
+                           "motion_offset": [r.motion_offset[0] + dx, r.motion_offset[1] + dy],
+                           "motion_velocity": list(r.motion_velocity)})
+        obstacles += [{"position": [o.position[0] + dx, o.position[1] + dy],
+                       "newly_detected": o.newly_detected} for o in sc.obstacles]
+    return sc.replace(robots=robots, obstacles=obstacles, observation__layout=layout,
+                      scenario__name=f"paper_tiled_{tiles}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,8 +134,9 @@ class Point:
     """One scene of the benchmark.
 
     Args:
-        curve: ``paper`` (the reference), ``robots`` or ``obstacles``.
-        kind: ``paper_sim`` (the shipped scenario) or a generator kind (``lanes``, ``clutter``).
+        curve: ``paper`` (the reference), ``robots``, ``obstacles`` or ``tiled``.
+        kind: ``paper_sim`` (the shipped scenario), ``paper_tiled`` (:func:`tiled_paper`) or a
+            generator kind (``lanes``, ``clutter``).
         robots, obstacles: the scene's size.
         worlds: worlds of the vector env.
         steps: steps per round.
@@ -157,6 +188,8 @@ FULL = (
     _point("obstacles", "clutter", 3, 8, 64),
     _point("obstacles", "clutter", 3, 80, 64),
     _point("obstacles", "clutter", 3, 800, 64),
+    _point("tiled", "paper_tiled", 24, 64, 16),
+    _point("tiled", "paper_tiled", 33, 88, 16),
 )
 #: ``--quick``: tiny sizes (and the goal's 100 / 300 with one world), few steps.
 QUICK = (
@@ -164,6 +197,7 @@ QUICK = (
     Point("robots", "lanes", 10, 30, 2, 5, vmas_worlds=2, vmas_steps=2),
     Point("robots", "lanes", 100, 300, 1, 3),
     Point("obstacles", "clutter", 3, 80, 4, 5),
+    Point("tiled", "paper_tiled", 33, 88, 2, 5),
 )
 QUICK_ROUNDS = 2
 
@@ -177,9 +211,14 @@ class _Ours:
         from hmrcs_marl.scenarios import generate_scenario
 
         t = time.perf_counter()
-        scenario = point.kind if point.kind == "paper_sim" else generate_scenario(
-            point.kind, robots=point.robots, obstacles=point.obstacles, seed=seed,
-            observation_layout=FLEET_LAYOUT, **point.options())
+        if point.kind == "paper_sim":
+            scenario = point.kind
+        elif point.kind == "paper_tiled":
+            scenario = tiled_paper(point.robots // 3)
+        else:
+            scenario = generate_scenario(
+                point.kind, robots=point.robots, obstacles=point.obstacles, seed=seed,
+                observation_layout=FLEET_LAYOUT, **point.options())
         self.generate_s = time.perf_counter() - t if point.kind != "paper_sim" else 0.0
         self.env = HMRCSVectorEnv(point.worlds, scenario=scenario, human="scripted",
                                   sensing__index=index)

@@ -36,7 +36,15 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["grid_shape", "fill_cells", "build_grid", "ring_min", "sense_grid"]
+__all__ = ["grid_shape", "fill_cells", "build_grid", "ring_min", "sense_grid", "search_radius",
+           "expected_grid_visits", "auto_index", "GRID_MIN_SPARED"]
+
+#: ``[sensing] index = "auto"`` takes the grid (with the ``nearest`` layout) where it spares
+#: each robot at least this many of the candidates the dense search measures
+#: (:func:`auto_index`); the measured crossover (docs/fleet.md, *Which index auto picks*):
+#: dense faster at 80 spared (clutter 3/80) and 85 (paper_sim tiled 8 times), the grid at 116
+#: (lanes 30/90) and 118 (paper_sim tiled 11 times, 33 robots / 88 obstacles).
+GRID_MIN_SPARED = 100
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -84,6 +92,59 @@ def fill_cells(xs, ys, x0, y0, h, nx, ny, start, items, cell_of):  # pragma: no 
     for c in range(cells, 0, -1):
         start[c] = start[c - 1]
     start[0] = 0
+
+
+def search_radius(scenario) -> float:
+    """The grid's search radius ``r_s`` (m): the largest radius a pair matters within."""
+    sc = scenario
+    return max(sc.sensing.sensor_range, sc.potential.influence_radius,
+               sc.safety.activation_radius, sc.safety.robot_activation_radius)
+
+
+def _share(points: np.ndarray, span: float) -> float:
+    """The share of the box of ``points [n, 2]`` that a square ``span`` wide covers: per axis
+    ``span / extent``, 1 where the span covers the extent."""
+    extent = points.max(0) - points.min(0)
+    return float(np.prod(np.minimum(1.0, span / np.maximum(extent, span))))
+
+
+def expected_grid_visits(scenario) -> float:
+    """The candidates per robot and step that the grid's search visits, expected where each
+    kind spreads evenly over its own box: the cells that overlap a robot's search box ``[p −
+    r_s, p + r_s]²`` span ``2 r_s + h`` per axis (``h`` the obstacles' cell width,
+    :func:`grid_shape`), so the grid visits that span's share (per axis, of the box's width
+    and height; 1 where the span covers it) of the O obstacles (their box) and of the R − 1
+    other robots (the box of the starts, targets and motion paths). Obstacles packed closer
+    than the span are all visited. The dense search visits all ``O + R − 1``."""
+    sc = scenario
+    r_s = search_radius(sc)
+    horizon = sc.scenario.horizon
+    robots = np.array([p for r in sc.robots for p in (
+        r.start, r.target, r.motion_offset,
+        (r.motion_offset[0] + r.motion_velocity[0] * horizon,
+         r.motion_offset[1] + r.motion_velocity[1] * horizon))], dtype=float)
+    h = r_s
+    visits = 0.0
+    if sc.obstacles:
+        obstacles = np.array([o.position for o in sc.obstacles], dtype=float)
+        lo, hi = obstacles.min(0), obstacles.max(0)
+        h = grid_shape(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]), float(r_s),
+                       len(obstacles))[0]
+        visits += len(obstacles) * _share(obstacles, 2.0 * r_s + h)
+    return visits + (len(sc.robots) - 1) * _share(robots, 2.0 * r_s + h)
+
+
+def auto_index(scenario) -> str:
+    """What ``[sensing] index = "auto"`` resolves to: ``grid`` for the ``nearest`` observation
+    layout where it spares each robot at least :data:`GRID_MIN_SPARED` of the candidates the
+    dense search measures (``O + R − 1`` less :func:`expected_grid_visits`), ``dense``
+    otherwise (the grid has a fixed cost per world and robot; the paper layout reads the
+    distance to every obstacle and robot, which the grid would compute on top of its pass)."""
+    sc = scenario
+    if sc.observation.layout != "nearest":
+        return "dense"
+    spared = len(sc.obstacles) + len(sc.robots) - 1 - expected_grid_visits(sc)
+    return "grid" if spared >= GRID_MIN_SPARED else "dense"
 
 
 def build_grid(xs: np.ndarray, ys: np.ndarray, h_min: float) -> tuple:

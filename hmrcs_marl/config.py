@@ -296,13 +296,12 @@ class Obstacle:
 
 
 #: The neighbour searches of the world's sensing (:mod:`hmrcs_marl._neighbours`). ``auto``
-#: picks ``grid`` for the ``nearest`` observation layout from SPATIAL_INDEX_THRESHOLD
-#: candidates (obstacles plus robots) on, ``dense`` otherwise: the paper layout reads the
-#: distance to every obstacle and robot, which the grid would compute on top of its own pass
-#: (``hmrcs bench fleet``'s grid/dense column, docs/fleet.md: the crossover is near 100
-#: candidates with the nearest layout; 1.6x at 40, 0.9x at 120, 0.3x at 400).
+#: picks ``grid`` for the ``nearest`` observation layout where the grid spares each robot
+#: enough of the candidates the dense search measures, from the scene's candidates and the
+#: area they spread over (:func:`hmrcs_marl._neighbours.auto_index`), ``dense`` otherwise: the
+#: paper layout reads the distance to every obstacle and robot, which the grid would compute
+#: on top of its own pass.
 SPATIAL_INDEXES = ("auto", "dense", "grid")
-SPATIAL_INDEX_THRESHOLD = 128
 
 #: The observation layouts (:mod:`hmrcs_marl.envs._observations`): the paper's, and a fixed-size
 #: one.

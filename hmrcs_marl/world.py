@@ -30,7 +30,10 @@ Neighbour search (``[sensing] index``): ``dense`` measures every obstacle and ev
 from every robot; ``grid`` (:mod:`hmrcs_marl._neighbours`) only those near it, through a
 uniform grid, with the same results bit for bit. With the grid the dense ``[W, R, O]`` and
 ``[W, R, R]`` arrays are :class:`PairView` objects, computed when read (only the rows a key
-selects). ``auto`` picks the grid for large scenes with the fixed-size observation.
+selects). ``auto`` picks the grid with the fixed-size observation where it spares each robot
+enough of the candidates the dense search measures
+(:func:`hmrcs_marl._neighbours.auto_index`: the scene's candidates and the area they spread
+over, not their count alone).
 
 The step runs the compiled kernels of :mod:`hmrcs_marl._kernels` (sensing, rows, fusion,
 kinematics, reward). :func:`potential_field` (eq 10) here, like :mod:`hmrcs_marl.nsbc`
@@ -54,8 +57,8 @@ from hmrcs_marl._kernels import (
     sense_world,
     tracking_safety_reward,
 )
-from hmrcs_marl._neighbours import build_grid, sense_grid
-from hmrcs_marl.config import SPATIAL_INDEX_THRESHOLD, Scenario
+from hmrcs_marl._neighbours import auto_index, build_grid, search_radius, sense_grid
+from hmrcs_marl.config import Scenario
 from hmrcs_marl.estimation import BatchedKalmanFilter, FilterpyBank, measure_uwb
 from hmrcs_marl.streams import WorldStreams
 
@@ -225,15 +228,13 @@ class World:
         self._no_disturbance = np.empty((0, 0, 2))
         self._hard_reset = sc.hard_reset_steps > 0  # (restore(): the engine's call)
         # the neighbour search (module hmrcs_marl._neighbours): "auto" takes the grid for the
-        # nearest observation layout from SPATIAL_INDEX_THRESHOLD candidates (obstacles +
-        # robots) on (the paper layout reads every pair: see hmrcs_marl.config)
+        # nearest observation layout where it spares each robot enough of the candidates the
+        # dense search visits (auto_index; the paper layout reads every pair)
         index = sc.sensing.index
         if index == "auto":
-            large = O + R >= SPATIAL_INDEX_THRESHOLD
-            index = "grid" if large and sc.observation.layout == "nearest" else "dense"
+            index = auto_index(sc)
         self.index = index  # "dense" or "grid"
-        self._search_radius = max(sc.sensing.sensor_range, sc.potential.influence_radius,
-                                  sc.safety.activation_radius, sc.safety.robot_activation_radius)
+        self._search_radius = search_radius(sc)
         self._no_geometry = np.zeros((3, 0, 0, 0))
         self._no_neighbours = (np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=np.int64),
                                np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((0, 0)))

@@ -28,14 +28,15 @@ def test_the_quick_run_measures_every_size(quick):
         assert math.isfinite(p["ratio_cpu"]) and p["ratio_cpu"] > 0, p
         assert 0.0 <= p["alive_at_end"] <= 1.0
     assert quick["reference"] == "paper_sim"
-    # the generated scenes have the fixed-size nearest layout (paper_sim: the paper's, 21
-    # values), and auto gives the grid to those with 128 obstacles + robots or more, each of
-    # them measured dense too
+    # the generated and tiled scenes have the fixed-size nearest layout (paper_sim: the
+    # paper's, 21 values), and auto gives the grid to those where it spares each robot enough
+    # candidates (hmrcs_marl._neighbours.auto_index), each measured with the other index too
     sizes = {p["scene"]: p["observation_size"] for p in quick["points"]}
     assert sizes["paper_sim"] == 21 and sizes["lanes_100x300"] == sizes["lanes_10x30"] == 61
     index = {p["scene"]: p["index"] for p in quick["points"]}
     assert index == {"paper_sim": "dense", "lanes_10x30": "dense", "lanes_100x300": "grid",
-                     "clutter_3x80": "dense"}
+                     "clutter_3x80": "dense", "paper_tiled_33x88": "grid"}
+    assert sizes["paper_tiled_33x88"] == 61
     for p in quick["points"]:  # each generated scene with the other index too
         if p["scene"] == "paper_sim":
             assert p["other_us"] is None and p["grid_over_dense"] is None

@@ -33,15 +33,16 @@ import numpy as np
 import pytest
 from test_step_bit_for_bit import _COMPONENTS, ReplayingOperator, _Digest, _step_header
 
+from hmrcs_marl._neighbours import GRID_MIN_SPARED, auto_index, expected_grid_visits
 from hmrcs_marl.agents.fsa import FSASupervisor
 from hmrcs_marl.config import (
-    SPATIAL_INDEX_THRESHOLD,
     ScenarioError,
     available_scenarios,
     load_scenario,
 )
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.envs.vector import HMRCSVectorEnv
+from hmrcs_marl.eval.bench_fleet import tiled_paper
 from hmrcs_marl.scenarios import generate_scenario
 from hmrcs_marl.world import World
 
@@ -384,36 +385,74 @@ def test_the_comparison_tells_minus_zero_from_zero():
 
 
 # ---------------------------------------------------------------------- the index chosen
-def _candidates(n: int, layout: str):
-    """paper_sim with obstacles (a row far from its robots) making ``n`` obstacles +
-    robots, in the observation ``layout``."""
+def _row(n: int, layout: str = "nearest"):
+    """paper_sim with obstacles in a row 2 m apart far below its robots, making ``n``
+    obstacles + robots, in the observation ``layout``: each robot's search visits a few."""
     obstacles = [{"position": [2.0 * i, -40.0]} for i in range(n - len(PAPER.robots))]
     return PAPER.replace(obstacles=obstacles, observation__layout=layout)
 
 
-T = SPATIAL_INDEX_THRESHOLD
+def _lanes(robots, obstacles):
+    return generate_scenario("lanes", robots=robots, obstacles=obstacles, seed=0,
+                             observation_layout="nearest",
+                             lane_groups=max(1, round((robots / 4) ** 0.5)))
 
 
+def _clutter(obstacles):
+    return generate_scenario("clutter", robots=3, obstacles=obstacles, seed=0,
+                             observation_layout="nearest",
+                             side=max(20.0, round((55.0 * obstacles) ** 0.5, 1)))
+
+
+# the answers measured by hmrcs bench fleet (docs/fleet.md, "Which index auto picks": the
+# grid/dense column), and the paper layout, which reads every pair (dense)
 @pytest.mark.parametrize(("scenario", "want"), [
     ("paper_sim", "dense"),
     ("paper_experiment", "dense"),
+    (PAPER.replace(observation__layout="nearest"), "dense"),
     ("fleet_100", "grid"),  # (its layout is nearest)
     (load_scenario("fleet_100").replace(observation__layout="paper"), "dense"),
-    (_candidates(T, "nearest"), "grid"),
-    (_candidates(T - 1, "nearest"), "dense"),
-    (_candidates(T, "paper"), "dense"),
-], ids=["paper_sim", "paper_experiment", "fleet_100", "fleet_100-paper", "threshold-nearest",
-        "below-threshold-nearest", "threshold-paper"])
-def test_auto_resolves_by_the_number_of_candidates_and_the_layout(scenario, want):
-    """``auto``: the grid with the nearest layout from SPATIAL_INDEX_THRESHOLD obstacles +
-    robots on, dense below and with the paper layout (which reads every pair); an explicit
-    choice is kept whatever the scene."""
+    (tiled_paper(11), "grid"),  # 33 robots / 88 obstacles: count-based auto said dense
+    (tiled_paper(8), "dense"),  # 24 / 64
+    (tiled_paper(11, "paper"), "dense"),
+    (_lanes(10, 30), "dense"),
+    (_lanes(30, 90), "grid"),  # 120 candidates: count-based auto said dense
+    (_clutter(80), "dense"),
+    (_clutter(800), "grid"),
+], ids=["paper_sim", "paper_experiment", "paper_sim-nearest", "fleet_100", "fleet_100-paper",
+        "tiled-33x88", "tiled-24x64", "tiled-33x88-paper", "lanes-10x30", "lanes-30x90",
+        "clutter-3x80", "clutter-3x800"])
+def test_auto_picks_the_index_measured_faster(scenario, want):
+    """``auto``: the grid with the nearest layout where it spares each robot at least
+    GRID_MIN_SPARED of the candidates the dense search measures, dense otherwise and with the
+    paper layout; an explicit choice is kept whatever the scene."""
     sc = load_scenario(scenario)
     assert sc.sensing.index == "auto"
-    world = World(sc)
-    assert world.index == want
+    assert World(sc).index == auto_index(sc) == want
     for ix in INDEXES:
         assert World(sc.replace(sensing__index=ix)).index == ix
+
+
+def test_auto_turns_to_the_grid_at_the_candidates_it_spares():
+    # a row of obstacles far from the robots: each robot's search visits a few of them, so
+    # the candidates spared grow with the row; the grid from GRID_MIN_SPARED spared on
+    spared = {n: n - 1 - expected_grid_visits(_row(n)) for n in range(90, 121)}
+    first = min(n for n, k in spared.items() if k >= GRID_MIN_SPARED)
+    assert auto_index(_row(first)) == "grid" and auto_index(_row(first - 1)) == "dense"
+    assert 0 < first - 1 - GRID_MIN_SPARED < 10  # (a few visited)
+    assert auto_index(_row(first, "paper")) == "dense"
+
+
+def test_auto_keeps_dense_where_the_search_would_visit_everything():
+    # 200 obstacles packed within one search box (0.25 m apart): the grid would visit every
+    # one from a robot among them, so it spares none — dense, though the count is large
+    obstacles = [{"position": [20.0 + 0.25 * (i % 14), -20.0 + 0.25 * (i // 14)]}
+                 for i in range(200)]
+    sc = PAPER.replace(obstacles=obstacles, observation__layout="nearest")
+    assert expected_grid_visits(sc) > 200
+    assert World(sc).index == "dense"
+    # the same 200 obstacles spread over a row: the grid
+    assert World(_row(203)).index == "grid"
 
 
 def test_an_unknown_index_is_refused_naming_the_field():
