@@ -25,9 +25,9 @@ the others until every robot is done). The discrete action is the priority order
 child k of ``np.random.SeedSequence(seed)``, and every reset of a copy (TorchRL seeds only the
 first) from the next child of that copy's own sequence: the same seed gives the same episodes,
 and no two copies share one. (So BenchMARL's ``parallel_collection`` does not apply: the copies
-step in one process.) Each step's infos have the keys of the first reset's: TorchRL fixes its
-info spec there (with the DDM human, hmrcs_v0 reports ``ddm_evidence`` only from the first
-step on, so it is left out).
+step in one process.) TorchRL fixes its info spec at the first reset; hmrcs_v0's infos have the
+same keys at the reset and at every step, the operator's own (the DDM human's ``ddm_evidence``,
+a pool's ``queued``, ...) included.
 
 Task config
 -----------
@@ -159,30 +159,18 @@ class _Copy(BaseParallelWrapper):
     """One copy's hmrcs_v0 as TorchRL needs it.
 
     Every reset draws its seed from the copy's own SeedSequence (an explicit integer seed, as
-    TorchRL's ``set_seed`` gives, restarts the sequence from it). Every step's infos keep only
-    the keys of the reset's infos: TorchRL fixes the info spec at the first reset and fails on
-    a key that appears later (hmrcs_v0 with the DDM human adds ``ddm_evidence`` from the first
-    step on).
+    TorchRL's ``set_seed`` gives, restarts the sequence from it). (hmrcs_v0's infos have the
+    reset's keys at every step, as TorchRL's info spec, fixed at the first reset, needs.)
     """
 
     def __init__(self, env: hmrcs_v0.HMRCSParallelEnv, root: np.random.SeedSequence):
         super().__init__(env)
         self.root = root
-        self.info_keys: frozenset[str] | None = None
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self.root = np.random.SeedSequence(seed)
-        obs, infos = self.env.reset(seed=self.root.spawn(1)[0], options=options)
-        if self.info_keys is None:
-            self.info_keys = frozenset(infos[self.env.possible_agents[0]])
-        return obs, infos
-
-    def step(self, actions: dict[str, Any]):
-        obs, rewards, terms, truncs, infos = self.env.step(actions)
-        infos = {agent: {k: v for k, v in info.items() if k in self.info_keys}
-                 for agent, info in infos.items()}
-        return obs, rewards, terms, truncs, infos
+        return self.env.reset(seed=self.root.spawn(1)[0], options=options)
 
 
 def _hmrcs_env(scenario: str, config: HMRCSTaskConfig) -> hmrcs_v0.HMRCSParallelEnv:
