@@ -143,7 +143,7 @@ def plot_traces(traces: list[Any], out: str | Path, specs: list[Any], *, svg: bo
         elif spec.source == "td":
             values = loss.read_td_loss(td_loss)
             jobs.append((spec.stem, lambda v=values: loss.td_loss_figure(
-                v, f"training run {Path(td_loss).parent.name or td_loss}")))
+                v, loss.td_loss_title(td_loss))))
         else:
             jobs.append((spec.stem, lambda s=spec: s.draw(*traces)))
     suffixes = (".png", ".svg") if svg else (".png",)

@@ -33,6 +33,7 @@ import sys
 import types
 import typing
 import warnings
+from pathlib import Path
 
 __all__ = ["main"]
 
@@ -214,7 +215,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
                        dqn=dqn_config(**{k: v for k, v in values.items() if k in dqn_names}))
     train_module.train(cfg, args.out, resume=args.resume, progress=not args.quiet,
                        force=args.force)
-    print(f"checkpoint: {args.out}/checkpoint.pt  loss curve: {args.out}/td_loss.png")
+    curve = Path(args.out) / "td_loss.png"  # (none when no gradient step ran)
+    print(f"checkpoint: {args.out}/checkpoint.pt" + (f"  loss curve: {curve}" if
+                                                     curve.exists() else "  (no gradient "
+                                                     "step yet: no loss curve)"))
     return 0
 
 

@@ -285,3 +285,9 @@ def test_the_run_s_fig_12_is_the_one_fig_12_titled_with_the_run(tiny_run):
     fig = td_loss_figure(read_td_loss(csv_path), title)
     assert fig.axes[0].get_title().splitlines() == [title, "RLTS training loss (paper Fig. 12)"]
     assert (out / "td_loss.png").read_bytes() == figure_bytes(fig)
+    from hmrcs_marl.eval.plot_cli import parse_figures, plot_traces  # hmrcs plot --td-loss
+
+    drawn = plot_traces([], out / "plot", parse_figures("12", kb=False, td=True),
+                        td_loss=csv_path)
+    assert [p.name for p in drawn] == ["fig12_td_loss.png"]
+    assert drawn[0].read_bytes() == figure_bytes(fig)
