@@ -159,9 +159,9 @@ def test_benchmarls_own_objects_build_an_experiment_with_the_ddm_human(tmp_path)
     check_env_specs(env)  # every step's infos keep the reset's keys
     data = env.rollout(40, break_when_any_done=False)  # random orders, one whole episode
     assert data["next", "done"][:, -1].all()
-    # hmrcs_v0 reports the DDM human's evidence from the first step on, not at reset: TorchRL
-    # would fail on the new key, so it is left out (asserted, to notice when that changes)
-    assert (GROUP, "info", "ddm_evidence") not in env.full_observation_spec.keys(True, True)
+    # hmrcs_v0 gives the same info keys at reset and at every step, the DDM human's evidence
+    # included, so TorchRL's spec holds it (it failed on a key new after the reset)
+    assert (GROUP, "info", "ddm_evidence") in env.full_observation_spec.keys(True, True)
     experiment.close()
 
 
