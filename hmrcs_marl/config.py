@@ -150,8 +150,9 @@ class Sensing:
         default="auto", metadata=_doc("neighbour search: dense (every robot measures every "
                                       "obstacle and robot) | grid (a uniform grid: only those "
                                       "near it; the same results, bit for bit) | auto (grid "
-                                      "with the nearest observation layout from 128 obstacles "
-                                      "+ robots on, else dense)")
+                                      "with the nearest observation layout where it spares "
+                                      "each robot 100 or more of the obstacles and robots, "
+                                      "else dense)")
     )
 
 

@@ -10,7 +10,13 @@ How the reference digests were made: :func:`digests` below, run for each case of
 on the code of commit 7dcd7bb ("package data for the operator console's static page"),
 before the step was tuned, printed with ``python tests/test_step_bit_for_bit.py`` (the
 trace digests leave out the header's description of the scenario, which changes whenever the
-scenario format gains a field, as the ``[operators]`` section of f321ae6 did). A mismatch
+scenario format gains a field, as the ``[operators]`` section of f321ae6 did). Re-pinned
+once since, for what issue 23 changed on purpose, and only in these components: ``infos``
+and ``trace`` (every operator's info keys are there at reset too, so a DDM human's
+``ddm_evidence`` reads 0.0 at row 0 instead of first appearing at step 1), and ``obs`` of
+the two replaying cases (a colliding robot's potential reads the observation space's new
+bound, 1.19 in paper_sim, instead of 1.27); rewards, dones, the state, the metrics and every
+other case are unchanged. A mismatch
 names the case and the component that changed. (The digests hold on any machine where that
 commit reproduces itself bit for bit; a libm or numpy build that rounds ``exp`` or
 ``tanh`` differently would show up here first.)
@@ -201,16 +207,16 @@ def digests(case: str) -> tuple[str, ...]:
 #: ``random`` or ``penalized``: random with :data:`PENALTIES`) or ``vector/human/steps``.
 CASES: dict[str, tuple[str, ...]] = {
     "fsa/ddm/paper_experiment/1/800": (
-        "dd98dafc065215c0", "582b122872af661f", "c58c833b42b00aa8", "7f58c471967285e6",
-        "5e8c1339f1a918b3", "7265a20b6efec251", "21decdd5ee237447"),
+        "dd98dafc065215c0", "582b122872af661f", "c58c833b42b00aa8", "fe25412bcf05eb25",
+        "5e8c1339f1a918b3", "7265a20b6efec251", "41be801e37c43e58"),
     "fsa/ddm/paper_sim/1": (
-        "4e84ab790aaae182", "d28eaba9776ad314", "3cf478b6f4999ac2", "f7491dd47fcaa44e",
-        "5ccdd6a868269530", "261ab351ff477c11", "21d36db7f8ad4b67"),
+        "4e84ab790aaae182", "d28eaba9776ad314", "3cf478b6f4999ac2", "71169b64399ab511",
+        "5ccdd6a868269530", "261ab351ff477c11", "33418938b80841f4"),
     "fsa/per_robot/paper_sim/3": (
-        "2a52d919f1833d2f", "96eec237827fad6a", "3cf478b6f4999ac2", "4d00f958bc23791f",
-        "25da65dcff67cc2c", "5c4d10a1e9b4f684", "7855101577f74af4"),
+        "2a52d919f1833d2f", "96eec237827fad6a", "3cf478b6f4999ac2", "06706be277d3e18a",
+        "25da65dcff67cc2c", "5c4d10a1e9b4f684", "fcc7d9b496f7a15f"),
     "fsa/replaying/paper_sim/2": (
-        "62a602de47b97992", "62f89efc2014f1ad", "b48ab3327dd7d648", "4162fa6b901c5b0c",
+        "2706b0f4617139a1", "62f89efc2014f1ad", "b48ab3327dd7d648", "4162fa6b901c5b0c",
         "fefdb462694b953b", "249cbe76c404127c", "b03c5827d8c23970"),
     "fsa/scripted/paper_experiment/0/800": (
         "0b3a7dc5dcead9df", "78be3571c5d090d1", "c58c833b42b00aa8", "2aeab007392b2e47",
@@ -219,17 +225,17 @@ CASES: dict[str, tuple[str, ...]] = {
         "2a52d919f1833d2f", "96eec237827fad6a", "3cf478b6f4999ac2", "01bd6c6507c882c2",
         "25da65dcff67cc2c", "5c4d10a1e9b4f684", "0eea020fcff1b73c"),
     "penalized/replaying/paper_sim/6/800": (
-        "762f9ad0e5b67710", "510f94960ff62170", "97fd00f53b4a9468", "ca439760c9332e79",
+        "21427257f260b3b4", "510f94960ff62170", "97fd00f53b4a9468", "ca439760c9332e79",
         "7b97d569fd3ee069", "945b3f808a2b217f", "e3b0c44298fc1c14"),
     "random/ddm/paper_sim/4/1000": (
-        "7a01513179edca15", "5a68cd9d2ff83ef8", "91deae0e4eb0a72a", "427b3a885559997d",
+        "7a01513179edca15", "5a68cd9d2ff83ef8", "91deae0e4eb0a72a", "c2afb1c859759ddc",
         "83bfc593bcd27959", "75e69658f1b4339c", "e3b0c44298fc1c14"),
     "random/shared/paper_sim/5/1000": (
-        "598579591c989c5f", "461a5861dc22a501", "91deae0e4eb0a72a", "399f64109a1c1701",
+        "598579591c989c5f", "461a5861dc22a501", "91deae0e4eb0a72a", "b6f908fe87fec7df",
         "488ec7035e0370df", "cb1fc96b209105c6", "e3b0c44298fc1c14"),
     "vector/ddm/2100": (
-        "947c9331d6cbe8cf", "ffdc667149653216", "3e2d51db5858fcd3", "1bb0972bbd496fe2",
-        "690a74ffc24d927c", "20174a0cd2d76ff8", "42a8d2ac22054004"),
+        "947c9331d6cbe8cf", "ffdc667149653216", "3e2d51db5858fcd3", "b4102353ebddfa06",
+        "690a74ffc24d927c", "20174a0cd2d76ff8", "fc0f56540c2174f6"),
     "vector/replaying/300": (
         "a390514ce3419c62", "4d12993ece388507", "15cd4c150657124c", "36304c9e4d329455",
         "dd06508911b2f355", "59a6be91a13a6fdc", "701b244cb9b0b496"),
