@@ -711,7 +711,7 @@ def test_ctrl_c_closes_the_recording_and_the_knowledge_base(trap, tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
-        url = re.search(r"http://\S+", proc.stdout.readline()).group(0)
+        url = re.search(r"http://\S+", proc.stderr.readline()).group(0)  # (on stderr)
         base, query = url.split("/?")
 
         async def main():
