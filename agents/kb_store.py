@@ -628,8 +628,9 @@ class KnowledgeBaseStore:
 
     def _obstacle_count(self, rid: int, size: int, header: int) -> int:
         """The rows of a ``key_obstacles`` blob, from its header (the first bytes only)."""
-        with self.conn.blobopen("interventions", "key_obstacles", rid, readonly=True) as blob:
-            head = blob.read(min(size, header))
+        (head,) = self.conn.execute(  # (substr: Connection.blobopen needs Python 3.11)
+            "SELECT substr(key_obstacles, 1, ?) FROM interventions WHERE id = ?",
+            (min(size, header), rid)).fetchone()
         buf = io.BytesIO(head)
         try:
             version = np.lib.format.read_magic(buf)

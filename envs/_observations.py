@@ -134,10 +134,9 @@ def scene_margin(scenario: Scenario) -> float:
                                          sc.human.clearance)
 
 
-def workspace(scenario: Scenario, max_cycles: int | None = None) -> tuple[np.ndarray, ...]:
+def workspace(scenario: Scenario) -> tuple[np.ndarray, ...]:
     """``(lo, hi)`` ``[2]`` of the positions observed (the workspace), and ``(path_lo,
-    path_hi)`` ``[2]`` of the motion tasks' paths ρ_md(t) (see the module docstring);
-    ``max_cycles`` is accepted for the callers' sake and changes nothing."""
+    path_hi)`` ``[2]`` of the motion tasks' paths ρ_md(t) (see the module docstring)."""
     sc = scenario
     horizon = sc.scenario.horizon
     offset = np.array([r.motion_offset for r in sc.robots], dtype=float)  # [R, 2]
@@ -174,7 +173,7 @@ def observation_bounds(scenario: Scenario,
                        max_cycles: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(low, high)`` ``[D]`` float32 bounds of the observation (see the module docstring)."""
     sc = scenario
-    lo, hi, path_lo, path_hi = workspace(sc, max_cycles)
+    lo, hi, path_lo, path_hi = workspace(sc)
     sensor = sc.sensing.sensor_range
     block = {
         "position": (lo, hi),

@@ -69,7 +69,7 @@ def state_bounds(scenario: Scenario,
                  max_cycles: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(low, high)`` ``[S]`` float32 bounds of the state (see the module docstring)."""
     sc = scenario
-    lo, hi, path_lo, path_hi = workspace(sc, max_cycles)
+    lo, hi, path_lo, path_hi = workspace(sc)
     speed = sc.dynamics.max_speed + 8.0 * sc.dynamics.disturbance_std
     error = float(np.linalg.norm(np.maximum(np.abs(path_lo - hi), np.abs(path_hi - lo))))
     sensor = sc.sensing.sensor_range

@@ -190,11 +190,15 @@ class SweepStore:
                 os.link(tmp, self.path)
             except FileExistsError:  # made meanwhile: identified as any existing file
                 pass
-            except OSError:  # no hard links here: a rename, unless a file appeared
-                if not os.path.lexists(self.path):
-                    os.replace(tmp, self.path)
-        except sqlite3.Error as err:
-            raise SweepError(f"{self.path}: cannot create the results store: {err}") from None
+            except OSError:  # no hard links here: a file made with O_EXCL, then renamed over
+                os.close(os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL))  # (ours)
+                os.replace(tmp, self.path)
+        except FileExistsError:  # made meanwhile (after the failed link): kept, identified
+            pass
+        except (sqlite3.Error, OSError) as err:
+            raise SweepError(f"{self.path}: cannot create the results store: "
+                             f"{getattr(err, 'strerror', None) or err}: make the folder "
+                             "writable or use another --out") from None
         finally:
             for f in (tmp, f"{tmp}-wal", f"{tmp}-shm"):
                 if os.path.lexists(f):

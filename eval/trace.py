@@ -584,6 +584,9 @@ class _Archive:
             return json.loads(str(self.read(name)))
         except json.JSONDecodeError as err:
             raise TraceError(f"{self.where}: {name} is not JSON: {_reason(err)}") from None
+        except RecursionError:
+            raise TraceError(f"{self.where}: {name}: JSON nested too deeply for a trace's "
+                             "header or events") from None
 
 
 def load_trace(path: str | Path) -> Trace:

@@ -336,6 +336,9 @@ class Console:
         self.refused_count = 0  #: requests refused (token, Host, Origin, too many pages)
         self._refusals_logged: collections.deque[float] = collections.deque()
         self._refusals_unlogged = 0
+        self._connecting = 0  #: WebSocket handshakes in progress (counted against MAX_PAGES)
+        self._all_addresses = False  #: listening on every address (set by start)
+        self._host_names: set[str] = set(LOOPBACK_NAMES)  #: the Host names meaning this server
 
     # ------------------------------------------------------------------ serving
     @property
@@ -400,19 +403,19 @@ class Console:
         address with the port (bound to all addresses: the address the request came to,
         or this machine's name)."""
         host = request.host or ""
-        name, _, port = host.rpartition(":")
+        if host.startswith("["):  # [::1]:PORT
+            end = host.find("]") + 1
+            name, port = host[:end], host[end + 1:] if host[end:end + 1] == ":" else "80"
+        else:
+            name, colon, port = host.partition(":")
+            port = port if colon else "80"  # (a browser leaves out the default port)
         if port != str(self.port):
             return False
-        names = {*LOOPBACK_NAMES, self.host, f"[{self.host}]"}
-        if self.host in ("0.0.0.0", "::", ""):
-            import socket
-
-            names |= {socket.gethostname(), socket.getfqdn()}
-            sockname = request.transport.get_extra_info("sockname") if request.transport \
-                else None
-            if sockname:
-                names |= {sockname[0], f"[{sockname[0]}]"}
-        return name in names
+        if name in self._host_names:
+            return True
+        sockname = request.transport.get_extra_info("sockname") if (
+            self._all_addresses and request.transport) else None
+        return bool(sockname) and name in (sockname[0], f"[{sockname[0]}]")
 
     def _log_refusal(self, text: str) -> None:
         """Log a refused request, at most :data:`REFUSAL_LOG_BURST` lines per
@@ -436,6 +439,12 @@ class Console:
         loopback one logs a warning: anyone on that network with the URL can drive."""
         from aiohttp import web
 
+        self._all_addresses = self.host in ("0.0.0.0", "::", "")
+        self._host_names = {*LOOPBACK_NAMES, self.host, f"[{self.host}]"}
+        if self._all_addresses:  # (looked up once: getfqdn may wait on a name server)
+            import socket
+
+            self._host_names |= {socket.gethostname(), socket.getfqdn()}
         if not _is_loopback(self.host):
             log.warning("listening on %s, not on a loopback address: anyone on the network "
                         "who has the URL (with its token) can drive the robots", self.host)
@@ -531,13 +540,17 @@ class Console:
     async def _websocket(self, request: Any) -> Any:
         from aiohttp import WSMsgType, web
 
-        if len(self.clients) >= MAX_PAGES:
+        if len(self.clients) + self._connecting >= MAX_PAGES:
             self._log_refusal(f"refused a page from {request.remote}: {MAX_PAGES} pages are "
                               "connected already")
             raise web.HTTPServiceUnavailable(text=f"503: {MAX_PAGES} pages are connected "
                                                   "already; close one\n")
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE_BYTES)
-        await ws.prepare(request)
+        self._connecting += 1  # (until the page is counted: handshakes that come together)
+        try:
+            await ws.prepare(request)
+        finally:
+            self._connecting -= 1
         self._next_id += 1
         page = _Page(self._next_id, ws, request.transport, refilled=self.clock())
         self.clients[ws] = page

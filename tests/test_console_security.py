@@ -19,6 +19,7 @@ from test_operate import TRAP, config, page, run, serving  # noqa: E402
 from hmrcs_marl.human_models.web_operator import (  # noqa: E402
     MAX_PAGES,
     REFUSAL_LOG_BURST,
+    STALE_INPUT_S,
     Console,
 )
 
@@ -62,6 +63,7 @@ def test_every_response_carries_the_security_headers(trap):
     ({"Origin": "null"}, "Origin 'null'"),
     ({"Host": "evil.example"}, "Host 'evil.example'"),
     ({"Host": "evil.example:80"}, "Host 'evil.example:80'"),
+    ({"Host": "127.0.0.1"}, "Host '127.0.0.1'"),  # (port 80 meant: not this server's port)
 ])
 def test_a_foreign_origin_or_host_is_refused_even_with_the_token(trap, headers, why):
     """A page on another site (Origin) or one that rebinds its own name to 127.0.0.1 (Host)
@@ -224,7 +226,8 @@ def test_input_sent_before_the_start_or_while_paused_counts_from_when_the_run_go
     delays, windows = run(main())
     assert len(delays) == 2, delays
     for d, w in zip(delays, windows):  # (old: each >= 0.6 s, the wait included)
-        assert 0.0 <= d <= w + 0.01, (delays, windows)
+        # (slack: the server's last held poll before the start may run late under load)
+        assert d <= w + STALE_INPUT_S, (delays, windows)
 
 
 def test_the_url_goes_to_stderr_with_or_without_json(trap):

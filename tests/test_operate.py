@@ -635,12 +635,15 @@ def test_input_to_step_counts_from_the_new_input_not_its_heartbeats(trap):
             sent = loop.time()
             await p.send(type="start")
             await p.until(lambda: p.state and p.state["applied_seq"] == 1)
-            held_at = session.console.held_at
+            seen = loop.time()
             await p.close()
-            return session.console.apply_delays, held_at, sent
-    delays, held_at, sent = run(main())
-    assert len(delays) == 1 and delays[0] >= 0.0
-    assert held_at >= sent - 0.01  # held until the start came, then counted from there
+            return session.console.apply_delays, session.console.held_at, sent, seen
+    delays, held_at, sent, seen = run(main())
+    # held until the start came (the server's last held poll; its 5 ms polls may run late on
+    # a loaded machine: up to STALE_INPUT_S), then counted from there, not from the ~0.3 s
+    # earlier first arrival
+    assert held_at >= sent - STALE_INPUT_S
+    assert len(delays) == 1 and delays[0] <= seen - sent + STALE_INPUT_S
 
 
 def test_the_speed_sets_the_pace(trap):

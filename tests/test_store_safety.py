@@ -415,6 +415,7 @@ def test_hmrcs_kb_list_reads_no_blob(tmp_path):
     np.save(buf, np.zeros((rows, 2)), allow_pickle=False)
     _set_blob(path, "path", "?", buf.getvalue())
     del buf
+    run("kb", "list", tmp_path / "none.sqlite")  # (its imports are not what is measured)
     tracemalloc.start()
     try:
         code, out, err = run("kb", "list", path)

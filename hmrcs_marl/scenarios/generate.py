@@ -557,8 +557,8 @@ def _unit_vectors(rng: np.random.Generator, n: int) -> np.ndarray:
         if 0.1 < r <= 1.0:
             out.append(v / r)
     if len(out) < n:
-        raise GeneratorError(f"seed: drew no heading in {_HEADING_TRIES} tries (the random "
-                             "generator is broken)")
+        raise GeneratorError(f"seed: drew {len(out)} of {n} headings in {_HEADING_TRIES * n} "
+                             "draws (the random generator is broken)")
     return np.array(out).reshape(-1, 2)
 
 

@@ -41,6 +41,7 @@ function receive(m) {
     H.scene = m.scene; H.role = m.role; H.settings = m.settings;
     startHeartbeat(1000 / m.settings.input_hz);
     trails = m.scene.robots.map((_, r) => (m.trail[r] || []).slice());
+    wasQueued = new Set(); lastNeeded = new Map();  // (a new episode's clock starts at 0)
     trailDrawn = []; staticKey = "";
     $("who").textContent = `${m.scene.scenario} · supervisor ${m.scene.supervisor} · ` +
       `human ${m.scene.human} · seed ${m.scene.seed}`;
