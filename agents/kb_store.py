@@ -69,14 +69,13 @@ from typing import Any
 
 import numpy as np
 
-from hmrcs_marl.fileio import check_output
+from hmrcs_marl.fileio import SQLITE_MAGIC, check_output, read_npy_header
 
 __all__ = ["FORMAT", "SCHEMA_VERSION", "MAX_ARRAY_BYTES", "KnowledgeBaseError", "Memory",
            "Summary", "KnowledgeBaseStore", "export_recording", "fingerprint"]
 
 FORMAT = "hmrcs-knowledge-base"
 SCHEMA_VERSION = 3
-_SQLITE_MAGIC = b"SQLite format 3\x00"
 
 #: The largest array blob (bytes) read from a knowledge base (a memory's arrays are
 #: kilobytes): a larger one is a damaged file, refused before it is read. A fixed-shape field
@@ -276,12 +275,8 @@ def _from_blob(path: str, row_id: int, name: str, blob: bytes) -> np.ndarray:
     where = f"{path}: interventions.{name} of intervention {row_id}"
     damaged = "the file is damaged; restore a copy or start a new knowledge base"
     _check_size(path, row_id, name, len(blob))
-    buf = io.BytesIO(blob)
     try:
-        version = np.lib.format.read_magic(buf)
-        read = {(1, 0): np.lib.format.read_array_header_1_0,
-                (2, 0): np.lib.format.read_array_header_2_0}[version]
-        shape, fortran, dtype = read(buf)
+        shape, fortran, dtype, offset = read_npy_header(io.BytesIO(blob), _NPY_HEADER_MAX)
     except Exception:  # noqa: BLE001 - any header that does not parse is a damaged field
         raise KnowledgeBaseError(f"{where}: not a stored array (expected {_expected(name)} "
                                  f"in .npy bytes): {damaged}") from None
@@ -292,7 +287,7 @@ def _from_blob(path: str, row_id: int, name: str, blob: bytes) -> np.ndarray:
     if len(shape) != len(want) or any(w is not None and s != w for s, w in zip(shape, want)):
         raise KnowledgeBaseError(f"{where}: shape {list(shape)}, expected "
                                  f"{_shape_text(name)}")
-    body = blob[buf.tell():]
+    body = blob[offset:]
     if len(body) != 8 * math.prod(shape):
         raise KnowledgeBaseError(f"{where}: {len(body)} bytes of data for shape {shape} "
                                  f"({8 * math.prod(shape)} expected): {damaged}")
@@ -403,13 +398,13 @@ class KnowledgeBaseStore:
     def _check_header(self, p: Path) -> None:
         try:
             with p.open("rb") as f:
-                head = f.read(len(_SQLITE_MAGIC))
+                head = f.read(len(SQLITE_MAGIC))
         except OSError as err:
             raise KnowledgeBaseError(f"{self.path}: cannot read: {err.strerror}") from None
         if not head:
             raise KnowledgeBaseError(f"{self.path}: empty file, not a knowledge base "
                                      "(remove it to start a new one)")
-        if head != _SQLITE_MAGIC:
+        if head != SQLITE_MAGIC:
             raise KnowledgeBaseError(f"{self.path}: not a knowledge base (not an SQLite "
                                      "database)")
 
@@ -631,14 +626,11 @@ class KnowledgeBaseStore:
         (head,) = self.conn.execute(  # (substr: Connection.blobopen needs Python 3.11)
             "SELECT substr(key_obstacles, 1, ?) FROM interventions WHERE id = ?",
             (min(size, header), rid)).fetchone()
-        buf = io.BytesIO(head)
         try:
-            version = np.lib.format.read_magic(buf)
-            shape = {(1, 0): np.lib.format.read_array_header_1_0,
-                     (2, 0): np.lib.format.read_array_header_2_0}[version](buf)[0]
+            shape, _, _, offset = read_npy_header(io.BytesIO(head), _NPY_HEADER_MAX)
         except Exception:  # noqa: BLE001 - the full check names the damage
             return _from_blob(self.path, rid, "key_obstacles", head).shape[0]
-        if len(shape) != 2 or size - buf.tell() != 8 * math.prod(shape):
+        if len(shape) != 2 or size - offset != 8 * math.prod(shape):
             raise KnowledgeBaseError(
                 f"{self.path}: interventions.key_obstacles of intervention {rid}: {size} "
                 f"bytes for shape {shape}: the file is damaged; restore a copy or start a new "

@@ -51,6 +51,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+from hmrcs_marl.fileio import SQLITE_MAGIC
 from hmrcs_marl.metrics import METRIC_KEYS
 
 __all__ = ["SweepStore", "SCHEMA_VERSION", "FORMAT"]
@@ -58,7 +59,6 @@ __all__ = ["SweepStore", "SCHEMA_VERSION", "FORMAT"]
 FORMAT = "hmrcs-sweep-results"
 SCHEMA_VERSION = 2  # 2: episodes.fleet (a store of schema 1 gains it when opened to write)
 
-_SQLITE_MAGIC = b"SQLite format 3\x00"
 _CORRUPT = ("the file is damaged: restore a copy, or move it aside and run hmrcs sweep run "
             "again to start over")
 
@@ -212,12 +212,12 @@ class SweepStore:
         other = "use another --out (or move the file aside)"
         try:
             with self.path.open("rb") as f:
-                head = f.read(len(_SQLITE_MAGIC))
+                head = f.read(len(SQLITE_MAGIC))
         except OSError as err:
             raise SweepError(f"{self.path}: cannot read: {err.strerror or err}") from None
         if not head:
             raise SweepError(f"{self.path}: an empty file, not a sweep results store: {other}")
-        if head != _SQLITE_MAGIC:
+        if head != SQLITE_MAGIC:
             raise SweepError(f"{self.path}: not an SQLite database, so not a sweep results "
                              f"store: {other}")
         db = self._connect("ro")

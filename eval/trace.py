@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from hmrcs_marl.fileio import atomic_write, check_output
+from hmrcs_marl.fileio import NpyHeaderTooLong, atomic_write, check_output, read_npy_header
 
 __all__ = ["TRACE_VERSION", "TraceVersionError", "TraceError", "Trace", "ArraySpec", "ARRAYS",
            "HEADER_FIELDS", "EVENT_KINDS", "DEFLATE_MAX_RATIO", "MAX_VALUE", "NPY_HEADER_MAX",
@@ -530,24 +530,11 @@ class _Archive:
             raise TraceError(f"{where}: compressed with zip method {info.compress_type}; a "
                              "trace's members are stored or deflated (np.savez, "
                              "np.savez_compressed)")
-        readers = {(1, 0): (2, np.lib.format.read_array_header_1_0),
-                   (2, 0): (4, np.lib.format.read_array_header_2_0)}
         try:
             with self.zf.open(info) as f:
-                version = np.lib.format.read_magic(f)
-                if version not in readers:
-                    raise ValueError(f".npy format version {version[0]}.{version[1]}, "
-                                     "expected 1.0 or 2.0")
-                size, reader = readers[version]
-                length = int.from_bytes(f.read(size), "little")
-                if length > NPY_HEADER_MAX:  # (numpy's own refusal advises an unsafe load)
-                    raise TraceError(f"{where}: its .npy header is {length} bytes, more than "
-                                     f"the {NPY_HEADER_MAX} an array's shape and dtype take")
-            with self.zf.open(info) as f:
-                np.lib.format.read_magic(f)
-                shape, _, dtype = reader(f, max_header_size=NPY_HEADER_MAX)
-        except TraceError:
-            raise
+                shape, _, dtype, _ = read_npy_header(f, NPY_HEADER_MAX)
+        except NpyHeaderTooLong as err:  # (numpy's own refusal advises an unsafe load)
+            raise TraceError(f"{where}: {err}") from None
         except _READ_ERRORS as err:
             raise TraceError(f"{where}: not a .npy array ({_reason(err)})") from None
         if dtype.hasobject:

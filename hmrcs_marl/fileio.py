@@ -11,18 +11,29 @@ same rules, checked by :func:`check_output` before the first episode or query:
 :func:`atomic_write` then writes the file in one step: a temp file in the same folder,
 flushed and fsynced, renamed over the target. A reader sees the old file or the new one,
 never half of one, and a crash leaves no temp file behind.
+
+The stores and traces identify what they read by its first bytes: :data:`SQLITE_MAGIC` for
+an SQLite file, :func:`read_npy_header` for a stored array (its shape and dtype, read and
+bounded before any of its data).
 """
 
 from __future__ import annotations
 
+import io
 import os
 import tempfile
 from collections.abc import Iterable
 from pathlib import Path
+from typing import BinaryIO, NamedTuple
 
-__all__ = ["OutputError", "check_output", "atomic_write", "is_sqlite_file"]
+import numpy as np
 
-_SQLITE_MAGIC = b"SQLite format 3\x00"
+__all__ = ["OutputError", "check_output", "atomic_write", "is_sqlite_file", "SQLITE_MAGIC",
+           "NpyHeader", "NpyHeaderTooLong", "read_npy_header"]
+
+#: The first 16 bytes of every SQLite database file.
+SQLITE_MAGIC = b"SQLite format 3\x00"
+_SQLITE_MAGIC = SQLITE_MAGIC
 
 
 class OutputError(ValueError):
@@ -99,3 +110,51 @@ def atomic_write(path: str | Path, data: str | bytes) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+class NpyHeader(NamedTuple):
+    """A ``.npy`` array's header: what its data holds and where the data starts."""
+
+    shape: tuple[int, ...]
+    fortran_order: bool
+    dtype: np.dtype
+    data_offset: int  #: bytes from the start of the ``.npy`` bytes to the data
+
+
+class NpyHeaderTooLong(ValueError):
+    """A ``.npy`` header longer than the caller allows (numpy's own refusal advises an unsafe
+    load, ``allow_pickle``, so it is never relayed)."""
+
+
+def read_npy_header(f: BinaryIO, max_header: int) -> NpyHeader:
+    """The header of the ``.npy`` bytes ``f`` reads from (format 1.0 or 2.0), read in one
+    pass with its length checked against ``max_header`` before the header itself is read;
+    ``f`` is left at the start of the data.
+
+    Raises:
+        NpyHeaderTooLong: the header is longer than ``max_header`` bytes.
+        ValueError: not ``.npy`` bytes, another format version, a header that does not parse.
+    """
+    magic = f.read(8)
+    if len(magic) < 8 or magic[:6] != b"\x93NUMPY":
+        raise ValueError("no .npy magic (\\x93NUMPY) at the start")
+    version = (magic[6], magic[7])
+    if version not in ((1, 0), (2, 0)):
+        raise ValueError(f".npy format version {version[0]}.{version[1]}, expected 1.0 or 2.0")
+    size = 2 if version == (1, 0) else 4
+    raw = f.read(size)
+    length = int.from_bytes(raw, "little")
+    if len(raw) < size:
+        raise ValueError("the .npy header's length is cut short")
+    if length > max_header:
+        raise NpyHeaderTooLong(f"its .npy header is {length} bytes, more than the {max_header} "
+                               "an array's shape and dtype take")
+    text = f.read(length)
+    if len(text) < length:
+        raise ValueError("the .npy header is cut short")
+    buf = io.BytesIO(magic + raw + text)
+    np.lib.format.read_magic(buf)
+    read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+            else np.lib.format.read_array_header_2_0)
+    shape, fortran, dtype = read(buf, max_header_size=max(max_header, 1))
+    return NpyHeader(tuple(shape), bool(fortran), dtype, 8 + size + length)
