@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from hmrcs_marl.human_models.base import (
@@ -57,8 +59,7 @@ class PerRobotOperators(HumanModel):
             out.status[:, r] = cmd.status[:, r]
             out.reference_position[:, r] = cmd.reference_position[:, r]
             out.reference_velocity[:, r] = cmd.reference_velocity[:, r]
-            for key, arr in cmd.info.items():
-                out.info.setdefault(key, np.zeros(arr.shape, dtype=arr.dtype))[:, r] = arr[:, r]
+            _join_column(out.info, cmd.info, r)
         return out
 
     def initial_info(self) -> dict[str, np.ndarray]:
@@ -66,10 +67,15 @@ class PerRobotOperators(HumanModel):
         the answers)."""
         out: dict[str, np.ndarray] = {}
         for r, m in enumerate(self.models):
-            for key, arr in initial_info(m).items():
-                arr = np.asarray(arr)
-                out.setdefault(key, np.zeros(arr.shape, dtype=arr.dtype))[:, r] = arr[:, r]
+            _join_column(out, initial_info(m), r)
         return out
+
+
+def _join_column(out: dict[str, np.ndarray], info: dict[str, Any], r: int) -> None:
+    """Put robot ``r``'s column of each ``[W, R, ...]`` array in ``info`` into ``out``."""
+    for key, arr in info.items():
+        arr = np.asarray(arr)
+        out.setdefault(key, np.zeros(arr.shape, dtype=arr.dtype))[:, r] = arr[:, r]
 
 
 class SharedOperator(OperatorPool):
