@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from cli_runner import run
+from procs import descendants
 from test_kb_store import memory
 
 from hmrcs_marl.agents.kb_store import MAX_ARRAY_BYTES, KnowledgeBaseError, KnowledgeBaseStore
@@ -263,23 +264,6 @@ def test_a_duplicate_row_is_one_line_naming_the_store(tmp_path):
 # --------------------------------------------------------------------------- 3. no orphans
 
 
-def _descendants(pid: int) -> list[int]:
-    kids: dict[int, list[int]] = {}
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            kids.setdefault(ppid, []).append(int(d.name))
-    out, todo = [], [pid]
-    while todo:
-        for c in kids.get(todo.pop(), []):
-            out.append(c)
-            todo.append(c)
-    return out
-
-
 def _running(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -295,7 +279,7 @@ def test_a_sigkilled_driver_leaves_no_worker_or_forkserver_behind(tmp_path):
     driver = _start(spec, out, "--workers", "2")
     try:
         def pool():  # the forkserver and its two workers (and the resource tracker)
-            procs = _descendants(driver.pid)
+            procs = descendants(driver.pid)
             workers = [p for p in procs if b"forkserver" in _cmdline(p)]
             return procs if len(workers) >= 3 else None
 

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from procs import descendants
 
 from hmrcs_marl.eval.sweep import load_sweep, run_sweep
 
@@ -67,24 +68,6 @@ def test_serial_local_and_ray_store_the_same_rows(tmp_path, ray_instance):
     assert all(w.split(":")[1] != str(os.getpid()) for w in workers)  # ran in Ray workers
 
 
-def _children(pid: int) -> list[int]:
-    """Every descendant of ``pid`` (from /proc)."""
-    kids: dict[int, list[int]] = {}
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            kids.setdefault(ppid, []).append(int(d.name))
-    out, todo = [], [pid]
-    while todo:
-        for c in kids.get(todo.pop(), []):
-            out.append(c)
-            todo.append(c)
-    return out
-
-
 def _done(out: Path) -> int:
     try:
         db = sqlite3.connect(f"file:{out / 'results.sqlite'}?mode=ro", uri=True, timeout=5)
@@ -120,10 +103,10 @@ def _kill_session(proc: subprocess.Popen) -> None:
 
 def _pool_workers(driver: int) -> list[int]:
     """The process pool's workers: the children of the driver's forkserver."""
-    for pid in _children(driver):
+    for pid in descendants(driver):
         try:
             if b"forkserver" in Path(f"/proc/{pid}/cmdline").read_bytes():
-                return [p for p in _children(pid)]
+                return [p for p in descendants(pid)]
         except OSError:
             continue
     return []
