@@ -14,13 +14,12 @@ import sqlite3
 import subprocess
 import sys
 import time
-import tracemalloc
 from pathlib import Path
 
 import numpy as np
 import pytest
 from cli_runner import run
-from procs import descendants
+from procs import descendants, traced_peak
 from test_kb_store import memory
 
 from hmrcs_marl.agents.kb_store import MAX_ARRAY_BYTES, KnowledgeBaseError, KnowledgeBaseStore
@@ -330,25 +329,17 @@ def test_a_huge_blob_is_refused_by_its_size_before_it_is_read(tmp_path):
     size = MAX_ARRAY_BYTES // 4  # far more than an origin's 2 numbers
     _set_blob(path, "origin", f"zeroblob({size})")
     with KnowledgeBaseStore(path, readonly=True) as store:
-        tracemalloc.start()
-        try:
+        with traced_peak() as peak:
             with pytest.raises(KnowledgeBaseError) as err:
                 store.memories()
-            peak = tracemalloc.get_traced_memory()[1]
-        finally:
-            tracemalloc.stop()
-        assert peak < size // 4  # never read into memory
+        assert peak.bytes < size // 4  # never read into memory
         msg = str(err.value)
         assert str(path) in msg and "interventions.origin of intervention 1" in msg
         assert f"{size} bytes" in msg and "allow_pickle" not in msg
-        tracemalloc.start()
-        try:
+        with traced_peak() as peak:
             with pytest.raises(KnowledgeBaseError, match="origin of intervention 1"):
                 store.summaries()  # hmrcs kb list: the same line, and no blob read
-            peak = tracemalloc.get_traced_memory()[1]
-        finally:
-            tracemalloc.stop()
-    assert peak < size // 4
+    assert peak.bytes < size // 4
 
 
 def test_kb_commands_on_a_huge_blob_are_one_line_naming_the_file_field_and_row(tmp_path):
@@ -371,14 +362,10 @@ def test_list_reads_no_blob_and_a_huge_variable_length_blob_is_refused_by_size(t
     _set_blob(path, "path", "?", buf.getvalue())
     del buf
     with KnowledgeBaseStore(path, readonly=True) as store:
-        tracemalloc.start()
-        try:
+        with traced_peak() as peak:
             listed = store.summaries()
-            peak = tracemalloc.get_traced_memory()[1]
-        finally:
-            tracemalloc.stop()
         assert [(s.id, s.robot, s.key_obstacles) for s in listed] == [(1, "robot_0", 2)]
-        assert peak < rows  # far less than the blob's 16 * rows bytes
+        assert peak.bytes < rows  # far less than the blob's 16 * rows bytes
         assert store.memory(1).path.shape == (rows, 2)
     _set_blob(path, "path", f"zeroblob({MAX_ARRAY_BYTES + 1})")
     with KnowledgeBaseStore(path, readonly=True) as store, pytest.raises(
@@ -400,15 +387,11 @@ def test_hmrcs_kb_list_reads_no_blob(tmp_path):
     _set_blob(path, "path", "?", buf.getvalue())
     del buf
     run("kb", "list", tmp_path / "none.sqlite")  # (its imports are not what is measured)
-    tracemalloc.start()
-    try:
+    with traced_peak() as peak:
         code, out, err = run("kb", "list", path)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
     assert code == 0, err
     assert "1 intervention(s)" in out and "robot_0" in out
-    assert peak < rows, peak  # far less than the blob's 16 * rows bytes
+    assert peak.bytes < rows, peak.bytes  # far less than the blob's 16 * rows bytes
     code, out, err = run("kb", "show", path, "1")
     assert code == 0 and f'"path_points": {rows}' in out, (code, err)
 
@@ -477,16 +460,12 @@ def test_an_lstm_state_past_the_limit_is_refused_by_its_size(tmp_path):
         store.conn.execute(f"UPDATE lstm SET state = zeroblob({MAX_ARRAY_BYTES + 1})")
     with KnowledgeBaseStore(path, readonly=True) as store:
         assert store.trained() == {1: 1}  # hmrcs kb list's count: no state read
-        tracemalloc.start()
-        try:
+        with traced_peak() as peak:
             with pytest.raises(KnowledgeBaseError) as err:
                 store.load_lstms()
-            peak = tracemalloc.get_traced_memory()[1]
-        finally:
-            tracemalloc.stop()
     msg = str(err.value)
     assert msg.startswith(f"{path}: lstm.state of situation 1: {MAX_ARRAY_BYTES + 1} bytes")
-    assert peak < MAX_ARRAY_BYTES // 8
+    assert peak.bytes < MAX_ARRAY_BYTES // 8
 
 
 def test_a_ppo_file_that_is_not_a_ppo_supervisor_is_refused_at_validation(tmp_path):
