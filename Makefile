@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: test reproduce bench lint clean
+.PHONY: test reproduce bench lint layers clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -20,9 +20,19 @@ $(STAMP): $(PY) setup.cfg pyproject.toml
 	$(PY) -m pip install --quiet colorama
 	touch $(STAMP)
 
-test: $(STAMP)
+test: $(STAMP) layers
 	$(PY) -m ruff check .
 	$(PY) -m pytest
+
+# The layers of .importlinter. The package's subpackages live in top-level folders (setup.cfg's
+# package_dir), which import-linter cannot follow: it reads a tree of links laid out as the
+# installed package (build/layers/hmrcs_marl/...), made afresh each time.
+LAYERS := build/layers
+layers: $(STAMP)
+	rm -rf $(LAYERS) && mkdir -p $(LAYERS)/hmrcs_marl
+	for f in hmrcs_marl/*; do ln -s "$$PWD/$$f" $(LAYERS)/hmrcs_marl/; done
+	for d in agents envs human_models eval; do ln -s "$$PWD/$$d" $(LAYERS)/hmrcs_marl/$$d; done
+	cd $(LAYERS) && PYTHONPATH=. $(CURDIR)/$(VENV)/bin/lint-imports --no-cache --config $(CURDIR)/.importlinter
 
 # --force: `make reproduce` regenerates its own runs/reproduce (knowledge bases from empty)
 reproduce: $(STAMP)

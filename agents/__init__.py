@@ -18,11 +18,11 @@ Task supervisors pick every robot's priority order (the env's action):
 The knowledge base is not a supervisor: it wraps a human model (any operator) and memorizes
 and reloads its interventions, through the same operator protocol:
 
-* :mod:`~hmrcs_marl.agents.knowledge_base` — :class:`KnowledgeBaseAgent`,
+* :mod:`~hmrcs_marl.agents.knowledge_base.agent` — :class:`KnowledgeBaseAgent`,
   :class:`KnowledgeBaseConfig`, :class:`MemoryIndex`;
-* :mod:`~hmrcs_marl.agents.kb_store` — :class:`KnowledgeBaseStore` (its SQLite file),
+* :mod:`~hmrcs_marl.agents.knowledge_base.store` — :class:`KnowledgeBaseStore` (its SQLite file),
   :class:`Memory`, :class:`KnowledgeBaseError`, :func:`export_recording`;
-* :mod:`~hmrcs_marl.agents.memory_lstm` — :class:`PeepholeBiLSTM`, the memory's LSTM.
+* :mod:`~hmrcs_marl.agents.knowledge_base.lstm` — :class:`PeepholeBiLSTM`, the memory's LSTM.
 
 The FSA, the store and the replay need only the core install. The names backed by torch (the
 RLTS, its training, the knowledge base's agent and LSTM) are imported on first use; without
@@ -50,14 +50,14 @@ _LAZY = {
     "PPOSupervisor": ("ppo", "the PPO supervisor"),
     "CategoricalDistribution": ("ppo", "the PPO supervisor"),
     "train_ppo": ("ppo", "the PPO supervisor"),
-    "KnowledgeBaseAgent": ("knowledge_base", "the knowledge base"),
-    "KnowledgeBaseConfig": ("knowledge_base", "the knowledge base"),
-    "MemoryIndex": ("knowledge_base", "the knowledge base"),
-    "PeepholeBiLSTM": ("memory_lstm", "the knowledge base"),
-    "KnowledgeBaseStore": ("kb_store", None),
-    "KnowledgeBaseError": ("kb_store", None),
-    "Memory": ("kb_store", None),
-    "export_recording": ("kb_store", None),
+    "KnowledgeBaseAgent": ("knowledge_base.agent", "the knowledge base"),
+    "KnowledgeBaseConfig": ("knowledge_base.agent", "the knowledge base"),
+    "MemoryIndex": ("knowledge_base.agent", "the knowledge base"),
+    "PeepholeBiLSTM": ("knowledge_base.lstm", "the knowledge base"),
+    "KnowledgeBaseStore": ("knowledge_base.store", None),
+    "KnowledgeBaseError": ("knowledge_base.store", None),
+    "Memory": ("knowledge_base.store", None),
+    "export_recording": ("knowledge_base.store", None),
     "PrioritizedReplay": ("replay", None),
 }
 

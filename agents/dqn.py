@@ -65,7 +65,7 @@ def _umask() -> int:
 
 
 @contextmanager
-def _intra_op_threads(n: int | None) -> Iterator[None]:
+def intra_op_threads(n: int | None) -> Iterator[None]:
     """Run the block with ``n`` torch intra-op threads, then restore the caller's setting."""
     old = torch.get_num_threads()
     if n is None or n == old:
@@ -79,7 +79,7 @@ def _intra_op_threads(n: int | None) -> Iterator[None]:
 
 
 def _with_threads(n: int | None, fn: Any, *args: Any) -> Any:
-    """``fn(*args)`` with ``n`` torch intra-op threads (:func:`_intra_op_threads` without a
+    """``fn(*args)`` with ``n`` torch intra-op threads (:func:`intra_op_threads` without a
     generator per call: this runs twice per step)."""
     old = torch.get_num_threads()
     if n is None or n == old:

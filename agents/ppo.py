@@ -40,7 +40,7 @@ from rsl_rl.modules.distribution import Distribution
 from torch import nn
 from torch.distributions import Categorical
 
-from hmrcs_marl.agents.dqn import _intra_op_threads
+from hmrcs_marl.agents.dqn import intra_op_threads
 
 __all__ = ["CategoricalDistribution", "OperatorMaskedPPO", "PPOConfig", "PPOSupervisor",
            "train_ppo", "SUPERVISOR_FORMAT"]
@@ -359,7 +359,7 @@ def train_ppo(cfg: PPOConfig, out: str | Path, *, force: bool = False,
     # an iteration of 32 worlds on 2 loaded cores)
     # rsl_rl draws weights and samples from torch's global generator: seed a fork of it, so
     # the caller's generator is left as it was
-    with torch.random.fork_rng(devices=[]), _intra_op_threads(1), contextlib.redirect_stdout(
+    with torch.random.fork_rng(devices=[]), intra_op_threads(1), contextlib.redirect_stdout(
             sys.stdout if progress else io.StringIO()):  # rsl_rl prints every iteration
         torch.manual_seed(cfg.seed)
         runner = OnPolicyRunner(env, cfg.rsl_rl_config(env.num_orders), log_dir=str(out),

@@ -206,7 +206,7 @@ def run_label(config: dict[str, Any]) -> str:
 
 def td_loss_figure(losses: Any, title: str) -> Any:
     """Fig. 12, the one place it is drawn (``hmrcs train``'s ``td_loss.png``, ``hmrcs plot
-    --td-loss`` and the report's, through :func:`hmrcs_marl.eval.figures.td_loss_figure`): the
+    --td-loss`` and the report's, through :func:`hmrcs_marl.eval.figures.loss.td_loss_figure`): the
     TD loss per gradient step (line gid ``td``) and its running mean over about a
     two-hundredth of the steps (gid ``td_mean``), log scale, titled ``title`` (the run's
     :func:`run_label`).

@@ -4,10 +4,10 @@ IQL, QMIX, VDN, ...) train task supervisors on paper_sim.
 Follows BenchMARL's custom-task path: :class:`HMRCSClass` (a ``benchmarl.environments.TaskClass``)
 builds the TorchRL env and says what is in it; :data:`HMRCSTask` (a ``Task`` enum, one member per
 shipped scenario: ``PAPER_SIM``, ``PAPER_EXPERIMENT``) gives a task with
-``HMRCSTask.PAPER_SIM.get_task(config)``. :func:`make_experiment` puts one together with this
-page's defaults::
+``HMRCSTask.PAPER_SIM.get_task(config)``. ``make_experiment`` puts one together with BenchMARL's
+page's defaults (:mod:`hmrcs_marl.agents.benchmarl`, the experiment factory)::
 
-    from hmrcs_marl.envs.benchmarl import make_experiment
+    from hmrcs_marl.agents.benchmarl import make_experiment
 
     experiment = make_experiment("mappo", save_folder="runs/benchmarl", max_n_iters=100)
     experiment.run()      # BenchMARL's loop: collect, train, evaluate, log (CSV), checkpoint
@@ -36,18 +36,6 @@ None: the scenario's own, ``scripted`` for paper_sim) and ``max_cycles`` (None: 
 horizon, 2000 steps = 100 s at 20 Hz for paper_sim; it is also BenchMARL's evaluation rollout
 length). The same keys can come from a YAML file: ``HMRCSTask.PAPER_SIM.get_from_yaml(path)``.
 
-Experiment defaults
--------------------
-:data:`EXPERIMENT_DEFAULTS` changes BenchMARL's experiment defaults where the paper's Table 1
-gives a value (taken from :class:`~hmrcs_marl.agents.dqn.DQNConfig`, the RLTS's own
-hyperparameters): the 128 × 128 hidden layers (the policy, the critic and the Q-networks),
-ε₀ = 0.8 and the ε decay γ_ε = 0.99985 per step (BenchMARL anneals ε linearly: over the
-frames γ_ε needs to take ε₀ to the floor 0.01, ≈ 29 200), hard target copies every N_C = 50
-optimizer steps and a replay memory of N_D = 5000 frames; and two practical ones: CSV logs
-(``wandb`` is no dependency) and no rendering. Everything else is BenchMARL's default
-(``benchmarl/conf``), and every field can be overridden by name: ``make_experiment(...,
-lr=3e-4, on_policy_collected_frames_per_batch=2000)``.
-
 :func:`HMRCSClass.log_info` adds ``collection/operator_driven`` to BenchMARL's logs: the
 fraction of robot-steps an operator (HT) or the knowledge base (KT) drove, on which the
 supervisor's order was ignored. BenchMARL's losses have no per-sample mask, so those steps stay
@@ -56,10 +44,8 @@ in them.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import functools
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import Enum
@@ -75,50 +61,24 @@ require_extra("the BenchMARL task (hmrcs_marl.envs.benchmarl)", "benchmarl",
 
 import torch  # noqa: E402
 import yaml  # noqa: E402  (hydra-core's dependency, so BenchMARL's)
-from benchmarl.algorithms import algorithm_config_registry  # noqa: E402
 from benchmarl.environments import Task, TaskClass  # noqa: E402
-from benchmarl.experiment import Callback, Experiment, ExperimentConfig  # noqa: E402
-from benchmarl.models.mlp import MlpConfig  # noqa: E402
 from pettingzoo.utils.wrappers import BaseParallelWrapper  # noqa: E402
 from tensordict import TensorDictBase  # noqa: E402
 from torchrl.data import Composite  # noqa: E402
 from torchrl.envs import EnvBase, PettingZooWrapper, SerialEnv  # noqa: E402
 
-from hmrcs_marl.agents.dqn import DQNConfig  # noqa: E402
 from hmrcs_marl.config import available_scenarios  # noqa: E402
 from hmrcs_marl.envs import hmrcs_v0  # noqa: E402
 from hmrcs_marl.envs._arguments import check_max_cycles  # noqa: E402
 from hmrcs_marl.human_models.base import STATUS_NAMES  # noqa: E402
 
-__all__ = ["GROUP", "ALGORITHMS", "EXPERIMENT_DEFAULTS", "HMRCSTaskConfig", "HMRCSClass",
-           "HMRCSTask", "experiment_config", "model_config", "make_experiment"]
+__all__ = ["GROUP", "HMRCSTaskConfig", "HMRCSClass", "HMRCSTask"]
 
 #: The one agent group: every robot of the scenario.
 GROUP = "robot"
 
-#: BenchMARL's algorithms that take a discrete action (the priority order), by name.
-ALGORITHMS = {name: cls for name, cls in sorted(algorithm_config_registry.items())
-              if cls.supports_discrete_actions()}
-
 #: Operator states (``infos["intervention"]``) in which the supervisor's order is ignored.
 _DRIVEN = torch.tensor([name in ("human", "memory") for name in STATUS_NAMES])
-
-_TABLE_1 = DQNConfig()
-
-#: BenchMARL's experiment defaults that this task changes (see the module docstring).
-EXPERIMENT_DEFAULTS: dict[str, Any] = {
-    "exploration_eps_init": _TABLE_1.epsilon_start,
-    "exploration_eps_end": _TABLE_1.epsilon_min,
-    "exploration_anneal_frames": math.ceil(
-        math.log(_TABLE_1.epsilon_min / _TABLE_1.epsilon_start)
-        / math.log(_TABLE_1.epsilon_decay)),
-    "soft_target_update": False,
-    "hard_target_update_frequency": _TABLE_1.target_update_interval,
-    "off_policy_memory_size": _TABLE_1.buffer_capacity,
-    "loggers": ["csv"],
-    "render": False,
-}
-
 
 @dataclass(frozen=True)
 class HMRCSTaskConfig:
@@ -297,60 +257,3 @@ class _HMRCSTaskBase(Task):
 #: One member per shipped scenario (``HMRCSTask.PAPER_SIM``, ...).
 HMRCSTask: type[Enum] = _HMRCSTaskBase(
     "HMRCSTask", [(name.upper(), None) for name in available_scenarios()], module=__name__)
-
-
-def experiment_config(**overrides: Any) -> ExperimentConfig:
-    """BenchMARL's ``ExperimentConfig`` with :data:`EXPERIMENT_DEFAULTS`, then ``overrides``
-    (its field names; an unknown one is a ValueError naming it). ``max_n_iters`` given without
-    ``max_n_frames`` replaces BenchMARL's default ``max_n_frames`` (the two are exclusive)."""
-    config = ExperimentConfig.get_from_yaml()
-    names = [f.name for f in dataclasses.fields(ExperimentConfig)]
-    unknown = sorted(set(overrides) - set(names))
-    if unknown:
-        raise ValueError(f"BenchMARL experiment: unknown field(s) {', '.join(unknown)} "
-                         f"(expected: {', '.join(names)})")
-    if overrides.get("max_n_iters") is not None and "max_n_frames" not in overrides:
-        overrides = {**overrides, "max_n_frames": None}
-    for key, value in {**EXPERIMENT_DEFAULTS, **overrides}.items():
-        setattr(config, key, copy.deepcopy(value))  # EXPERIMENT_DEFAULTS' lists stay ours
-    return config
-
-
-def model_config() -> MlpConfig:
-    """BenchMARL's MLP with the paper's hidden layers (Table 1: 128, 128)."""
-    config = MlpConfig.get_from_yaml()
-    config.num_cells = list(_TABLE_1.hidden_dims)
-    return config
-
-
-def make_experiment(algorithm: str = "mappo", *, task: str = "paper_sim",
-                    task_config: Mapping[str, Any] | None = None, seed: int = 0,
-                    save_folder: str | Path = ".", callbacks: list[Callback] | None = None,
-                    **overrides: Any) -> Experiment:
-    """A BenchMARL ``Experiment`` of ``algorithm`` (a key of :data:`ALGORITHMS`, with
-    BenchMARL's defaults for it) on the scenario ``task``.
-
-    Args:
-        task_config: :class:`HMRCSTaskConfig`'s keys (``human``, ``max_cycles``).
-        seed: BenchMARL's seed (torch's and numpy's global generators) and the envs' root.
-        save_folder: the experiment writes its own new sub-folder there (config, CSV logs,
-            checkpoints, marl-eval JSON); created if missing.
-        callbacks: BenchMARL ``Callback`` objects (``on_batch_collected``, ``on_train_end``).
-        overrides: ``ExperimentConfig`` fields over :data:`EXPERIMENT_DEFAULTS`.
-    """
-    if algorithm not in ALGORITHMS:
-        raise ValueError(f"BenchMARL experiment: algorithm: unknown {algorithm!r} (expected "
-                         f"one of {', '.join(ALGORITHMS)})")
-    scenarios = available_scenarios()
-    if task not in scenarios:
-        raise ValueError(f"BenchMARL experiment: task: unknown scenario {task!r} (expected one "
-                         f"of {', '.join(scenarios)})")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"BenchMARL experiment: seed: expected a non-negative integer, got "
-                         f"{seed!r}")
-    config = experiment_config(save_folder=str(Path(save_folder).resolve()), **overrides)
-    Path(config.save_folder).mkdir(parents=True, exist_ok=True)
-    return Experiment(task=HMRCSTask[task.upper()].get_task(task_config),
-                      algorithm_config=ALGORITHMS[algorithm].get_from_yaml(),
-                      model_config=model_config(), critic_model_config=model_config(),
-                      seed=seed, config=config, callbacks=callbacks)

@@ -163,7 +163,7 @@ Arguments
 ``human`` (``"scripted"``, ``"ddm"``, ``"recorded:FILE"``, a registered name, or an operator
 object; default: the scenario's ``human.model``), ``record_humans`` (a path: every human
 intervention is written there in the recorded-human format), ``record_trace`` (True: record
-the episode; ``env.trace()`` returns its :class:`~hmrcs_marl.eval.trace.Trace`, rows so far;
+the episode; ``env.trace()`` returns its :class:`~hmrcs_marl.envs.trace.Trace`, rows so far;
 ``docs/traces.md``), ``max_cycles``, ``render_mode`` (``"human"`` or ``"rgb_array"``: frames
 drawn from the episode's trace, so a render mode turns recording on;
 :mod:`hmrcs_marl.envs.rendering`), ``filter_factory`` (per-robot filterpy filters instead of
@@ -268,10 +268,10 @@ class HMRCSParallelEnv(ParallelEnv):
         self._renderer = None
         if not isinstance(record_trace, (bool, np.bool_)):
             raise TypeError(f"record_trace: expected True or False, got {record_trace!r}")
-        # the trace recorder (hmrcs_marl.eval.trace); rendering draws from it too
+        # the trace recorder (hmrcs_marl.envs.trace); rendering draws from it too
         self._tracer = None
         if record_trace or render_mode is not None:
-            from hmrcs_marl.eval.trace import TraceRecorder
+            from hmrcs_marl.envs.trace import TraceRecorder
 
             self._tracer = TraceRecorder(self.engine, [0])
 
@@ -450,7 +450,7 @@ class HMRCSParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ trace
     def trace(self, supervisor: str | None = None):
-        """The :class:`~hmrcs_marl.eval.trace.Trace` of the current (or just ended) episode,
+        """The :class:`~hmrcs_marl.envs.trace.Trace` of the current (or just ended) episode,
         its rows so far; ``supervisor`` names it in the header. Needs ``record_trace=True``
         (or a ``render_mode``)."""
         if self._tracer is None:

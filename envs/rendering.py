@@ -1,6 +1,6 @@
-"""Frames of an HMRCS episode, drawn from its trace (:mod:`hmrcs_marl.eval.trace`).
+"""Frames of an HMRCS episode, drawn from its trace (:mod:`hmrcs_marl.envs.trace`).
 
-Everything a frame shows comes from a :class:`~hmrcs_marl.eval.trace.Trace` and a row ``k``,
+Everything a frame shows comes from a :class:`~hmrcs_marl.envs.trace.Trace` and a row ``k``,
 so the env's ``render()`` (which reads its live trace) and ``hmrcs render TRACE --video FILE``
 (which reads a file, without simulating again) draw the same pictures:
 

@@ -22,9 +22,9 @@ Observation and action spaces are those of one robot in ``hmrcs_v0`` (``single_o
 ``single_state_space`` (``hmrcs_v0.state()``'s layout, for a centralized critic).
 
 Traces (``trace_worlds=[0, ...]``): the chosen worlds' episodes are recorded
-(:class:`~hmrcs_marl.eval.trace.TraceRecorder`: only their rows are copied, into buffers
+(:class:`~hmrcs_marl.envs.trace.TraceRecorder`: only their rows are copied, into buffers
 preallocated for an episode, so the other worlds cost nothing more). Each ended episode's
-:class:`~hmrcs_marl.eval.trace.Trace` is appended to ``env.traces`` (take them with
+:class:`~hmrcs_marl.envs.trace.Trace` is appended to ``env.traces`` (take them with
 :meth:`HMRCSVectorEnv.pop_traces`); ``env.trace(world)`` is the episode so far. The
 header's ``seed`` is the world's own seed when ``reset`` got a list of them, else the env's
 seed (then ``world`` and ``episode`` identify the episode). World w's trace equals, bit for
@@ -98,7 +98,7 @@ class HMRCSVectorEnv:
         self._tracer = None
         self.traces: list = []  # the traced worlds' ended episodes (Trace), oldest first
         if trace_worlds is not None:
-            from hmrcs_marl.eval.trace import TraceRecorder
+            from hmrcs_marl.envs.trace import TraceRecorder
 
             self._tracer = TraceRecorder(self.engine, trace_worlds)
 
@@ -162,7 +162,7 @@ class HMRCSVectorEnv:
         return global_state(self.engine, self._state_low, self._state_high)
 
     def trace(self, world: int | None = None):
-        """The :class:`~hmrcs_marl.eval.trace.Trace` of a traced world's current episode so
+        """The :class:`~hmrcs_marl.envs.trace.Trace` of a traced world's current episode so
         far (default: the first of ``trace_worlds``)."""
         if self._tracer is None:
             raise RuntimeError("HMRCSVectorEnv: trace() needs trace_worlds=[...]")

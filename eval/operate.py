@@ -7,9 +7,9 @@
     hmrcs eval --scenario paper_sim --supervisor rlts --seeds 0 --human recorded:me.jsonl
 
 The supervisor runs the robots; when one is in distress the page alerts the person, who
-takes it over, drives it and hands it back (:mod:`hmrcs_marl.human_models.web_operator`: the
+takes it over, drives it and hands it back (:mod:`hmrcs_marl.human_models.web.server`: the
 person's input, the queue, the safety rules and the stale-input bound). The person is one more
-human model (:class:`~hmrcs_marl.human_models.web_operator.WebOperator`); with ``--kb`` the
+human model (:class:`~hmrcs_marl.human_models.web.server.WebOperator`); with ``--kb`` the
 knowledge base wraps it, as ``hmrcs eval --kb`` wraps a simulated human, so the second time
 the person meets the same trap the memory drives (KT) and the page shows it.
 
@@ -43,15 +43,11 @@ and the knowledge base are closed cleanly, and the metrics so far are printed.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import dataclasses
 import functools
 import logging
-import sys
 import time
-import types
-import typing
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,8 +57,7 @@ import numpy as np
 
 from hmrcs_marl.human_models.recorded import InterventionRecorder, save_recording
 
-__all__ = ["OperateConfig", "OperateSession", "FlushingRecorder", "operate",
-           "add_operate_parser", "DEFAULT_PORT"]
+__all__ = ["OperateConfig", "OperateSession", "FlushingRecorder", "operate", "DEFAULT_PORT"]
 
 log = logging.getLogger("hmrcs_marl.operate")
 
@@ -101,7 +96,7 @@ class OperateConfig:
                         "knowledge base)", default=False)
 
     def __post_init__(self) -> None:
-        from hmrcs_marl.human_models.web_operator import check_speed
+        from hmrcs_marl.human_models.web.server import check_speed
 
         check_speed(self.speed)
         if isinstance(self.port, bool) or not isinstance(self.port, int) or not (
@@ -156,7 +151,7 @@ class OperateSession:
     """One ``hmrcs operate`` run: the env, its supervisor, the person (behind the knowledge
     base with ``kb``), the console and the tick. Outputs are checked when it is made.
 
-    ``kb_config``: the knowledge base's :class:`~hmrcs_marl.agents.knowledge_base.
+    ``kb_config``: the knowledge base's :class:`~hmrcs_marl.agents.knowledge_base.agent.
     KnowledgeBaseConfig` (or a dict of its fields; default: Table 1's, as ``hmrcs eval
     --kb``), e.g. fewer training epochs.
 
@@ -169,14 +164,14 @@ class OperateSession:
     def __init__(self, config: OperateConfig, kb_config: Any = None):
         from hmrcs_marl.config import load_scenario
         from hmrcs_marl.envs import hmrcs_v0
-        from hmrcs_marl.eval.runner import _run_inputs, make_supervisor
+        from hmrcs_marl.eval.runner import make_supervisor, run_inputs
         from hmrcs_marl.fileio import check_output
-        from hmrcs_marl.human_models.web_operator import WebOperator, require_aiohttp
+        from hmrcs_marl.human_models.web.server import WebOperator, require_aiohttp
 
         require_aiohttp("hmrcs operate")
         c = self.config = config
         sc = load_scenario(c.scenario)
-        inputs = _run_inputs(c.scenario, c.supervisor) + ([Path(c.kb)] if c.kb else [])
+        inputs = run_inputs(c.scenario, c.supervisor) + ([Path(c.kb)] if c.kb else [])
         if c.record is not None:
             check_output(c.record, force=c.force, protect=inputs, what="recording")
         if c.trace is not None:
@@ -195,7 +190,7 @@ class OperateSession:
         human: Any = self.web
         self.kb = None
         if c.kb is not None:
-            from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+            from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
 
             human = self.kb = self.pool.submit(KnowledgeBaseAgent, self.web, store=c.kb,
                                                config=kb_config).result()
@@ -241,7 +236,7 @@ class OperateSession:
             await self.close()
 
     async def _episode(self) -> None:
-        from hmrcs_marl.human_models.web_operator import DistressTimes, scene_of
+        from hmrcs_marl.human_models.web.server import DistressTimes, scene_of
 
         env, c = self.env, self.config
         R = len(env.possible_agents)
@@ -309,7 +304,7 @@ class OperateSession:
 
     def _state(self, step_ms: float) -> dict[str, Any]:
         """The ``state`` message after a step, from the env's infos."""
-        from hmrcs_marl.human_models.web_operator import state_message
+        from hmrcs_marl.human_models.web.server import state_message
 
         env = self.env
         names = env.scenario.mode_names
@@ -422,7 +417,7 @@ class OperateSession:
 
     def _save_trace(self) -> None:
         if self.config.trace is not None and self._reset:
-            from hmrcs_marl.eval.trace import save_trace
+            from hmrcs_marl.envs.trace import save_trace
 
             save_trace(self.config.trace, self.env.trace(self.config.supervisor),
                        force=self.config.force)
@@ -440,70 +435,3 @@ def operate(config: OperateConfig, on_url: Any = None) -> dict[str, Any]:
             asyncio.run(session.close())
         return {**session.result(), "interrupted": True} if session._reset else {
             "interrupted": True}
-
-
-# ---------------------------------------------------------------------- the command line
-def add_operate_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``hmrcs operate`` on the ``hmrcs`` subparsers: one flag per
-    :class:`OperateConfig` field."""
-    p = sub.add_parser("operate", help="be the operator: a browser console where you watch "
-                                       "the robots, take one over and drive it",
-                       description=__doc__.split("\n")[0].replace("``", ""))
-    hints = typing.get_type_hints(OperateConfig)
-    for f in dataclasses.fields(OperateConfig):
-        flag = "--" + f.name.replace("_", "-")
-        doc = f.metadata["help"]
-        kind = hints[f.name]
-        if typing.get_origin(kind) in (typing.Union, types.UnionType):  # X | None: X
-            kind = next(a for a in typing.get_args(kind) if a is not type(None))
-        if kind is bool:
-            p.add_argument(flag, dest=f.name, action="store_true", help=doc)
-            continue
-        shown = "" if f.default is None else " (default: %(default)s)"
-        p.add_argument(flag, dest=f.name, type=kind, default=f.default,
-                       metavar=f.name.upper() if f.name not in ("kb", "record", "trace")
-                       else "FILE", help=doc + shown)
-    p.set_defaults(func=_cmd_operate)
-
-
-def _cmd_operate(args: argparse.Namespace) -> int:
-    from hmrcs_marl.cli import _json, _table
-
-    config = OperateConfig(**{f.name: getattr(args, f.name)
-                              for f in dataclasses.fields(OperateConfig)})
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("hmrcs operate: %(message)s"))
-    logger = logging.getLogger("hmrcs_marl.operate")
-    logger.addHandler(handler)
-    logger.setLevel(logging.WARNING)
-
-    def on_url(url: str) -> None:  # (on stderr: stdout holds the result, with --json or not)
-        print(f"hmrcs operate: the console is at {url}", file=sys.stderr, flush=True)
-        print("hmrcs operate: press Space on the page to start; Ctrl-C here stops the run",
-              file=sys.stderr, flush=True)
-        if not config.no_browser:
-            import webbrowser
-
-            webbrowser.open(url)
-
-    result = operate(config, on_url)
-    if result.get("interrupted"):
-        t = result.get("console", {}).get("t_s")
-        where = f" at t = {t:.2f} s" if t is not None else ""
-        print(f"hmrcs operate: interrupted{where}; the recording and the knowledge base are "
-              "closed", file=sys.stderr)
-        if "episodes" not in result:
-            return 130
-    print(_json(result) if config.json else _table(result))
-    if not config.json:
-        timing = result["console"]
-        print(f"console: step p99 {_ms(timing['step_ms']['p99'])}, the tick beside the step "
-              f"p99 {_ms(timing['tick_overhead_ms']['p99'])} (its state message p99 "
-              f"{_ms(timing['state_ms']['p99'])}), input → step p99 "
-              f"{_ms(timing['input_to_step_ms']['p99'])}, "
-              f"{timing['rejected_messages']} message(s) rejected")
-    return 130 if result.get("interrupted") else 0
-
-
-def _ms(v: float | None) -> str:
-    return "-" if v is None else f"{v:.2f} ms"

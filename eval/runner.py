@@ -5,7 +5,7 @@ nearest obstacle in a scenario without any) is ``None``, so ``json.dumps(result,
 allow_nan=False)`` works. Outputs are checked before the first episode (a recording, a
 knowledge-base file, the traces, a video): an existing one is replaced only with ``force``.
 
-Traces (``record_trace``, :mod:`hmrcs_marl.eval.trace`): :func:`run_episode` writes its
+Traces (``record_trace``, :mod:`hmrcs_marl.envs.trace`): :func:`run_episode` writes its
 episode's trace to a file, :func:`evaluate` and :func:`evaluate_memory` one per seed (and
 pass) into a folder, named by :func:`trace_file`. ``video``: the episode (for
 :func:`evaluate`, the first seed's) rendered to an MP4 or GIF file (:mod:`hmrcs_marl.eval
@@ -71,7 +71,7 @@ def _progress(seeds: Iterable[int], label: str | None) -> Iterator[int]:
             bar.update(1)
 
 
-def _run_inputs(scenario: Any, supervisor: Any) -> list[Path]:
+def run_inputs(scenario: Any, supervisor: Any) -> list[Path]:
     """The files a run reads besides its human model's: the scenario file (when given by
     path) and the RLTS checkpoint (``rlts:FILE``), which an output must never replace."""
     files = []
@@ -169,13 +169,13 @@ def run_episode(
     from hmrcs_marl.fileio import check_output
 
     if record_trace is not None:
-        check_output(record_trace, force=force, protect=_run_inputs(scenario, supervisor),
+        check_output(record_trace, force=force, protect=run_inputs(scenario, supervisor),
                      what="trace")
     if video is not None:
-        from hmrcs_marl.eval.video import check_video_path, video_rows
+        from hmrcs_marl.eval.figures.video import check_video_path, video_rows
 
         video_rows(1, speed)  # (checks speed)
-        check_video_path(video, force=force, protect=_run_inputs(scenario, supervisor))
+        check_video_path(video, force=force, protect=run_inputs(scenario, supervisor))
     sc = load_scenario(scenario)
     tracing = record_trace is not None or video is not None
     env = hmrcs_v0.parallel_env(scenario=sc, human=human, record_trace=tracing, **env_kwargs)
@@ -199,11 +199,11 @@ def run_episode(
     if pool is not None:  # a pool of operators: the fleet metrics
         out["fleet"] = fleet_episode_metrics(pool, robots)
     if record_trace is not None:
-        from hmrcs_marl.eval.trace import save_trace
+        from hmrcs_marl.envs.trace import save_trace
 
         save_trace(record_trace, trace, force=force)
     if video is not None:
-        from hmrcs_marl.eval.video import write_video
+        from hmrcs_marl.eval.figures.video import write_video
 
         write_video(trace, video, speed=speed, force=force)  # (a tqdm bar on stderr)
     return strict_json_data(out)
@@ -231,7 +231,7 @@ def evaluate(
     seeds in order (a recorded human replays episode k at the k-th seed). ``record_humans``:
     write every human intervention of the run to this file (recorded-human format).
     ``kb``: a knowledge-base file (or an open store) wrapped around the human model
-    (:class:`~hmrcs_marl.agents.knowledge_base.KnowledgeBaseAgent`); it is shared by the
+    (:class:`~hmrcs_marl.agents.knowledge_base.agent.KnowledgeBaseAgent`); it is shared by the
     seeds in order, so what seed 0 memorizes is reloaded in seed 1.
 
     ``force``: replace an existing ``record_humans`` file (never the replayed recording,
@@ -258,19 +258,19 @@ def evaluate(
         kb_file = kb if isinstance(kb, (str, Path)) else getattr(kb, "path", None)
         if kb_file:
             inputs.append(Path(kb_file))
-        inputs += _run_inputs(scenario, supervisor)
+        inputs += run_inputs(scenario, supervisor)
         recorder = InterventionRecorder(record_humans, sc, force=force, protect=inputs)
     seeds = list(seeds)
     if video is not None:
-        from hmrcs_marl.eval.video import check_video_path, video_rows
+        from hmrcs_marl.eval.figures.video import check_video_path, video_rows
 
         video_rows(1, speed)  # (checks speed)
-        check_video_path(video, force=force, protect=_run_inputs(scenario, supervisor))
-    _check_trace_outputs(record_trace, seeds, 1, force, _run_inputs(scenario, supervisor))
+        check_video_path(video, force=force, protect=run_inputs(scenario, supervisor))
+    _check_trace_outputs(record_trace, seeds, 1, force, run_inputs(scenario, supervisor))
     if isinstance(supervisor, str) and supervisor.startswith(tuple(_LEARNED)):
         supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
     if kb is not None:
-        from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+        from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
 
         model = KnowledgeBaseAgent(model, store=kb)
     episodes = [run_episode(sc, supervisor, model, s, record_humans=recorder,
@@ -341,14 +341,14 @@ def evaluate_memory(
         OutputError: a knowledge-base file exists and ``force`` is not given.
     """
     require_rl("the knowledge base", ("torch",))
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
 
     sc = load_scenario(scenario)
     kb_dir = Path(kb_dir)
     files = {s: kb_dir / f"kb_seed{s}.sqlite" for s in seeds}
     if not force:
         check_fresh_knowledge_bases(files.values())
-    _check_trace_outputs(record_trace, seeds, passes, force, _run_inputs(scenario, supervisor))
+    _check_trace_outputs(record_trace, seeds, passes, force, run_inputs(scenario, supervisor))
     kb_dir.mkdir(parents=True, exist_ok=True)
     sup_label = supervisor if isinstance(supervisor, str) else type(supervisor).__name__
     if isinstance(supervisor, str) and supervisor.startswith(tuple(_LEARNED)):

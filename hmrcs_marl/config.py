@@ -333,7 +333,7 @@ DEFAULT_OPERATOR_STACKS = {"HT": ["human", "obstacle"], "KT": ["memory", "obstac
 #: The orders that request help when a file has no help_orders (sec 4.3: WT).
 DEFAULT_HELP_ORDERS = ("WT",)
 
-_SECTIONS = {
+SECTIONS = {
     "scenario": ScenarioInfo,
     "gains": Gains,
     "safety": Safety,
@@ -428,24 +428,24 @@ class Scenario:
         for key, value in overrides.items():
             if "__" in key:
                 section, fname = key.split("__", 1)
-                if section not in _SECTIONS:
+                if section not in SECTIONS:
                     raise ScenarioError(f"override {key!r}: unknown section {section!r}")
                 raw.setdefault(section, {})[fname] = value
-            elif key in _SECTIONS and isinstance(value, dict):
+            elif key in SECTIONS and isinstance(value, dict):
                 raw.setdefault(key, {}).update(value)
             elif key in ("robots", "obstacles", "orders", "operator_stacks", "help_orders"):
                 raw[key] = value
             else:
                 raise ScenarioError(
                     f"override {key!r}: expected 'section__field', a section name "
-                    f"({', '.join(_SECTIONS)}) or robots/obstacles/orders"
+                    f"({', '.join(SECTIONS)}) or robots/obstacles/orders"
                 )
         return scenario_from_dict(raw, source=f"{self.source} (with overrides)")
 
     def to_dict(self) -> dict[str, Any]:
         """The scenario as plain TOML-like data (round-trips through ``scenario_from_dict``)."""
         out: dict[str, Any] = {}
-        for section in _SECTIONS:
+        for section in SECTIONS:
             out[section] = dataclasses.asdict(getattr(self, section))
         out["robots"] = [
             {k: list(v) for k, v in dataclasses.asdict(r).items()} for r in self.robots
@@ -463,7 +463,7 @@ class Scenario:
 # --------------------------------------------------------------------------- loading
 
 
-def _check_value(where: str, ftype: Any, value: Any, meta: dict) -> Any:
+def check_value(where: str, ftype: Any, value: Any, meta: dict) -> Any:
     if ftype is bool:
         if not isinstance(value, bool):
             raise ScenarioError(f"{where}: expected true/false, got {value!r}")
@@ -495,7 +495,7 @@ def _check_value(where: str, ftype: Any, value: Any, meta: dict) -> Any:
         if all(a is float and type(v) is float and abs(v) <= MAX_MAGNITUDE  # fast path (valid)
                for a, v in zip(args, value)):
             return tuple(value)
-        return tuple(_check_value(f"{where}[{i}]", a, v, {}) for i, (a, v) in enumerate(
+        return tuple(check_value(f"{where}[{i}]", a, v, {}) for i, (a, v) in enumerate(
             zip(args, value)))
     else:  # pragma: no cover - a programming error in this module
         raise TypeError(f"unsupported field type {ftype!r}")
@@ -536,7 +536,7 @@ def _build(cls: type, data: Any, where: str, src: str) -> Any:
                 raise ScenarioError(f"{src}: {where}.{name}: missing (required)")
             continue
         try:
-            kwargs[name] = _check_value(f"{where}.{name}", hints[name], data[name], f.metadata)
+            kwargs[name] = check_value(f"{where}.{name}", hints[name], data[name], f.metadata)
         except ScenarioError as err:
             raise ScenarioError(f"{src}: {err}") from None
     return cls(**kwargs)
@@ -565,7 +565,7 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Scenario:
     """Validate TOML-like data and build a :class:`Scenario` (errors name ``source``)."""
     if not isinstance(raw, dict):
         raise ScenarioError(f"{source}: expected a table at top level")
-    known = set(_SECTIONS) | {"robots", "obstacles", "orders", "operator_stacks", "help_orders"}
+    known = set(SECTIONS) | {"robots", "obstacles", "orders", "operator_stacks", "help_orders"}
     unknown = sorted(set(raw) - known)
     if unknown:
         raise ScenarioError(
@@ -575,7 +575,7 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Scenario:
     if "scenario" not in raw:
         raise ScenarioError(f"{source}: scenario: missing section (needs at least name)")
     sections = {
-        name: _build(cls, raw.get(name, {}), name, source) for name, cls in _SECTIONS.items()
+        name: _build(cls, raw.get(name, {}), name, source) for name, cls in SECTIONS.items()
     }
     robots_raw = raw.get("robots")
     if not isinstance(robots_raw, list) or not robots_raw:

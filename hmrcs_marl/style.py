@@ -1,6 +1,6 @@
 """The colours of the modes, one table for every picture of a run: the env's frames and
 videos (:mod:`hmrcs_marl.envs.rendering`) and the operator console's page
-(:mod:`hmrcs_marl.human_models.web_operator`). In the core, so that every layer may read it
+(:mod:`hmrcs_marl.human_models.web.server`). In the core, so that every layer may read it
 (docs/design.md: core ← human_models ← envs).
 
 Colours are matplotlib colour names (``"tab:blue"``, …); ``matplotlib.colors.to_hex`` gives

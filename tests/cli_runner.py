@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import io
 
-from hmrcs_marl.cli import main
+from hmrcs_marl.cli.main import main
 
 
 def run(*argv) -> tuple[int, str, str]:

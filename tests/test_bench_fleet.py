@@ -8,8 +8,8 @@ import statistics
 import pytest
 from cli_runner import run
 
-from hmrcs_marl.eval import bench_fleet
-from hmrcs_marl.eval.bench_fleet import FULL, GOAL_RATIO, GOAL_SIZES, QUICK, Point
+from hmrcs_marl.eval.bench import fleet as bench_fleet
+from hmrcs_marl.eval.bench.fleet import FULL, GOAL_RATIO, GOAL_SIZES, QUICK, Point
 
 
 @pytest.fixture(scope="module")

@@ -12,17 +12,16 @@ from benchmarl.algorithms import QmixConfig
 from benchmarl.experiment import Callback, Experiment
 from torchrl.envs.utils import check_env_specs
 
-from hmrcs_marl.agents.dqn import DQNConfig, _intra_op_threads
-from hmrcs_marl.config import available_scenarios
-from hmrcs_marl.envs.benchmarl import (
+from hmrcs_marl.agents.benchmarl import (
     ALGORITHMS,
     EXPERIMENT_DEFAULTS,
-    GROUP,
-    HMRCSTask,
     experiment_config,
     make_experiment,
     model_config,
 )
+from hmrcs_marl.agents.dqn import DQNConfig, intra_op_threads
+from hmrcs_marl.config import available_scenarios
+from hmrcs_marl.envs.benchmarl import GROUP, HMRCSTask
 
 pytestmark = pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested",
                                         "ignore::DeprecationWarning",
@@ -240,7 +239,7 @@ def _check_the_iteration(experiment: Experiment, recorder: Recorder, loss_keys: 
 @pytest.fixture
 def one_thread():
     """One torch thread: tiny networks on 2 shared cores run faster without a second one."""
-    with _intra_op_threads(1):
+    with intra_op_threads(1):
         yield
 
 

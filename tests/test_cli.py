@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from hmrcs_marl.cli import main
+from hmrcs_marl.cli.main import main
 from hmrcs_marl.metrics import METRIC_KEYS
 
 

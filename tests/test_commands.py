@@ -88,7 +88,7 @@ def test_reproduce_writes_the_report_with_table_2_and_every_figure(reproduced):
 
 @pytest.mark.slow
 def test_the_report_traces_are_the_table_episodes(reproduced):
-    from hmrcs_marl.eval.trace import load_trace
+    from hmrcs_marl.envs.trace import load_trace
 
     out, text, _ = reproduced
     for folder, config, run_pass in (("paper_sim_fsa_ddm", "FSA+ddm", ""),

@@ -7,7 +7,7 @@ from importlib import resources
 import pytest
 
 from hmrcs_marl.config import (
-    _SECTIONS,
+    SECTIONS,
     Scenario,
     ScenarioError,
     available_scenarios,
@@ -125,7 +125,7 @@ def _code_default(section, key):
     if section is None:  # a top-level key such as help_orders
         default = {f.name: f.default for f in dataclasses.fields(Scenario)}[key]
         return list(default) if isinstance(default, tuple) else default
-    return {f.name: f.default for f in dataclasses.fields(_SECTIONS[section])}[key]
+    return {f.name: f.default for f in dataclasses.fields(SECTIONS[section])}[key]
 
 
 @pytest.mark.parametrize("name", available_scenarios())
@@ -134,7 +134,7 @@ def test_every_value_a_shipped_file_calls_default_is_the_code_default(name):
     scenario chooses itself says "this scenario" (or names its paper source) instead."""
     checked, wrong = 0, []
     for number, section, key, value, comment in _shipped_lines(name):
-        if section not in (None, *_SECTIONS) or "default" not in comment.lower():
+        if section not in (None, *SECTIONS) or "default" not in comment.lower():
             continue
         checked += 1
         if value != _code_default(section, key):
@@ -147,7 +147,7 @@ def test_every_value_a_shipped_file_calls_default_is_the_code_default(name):
 def test_every_number_in_a_shipped_file_names_its_source_or_says_default(name):
     bare = [f"{name}.toml:{number}: {section}.{key}"
             for number, section, key, _value, comment in _shipped_lines(name)
-            if section in _SECTIONS and section != "scenario" and not comment]
+            if section in SECTIONS and section != "scenario" and not comment]
     assert not bare
 
 
@@ -164,7 +164,7 @@ def test_a_file_without_a_table_gets_paper_sims_values_for_it(tmp_path):
     assert (minimal.human.ddm_drift_gain, minimal.human.ddm_baseline,
             minimal.human.ddm_noise) == (1.5, 2.5, 0.7)
     assert minimal.fsa.stall_distance == 0.03
-    for section in _SECTIONS:
+    for section in SECTIONS:
         if section != "scenario":
             assert getattr(minimal, section) == getattr(sim, section), section
     assert minimal.dt == sim.dt and minimal.num_steps == sim.num_steps

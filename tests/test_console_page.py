@@ -1,5 +1,5 @@
 """The operator console's page in a real browser (Debian's Chromium, driven by Playwright)
-against the real server (:class:`~hmrcs_marl.human_models.web_operator.Console`), fed the
+against the real server (:class:`~hmrcs_marl.human_models.web.server.Console`), fed the
 states a run would send, so each case is exact and takes a second:
 
 - every string a scenario, a recording or a knowledge base can carry (the scenario's name,
@@ -31,7 +31,7 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromiu
 
 from hmrcs_marl.config import load_scenario  # noqa: E402
 from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, MEMORY  # noqa: E402
-from hmrcs_marl.human_models.web_operator import (  # noqa: E402
+from hmrcs_marl.human_models.web.server import (  # noqa: E402
     ALERT_HOLD_S,
     Console,
     scene_of,

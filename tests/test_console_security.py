@@ -16,7 +16,7 @@ aiohttp = pytest.importorskip("aiohttp")
 
 from test_operate import TRAP, config, page, run, serving  # noqa: E402
 
-from hmrcs_marl.human_models.web_operator import (  # noqa: E402
+from hmrcs_marl.human_models.web.server import (  # noqa: E402
     MAX_PAGES,
     REFUSAL_LOG_BURST,
     STALE_INPUT_S,

@@ -10,7 +10,7 @@ import warnings
 import numpy as np
 import pytest
 
-from hmrcs_marl.agents.kb_store import KnowledgeBaseStore, Memory, export_recording
+from hmrcs_marl.agents.knowledge_base.store import KnowledgeBaseStore, Memory, export_recording
 from hmrcs_marl.config import load_scenario
 from hmrcs_marl.fileio import OutputError, atomic_write, check_output
 from hmrcs_marl.human_models.recorded import (
@@ -124,7 +124,7 @@ def test_export_never_overwrites_the_knowledge_base_or_an_existing_file(tmp_path
 
 
 def test_cli_kb_export_onto_itself_fails_and_keeps_the_file(tmp_path, capsys):
-    from hmrcs_marl.cli import main
+    from hmrcs_marl.cli.main import main
 
     kb = tmp_path / "kb.sqlite"
     before = _kb(kb)
@@ -161,7 +161,7 @@ def test_recorder_checks_its_output_before_any_episode(tmp_path):
 
 
 def test_the_replayed_recording_is_an_input_the_recorder_never_writes(tmp_path):
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
     from hmrcs_marl.human_models.operators import SharedOperator
 
     path = _recording(tmp_path)

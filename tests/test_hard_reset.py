@@ -136,7 +136,7 @@ def test_the_knowledge_base_memorizes_no_reset_and_reloads_on_no_waiting_robot()
     traps are memorized and reloaded; the resets (T_R · F = 20 steps of holding) are not, and
     no memory is reloaded on a robot that waits for its reset (about 10 s)."""
     from hmrcs_marl.agents.fsa import FSASupervisor
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
     from hmrcs_marl.human_models.pool import OperatorPool
 
     kb = KnowledgeBaseAgent(OperatorPool(1, "scripted"), store=None,

@@ -27,7 +27,7 @@ def _recording(tmp_path):
 
 def make_config(name, tmp_path):
     """``(human, env overrides)`` of one configuration."""
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
     from hmrcs_marl.human_models import (
         ComposedHuman,
         DDMTrigger,

@@ -37,7 +37,7 @@ def test_the_blocker_blocks():
 def test_core_package_steps_an_episode_with_the_fsa_without_torch():
     res = without_rl("""
         import hmrcs_marl, hmrcs_marl.envs, hmrcs_marl.agents, hmrcs_marl.human_models
-        import hmrcs_marl.eval, hmrcs_marl.cli
+        import hmrcs_marl.eval, hmrcs_marl.cli.main
         from hmrcs_marl.agents import FSASupervisor
         from hmrcs_marl.envs import hmrcs_v0
         env = hmrcs_v0.parallel_env(scenario="paper_sim", human="scripted")
@@ -58,7 +58,7 @@ def test_core_package_steps_an_episode_with_the_fsa_without_torch():
 
 
 CLI = """
-    from hmrcs_marl.cli import main
+    from hmrcs_marl.cli.main import main
     raise SystemExit(main(sys.argv[1:]))
 """
 
@@ -114,6 +114,6 @@ def test_the_agents_package_exports_its_public_names():
         assert getattr(agents, name) is not None, name
     from hmrcs_marl.agents import DQNAgents, KnowledgeBaseAgent
     from hmrcs_marl.agents.dqn import DQNAgents as direct
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent as direct_kb
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent as direct_kb
 
     assert DQNAgents is direct and KnowledgeBaseAgent is direct_kb

@@ -17,7 +17,8 @@ import time
 import numpy as np
 import pytest
 
-from hmrcs_marl.agents.kb_store import (
+from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
+from hmrcs_marl.agents.knowledge_base.store import (
     SCHEMA_VERSION,
     KnowledgeBaseError,
     KnowledgeBaseStore,
@@ -25,14 +26,13 @@ from hmrcs_marl.agents.kb_store import (
     export_recording,
     fingerprint,
 )
-from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
-from hmrcs_marl.cli import main
+from hmrcs_marl.cli.main import main
 from hmrcs_marl.human_models import load_recording, make_human
 
 # A synthetic intervention (the child processes build the same one).
 MEMORY_SRC = textwrap.dedent("""
     import numpy as np
-    from hmrcs_marl.agents.kb_store import Memory
+    from hmrcs_marl.agents.knowledge_base.store import Memory
 
     def memory(i, n=40):
         t = np.arange(n + 5) * 0.05
@@ -82,7 +82,7 @@ def test_a_second_process_starts_with_what_the_first_learned(tmp_path):
     path = tmp_path / "kb.sqlite"
     child = _child(f"""
         import json, numpy as np
-        from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent, MemoryIndex
+        from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent, MemoryIndex
         from hmrcs_marl.human_models import make_human
         kb = KnowledgeBaseAgent(make_human("scripted"), store={str(path)!r},
                                 config={{"epochs": 30}})
@@ -108,7 +108,7 @@ def test_sigkill_during_recording_and_training_loses_no_committed_intervention(t
                                                                                delay):
     path = tmp_path / "kb.sqlite"
     child = _child(f"""
-        from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent, MemoryIndex
+        from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent, MemoryIndex
         from hmrcs_marl.human_models import make_human
         kb = KnowledgeBaseAgent(make_human("scripted"), store={str(path)!r},
                                 config={{"epochs": 3}})
@@ -150,7 +150,7 @@ def test_sigkill_during_the_first_training_then_a_rerun_stores_the_intervention_
     path = tmp_path / "kb.sqlite"
     run = textwrap.dedent(f"""
         import sys
-        from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+        from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
         from hmrcs_marl.eval.runner import evaluate
         from hmrcs_marl.human_models import make_human
         kb = KnowledgeBaseAgent(make_human("scripted"), store={str(path)!r},
@@ -291,7 +291,7 @@ _SCHEMA_V1_CHANGES = [("    situation INTEGER NOT NULL DEFAULT 0\n", ""),
 
 
 def _old_file(path, version, copies=1):
-    from hmrcs_marl.agents import kb_store
+    from hmrcs_marl.agents.knowledge_base import store as kb_store
 
     schema = _SCHEMA_V2
     if version == 1:
@@ -495,7 +495,7 @@ def test_a_knowledge_base_on_a_read_only_mount_is_refused_at_open(tmp_path):
     folder = tmp_path / "mnt"
     folder.mkdir()
     script = textwrap.dedent(f"""
-        from hmrcs_marl.agents.kb_store import KnowledgeBaseError, KnowledgeBaseStore
+        from hmrcs_marl.agents.knowledge_base.store import KnowledgeBaseError, KnowledgeBaseStore
         KnowledgeBaseStore({str(folder / "kb.sqlite")!r}).close()
         import subprocess
         subprocess.run(["mount", "-o", "remount,ro", {str(folder)!r}], check=True)

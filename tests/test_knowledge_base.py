@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from hmrcs_marl.agents.kb_store import KnowledgeBaseStore, Memory
-from hmrcs_marl.agents.knowledge_base import (
+from hmrcs_marl.agents.knowledge_base.agent import (
     KnowledgeBaseAgent,
     KnowledgeBaseConfig,
     MemoryIndex,
@@ -19,7 +18,8 @@ from hmrcs_marl.agents.knowledge_base import (
     situation_key,
     to_frame,
 )
-from hmrcs_marl.agents.memory_lstm import PeepholeBiLSTM, train_lstm
+from hmrcs_marl.agents.knowledge_base.lstm import PeepholeBiLSTM, train_lstm
+from hmrcs_marl.agents.knowledge_base.store import KnowledgeBaseStore, Memory
 from hmrcs_marl.config import load_scenario
 from hmrcs_marl.eval.runner import evaluate
 from hmrcs_marl.human_models import Situation, make_human
@@ -68,7 +68,7 @@ def test_without_peepholes_each_direction_equals_torch_lstm():
 
 
 def test_numpy_forward_equals_the_torch_forward():
-    from hmrcs_marl.agents.memory_lstm import numpy_forward
+    from hmrcs_marl.agents.knowledge_base.lstm import numpy_forward
 
     g = torch.Generator().manual_seed(3)
     model = PeepholeBiLSTM(100, generator=g)

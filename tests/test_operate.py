@@ -25,7 +25,7 @@ aiohttp = pytest.importorskip("aiohttp")
 
 from hmrcs_marl.eval.operate import OperateConfig, OperateSession  # noqa: E402
 from hmrcs_marl.human_models.recorded import load_recording  # noqa: E402
-from hmrcs_marl.human_models.web_operator import (  # noqa: E402
+from hmrcs_marl.human_models.web.server import (  # noqa: E402
     STALE_INPUT_S,
     MessageError,
     parse_message,
@@ -191,7 +191,7 @@ def test_the_web_operator_imports_only_the_core_and_the_human_models():
     videos' and figures' own) come from the core, not from envs.rendering."""
     code = ("import sys\n"
             "from hmrcs_marl.config import load_scenario\n"
-            "from hmrcs_marl.human_models.web_operator import scene_of\n"
+            "from hmrcs_marl.human_models.web.server import scene_of\n"
             "scene = scene_of(load_scenario('paper_sim'))\n"
             "assert scene['colours']['HT'] == '#9467bd', scene['colours']\n"
             "print(sorted(m for m in sys.modules if m.split('.')[:2] in (\n"
@@ -428,8 +428,8 @@ def test_no_step_runs_on_stale_input(trap):
 
 
 def test_the_recording_is_flushed_per_intervention_and_replays_bit_for_bit(trap, tmp_path):
+    from hmrcs_marl.envs.trace import load_trace
     from hmrcs_marl.eval.runner import run_episode
-    from hmrcs_marl.eval.trace import load_trace
 
     record, trace = tmp_path / "me.jsonl", tmp_path / "me.npz"
 
@@ -485,9 +485,9 @@ def test_with_a_knowledge_base_the_memory_takes_the_second_trap(tmp_path):
     session replays bit for bit from its recording and a copy of the knowledge base as it
     was before the session (here: none), as docs/operate.md says."""
     pytest.importorskip("torch")
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
+    from hmrcs_marl.envs.trace import load_trace
     from hmrcs_marl.eval.runner import evaluate
-    from hmrcs_marl.eval.trace import load_trace
     from hmrcs_marl.human_models import make_human
 
     scenario = tmp_path / "two_traps.toml"
@@ -704,7 +704,7 @@ def test_outputs_are_checked_before_the_server_starts(trap, tmp_path):
 @pytest.mark.slow  # (a fresh process importing torch: ~10 s on 2 cores)
 def test_ctrl_c_closes_the_recording_and_the_knowledge_base(trap, tmp_path):
     pytest.importorskip("torch")
-    from hmrcs_marl.agents.kb_store import KnowledgeBaseStore
+    from hmrcs_marl.agents.knowledge_base.store import KnowledgeBaseStore
 
     record, kb = tmp_path / "me.jsonl", tmp_path / "kb.sqlite"
     proc = subprocess.Popen(
@@ -806,7 +806,7 @@ def test_a_web_operator_runs_in_a_plain_python_env_loop(trap):
 
     from hmrcs_marl.agents.fsa import FSASupervisor
     from hmrcs_marl.envs import hmrcs_v0
-    from hmrcs_marl.human_models.web_operator import WebOperator
+    from hmrcs_marl.human_models.web.server import WebOperator
 
     human = WebOperator(port=0, speed=2.0)
     env = hmrcs_v0.parallel_env(scenario=str(trap), human=human, max_cycles=60)

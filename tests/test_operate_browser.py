@@ -34,7 +34,7 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromiu
 
 from test_operate import TRAP  # noqa: E402
 
-from hmrcs_marl.human_models.web_operator import RATE_LIMIT_BURST  # noqa: E402
+from hmrcs_marl.human_models.web.server import RATE_LIMIT_BURST  # noqa: E402
 
 #: Where the screenshots go: a test artifact kept after the run (runs/ is git-ignored;
 #: pytest's tmp_path keeps only its last three runs).
@@ -119,8 +119,8 @@ def pct(values, q) -> float:
 @pytest.mark.slow  # (about 35 s: the episode in real time, at 1× to t ≈ 15 s, then 2×)
 def test_a_person_helps_robot_1_through_its_first_trap(browser, tmp_path):
     pytest.importorskip("torch")  # (the RLTS)
+    from hmrcs_marl.envs.trace import load_trace
     from hmrcs_marl.eval.runner import evaluate
-    from hmrcs_marl.eval.trace import load_trace
     from hmrcs_marl.human_models.recorded import load_recording
 
     record, trace = tmp_path / "me.jsonl", tmp_path / "me.npz"

@@ -93,7 +93,7 @@ def test_shared_operator_in_the_vector_env():
 
 
 def test_knowledge_base_wrapper(tmp_path):
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
 
     # 5 LSTM epochs instead of the paper's 200: the model hands back after 40 steps, so it
     # makes many short interventions, each memorized and trained on
@@ -111,7 +111,7 @@ def test_knowledge_base_wrapper(tmp_path):
 def test_knowledge_base_wrapper_in_the_vector_env_with_auto_reset(tmp_path):
     # the knowledge base resets the worlds one by one on auto-reset: the model it wraps needs
     # no reset_worlds of its own (it runs as one copy per world)
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
 
     kb = KnowledgeBaseAgent(Minimal(), store=tmp_path / "kb.sqlite", learn=False)
     venv = HMRCSVectorEnv(2, human=kb, max_cycles=40)

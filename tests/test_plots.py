@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from cli_runner import run
 
-from hmrcs_marl.eval import plots
-from hmrcs_marl.eval.figures import lstm_loss_figure, read_td_loss, td_loss_figure
+from hmrcs_marl.envs.trace import load_trace, save_trace
+from hmrcs_marl.eval.figures import paper as plots
+from hmrcs_marl.eval.figures.loss import lstm_loss_figure, read_td_loss, td_loss_figure
 from hmrcs_marl.eval.runner import run_episode
-from hmrcs_marl.eval.trace import load_trace, save_trace
 
 STEPS = 600  # 30 s at 20 Hz: robot_1's first take-over is at about 22 s
 
@@ -398,7 +398,7 @@ def test_snapshot_labels_stay_inside_their_panels():
 def test_fig_11_names_the_knowledge_base_s_own_run(tmp_path):
     """The top-level lstm_loss_*.png and the report draw the same training with the same run
     number (the old top-level figure said "run 0" for the report's "run 1")."""
-    from hmrcs_marl.eval.figures import save_loss_curve
+    from hmrcs_marl.eval.figures.loss import save_loss_curve
 
     rows = [(0, 1.0, 1e-3), (1, 0.5, 1e-3)]
     _, png = save_loss_curve(rows, tmp_path / "lstm_loss_fsa", "kb", run=3)
@@ -408,7 +408,7 @@ def test_fig_11_names_the_knowledge_base_s_own_run(tmp_path):
 
 
 def test_fig_12_without_its_run_s_config_says_so(tmp_path):
-    from hmrcs_marl.eval.figures import td_loss_title
+    from hmrcs_marl.eval.figures.loss import td_loss_title
 
     csv = tmp_path / "td_loss.csv"
     csv.write_text("grad_step,td_loss\n1,4.0\n")
@@ -421,7 +421,7 @@ def test_fig_12_without_its_run_s_config_says_so(tmp_path):
 
 
 def test_fig_12_s_summary_says_what_the_curve_does():
-    from hmrcs_marl.eval.figures import td_loss_summary, td_loss_trend
+    from hmrcs_marl.eval.figures.loss import td_loss_summary, td_loss_trend
 
     rising = np.concatenate([np.full(200, 6.0), np.full(200, 150.0)])
     k, first, last, peak, at = td_loss_trend(rising)

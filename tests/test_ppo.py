@@ -168,7 +168,7 @@ def test_train_ppo_writes_a_supervisor_that_acts(tmp_path):
 
 @pytest.mark.slow
 def test_cli_train_algo_ppo_then_eval_with_the_supervisor(tmp_path):
-    from hmrcs_marl.cli import main
+    from hmrcs_marl.cli.main import main
 
     config = tmp_path / "ppo.toml"
     config.write_text("num_worlds = 2\niterations = 2\nnum_steps_per_env = 8\n"
@@ -187,7 +187,7 @@ def test_cli_train_algo_ppo_then_eval_with_the_supervisor(tmp_path):
     (["--config", "CONFIG"], "--config: only with --algo ppo"),
 ])
 def test_cli_train_ppo_rejects_what_does_not_apply(tmp_path, capsys, argv, message):
-    from hmrcs_marl.cli import main
+    from hmrcs_marl.cli.main import main
 
     config = tmp_path / "bad.toml"
     config.write_text("itarations = 2\n")

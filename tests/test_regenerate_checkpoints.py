@@ -77,7 +77,7 @@ def test_the_shipped_checkpoint_is_what_its_documented_command_makes(name, tmp_p
     _assert_same(shipped, again, name)
     if name == RLTS_PAPER_SIM:
         # the README says what this run's TD loss (Fig. 12) does: the run's own numbers
-        from hmrcs_marl.eval.figures import read_td_loss, td_loss_summary
+        from hmrcs_marl.eval.figures.loss import read_td_loss, td_loss_summary
 
         summary = td_loss_summary(read_td_loss(made.parent / "td_loss.csv"))
         assert summary in " ".join(README.split()), summary
@@ -93,7 +93,7 @@ def test_the_shipped_checkpoint_is_what_its_documented_command_makes(name, tmp_p
         import json
 
         from hmrcs_marl.agents.train import TrainConfig
-        from hmrcs_marl.eval.bench import SHIPPED_TRAINING
+        from hmrcs_marl.eval.bench.env import SHIPPED_TRAINING
 
         bench = TrainConfig.from_dict(SHIPPED_TRAINING)
         config = json.loads((made.parent / "train_config.json").read_text())

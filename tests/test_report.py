@@ -12,9 +12,16 @@ import re
 
 import pytest
 
-from hmrcs_marl.eval.plots import figure_bytes, new_figure
-from hmrcs_marl.eval.report import FIGURE_DIR, Report, ReportFigure, Section, Table, write_report
-from hmrcs_marl.eval.reproduce import TABLE2_COLUMNS, TABLE2_ROWS, spread_table, table2
+from hmrcs_marl.eval.figures.paper import figure_bytes, new_figure
+from hmrcs_marl.eval.reproduce.report import (
+    FIGURE_DIR,
+    Report,
+    ReportFigure,
+    Section,
+    Table,
+    write_report,
+)
+from hmrcs_marl.eval.reproduce.table2 import TABLE2_COLUMNS, TABLE2_ROWS, spread_table, table2
 from hmrcs_marl.fileio import OutputError
 
 
@@ -148,9 +155,9 @@ def test_the_rlts_bullet_says_what_its_trace_shows_at_robot_1_s_traps(tmp_path):
     """The report's word on the RLTS's orders comes from its trace: the shipped RLTS holds OT
     at robot_1's first trap until the human takes over and never asks for help (WT), while
     robot_2 does for a moment at its own obstacle (t ≈ 30 s) — not "asks for help there"."""
-    from hmrcs_marl.eval.reproduce import differences, wt_steps
+    from hmrcs_marl.envs.trace import load_trace
+    from hmrcs_marl.eval.reproduce.table2 import differences, wt_steps
     from hmrcs_marl.eval.runner import run_episode
-    from hmrcs_marl.eval.trace import load_trace
 
     path = tmp_path / "rlts.npz"
     run_episode("paper_sim", "rlts", "ddm", 0, record_trace=path, max_cycles=700)  # 35 s

@@ -77,8 +77,8 @@ def test_shipped_rlts_holds_robot_1_at_its_traps_and_the_knowledge_base_reloads_
     import re
     from pathlib import Path
 
+    from hmrcs_marl.envs.trace import load_trace
     from hmrcs_marl.eval.runner import evaluate_memory, trace_file
-    from hmrcs_marl.eval.trace import load_trace
 
     readme = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text(
         encoding="utf-8").split())

@@ -42,7 +42,7 @@ from hmrcs_marl.config import (
 )
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.envs.vector import HMRCSVectorEnv
-from hmrcs_marl.eval.bench_fleet import tiled_paper
+from hmrcs_marl.eval.bench.fleet import tiled_paper
 from hmrcs_marl.scenarios import generate_scenario
 from hmrcs_marl.world import World
 
@@ -509,7 +509,7 @@ def test_fsa_with_a_replaying_operator():
 def test_fsa_with_the_knowledge_base():
     """The real knowledge base (small LSTM): it memorizes robot_1's first trap from the DDM
     human and reloads it at the second, reading the obstacle views through the Situation."""
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
     from hmrcs_marl.human_models import make_human
 
     def kb():

@@ -13,8 +13,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hmrcs_marl.cli import main
-from hmrcs_marl.eval.sweep import (
+from hmrcs_marl.cli.main import main
+from hmrcs_marl.eval.sweep.report import (
+    _iqm,
+    _poi,
+    bootstrap_mean,
+    build_report,
+    export_rows,
+    marl_eval_data,
+    write_plots,
+)
+from hmrcs_marl.eval.sweep.run import (
     SPEC_KEYS,
     SweepError,
     expand_cells,
@@ -23,15 +32,6 @@ from hmrcs_marl.eval.sweep import (
     plan_tasks,
     run_sweep,
     spec_from_dict,
-)
-from hmrcs_marl.eval.sweep_report import (
-    _iqm,
-    _poi,
-    bootstrap_mean,
-    build_report,
-    export_rows,
-    marl_eval_data,
-    write_plots,
 )
 from hmrcs_marl.metrics import METRIC_KEYS
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from procs import descendants
 
-from hmrcs_marl.eval.sweep import load_sweep, run_sweep
+from hmrcs_marl.eval.sweep.run import load_sweep, run_sweep
 
 pytestmark = pytest.mark.slow
 
@@ -154,7 +154,7 @@ def test_sigkill_of_the_driver_then_of_a_worker_loses_nothing_finished(tmp_path)
 
 
 def test_bench_sweep_quick_runs_every_backend(capsys):
-    from hmrcs_marl.cli import main
+    from hmrcs_marl.cli.main import main
 
     assert main(["bench", "sweep", "--quick"]) == 0
     out = capsys.readouterr().out

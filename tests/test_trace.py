@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hmrcs_marl import load_scenario
-from hmrcs_marl.eval.trace import (
+from hmrcs_marl.envs.trace import (
     ARRAYS,
     TRACE_VERSION,
     Trace,
@@ -115,8 +115,8 @@ from pathlib import Path  # noqa: E402
 
 import hmrcs_marl  # noqa: E402
 from hmrcs_marl.envs import hmrcs_v0  # noqa: E402
+from hmrcs_marl.envs.trace import trace_events  # noqa: E402
 from hmrcs_marl.envs.vector import HMRCSVectorEnv  # noqa: E402
-from hmrcs_marl.eval.trace import trace_events  # noqa: E402
 
 
 def _digest(h, value):
@@ -332,7 +332,7 @@ def test_run_episode_writes_its_trace_and_refuses_to_replace_it(tmp_path):
 
 
 def test_eval_trace_writes_one_trace_per_seed(tmp_path, capsys):
-    from hmrcs_marl.cli import main
+    from hmrcs_marl.cli.main import main
 
     scenario = short_scenario(tmp_path)
     out = tmp_path / "traces"
@@ -357,7 +357,7 @@ def test_eval_trace_writes_one_trace_per_seed(tmp_path, capsys):
 
 
 def test_bench_trace_quick_prints_the_overhead(capsys):
-    from hmrcs_marl.cli import main
+    from hmrcs_marl.cli.main import main
 
     assert main(["bench", "trace", "--quick"]) == 0
     out = capsys.readouterr().out
@@ -367,7 +367,7 @@ def test_bench_trace_quick_prints_the_overhead(capsys):
 def test_docs_traces_md_lists_every_array_header_field_and_event_as_the_code_does():
     import re
 
-    from hmrcs_marl.eval.trace import EVENT_KINDS, HEADER_FIELDS
+    from hmrcs_marl.envs.trace import EVENT_KINDS, HEADER_FIELDS
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "traces.md").read_text("utf-8")
     rows = {m[0]: m[1:] for m in re.findall(

@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hmrcs_marl import load_scenario
-from hmrcs_marl.eval.trace import ARRAYS, Trace, TraceError, load_trace, save_trace, trace_header
+from hmrcs_marl.envs.trace import ARRAYS, Trace, TraceError, load_trace, save_trace, trace_header
 
 SC = load_scenario("paper_sim")
 STEPS = 5  # T = 6 rows, R = 3 robots, O = 8 obstacles
@@ -302,7 +302,7 @@ def test_hmrcs_plot_and_render_print_the_one_line(good, tmp_path):
 
 
 def test_a_video_beyond_the_encoders_frame_rates_is_refused_before_any_frame(tmp_path):
-    from hmrcs_marl.eval.video import VIDEO_FPS_RANGE, video_fps
+    from hmrcs_marl.eval.figures.video import VIDEO_FPS_RANGE, video_fps
 
     slow = SC.replace(scenario__sampling_frequency=1e-6, scenario__horizon=1e6)  # dt 1e6 s
     trace = _trace()

@@ -6,7 +6,7 @@ import pytest
 
 from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig
 from hmrcs_marl.agents.train import TrainConfig, train
-from hmrcs_marl.cli import main
+from hmrcs_marl.cli.main import main
 
 
 @pytest.fixture(scope="module")
@@ -275,8 +275,8 @@ def test_the_run_s_fig_12_is_the_one_fig_12_titled_with_the_run(tiny_run):
     ``hmrcs plot --td-loss`` and the report draw from its td_loss.csv, and its title names
     the run's scenario, supervisor, human and seed (read from train_config.json beside it),
     not the CSV's path."""
-    from hmrcs_marl.eval.figures import read_td_loss, td_loss_figure, td_loss_title
-    from hmrcs_marl.eval.plots import figure_bytes
+    from hmrcs_marl.eval.figures.loss import read_td_loss, td_loss_figure, td_loss_title
+    from hmrcs_marl.eval.figures.paper import figure_bytes
 
     out, cfg, _ = tiny_run
     csv_path = out / "td_loss.csv"
@@ -285,7 +285,7 @@ def test_the_run_s_fig_12_is_the_one_fig_12_titled_with_the_run(tiny_run):
     fig = td_loss_figure(read_td_loss(csv_path), title)
     assert fig.axes[0].get_title().splitlines() == [title, "RLTS training loss (paper Fig. 12)"]
     assert (out / "td_loss.png").read_bytes() == figure_bytes(fig)
-    from hmrcs_marl.eval.plot_cli import parse_figures, plot_traces  # hmrcs plot --td-loss
+    from hmrcs_marl.cli.plot import parse_figures, plot_traces  # hmrcs plot --td-loss
 
     drawn = plot_traces([], out / "plot", parse_figures("12", kb=False, td=True),
                         td_loss=csv_path)

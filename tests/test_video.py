@@ -9,11 +9,11 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from hmrcs_marl.cli import main
+from hmrcs_marl.cli.main import main
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.envs.rendering import FRAME_SIZE, MODE_COLOURS
-from hmrcs_marl.eval.trace import load_trace, save_trace
-from hmrcs_marl.eval.video import video_fps, video_rows, write_video
+from hmrcs_marl.envs.trace import load_trace, save_trace
+from hmrcs_marl.eval.figures.video import video_fps, video_rows, write_video
 from hmrcs_marl.fileio import OutputError
 
 
@@ -153,7 +153,7 @@ class _WithoutVideo:
         if name.partition(".")[0] in ("imageio", "imageio_ffmpeg"):
             raise ModuleNotFoundError(f"No module named {{name!r}}", name=name)
 sys.meta_path.insert(0, _WithoutVideo())
-from hmrcs_marl.cli import main
+from hmrcs_marl.cli.main import main
 sys.exit(main(["render", {str(trace_file)!r}, "--video", {str(tmp_path / "x.mp4")!r}]))
 """
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -14,7 +14,7 @@ Modules:
   :func:`generate` (TOML text), :func:`generate_scenario` (the validated
   :class:`~hmrcs_marl.config.Scenario`), :func:`find_traps`;
 * :mod:`hmrcs_marl.scenarios.figure` — a scene's map (``draw_scene``);
-* :mod:`hmrcs_marl.scenarios.cli` — ``hmrcs scenarios [list | generate ... | draw ...]``.
+* :mod:`hmrcs_marl.cli.scenarios` — ``hmrcs scenarios [list | generate ... | draw ...]``.
 
 ``hmrcs_marl.scenarios.generate`` is the function; the module of the same name is imported
 as ``from hmrcs_marl.scenarios.generate import KINDS, ...``.

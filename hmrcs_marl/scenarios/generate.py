@@ -92,16 +92,16 @@ from typing import Any, NamedTuple, get_type_hints
 import numpy as np
 
 from hmrcs_marl.config import (
-    _SECTIONS,
     DEFAULT_HELP_ORDERS,
     DEFAULT_OPERATOR_STACKS,
     OBSERVATION_LAYOUTS,
+    SECTIONS,
     Dynamics,
     Safety,
     Scenario,
     ScenarioError,
     ScenarioInfo,
-    _check_value,
+    check_value,
     load_scenario,
     scenario_from_dict,
     tomllib,
@@ -265,7 +265,7 @@ def _options(kind: str, options: dict[str, Any]) -> SceneOptions:
     values = {}
     for key, value in options.items():
         try:
-            values[key] = _check_value(key, hints[key], value, fields[key].metadata)
+            values[key] = check_value(key, hints[key], value, fields[key].metadata)
         except ScenarioError as err:
             raise GeneratorError(str(err)) from None
     return cls(**values)
@@ -823,7 +823,7 @@ def _write(kind: str, robots: int, obstacles: int, seed: int, o: SceneOptions,
           if not line.startswith(("name ", "description "))),
     ]
     lines = header
-    for section, cls in _SECTIONS.items():
+    for section, cls in SECTIONS.items():
         if section == "observation":
             lines += ["", f"[{section}]", *_default_lines(cls, cls(layout=o.observation_layout))]
         elif section != "scenario":

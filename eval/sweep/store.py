@@ -34,7 +34,7 @@ in a temporary file beside it and linked into place complete (never over an exis
 A store that must not or cannot be written (no write bit, no write access, a read-only file
 system or folder: SQLite writes its ``-wal`` and ``-shm`` beside it) is opened read-only
 (:attr:`SweepStore.writable` is false): the driver reports a finished one and refuses one
-with tasks to run. Any SQLite error later is a :class:`~hmrcs_marl.eval.sweep.SweepError`
+with tasks to run. Any SQLite error later is a :class:`~hmrcs_marl.eval.sweep.run.SweepError`
 naming the file and what to do.
 """
 
@@ -96,7 +96,7 @@ def _umask() -> int:
     return mask
 
 
-def _folder_read_only(folder: Path) -> str | None:
+def folder_read_only(folder: Path) -> str | None:
     """Why SQLite cannot write files in ``folder`` (a store's ``-wal`` and ``-shm`` files
     are beside it); ``None``: it can. No write bit counts, even for root."""
     if os.statvfs(folder).f_flag & os.ST_RDONLY:
@@ -117,7 +117,7 @@ class SweepStore:
     write, a store that cannot be written is opened read-only (``writable`` false)."""
 
     def __init__(self, path: str | Path, readonly: bool = False):
-        from hmrcs_marl.eval.sweep import SweepError
+        from hmrcs_marl.eval.sweep.run import SweepError
 
         self.path = Path(path)
         self.writable = False
@@ -127,7 +127,7 @@ class SweepStore:
             raise SweepError(f"{self.path}: no results store (run hmrcs sweep run SPEC "
                              f"--out {self.path.parent} first)")
         if not readonly and not os.path.lexists(self.path):
-            reason = _folder_read_only(self.path.parent)
+            reason = folder_read_only(self.path.parent)
             if reason is not None:
                 raise SweepError(f"{self.path}: cannot create the results store: {reason}: "
                                  "make it writable, or use another --out")
@@ -151,7 +151,7 @@ class SweepStore:
 
     # ------------------------------------------------------------------ opening
     def _connect(self, mode: str) -> sqlite3.Connection:
-        from hmrcs_marl.eval.sweep import SweepError
+        from hmrcs_marl.eval.sweep.run import SweepError
 
         file = self.path.resolve()
         uri = f"{file.as_uri()}?mode={mode}"
@@ -165,7 +165,7 @@ class SweepStore:
     def _create(self) -> None:
         """A new store: its schema in a temporary file beside it, then linked into place
         (never over an existing file: another store made meanwhile is kept)."""
-        from hmrcs_marl.eval.sweep import SweepError
+        from hmrcs_marl.eval.sweep.run import SweepError
 
         folder = self.path.parent
         try:
@@ -207,7 +207,7 @@ class SweepStore:
     def _identify(self) -> None:
         """The file is a results store of a schema this package reads, and not corrupt; read
         through a ``mode=ro`` connection, so a file that is not ours is never written."""
-        from hmrcs_marl.eval.sweep import SweepError
+        from hmrcs_marl.eval.sweep.run import SweepError
 
         other = "use another --out (or move the file aside)"
         try:
@@ -256,7 +256,7 @@ class SweepStore:
         mode = file.stat().st_mode
         if not mode & 0o222 or not os.access(file, os.W_OK):
             return f"the file is read-only (mode {mode & 0o777:o})"
-        return _folder_read_only(file.parent)
+        return folder_read_only(file.parent)
 
     @contextlib.contextmanager
     def _sql(self) -> Iterator[None]:
@@ -267,7 +267,7 @@ class SweepStore:
             raise self._error(err) from None
 
     def _error(self, err: sqlite3.Error) -> ValueError:
-        from hmrcs_marl.eval.sweep import SweepError
+        from hmrcs_marl.eval.sweep.run import SweepError
 
         text = str(err)
         if isinstance(err, sqlite3.IntegrityError):
@@ -313,7 +313,7 @@ class SweepStore:
         Raises:
             SweepError: naming the store, the cell and the seed.
         """
-        from hmrcs_marl.eval.sweep import cell_id
+        from hmrcs_marl.eval.sweep.run import cell_id
 
         self.check(spec, tasks)
         with self._sql():
@@ -333,7 +333,7 @@ class SweepStore:
     def check(self, spec: Any, tasks: list[Any]) -> None:
         """Refuse (reading only) another sweep's folder and rows of this sweep's cells made
         by another task: the checks of :meth:`begin`."""
-        from hmrcs_marl.eval.sweep import SweepError
+        from hmrcs_marl.eval.sweep.run import SweepError
 
         name = self.meta("sweep")
         if name is not None and name != spec.name:

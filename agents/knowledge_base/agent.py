@@ -3,7 +3,7 @@
 :class:`KnowledgeBaseAgent` wraps any human model and implements the same operator protocol
 (:mod:`hmrcs_marl.human_models.base`), so the env does not change::
 
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
     from hmrcs_marl.human_models import make_human
     human = KnowledgeBaseAgent(make_human("ddm"), store="kb.sqlite")
     env = hmrcs_v0.parallel_env(scenario="paper_sim", human=human)
@@ -114,17 +114,17 @@ import numpy as np
 import torch
 
 from hmrcs_marl import __version__
-from hmrcs_marl.agents.kb_store import (
-    KnowledgeBaseError,
-    KnowledgeBaseStore,
-    Memory,
-    fingerprint,
-)
-from hmrcs_marl.agents.memory_lstm import (
+from hmrcs_marl.agents.knowledge_base.lstm import (
     NumpyBiLSTM,
     PeepholeBiLSTM,
     single_thread,
     train_lstm,
+)
+from hmrcs_marl.agents.knowledge_base.store import (
+    KnowledgeBaseError,
+    KnowledgeBaseStore,
+    Memory,
+    fingerprint,
 )
 from hmrcs_marl.human_models.base import (
     HUMAN,
@@ -389,8 +389,8 @@ class KnowledgeBaseAgent:
     Args:
         human: the wrapped human model (any operator).
         store: the knowledge-base file (created if missing), an open
-            :class:`~hmrcs_marl.agents.kb_store.KnowledgeBaseStore`, or None for a knowledge
-            base kept in memory only.
+            :class:`~hmrcs_marl.agents.knowledge_base.store.KnowledgeBaseStore`, or None for a
+            knowledge base kept in memory only.
         config: :class:`KnowledgeBaseConfig` (or a dict of its fields).
         seed: seeds the LSTM's initial weights and its minibatch order.
         learn: memorize new interventions and train (False: only reload what is stored).
@@ -910,7 +910,8 @@ class KnowledgeBaseAgent:
         epoch (empty when nothing was left to learn).
 
         Idempotent: an intervention already stored (the same
-        :func:`~hmrcs_marl.agents.kb_store.fingerprint`: a rerun of the same episode) is not
+        :func:`~hmrcs_marl.agents.knowledge_base.store.fingerprint`: a rerun of the same
+        episode) is not
         stored again. It is trained on only if its LSTM never was — a run killed during that
         training left it stored but untrained. ``memory.id``, ``memory.situation`` and
         ``memory.confidence`` are set to the stored one's."""

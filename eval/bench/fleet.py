@@ -418,7 +418,7 @@ def curve_figure(result: dict[str, Any]) -> Any:
     """The run's curves: µs per world-robot step over the robots (lanes scenes, with the dense
     and grid searches and VMAS) and over the obstacles (3 robots), the goal's line at
     :data:`GOAL_RATIO` × the paper scene."""
-    from hmrcs_marl.eval.plots import new_figure
+    from hmrcs_marl.eval.figures.paper import new_figure
 
     fig = new_figure(11, 4.2)
     by_robots, by_obstacles = fig.subplots(1, 2)
@@ -458,7 +458,7 @@ def curve_figure(result: dict[str, Any]) -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hmrcs_marl.eval.bench import _require
+    from hmrcs_marl.eval.bench.env import require_peer
     from hmrcs_marl.eval.runner import strict_json_data
 
     parser = argparse.ArgumentParser(prog="hmrcs bench fleet", description=__doc__.split("\n")[0])
@@ -476,14 +476,14 @@ def main(argv: list[str] | None = None) -> int:
         from hmrcs_marl.fileio import check_output
 
         check_output(args.plot, force=args.force, what="figure")
-    _require("fleet", "torch", "vmas")
+    require_peer("fleet", "torch", "vmas")
     points = QUICK if args.quick else FULL
     if args.steps:
         points = tuple(dataclasses.replace(p, steps=args.steps) for p in points)
     result = bench_fleet(points, rounds=QUICK_ROUNDS if args.quick else ROUNDS)
     result["quick"] = args.quick
     if args.plot:
-        from hmrcs_marl.eval.plots import save_figure
+        from hmrcs_marl.eval.figures.paper import save_figure
 
         save_figure(curve_figure(result), args.plot, force=args.force)
     print(json.dumps(strict_json_data(result), indent=2, allow_nan=False) if args.json

@@ -44,7 +44,7 @@ def _run_single(traced: bool, actions: np.ndarray, seed: int) -> tuple[float, fl
     """Step hmrcs_v0 through ``actions`` ``[steps, R]``; returns (seconds stepping, seconds
     finishing traces, episodes)."""
     from hmrcs_marl.envs import hmrcs_v0
-    from hmrcs_marl.eval.trace import save_trace
+    from hmrcs_marl.envs.trace import save_trace
 
     env = hmrcs_v0.parallel_env(scenario=SCENARIO, human=HUMAN, record_trace=traced)
     names = env.possible_agents

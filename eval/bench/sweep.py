@@ -36,7 +36,7 @@ def bench_spec(seeds: int, steps: int | None) -> Any:
     """The benchmark's sweep: 2 cells x ``seeds`` (episodes of ``steps`` steps, or the
     scenario's horizon)."""
     from hmrcs_marl.config import load_scenario
-    from hmrcs_marl.eval.sweep import spec_from_dict
+    from hmrcs_marl.eval.sweep.run import spec_from_dict
 
     sweep: dict[str, Any] = {"name": "bench", "seeds": f"0-{seeds - 1}",
                              "scenario": "paper_sim", "supervisor": "fsa",
@@ -49,8 +49,8 @@ def bench_spec(seeds: int, steps: int | None) -> Any:
 
 def _measure(spec: Any, backend: str, workers: int, root: Path, label: str = ""
              ) -> dict[str, Any]:
-    from hmrcs_marl.eval.sweep import run_sweep
-    from hmrcs_marl.eval.sweep_store import SweepStore
+    from hmrcs_marl.eval.sweep.run import run_sweep
+    from hmrcs_marl.eval.sweep.store import SweepStore
 
     label = label or backend
     out = root / f"{label}{workers}"
@@ -85,7 +85,7 @@ def main(argv: list[str]) -> int:
     steps = args.steps or (200 if args.quick else None)
     spec = bench_spec(2 if args.quick else 8, steps)
     from hmrcs_marl.eval.runner import run_episode
-    from hmrcs_marl.eval.sweep import expand_cells, resolve_scenario
+    from hmrcs_marl.eval.sweep.run import expand_cells, resolve_scenario
     from hmrcs_marl.extras import require_extra
 
     require_extra("hmrcs bench sweep", "ray", ("ray",))

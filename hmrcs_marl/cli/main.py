@@ -28,46 +28,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import types
 import typing
 import warnings
 from pathlib import Path
 
+from hmrcs_marl.cli.common import format_metric, metric_table, strict_json
+
 __all__ = ["main"]
-
-
-def _table(result: dict) -> str:
-    """The eval result as text: one column per metric (``METRIC_KEYS``), full names."""
-    from hmrcs_marl.metrics import METRIC_KEYS
-
-    widths = [max(len(k), 7) for k in METRIC_KEYS]
-
-    def line(seed, robot, row) -> str:
-        return f"{seed:>4} {robot:<8} " + " ".join(
-            f"{_fmt(row[k]):>{w}}" for k, w in zip(METRIC_KEYS, widths))
-
-    lines = [f"scenario={result['scenario']} supervisor={result['supervisor']} "
-             f"human={result['human']}", line("seed", "robot", {k: k for k in METRIC_KEYS})]
-    for ep in result["episodes"]:
-        for name, row in [*ep["robots"].items(), ("total", ep["total"])]:
-            lines.append(line(ep["seed"], name, row))
-    lines.append(line("mean", "total", result["summary"]))
-    return "\n".join(lines)
-
-
-def _fmt(v) -> str:
-    from hmrcs_marl.eval.metrics import format_value
-
-    return format_value(v)
-
-
-def _json(data) -> str:
-    """Strict JSON: a number that is not finite (a missing distance) is ``null``."""
-    from hmrcs_marl.eval.runner import strict_json_data
-
-    return json.dumps(strict_json_data(data), indent=2, allow_nan=False)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -76,12 +45,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     result = evaluate(args.scenario, args.supervisor, args.human, parse_seeds(args.seeds),
                       record_humans=args.record_humans, kb=args.kb, force=args.force,
                       record_trace=args.trace, video=args.video, speed=args.speed)
-    print(_json(result) if args.json else _table(result))
+    print(strict_json(result) if args.json else metric_table(result))
     return 0
 
 
 def _cmd_kb(args: argparse.Namespace) -> int:
-    from hmrcs_marl.agents.kb_store import KnowledgeBaseStore, export_recording
+    from hmrcs_marl.agents.knowledge_base.store import KnowledgeBaseStore, export_recording
 
     if args.action == "clear":
         if not args.yes:
@@ -111,7 +80,7 @@ def _cmd_kb(args: argparse.Namespace) -> int:
             for m in mems:
                 print(f"{m.id:>4} {m.robot:<8} {m.scenario:<17} {m.episode:>7} "
                       f"{m.time_s:>7.2f} {m.onset_to_takeover_s:>7.2f} {m.duration_s:>6.2f} "
-                      f"{m.key_obstacles:>9} {m.situation:>9} {_fmt(m.confidence):>10}")
+                      f"{m.key_obstacles:>9} {m.situation:>9} {format_metric(m.confidence):>10}")
             return 0
         # show
         try:
@@ -135,13 +104,13 @@ def _cmd_kb(args: argparse.Namespace) -> int:
             "envelope_obstacles": m.envelope_obstacles.tolist(),
             "path_points": len(m.path),
         }
-        print(_json(info))
+        print(strict_json(info))
     return 0
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
-    from hmrcs_marl.eval.trace import load_trace
-    from hmrcs_marl.eval.video import check_video_path, video_rows, write_video
+    from hmrcs_marl.envs.trace import load_trace
+    from hmrcs_marl.eval.figures.video import check_video_path, video_rows, write_video
 
     video_rows(1, args.speed)  # (checks --speed)
     check_video_path(args.video, force=args.force, protect=[args.trace])  # before the work
@@ -161,25 +130,25 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if given and args.what != "fleet":
             raise ValueError(f"{flag}: only with hmrcs bench fleet")
     if args.what == "fleet":
-        from hmrcs_marl.eval import bench_fleet
+        from hmrcs_marl.eval.bench import fleet as bench_fleet
 
         return bench_fleet.main([*flags, *(["--json"] if args.json else []),
                                  *(["--plot", args.plot] if args.plot else []),
                                  *(["--force"] if args.force else []),
                                  *(["--steps", str(args.steps)] if args.steps else [])])
     if args.what == "kb":
-        from hmrcs_marl.eval import bench_kb
+        from hmrcs_marl.eval.bench import kb as bench_kb
 
         return bench_kb.main(flags)
     if args.what == "trace":
-        from hmrcs_marl.eval import bench_trace
+        from hmrcs_marl.eval.bench import trace as bench_trace
 
         return bench_trace.main([*flags, *(["--steps", str(args.steps)] if args.steps else [])])
     if args.what == "sweep":
-        from hmrcs_marl.eval import bench_sweep
+        from hmrcs_marl.eval.bench import sweep as bench_sweep
 
         return bench_sweep.main([*flags, *(["--steps", str(args.steps)] if args.steps else [])])
-    from hmrcs_marl.eval import bench
+    from hmrcs_marl.eval.bench import env as bench
 
     if args.algo != "dqn":
         flags.append(f"--algo={args.algo}")
@@ -368,7 +337,7 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing video FILE")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_render)
-    from hmrcs_marl.eval.reproduce import add_reproduce_parser
+    from hmrcs_marl.eval.reproduce.table2 import add_reproduce_parser
 
     add_reproduce_parser(sub)  # hmrcs reproduce
     p = sub.add_parser("kb", help="inspect, export or empty a knowledge-base file")
@@ -399,16 +368,16 @@ def _parser(command: str | None) -> argparse.ArgumentParser:
     if command == "train":
         _train_parser(p)
     p.set_defaults(func=_cmd_train)
-    from hmrcs_marl.eval.sweep_cli import add_sweep_parser
+    from hmrcs_marl.cli.sweep import add_sweep_parser
 
     add_sweep_parser(sub)  # hmrcs sweep run|report|export
-    from hmrcs_marl.eval.plot_cli import add_plot_parser
+    from hmrcs_marl.cli.plot import add_plot_parser
 
     add_plot_parser(sub)  # hmrcs plot TRACE
-    from hmrcs_marl.scenarios.cli import add_scenarios_parser
+    from hmrcs_marl.cli.scenarios import add_scenarios_parser
 
     add_scenarios_parser(sub)  # hmrcs scenarios
-    from hmrcs_marl.eval.operate import add_operate_parser
+    from hmrcs_marl.cli.operate import add_operate_parser
 
     add_operate_parser(sub)  # hmrcs operate
     return parser
@@ -440,6 +409,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hmrcs {args.command}: error: {_error_line(err)}", file=sys.stderr)
         return 2
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -9,7 +9,7 @@ side by side.
     hmrcs plot fsa.npz --out runs/figs --figures 11,12 --kb runs/kb.sqlite \\
         --td-loss runs/rlts/td_loss.csv
 
-``--figures`` takes the paper's numbers (:data:`hmrcs_marl.eval.plots.FIGURES`; either
+``--figures`` takes the paper's numbers (:data:`hmrcs_marl.eval.figures.paper.FIGURES`; either
 number of a pair, e.g. 3 or 4, selects the trajectories) or ``all``: every trace figure, plus
 Fig. 11 with ``--kb`` and Fig. 12 with ``--td-loss``. Each figure is a PNG named after its
 numbers (``fig3-4_trajectories.png``; ``--svg`` adds an SVG). With two traces the trajectory,
@@ -31,7 +31,7 @@ __all__ = ["add_plot_parser", "parse_figures", "parse_times", "plot_traces"]
 
 def add_plot_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``hmrcs plot`` on the ``hmrcs`` subparsers."""
-    from hmrcs_marl.eval.plots import FIGURES
+    from hmrcs_marl.eval.figures.paper import FIGURES
 
     numbers = ", ".join(f"{s.numbers} {s.key}" for s in FIGURES)
     p = sub.add_parser("plot", help="the paper's figures from an episode trace (or two, side "
@@ -56,13 +56,13 @@ def add_plot_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def parse_figures(text: str, *, kb: bool, td: bool) -> list[Any]:
-    """The :class:`~hmrcs_marl.eval.plots.FigureSpec` s that ``--figures TEXT`` selects, in
+    """The :class:`~hmrcs_marl.eval.figures.paper.FigureSpec` s that ``--figures TEXT`` selects, in
     the paper's order. ``all`` includes Fig. 11 only with ``kb`` and Fig. 12 only with ``td``.
 
     Raises:
         ValueError: an unknown number, or Fig. 11 / 12 without its input.
     """
-    from hmrcs_marl.eval.plots import FIGURES, figure_for
+    from hmrcs_marl.eval.figures.paper import FIGURES, figure_for
 
     if text.strip() == "all":
         return [s for s in FIGURES
@@ -116,8 +116,8 @@ def plot_traces(traces: list[Any], out: str | Path, specs: list[Any], *, svg: bo
         OutputError: an output must not be written.
         ValueError: a snapshot time outside the episode, a missing loss input.
     """
-    from hmrcs_marl.eval import figures as loss
-    from hmrcs_marl.eval.plots import figure_bytes, snapshot_rows
+    from hmrcs_marl.eval.figures import loss
+    from hmrcs_marl.eval.figures.paper import figure_bytes, snapshot_rows
     from hmrcs_marl.fileio import atomic_write, check_output
 
     out = Path(out)
@@ -172,7 +172,7 @@ def plot_traces(traces: list[Any], out: str | Path, specs: list[Any], *, svg: bo
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     """``hmrcs plot``: load the traces, check every output, draw and write each figure."""
-    from hmrcs_marl.eval.trace import load_trace
+    from hmrcs_marl.envs.trace import load_trace
 
     if len(args.traces) > 2:
         raise ValueError(f"expected one trace or two (side by side), got {len(args.traces)}")

@@ -96,7 +96,7 @@ def check_video_path(path: str | Path, *, force: bool = False,
 
 def write_video(trace: Any, path: str | Path, *, speed: float = 1.0, force: bool = False,
                 protect: tuple = (), progress: bool = True) -> int:
-    """Render ``trace`` (a :class:`~hmrcs_marl.eval.trace.Trace`) to ``path`` (``.mp4`` or
+    """Render ``trace`` (a :class:`~hmrcs_marl.envs.trace.Trace`) to ``path`` (``.mp4`` or
     ``.gif``); returns the number of frames. ``progress``: a tqdm bar on stderr.
 
     Raises:

@@ -1,4 +1,4 @@
-"""``hmrcs sweep run|report|export``: the command line of :mod:`hmrcs_marl.eval.sweep`.
+"""``hmrcs sweep run|report|export``: the command line of :mod:`hmrcs_marl.eval.sweep.run`.
 
 ::
 
@@ -29,7 +29,7 @@ _EXPORT_FILES = {"csv": "results.csv", "parquet": "results.parquet",
 
 def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``hmrcs sweep`` on the ``hmrcs`` subparsers."""
-    from hmrcs_marl.eval.sweep import BACKENDS
+    from hmrcs_marl.eval.sweep.run import BACKENDS
 
     p = sub.add_parser("sweep", help="ablation sweeps: run a grid of conditions x seeds, "
                                      "report and export its results")
@@ -66,7 +66,7 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from hmrcs_marl.eval.sweep import load_sweep, run_sweep
+    from hmrcs_marl.eval.sweep.run import load_sweep, run_sweep
 
     spec = load_sweep(args.spec)
     run = run_sweep(spec, args.out, backend=args.backend, workers=args.workers,
@@ -86,7 +86,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from hmrcs_marl.eval.runner import strict_json_data
-    from hmrcs_marl.eval.sweep_report import build_report, format_report, write_plots
+    from hmrcs_marl.eval.sweep.report import build_report, format_report, write_plots
 
     rep = build_report(args.dir)
     if args.plots is not None:
@@ -99,7 +99,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from hmrcs_marl.eval import sweep_report as sr
+    from hmrcs_marl.eval.sweep import report as sr
 
     chosen = [(f, getattr(args, f.replace("-", "_"))) for f in ("csv", "parquet", "marl-eval")]
     chosen = [(f, v) for f, v in chosen if v is not None]

@@ -148,8 +148,8 @@ def load_results(out: str | Path) -> dict[str, Any]:
     """The store's data for the report: ``{"sweep", "spec", "tasks_total", "tasks_done",
     "tasks_failed", "failures", "cells": [{"cell_id", "params", "seeds", "episodes":
     [{seed, total}], "robots": {robot: [{seed, metrics}]}}]}`` (report cells, in spec order)."""
-    from hmrcs_marl.eval.sweep import KB_SUFFIX
-    from hmrcs_marl.eval.sweep_store import SweepStore
+    from hmrcs_marl.eval.sweep.run import KB_SUFFIX
+    from hmrcs_marl.eval.sweep.store import SweepStore
 
     with SweepStore(Path(out) / "results.sqlite", readonly=True) as store:
         planned = store.planned()
@@ -483,10 +483,10 @@ def _field_unit(key: str) -> str:
     """The unit in a scenario field's description (``"safe distance … (m)"`` → ``m``)."""
     import dataclasses
 
-    from hmrcs_marl.eval.sweep import _section_types
+    from hmrcs_marl.eval.sweep.run import section_types
 
     section, name = key.split(".", 1)
-    cls = _section_types().get(section)
+    cls = section_types().get(section)
     for f in dataclasses.fields(cls) if cls else ():
         if f.name == name:
             found = re.search(r"\(([^()]*?)\)", f.metadata.get("doc", ""))
@@ -654,7 +654,7 @@ def write_plots(rep: dict[str, Any], folder: str | Path, force: bool = False) ->
 
 def export_rows(out: str | Path) -> list[dict[str, Any]]:
     """The export's rows (see the module), in the report's cell order."""
-    from hmrcs_marl.eval.sweep_store import SweepStore
+    from hmrcs_marl.eval.sweep.store import SweepStore
 
     data = load_results(out)
     with SweepStore(Path(out) / "results.sqlite", readonly=True) as store:
@@ -720,7 +720,7 @@ def marl_eval_data(out: str | Path) -> tuple[dict[str, Any], list[str]]:
     """The id-marl-eval JSON data (see the module) and the metrics left out (not a number in
     every episode)."""
     from hmrcs_marl.config import load_scenario
-    from hmrcs_marl.eval.sweep import resolve_scenario
+    from hmrcs_marl.eval.sweep.run import resolve_scenario
 
     data = load_results(out)
     cells = data["cells"]

@@ -12,7 +12,7 @@ trained on gymnasium's CartPole-v1 by :func:`hmrcs_marl.agents.learn` (steps/s o
 loop: act, env step, store, learn) against a plain torch DQN with the same hyperparameters
 (:func:`plain_torch_dqn`, the 60-line CleanRL-style loop a user would write).
 
-``hmrcs bench env`` (or ``python -m hmrcs_marl.eval.bench env``): env steps/s and
+``hmrcs bench env`` (or ``python -m hmrcs_marl.eval.bench.env env``): env steps/s and
 robot-steps/s of ``hmrcs_v0`` (paper_sim, uniformly random orders, scripted human) against
 PettingZoo MPE ``simple_spread_v4`` with 3 agents (the ``mpe2`` package), both through the
 ParallelEnv API, interleaved in rounds so machine noise hits both alike.
@@ -48,7 +48,7 @@ QUICK = {
 _PEERS = {"mpe2": "mpe2", "vmas": "vmas"}
 
 
-def _require(what: str, *modules: str) -> None:
+def require_peer(what: str, *modules: str) -> None:
     """Import what benchmark ``what`` needs, or say in one line which install gives it."""
     from hmrcs_marl.agents.base import MissingExtraError, require_rl
 
@@ -165,7 +165,7 @@ def bench_dqn(steps: int = 300, latency_calls: int = 2000,
     interleaved rounds so machine noise hits both alike."""
     import torch
 
-    from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig, DuelingQNetwork, _intra_op_threads
+    from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig, DuelingQNetwork, intra_op_threads
 
     obs_dim, n_act, k, batch = 21, 3, 3, 64
     cfg = DQNConfig(learning_starts=batch, batch_size=batch)
@@ -199,7 +199,7 @@ def bench_dqn(steps: int = 300, latency_calls: int = 2000,
         agents.replay.update_priorities(slots, np.stack(tds))
 
     agents.learn()  # warm-up, both
-    with _intra_op_threads(agents.num_threads):
+    with intra_op_threads(agents.num_threads):
         looped_step()
     per_round = max(1, steps // rounds)
     t_batched = t_looped = 0.0
@@ -209,7 +209,7 @@ def bench_dqn(steps: int = 300, latency_calls: int = 2000,
             agents.learn()
         t_batched += time.perf_counter() - t
         t = time.perf_counter()
-        with _intra_op_threads(agents.num_threads):
+        with intra_op_threads(agents.num_threads):
             for _ in range(per_round):
                 looped_step()
         t_looped += time.perf_counter() - t
@@ -302,12 +302,12 @@ def bench_dqn_single(steps: int = 5000, rounds: int = 3) -> dict[str, float]:
     import gymnasium as gym
     import torch
 
-    from hmrcs_marl.agents.dqn import DQNConfig, _intra_op_threads
+    from hmrcs_marl.agents.dqn import DQNConfig, intra_op_threads
     from hmrcs_marl.agents.learn import learn
 
     cfg = DQNConfig(**CARTPOLE_DQN)
     t_ours = t_plain = 0.0
-    with _intra_op_threads(1):
+    with intra_op_threads(1):
         torch.manual_seed(0)
         for r in range(rounds):
             t = time.perf_counter()
@@ -410,7 +410,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     needs = {"env": ("torch", "mpe2", "vmas"), "vector": ("torch", "vmas"),
              "dqn": ("torch", "rsl_rl"), "train": ("torch", "rsl_rl", "tensorboard")}
-    _require(args.what, *needs[args.what])
+    require_peer(args.what, *needs[args.what])
     quick = {k: dict(v) for k, v in QUICK.items()} if args.quick else {k: {} for k in QUICK}
     if args.steps:  # --steps wins over --quick's
         for what in ("env", "vector", "dqn"):

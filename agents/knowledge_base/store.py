@@ -183,7 +183,7 @@ class KnowledgeBaseError(ValueError):
 @dataclass
 class Memory:
     """One memorized human intervention, in the situation frame (see
-    :mod:`hmrcs_marl.agents.knowledge_base`). Arrays are float64."""
+    :mod:`hmrcs_marl.agents.knowledge_base.agent`). Arrays are float64."""
 
     robot: str  #: agent name, ``robot_<i>``
     scenario: str  #: scenario name it was recorded in

@@ -147,7 +147,7 @@ def _rlts_orders(trace: Any | None) -> str:
     """What the RLTS's orders are at robot_1's traps, from a trace of it (empty: no trace)."""
     if trace is None:
         return ""
-    from hmrcs_marl.eval.plots import trace_label
+    from hmrcs_marl.eval.figures.paper import trace_label
 
     steps, label = wt_steps(trace), trace_label(trace)
     if steps.get("robot_1", 0) == 0:
@@ -237,7 +237,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     """``hmrcs reproduce``: check every output, run Table 2's configurations, print the table,
     write the LSTM loss curves and the report."""
     from hmrcs_marl.agents.base import require_rl
-    from hmrcs_marl.eval.figures import read_td_loss
+    from hmrcs_marl.eval.figures.loss import read_td_loss
     from hmrcs_marl.eval.runner import parse_seeds
 
     require_rl("hmrcs reproduce (the RLTS and the knowledge base)")
@@ -330,7 +330,7 @@ def _save_lstm_losses(out: Path, seeds: list[int], results: dict[str, dict[str, 
                       force: bool) -> dict[str, dict]:
     """Each knowledge base's first-seed LSTM losses (``{label: {run: rows}}``); the first
     training's curve written to ``OUT/lstm_loss_LABEL.{csv,png}``."""
-    from hmrcs_marl.eval.figures import read_lstm_losses, save_loss_curve
+    from hmrcs_marl.eval.figures.loss import read_lstm_losses, save_loss_curve
 
     lstm = {}
     for label in _SUPERVISORS:
@@ -348,7 +348,7 @@ def _save_lstm_losses(out: Path, seeds: list[int], results: dict[str, dict[str, 
 # ---------------------------------------------------------------------------- the report
 def _report_outputs(out: Path, seeds: list[int], with_td: bool) -> list[Path]:
     """Every file the report writes (checked before the first episode)."""
-    from hmrcs_marl.eval.report import FIGURE_DIR
+    from hmrcs_marl.eval.reproduce.report import FIGURE_DIR
     from hmrcs_marl.eval.runner import trace_file
 
     files = [out / "report.html", out / "report.md"]
@@ -368,7 +368,7 @@ _EXPERIMENT = "paper_experiment_rlts_ddm_kb"
 
 
 def _report_figure_names(with_td: bool) -> list[str]:
-    from hmrcs_marl.eval.plots import FIGURES
+    from hmrcs_marl.eval.figures.paper import FIGURES
 
     by_key = {s.key: s for s in FIGURES}
     names = [by_key["potential_field"].stem]
@@ -391,17 +391,17 @@ def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
     write the report."""
     import tempfile
 
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
-    from hmrcs_marl.eval import plots
-    from hmrcs_marl.eval.figures import (
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
+    from hmrcs_marl.envs.trace import load_trace
+    from hmrcs_marl.eval.figures import paper as plots
+    from hmrcs_marl.eval.figures.loss import (
         lstm_loss_figure,
         td_loss_figure,
         td_loss_summary,
         td_loss_title,
     )
-    from hmrcs_marl.eval.report import Report, ReportFigure, Section, Table, write_report
+    from hmrcs_marl.eval.reproduce.report import Report, ReportFigure, Section, Table, write_report
     from hmrcs_marl.eval.runner import run_episode, trace_file
-    from hmrcs_marl.eval.trace import load_trace
     from hmrcs_marl.human_models import make_human
 
     seed = seeds[0]

@@ -1,7 +1,7 @@
 """The paper's figures from episode traces: one function per figure, each returning a matplotlib
 :class:`~matplotlib.figure.Figure`.
 
-A trace is one episode of one world (:mod:`hmrcs_marl.eval.trace`): ``trace.header`` (scenario,
+A trace is one episode of one world (:mod:`hmrcs_marl.envs.trace`): ``trace.header`` (scenario,
 supervisor, human, seed, obstacles, d_safe, …), ``trace.arrays`` (``[step, robot, …]``, row 0 =
 the state after reset) and ``trace.events`` (take-over, hand-back, reload, …). Every function
 takes one trace, or two for a side-by-side comparison (e.g. FSA + DDM beside RLTS + DDM + KB):
@@ -24,8 +24,8 @@ Fig. 16   :func:`snapshots`           the scene at chosen times: robots, trails,
 ========  ==========================  =====================================================
 
 The loss curves (Figs. 11 and 12) come from a knowledge base and a training run, not a trace:
-:mod:`hmrcs_marl.eval.figures`. :data:`FIGURES` lists every figure once; ``hmrcs plot``
-(:mod:`hmrcs_marl.eval.plot_cli`), the report and docs/figures.md derive from it.
+:mod:`hmrcs_marl.eval.figures.loss`. :data:`FIGURES` lists every figure once; ``hmrcs plot``
+(:mod:`hmrcs_marl.cli.plot`), the report and docs/figures.md derive from it.
 """
 
 from __future__ import annotations
@@ -110,8 +110,8 @@ def _array(trace: Any, name: str) -> np.ndarray:
 
 
 def _unit(name: str) -> str:
-    """An array's unit, from the trace format (:data:`hmrcs_marl.eval.trace.ARRAYS`)."""
-    from hmrcs_marl.eval.trace import ARRAYS
+    """An array's unit, from the trace format (:data:`hmrcs_marl.envs.trace.ARRAYS`)."""
+    from hmrcs_marl.envs.trace import ARRAYS
 
     return ARRAYS[name].unit or "dimensionless"
 

@@ -32,7 +32,7 @@ QUICK = {"match": {"n": 200, "queries": 20}, "train": {"windows": 20, "epochs": 
 
 
 def _memories(n: int, seed: int = 0):
-    from hmrcs_marl.agents.kb_store import Memory
+    from hmrcs_marl.agents.knowledge_base.store import Memory
 
     rng = np.random.default_rng(seed)
     out = []
@@ -53,7 +53,7 @@ def bench_match(n: int = 10_000, queries: int = 300) -> dict[str, float]:
     """p50/p99 latency (ms) of one match among ``n`` memories, ours and the loop peer."""
     from scipy.spatial.distance import directed_hausdorff
 
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseConfig, MemoryIndex
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseConfig, MemoryIndex
 
     cfg = KnowledgeBaseConfig()
     mems = _memories(n)
@@ -100,7 +100,7 @@ def bench_train(windows: int = 120, epochs: int = 200) -> dict[str, float]:
     """Wall time (s) of ``epochs`` on one intervention's windows: ours vs ``torch.nn.LSTM``."""
     import torch
 
-    from hmrcs_marl.agents.memory_lstm import PeepholeBiLSTM, single_thread, train_lstm
+    from hmrcs_marl.agents.knowledge_base.lstm import PeepholeBiLSTM, single_thread, train_lstm
 
     g = torch.Generator().manual_seed(0)
     x = torch.randn(windows, 6, 5, generator=g)
@@ -143,8 +143,8 @@ def bench_reload(seed: int = 0) -> dict[str, float]:
     replayed at both traps), against a ``torch.nn.LSTM`` forward on one window."""
     import torch
 
-    from hmrcs_marl.agents.knowledge_base import KnowledgeBaseAgent
-    from hmrcs_marl.agents.memory_lstm import single_thread
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
+    from hmrcs_marl.agents.knowledge_base.lstm import single_thread
     from hmrcs_marl.eval.runner import run_episode
     from hmrcs_marl.human_models import make_human
 

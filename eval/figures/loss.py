@@ -3,7 +3,7 @@
 * Fig. 11, :func:`lstm_loss_figure`: the LSTM knowledge base's training loss, epoch by epoch,
   one curve per training (each follows a human intervention). The losses are in the
   knowledge-base file: :meth:`KnowledgeBaseStore.training_losses
-  <hmrcs_marl.agents.kb_store.KnowledgeBaseStore.training_losses>`.
+  <hmrcs_marl.agents.knowledge_base.store.KnowledgeBaseStore.training_losses>`.
 * Fig. 12, :func:`td_loss_figure`: the RLTS's TD loss per gradient step with its running mean,
   drawn by :func:`hmrcs_marl.agents.train.td_loss_figure` (the one place: ``hmrcs train``'s
   own ``td_loss.png`` is the same figure), titled with :func:`td_loss_title` (the run's
@@ -11,7 +11,7 @@
   :func:`td_loss_summary`. The losses are the ``td_loss.csv`` that ``hmrcs train`` writes
   into its run folder (:func:`read_td_loss`); the shipped checkpoint holds no loss history.
 
-Both use the style of the trace figures (:mod:`hmrcs_marl.eval.plots`): a title that names
+Both use the style of the trace figures (:mod:`hmrcs_marl.eval.figures.paper`): a title that names
 what was trained, labelled axes, a legend, a log-scale loss. :func:`save_loss_curve` writes a
 training's rows as CSV and its figure as PNG, each atomically.
 """
@@ -36,7 +36,7 @@ def lstm_loss_figure(runs: dict[int, list[tuple[int, float, float]]], title: str
     Raises:
         ValueError: no training to draw.
     """
-    from hmrcs_marl.eval.plots import new_figure
+    from hmrcs_marl.eval.figures.paper import new_figure
 
     if not runs or not any(runs.values()):
         raise ValueError(f"{title}: no LSTM training to draw (the knowledge base has not "
@@ -150,7 +150,7 @@ def read_lstm_losses(path: str | Path) -> dict[int, list[tuple[int, float, float
     Raises:
         ValueError: the file is not a knowledge base (the store's own error).
     """
-    from hmrcs_marl.agents.kb_store import KnowledgeBaseStore
+    from hmrcs_marl.agents.knowledge_base.store import KnowledgeBaseStore
 
     if not Path(path).is_file():
         raise ValueError(f"{path}: no such knowledge-base file")
@@ -171,7 +171,7 @@ def save_loss_curve(rows: list[tuple[int, float, float]], out_prefix: str | Path
     Raises:
         OutputError: a path must not be written.
     """
-    from hmrcs_marl.eval.plots import figure_bytes
+    from hmrcs_marl.eval.figures.paper import figure_bytes
     from hmrcs_marl.fileio import atomic_write, check_output
 
     prefix = Path(out_prefix)

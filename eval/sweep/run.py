@@ -158,11 +158,11 @@ SPEC_KEYS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(SweepSpec)
 
 def grid_keys() -> tuple[str, ...]:
     """Every ``section.field`` a grid may vary: the scenario's sections' fields."""
-    hints = _section_types()
+    hints = section_types()
     return tuple(f"{s}.{f.name}" for s, cls in hints.items() for f in dataclasses.fields(cls))
 
 
-def _section_types() -> dict[str, type]:
+def section_types() -> dict[str, type]:
     """The scenario's sections (its dataclass-typed fields) and their classes."""
     import typing
 
@@ -214,7 +214,7 @@ def _values(key: str, value: Any, where: str) -> tuple[Any, ...]:
         section = key.split(".", 1)[0]
         fields = [k for k in valid if k.startswith(f"{section}.")]
         hint = (f"the [{section}] fields are {', '.join(fields)}" if fields else
-                f"expected 'section.field' with a section of {', '.join(_section_types())}")
+                f"expected 'section.field' with a section of {', '.join(section_types())}")
         raise SweepError(f"{where}: unknown key {key!r}: {hint}")
     if not isinstance(value, list) or not value:
         raise SweepError(f"{where}.{key}: expected a non-empty list of values, got {value!r}")
@@ -694,7 +694,7 @@ def _local(tasks: list[Task], workers: int, address: str | None
     killed by a signal loses those: they are reported as failures and a new pool runs the
     rest. The workers and the forkserver end when the driver ends, however it ends."""
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["hmrcs_marl.eval.sweep", "hmrcs_marl.eval.runner"])
+    ctx.set_forkserver_preload(["hmrcs_marl.eval.sweep.run", "hmrcs_marl.eval.runner"])
     queue = list(reversed(tasks))
     while queue:
         with _forkserver_dies_with(os.getpid()), cf.ProcessPoolExecutor(
@@ -776,11 +776,11 @@ def _driver_lock(out: Path) -> Iterator[None]:
     file is not locked (nothing can write there)."""
     import fcntl
 
-    from hmrcs_marl.eval.sweep_store import _folder_read_only
+    from hmrcs_marl.eval.sweep.store import folder_read_only
 
     lock = out / LOCK_FILE
     try:
-        if _folder_read_only(out) is not None:  # no write bit: not even root makes the file
+        if folder_read_only(out) is not None:  # no write bit: not even root makes the file
             raise PermissionError
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
     except OSError:
@@ -837,7 +837,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "local",
             another driver on ``out`` (naming its pid). A read-only store with nothing to run
             is reported, not written.
     """
-    from hmrcs_marl.eval.sweep_store import SweepStore
+    from hmrcs_marl.eval.sweep.store import SweepStore
 
     if backend not in BACKENDS:
         raise SweepError(f"--backend: unknown {backend!r} (expected one of "

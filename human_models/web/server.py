@@ -1,12 +1,12 @@
 """A real person as the operator: :class:`WebOperator`, driven from a browser console.
 
-The person watches the robots on a web page (``hmrcs_marl/human_models/console/``: plain
+The person watches the robots on a web page (``hmrcs_marl/human_models/web/console/``: plain
 HTML, JavaScript and CSS served by the package, no build step, no CDN, works offline), is
 alerted when a robot is in distress, takes it over, drives it and hands it back. To the env
 the person is one more human model under the operator protocol (:mod:`.base`), so
 supervisors, the knowledge base, the metrics, recordings and traces work unchanged::
 
-    from hmrcs_marl.human_models.web_operator import WebOperator
+    from hmrcs_marl.human_models.web.server import WebOperator
     human = WebOperator(port=8765)          # prints http://127.0.0.1:8765/?token=...
     env = hmrcs_v0.parallel_env(scenario="paper_sim", human=human)
 
@@ -854,7 +854,7 @@ def check_speed(speed: float) -> float:
 
 
 def _read_static(name: str) -> str:
-    return (resources.files("hmrcs_marl.human_models") / "console" / name).read_text(
+    return (resources.files("hmrcs_marl.human_models.web") / "console" / name).read_text(
         encoding="utf-8")
 
 
