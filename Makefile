@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: test reproduce bench lint layers clean
+.PHONY: test reproduce bench lint layers docs clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -20,7 +20,7 @@ $(STAMP): $(PY) setup.cfg pyproject.toml
 	$(PY) -m pip install --quiet colorama
 	touch $(STAMP)
 
-test: $(STAMP) layers
+test: $(STAMP) layers docs
 	$(PY) -m ruff check .
 	$(PY) -m pytest
 
@@ -33,6 +33,10 @@ layers: $(STAMP)
 	for f in hmrcs_marl/*; do ln -s "$$PWD/$$f" $(LAYERS)/hmrcs_marl/; done
 	for d in agents envs human_models eval; do ln -s "$$PWD/$$d" $(LAYERS)/hmrcs_marl/$$d; done
 	cd $(LAYERS) && PYTHONPATH=. $(CURDIR)/$(VENV)/bin/lint-imports --no-cache --config $(CURDIR)/.importlinter
+
+# The docs site (mkdocs.yml): its API pages read the package through build/layers.
+docs: layers
+	$(VENV)/bin/mkdocs build --strict -d build/site
 
 # --force: `make reproduce` regenerates its own runs/reproduce (knowledge bases from empty)
 reproduce: $(STAMP)

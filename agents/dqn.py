@@ -1,95 +1,84 @@
 """RLTS: independent dueling DQNs, one per robot, trained as one batched computation.
 
-The paper's Algorithm 1 for every robot i: a dueling Q-network over the priority orders,
-ε-greedy exploration decaying by γ_ε per step, prioritized replay of capacity N_D, and a target
-network hard-copied every N_C gradient steps. The K agents are independent — own weights, own
-replay, own ε — but their forward and backward passes run as one computation: each agent's
-network is built (and initialised) as a :class:`DuelingQNetwork` on an rsl_rl ``MLP`` trunk, the
-K networks' parameters are stacked (``torch.func.stack_module_state``: one ``[K, ...]`` tensor per
-parameter) and every layer of all K networks is one batched matmul (``torch.bmm``). These are the
-same kernels ``torch.vmap(functional_call)`` dispatches to — bit for bit the same numbers — without
-its per-call pytree and module-swapping overhead. One Adam (elementwise, so it is K independent
-Adams) updates the stacked tensors; gradients are clipped per agent.
+The paper's Algorithm 1, for every robot i, and the :class:`DQNAgents` method of each step:
 
-For these small networks a gradient step is mostly per-operation overhead, not arithmetic, so
-the learner trims overhead without touching a number: the backward pass of a ReLU network is
-written out (the formulas of the autograd nodes it replaces, on the same tensors in the same
-order: autograd's gradients bit for bit, no graph recorded; other activations use autograd),
-Adam is ``torch.optim.Adam``'s arithmetic without its bookkeeping (:class:`_Adam`), the layers'
-transposed views and the normaliser's scale are made once, not per call, and acting skips the
-forward pass when every agent explores. Tests pin each against the plain form, and the shipped
-checkpoint regenerates bit for bit.
+* ε-greedy act — a random order with probability ε, else ``argmax_b q(s, b)``
+  (:meth:`~DQNAgents.act_batch`); ε ← max(ε_min, γ_ε ε) per env step
+  (:meth:`~DQNAgents.decay_epsilon`);
+* store transition — ``(s, b, r, s', done)`` into the prioritized replay of capacity N_D
+  (:meth:`~DQNAgents.observe`);
+* sample minibatch — n_m transitions, ``P(j) ∝ p_j^α``, weighted ``w_j ∝ (N P(j))^−β``;
+* TD target (line 12) — ``y = r + γ (1 − done) max_b' q̂(s', b')`` with the target network q̂;
+* loss (eq 3) — ``L = mean_j w_j (y_j − q(s_j, b_j))²``;
+* step — one Adam step on ``∇L``, each agent's gradient norm clipped to ``grad_clip``;
+* target copy (line 15) — ``q̂ ← q`` every N_C gradient steps (:meth:`~DQNAgents.sync_target`).
+
+Sampling to the target copy is one gradient step, :meth:`DQNAgents.learn`, each equation beside
+its line. The episode loop that calls these methods is :func:`hmrcs_marl.agents.train.train`
+(the paper's env) or :func:`hmrcs_marl.agents.learn.learn` (any env).
 
 Dueling head. The paper writes ``q = V + A``. That sum is not identifiable (adding a constant to
 V and subtracting it from A gives the same q), so, as Wang et al. 2016 do, we subtract the mean
-advantage: ``q(s, b) = V(s) + A(s, b) − mean_b' A(s, b')``.
+advantage: ``q(s, b) = V(s) + A(s, b) − mean_b' A(s, b')``. With ``double_dqn=True`` the
+online network picks b' of the TD target and q̂ evaluates it. The loss is averaged per agent
+and summed over agents (which keeps the agents' gradients separate).
 
-TD target (Algorithm 1 line 12): ``y = r + γ (1 − done) max_b' q̂(s', b')`` with the target
-network q̂; with ``double_dqn=True`` the online network picks b' and q̂ evaluates it.
-The loss is the importance-weighted squared TD error (eq 3), averaged per agent and summed over
-agents (which keeps the agents' gradients separate).
+Batched. The K agents are independent — own weights, own replay, own ε — but their forward
+and backward passes run as one computation: each agent's network is built (and initialised) as
+a :class:`DuelingQNetwork` on an rsl_rl ``MLP`` trunk, the K networks' parameters are stacked
+(``torch.func.stack_module_state``: one ``[K, ...]`` tensor per parameter) and every layer of
+all K networks is one batched matmul (``torch.bmm``). These are the same kernels
+``torch.vmap(functional_call)`` dispatches to — bit for bit the same numbers — without its
+per-call pytree and module-swapping overhead. One Adam (elementwise, so it is K independent
+Adams) updates the stacked tensors; gradients are clipped per agent.
+
+Fast paths. For these small networks a gradient step is mostly per-operation overhead, not
+arithmetic, so the learner trims overhead without touching a number
+(:mod:`hmrcs_marl.agents.dqn_fast`): the backward pass of a ReLU network is written out
+(:class:`~hmrcs_marl.agents.dqn_fast.ExplicitBackward`: autograd's gradients bit for bit, no
+graph recorded; other activations use autograd), Adam is ``torch.optim.Adam``'s arithmetic
+without its bookkeeping (:class:`~hmrcs_marl.agents.dqn_fast.Adam`), the layers' transposed
+views and the normaliser's scale are made once, not per call, and acting skips the forward pass
+when every agent explores. Tests pin each against the plain form, and the shipped checkpoint
+regenerates bit for bit. The checkpoint file and its checks are
+:mod:`hmrcs_marl.agents.checkpoint`'s.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import pickle
-import tempfile
-import zipfile
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 import torch
 from rsl_rl.modules import MLP, EmpiricalNormalization
 from torch import nn
 
+from hmrcs_marl.agents.checkpoint import (
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_VERSION,
+    CheckpointError,
+    check_fields,
+    check_normalizer,
+    check_tensor,
+    check_tensors,
+    read_checkpoint,
+    write_torch_file,
+)
+from hmrcs_marl.agents.dqn_fast import (
+    Adam,
+    ExplicitBackward,
+    clip_per_agent,
+    trunk_plan,
+    update_normalizer,
+    with_threads,
+)
 from hmrcs_marl.agents.replay import PrioritizedReplay
 
-__all__ = ["DQNConfig", "DuelingQNetwork", "DQNAgents", "CheckpointError"]
-
-CHECKPOINT_FORMAT = "hmrcs-rlts-checkpoint"
-CHECKPOINT_VERSION = 1
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-@contextmanager
-def intra_op_threads(n: int | None) -> Iterator[None]:
-    """Run the block with ``n`` torch intra-op threads, then restore the caller's setting."""
-    old = torch.get_num_threads()
-    if n is None or n == old:
-        yield
-        return
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)
-
-
-def _with_threads(n: int | None, fn: Any, *args: Any) -> Any:
-    """``fn(*args)`` with ``n`` torch intra-op threads (:func:`intra_op_threads` without a
-    generator per call: this runs twice per step)."""
-    old = torch.get_num_threads()
-    if n is None or n == old:
-        return fn(*args)
-    torch.set_num_threads(n)
-    try:
-        return fn(*args)
-    finally:
-        torch.set_num_threads(old)
-
+__all__ = ["DQNConfig", "DuelingQNetwork", "DQNAgents"]
 
 #: DQNConfig integers that must be >= 1 (the others must be >= 0).
 _POSITIVE_INTEGERS = ("buffer_capacity", "target_update_interval", "batch_size")
@@ -104,10 +93,6 @@ _RANGES = (
     ("per_beta_start", 0.0, 1.0, False), ("per_eps", 0.0, math.inf, True),
     ("grad_clip", 0.0, math.inf, True),
 )
-
-
-class CheckpointError(ValueError):
-    """A checkpoint is invalid or does not fit the env; the message names the file and field."""
 
 
 @dataclass(frozen=True)
@@ -231,123 +216,13 @@ class DuelingQNetwork(nn.Module):
         return self.value(h) + a - a.mean(dim=-1, keepdim=True)
 
 
-def _trunk_plan(net: DuelingQNetwork) -> list[tuple[str, str, nn.Module | None]]:
-    """``(weight name, bias name, activation or None)`` per linear layer of the rsl_rl trunk."""
-    plan: list[tuple[str, str, nn.Module | None]] = []
-    # every child, not named_children(): that skips a module met before, and rsl_rl's MLP
-    # repeats one activation module between its hidden layers (from the third layer on)
-    for name, module in net.trunk._modules.items():
-        if isinstance(module, nn.Linear):
-            plan.append((f"trunk.{name}.weight", f"trunk.{name}.bias", None))
-        elif plan and plan[-1][2] is None and not any(True for _ in module.parameters()):
-            plan[-1] = (plan[-1][0], plan[-1][1], module)  # elementwise activation
-        else:
-            raise TypeError(f"DQNAgents: unsupported trunk layer {module!r}")
-    return plan
-
-
 @dataclass
 class _Stats:
+    """The agents' counters: environment steps, gradient steps, the loss of each step."""
+
     env_steps: int = 0
     grad_steps: int = 0
     losses: list[float] = field(default_factory=list)
-
-
-@numba.njit(cache=True, nogil=True)
-def _running_moments(mean_x: np.ndarray, var_x: np.ndarray, n: int, one_row: bool,
-                     count: np.ndarray, mean: np.ndarray, var: np.ndarray) -> bool:
-    """rsl_rl's ``EmpiricalNormalization.update`` after the batch statistics and before the
-    square root, element by element on its flat float32 buffers (``count`` a 1-element int64
-    view): the same float32 operations in the same order. ``one_row``: the batch is the
-    single row ``mean_x`` and its statistics are torch's for one row (mean ``0 + x``, variance
-    ``x − x``). Writes nothing and returns False if any input or buffer is not finite (the
-    caller lets rsl_rl do that update)."""
-    for i in range(mean.size):
-        if not (np.isfinite(mean_x[i]) and np.isfinite(var_x[i]) and np.isfinite(mean[i])
-                and np.isfinite(var[i])):
-            return False
-    count[0] += n
-    rate = np.float32(n) / np.float32(count[0])  # count_x / count: int64 → float32
-    zero = np.float32(0.0)
-    for i in range(mean.size):
-        mx = zero + mean_x[i] if one_row else mean_x[i]
-        vx = mean_x[i] - mean_x[i] if one_row else var_x[i]
-        delta_mean = mx - mean[i]
-        mean[i] += rate * delta_mean
-        var[i] += rate * (vx - var[i] + delta_mean * (mx - mean[i]))
-    return True
-
-
-def _update_normalizer(nz: EmpiricalNormalization, obs: np.ndarray) -> None:
-    """``nz.update`` with per-agent observations ``obs [K, n, D]`` (float32): rsl_rl's running
-    mean and variance update compiled over its buffers (:func:`_running_moments`) — the same
-    values bit for bit (tested against rsl_rl's), without a dozen torch calls on ``[1, K, D]``
-    tensors per step. A batch of more than one row takes its mean and variance from torch's
-    reductions over ``torch.as_tensor(obs).transpose(0, 1)``, as rsl_rl got it (the memory
-    layout decides their summation order, so it is kept). Anything else — ``until``, eval
-    mode, torch.distributed, a value that is not finite — goes to ``nz.update`` itself. The
-    square root is torch's, whose float32 result is not always the correctly rounded one numba
-    or numpy give."""
-    n = obs.shape[1]
-    if (nz.training and nz.until is None
-            and not (torch.distributed.is_available() and torch.distributed.is_initialized())):
-        if n == 1:
-            mean_x = var_x = obs[:, 0].reshape(-1)
-        else:
-            x = torch.as_tensor(obs).transpose(0, 1)  # [n, K, D]
-            var_x = torch.var(x, dim=0, unbiased=False, keepdim=True).numpy().reshape(-1)
-            mean_x = torch.mean(x, dim=0, keepdim=True).numpy().reshape(-1)
-        if _running_moments(mean_x, var_x, n, n == 1, nz.count.numpy().reshape(1),
-                            nz._mean.numpy().reshape(-1), nz._var.numpy().reshape(-1)):
-            torch.sqrt(nz._var, out=nz._std)  # torch's square root (not IEEE's: MKL's)
-            return
-    nz.update(torch.as_tensor(obs).transpose(0, 1))
-
-
-class _Adam:
-    """``torch.optim.Adam(params, lr, foreach=True)``'s update, on gradients given to ``step``.
-
-    The same kernels in the same order with the same scalars (the bias corrections from the
-    step count), so the parameters come out the same bit for bit (tested against torch's
-    Adam). Left out is torch.optim's per-step bookkeeping (grouping tensors by device and
-    dtype, reading step tensors, hooks, profiler records), which for these small networks
-    costs as much as the arithmetic. The steps of one IEEE operation each (``v ← β₂ v``,
-    ``√v``, ``/ √(1 − β₂ᵗ)``, ``+ ε``) run once over all parameters' second moments, kept in one
-    flat buffer: the same per-element results in one call instead of one per tensor. The
-    fused ones (``lerp``, ``addcmul``, ``addcdiv``) stay per tensor: their vectorised and
-    scalar code paths may round differently, and which elements take which depends on the
-    tensor's size. Elementwise throughout: the stacked ``[K, ...]`` tensors get K independent
-    Adams."""
-
-    def __init__(self, params: list[torch.Tensor], lr: float,
-                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
-        self.params, self.lr, self.betas, self.eps = params, lr, betas, eps
-        self.exp_avgs = [torch.zeros_like(p, memory_format=torch.contiguous_format)
-                         for p in params]
-        sizes = [p.numel() for p in params]
-        self._exp_avg_sq = torch.zeros(sum(sizes))  # flat; exp_avg_sqs are views into it
-        self._denominator = torch.zeros(sum(sizes))
-        self.exp_avg_sqs = [v.view(p.shape) for v, p in zip(self._exp_avg_sq.split(sizes),
-                                                             params)]
-        self._denominators = [v.view(p.shape) for v, p in zip(self._denominator.split(sizes),
-                                                              params)]
-        self.steps = 0
-
-    @torch.no_grad()
-    def step(self, grads: list[torch.Tensor]) -> None:
-        """One Adam step of every parameter with its gradient (``grads`` in ``params`` order)."""
-        beta1, beta2 = self.betas
-        self.steps += 1
-        torch._foreach_lerp_(self.exp_avgs, grads, 1 - beta1)
-        self._exp_avg_sq.mul_(beta2)
-        torch._foreach_addcmul_(self.exp_avg_sqs, grads, grads, 1 - beta2)
-        bias_correction1 = 1 - beta1 ** float(self.steps)
-        bias_correction2 = 1 - beta2 ** float(self.steps)
-        torch.sqrt(self._exp_avg_sq, out=self._denominator)
-        self._denominator.div_(bias_correction2 ** 0.5)
-        self._denominator.add_(self.eps)
-        torch._foreach_addcdiv_(self.params, self.exp_avgs, self._denominators,
-                                (self.lr / bias_correction1) * -1)
 
 
 class DQNAgents:
@@ -390,25 +265,22 @@ class DQNAgents:
                     for _ in range(num_agents)]
         # a ReLU as torch.relu (the kernel nn.ReLU calls, without a module call per layer)
         self._trunk_plan = [(w, b, torch.relu if isinstance(a, nn.ReLU) else a)
-                            for w, b, a in _trunk_plan(nets[0])]
-        #: gradients by the written-out backward (ReLU trunks) rather than autograd: the same
-        #: numbers (see :meth:`_explicit_loss_and_gradients`); other activations use autograd
-        self._explicit_backward = all(a is None or a is torch.relu for *_, a in self._trunk_plan)
+                            for w, b, a in trunk_plan(nets[0])]
         params, _ = torch.func.stack_module_state(nets)
         self.params = {k: v.detach().clone().requires_grad_(True) for k, v in params.items()}
         self.target = {k: v.detach().clone() for k, v in self.params.items()}
         self.normalizer = EmpiricalNormalization((num_agents, obs_dim))
-        self.optimizer = _Adam(list(self.params.values()), lr=cfg.learning_rate)
+        self.optimizer = Adam(list(self.params.values()), lr=cfg.learning_rate)
         with torch.no_grad():  # views made once: the tensors are only ever updated in place
             self._online_layers = self._layers(self.params)
             self._target_layers = self._layers(self.target)
         self._normalizer_cache: tuple[Any, ...] = (None,)  # see _normalizer_stats
-        # the written-out backward's gradients: views into one flat buffer (one norm for the clip)
-        sizes = [p.numel() for p in self.params.values()]
-        self._grad_flat = torch.zeros(sum(sizes))
-        self._grads = {name: g.view(p.shape) for (name, p), g in
-                       zip(self.params.items(), self._grad_flat.split(sizes))}
-        self._mean_gradient: dict[tuple[int, int], torch.Tensor] = {}
+        #: gradients by the written-out backward (ReLU trunks) rather than autograd: the same
+        #: numbers (:class:`~hmrcs_marl.agents.dqn_fast.ExplicitBackward`); None: other
+        #: activations, which use :meth:`_autograd_loss_and_gradients`
+        self._explicit_backward = (
+            ExplicitBackward(self.params, self._online_layers, self._trunk_plan)
+            if all(a is None or a is torch.relu for *_, a in self._trunk_plan) else None)
         self.replay = PrioritizedReplay(num_agents, cfg.buffer_capacity, obs_dim, cfg.per_alpha,
                                         cfg.per_eps)
         self.epsilon = np.full(num_agents, cfg.epsilon_start)
@@ -491,7 +363,7 @@ class DQNAgents:
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Greedy Q values ``[W, K, A]`` for normalized-on-the-fly observations ``[W, K, D]``."""
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
-        return _with_threads(self.num_threads, self._greedy_q, x, *self._normalizer_stats())
+        return with_threads(self.num_threads, self._greedy_q, x, *self._normalizer_stats())
 
     @torch.inference_mode()
     def _greedy_q(self, x: torch.Tensor, mean: torch.Tensor, scale: torch.Tensor) -> np.ndarray:
@@ -585,7 +457,7 @@ class DQNAgents:
         transition, once sampled, adds nothing to the loss and gets the smallest priority."""
         self.replay.add(obs, action, reward, next_obs, done, valid)
         x = np.asarray(obs, dtype=np.float32)
-        _update_normalizer(self.normalizer, x[:, None] if x.ndim == 2 else x)
+        update_normalizer(self.normalizer, x[:, None] if x.ndim == 2 else x)
 
     def beta(self) -> float:
         cfg = self.config
@@ -593,21 +465,27 @@ class DQNAgents:
         return cfg.per_beta_start + frac * (1.0 - cfg.per_beta_start)
 
     def learn(self) -> float | None:
-        """One gradient step for every agent (None until ``learning_starts`` transitions)."""
+        """One gradient step for every agent, Algorithm 1's learning steps (None until
+        ``learning_starts`` transitions): sample a minibatch, TD target, loss, Adam step,
+        new priorities, and the target copy every N_C steps. Returns the loss, averaged
+        over the agents."""
         if len(self.replay) < max(self.config.learning_starts, 1):
             return None
-        return _with_threads(self.num_threads, self._learn)
+        return with_threads(self.num_threads, self._learn)
 
     def _learn(self) -> float:
         cfg = self.config
+        # sample a minibatch: n_m transitions per agent, P(j) = p_j^α / Σ_i p_i^α, weighted
+        # w_j = (N P(j))^−β / max_i w_i, β annealed to 1 (:meth:`beta`)
         slots, weights, (o, a, r, o2, d) = self.replay.sample(cfg.batch_size, self.beta(),
                                                               self.replay_rng)
         mean, scale = self._normalizer_stats(per_agent=True)  # [K, 1, D]
         with torch.no_grad():
             obs = (torch.from_numpy(o) - mean) / scale  # [K, n, D], normalised
             nxt = (torch.from_numpy(o2) - mean) / scale
+            # TD target (line 12): y = r + γ (1 − done) max_b' q̂(s', b'), q̂ the target net
             q_next_target = self._q(self._target_layers, nxt)  # q̂(s', ·), [K, n, A]
-            if cfg.double_dqn:
+            if cfg.double_dqn:  # b' = argmax_b' q(s', b') by the online net, valued by q̂
                 pick = self._q(self._online_layers, nxt).argmax(-1, keepdim=True)
                 best = q_next_target.gather(-1, pick)[..., 0]
             else:
@@ -616,15 +494,20 @@ class DQNAgents:
         # transitions that do not count: no loss, least priority
         valid = (torch.from_numpy(self.replay.valid_of(slots)) if self.replay.has_invalid
                  else None)
-        loss_and_gradients = (self._explicit_loss_and_gradients if self._explicit_backward
+        # loss (eq 3): L_k = mean_j w_j δ_j², δ_j = y_j − q(s_j, b_j), per agent k, and ∇L
+        # (a ReLU trunk's backward written out: the same numbers as autograd's)
+        explicit = self._explicit_backward
+        loss_and_gradients = (explicit if explicit is not None
                               else self._autograd_loss_and_gradients)
         td, loss_per_agent, grads = loss_and_gradients(obs, torch.from_numpy(a), y,
                                                        torch.from_numpy(weights), valid)
-        self._clip_per_agent(grads, cfg.grad_clip,
-                             self._grad_flat if self._explicit_backward else None)
+        # step: each agent's gradient clipped to norm ≤ grad_clip, then one Adam step
+        clip_per_agent(grads, cfg.grad_clip, explicit.flat if explicit is not None else None)
         self.optimizer.step(grads)
+        # new priorities p_j = |δ_j| + per_eps
         self.replay.update_priorities(slots, td.numpy())
         self.stats.grad_steps += 1
+        # target copy (line 15): q̂ ← q every N_C gradient steps
         if self.stats.grad_steps % cfg.target_update_interval == 0:
             self.sync_target()
         loss = float(loss_per_agent.mean())
@@ -647,83 +530,6 @@ class DQNAgents:
             p.grad = None
         loss_per_agent.sum().backward()
         return td.detach(), loss_per_agent.detach(), [p.grad for p in self.params.values()]
-
-    def _explicit_loss_and_gradients(self, obs: torch.Tensor, act: torch.Tensor,
-                                     y: torch.Tensor, weights: torch.Tensor,
-                                     valid: torch.Tensor | None
-                                     ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
-        """:meth:`_autograd_loss_and_gradients` for a ReLU trunk with its backward pass written
-        out: each line is the formula of the autograd node it replaces (named in the comment),
-        on the same tensors in the same order, so the gradients are autograd's bit for bit
-        (tested, and the shipped checkpoint regenerates) — without recording a graph and
-        running autograd's engine, which for these small networks cost more than the
-        arithmetic. Gradients come out contiguous, as ``.grad`` holds them, in views of one
-        buffer overwritten by the next call."""
-        p = self.params
-        *trunk, (value_w, value_b), (adv_w, adv_b) = self._online_layers
-        with torch.no_grad():
-            xs = [obs]  # each layer's input, then the trunk's output h
-            for weight_t, bias, relu in trunk:
-                x = torch.bmm(xs[-1], weight_t) + bias
-                xs.append(x if relu is None else torch.relu(x))
-            h = xs.pop()
-            v = torch.bmm(h, value_w) + value_b
-            a = torch.bmm(h, adv_w) + adv_b
-            q = v + a - a.mean(dim=-1, keepdim=True)
-            index = act[..., None]
-            td = y - q.gather(-1, index)[..., 0]
-            if valid is not None:
-                td = td * valid
-            loss_per_agent = (weights * td.pow(2)).mean(dim=1)
-            k, n, num_actions = q.shape
-            # ∂(Σ_k loss_k) / ∂δ: SumBackward, MeanBackward (1/n), MulBackward (w), PowBackward
-            g = self._mean_gradient.get((k, n))
-            if g is None:
-                g = self._mean_gradient[k, n] = torch.ones(k).unsqueeze(1).expand(k, n) / n
-            g = g * weights
-            g = g * (2 * td)
-            if valid is not None:
-                g = g * valid  # MulBackward (valid)
-            # SubBackward (y − q: −g), SelectBackward + GatherBackward (into the taken order)
-            g_q = torch.zeros_like(q).scatter_add_(-1, index, (-g)[..., None])
-            # q = (v + a) − mean_b a: Sub/AddBackward (broadcast dims summed), MeanBackward
-            g_v = g_q.sum(-1, keepdim=True)
-            g_mean = (-g_q).sum(-1, keepdim=True)
-            g_a = g_q + g_mean / num_actions  # (broadcast: the expanded gradient's values)
-            grads = self._grads  # written in place, contiguous (as .grad would hold them)
-            grads["value.weight"].copy_(torch.bmm(h.mT, g_v).mT)  # BmmBackward
-            torch.sum(g_v, 1, out=grads["value.bias"])  # AddBackward (broadcast dims summed)
-            grads["advantage.weight"].copy_(torch.bmm(h.mT, g_a).mT)
-            torch.sum(g_a, 1, out=grads["advantage.bias"])
-            g_x = torch.bmm(g_v, p["value.weight"]) + torch.bmm(g_a, p["advantage.weight"])
-            out = h
-            for i in range(len(self._trunk_plan) - 1, -1, -1):
-                weight, bias, relu = self._trunk_plan[i]
-                # ReluBackward: the gradient where the layer's output is > 0
-                g_z = g_x if relu is None else torch.ops.aten.threshold_backward(g_x, out, 0)
-                grads[weight].copy_(torch.bmm(xs[i].mT, g_z).mT)
-                torch.sum(g_z, 1, out=grads[bias])
-                if i > 0:  # the observations need no gradient
-                    g_x = torch.bmm(g_z, p[weight])
-                    out = xs[i]
-        return td, loss_per_agent, [grads[name] for name in p]
-
-    def _clip_per_agent(self, grads: list[torch.Tensor], max_norm: float,
-                        flat: torch.Tensor | None = None) -> None:
-        """Scale each agent's gradient (all its parameters together) to norm ≤ ``max_norm``
-        (``flat``: one tensor the ``grads`` are views of, for the norm over all agents)."""
-        # Cheap exit: every agent's norm is at most the norm over all agents; below the
-        # threshold (with a margin for rounding) every scale below would be exactly 1. That
-        # norm only decides whether to look closer, so its rounding changes no result.
-        total = float(torch.linalg.vector_norm(flat) if flat is not None else
-                      torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads))))
-        if total * (1 + 1e-4) + 1e-6 < max_norm:
-            return
-        sq = sum(g.reshape(g.shape[0], -1).pow(2).sum(dim=1) for g in grads)  # [K]
-        scale = (max_norm / (sq.sqrt() + 1e-6)).clamp(max=1.0)
-        if bool((scale < 1.0).any()):  # scaling by exactly 1 would change nothing
-            torch._foreach_mul_(grads, [scale.reshape(-1, *([1] * (g.dim() - 1)))
-                                        for g in grads])
 
     def sync_target(self) -> None:
         """Hard copy q̂ ← q (Algorithm 1 line 15)."""
@@ -749,18 +555,7 @@ class DQNAgents:
 
     def save(self, path: str | Path) -> None:
         """Write a checkpoint atomically (temp file in the same folder, then rename)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-        os.close(fd)
-        try:
-            torch.save(self.state_dict(), tmp)
-            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        write_torch_file(path, self.state_dict())
 
     @classmethod
     def load(cls, path: str | Path, obs_dim: int | None = None,
@@ -772,8 +567,8 @@ class DQNAgents:
         ``hidden_dims`` and ``num_agents`` give, and finite in float32. A :class:`CheckpointError`
         names the file, the field or tensor and what was expected."""
         p = str(path)
-        state = _read_checkpoint(p)
-        _check_fields(p, state)
+        state = read_checkpoint(p)
+        check_fields(p, state)
         for key, want in (("obs_dim", obs_dim), ("num_actions", num_actions),
                           ("num_agents", num_agents)):
             if want is not None and state[key] != want:
@@ -787,9 +582,9 @@ class DQNAgents:
         k, d = state["num_agents"], state["obs_dim"]
         shapes = _parameter_shapes(p, d, state["num_actions"], k, config)
         for group in ("params", "target"):
-            _check_tensors(p, group, state[group], shapes)
-        _check_normalizer(p, state["normalizer"], k, d)
-        _check_tensor(p, "epsilon", state["epsilon"], (k,), unit_interval=True)
+            check_tensors(p, group, state[group], shapes)
+        check_normalizer(p, state["normalizer"], k, d)
+        check_tensor(p, "epsilon", state["epsilon"], (k,), unit_interval=True)
         agent = cls(d, state["num_actions"], k, config, seed=state["seed"],
                     scenario=state["scenario"])
         with torch.no_grad():
@@ -800,87 +595,6 @@ class DQNAgents:
         agent.epsilon = state["epsilon"].double().numpy().copy()
         agent.stats.env_steps, agent.stats.grad_steps = state["env_steps"], state["grad_steps"]
         return agent
-
-
-# ---------------------------------------------------------------------- checkpoint validation
-
-
-def _describe(value: Any) -> str:
-    """``type (repr)`` for a short scalar, else the type's name (for error messages)."""
-    name = type(value).__name__
-    if isinstance(value, (bool, int, float, str)) and len(repr(value)) <= 40:
-        return f"{name} ({value!r})"
-    return name
-
-
-def _shape(shape: Any) -> str:
-    return f"[{', '.join(str(n) for n in shape)}]"
-
-
-def _is_int(value: Any, minimum: int) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
-
-
-#: Fields a checkpoint must hold (besides ``format``): a check and what it expects.
-_CHECKPOINT_FIELDS: dict[str, tuple[Any, str]] = {
-    "version": (lambda v: True, "the version"),
-    "scenario": (lambda v: isinstance(v, str), "a string"),
-    "obs_dim": (lambda v: _is_int(v, 1), "a positive integer"),
-    "num_actions": (lambda v: _is_int(v, 1), "a positive integer"),
-    "num_agents": (lambda v: _is_int(v, 1), "a positive integer"),
-    "seed": (lambda v: _is_int(v, 0), "an integer >= 0"),
-    "config": (lambda v: isinstance(v, dict), "a table (dict)"),
-    "params": (lambda v: isinstance(v, dict), "a table (dict) of tensors"),
-    "target": (lambda v: isinstance(v, dict), "a table (dict) of tensors"),
-    "normalizer": (lambda v: isinstance(v, dict), "a table (dict) of tensors"),
-    "epsilon": (lambda v: True, "a tensor"),  # checked with the tensors
-    "env_steps": (lambda v: _is_int(v, 0), "an integer >= 0"),
-    "grad_steps": (lambda v: _is_int(v, 0), "an integer >= 0"),
-}
-
-
-def read_torch_file(p: str, what: str = "checkpoint") -> Any:
-    """What ``torch.save`` wrote to ``p``, loaded safely (tensors and plain data only, no
-    code run), or a one-line :class:`CheckpointError` naming the file and why: never torch's
-    own message, which suggests loading the file unsafely. ``what`` names the file's kind
-    (``checkpoint``, ``PPO supervisor``)."""
-    try:
-        return torch.load(p, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise CheckpointError(f"{p}: no such {what}") from None
-    except OSError as err:
-        reason = err.strerror or type(err).__name__
-        raise CheckpointError(f"{p}: cannot read: {reason[:1].lower()}{reason[1:]}") from None
-    except Exception as err:  # torch raises many kinds for a non-checkpoint file
-        if isinstance(err, pickle.UnpicklingError) and zipfile.is_zipfile(p):
-            why = ("it holds objects other than tensors and plain data, which are never "
-                   "loaded: they could run code")
-        else:
-            why = f"not a torch file, or truncated: {type(err).__name__}"
-        raise CheckpointError(f"{p}: not a readable {what} ({why})") from None
-
-
-def _read_checkpoint(p: str) -> dict[str, Any]:
-    """The checkpoint's dict (:func:`read_torch_file`), or a CheckpointError naming the file
-    and why."""
-    state = read_torch_file(p)
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{p}: format: not an {CHECKPOINT_FORMAT} file")
-    return state
-
-
-def _check_fields(p: str, state: dict[str, Any]) -> None:
-    """Every field is present and of its type (tensors are checked by :func:`_check_tensor`)."""
-    for name in _CHECKPOINT_FIELDS:
-        if name not in state:
-            raise CheckpointError(f"{p}: missing field {name!r}")
-    if state["version"] != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{p}: version: expected {CHECKPOINT_VERSION}, got "
-                              f"{state['version']!r}")
-    for name, (ok, expected) in _CHECKPOINT_FIELDS.items():
-        if not ok(state[name]):
-            raise CheckpointError(f"{p}: {name}: expected {expected}, got "
-                                  f"{_describe(state[name])}")
 
 
 def _parameter_shapes(p: str, obs_dim: int, num_actions: int, num_agents: int,
@@ -895,62 +609,3 @@ def _parameter_shapes(p: str, obs_dim: int, num_actions: int, num_agents: int,
                               f"{config.activation!r} ({err})") from None
     return {name: (num_agents, *param.shape) for name, param in net.named_parameters()}
 
-
-def _check_tensor(p: str, where: str, value: Any, shape: tuple[int, ...], *,
-                  nonneg: bool = False, unit_interval: bool = False) -> None:
-    """A dense floating tensor of ``shape``, finite as float32 (what the network computes in)."""
-    want = f"a floating tensor of shape {_shape(shape)}"
-    if not isinstance(value, torch.Tensor) or value.layout != torch.strided:
-        raise CheckpointError(f"{p}: {where}: expected {want}, got {_describe(value)}")
-    if not value.is_floating_point():
-        raise CheckpointError(f"{p}: {where}: expected a floating tensor, got {value.dtype}")
-    if tuple(value.shape) != shape:
-        raise CheckpointError(f"{p}: {where}: expected shape {_shape(shape)}, got "
-                              f"{_shape(value.shape)}")
-    bad = int((~torch.isfinite(value.to(torch.float32))).sum())
-    if bad:
-        raise CheckpointError(f"{p}: {where}: expected finite values, found {bad} NaN or "
-                              f"infinite of {value.numel()} (as float32)")
-    if nonneg and bool((value < 0).any()):
-        raise CheckpointError(f"{p}: {where}: expected values >= 0 (a variance or a standard "
-                              f"deviation), found {int((value < 0).sum())} negative")
-    if unit_interval and bool(((value < 0) | (value > 1)).any()):
-        raise CheckpointError(f"{p}: {where}: expected values in [0, 1] (a probability per "
-                              f"agent), got {value.tolist()}")
-
-
-def _check_tensors(p: str, group: str, tensors: dict[str, Any],
-                   shapes: dict[str, tuple[int, ...]], *, nonneg: tuple[str, ...] = (),
-                   other: tuple[str, ...] = ()) -> None:
-    """Every tensor of ``shapes`` is in ``tensors`` and valid; no unknown one (``other`` are
-    checked by the caller)."""
-    for name, shape in shapes.items():
-        if name not in tensors:
-            raise CheckpointError(f"{p}: {group}: missing tensor {name!r} (expected a floating "
-                                  f"tensor of shape {_shape(shape)})")
-        _check_tensor(p, f"{group}.{name}", tensors[name], shape, nonneg=name in nonneg)
-    unknown = sorted(set(tensors) - set(shapes) - set(other), key=str)
-    if unknown:
-        raise CheckpointError(f"{p}: {group}.{unknown[0]}: unknown tensor (the network has "
-                              f"{', '.join([*shapes, *other])})")
-
-
-def _check_normalizer(p: str, normalizer: dict[str, Any], num_agents: int, obs_dim: int) -> None:
-    """The rsl_rl ``EmpiricalNormalization`` buffers: its floating statistics (``_mean``,
-    ``_var``, ``_std`` ``[1, K, D]``; variance and std >= 0) and integer counters (``count``,
-    a scalar >= 0), the names and shapes taken from the installed rsl_rl."""
-    with torch.device("meta"):
-        reference = EmpiricalNormalization((num_agents, obs_dim)).state_dict()
-    statistics = {n: tuple(t.shape) for n, t in reference.items() if t.is_floating_point()}
-    counters = {n: tuple(t.shape) for n, t in reference.items() if n not in statistics}
-    _check_tensors(p, "normalizer", normalizer, statistics, nonneg=("_var", "_std"),
-                   other=tuple(counters))
-    for name, shape in counters.items():
-        count = normalizer.get(name)
-        if (not isinstance(count, torch.Tensor) or tuple(count.shape) != shape
-                or count.is_floating_point() or count.is_complex() or count.dtype == torch.bool
-                or bool((count < 0).any())):
-            got = (f"{count.dtype} {count.tolist()}" if isinstance(count, torch.Tensor)
-                   else _describe(count))
-            raise CheckpointError(f"{p}: normalizer.{name}: expected an integer tensor >= 0 "
-                                  f"of shape {_shape(shape)}, got {got}")

@@ -40,7 +40,7 @@ from rsl_rl.modules.distribution import Distribution
 from torch import nn
 from torch.distributions import Categorical
 
-from hmrcs_marl.agents.dqn import intra_op_threads
+from hmrcs_marl.agents.dqn_fast import intra_op_threads
 
 __all__ = ["CategoricalDistribution", "OperatorMaskedPPO", "PPOConfig", "PPOSupervisor",
            "train_ppo", "SUPERVISOR_FORMAT"]
@@ -440,7 +440,7 @@ class PPOSupervisor:
         from rsl_rl.models import MLPModel
         from tensordict import TensorDict
 
-        from hmrcs_marl.agents.dqn import read_torch_file
+        from hmrcs_marl.agents.checkpoint import read_torch_file
 
         p = str(path)
         state = read_torch_file(p, "PPO supervisor")

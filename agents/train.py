@@ -9,8 +9,11 @@ target network is copied every N_C gradient steps. It writes into ``out``:
 * ``best.pt`` — the best of the greedy evaluations on the full scenario (every
   ``eval_every`` steps), by collisions, extra interventions, switches and tracking error;
 * ``tb/`` — TensorBoard scalars (TD loss, ε, return, switches, interventions);
-* ``td_loss.csv`` and ``td_loss.png`` — the TD-loss curve (the paper's Fig. 12, drawn by
-  :func:`td_loss_figure`, titled with the run's scenario, human and seed).
+* ``td_loss.csv`` — the TD loss of every gradient step, the data of the paper's Fig. 12.
+  Training draws no figure (a figure belongs to :mod:`hmrcs_marl.eval.figures`, a layer above):
+  ``hmrcs train`` then writes ``td_loss.png`` from it with
+  :func:`hmrcs_marl.eval.figures.loss.write_run_td_loss`, so a stale ``td_loss.png`` of an
+  earlier run is removed whenever the CSV is written.
 
 ``--resume`` continues from ``out/checkpoint.pt`` (weights, normaliser, ε, step counters; the
 replay buffer starts empty again). A folder that already holds a checkpoint is refused unless
@@ -45,7 +48,7 @@ from hmrcs_marl.envs.vector import HMRCSVectorEnv
 from hmrcs_marl.fileio import OutputError, atomic_write
 from hmrcs_marl.human_models.base import HUMAN
 
-__all__ = ["TrainConfig", "train", "config_help", "run_label", "td_loss_figure"]
+__all__ = ["TrainConfig", "train", "config_help", "run_label"]
 
 
 @dataclass(frozen=True)
@@ -204,53 +207,15 @@ def run_label(config: dict[str, Any]) -> str:
     return f"{scenario}, RLTS + {config.get('human', '?')}, seed {config.get('seed', '?')}"
 
 
-def td_loss_figure(losses: Any, title: str) -> Any:
-    """Fig. 12, the one place it is drawn (``hmrcs train``'s ``td_loss.png``, ``hmrcs plot
-    --td-loss`` and the report's, through :func:`hmrcs_marl.eval.figures.loss.td_loss_figure`): the
-    TD loss per gradient step (line gid ``td``) and its running mean over about a
-    two-hundredth of the steps (gid ``td_mean``), log scale, titled ``title`` (the run's
-    :func:`run_label`).
-
-    Raises:
-        ValueError: no loss to draw.
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    y = np.asarray(losses, dtype=float)
-    if y.size == 0:
-        raise ValueError(f"{title}: no TD loss to draw")
-    k = max(1, len(y) // 200)
-    fig = Figure(figsize=(6.5, 3.8), dpi=100, layout="constrained")
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    steps = np.arange(1, len(y) + 1)
-    ax.plot(steps, y, lw=0.4, alpha=0.4, label="TD loss", gid="td")
-    ax.plot(steps[k - 1:], np.convolve(y, np.ones(k) / k, mode="valid"), lw=1.4,
-            label=f"running mean of {k} steps", gid="td_mean")
-    ax.set_yscale("log")
-    ax.set_xlabel("gradient step")
-    ax.set_ylabel("TD loss (weighted mean squared TD error, eq 3)")
-    ax.set_title(f"{title}\nRLTS training loss (paper Fig. 12)", fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    return fig
-
-
-def _save_loss_curve(out: Path, losses: list[float], cfg: TrainConfig) -> None:
-    """``td_loss.csv`` and, when there is a loss, its Fig. 12 ``td_loss.png``."""
+def _save_loss_curve(out: Path, losses: list[float]) -> None:
+    """``td_loss.csv`` (``grad_step,td_loss``); the ``td_loss.png`` drawn from an older one
+    goes (``hmrcs train`` draws this run's, from eval/, once training returns)."""
     text = io.StringIO()
     w = csv.writer(text)
     w.writerow(["grad_step", "td_loss"])
     w.writerows(enumerate(losses, start=1))
     atomic_write(out / "td_loss.csv", text.getvalue())
-    if not losses:  # (interrupted before the first gradient step: no curve to draw)
-        (out / "td_loss.png").unlink(missing_ok=True)
-        return
-    fig = td_loss_figure(losses, run_label(dataclasses.asdict(cfg)))
-    png = io.BytesIO()
-    fig.savefig(png, format="png", dpi=110)
-    atomic_write(out / "td_loss.png", png.getvalue())
+    (out / "td_loss.png").unlink(missing_ok=True)
 
 
 def evaluate_greedy(agents: DQNAgents, cfg: TrainConfig) -> dict[str, float]:
@@ -361,7 +326,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     finally:
         bar.close()
         agents.save(ckpt)
-        _save_loss_curve(out, agents.stats.losses, cfg)
+        _save_loss_curve(out, agents.stats.losses)
         writer.close()
     return agents
 

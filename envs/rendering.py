@@ -5,8 +5,9 @@ so the env's ``render()`` (which reads its live trace) and ``hmrcs render TRACE 
 (which reads a file, without simulating again) draw the same pictures:
 
 * the scene: obstacles (black once some robot has detected them, light grey before) with
-  their d_safe circles (dashed), each robot as a disc in its mode's colour (:data:`MODE_COLOURS`)
-  with its name, its trail so far coloured by the mode of each step, its desired point ρ_md
+  their d_safe circles (dashed), each robot as a disc in its mode's colour
+  (:func:`hmrcs_marl.style.mode_colour`: the colours of the figures and the console) with its
+  name, its trail so far coloured by the mode of each step, its desired point ρ_md
   (a cross, joined to the robot by a thin line: the tracking error) and, where positioning is
   noisy, its position estimate p̂ (a hollow circle);
 * a legend of the modes and symbols;
@@ -25,10 +26,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MODE_COLOURS", "Renderer", "FRAME_SIZE"]
+from hmrcs_marl.style import EVIDENCE_COLOURS, TARGET_COLOUR, mode_colour
 
-from hmrcs_marl.style import MODE_COLOURS  # (re-exported: each mode's colour)
-from hmrcs_marl.style import NO_MODE_COLOUR as _NO_MODE  # row 0, before any step
+__all__ = ["Renderer", "FRAME_SIZE"]
 
 #: ``(width, height)`` of an ``rgb_array`` frame in pixels (both multiples of 16, as video
 #: encoders want them).
@@ -36,8 +36,9 @@ FRAME_SIZE = (800, 640)
 _DPI = 100
 
 
-def _mode_colour(names: list[str], m: int) -> str:
-    return MODE_COLOURS.get(names[m], _NO_MODE) if m >= 0 else _NO_MODE
+def _row_colour(names: list[str], m: int) -> str:
+    """The colour of mode index ``m`` of ``names`` (−1: no mode yet, row 0)."""
+    return mode_colour(names[m] if m >= 0 else None)
 
 
 class Renderer:
@@ -106,8 +107,8 @@ class Renderer:
             ax.annotate(f"o{j + 1}", (x, y), xytext=(0, -12),
                         textcoords="offset points", ha="center", fontsize=6, color="dimgray")
         targets = np.asarray(h["targets"]).reshape(-1, 2)
-        ax.plot(targets[:, 0], targets[:, 1], marker="*", color="gold", mec="black", mew=0.5,
-                ms=9, ls="")
+        ax.plot(targets[:, 0], targets[:, 1], marker="*", color=TARGET_COLOUR, mec="black",
+                mew=0.5, ms=9, ls="")
         self.trails = [ax.add_collection(LineCollection([], lw=1.2)) for _ in range(R)]
         self.links = [ax.plot([], [], color="black", lw=0.5, alpha=0.6)[0] for _ in range(R)]
         self.desired = [ax.plot([], [], marker="x", color="black", ms=6, ls="")[0]
@@ -121,8 +122,8 @@ class Renderer:
                        for name in self.robots]
 
         # the legend (right of the scene)
-        handles = [Patch(color=MODE_COLOURS.get(n, _NO_MODE), label=f"{n} mode") for n in
-                   self.names]
+        handles = [Patch(color=mode_colour(n), label=f"{n} mode") for n in self.names]
+        handles.append(Patch(color=mode_colour(None), label="no mode yet (t = 0)"))
         handles += [
             Line2D([], [], marker="x", color="black", ls="", label="desired point ρ_md"),
             Line2D([], [], color="black", lw=0.5, label="tracking error"),
@@ -135,7 +136,8 @@ class Renderer:
             Patch(color="black", label="obstacle (detected)"),
             Patch(color="lightgrey", label="obstacle (not yet)"),
             Line2D([], [], color="black", ls="--", lw=0.8, label=f"d_safe = {d_safe:g} m"),
-            Line2D([], [], marker="*", color="gold", mec="black", ls="", label="target"),
+            Line2D([], [], marker="*", color=TARGET_COLOUR, mec="black", ls="",
+                   label="target"),
         ]
         self.fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.72, 0.92),
                         fontsize=8, frameon=False)
@@ -163,7 +165,7 @@ class Renderer:
                                        ec="gray", lw=0.5))
                 st.plot([bar_x + bar_w / 2] * 2, [r - 0.1, r + 0.5], color="gray", lw=0.5)
                 row["bar"] = st.add_patch(Rectangle((bar_x + bar_w / 2, r - 0.1), 0, 0.6,
-                                                    fc="tab:purple"))
+                                                    fc=EVIDENCE_COLOURS[0]))
                 row["value"] = st.text(bar_x + bar_w + 0.01, r + 0.2, "", fontsize=8,
                                        va="center")
             self.status.append(row)
@@ -190,14 +192,14 @@ class Renderer:
             colour = "black" if known[j] else "lightgrey"
             disc.set_color(colour)
             circle.set_edgecolor(colour)
-        colours = [[_mode_colour(names, m) for m in mode[1:k + 1, r]]
+        colours = [[_row_colour(names, m) for m in mode[1:k + 1, r]]
                    for r in range(len(self.robots))]
         for r in range(len(self.robots)):  # (R robots: a handful of artists each)
             p = pos[:k + 1, r]
             self.trails[r].set_segments(np.stack([p[:-1], p[1:]], axis=1))
             self.trails[r].set_color(colours[r])
             self.discs[r].set_center(tuple(pos[k, r]))
-            self.discs[r].set_facecolor(_mode_colour(names, mode[k, r]))
+            self.discs[r].set_facecolor(_row_colour(names, mode[k, r]))
             self.labels[r].xy = tuple(pos[k, r])
             self.desired[r].set_data([des[k, r, 0]], [des[k, r, 1]])
             self.links[r].set_data([pos[k, r, 0], des[k, r, 0]], [pos[k, r, 1], des[k, r, 1]])
@@ -206,7 +208,7 @@ class Renderer:
             row = self.status[r]
             m = mode[k, r]
             row["mode"].set_text(names[m] if m >= 0 else "–")
-            row["mode"].set_color(_mode_colour(names, m))
+            row["mode"].set_color(_row_colour(names, m))
             state = self.states[trace["operator_state"][k, r]]
             flags = [f for f, on in (("distress", trace["in_distress"][k, r]),
                                      ("collided", trace["collided"][k, r])) if on]
@@ -220,7 +222,7 @@ class Renderer:
                 frac = 0.0 if np.isnan(x) else float(np.clip(x / self.xi, -1, 1))
                 row["bar"].set_x(bar_x + half + min(frac, 0) * half)
                 row["bar"].set_width(abs(frac) * half)
-                row["bar"].set_facecolor("tab:purple" if frac >= 0 else "tab:cyan")
+                row["bar"].set_facecolor(EVIDENCE_COLOURS[0 if frac >= 0 else 1])
                 row["value"].set_text("–" if np.isnan(x) else f"{x:+.2f}")
         if self.mode == "rgb_array":
             canvas = self.fig.canvas

@@ -7,9 +7,9 @@
     hmrcs eval --scenario paper_sim --supervisor rlts --seeds 0 --human recorded:me.jsonl
 
 The supervisor runs the robots; when one is in distress the page alerts the person, who
-takes it over, drives it and hands it back (:mod:`hmrcs_marl.human_models.web.server`: the
+takes it over, drives it and hands it back (:mod:`hmrcs_marl.human_models.web`: the
 person's input, the queue, the safety rules and the stale-input bound). The person is one more
-human model (:class:`~hmrcs_marl.human_models.web.server.WebOperator`); with ``--kb`` the
+human model (:class:`~hmrcs_marl.human_models.web.operator.WebOperator`); with ``--kb`` the
 knowledge base wraps it, as ``hmrcs eval --kb`` wraps a simulated human, so the second time
 the person meets the same trap the memory drives (KT) and the page shows it.
 
@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 
 from hmrcs_marl.human_models.recorded import InterventionRecorder, save_recording
+from hmrcs_marl.validation import doc
 
 __all__ = ["OperateConfig", "OperateSession", "FlushingRecorder", "operate", "DEFAULT_PORT"]
 
@@ -66,7 +67,7 @@ DEFAULT_PORT = 8765
 
 
 def _flag(help_text: str, **kw: Any) -> Any:
-    return field(metadata={"help": help_text}, **kw)
+    return field(metadata=doc(help_text), **kw)
 
 
 @dataclass(frozen=True)
@@ -96,7 +97,7 @@ class OperateConfig:
                         "knowledge base)", default=False)
 
     def __post_init__(self) -> None:
-        from hmrcs_marl.human_models.web.server import check_speed
+        from hmrcs_marl.human_models.web.protocol import check_speed
 
         check_speed(self.speed)
         if isinstance(self.port, bool) or not isinstance(self.port, int) or not (
@@ -166,7 +167,8 @@ class OperateSession:
         from hmrcs_marl.envs import hmrcs_v0
         from hmrcs_marl.eval.runner import make_supervisor, run_inputs
         from hmrcs_marl.fileio import check_output
-        from hmrcs_marl.human_models.web.server import WebOperator, require_aiohttp
+        from hmrcs_marl.human_models.web.operator import WebOperator
+        from hmrcs_marl.human_models.web.server import require_aiohttp
 
         require_aiohttp("hmrcs operate")
         c = self.config = config
@@ -236,7 +238,7 @@ class OperateSession:
             await self.close()
 
     async def _episode(self) -> None:
-        from hmrcs_marl.human_models.web.server import DistressTimes, scene_of
+        from hmrcs_marl.human_models.web.operator import DistressTimes, scene_of
 
         env, c = self.env, self.config
         R = len(env.possible_agents)
@@ -304,7 +306,7 @@ class OperateSession:
 
     def _state(self, step_ms: float) -> dict[str, Any]:
         """The ``state`` message after a step, from the env's infos."""
-        from hmrcs_marl.human_models.web.server import state_message
+        from hmrcs_marl.human_models.web.protocol import state_message
 
         env = self.env
         names = env.scenario.mode_names

@@ -2,13 +2,14 @@
 the env's episode counters: what the step actually runs.
 
 A step of many worlds was ~150 numpy calls over short axes (3 robots, 8 obstacles, 2
-components); each kernel here replaces a run of them with one pass. Kernel → the formula
-it computes (its reference):
+components); each kernel here replaces a run of them with one pass. Each kernel's readable
+numpy formula (its reference, with the paper's equation) is in :mod:`hmrcs_marl.reference`,
+under the same name (:func:`motion_reference`: :func:`hmrcs_marl.reference.motion_task`;
+:func:`sense_geometry`: :func:`hmrcs_marl.reference.sensing`). Kernel → what it computes:
 
-* :func:`motion_reference` — ρ_md, ρ̇_md and e = ρ_md − p̂ (eq 17, 23); reference in its
-  docstring.
-* :func:`sense_geometry` — distances, detection, eq 10's potential; reference
-  :func:`hmrcs_marl.world.potential_field` (and the numpy sensing in the kernel test).
+* :func:`motion_reference` — ρ_md, ρ̇_md and e = ρ_md − p̂ (eq 17, 23).
+* :func:`sense_geometry` — distances, detection, eq 10's potential
+  (:func:`hmrcs_marl.world.potential_field`).
 * :func:`obstacle_rows` — the active obstacle rows, nearest first (eq 19-20);
   :func:`obstacle_rows_list` the same from the spatial index's neighbour lists.
 * :func:`fuse_rows_then_2d` — the NSBC fusion (eq 7-8); reference
@@ -19,7 +20,7 @@ it computes (its reference):
 * :func:`update_counters` — the episode counters of :mod:`hmrcs_marl.metrics`.
 * :func:`distress`, :func:`apply_command`, :func:`after_step` — the engine's question to the
   operator, its reading of the answer (take-overs, modes, decision wait, counters) and the
-  bookkeeping after the world stepped; reference: the numpy steps in their kernel tests.
+  bookkeeping after the world stepped.
 * :func:`collide` — contacts and termination.
 
 The step calls them through a few *composed passes* — :func:`advance` (hold anchor, fused
@@ -31,10 +32,11 @@ trajectory is pinned bit for bit by ``tests/test_step_bit_for_bit.py``).
 
 Each computes exactly what its numpy formula computes, in the same order of operations, so
 results are the same bit for bit (no fast-math: no reassociation, no fused multiply-add);
-``tests/test_kernels.py`` checks each against that formula. The kernels that belong to
-their owners live there: the observation rows in :mod:`hmrcs_marl.envs._observations`
-(with the observation layout), the decision-waiting clock in :mod:`hmrcs_marl.metrics`,
-the humans' rules in :mod:`hmrcs_marl.human_models.scripted` (detour, reaction delay),
+``tests/test_kernels.py`` checks each against that formula (:mod:`hmrcs_marl.reference`).
+The kernels that belong to their owners live there: the observation rows in
+:mod:`hmrcs_marl.envs._observations` (with the observation layout), the decision-waiting
+clock in :mod:`hmrcs_marl.metrics`, the humans' rules in
+:mod:`hmrcs_marl.human_models.scripted` (detour, reaction delay),
 :mod:`~hmrcs_marl.human_models.composed` (hand-over) and
 :mod:`~hmrcs_marl.human_models.ddm` (the DDM step around numpy's ``exp``).
 
@@ -45,13 +47,16 @@ row ``w·R + r``; see :func:`rows`): numba indexes 2-D arrays measurably faster 
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 
 from hmrcs_marl.metrics import distress_clock
 from hmrcs_marl.nsbc import DAMPING, EPS, RANK_TOL
 
-__all__ = ["rows", "motion_reference", "sense_geometry", "obstacle_rows", "obstacle_rows_list",
+__all__ = ["ModeTable", "TaskGains", "Avoidance", "Sensed", "Kinematics",
+           "rows", "motion_reference", "sense_geometry", "obstacle_rows", "obstacle_rows_list",
            "fuse_rows_then_2d",
            "task_velocity_2d", "integrate", "update_counters",
            "latch_hold_anchor",
@@ -60,6 +65,59 @@ __all__ = ["rows", "motion_reference", "sense_geometry", "obstacle_rows", "obsta
            "apply_command", "after_step"]
 
 _jit = numba.njit(cache=True, nogil=True)
+
+
+# ----------------------------------------------------------------- the step's argument groups
+# The composed passes (advance, fused_velocity) take their arguments in these groups, in this
+# order; the world keeps one of each and unpacks it into the call (``*table``). A NamedTuple
+# passed whole would read better inside the kernel, but numba types it in Python on every
+# call: measured ~5 µs per NamedTuple argument (a plain tuple ~0.3 µs, positional arrays
+# ~0.1 µs each), against a step of ~150 µs at one world (``hmrcs bench env``).
+
+
+class ModeTable(NamedTuple):
+    """Per mode ``[M]`` (:meth:`hmrcs_marl.world.World._build_mode_table`)."""
+
+    hold: np.ndarray  # it holds (the hold task's anchor latches on entering it)
+    first_2d: np.ndarray  # its first 2-D task's slot (hmrcs_marl.world.BANK_TASKS; 0: none)
+    leads_2d: np.ndarray  # its stack starts with that task (no obstacle rows above it)
+
+
+class TaskGains(NamedTuple):
+    """The 2-D tasks' gains (:func:`task_velocity_2d`)."""
+
+    motion: float  # Λ_m (eq 18)
+    hold: float  # Λ_hold
+    human: float  # Λ_h (eq 22)
+    memory: float  # the knowledge base's task (KT)
+
+
+class Sensed(NamedTuple):
+    """What the avoidance rows read from the last sensing pass (:func:`sense_world` or
+    :func:`hmrcs_marl._neighbours.sense_grid`)."""
+
+    geometry: np.ndarray  # [3, C, W, R] p̂ − p_c (x, y), ‖p̂ − p_c‖ (dense; empty with the grid)
+    detected: np.ndarray  # [O, W, R] the latched detections
+    candidates: np.ndarray  # [W, R] the obstacle-row candidates
+    neighbours: tuple  # the grid's lists (count [WR], c, x, y, d [WR, K]); empty when dense
+
+
+class Avoidance(NamedTuple):
+    """The obstacle task's parameters (eq 19-20, :func:`obstacle_rows`)."""
+
+    activation_radius: float  # a detected obstacle within it gives a row
+    robot_activation_radius: float  # another robot within it gives a row
+    candidate_d_safe: np.ndarray  # [O + R] d_safe of each candidate (obstacles, then robots)
+    obstacle_gain: float  # Λ_o
+    max_rows: int  # k: the nearest rows kept
+
+
+class Kinematics(NamedTuple):
+    """The robots' kinematics (:func:`integrate`)."""
+
+    max_speed: float  # speed saturation (m/s)
+    alpha: float  # the first-order speed loop's 1 − exp(−Δt / lag)
+    dt: float  # Δt (s)
 
 
 def rows(a: np.ndarray) -> np.ndarray:
@@ -553,7 +611,14 @@ def advance(mode, previous_mode, hold_modes, mode_first_2d, mode_leads_2d, desir
     """The motion of one step (:meth:`hmrcs_marl.world.World.step`), ``[W, R, ...]``:
     :func:`latch_hold_anchor` (``mode`` against ``previous_mode``), the composite velocity
     ``fused`` of :func:`fused_velocity`, then :func:`integrate` (``velocity`` in place,
-    ``new_position``; ``disturbance [W, R, 2]`` or empty)."""
+    ``new_position``; ``disturbance [W, R, 2]`` or empty).
+
+    Arguments by group: ``mode, previous_mode [W, R]``; :class:`ModeTable` (``hold_modes,
+    mode_first_2d, mode_leads_2d``); the motion task's ``desired_velocity, tracking_error``,
+    p̂ ``est_position``, ``hold_anchor``, the operator's ``ref_pos, ref_vel [W, R, 2]``;
+    :class:`TaskGains`; :class:`Sensed` (``geometry … neighbours``); :class:`Avoidance`
+    (``activation_radius … max_rows``); ``alive [W, R]``, ``disturbance``;
+    :class:`Kinematics`; the outputs ``velocity, position, fused, new_position``."""
     WR = mode.size
     latch_hold_anchor(hold_modes, mode.reshape(WR), previous_mode.reshape(WR),
                       _flat(est_position), hold_anchor.reshape(WR, 2))
@@ -651,8 +716,8 @@ def apply_command(status, human_code, memory_code, actions, in_distress, under_c
     ``reloads`` on entering ``kt``; ``failed_reloads += failed_reload & alive`` where
     ``failed_reload`` is not empty; with a new take-over ``takeover_waiting_s += where(started,
     wait, 0)`` and ``last_wait = where(started, wait, last_wait)``) and ``status_out =
-    status · (takes | in_distress)`` (int8). Reference: the numpy steps in this function's
-    test (``tests/test_kernels.py``)."""
+    status · (takes | in_distress)`` (int8). Reference:
+    :func:`hmrcs_marl.reference.apply_command`."""
     n = alive.size
     st = status.reshape(n)
     for i in range(n):

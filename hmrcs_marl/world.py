@@ -37,8 +37,8 @@ over, not their count alone).
 
 The step runs the compiled kernels of :mod:`hmrcs_marl._kernels` (sensing, rows, fusion,
 kinematics, reward). :func:`potential_field` (eq 10) here, like :mod:`hmrcs_marl.nsbc`
-(eq 7-8), is the numpy reference formula the kernels are tested against
-(``tests/test_kernels.py``), not what the step calls.
+(eq 7-8) and the rest of :mod:`hmrcs_marl.reference`, is the numpy reference formula the
+kernels are tested against (``tests/test_kernels.py``), not what the step calls.
 """
 
 from __future__ import annotations
@@ -49,6 +49,11 @@ from typing import Any
 import numpy as np
 
 from hmrcs_marl._kernels import (
+    Avoidance,
+    Kinematics,
+    ModeTable,
+    Sensed,
+    TaskGains,
     advance,
     collide,
     fused_velocity,
@@ -218,6 +223,13 @@ class World:
         self._cand_safe = np.concatenate([np.full(O, sc.safety.d_safe),
                                           np.full(R, sc.safety.robot_d_safe)])
         self._max_rows = min(sc.safety.max_obstacle_rows, O + R)  # k rows at most
+        # the step's fixed argument groups (hmrcs_marl._kernels: unpacked into its calls)
+        g = sc.gains
+        self._task_gains = TaskGains(g.motion, g.hold, g.human, g.memory)
+        self._avoidance = Avoidance(sc.safety.activation_radius,
+                                    sc.safety.robot_activation_radius, self._cand_safe,
+                                    g.obstacle, self._max_rows)  # eq 19-20
+        self._kinematics = Kinematics(sc.dynamics.max_speed, self.speed_alpha, self.dt)
         self._exact = not sc.uwb.enabled
         self._reward_params = (sc.reward.tracking_scale, sc.reward.k_r, sc.safety.d_safe,
                                sc.reward.safety_penalty)  # eq 24-26
@@ -262,6 +274,7 @@ class World:
         self.mode_first_2d = np.array([BANK_TASKS.index(t) for t in first])  # [M]
         self.mode_leads_2d = np.array([s[0] != "obstacle" for s in stacks])  # [M]
         self.hold_modes = np.array(["hold" in s for s in stacks])  # [M]
+        self._modes = ModeTable(self.hold_modes, self.mode_first_2d, self.mode_leads_2d)
 
     def _alloc(self) -> None:
         W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
@@ -374,7 +387,8 @@ class World:
                     self.true_tracking_error)
         self.desired_position, self.desired_velocity, self.tracking_error = motion
         # what the step's kernels read: the dense geometry (the grid's lists: empty)
-        self._kernel_geometry, self._kernel_lists = geometry, self._no_neighbours
+        self._sensed = Sensed(geometry, self._detected, self._row_candidates,
+                              self._no_neighbours)
         self.obstacle_distance = geometry[2, :O].transpose(1, 2, 0)  # [W, R, O] (estimated)
         self.obstacle_visible = visible.transpose(1, 2, 0)  # [W, R, O]
         if exact:
@@ -436,7 +450,7 @@ class World:
             self._capacity = 2 * longest  # (then again: the latches are idempotent)
         self._neighbours, self._neighbour_visible = lists, visible
         # what the step's kernels read: the lists (the dense geometry: empty)
-        self._kernel_geometry, self._kernel_lists = self._no_geometry, lists
+        self._sensed = Sensed(self._no_geometry, self._detected, self._row_candidates, lists)
         motion = np.empty((3, W, R, 2))  # ρ_md, ρ̇_md, e: [W, R, 2] each
         self.true_tracking_error = self.decision_information if exact else np.empty((W, R))
         m = motion.reshape(3, W * R, 2)
@@ -594,14 +608,9 @@ class World:
     def _fused_velocity(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray,
                         v: np.ndarray) -> None:
         """:meth:`fused_reference` into ``v [W, R, 2]`` (``mode`` C-contiguous int64)."""
-        sc, g = self.scenario, self.scenario.gains
         fused_velocity(mode, self.mode_first_2d, self.mode_leads_2d, self.desired_velocity,
                        self.tracking_error, self.est_position, self.hold_anchor, ref_pos,
-                       ref_vel, g.motion, g.hold, g.human, g.memory, self._kernel_geometry,
-                       self._detected, self._row_candidates, self._kernel_lists,
-                       sc.safety.activation_radius,
-                       sc.safety.robot_activation_radius, self._cand_safe, g.obstacle,
-                       self._max_rows, v)
+                       ref_vel, *self._task_gains, *self._sensed, *self._avoidance, v)
 
     # ------------------------------------------------------------------ step
     def step(self, mode: np.ndarray, ref_pos: np.ndarray, ref_vel: np.ndarray) -> None:
@@ -611,37 +620,41 @@ class World:
             mode: ``[W, R]`` index into ``scenario.mode_names`` per robot.
             ref_pos, ref_vel: ``[W, R, 2]`` the operator's reference (human / memory task).
         """
-        sc, g = self.scenario, self.scenario.gains
-        mode = np.ascontiguousarray(mode, dtype=np.int64)
+        sc = self.scenario
+        mode = np.ascontiguousarray(mode, dtype=np.int64)  # [W, R]
         normal, uniform = self._noise.next() if self._n_normal else (None, None)
-        disturbance = (sc.dynamics.disturbance_std * normal[..., -2:]
+        disturbance = (sc.dynamics.disturbance_std * normal[..., -2:]  # [W, R, 2] or empty
                        if sc.dynamics.disturbance_std > 0 else self._no_disturbance)
-        # One compiled pass (hmrcs_marl._kernels.advance): robots entering a hold mode keep
-        # the position it began at; the NSBC composite velocity (see fused_reference); speed
-        # saturation, the first-order speed loop (the on-board PID), p += (v + w) Δt.
+        alive = self.alive & ~self.awaiting_reset if self._hard_reset else self.alive  # [W, R]
+        # 1. tasks → NSBC → integrate, from the last sensing (hmrcs_marl._kernels.advance, one
+        # compiled pass): the hold task's anchor latched on entering a hold mode; each mode's
+        # 2-D task velocity (eq 18, 22) under its active obstacle rows (eq 19-20), fused in
+        # the null space (eq 7-8: see fused_reference); speed saturation, the first-order speed
+        # loop (the on-board PID), p += (v + w) Δt.
         self.fused_velocity = v_d = np.empty(self.est_position.shape)  # [W, R, 2]
         position = np.empty(self.position.shape)  # [W, R, 2]
-        advance(mode, self.mode, self.hold_modes, self.mode_first_2d, self.mode_leads_2d,
-                self.desired_velocity, self.tracking_error, self.est_position, self.hold_anchor,
-                np.ascontiguousarray(ref_pos, dtype=float),
-                np.ascontiguousarray(ref_vel, dtype=float), g.motion, g.hold, g.human,
-                g.memory, self._kernel_geometry, self._detected, self._row_candidates,
-                self._kernel_lists, sc.safety.activation_radius,
-                sc.safety.robot_activation_radius,
-                self._cand_safe, g.obstacle, self._max_rows,
-                self.alive & ~self.awaiting_reset if self._hard_reset else self.alive,
-                disturbance, sc.dynamics.max_speed, self.speed_alpha, self.dt, self.velocity,
-                self.position, v_d, position)
+        advance(mode, self.mode, *self._modes,  # [W, R] now and before; the mode table [M]
+                self.desired_velocity, self.tracking_error,  # the motion task's [W, R, 2]
+                self.est_position, self.hold_anchor,  # p̂, the hold anchor [W, R, 2]
+                np.ascontiguousarray(ref_pos, dtype=float),  # the operator's [W, R, 2]
+                np.ascontiguousarray(ref_vel, dtype=float),
+                *self._task_gains, *self._sensed, *self._avoidance,
+                alive, disturbance, *self._kinematics,
+                self.velocity, self.position, v_d, position)  # in: v, p; out: v_d, p'
         self.mode = mode
         self.position = position
         self.step_count += 1
+        # 2. positioning: UWB fixes through the Kalman filter, or the truth
         if sc.uwb.enabled:
             z, self.uwb_outlier = measure_uwb(self.position, sc.uwb, uniform[..., 0],
                                               normal[..., :4])
             self.kf.predict()
             self.kf.update(z)
         self._read_estimate()
+        # 3. sense: geometry, detections, eq 10's potential, the motion task's reference and
+        # error (eq 17, 23), for the next step's tasks
         self.sense()
+        # 4. contacts
         collide(self.min_obstacle_distance, self.nearest_robot_distance, self.collision_radius,
                 2 * sc.safety.robot_radius,
                 sc.episode.terminate_on_collision and not self._hard_reset, self.collided,

@@ -19,7 +19,8 @@ from hmrcs_marl.agents.benchmarl import (
     make_experiment,
     model_config,
 )
-from hmrcs_marl.agents.dqn import DQNConfig, intra_op_threads
+from hmrcs_marl.agents.dqn import DQNConfig
+from hmrcs_marl.agents.dqn_fast import intra_op_threads
 from hmrcs_marl.config import available_scenarios
 from hmrcs_marl.envs.benchmarl import GROUP, HMRCSTask
 

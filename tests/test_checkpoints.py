@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from hmrcs_marl.agents.dqn import CheckpointError, DQNAgents, DuelingQNetwork
+from hmrcs_marl.agents.checkpoint import CheckpointError
+from hmrcs_marl.agents.dqn import DQNAgents, DuelingQNetwork
 from hmrcs_marl.checkpoints import shipped_checkpoint
 
 K, D, A = 3, 21, 3  # the shipped checkpoint: 3 robots, 21 observations, 3 orders

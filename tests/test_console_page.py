@@ -31,12 +31,9 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromiu
 
 from hmrcs_marl.config import load_scenario  # noqa: E402
 from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, MEMORY  # noqa: E402
-from hmrcs_marl.human_models.web.server import (  # noqa: E402
-    ALERT_HOLD_S,
-    Console,
-    scene_of,
-    state_message,
-)
+from hmrcs_marl.human_models.web.operator import scene_of  # noqa: E402
+from hmrcs_marl.human_models.web.protocol import ALERT_HOLD_S, state_message  # noqa: E402
+from hmrcs_marl.human_models.web.server import Console  # noqa: E402
 from hmrcs_marl.metrics import METRICS  # noqa: E402
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "runs" / "test-artifacts"

@@ -16,10 +16,10 @@ aiohttp = pytest.importorskip("aiohttp")
 
 from test_operate import TRAP, config, page, run, serving  # noqa: E402
 
+from hmrcs_marl.human_models.web.protocol import STALE_INPUT_S  # noqa: E402
 from hmrcs_marl.human_models.web.server import (  # noqa: E402
     MAX_PAGES,
     REFUSAL_LOG_BURST,
-    STALE_INPUT_S,
     Console,
 )
 

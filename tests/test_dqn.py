@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from hmrcs_marl.agents.dqn import CheckpointError, DQNAgents, DQNConfig, DuelingQNetwork
+from hmrcs_marl.agents.checkpoint import CheckpointError
+from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig, DuelingQNetwork
 from hmrcs_marl.agents.replay import PrioritizedReplay
 
 
@@ -296,7 +297,7 @@ def test_the_written_out_backward_is_autograds_bit_for_bit(shape):
     mask."""
     k, d, a, n, hidden = shape
     agents = DQNAgents(d, a, k, DQNConfig(hidden_dims=hidden), seed=k)
-    assert agents._explicit_backward
+    assert agents._explicit_backward is not None
     rng = np.random.default_rng(0)
     for trial in range(4):
         obs = torch.as_tensor(rng.normal(size=(k, n, d)).astype(np.float32))
@@ -306,7 +307,7 @@ def test_the_written_out_backward_is_autograds_bit_for_bit(shape):
         valid = (torch.as_tensor((rng.random((k, n)) < 0.7).astype(np.float32)) if trial % 2
                  else None)
         td, loss, grads = agents._autograd_loss_and_gradients(obs, act, y, w, valid)
-        td2, loss2, grads2 = agents._explicit_loss_and_gradients(obs, act, y, w, valid)
+        td2, loss2, grads2 = agents._explicit_backward(obs, act, y, w, valid)
         assert torch.equal(td, td2) and torch.equal(loss, loss2)
         for name, g, g2 in zip(agents.params, grads, grads2):
             assert torch.equal(g, g2), (shape, trial, name)
@@ -319,7 +320,7 @@ def test_other_activations_take_their_gradients_from_autograd():
     """A non-ReLU trunk (ELU) has no written-out backward: autograd's gradients, those of K
     separate networks."""
     agents = DQNAgents(5, 3, 2, DQNConfig(hidden_dims=(16, 16), activation="elu"), seed=2)
-    assert not agents._explicit_backward
+    assert agents._explicit_backward is None
     rng = np.random.default_rng(1)
     obs = torch.as_tensor(rng.normal(size=(2, 8, 5)).astype(np.float32))
     act = torch.as_tensor(rng.integers(0, 3, (2, 8)))
@@ -336,11 +337,11 @@ def test_other_activations_take_their_gradients_from_autograd():
 
 
 def test_the_normaliser_update_is_rsl_rls_bit_for_bit():
-    """_update_normalizer (numpy on the buffers) = EmpiricalNormalization.update, every buffer
+    """update_normalizer (numpy on the buffers) = EmpiricalNormalization.update, every buffer
     exactly, for one and for many rows per update, signed zeros and large values included."""
     from rsl_rl.modules import EmpiricalNormalization
 
-    from hmrcs_marl.agents.dqn import _update_normalizer
+    from hmrcs_marl.agents.dqn_fast import update_normalizer
 
     ours, theirs = EmpiricalNormalization((3, 5)), EmpiricalNormalization((3, 5))
     rng = np.random.default_rng(0)
@@ -350,7 +351,7 @@ def test_the_normaliser_update_is_rsl_rls_bit_for_bit():
         x[..., 0] = -0.0 if step < 5 else x[..., 0]
         if step == 30:
             x[0, 1, 2] = np.inf  # not finite: rsl_rl's own update, from then on
-        _update_normalizer(ours, x.transpose(1, 0, 2))  # [K, n, D], as observe() gets it
+        update_normalizer(ours, x.transpose(1, 0, 2))  # [K, n, D], as observe() gets it
         theirs.update(torch.as_tensor(x))
         for name, tensor in theirs.state_dict().items():
             assert torch.equal(ours.state_dict()[name], tensor) or (
@@ -386,15 +387,15 @@ def test_q_values_follow_every_normaliser_change():
 
 
 def test_the_adam_step_is_torch_adams_bit_for_bit():
-    """_Adam (one flat buffer for the second moments) = torch.optim.Adam(foreach=True) on the
+    """Adam (one flat buffer for the second moments) = torch.optim.Adam(foreach=True) on the
     same gradients, over many steps, for tensor sizes with and without vector tails."""
-    from hmrcs_marl.agents.dqn import _Adam
+    from hmrcs_marl.agents.dqn_fast import Adam
 
     gen = torch.Generator().manual_seed(0)
     shapes = [(3, 128, 21), (3, 128), (3, 1, 128), (3, 1), (3, 3, 128), (3, 3), (1, 7, 5), (37,)]
     ours = [torch.randn(s, generator=gen) for s in shapes]
     theirs = [p.clone().requires_grad_(True) for p in ours]
-    adam = _Adam(ours, lr=3e-3)
+    adam = Adam(ours, lr=3e-3)
     reference = torch.optim.Adam(theirs, lr=3e-3, foreach=True)
     for step in range(60):
         grads = [torch.randn(s, generator=gen) * (step % 4) for s in shapes]  # some all-zero

@@ -11,7 +11,7 @@ import torch
 from hmrcs_marl.agents import DQNAgents, DQNConfig, learn
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.envs.vector import HMRCSVectorEnv
-from hmrcs_marl.eval.bench.env import CARTPOLE_DQN
+from hmrcs_marl.eval.bench.dqn import CARTPOLE_DQN
 
 SMALL = DQNConfig(hidden_dims=(16, 16), learning_starts=32, batch_size=16, buffer_capacity=512)
 

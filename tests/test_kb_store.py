@@ -82,7 +82,8 @@ def test_a_second_process_starts_with_what_the_first_learned(tmp_path):
     path = tmp_path / "kb.sqlite"
     child = _child(f"""
         import json, numpy as np
-        from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent, MemoryIndex
+        from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
+        from hmrcs_marl.agents.knowledge_base.situation import MemoryIndex
         from hmrcs_marl.human_models import make_human
         kb = KnowledgeBaseAgent(make_human("scripted"), store={str(path)!r},
                                 config={{"epochs": 30}})
@@ -108,7 +109,8 @@ def test_sigkill_during_recording_and_training_loses_no_committed_intervention(t
                                                                                delay):
     path = tmp_path / "kb.sqlite"
     child = _child(f"""
-        from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent, MemoryIndex
+        from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
+        from hmrcs_marl.agents.knowledge_base.situation import MemoryIndex
         from hmrcs_marl.human_models import make_human
         kb = KnowledgeBaseAgent(make_human("scripted"), store={str(path)!r},
                                 config={{"epochs": 3}})

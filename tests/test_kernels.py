@@ -1,12 +1,11 @@
 """The compiled kernels of the world's step equal the numpy formulas they replace, bit for bit
-(values; the sign of a zero aside)."""
+(values; the sign of a zero aside): each against its reference in :mod:`hmrcs_marl.reference`."""
 
 import numpy as np
 import pytest
 
+from hmrcs_marl import reference
 from hmrcs_marl._kernels import fuse_rows_then_2d, obstacle_rows, rows, sense_geometry
-from hmrcs_marl.nsbc import fuse_planar
-from hmrcs_marl.world import potential_field
 
 
 def _geometry(W, R, O, seed, exact):
@@ -47,60 +46,28 @@ def test_sense_geometry_equals_numpy(O, exact):
     est, true, obstacles, detected = _geometry(W, R, O, O, exact)
     (cx, cy, cd, true_d, visible, potential, nearest, det, nearest_detected, near,
      candidates, nearest_robot, nearest_visible) = _sense(est, true, obstacles, detected, exact)
-    d_est = est[:, :, None, :] - obstacles  # [W, R, O, 2]
-    want_cd = np.sqrt(d_est[..., 0] * d_est[..., 0] + d_est[..., 1] * d_est[..., 1])
-    d_true = true[:, :, None, :] - obstacles
-    want_true = np.sqrt(d_true[..., 0] * d_true[..., 0] + d_true[..., 1] * d_true[..., 1])
-    want_det = detected.transpose(1, 2, 0) | (want_true <= 3.0)
+    want = reference.sensing(est, true, obstacles, detected.transpose(1, 2, 0), 3.0, 1.5, 2.0,
+                             1.5, 1.2)
     om = lambda a: a.reshape(-1, W, R).transpose(1, 2, 0)  # noqa: E731  [O, WR] → [W, R, O]
-    assert np.array_equal(om(cx[:O]), d_est[..., 0]) and np.array_equal(om(cy[:O]), d_est[..., 1])
-    assert np.array_equal(om(cd[:O]), want_cd)
-    assert np.array_equal(om(true_d), want_true)
-    assert np.array_equal(om(det), want_det)
-    assert np.array_equal(om(visible), want_det & (want_cd <= 3.0))
-    assert np.array_equal(nearest.reshape(W, R), want_true.min(-1))
-    assert np.array_equal(nearest_detected.reshape(W, R),
-                          np.where(want_det, want_cd, np.inf).min(-1))
-    want_visible = np.where(want_det & (want_cd <= 3.0), want_cd, np.inf).min(-1)
-    assert np.array_equal(nearest_visible.reshape(W, R), want_visible)
-    assert np.isfinite(want_visible).any()
-    want_near = (want_det & (want_cd <= 3.0) & (want_cd < 1.5)).any(-1)
-    assert np.array_equal(near.reshape(W, R), want_near) and want_near.any()
-    assert not want_near.all()
+    assert np.array_equal(om(cx[:O]), want.obstacle_dx)
+    assert np.array_equal(om(cy[:O]), want.obstacle_dy)
+    assert np.array_equal(om(cd[:O]), want.obstacle_distance)
+    assert np.array_equal(om(true_d), want.true_obstacle_distance)
+    assert np.array_equal(om(det), want.detected)
+    assert np.array_equal(om(visible), want.visible)
+    assert np.array_equal(nearest.reshape(W, R), want.min_distance)
+    assert np.array_equal(nearest_detected.reshape(W, R), want.nearest_detected)
+    assert np.array_equal(nearest_visible.reshape(W, R), want.nearest_visible)
+    assert np.isfinite(want.nearest_visible).any()
+    assert np.array_equal(near.reshape(W, R), want.near_obstacle) and want.near_obstacle.any()
+    assert not want.near_obstacle.all()
     # eq 10 in numpy's order, bit for bit (the reference sums a contiguous row)
-    want_u = potential_field(np.ascontiguousarray(want_cd), 1.5, 2.0, known=want_det)
-    assert np.array_equal(potential.reshape(W, R), want_u)
-    assert want_u.any()
+    assert np.array_equal(potential.reshape(W, R), want.potential)
+    assert want.potential.any()
     # the robots as candidates: p̂_i − p̂_j, inf for a robot and itself
-    rd = om(cd[O:])  # [W, R, R]: [w, i, j]
-    diff = est[:, :, None, :] - est[:, None, :, :]
-    want_rd = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
-    want_rd[:, np.arange(R), np.arange(R)] = np.inf
-    assert np.array_equal(rd, want_rd)
-    assert np.array_equal(nearest_robot.reshape(W, R), want_rd.min(-1))
-    want_candidates = ((want_det & (want_cd < 1.5)).sum(-1) + (want_rd < 1.2).sum(-1))
-    assert np.array_equal(candidates.reshape(W, R), want_candidates) and want_candidates.any()
-
-
-def _rows_reference(cx, cy, cd, detected, needs, act, robot_act, d_safe, gain, k):
-    """The numpy selection the kernel replaced (stable argsort, nearest first)."""
-    C, W, R = cd.shape
-    O = detected.shape[0]
-    near = np.empty(cd.shape, dtype=bool)
-    near[:O] = (cd[:O] < act) & detected
-    near[O:] = cd[O:] < robot_act
-    dist = np.where(near, cd, np.inf).transpose(1, 2, 0)  # [W, R, C]
-    order = np.argsort(dist, axis=-1, kind="stable")[..., :k]
-    d = np.take_along_axis(dist, order, -1)
-    active = d < np.inf
-    d_pos = np.maximum(d, 1e-9)
-    d_pos[~active] = 1.0
-    ex = np.take_along_axis(cx.transpose(1, 2, 0), order, -1)
-    ey = np.take_along_axis(cy.transpose(1, 2, 0), order, -1)
-    row_x, row_y = ex * active / d_pos, ey * active / d_pos
-    sigma = gain * (d_safe[order] - d_pos)
-    count = np.where(needs, active.sum(-1), 0)
-    return count, row_x, row_y, row_x * sigma, row_y * sigma
+    assert np.array_equal(om(cd[O:]), want.robot_distance)  # [W, R, R]: [w, i, j]
+    assert np.array_equal(nearest_robot.reshape(W, R), want.nearest_robot)
+    assert np.array_equal(candidates.reshape(W, R), want.candidates) and want.candidates.any()
 
 
 @pytest.mark.parametrize("k", [1, 3, 12])
@@ -122,7 +89,7 @@ def test_obstacle_rows_equal_the_stable_numpy_selection(k):
     count = obstacle_rows(*(a.reshape(-1, W * R) for a in (cx, cy, cd, det)),
                           candidates.reshape(-1), needs.reshape(-1), 2.5, 1.2, d_safe, 0.7,
                           *flat).reshape(W, R)
-    want = _rows_reference(cx, cy, cd, det, needs, 2.5, 1.2, d_safe, 0.7, kk)
+    want = reference.obstacle_rows(cx, cy, cd, det, needs, 2.5, 1.2, d_safe, 0.7, kk)
     assert np.array_equal(count, want[0]) and count.max() >= min(kk, 2) and not count[~needs].any()
     rows = count > 0  # (undefined elsewhere)
     for got, ref in zip(out, want[1:]):
@@ -150,13 +117,8 @@ def test_fuse_rows_then_2d_equals_fuse_planar():
                                                                        vel_y)),
                       fused.reshape(WR), has_2d.reshape(WR), v.reshape(WR, 2))
     # reference: fuse_planar on [W, R, k + 1] slots (rows, then the 2-D task)
-    ga = np.concatenate([row_x * row_x, has_2d[..., None] * 1.0], -1)
-    gb = np.concatenate([row_x * row_y, np.zeros((W, R, 1))], -1)
-    gc = np.concatenate([row_y * row_y, has_2d[..., None] * 1.0], -1)
-    vx = np.concatenate([vel_x, v2d[..., :1]], -1)
-    vy = np.concatenate([vel_y, v2d[..., 1:]], -1)
-    want_x, want_y = fuse_planar((ga, gb, gc), (vx, vy))
-    assert np.array_equal(v[fused], np.stack([want_x, want_y], -1)[fused])
+    want = reference.fuse_rows_then_2d(count, row_x, row_y, vel_x, vel_y, has_2d, v2d)
+    assert np.array_equal(v[fused], want[fused])
     assert np.array_equal(v[~fused], v2d[~fused])  # unmarked robots untouched
     assert not np.array_equal(v[fused], v2d[fused])
 
@@ -232,16 +194,10 @@ def test_task_velocity_2d_equals_the_task_formulas():
     task_velocity_2d(slot.reshape(-1), *(a.reshape(-1, 2) for a in (
         world.desired_velocity, world.tracking_error, world.est_position, world.hold_anchor,
         ref_pos, ref_vel)), g.motion, g.hold, g.human, g.memory, rows(v))
-    p = world.est_position
-    by_slot = {  # BANK_TASKS order: null, motion (eq 18), hold, human (eq 22), memory
-        0: np.zeros_like(p),
-        1: world.desired_velocity + g.motion * world.tracking_error,
-        2: g.hold * (world.hold_anchor - p),
-        3: ref_vel + g.human * (ref_pos - p),
-        4: ref_vel + g.memory * (ref_pos - p),
-    }
-    for s, want in by_slot.items():
-        assert np.array_equal(v[slot == s], want[slot == s])
+    want = reference.task_velocity_2d(slot, world.desired_velocity, world.tracking_error,
+                                      world.est_position, world.hold_anchor, ref_pos, ref_vel,
+                                      g.motion, g.hold, g.human, g.memory)
+    assert np.array_equal(v, want)
     assert len(np.unique(slot)) == 5
     assert BANK_TASKS == ("null", "motion", "hold", "human", "memory")
 
@@ -257,11 +213,9 @@ def test_integrate_equals_numpy(disturbed):
     velocity, position = rng.normal(0, 0.3, (W, R, 2)), rng.normal(size=(W, R, 2))
     alive = rng.random((W, R)) < 0.8
     w = rng.normal(0, 0.02, (W, R, 2)) if disturbed else np.empty((0, 0, 2))
-    speed = np.maximum(np.sqrt(v_d[..., 0] ** 2 + v_d[..., 1] ** 2), 1e-12)
-    want_v = velocity + alpha * (v_d * np.minimum(max_speed / speed, 1.0)[..., None] - velocity)
-    want_v[~alive] = 0.0
-    step = want_v + np.where(alive[..., None], w, 0.0) if disturbed else want_v
-    want_p = position + step * dt
+    want_v, want_p = reference.integrate(v_d, alive, w if disturbed else None, max_speed,
+                                         alpha, dt, velocity, position)
+    speed = np.sqrt(v_d[..., 0] ** 2 + v_d[..., 1] ** 2)
     new_position = np.empty_like(position)
     integrate(v_d.reshape(-1, 2), alive.reshape(-1), w.reshape(-1, 2), max_speed, alpha, dt,
               rows(velocity), position.reshape(-1, 2), rows(new_position))
@@ -282,15 +236,12 @@ def test_motion_reference_equals_numpy(exact):
     di, tte = np.empty((W, R)), np.full((W, R), np.nan)
     motion_reference(time, horizon, offset, velocity, rows(est), rows(true), exact, rows(dp),
                      rows(dv), rows(te), rows(di), rows(tte))
-    want_dp = offset + velocity * np.minimum(time, horizon)[:, None, None]
-    want_dv = velocity * (time < horizon)[:, None, None]
-    want_te = want_dp - est
+    want_dp, want_dv, want_te, want_di, want_tte = reference.motion_task(
+        time, horizon, offset, velocity, est, true)
     assert np.array_equal(dp, want_dp) and np.array_equal(dv, want_dv)
     assert np.array_equal(te, want_te) and (dv[-1] == 0).all() and (dv[0] != 0).all()
-    assert np.array_equal(di, np.sqrt(want_te[..., 0] ** 2 + want_te[..., 1] ** 2))
-    f = want_dp - true
-    assert np.isnan(tte).all() if exact else np.array_equal(tte, np.sqrt(f[..., 0] ** 2
-                                                                        + f[..., 1] ** 2))
+    assert np.array_equal(di, want_di)
+    assert np.isnan(tte).all() if exact else np.array_equal(tte, want_tte)
 
 
 def test_update_counters_and_distress_clock_equal_numpy():
@@ -308,29 +259,24 @@ def test_update_counters_and_distress_clock_equal_numpy():
     before_sum, before_max = counts[1].copy(), counts[2].copy()
     open_since = np.where(rng.random((W, R)) < 0.5, rng.random((W, R)) * 0.1, np.nan)
     unanswered = rng.random((W, R))
-    want_unanswered = np.where(alive, np.nan_to_num(time[:, None] - open_since, nan=0.0),
-                               unanswered)
+    want = reference.update_counters(alive, collided, error, position, target, time, open_since,
+                                     *counts, unanswered)
+    want_unanswered = want[-1]
     update_counters(alive.reshape(-1), collided.reshape(-1), error.reshape(-1),
                     rows(position), target, time, rows(open_since),
                     *(rows(c) for c in counts), rows(unanswered))
     assert np.array_equal(unanswered, want_unanswered)
     assert (want_unanswered[alive] > 0).any() and (want_unanswered[alive] == 0).any()
+    for got, ref in zip(counts, want[:5]):
+        assert np.array_equal(got, ref, equal_nan=True)
     e = np.where(alive, error, 0.0)
     at = np.sqrt(position[..., 0] ** 2 + position[..., 1] ** 2) < 0.5
-    assert np.array_equal(counts[0], collided & alive)
-    assert np.array_equal(counts[1], before_sum + e)
-    assert np.array_equal(counts[2], np.maximum(before_max, e)) and (e > before_max).any()
-    assert np.array_equal(counts[3], alive.astype(np.int64))
-    want_ttt = np.where(np.isnan(ttt) & at, time[:, None], ttt)
-    assert np.array_equal(counts[4], want_ttt, equal_nan=True)
-    assert (np.isnan(ttt) & at).any()
+    assert (e > before_max).any() and (np.isnan(ttt) & at).any() and before_sum.any()
     # the clock
     t = time
     since = np.where(rng.random((W, R)) < 0.5, 0.2, np.nan)
     in_distress, takes, under = (rng.random((W, R)) < p for p in (0.6, 0.3, 0.3))
-    onset = np.where(np.isnan(since), t[:, None], since)
-    want_wait = np.where(takes & ~under, t[:, None] - onset, np.nan)
-    want_since = np.where(in_distress & ~takes, onset, np.nan)
+    want_wait, want_since = reference.distress_clock(t, in_distress, takes, under, since)
     wait = np.empty((W, R))
     distress_clock(t, in_distress.reshape(-1), takes.reshape(-1), under.reshape(-1),
                    rows(since), rows(wait))
@@ -396,7 +342,7 @@ def test_hold_anchor_and_reward_kernels_equal_numpy():
     mode, previous = rng.integers(0, M, (W, R)), rng.integers(0, M, (W, R))
     position, anchor = rng.normal(size=(W, R, 2)), rng.normal(size=(W, R, 2))
     entering = hold_modes[mode] & ~(hold_modes[previous] & (mode == previous))
-    want = np.where(entering[..., None], position, anchor)
+    want = reference.latch_hold_anchor(hold_modes, mode, previous, position, anchor)
     latch_hold_anchor(hold_modes, mode.reshape(-1), previous.reshape(-1),
                       position.reshape(-1, 2), rows(anchor))
     assert np.array_equal(anchor, want) and entering.any() and not entering.all()
@@ -404,7 +350,7 @@ def test_hold_anchor_and_reward_kernels_equal_numpy():
     out = np.empty((W, R))
     tracking_safety_reward(error.reshape(-1), nearest.reshape(-1), 0.05, 15.0, 0.1, 1.0, 12.0,
                            rows(out))
-    want = -15.0 * np.tanh(error ** 2 * 0.05 - 0.1) + np.where(nearest < 1.0, -12.0, 0.0)
+    want = reference.tracking_safety_reward(error, nearest, 0.05, 15.0, 0.1, 1.0, 12.0)
     np.testing.assert_allclose(out, want, rtol=0, atol=1e-12)  # (numpy may use its own tanh)
 
 
@@ -421,8 +367,8 @@ def test_distress_and_apply_command_equal_the_numpy_engine_step():
     actions = rng.integers(0, K, (W, R))
     alive, near, under = (rng.random((W, R)) < p for p in (0.9, 0.5, 0.3))
     info = rng.uniform(0.0, 4.0, (W, R))
-    want_help = help_mask[actions] & alive
-    want_distress = alive & (want_help | (info >= 2.0) & near | under)
+    want_help, want_distress = reference.distress(actions, help_mask, alive, info, 2.0, near,
+                                                  under)
     help_requested, in_distress = np.empty((2, W, R), dtype=bool)
     distress(actions, help_mask, alive, info, 2.0, near, under, help_requested, in_distress)
     assert np.array_equal(help_requested, want_help) and np.array_equal(in_distress,
@@ -437,20 +383,12 @@ def test_distress_and_apply_command_equal_the_numpy_engine_step():
     counters = [rng.integers(0, 5, (W, R)) for _ in range(4)]
     waiting, last_wait = rng.random((W, R)), np.where(rng.random((W, R)) < 0.5, 1.0, np.nan)
     # reference (numpy), on copies
-    human, memory = status == HUMAN, status == MEMORY
-    takes = (human | memory) & (want_distress | under) & alive
-    mode = np.where(takes & human, ht, np.where(takes & memory, kt, actions))
-    ref_clock = DistressClock((W, R))
-    ref_clock.since[:] = clock.since
-    wait = ref_clock.update(time[:, None], want_distress, takes, under)
-    started = takes & ~under
-    entered = mode != prev_mode
-    switched = entered & (prev_mode >= 0) & alive
-    want_counters = [counters[0] + switched, counters[1] + ((mode == ht) & entered),
-                     counters[2] + ((mode == kt) & entered), counters[3] + (failed & alive)]
-    want_waiting = waiting + np.where(started, wait, 0.0)
-    want_last = np.where(started, wait, last_wait)
-    want_status = (status * (takes | want_distress)).astype(np.int8)
+    ref = reference.apply_command(status, HUMAN, MEMORY, actions, want_distress, under, alive,
+                                  prev_mode, time, ht, kt, failed, clock.since, counters,
+                                  waiting, last_wait)
+    takes, mode, wait, started = ref["takes"], ref["mode"], ref["wait"], ref["started"]
+    switched, want_status, want_counters = ref["switched"], ref["status"], ref["counters"]
+    want_waiting, want_last = ref["takeover_waiting_s"], ref["last_wait"]
     out = {k: np.empty((W, R), dtype=bool) for k in ("takes", "started", "switched")}
     got_mode, got_wait = np.empty((W, R), dtype=np.int64), np.empty((W, R))
     got_status = np.empty((W, R), dtype=np.int8)
@@ -464,7 +402,7 @@ def test_distress_and_apply_command_equal_the_numpy_engine_step():
                       *zip(counters, want_counters)):
         assert np.array_equal(got, want)
     assert np.array_equal(got_wait, wait, equal_nan=True)
-    assert np.array_equal(clock.since, ref_clock.since, equal_nan=True)
+    assert np.array_equal(clock.since, ref["since"], equal_nan=True)
     assert waiting.tobytes() == want_waiting.tobytes()
     assert np.array_equal(last_wait, want_last, equal_nan=True)
     # a status out of range: refused before anything is written
@@ -490,7 +428,8 @@ def test_after_step_and_collide_equal_numpy():
     d[0, 0] = np.nan
     counter_min = rng.uniform(0.0, 3.0, (W, R))
     counter_min[1, 1] = np.nan
-    want_min = np.minimum(counter_min, d)
+    want_crashed, want_prev, want_min = reference.after_step(was_alive, was_collided, collided,
+                                                             mode, prev_mode, d, counter_min)
     error, position = rng.random((W, R)), rng.normal(0, 0.4, (W, R, 2))
     target, time = np.zeros((R, 2)), np.arange(W) * 0.05
     since = np.where(rng.random((W, R)) < 0.5, 0.01, np.nan)
@@ -508,8 +447,8 @@ def test_after_step_and_collide_equal_numpy():
     crashed, prev_out = np.empty((W, R), dtype=bool), np.empty((W, R), dtype=np.int64)
     after_step(was_alive, was_collided, collided, mode, prev_mode, crashed, prev_out, d,
                counter_min, error, position, target, time, since, *got)
-    assert np.array_equal(crashed, collided & ~was_collided) and crashed.any()
-    assert np.array_equal(prev_out, np.where(was_alive, mode, prev_mode))
+    assert np.array_equal(crashed, want_crashed) and crashed.any()
+    assert np.array_equal(prev_out, want_prev)
     assert np.array_equal(counter_min, want_min, equal_nan=True)
     assert np.isnan(counter_min[0, 0]) and np.isnan(counter_min[1, 1])
     assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(got, want))
@@ -517,8 +456,7 @@ def test_after_step_and_collide_equal_numpy():
     d_o, d_r = rng.uniform(0.0, 2.0, (2, W, R))
     for terminate in (False, True):
         c, a = was_collided.copy(), was_alive.copy()
-        want_c = c | (((d_o < 0.5) | (d_r < 0.4)) & a)
-        want_a = a & ~want_c if terminate else a
+        want_c, want_a = reference.collide(d_o, d_r, 0.5, 0.4, terminate, c, a)
         collide(d_o, d_r, 0.5, 0.4, terminate, c, a)
         assert np.array_equal(c, want_c) and np.array_equal(a, want_a)
         assert (want_c & ~was_collided).any()

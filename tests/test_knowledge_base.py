@@ -9,16 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from hmrcs_marl.agents.knowledge_base.agent import (
-    KnowledgeBaseAgent,
-    KnowledgeBaseConfig,
+from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent, KnowledgeBaseConfig
+from hmrcs_marl.agents.knowledge_base.lstm import PeepholeBiLSTM, train_lstm
+from hmrcs_marl.agents.knowledge_base.situation import (
     MemoryIndex,
     from_frame,
     situation_frame,
     situation_key,
     to_frame,
 )
-from hmrcs_marl.agents.knowledge_base.lstm import PeepholeBiLSTM, train_lstm
 from hmrcs_marl.agents.knowledge_base.store import KnowledgeBaseStore, Memory
 from hmrcs_marl.config import load_scenario
 from hmrcs_marl.eval.runner import evaluate

@@ -25,7 +25,7 @@ aiohttp = pytest.importorskip("aiohttp")
 
 from hmrcs_marl.eval.operate import OperateConfig, OperateSession  # noqa: E402
 from hmrcs_marl.human_models.recorded import load_recording  # noqa: E402
-from hmrcs_marl.human_models.web.server import (  # noqa: E402
+from hmrcs_marl.human_models.web.protocol import (  # noqa: E402
     STALE_INPUT_S,
     MessageError,
     parse_message,
@@ -191,7 +191,7 @@ def test_the_web_operator_imports_only_the_core_and_the_human_models():
     videos' and figures' own) come from the core, not from envs.rendering."""
     code = ("import sys\n"
             "from hmrcs_marl.config import load_scenario\n"
-            "from hmrcs_marl.human_models.web.server import scene_of\n"
+            "from hmrcs_marl.human_models.web.operator import scene_of\n"
             "scene = scene_of(load_scenario('paper_sim'))\n"
             "assert scene['colours']['HT'] == '#9467bd', scene['colours']\n"
             "print(sorted(m for m in sys.modules if m.split('.')[:2] in (\n"
@@ -806,7 +806,7 @@ def test_a_web_operator_runs_in_a_plain_python_env_loop(trap):
 
     from hmrcs_marl.agents.fsa import FSASupervisor
     from hmrcs_marl.envs import hmrcs_v0
-    from hmrcs_marl.human_models.web.server import WebOperator
+    from hmrcs_marl.human_models.web.operator import WebOperator
 
     human = WebOperator(port=0, speed=2.0)
     env = hmrcs_v0.parallel_env(scenario=str(trap), human=human, max_cycles=60)

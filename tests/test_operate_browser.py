@@ -34,7 +34,7 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromiu
 
 from test_operate import TRAP  # noqa: E402
 
-from hmrcs_marl.human_models.web.server import RATE_LIMIT_BURST  # noqa: E402
+from hmrcs_marl.human_models.web.protocol import RATE_LIMIT_BURST  # noqa: E402
 
 #: Where the screenshots go: a test artifact kept after the run (runs/ is git-ignored;
 #: pytest's tmp_path keeps only its last three runs).

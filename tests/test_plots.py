@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from cli_runner import run
 
+from hmrcs_marl import style
 from hmrcs_marl.envs.trace import load_trace, save_trace
 from hmrcs_marl.eval.figures import paper as plots
 from hmrcs_marl.eval.figures.loss import lstm_loss_figure, read_td_loss, td_loss_figure
@@ -186,7 +187,7 @@ def test_snapshots_draw_the_trails_up_to_each_time(fsa):
     from matplotlib.colors import to_rgba
 
     marker = lines(fig, "robot")["robot_1"][2]
-    assert to_rgba(marker.get_color()) == to_rgba(plots.MODE_COLOURS["HT"])
+    assert to_rgba(marker.get_color()) == to_rgba(style.MODE_COLOURS["HT"])
     texts = [t.get_text() for t in fig.axes[2].texts]
     assert any(t.startswith("r1: HT, human") for t in texts)
     with pytest.raises(ValueError, match="outside the episode"):
@@ -211,8 +212,8 @@ def test_two_traces_side_by_side(fsa, scripted):
 
 def test_the_same_trace_gives_the_same_files(fsa):
     for fmt in ("png", "svg"):
-        a = plots.figure_bytes(plots.modes(fsa), fmt)
-        assert a == plots.figure_bytes(plots.modes(fsa), fmt), fmt
+        a = style.figure_bytes(plots.modes(fsa), fmt)
+        assert a == style.figure_bytes(plots.modes(fsa), fmt), fmt
 
 
 def test_loss_figures_draw_their_numbers(tmp_path):
@@ -322,8 +323,8 @@ def test_event_colours_are_their_own_not_a_robot_s_or_a_threshold_s(fsa):
     """Figs. 5/6: each event kind has its own colour and marker, none a robot's curve colour
     and none the alert / ±ξ lines' colour (the old hand-back was robot_0's green and −ξ's, the
     take-over the alert's red)."""
-    colours = [_rgba(c) for c, _, _ in plots.EVENT_STYLE.values()]
-    markers = [m for _, m, _ in plots.EVENT_STYLE.values()]
+    colours = [_rgba(c) for c, _, _ in style.EVENT_STYLE.values()]
+    markers = [m for _, m, _ in style.EVENT_STYLE.values()]
     assert len(set(colours)) == len(colours) and len(set(markers)) == len(markers)
     fig = plots.tracking_error(fsa)
     top, bottom = fig.axes[0], fig.axes[1]
@@ -352,7 +353,7 @@ def test_the_start_and_target_legend_is_not_one_robot_s_colour(fsa):
         # the points themselves are each robot's colour
         starts = [ln for ln in ax.get_lines() if (ln.get_gid() or "").startswith("starts:")]
         assert [_rgba(ln.get_color()) for ln in starts] == [
-            _rgba(plots.ROBOT_COLOURS[i]) for i in range(len(fsa.robots))]
+            _rgba(style.ROBOT_COLOURS[i]) for i in range(len(fsa.robots))]
 
 
 def test_fig_2_draws_each_obstacle_s_influence_circle_visibly_above_the_field(fsa):
@@ -404,7 +405,7 @@ def test_fig_11_names_the_knowledge_base_s_own_run(tmp_path):
     _, png = save_loss_curve(rows, tmp_path / "lstm_loss_fsa", "kb", run=3)
     fig = lstm_loss_figure({3: rows}, "kb")
     assert "run 3" in fig.axes[0].get_legend().get_texts()[0].get_text()
-    assert png.read_bytes() == plots.figure_bytes(fig)
+    assert png.read_bytes() == style.figure_bytes(fig)
 
 
 def test_fig_12_without_its_run_s_config_says_so(tmp_path):

@@ -124,7 +124,8 @@ def test_a_sweep_varies_the_number_of_operators_and_stores_the_fleet_metrics(tmp
     import json
     import sqlite3
 
-    from hmrcs_marl.eval.sweep.run import load_sweep, run_sweep
+    from hmrcs_marl.eval.sweep.backends import run_sweep
+    from hmrcs_marl.eval.sweep.spec import load_sweep
 
     spec = tmp_path / "ops.toml"
     spec.write_text('[sweep]\nname = "ops"\nseeds = "0"\nhuman = ["scripted"]\n'

@@ -19,7 +19,7 @@ from hmrcs_marl.checkpoints import REGENERATE, RLTS_PAPER_SIM, shipped_checkpoin
 torch = pytest.importorskip("torch")
 
 ROOT = Path(__file__).resolve().parents[1]
-README = (ROOT / "README.md").read_text(encoding="utf-8")
+README = (ROOT / "docs" / "reproduction.md").read_text(encoding="utf-8")
 
 
 def _regenerate(name: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
@@ -93,7 +93,7 @@ def test_the_shipped_checkpoint_is_what_its_documented_command_makes(name, tmp_p
         import json
 
         from hmrcs_marl.agents.train import TrainConfig
-        from hmrcs_marl.eval.bench.env import SHIPPED_TRAINING
+        from hmrcs_marl.eval.bench.train import SHIPPED_TRAINING
 
         bench = TrainConfig.from_dict(SHIPPED_TRAINING)
         config = json.loads((made.parent / "train_config.json").read_text())

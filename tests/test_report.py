@@ -12,7 +12,7 @@ import re
 
 import pytest
 
-from hmrcs_marl.eval.figures.paper import figure_bytes, new_figure
+from hmrcs_marl.eval.figures.paper import new_figure
 from hmrcs_marl.eval.reproduce.report import (
     FIGURE_DIR,
     Report,
@@ -23,6 +23,7 @@ from hmrcs_marl.eval.reproduce.report import (
 )
 from hmrcs_marl.eval.reproduce.table2 import TABLE2_COLUMNS, TABLE2_ROWS, spread_table, table2
 from hmrcs_marl.fileio import OutputError
+from hmrcs_marl.style import figure_bytes
 
 
 def png(n):

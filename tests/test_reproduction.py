@@ -80,7 +80,7 @@ def test_shipped_rlts_holds_robot_1_at_its_traps_and_the_knowledge_base_reloads_
     from hmrcs_marl.envs.trace import load_trace
     from hmrcs_marl.eval.runner import evaluate_memory, trace_file
 
-    readme = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text(
+    readme = " ".join((Path(__file__).resolve().parents[1] / "docs" / "reproduction.md").read_text(
         encoding="utf-8").split())
     seeds = [0, 1]
     for human in ("ddm", "scripted"):

@@ -27,7 +27,8 @@ from hmrcs_marl.agents.knowledge_base.store import (
     KnowledgeBaseError,
     KnowledgeBaseStore,
 )
-from hmrcs_marl.eval.sweep.run import LOCK_FILE, MAX_CELLS, SweepError, load_sweep, run_sweep
+from hmrcs_marl.eval.sweep.backends import LOCK_FILE, run_sweep
+from hmrcs_marl.eval.sweep.spec import MAX_CELLS, SweepError, load_sweep
 from hmrcs_marl.eval.sweep.store import SweepStore
 
 TINY = '[sweep]\nname = "tiny"\nseeds = "0-1"\n[sweep.grid]\n"scenario.horizon" = [1.0]\n'
@@ -253,7 +254,7 @@ def test_a_duplicate_row_is_one_line_naming_the_store(tmp_path):
     spec = load_sweep(_spec(tmp_path))
     out = tmp_path / "out"
     run_sweep(spec, out, backend="serial", progress=False)
-    from hmrcs_marl.eval.sweep.run import plan_tasks, run_task
+    from hmrcs_marl.eval.sweep.tasks import plan_tasks, run_task
 
     task = plan_tasks(spec)[0]
     result = run_task(task.to_dict())

@@ -14,25 +14,19 @@ import numpy as np
 import pytest
 
 from hmrcs_marl.cli.main import main
-from hmrcs_marl.eval.sweep.report import (
-    _iqm,
-    _poi,
-    bootstrap_mean,
-    build_report,
-    export_rows,
-    marl_eval_data,
-    write_plots,
-)
-from hmrcs_marl.eval.sweep.run import (
+from hmrcs_marl.eval.sweep.backends import run_sweep
+from hmrcs_marl.eval.sweep.export import export_rows, marl_eval_data
+from hmrcs_marl.eval.sweep.plots import write_plots
+from hmrcs_marl.eval.sweep.spec import (
     SPEC_KEYS,
     SweepError,
     expand_cells,
     grid_keys,
     load_sweep,
-    plan_tasks,
-    run_sweep,
     spec_from_dict,
 )
+from hmrcs_marl.eval.sweep.statistics import _iqm, _poi, bootstrap_mean, build_report
+from hmrcs_marl.eval.sweep.tasks import plan_tasks
 from hmrcs_marl.metrics import METRIC_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]

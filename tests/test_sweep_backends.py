@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 from procs import descendants
 
-from hmrcs_marl.eval.sweep.run import load_sweep, run_sweep
+from hmrcs_marl.eval.sweep.backends import run_sweep
+from hmrcs_marl.eval.sweep.spec import load_sweep
 
 pytestmark = pytest.mark.slow
 

@@ -7,6 +7,7 @@ import pytest
 from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig
 from hmrcs_marl.agents.train import TrainConfig, train
 from hmrcs_marl.cli.main import main
+from hmrcs_marl.eval.figures.loss import write_run_td_loss
 
 
 @pytest.fixture(scope="module")
@@ -15,7 +16,11 @@ def tiny_run(tmp_path_factory):
     cfg = TrainConfig(num_worlds=2, total_steps=60, max_cycles=40, checkpoint_every=30,
                       eval_every=60, eval_seeds=(0,),
                       dqn=DQNConfig(hidden_dims=(16, 16), learning_starts=8, batch_size=8))
+    (out / "td_loss.png").write_bytes(b"an earlier run's figure")
     agents = train(cfg, out, progress=False)
+    # training writes the loss data only (agents/ draws no figure) and drops the stale figure
+    assert (out / "td_loss.csv").is_file() and not (out / "td_loss.png").exists()
+    assert write_run_td_loss(out) == out / "td_loss.png"  # what hmrcs train does next
     return out, cfg, agents
 
 
@@ -37,6 +42,8 @@ def test_resume_continues_from_the_checkpoint(tiny_run):
     more = TrainConfig(**{**cfg.__dict__, "total_steps": 80})
     agents = train(more, out, resume=True, progress=False)
     assert agents.stats.env_steps == 80
+    assert not (out / "td_loss.png").exists()  # (drawn from the old td_loss.csv: stale)
+    write_run_td_loss(out)  # what hmrcs train does next
 
 
 def test_eval_with_the_rlts_checkpoint(tiny_run, capsys):
@@ -276,7 +283,7 @@ def test_the_run_s_fig_12_is_the_one_fig_12_titled_with_the_run(tiny_run):
     the run's scenario, supervisor, human and seed (read from train_config.json beside it),
     not the CSV's path."""
     from hmrcs_marl.eval.figures.loss import read_td_loss, td_loss_figure, td_loss_title
-    from hmrcs_marl.eval.figures.paper import figure_bytes
+    from hmrcs_marl.style import figure_bytes
 
     out, cfg, _ = tiny_run
     csv_path = out / "td_loss.csv"

@@ -11,10 +11,11 @@ import pytest
 
 from hmrcs_marl.cli.main import main
 from hmrcs_marl.envs import hmrcs_v0
-from hmrcs_marl.envs.rendering import FRAME_SIZE, MODE_COLOURS
+from hmrcs_marl.envs.rendering import FRAME_SIZE
 from hmrcs_marl.envs.trace import load_trace, save_trace
 from hmrcs_marl.eval.figures.video import video_fps, video_rows, write_video
 from hmrcs_marl.fileio import OutputError
+from hmrcs_marl.style import MODE_COLOURS
 
 
 @pytest.fixture(scope="module")

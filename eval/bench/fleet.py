@@ -74,7 +74,6 @@ prints the result as JSON instead of the table. ``--steps N``: N steps per round
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -83,11 +82,13 @@ from typing import Any
 
 import numpy as np
 
+from hmrcs_marl.eval.bench.common import GOALS, require_peer
+
 __all__ = ["Point", "FULL", "QUICK", "GOAL_RATIO", "GOAL_SIZES", "FLEET_LAYOUT", "bench_fleet",
-           "goal_check", "curve_figure", "main", "tiled_paper", "TILE_PITCH"]
+           "goal_check", "curve_figure", "run", "tiled_paper", "TILE_PITCH"]
 
 #: The issue's goal: cost per world-robot step at most this many times the paper scene's.
-GOAL_RATIO = 2.0
+GOAL_RATIO = GOALS["fleet"].bound
 #: (robots, obstacles) of the goal.
 GOAL_SIZES = ((100, 300), (1000, 3000))
 #: Scene area per obstacle (m²) of the obstacles curve's clutter fields: the lanes scenes'.
@@ -457,39 +458,27 @@ def curve_figure(result: dict[str, Any]) -> Any:
     return fig
 
 
-def main(argv: list[str] | None = None) -> int:
-    from hmrcs_marl.eval.bench.env import require_peer
+def run(quick: bool = False, steps: int | None = None, as_json: bool = False,
+        plot: str | None = None, force: bool = False) -> int:
+    """``hmrcs bench fleet``: measure every point and print the table (``as_json``: the
+    result as strict JSON); ``plot``: also draw the curves to that file (checked first)."""
     from hmrcs_marl.eval.runner import strict_json_data
 
-    parser = argparse.ArgumentParser(prog="hmrcs bench fleet", description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="a smoke run of seconds (its numbers mean little)")
-    parser.add_argument("--json", action="store_true", help="print the result as JSON")
-    parser.add_argument("--steps", type=int, default=0, help="steps per round at every point")
-    parser.add_argument("--plot", metavar="FILE", help="also draw the curves to FILE (.png "
-                        "or .svg)")
-    parser.add_argument("--force", action="store_true", help="overwrite --plot's FILE")
-    args = parser.parse_args(argv)
-    if args.steps < 0:
-        raise ValueError(f"--steps: expected a positive number of steps, got {args.steps}")
-    if args.plot:  # (refused before the run, not after it)
+    if plot:  # (refused before the run, not after it)
         from hmrcs_marl.fileio import check_output
 
-        check_output(args.plot, force=args.force, what="figure")
+        check_output(plot, force=force, what="figure")
     require_peer("fleet", "torch", "vmas")
-    points = QUICK if args.quick else FULL
-    if args.steps:
-        points = tuple(dataclasses.replace(p, steps=args.steps) for p in points)
-    result = bench_fleet(points, rounds=QUICK_ROUNDS if args.quick else ROUNDS)
-    result["quick"] = args.quick
-    if args.plot:
-        from hmrcs_marl.eval.figures.paper import save_figure
+    points = QUICK if quick else FULL
+    if steps:
+        points = tuple(dataclasses.replace(p, steps=steps) for p in points)
+    result = bench_fleet(points, rounds=QUICK_ROUNDS if quick else ROUNDS)
+    result["quick"] = quick
+    if plot:
+        from hmrcs_marl.style import save_figure
 
-        save_figure(curve_figure(result), args.plot, force=args.force)
-    print(json.dumps(strict_json_data(result), indent=2, allow_nan=False) if args.json
+        save_figure(curve_figure(result), plot, force=force)
+    print(json.dumps(strict_json_data(result), indent=2, allow_nan=False) if as_json
           else table(result))
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())

@@ -18,14 +18,15 @@ always, two paper_sim episodes), so the tests run the command; its numbers mean 
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["bench_match", "bench_train", "bench_reload", "main", "QUICK"]
+from hmrcs_marl.eval.bench.common import GOALS, require_peer
+
+__all__ = ["bench_match", "bench_train", "bench_reload", "run", "QUICK"]
 
 #: ``--quick``: the keyword arguments of the match and training measurements.
 QUICK = {"match": {"n": 200, "queries": 20}, "train": {"windows": 20, "epochs": 5}}
@@ -53,7 +54,8 @@ def bench_match(n: int = 10_000, queries: int = 300) -> dict[str, float]:
     """p50/p99 latency (ms) of one match among ``n`` memories, ours and the loop peer."""
     from scipy.spatial.distance import directed_hausdorff
 
-    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseConfig, MemoryIndex
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseConfig
+    from hmrcs_marl.agents.knowledge_base.situation import MemoryIndex
 
     cfg = KnowledgeBaseConfig()
     mems = _memories(n)
@@ -210,36 +212,27 @@ def bench_reload(seed: int = 0) -> dict[str, float]:
             "ratio": float(np.percentile(p, 50) / np.percentile(ours, 50))}
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="hmrcs bench kb", description=__doc__.split("\n")[0])
-    parser.add_argument("--memories", type=int, default=None,
-                        help="stored interventions to match among (default: 10000)")
-    parser.add_argument("--quick", action="store_true",
-                        help="a smoke run of seconds (its numbers mean little)")
-    args = parser.parse_args(argv)
-    from hmrcs_marl.agents.base import require_rl
-
-    require_rl("hmrcs bench kb", ("torch",))
-    quick = QUICK if args.quick else {"match": {}, "train": {}}
-    match = {**quick["match"], **({} if args.memories is None else {"n": args.memories})}
+def run(quick: bool = False, memories: int | None = None) -> int:
+    """``hmrcs bench kb``: the three measurements, printed (``memories``: how many stored
+    interventions the match searches, default 10 000)."""
+    require_peer("kb", "torch")
+    quick = QUICK if quick else {"match": {}, "train": {}}
+    match = {**quick["match"], **({} if memories is None else {"n": memories})}
     m = bench_match(**match)
     print(f"match among {m['memories']} memories: p50 {m['match_p50_ms']:.3f} ms, p99 "
-          f"{m['match_p99_ms']:.3f} ms (goal < 1 ms); peer (Python loop + scipy "
+          f"{m['match_p99_ms']:.3f} ms ({GOALS['kb_match'].text}); peer (Python loop + scipy "
           f"directed_hausdorff) p50 {m['peer_p50_ms']:.1f} ms → {m['ratio']:.0f}× faster; "
           f"same answer in {m['peer_agrees']:.0%} of the peer's queries")
     t = bench_train(**quick["train"])
     print(f"LSTM training after one intervention ({t['windows']} windows, {t['epochs']} "
-          f"epochs): {t['train_s']:.2f} s (goal < 10 s); peer torch.nn.LSTM "
+          f"epochs): {t['train_s']:.2f} s ({GOALS['kb_train'].text}); peer torch.nn.LSTM "
           f"{t['peer_train_s']:.2f} s → ratio {t['ratio']:.2f}")
     r = bench_reload()
     print(f"reload control per step ({r['reload_steps']} steps: envelope checks, LSTM, "
           f"clipping): p50 {r['control_p50_ms']:.3f} ms, p99 {r['control_p99_ms']:.3f} ms "
-          f"(goal < 0.5 ms); the knowledge base's whole step while reloading: p50 "
+          f"({GOALS['kb_reload'].text}); the knowledge base's whole step while reloading: p50 "
           f"{r['reload_p50_ms']:.3f} ms, p99 {r['reload_p99_ms']:.3f} ms; peer torch.nn.LSTM "
           f"forward p50 {r['peer_lstm_forward_p50_ms']:.3f} ms → ratio {r['ratio']:.2f} "
           f"(peer / our whole step)")
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())

@@ -21,7 +21,6 @@ cores: on a shared machine, compare ratios from one run.
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 from pathlib import Path
@@ -29,14 +28,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["main", "bench_spec"]
+from hmrcs_marl.eval.bench.common import GOALS
+
+__all__ = ["run", "bench_spec"]
 
 
 def bench_spec(seeds: int, steps: int | None) -> Any:
     """The benchmark's sweep: 2 cells x ``seeds`` (episodes of ``steps`` steps, or the
     scenario's horizon)."""
     from hmrcs_marl.config import load_scenario
-    from hmrcs_marl.eval.sweep.run import spec_from_dict
+    from hmrcs_marl.eval.sweep.spec import spec_from_dict
 
     sweep: dict[str, Any] = {"name": "bench", "seeds": f"0-{seeds - 1}",
                              "scenario": "paper_sim", "supervisor": "fsa",
@@ -49,7 +50,7 @@ def bench_spec(seeds: int, steps: int | None) -> Any:
 
 def _measure(spec: Any, backend: str, workers: int, root: Path, label: str = ""
              ) -> dict[str, Any]:
-    from hmrcs_marl.eval.sweep.run import run_sweep
+    from hmrcs_marl.eval.sweep.backends import run_sweep
     from hmrcs_marl.eval.sweep.store import SweepStore
 
     label = label or backend
@@ -73,19 +74,14 @@ def _measure(spec: Any, backend: str, workers: int, root: Path, label: str = ""
             "overhead_ms": 1e3 * (wall * workers - sum(own)) / n, "rows": rows}
 
 
-def main(argv: list[str]) -> int:
-    """Run the benchmark and print its table; returns 0 (1 if the backends' rows differ)."""
-    p = argparse.ArgumentParser(prog="hmrcs bench sweep", description=__doc__.split("\n")[0])
-    p.add_argument("--quick", action="store_true", help="2 seeds of 200-step episodes")
-    p.add_argument("--steps", type=int, default=0, help="steps per episode (default: the "
-                                                        "scenario's horizon)")
-    args = p.parse_args(argv)
-    if args.steps < 0:
-        raise ValueError(f"--steps: expected a positive number of steps, got {args.steps}")
-    steps = args.steps or (200 if args.quick else None)
-    spec = bench_spec(2 if args.quick else 8, steps)
+def run(quick: bool = False, steps: int | None = None) -> int:
+    """``hmrcs bench sweep``: run the sweep on every backend and print its table; returns 0
+    (1 if the backends' rows differ). ``steps``: episodes of that many steps (``quick``: 200,
+    2 seeds; default: the scenario's horizon, 8 seeds)."""
+    steps = steps or (200 if quick else None)
+    spec = bench_spec(2 if quick else 8, steps)
     from hmrcs_marl.eval.runner import run_episode
-    from hmrcs_marl.eval.sweep.run import expand_cells, resolve_scenario
+    from hmrcs_marl.eval.sweep.spec import expand_cells, resolve_scenario
     from hmrcs_marl.extras import require_extra
 
     require_extra("hmrcs bench sweep", "ray", ("ray",))
@@ -122,8 +118,9 @@ def main(argv: list[str]) -> int:
               f"{r['overhead_ms']:>16.0f}")
     local1, local2, cold, ray2 = results[1:]
     print(f"local 2 workers / 1 worker: {local1['wall_s'] / local2['wall_s']:.2f}x "
-          "(goal >= 1.8x)")
+          f"({GOALS['sweep_local'].text})")
     print(f"ray 2 workers (warm) / local 2 workers: {local2['wall_s'] / ray2['wall_s']:.2f}x "
-          f"(goal >= 0.8x: within 20%); cold: {local2['wall_s'] / cold['wall_s']:.2f}x")
+          f"({GOALS['sweep_ray'].text}: within 20%); cold: "
+          f"{local2['wall_s'] / cold['wall_s']:.2f}x")
     print(f"same rows on every backend: {same}")
     return 0 if same else 1

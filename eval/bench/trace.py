@@ -21,14 +21,15 @@ warm-up hit both alike); each round gives one ratio and the benchmark prints the
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main", "bench_single", "bench_vector", "bench_record", "QUICK"]
+from hmrcs_marl.eval.bench.common import GOALS
+
+__all__ = ["run", "bench_single", "bench_vector", "bench_record", "QUICK"]
 
 SCENARIO, HUMAN = "paper_sim", "ddm"
 
@@ -148,26 +149,21 @@ def bench_record(num_worlds: int, calls: int = 2000) -> float:
     return min(timeit.repeat(one, number=calls, repeat=7)) / calls * 1e6
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="hmrcs bench trace", description=__doc__)
-    parser.add_argument("--quick", action="store_true", help="a smoke run of seconds")
-    parser.add_argument("--steps", type=int, default=0,
-                        help="steps per measured run (default 2000; vector env: 500)")
-    args = parser.parse_args(argv)
-    if args.steps < 0:
-        raise ValueError(f"--steps: expected a positive number of steps, got {args.steps}")
-    single = dict(QUICK["single"]) if args.quick else {"steps": 2000, "rounds": 5}
-    vector = dict(QUICK["vector"]) if args.quick else {"steps": 500, "rounds": 5}
-    sizes = QUICK["vector_sizes"] if args.quick else VECTOR_SIZES
-    if args.steps:
-        single["steps"] = vector["steps"] = args.steps
+def run(quick: bool = False, steps: int | None = None) -> int:
+    """``hmrcs bench trace``: traced against untraced, printed (``steps``: per measured run,
+    default 2000; the vector env: 500)."""
+    single = dict(QUICK["single"]) if quick else {"steps": 2000, "rounds": 5}
+    vector = dict(QUICK["vector"]) if quick else {"steps": 500, "rounds": 5}
+    sizes = QUICK["vector_sizes"] if quick else VECTOR_SIZES
+    if steps:
+        single["steps"] = vector["steps"] = steps
     s = bench_single(**single)
     print(f"hmrcs bench trace: {SCENARIO}, {HUMAN} human, random orders; "
           f"{single['steps']} steps per run, median of {single['rounds']} rounds "
           f"(traced / untraced, same process, alternating)")
     print(f"  hmrcs_v0, 1 world     untraced {s['untraced_us']:8.1f} us/step   traced "
           f"{s['traced_us']:8.1f} us/step   overhead {100 * (s['ratio'] - 1):+6.1f} %  "
-          f"(goal <= +20 %; rounds: {', '.join(f'{r:.3f}' for r in s['ratios'])})")
+          f"({GOALS['trace'].text}; rounds: {', '.join(f'{r:.3f}' for r in s['ratios'])})")
     print(f"  per episode: trace() + save_trace {s['finish_ms']:.1f} ms "
           f"({100 * s['finish_share']:.1f} % of the episode's stepping)")
     for b in sizes:
@@ -176,12 +172,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  vector env, B={b:<4}   untraced {v['untraced_us']:8.1f} us/step   "
               f"trace_worlds=[0] {v['traced_us']:8.1f} us/step   overhead "
               f"{100 * (v['ratio'] - 1):+6.1f} % ({added:+.0f} us/step)")
-    calls = 50 if args.quick else 2000
+    calls = 50 if quick else 2000
     costs = {b: bench_record(b, calls) for b in (1, *sizes)}
     print("  TraceRecorder.record alone: " + ", ".join(f"B={b}: {us:.1f} us"
                                                       for b, us in costs.items()))
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())

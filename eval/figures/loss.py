@@ -5,15 +5,16 @@
   knowledge-base file: :meth:`KnowledgeBaseStore.training_losses
   <hmrcs_marl.agents.knowledge_base.store.KnowledgeBaseStore.training_losses>`.
 * Fig. 12, :func:`td_loss_figure`: the RLTS's TD loss per gradient step with its running mean,
-  drawn by :func:`hmrcs_marl.agents.train.td_loss_figure` (the one place: ``hmrcs train``'s
-  own ``td_loss.png`` is the same figure), titled with :func:`td_loss_title` (the run's
-  scenario, human and seed, from its ``train_config.json``) and said in words by
-  :func:`td_loss_summary`. The losses are the ``td_loss.csv`` that ``hmrcs train`` writes
-  into its run folder (:func:`read_td_loss`); the shipped checkpoint holds no loss history.
+  titled with :func:`td_loss_title` (the run's scenario, human and seed, from its
+  ``train_config.json``) and said in words by :func:`td_loss_summary`. The losses are the
+  ``td_loss.csv`` that ``hmrcs train`` writes into its run folder (:func:`read_td_loss`); the
+  shipped checkpoint holds no loss history. This is the one place Fig. 12 is drawn: ``hmrcs
+  train``'s ``td_loss.png`` (:func:`write_run_td_loss`), ``hmrcs plot --td-loss`` and the
+  reproduction report all call it (training, a lower layer, writes the data only).
 
-Both use the style of the trace figures (:mod:`hmrcs_marl.eval.figures.paper`): a title that names
-what was trained, labelled axes, a legend, a log-scale loss. :func:`save_loss_curve` writes a
-training's rows as CSV and its figure as PNG, each atomically.
+Both use the style of the trace figures (:mod:`hmrcs_marl.eval.figures.paper`): a title that
+names what was trained, labelled axes, a legend, a log-scale loss. :func:`save_loss_curve`
+writes a training's rows as CSV and its figure as PNG, each atomically.
 """
 
 from __future__ import annotations
@@ -25,8 +26,13 @@ from typing import Any
 
 import numpy as np
 
+from hmrcs_marl.eval.figures.paper import new_figure
+from hmrcs_marl.fileio import atomic_write, check_output
+from hmrcs_marl.style import figure_bytes, save_figure
+
 __all__ = ["save_loss_curve", "lstm_loss_figure", "td_loss_figure", "td_loss_title",
-           "td_loss_trend", "td_loss_summary", "read_td_loss", "read_lstm_losses"]
+           "td_loss_trend", "td_loss_summary", "read_td_loss", "read_lstm_losses",
+           "write_run_td_loss"]
 
 
 def lstm_loss_figure(runs: dict[int, list[tuple[int, float, float]]], title: str) -> Any:
@@ -36,8 +42,6 @@ def lstm_loss_figure(runs: dict[int, list[tuple[int, float, float]]], title: str
     Raises:
         ValueError: no training to draw.
     """
-    from hmrcs_marl.eval.figures.paper import new_figure
-
     if not runs or not any(runs.values()):
         raise ValueError(f"{title}: no LSTM training to draw (the knowledge base has not "
                          "trained: no human intervention was memorized)")
@@ -56,21 +60,47 @@ def lstm_loss_figure(runs: dict[int, list[tuple[int, float, float]]], title: str
 
 
 def td_loss_figure(losses: np.ndarray, title: str) -> Any:
-    """Fig. 12: the TD loss per gradient step (gid ``td``) and its running mean over about a
-    two-hundredth of the steps (gid ``td_mean``), log scale. Drawn in one place,
-    :func:`hmrcs_marl.agents.train.td_loss_figure` (the ``td_loss.png`` that ``hmrcs train``
-    writes is the same figure); ``title`` should be the run's :func:`td_loss_title`.
+    """Fig. 12: the TD loss per gradient step (line gid ``td``) and its running mean over about
+    a two-hundredth of the steps (gid ``td_mean``, :func:`td_loss_trend`'s window), log scale,
+    titled ``title`` (the run's :func:`td_loss_title`).
 
     Raises:
         ValueError: no loss to draw.
-        MissingExtraError: no PyTorch (the training module needs it; so did the run).
     """
-    from hmrcs_marl.agents.base import require_rl
+    y = np.asarray(losses, dtype=float)
+    if y.size == 0:
+        raise ValueError(f"{title}: no TD loss to draw")
+    k = max(1, len(y) // 200)
+    fig = new_figure(6.5, 3.8)
+    ax = fig.add_subplot(1, 1, 1)
+    steps = np.arange(1, len(y) + 1)
+    ax.plot(steps, y, lw=0.4, alpha=0.4, label="TD loss", gid="td")
+    ax.plot(steps[k - 1:], np.convolve(y, np.ones(k) / k, mode="valid"), lw=1.4,
+            label=f"running mean of {k} steps", gid="td_mean")
+    ax.set_yscale("log")
+    ax.set_xlabel("gradient step")
+    ax.set_ylabel("TD loss (weighted mean squared TD error, eq 3)")
+    ax.set_title(f"{title}\nRLTS training loss (paper Fig. 12)", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
 
-    require_rl("Fig. 12 (an RLTS training run's TD loss)")
-    from hmrcs_marl.agents.train import td_loss_figure as draw
 
-    return draw(losses, title)
+def write_run_td_loss(run: str | Path) -> Path | None:
+    """A training run's ``td_loss.png``: Fig. 12 of its ``td_loss.csv``, titled from its
+    ``train_config.json``, written atomically (replacing the run's own figure). ``hmrcs train``
+    calls it after training. Returns the path, or None when the run has no gradient step yet
+    (no ``td_loss.csv``, or an empty one; then there is no ``td_loss.png``).
+
+    Raises:
+        ValueError: ``td_loss.csv`` is not a training run's loss file.
+    """
+    csv_path, png_path = Path(run) / "td_loss.csv", Path(run) / "td_loss.png"
+    losses = read_td_loss(csv_path) if csv_path.exists() else np.zeros(0)
+    if losses.size == 0:  # (interrupted before the first gradient step: no curve to draw)
+        png_path.unlink(missing_ok=True)
+        return None
+    return save_figure(td_loss_figure(losses, td_loss_title(csv_path)), png_path, checked=True)
 
 
 def td_loss_title(path: str | Path) -> str:
@@ -171,9 +201,6 @@ def save_loss_curve(rows: list[tuple[int, float, float]], out_prefix: str | Path
     Raises:
         OutputError: a path must not be written.
     """
-    from hmrcs_marl.eval.figures.paper import figure_bytes
-    from hmrcs_marl.fileio import atomic_write, check_output
-
     prefix = Path(out_prefix)
     prefix.parent.mkdir(parents=True, exist_ok=True)
     csv_path, png_path = prefix.with_suffix(".csv"), prefix.with_suffix(".png")

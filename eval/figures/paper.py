@@ -6,7 +6,9 @@ supervisor, human, seed, obstacles, d_safe, …), ``trace.arrays`` (``[step, rob
 the state after reset) and ``trace.events`` (take-over, hand-back, reload, …). Every function
 takes one trace, or two for a side-by-side comparison (e.g. FSA + DDM beside RLTS + DDM + KB):
 one column of axes per trace. Titles name the scenario, supervisor, human and seed; axes carry
-units; every figure has a legend.
+units; every figure has a legend. Every colour (modes, robots, events, levels) is
+:mod:`hmrcs_marl.style`'s, the one table the videos and the console read too, and a figure
+becomes a file through :func:`hmrcs_marl.style.save_figure`.
 
 ========  ==========================  =====================================================
 paper     function                    what it draws
@@ -37,25 +39,18 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FIGURES", "FigureSpec", "MODE_COLOURS", "new_figure", "figure_bytes",
-           "trace_label", "potential_field", "trajectories", "tracking_error",
-           "obstacle_distance", "modes", "snapshots", "snapshot_rows", "figure_for"]
+from hmrcs_marl.style import (
+    EVENT_STYLE,
+    LEVEL_COLOUR,
+    MODE_COLOURS,
+    NO_MODE_COLOUR,
+    mode_colour,
+    robot_colour,
+)
 
-#: One colour per mode, shared by every figure (trajectory segments, step plots, snapshots).
-MODE_COLOURS = {"MT": "tab:blue", "OT": "tab:orange", "WT": "gold", "HT": "tab:red",
-                "KT": "tab:purple"}
-#: One colour per robot (paths, error curves); mode colours are kept apart from these.
-ROBOT_COLOURS = ("tab:green", "tab:cyan", "tab:brown", "tab:pink", "tab:olive", "tab:gray",
-                 "darkblue", "darkgreen")
-#: Each event kind on the time plots: (colour, marker at the top of the axes, legend text).
-#: Neither colour is a robot's (:data:`ROBOT_COLOURS`) or a threshold's (:data:`LEVEL_COLOUR`).
-EVENT_STYLE = {"take_over": ("tab:red", "v", "take-over (HT)"),
-               "reload": ("tab:purple", "D", "reload (KT)"),
-               "failed_reload": ("black", "X", "failed reload"),
-               "hand_back": ("tab:blue", "^", "hand-back")}
-#: The colour of the levels the curves are judged by: the alert level, the DDM's ±ξ (told
-#: apart by line style).
-LEVEL_COLOUR = "tab:orange"
+__all__ = ["FIGURES", "FigureSpec", "new_figure", "trace_label", "potential_field",
+           "trajectories", "tracking_error", "obstacle_distance", "modes", "snapshots",
+           "snapshot_rows", "figure_for"]
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -67,20 +62,6 @@ def new_figure(width: float, height: float) -> Any:
     fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
-
-
-def figure_bytes(fig: Any, fmt: str = "png") -> bytes:
-    """The figure encoded as ``png`` or ``svg`` bytes, the same bytes for the same figure (no
-    date in the metadata, SVG ids from a fixed salt)."""
-    import io
-
-    import matplotlib
-
-    buf = io.BytesIO()
-    metadata = {"Date": None} if fmt == "svg" else None
-    with matplotlib.rc_context({"svg.hashsalt": "hmrcs-marl"}):
-        fig.savefig(buf, format=fmt, dpi=110, metadata=metadata)
-    return buf.getvalue()
 
 
 def trace_label(trace: Any) -> str:
@@ -126,10 +107,6 @@ def _header(trace: Any, key: str) -> Any:
 def _check_traces(traces: Sequence[Any]) -> None:
     if not 1 <= len(traces) <= 2:
         raise ValueError(f"expected one trace or two (side by side), got {len(traces)}")
-
-
-def _robot_colour(i: int) -> str:
-    return ROBOT_COLOURS[i % len(ROBOT_COLOURS)]
 
 
 def _draw_obstacles(ax: Any, trace: Any, *, d_safe: bool = True, label: bool = True) -> None:
@@ -260,7 +237,7 @@ def _draw_starts_targets(ax: Any, trace: Any) -> None:
         size = 9 if marker == "*" else 6
         p = np.asarray(pts, dtype=float).reshape(-1, 2)
         for i, (x, y) in enumerate(p):
-            ax.plot([x], [y], marker=marker, ms=size, ls="none", color=_robot_colour(i),
+            ax.plot([x], [y], marker=marker, ms=size, ls="none", color=robot_colour(i),
                     mec="black", mew=0.6, zorder=6, gid=f"{key}:{i}")
         ax.plot([], [], marker=marker, ms=size, ls="none", color="white", mec="black",
                 mew=0.6, label=f"{text} (robot's colour)")
@@ -286,7 +263,7 @@ def trajectories(*traces: Any) -> Any:
         _draw_obstacles(ax, trace)
         robots = list(_header(trace, "robots"))
         for i, robot in enumerate(robots):
-            colour = _robot_colour(i)
+            colour = robot_colour(i)
             ax.plot(desired[:, i, 0], desired[:, i, 1], ls=(0, (1, 2)), lw=1.0, color=colour,
                     alpha=0.8, gid=f"desired:{robot}")
             ax.plot(pos[:, i, 0], pos[:, i, 1], lw=1.4, color=colour, label=robot,
@@ -349,10 +326,10 @@ def tracking_error(*traces: Any) -> Any:
         ax = axes[0, c]
         shown: set[str] = set()
         for i, robot in enumerate(_header(trace, "robots")):
-            ax.plot(t, info[:, i], color=_robot_colour(i), lw=1.0, label=robot,
+            ax.plot(t, info[:, i], color=robot_colour(i), lw=1.0, label=robot,
                     gid=f"decision:{robot}")
         for i, robot in enumerate(_header(trace, "robots") if differs else ()):
-            ax.plot(t, err[:, i], color=_robot_colour(i), lw=0.6, ls="--", alpha=0.7,
+            ax.plot(t, err[:, i], color=robot_colour(i), lw=0.6, ls="--", alpha=0.7,
                     gid=f"tracking:{robot}", label="true tracking error" if i == 0 else None)
         alert = trace.header.get("alert_level")
         if alert is not None:
@@ -370,7 +347,7 @@ def tracking_error(*traces: Any) -> Any:
                 # the robots' colours are in the panel above: this legend holds the thresholds,
                 # in a band above +ξ kept free for it
                 for i, robot in enumerate(_header(trace, "robots")):
-                    ax2.plot(t, evidence[:, i], color=_robot_colour(i), lw=1.0,
+                    ax2.plot(t, evidence[:, i], color=robot_colour(i), lw=1.0,
                              gid=f"evidence:{robot}")
                 xi = trace.header.get("ddm_threshold")
                 if xi is not None:
@@ -413,10 +390,10 @@ def obstacle_distance(*traces: Any) -> Any:
         ax = fig.add_subplot(1, len(traces), c + 1)
         t, near = _array(trace, "t"), nearest_detected_distance(trace)
         for i, robot in enumerate(_header(trace, "robots")):
-            ax.plot(t, near[:, i], color=_robot_colour(i), lw=1.0, label=robot,
+            ax.plot(t, near[:, i], color=robot_colour(i), lw=1.0, label=robot,
                     gid=f"distance:{robot}")
         safe = float(_header(trace, "d_safe"))
-        ax.axhline(safe, color="tab:red", ls="--", lw=1.0, label=f"d_safe = {safe:g} m")
+        ax.axhline(safe, color=LEVEL_COLOUR, ls="--", lw=1.0, label=f"d_safe = {safe:g} m")
         touch = float(trace.header.get("obstacle_radius", 0)) + float(
             trace.header.get("robot_radius", 0))
         if touch > 0:
@@ -449,7 +426,7 @@ def modes(*traces: Any) -> Any:
         t, mode = _array(trace, "t"), _array(trace, "mode")
         for i, robot in enumerate(_header(trace, "robots")):
             ax = axes[i, c]
-            ax.step(t[1:], mode[1:, i], where="pre", color=_robot_colour(i), lw=1.2,
+            ax.step(t[1:], mode[1:, i], where="pre", color=robot_colour(i), lw=1.2,
                     gid=f"mode:{robot}", label=f"{robot} mode")
             for name in ("HT", "KT"):
                 on = mode[:, i] == _mode_index(trace, name)
@@ -519,11 +496,11 @@ def snapshots(trace: Any, times: Sequence[float] | None = None) -> Any:
         ax = fig.add_subplot(nrows, cols, n + 1)
         _draw_obstacles(ax, trace, label=False)
         for i, robot in enumerate(robots):
-            ax.plot(pos[: k + 1, i, 0], pos[: k + 1, i, 1], color=_robot_colour(i), lw=1.0,
+            ax.plot(pos[: k + 1, i, 0], pos[: k + 1, i, 1], color=robot_colour(i), lw=1.0,
                     gid=f"trail:{robot}")
             m = names[mode[k, i]] if mode[k, i] >= 0 else "—"
-            ax.plot([pos[k, i, 0]], [pos[k, i, 1]], "o", ms=9, mec=_robot_colour(i), mew=2,
-                    color=MODE_COLOURS.get(m, "white"), zorder=5, gid=f"robot:{robot}")
+            ax.plot([pos[k, i, 0]], [pos[k, i, 1]], "o", ms=9, mec=robot_colour(i), mew=2,
+                    color=mode_colour(m), zorder=5, gid=f"robot:{robot}")
             op = states[state[k, i]] if 0 <= state[k, i] < len(states) else "?"
             text = f"r{i}: {m}, {op}"
             if evidence is not None and np.isfinite(evidence[k, i]):
@@ -545,7 +522,9 @@ def snapshots(trace: Any, times: Sequence[float] | None = None) -> Any:
         ax.set_title(f"({chr(ord('a') + n)}) t = {when:g} s", fontsize=10)
     handles = [Patch(color=MODE_COLOURS[m], label=f"robot in {m}") for m in names
                if m in MODE_COLOURS]
-    handles += [Patch(color=_robot_colour(i), label=f"{r} trail (r{i})")
+    if (mode[rows] < 0).any():  # (row 0: before the first step)
+        handles.append(Patch(color=NO_MODE_COLOUR, label="robot without a mode yet"))
+    handles += [Patch(color=robot_colour(i), label=f"{r} trail (r{i})")
                 for i, r in enumerate(robots)]
     handles.append(Patch(fc="none", ec="gray", ls="--", label="obstacle, d_safe circle"))
     fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=8)
@@ -622,16 +601,3 @@ def figure_for(number: int) -> FigureSpec:
     known = ", ".join(str(p) for spec in FIGURES for p in spec.paper)
     raise ValueError(f"--figures: no figure {number} (figures: {known}, or all)")
 
-
-def save_figure(fig: Any, path: str | Path, *, force: bool = False) -> Path:
-    """Write ``fig`` to ``path`` (its suffix picks png or svg) atomically; returns the path.
-
-    Raises:
-        OutputError: the file exists and ``force`` is not given.
-    """
-    from hmrcs_marl.fileio import atomic_write, check_output
-
-    path = Path(path)
-    check_output(path, force=force, what="figure")
-    atomic_write(path, figure_bytes(fig, path.suffix.lstrip(".") or "png"))
-    return path

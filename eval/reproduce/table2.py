@@ -32,7 +32,7 @@ import numpy as np
 
 from hmrcs_marl.eval.metrics import format_value as _fmt
 
-__all__ = ["add_reproduce_parser", "TABLE2_ROWS", "TABLE2_COLUMNS", "table2",
+__all__ = ["run_reproduce", "TABLE2_ROWS", "TABLE2_COLUMNS", "table2",
            "spread_table", "differences", "wt_steps", "PAPER_SNAPSHOTS"]
 
 #: Table 2's rows: (label, metric key).
@@ -52,27 +52,6 @@ _SHORT = {"FSA+scripted": "FSA+scr", "FSA+ddm+KB": "FSA+KB", "FSA+ddm+KB 2nd": "
 PAPER_SNAPSHOTS = (0.0, 36.0, 67.0, 78.0, 88.0, 100.0)
 #: The report's figures drawn from traces: (stem, caption); the loss curves are added apart.
 _SIDE_BY_SIDE = ("trajectories", "tracking_error", "obstacle_distance", "modes")
-
-
-def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``hmrcs reproduce`` on the ``hmrcs`` subparsers."""
-    p = sub.add_parser("reproduce", help="the paper's Table 2 on paper_sim (FSA and RLTS, "
-                                         "without and with the knowledge base), and the "
-                                         "reproduction report")
-    p.add_argument("--seeds", default="0-9")
-    p.add_argument("--out", default="runs/reproduce",
-                   help="folder for the knowledge-base files, the LSTM loss curves and the "
-                        "report")
-    p.add_argument("--report", action=argparse.BooleanOptionalAction, default=True,
-                   help="write OUT/report.html and OUT/report.md with the paper's figures "
-                        "(default: on; --no-report for the table only)")
-    p.add_argument("--td-loss", default=None, metavar="CSV",
-                   help="a training run's td_loss.csv for the report's Fig. 12 (hmrcs train "
-                        "writes it; the shipped checkpoint holds no loss history)")
-    p.add_argument("--force", action="store_true",
-                   help="replace the outputs of an earlier run in OUT (its knowledge bases "
-                        "start again from empty)")
-    p.set_defaults(func=_cmd_reproduce)
 
 
 # ---------------------------------------------------------------------------- the tables
@@ -233,9 +212,10 @@ def _memory_difference(results: dict[str, dict[str, Any]]) -> str:
 _SUPERVISORS = ("FSA", "RLTS")
 
 
-def _cmd_reproduce(args: argparse.Namespace) -> int:
-    """``hmrcs reproduce``: check every output, run Table 2's configurations, print the table,
-    write the LSTM loss curves and the report."""
+def run_reproduce(args: argparse.Namespace) -> int:
+    """``hmrcs reproduce`` (its flags: :mod:`hmrcs_marl.cli.reproduce`): check every output,
+    run Table 2's configurations, print the table, write the LSTM loss curves and the
+    report."""
     from hmrcs_marl.agents.base import require_rl
     from hmrcs_marl.eval.figures.loss import read_td_loss
     from hmrcs_marl.eval.runner import parse_seeds
@@ -403,6 +383,7 @@ def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
     from hmrcs_marl.eval.reproduce.report import Report, ReportFigure, Section, Table, write_report
     from hmrcs_marl.eval.runner import run_episode, trace_file
     from hmrcs_marl.human_models import make_human
+    from hmrcs_marl.style import figure_bytes
 
     seed = seeds[0]
     traces = {config: load_trace(trace_file(out / "traces" / folder, seed))
@@ -424,7 +405,7 @@ def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
         nonlocal done
         done += 1
         _progress(f"figure {done}/{len(names)}: {name}")
-        return ReportFigure(name, caption, plots.figure_bytes(fig))
+        return ReportFigure(name, caption, figure_bytes(fig))
 
     side = f"FSA + DDM (left) and RLTS + DDM + KB (right), paper_sim, seed {seed}"
     scene = [figure(by_key["potential_field"].stem,

@@ -34,7 +34,7 @@ in a temporary file beside it and linked into place complete (never over an exis
 A store that must not or cannot be written (no write bit, no write access, a read-only file
 system or folder: SQLite writes its ``-wal`` and ``-shm`` beside it) is opened read-only
 (:attr:`SweepStore.writable` is false): the driver reports a finished one and refuses one
-with tasks to run. Any SQLite error later is a :class:`~hmrcs_marl.eval.sweep.run.SweepError`
+with tasks to run. Any SQLite error later is a :class:`~hmrcs_marl.eval.sweep.spec.SweepError`
 naming the file and what to do.
 """
 
@@ -51,6 +51,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+from hmrcs_marl.eval.sweep.spec import SweepError, cell_id
 from hmrcs_marl.fileio import SQLITE_MAGIC
 from hmrcs_marl.metrics import METRIC_KEYS
 
@@ -117,8 +118,6 @@ class SweepStore:
     write, a store that cannot be written is opened read-only (``writable`` false)."""
 
     def __init__(self, path: str | Path, readonly: bool = False):
-        from hmrcs_marl.eval.sweep.run import SweepError
-
         self.path = Path(path)
         self.writable = False
         if self.path.is_dir():
@@ -151,8 +150,6 @@ class SweepStore:
 
     # ------------------------------------------------------------------ opening
     def _connect(self, mode: str) -> sqlite3.Connection:
-        from hmrcs_marl.eval.sweep.run import SweepError
-
         file = self.path.resolve()
         uri = f"{file.as_uri()}?mode={mode}"
         if mode == "ro" and not any(os.path.lexists(f"{file}{s}") for s in ("-wal", "-journal")):
@@ -165,8 +162,6 @@ class SweepStore:
     def _create(self) -> None:
         """A new store: its schema in a temporary file beside it, then linked into place
         (never over an existing file: another store made meanwhile is kept)."""
-        from hmrcs_marl.eval.sweep.run import SweepError
-
         folder = self.path.parent
         try:
             fd, tmp = tempfile.mkstemp(prefix=".results-", suffix=".sqlite.tmp", dir=folder)
@@ -207,8 +202,6 @@ class SweepStore:
     def _identify(self) -> None:
         """The file is a results store of a schema this package reads, and not corrupt; read
         through a ``mode=ro`` connection, so a file that is not ours is never written."""
-        from hmrcs_marl.eval.sweep.run import SweepError
-
         other = "use another --out (or move the file aside)"
         try:
             with self.path.open("rb") as f:
@@ -267,8 +260,6 @@ class SweepStore:
             raise self._error(err) from None
 
     def _error(self, err: sqlite3.Error) -> ValueError:
-        from hmrcs_marl.eval.sweep.run import SweepError
-
         text = str(err)
         if isinstance(err, sqlite3.IntegrityError):
             what = ("a row of this task is stored already: is another hmrcs sweep run writing "
@@ -313,8 +304,6 @@ class SweepStore:
         Raises:
             SweepError: naming the store, the cell and the seed.
         """
-        from hmrcs_marl.eval.sweep.run import cell_id
-
         self.check(spec, tasks)
         with self._sql():
             self.db.execute("BEGIN IMMEDIATE")
@@ -333,8 +322,6 @@ class SweepStore:
     def check(self, spec: Any, tasks: list[Any]) -> None:
         """Refuse (reading only) another sweep's folder and rows of this sweep's cells made
         by another task: the checks of :meth:`begin`."""
-        from hmrcs_marl.eval.sweep.run import SweepError
-
         name = self.meta("sweep")
         if name is not None and name != spec.name:
             raise SweepError(f"{self.path}: holds the sweep {name!r}, not {spec.name!r}: "

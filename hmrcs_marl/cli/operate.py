@@ -4,44 +4,33 @@ and what it prints; the session itself is :func:`hmrcs_marl.eval.operate.operate
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import sys
-import types
-import typing
 
-from hmrcs_marl.cli.common import metric_table, strict_json
+from hmrcs_marl.cli.common import (
+    add_dataclass_flags,
+    dataclass_values,
+    metric_table,
+    strict_json,
+)
 from hmrcs_marl.eval import operate as operate_session
 from hmrcs_marl.eval.operate import OperateConfig
 
 
 # ---------------------------------------------------------------------- the command line
-def add_operate_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``hmrcs operate`` on the ``hmrcs`` subparsers: one flag per
     :class:`OperateConfig` field."""
     p = sub.add_parser("operate", help="be the operator: a browser console where you watch "
                                        "the robots, take one over and drive it",
                        description=operate_session.__doc__.split("\n")[0].replace("``", ""))
-    hints = typing.get_type_hints(OperateConfig)
-    for f in dataclasses.fields(OperateConfig):
-        flag = "--" + f.name.replace("_", "-")
-        doc = f.metadata["help"]
-        kind = hints[f.name]
-        if typing.get_origin(kind) in (typing.Union, types.UnionType):  # X | None: X
-            kind = next(a for a in typing.get_args(kind) if a is not type(None))
-        if kind is bool:
-            p.add_argument(flag, dest=f.name, action="store_true", help=doc)
-            continue
-        shown = "" if f.default is None else " (default: %(default)s)"
-        p.add_argument(flag, dest=f.name, type=kind, default=f.default,
-                       metavar=f.name.upper() if f.name not in ("kb", "record", "trace")
-                       else "FILE", help=doc + shown)
-    p.set_defaults(func=_cmd_operate)
+    add_dataclass_flags(p, OperateConfig, switches=True,
+                        metavars={"kb": "FILE", "record": "FILE", "trace": "FILE"})
+    p.set_defaults(func=run)
 
 
-def _cmd_operate(args: argparse.Namespace) -> int:
-    config = OperateConfig(**{f.name: getattr(args, f.name)
-                              for f in dataclasses.fields(OperateConfig)})
+def run(args: argparse.Namespace) -> int:
+    config = OperateConfig(**dataclass_values(args, OperateConfig))
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("hmrcs operate: %(message)s"))
     logger = logging.getLogger("hmrcs_marl.operate")

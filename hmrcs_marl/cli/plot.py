@@ -26,10 +26,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["add_plot_parser", "parse_figures", "parse_times", "plot_traces"]
+from hmrcs_marl.cli.common import add_force
+
+__all__ = ["add_parser", "parse_figures", "parse_times", "plot_traces"]
 
 
-def add_plot_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``hmrcs plot`` on the ``hmrcs`` subparsers."""
     from hmrcs_marl.eval.figures.paper import FIGURES
 
@@ -51,7 +53,7 @@ def add_plot_parser(sub: argparse._SubParsersAction) -> None:
                    help="a knowledge-base file: its LSTM training losses (Fig. 11)")
     p.add_argument("--td-loss", default=None, metavar="CSV",
                    help="a training run's td_loss.csv (Fig. 12)")
-    p.add_argument("--force", action="store_true", help="replace existing figure files")
+    add_force(p, "existing figure files")
     p.set_defaults(func=_cmd_plot)
 
 
@@ -117,8 +119,9 @@ def plot_traces(traces: list[Any], out: str | Path, specs: list[Any], *, svg: bo
         ValueError: a snapshot time outside the episode, a missing loss input.
     """
     from hmrcs_marl.eval.figures import loss
-    from hmrcs_marl.eval.figures.paper import figure_bytes, snapshot_rows
-    from hmrcs_marl.fileio import atomic_write, check_output
+    from hmrcs_marl.eval.figures.paper import snapshot_rows
+    from hmrcs_marl.fileio import check_output
+    from hmrcs_marl.style import save_figure
 
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -165,7 +168,7 @@ def plot_traces(traces: list[Any], out: str | Path, specs: list[Any], *, svg: bo
             raise ValueError(f"{stem}: {err}") from None
         for sfx in suffixes:
             path = out / f"{stem}{sfx}"
-            atomic_write(path, figure_bytes(fig, sfx[1:]))
+            save_figure(fig, path, checked=True)
             written.append(path)
     return written
 

@@ -24,7 +24,10 @@ import dataclasses
 from pathlib import Path
 from typing import get_type_hints
 
-__all__ = ["add_scenarios_parser"]
+from hmrcs_marl.cli.common import add_force
+from hmrcs_marl.validation import field_doc
+
+__all__ = ["add_parser"]
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -105,14 +108,14 @@ def _add_generate_parser(actions: argparse._SubParsersAction) -> None:
                    help=f"number of obstacles, a trap's two included (0 to {MAX_OBSTACLES})")
     p.add_argument("--seed", type=int, required=True, help="the generator's root seed")
     p.add_argument("--out", required=True, metavar="FILE.toml", help="the scenario file")
-    p.add_argument("--force", action="store_true", help="replace an existing FILE")
+    add_force(p, "an existing FILE")
     groups: dict[str, argparse._ArgumentGroup] = {}
     for name, (f, ftype, kinds) in _kind_fields().items():
         label = ("options of every kind" if len(kinds) == len(KINDS)
                  else f"{', '.join(kinds)} options")
         group = groups.setdefault(label, p.add_argument_group(label))
         flag = "--" + name.replace("_", "-")
-        text = f"{f.metadata['doc']} (default: {f.default!r})".replace("%", "%%")
+        text = f"{field_doc(f)} (default: {f.default!r})".replace("%", "%%")
         if ftype is bool:
             group.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction,
                                default=None, help=text)
@@ -121,7 +124,7 @@ def _add_generate_parser(actions: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_generate)
 
 
-def add_scenarios_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``hmrcs scenarios [list | generate ... | draw ...]`` on the ``hmrcs``
     subparsers."""
     p = sub.add_parser("scenarios", help="list the shipped scenarios, generate or draw one")
@@ -133,5 +136,5 @@ def add_scenarios_parser(sub: argparse._SubParsersAction) -> None:
                                         "PNG")
     p.add_argument("scenario", help="a shipped scenario's name or a .toml file")
     p.add_argument("--out", required=True, metavar="FILE.png", help="the figure")
-    p.add_argument("--force", action="store_true", help="replace an existing FILE")
+    add_force(p, "an existing FILE")
     p.set_defaults(func=_cmd_draw)

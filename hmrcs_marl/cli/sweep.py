@@ -1,4 +1,4 @@
-"""``hmrcs sweep run|report|export``: the command line of :mod:`hmrcs_marl.eval.sweep.run`.
+"""``hmrcs sweep run|report|export``: the command line of :mod:`hmrcs_marl.eval.sweep`.
 
 ::
 
@@ -20,16 +20,18 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["add_sweep_parser"]
+from hmrcs_marl.cli.common import add_force, add_json
+
+__all__ = ["add_parser"]
 
 #: Each export flag and its file in the results folder when the flag is given without one.
 _EXPORT_FILES = {"csv": "results.csv", "parquet": "results.parquet",
                  "marl-eval": "marl_eval.json"}
 
 
-def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``hmrcs sweep`` on the ``hmrcs`` subparsers."""
-    from hmrcs_marl.eval.sweep.run import BACKENDS
+    from hmrcs_marl.eval.sweep.backends import BACKENDS
 
     p = sub.add_parser("sweep", help="ablation sweeps: run a grid of conditions x seeds, "
                                      "report and export its results")
@@ -51,22 +53,23 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
     r = actions.add_parser("report", help="per-cell means and 95%% bootstrap CIs, paired "
                                           "comparisons, rliable IQMs")
     r.add_argument("dir", help="the results folder of hmrcs sweep run")
-    r.add_argument("--json", action="store_true", help="print one JSON object (strict)")
+    add_json(r)
     r.add_argument("--plots", nargs="?", const="", default=None, metavar="FOLDER",
                    help="write the PNGs (default folder: DIR/plots)")
-    r.add_argument("--force", action="store_true", help="replace existing plots")
+    add_force(r, "existing plots")
     r.set_defaults(func=_cmd_report)
     r = actions.add_parser("export", help="the results as CSV, Parquet or id-marl-eval JSON")
     r.add_argument("dir", help="the results folder of hmrcs sweep run")
     for flag, default in _EXPORT_FILES.items():
         r.add_argument(f"--{flag}", nargs="?", const="", default=None, metavar="FILE",
                        help=f"write FILE (without FILE: DIR/{default})")
-    r.add_argument("--force", action="store_true", help="replace an existing output file")
+    add_force(r, "an existing output file")
     r.set_defaults(func=_cmd_export)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from hmrcs_marl.eval.sweep.run import load_sweep, run_sweep
+    from hmrcs_marl.eval.sweep.backends import run_sweep
+    from hmrcs_marl.eval.sweep.spec import load_sweep
 
     spec = load_sweep(args.spec)
     run = run_sweep(spec, args.out, backend=args.backend, workers=args.workers,
@@ -86,7 +89,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from hmrcs_marl.eval.runner import strict_json_data
-    from hmrcs_marl.eval.sweep.report import build_report, format_report, write_plots
+    from hmrcs_marl.eval.sweep.plots import write_plots
+    from hmrcs_marl.eval.sweep.report import format_report
+    from hmrcs_marl.eval.sweep.statistics import build_report
 
     rep = build_report(args.dir)
     if args.plots is not None:
@@ -99,7 +104,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from hmrcs_marl.eval.sweep import report as sr
+    from hmrcs_marl.eval.sweep import export as sr
 
     chosen = [(f, getattr(args, f.replace("-", "_"))) for f in ("csv", "parquet", "marl-eval")]
     chosen = [(f, v) for f, v in chosen if v is not None]

@@ -12,14 +12,13 @@ one gets the whole map only). The figure is written atomically (:mod:`hmrcs_marl
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
 from hmrcs_marl.config import Scenario
-from hmrcs_marl.fileio import atomic_write
 from hmrcs_marl.scenarios.generate import find_traps
+from hmrcs_marl.style import save_figure
 
 __all__ = ["draw_scene"]
 
@@ -90,6 +89,4 @@ def draw_scene(sc: Scenario, path: str | Path) -> None:
             centre - ZOOM_HALF_SIDE, 2 * ZOOM_HALF_SIDE, 2 * ZOOM_HALF_SIDE, fill=False,
             edgecolor="black", linewidth=0.8))
     fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=5)
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110, metadata={"Software": None})
-    atomic_write(path, buffer.getvalue())
+    save_figure(fig, path, checked=True)

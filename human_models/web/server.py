@@ -1,39 +1,11 @@
-"""A real person as the operator: :class:`WebOperator`, driven from a browser console.
-
-The person watches the robots on a web page (``hmrcs_marl/human_models/web/console/``: plain
-HTML, JavaScript and CSS served by the package, no build step, no CDN, works offline), is
-alerted when a robot is in distress, takes it over, drives it and hands it back. To the env
-the person is one more human model under the operator protocol (:mod:`.base`), so
-supervisors, the knowledge base, the metrics, recordings and traces work unchanged::
-
-    from hmrcs_marl.human_models.web.server import WebOperator
-    human = WebOperator(port=8765)          # prints http://127.0.0.1:8765/?token=...
-    env = hmrcs_v0.parallel_env(scenario="paper_sim", human=human)
-
-``hmrcs operate`` (:mod:`hmrcs_marl.eval.operate`) is the usual way in: it runs the episode
-in the server's own event loop and shows the supervisor's modes and the metrics too.
+"""The console's web server: :class:`Console`, which serves the page (``console/``: plain
+HTML, JavaScript and CSS, served by the package), its WebSocket and the pace of the steps,
+and guards them. The human model it feeds: :mod:`~hmrcs_marl.human_models.web.operator`;
+the messages it exchanges with the page: :mod:`~hmrcs_marl.human_models.web.protocol`.
 
 Why aiohttp: one dependency (the ``[operate]`` extra) gives the HTTP server, the WebSocket
 server and the test client, and the simulation tick runs as a task in the same asyncio loop
 as the server, so nothing needs a second process or a message queue.
-
-What the person's input means
-    While the person drives robot r, its answer is HUMAN with ρ_hd = p̂ and ρ̇_hd = v (eq 22,
-    as the scripted human's control): the human task's velocity reference is exactly the
-    person's ``v``. The page sends ``v`` as a direction of norm ≤ 1 (arrow keys / WASD, or
-    the joystick pad); the server scales it by the scenario's ``human.speed`` (paper_sim
-    0.6 m/s). No key held: ``v = 0``, the person holds the robot where it is.
-
-One person, one robot at a time
-    The person drives at most one robot. The others in distress wait in a queue, first come
-    first served (the page shows it; the person may pick any of them, as the person decides
-    whom to help), and their decision waiting time counts — the env measures it from each
-    robot's own distress onset, as for :class:`~.operators.SharedOperator`. A take-over is
-    refused (and the page says why) for a robot that is not in distress (the human only acts
-    when asked), while another robot is being driven (hand that one back first), and for a
-    robot the knowledge base is replaying (it is hidden from the person). Handing back is
-    the person's decision (key H or Esc): a robot stays driven after its distress ends
-    until the person hands it back.
 
 Safety and robustness
     * The server binds 127.0.0.1 by default (another address logs a warning: anyone on the
@@ -53,19 +25,23 @@ Safety and robustness
     * One controlling page at a time; more may watch, read-only (their commands are
       refused). When the controlling page leaves, the next page to connect (or a watcher
       that presses "take control") becomes the controller.
-    * Every message is validated (:func:`parse_message`): malformed JSON, an unknown type,
-      a missing, extra or ill-typed field, an out-of-range velocity, robot or speed is
-      rejected, logged (logger ``hmrcs_marl.operate``) and answered with a ``rejected``
-      message; the run goes on. A page may send at most :data:`RATE_LIMIT_PER_S` messages
-      per second (a token bucket of :data:`RATE_LIMIT_BURST`); more are rejected.
-    * Stale input bound: the controlling page sends its held input at :data:`INPUT_HZ` Hz
-      when it has sent nothing else for that long (and at once on every key change; a
-      joystick drag at most :data:`PAD_HZ` times a second, so a drag stays within the rate
-      limit); a step runs only when the latest input is at most
-      :data:`STALE_INPUT_S` seconds old. Otherwise — the page closed, crashed, lost its
-      connection or stalled (a frozen or hidden tab) — the simulation pauses: no step runs,
-      so the robot under control holds where it is and no robot's clock advances, until
-      fresh input arrives. No step ever runs on input older than the bound.
+    * Every message is validated (:func:`~hmrcs_marl.human_models.web.protocol.parse_message`):
+      malformed JSON, an unknown type, a missing, extra or ill-typed field, an out-of-range
+      velocity, robot or speed is rejected, logged (logger ``hmrcs_marl.operate``) and
+      answered with a ``rejected`` message; the run goes on. A page may send at most
+      :data:`~hmrcs_marl.human_models.web.protocol.RATE_LIMIT_PER_S` messages per second (a
+      token bucket of :data:`~hmrcs_marl.human_models.web.protocol.RATE_LIMIT_BURST`); more
+      are rejected.
+    * Stale input bound: the controlling page sends its held input at
+      :data:`~hmrcs_marl.human_models.web.protocol.INPUT_HZ` Hz when it has sent nothing
+      else for that long (and at once on every key change; a joystick drag at most
+      :data:`~hmrcs_marl.human_models.web.protocol.PAD_HZ` times a second, so a drag stays
+      within the rate limit); a step runs only when the latest input is at most
+      :data:`~hmrcs_marl.human_models.web.protocol.STALE_INPUT_S` seconds old. Otherwise —
+      the page closed, crashed, lost its connection or stalled (a frozen or hidden tab) —
+      the simulation pauses: no step runs, so the robot under control holds where it is and
+      no robot's clock advances, until fresh input arrives. No step ever runs on input older
+      than the bound.
     * A page that stops reading cannot hold up the run: the tick never waits on a page.
       Each page has its own writer task and outbox; a newer ``state`` replaces one the page
       has not been sent yet (a slow page sees fewer states, never stale ones), and a page
@@ -74,7 +50,8 @@ Safety and robustness
       :data:`PAGE_OUTBOX_LIMIT` messages is dropped (its connection aborted).
 
 The run is real-time at the chosen speed: one step every ``dt / speed`` seconds (20 Hz × the
-speed for paper_sim), speed 0.25×–2× (:data:`SPEED_RANGE`).
+speed for paper_sim), speed 0.25×–2×
+(:data:`~hmrcs_marl.human_models.web.protocol.SPEED_RANGE`).
 """
 
 from __future__ import annotations
@@ -96,37 +73,29 @@ from typing import Any
 
 import numpy as np
 
-from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, HumanModel, OperatorCommand
+from hmrcs_marl.human_models.web.protocol import (
+    ALERT_HOLD_S,
+    INPUT_HZ,
+    MAX_MESSAGE_BYTES,
+    PAD_HZ,
+    RATE_LIMIT_BURST,
+    RATE_LIMIT_PER_S,
+    SPEED_RANGE,
+    SPEEDS,
+    STALE_INPUT_S,
+    TRAIL_STEP_M,
+    MessageError,
+    PersonInput,
+    check_speed,
+    parse_message,
+)
 
-__all__ = ["WebOperator", "Console", "PersonInput", "MessageError", "parse_message",
-           "MESSAGES", "STALE_INPUT_S", "INPUT_HZ", "PAD_HZ", "TRAIL_STEP_M", "SPEED_RANGE",
-           "SPEEDS",
-           "RATE_LIMIT_PER_S", "RATE_LIMIT_BURST", "MAX_MESSAGE_BYTES", "MAX_INT",
-           "PAGE_SEND_TIMEOUT_S",
-           "PAGE_OUTBOX_LIMIT", "MAX_PAGES", "REFUSAL_LOG_BURST", "REFUSAL_LOG_PERIOD_S",
-           "ALERT_HOLD_S", "CONTENT_SECURITY_POLICY", "require_aiohttp",
-           "mode_colours", "scene_of", "state_message", "DistressTimes", "check_speed"]
+__all__ = ["Console", "PAGE_SEND_TIMEOUT_S", "PAGE_OUTBOX_LIMIT", "MAX_PAGES",
+           "REFUSAL_LOG_BURST", "REFUSAL_LOG_PERIOD_S", "CONTENT_SECURITY_POLICY",
+           "LOOPBACK_NAMES", "require_aiohttp"]
 
 log = logging.getLogger("hmrcs_marl.operate")
 
-#: A step runs only on input at most this old (s); older, the simulation pauses.
-STALE_INPUT_S = 0.25
-#: How often the controlling page sends its held input (Hz), as a heartbeat too.
-INPUT_HZ = 20
-#: The most joystick moves a page sends per second (the latest position, on a timer): with
-#: the heartbeat and key changes, well under :data:`RATE_LIMIT_PER_S`.
-PAD_HZ = 30
-#: A trail gains a point when its robot has moved this far (m) or changed mode.
-TRAIL_STEP_M = 0.05
-#: The simulation speed range (× real time).
-SPEED_RANGE = (0.25, 2.0)
-#: The speeds the page's − / + step through.
-SPEEDS = (0.25, 0.5, 1.0, 1.5, 2.0)
-#: Messages a page may send per second (token bucket rate), and the bucket's size.
-RATE_LIMIT_PER_S = 60.0
-RATE_LIMIT_BURST = 60
-#: The largest message a page may send (bytes); a larger one closes its connection.
-MAX_MESSAGE_BYTES = 4096
 #: A page whose send has not completed for this long (s) has stopped reading: it is dropped.
 PAGE_SEND_TIMEOUT_S = 5.0
 #: A page with more messages than this waiting to be sent is dropped.
@@ -136,9 +105,6 @@ MAX_PAGES = 16
 #: Refused requests (a wrong token, Host or Origin) logged per period (s); then one count.
 REFUSAL_LOG_BURST = 10
 REFUSAL_LOG_PERIOD_S = 60.0
-#: A robot that was waiting or driven within this many simulated seconds does not raise a
-#: new alert (beep, "needs help" line) when it is queued again: its distress flickers.
-ALERT_HOLD_S = 2.0
 #: Every response's Content-Security-Policy: nothing but the page's own script, style and
 #: WebSocket; no inline script or style markup, no plugins, no framing, no form posts.
 CONTENT_SECURITY_POLICY = ("default-src 'none'; script-src 'self'; style-src 'self'; "
@@ -146,22 +112,6 @@ CONTENT_SECURITY_POLICY = ("default-src 'none'; script-src 'self'; style-src 'se
                            "base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
 #: Host names that mean this machine (the console listens on them with any address).
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
-
-#: The largest integer a message may hold (2**53 − 1, JavaScript's largest exact
-#: integer): ``seq`` is 0 to this, a number ("num") a float or an integer within ± this.
-MAX_INT = 2**53 - 1
-#: The messages a page may send: type → {field: kind} ("int", "num"). Nothing else is
-#: accepted.
-MESSAGES: dict[str, dict[str, str]] = {
-    "input": {"seq": "int", "vx": "num", "vy": "num"},  # held direction, norm <= 1
-    "take_over": {"robot": "int"},
-    "hand_back": {},
-    "start": {},
-    "pause": {},
-    "resume": {},
-    "speed": {"value": "num"},
-    "claim": {},  # a watcher asks to become the controller (when none is connected)
-}
 
 _STATIC = {"index.html": "text/html", "console.js": "text/javascript",
            "console.css": "text/css"}
@@ -174,80 +124,24 @@ def require_aiohttp(what: str = "the operator console") -> None:
     require_extra(what, "operate", ("aiohttp",))
 
 
-def mode_colours(mode_names: list[str]) -> dict[str, str]:
-    """Each mode's colour as ``#rrggbb`` (and ``""``: no mode yet), from the core's table
-    (:data:`hmrcs_marl.style.MODE_COLOURS`), so the page and the videos agree."""
-    from matplotlib.colors import to_hex
-
-    from hmrcs_marl.style import mode_colour
-
-    return {n: to_hex(mode_colour(n)) for n in mode_names} | {"": to_hex(mode_colour(None))}
+#: The start of the pause reason while the person's input is stale (the person's own delay).
+_WAITING_FOR_INPUT = "waiting for the person's input"
 
 
-class MessageError(ValueError):
-    """A page's message is invalid; the message says what was expected."""
-
-
-def parse_message(text: str | bytes, num_robots: int) -> dict[str, Any]:
-    """A page's message, validated: the JSON object as a dict.
-
-    Raises:
-        MessageError: not JSON, not an object, an unknown ``type``, a missing, extra or
-            ill-typed field (``seq`` an integer 0 to :data:`MAX_INT`; a number a float, or
-            an integer within ± :data:`MAX_INT`), a velocity of norm > 1, a robot outside
-            ``0..num_robots − 1``, a speed outside :data:`SPEED_RANGE`.
-    """
-    if isinstance(text, bytes):
-        raise MessageError("expected a JSON text message, got binary data")
+def _is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an address) is this machine's loopback."""
+    if host == "localhost":
+        return True
     try:
-        data = json.loads(text)
-    except (ValueError, RecursionError) as err:  # (ValueError: also an int of > 4300 digits)
-        raise MessageError(f"malformed JSON: {getattr(err, 'msg', err)}") from None
-    if not isinstance(data, dict):
-        raise MessageError(f"expected a JSON object, got {type(data).__name__}")
-    kind = data.get("type")
-    if kind not in MESSAGES:
-        raise MessageError(f"unknown type {kind!r} (expected one of {', '.join(MESSAGES)})")
-    want = MESSAGES[kind]
-    extra = sorted(set(data) - set(want) - {"type"})
-    if extra:
-        raise MessageError(f"{kind}: unknown field(s) {', '.join(extra)}")
-    for key, what in want.items():
-        if key not in data:
-            raise MessageError(f"{kind}: missing field {key!r}")
-        v = data[key]
-        if what == "int":  # (robot is range-checked below, with its own message)
-            ok = type(v) is int and (key == "robot" or 0 <= v <= MAX_INT)
-            expected = "an integer" if key == "robot" else f"an integer from 0 to {MAX_INT}"
-        else:  # a JSON integer may be any size: only those a float holds exactly
-            ok = (type(v) is float and math.isfinite(v)) or (type(v) is int
-                                                             and abs(v) <= MAX_INT)
-            expected = "a finite number"
-        if not ok:
-            shown = repr(v) if len(repr(v)) <= 40 else repr(v)[:30] + "…"
-            raise MessageError(f"{kind}: {key}: expected {expected}, got {shown}")
-    if kind == "input" and math.hypot(data["vx"], data["vy"]) > 1.0 + 1e-9:
-        raise MessageError(f"input: velocity ({data['vx']}, {data['vy']}) out of range: "
-                           "expected a direction of norm <= 1")
-    if kind == "take_over" and not 0 <= data["robot"] < num_robots:
-        raise MessageError(f"take_over: robot {data['robot']} out of range (robot_0.."
-                           f"robot_{num_robots - 1})")
-    if kind == "speed" and not SPEED_RANGE[0] <= data["value"] <= SPEED_RANGE[1]:
-        raise MessageError(f"speed: {data['value']} out of range (expected "
-                           f"{SPEED_RANGE[0]:g} to {SPEED_RANGE[1]:g})")
-    return data
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
-@dataclass
-class PersonInput:
-    """What the person asked for, latched for one step (:meth:`Console.next_tick`)."""
-
-    seq: int = -1  #: the latest input message's number
-    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))  #: direction, norm ≤ 1
-    received: float = -math.inf  #: when it last came, heartbeats too (the loop's clock, s)
-    seq_received: float = -math.inf  #: when this ``seq`` first came (the loop's clock, s)
-    take_over: int | None = None  #: a robot the person asked to take over
-    hand_back: bool = False  #: the person handed back
+def _read_static(name: str) -> str:
+    """The text of one of the page's files (``console/NAME``)."""
+    return (resources.files("hmrcs_marl.human_models.web") / "console" / name).read_text(
+        encoding="utf-8")
 
 
 @dataclass
@@ -284,12 +178,14 @@ class _Page:
 
 class Console:
     """The web server of the console: the page, its WebSocket, the person's input, the
-    pacing of the steps. Used by :class:`WebOperator` and :mod:`hmrcs_marl.eval.operate`.
+    pacing of the steps. Used by :class:`~hmrcs_marl.human_models.web.operator.WebOperator`
+    and :mod:`hmrcs_marl.eval.operate`.
 
     Args:
         host, port: where to listen (port 0: a free port; :attr:`url` has the real one).
         token: the session token (default: a random one).
-        speed: the initial simulation speed (× real time, :data:`SPEED_RANGE`).
+        speed: the initial simulation speed (× real time,
+            :data:`~hmrcs_marl.human_models.web.protocol.SPEED_RANGE`).
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, token: str | None = None,
@@ -481,8 +377,9 @@ class Console:
             self._runner = None
 
     def start_in_thread(self) -> str:
-        """Serve from a background thread with its own event loop (:class:`WebOperator`
-        used from a plain Python loop); returns :attr:`url` once listening."""
+        """Serve from a background thread with its own event loop
+        (:class:`~hmrcs_marl.human_models.web.operator.WebOperator` used from a plain Python
+        loop); returns :attr:`url` once listening."""
         if self._thread is not None:
             return self.url
         ready: dict[str, Any] = {}
@@ -831,219 +728,3 @@ class Console:
         self.ended = False
 
 
-_WAITING_FOR_INPUT = "waiting for the person's input"
-
-
-def _is_loopback(host: str) -> bool:
-    """Whether ``host`` (a name or an address) is this machine's loopback."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
-
-
-def check_speed(speed: float) -> float:
-    """``speed`` if within :data:`SPEED_RANGE`, else a ValueError naming ``--speed``."""
-    if (isinstance(speed, bool) or not isinstance(speed, (int, float))
-            or not SPEED_RANGE[0] <= speed <= SPEED_RANGE[1]):
-        raise ValueError(f"--speed: expected {SPEED_RANGE[0]:g} to {SPEED_RANGE[1]:g} (× real "
-                         f"time), got {speed!r}")
-    return float(speed)
-
-
-def _read_static(name: str) -> str:
-    return (resources.files("hmrcs_marl.human_models.web") / "console" / name).read_text(
-        encoding="utf-8")
-
-
-class DistressTimes:
-    """Per robot: since when it has been in distress (the queue's order, the page's "time in
-    distress")."""
-
-    def __init__(self, num_robots: int):
-        self.since = np.full(num_robots, np.nan)
-
-    def update(self, t: float, distress: np.ndarray) -> np.ndarray:
-        """Seconds in distress per robot at time ``t`` (0 when not)."""
-        self.since = np.where(distress, np.where(np.isnan(self.since), t, self.since), np.nan)
-        return np.where(distress, t - self.since, 0.0)
-
-
-def state_message(t: float, step: int, positions: np.ndarray, desired: np.ndarray,
-                  modes: list[str | None], operator: np.ndarray, error: np.ndarray,
-                  distress: np.ndarray, distress_s: np.ndarray, since: np.ndarray,
-                  alive: np.ndarray, extra: dict[str, np.ndarray], detected: np.ndarray,
-                  controlled: int, velocity: np.ndarray, step_ms: float) -> dict[str, Any]:
-    """The ``state`` message of one step (arrays over robots). The queue: the robots in
-    distress that no one drives, first come first served."""
-    from hmrcs_marl.human_models.base import STATUS_NAMES
-
-    waiting = distress & alive & (operator == DECIDING)
-    order = np.argsort(np.where(waiting, since, np.inf), kind="stable")
-    robots = []
-    for r in range(len(positions)):
-        row = {"p": [float(positions[r, 0]), float(positions[r, 1])],
-               "d": [float(desired[r, 0]), float(desired[r, 1])], "mode": modes[r],
-               "op": STATUS_NAMES[int(operator[r])], "err": float(error[r]),
-               "distress": bool(distress[r]), "distress_s": float(distress_s[r]),
-               "alive": bool(alive[r])}
-        for key, arr in extra.items():
-            v = arr[r]
-            row[key] = v.item() if hasattr(v, "item") else v
-        robots.append(row)
-    return {"type": "state", "t": float(t), "step": int(step), "robots": robots,
-            "queue": [int(r) for r in order if waiting[r]], "controlled": int(controlled),
-            "input": [float(velocity[0]), float(velocity[1])],
-            "detected": [bool(d) for d in detected], "step_ms": round(float(step_ms), 3)}
-
-
-class WebOperator(HumanModel):
-    """A person at a browser as the operator (see the module docstring).
-
-    Args:
-        port, host: where the console listens (port 0: a free one).
-        speed: the initial simulation speed (× real time).
-        token: the session token (default: random).
-        open_browser: open the console in the default browser at the first reset.
-
-    Used on its own (``human=WebOperator(port=...)`` in any env loop), it serves the
-    console from a background thread at its first reset, prints the URL, and its
-    :meth:`step` waits for the next tick (real time, fresh input, not paused); the page then
-    shows what an operator sees (positions, distress, the operator's state; the
-    supervisor's own mode only as "WT" when it asks for help). :mod:`hmrcs_marl.eval.operate`
-    instead runs the console in its own event loop, paces the steps and sets
-    :attr:`paced_externally`.
-    """
-
-    name = "web"
-
-    def __init__(self, port: int = 0, host: str = "127.0.0.1", speed: float = 1.0,
-                 token: str | None = None, open_browser: bool = False):
-        self.console = Console(host, port, token, speed)
-        self.open_browser = open_browser
-        self.paced_externally = False
-        self.latched = PersonInput()
-        self.notes: list[str] = []  #: what the person asked for and could not have
-
-    def reset(self, scenario: Any, num_worlds: int, num_robots: int,
-              seeds: list[np.random.SeedSequence]) -> None:
-        super().reset(scenario, num_worlds, num_robots, seeds)
-        if num_worlds != 1:
-            raise ValueError(f"WebOperator: one person operates one world (num_worlds = 1), "
-                             f"got {num_worlds}")
-        self.driving = -1
-        self.human_speed = float(scenario.human.speed)
-        self.latched = PersonInput()
-        self.notes = []
-        self._step = 0
-        self._distress = DistressTimes(num_robots)
-        self._detected = np.zeros(len(scenario.obstacles), dtype=bool)
-        if not self.paced_externally:
-            self.console.reset_episode(scene_of(scenario, human=self.name), num_robots,
-                                       scenario.dt)
-            if not self.console.serving_in_thread:
-                url = self.console.start_in_thread()
-                print(f"hmrcs operator console: {url}", flush=True)
-                if self.open_browser:
-                    import webbrowser
-
-                    webbrowser.open(url)
-
-    def latch(self, person: PersonInput) -> None:
-        """The person's input for the next step (:meth:`Console.next_tick`'s answer)."""
-        self.latched = person
-
-    def close(self) -> None:
-        """Stop the console's background server (when this model started it)."""
-        self.console.stop_thread()
-
-    def step(self, s: Any) -> OperatorCommand:
-        if not self.paced_externally:
-            self.latch(self.console.next_tick_blocking())
-        cmd = self.command(s)
-        if not self.paced_externally:
-            self.console.publish_threadsafe(self._situation_state(s, cmd))
-        return cmd
-
-    def command(self, s: Any) -> OperatorCommand:
-        """The answer for one step from the latched input (see the module docstring)."""
-        person, R = self.latched, self.num_robots
-        asking = s.in_distress[0] & s.alive[0]
-        if person.hand_back and self.driving >= 0:
-            self.driving = -1
-        r = person.take_over
-        if r is not None and r != self.driving:
-            if self.driving >= 0:
-                self._note(f"robot_{r}: hand back robot_{self.driving} first (one robot at a "
-                           "time)")
-            elif not asking[r]:
-                self._note(f"robot_{r} is not asking for help (the operator acts only when "
-                           "asked, or the memory drives it)")
-            else:
-                self.driving = r
-        if self.driving >= 0 and not s.alive[0, self.driving]:
-            self._note(f"robot_{self.driving} has stopped: handed back")
-            self.driving = -1
-        status = np.where(asking, DECIDING, IDLE).astype(np.int8)
-        ref_pos, ref_vel = np.zeros((1, R, 2)), np.zeros((1, R, 2))
-        if self.driving >= 0:  # ρ_hd = p̂, ρ̇_hd = v: eq 22 gives v_h = v
-            d = self.driving
-            status[d] = HUMAN
-            ref_pos[0, d] = s.position[0, d]
-            ref_vel[0, d] = person.velocity * self.human_speed
-        return OperatorCommand(status=status[None], reference_position=ref_pos,
-                               reference_velocity=ref_vel)
-
-    def _note(self, text: str) -> None:
-        self.notes.append(text)
-        log.info("take-over refused: %s", text)
-
-    def _situation_state(self, s: Any, cmd: OperatorCommand) -> dict[str, Any]:
-        """The ``state`` message from what an operator sees (used on its own)."""
-        self._step += 1
-        t = float(s.time[0])
-        distress = s.in_distress[0]
-        self._detected |= s.obstacle_visible[0].any(axis=0)
-        op = np.asarray(cmd.status[0])
-        modes = ["HT" if o == HUMAN else "WT" if h else None
-                 for o, h in zip(op, s.help_requested[0])]
-        return state_message(t, self._step, s.position[0], s.desired_position[0], modes, op,
-                             s.decision_information[0], distress,
-                             self._distress.update(t, distress), self._distress.since,
-                             s.alive[0], {}, self._detected, self.driving,
-                             self.latched.velocity, 0.0) | {"notes": self.take_notes()}
-
-    def take_notes(self) -> list[str]:
-        """The notes since the last call (the page shows them), emptied."""
-        notes, self.notes = self.notes, []
-        return notes
-
-
-def scene_of(scenario: Any, *, supervisor: str | None = None, human: str | None = None,
-             seed: int | None = None) -> dict[str, Any]:
-    """The page's scene of a :class:`~hmrcs_marl.config.Scenario`: what does not change in an
-    episode, and the view's bounds (obstacles, starts, targets and the motion tasks' paths,
-    padded by d_safe + 0.5 m, as the videos frame it)."""
-    from hmrcs_marl.human_models.base import STATUS_NAMES
-
-    sc = scenario
-    offset = np.array([r.motion_offset for r in sc.robots], dtype=float)
-    velocity = np.array([r.motion_velocity for r in sc.robots], dtype=float)
-    obstacles = np.array([o.position for o in sc.obstacles], dtype=float).reshape(-1, 2)
-    starts = np.array([r.start for r in sc.robots], dtype=float)
-    targets = np.array([r.target for r in sc.robots], dtype=float)
-    pts = np.concatenate([obstacles, starts, targets, offset,
-                          offset + velocity * sc.scenario.horizon])
-    pad = sc.safety.d_safe + 0.5
-    lo, hi = pts.min(axis=0) - pad, pts.max(axis=0) + pad
-    return {"scenario": sc.name, "supervisor": supervisor, "human": human, "seed": seed,
-            "dt": sc.dt, "robots": [f"robot_{i}" for i in range(len(sc.robots))],
-            "mode_names": list(sc.mode_names), "operator_states": list(STATUS_NAMES),
-            "obstacles": obstacles.tolist(), "obstacle_radius": sc.safety.obstacle_radius,
-            "robot_radius": sc.safety.robot_radius, "d_safe": sc.safety.d_safe,
-            "alert_level": sc.decision.alert_level, "starts": starts.tolist(),
-            "targets": targets.tolist(), "human_speed": sc.human.speed,
-            "bounds": [float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])],
-            "colours": mode_colours(list(sc.mode_names))}

@@ -380,7 +380,9 @@ new ResizeObserver(resize).observe($("scene-box"));  // (any change of the canva
 
 const toPx = (x, y) => [view.ox + view.scale * x, view.oy - view.scale * y];
 const toWorld = (px, py) => [(px - view.ox) / view.scale, (view.oy - py) / view.scale];
-const modeColour = (m) => (H.scene && H.scene.colours[m || ""]) || "#7f7f7f";
+// a mode's colour, as the server sends it (hmrcs_marl.style's, the videos' and figures' too);
+// "" is the no-mode grey, also for a mode the table lacks
+const modeColour = (m) => H.scene.colours[m || ""] || H.scene.colours[""];
 
 function extendTrails(st) {  // the server's rule (web_operator.Console._extend_trail)
   const names = H.scene.mode_names, step = H.settings.trail_step_m;
@@ -434,7 +436,7 @@ function drawStatic(st, rect) {
     c.beginPath(); c.arc(px, py, Math.max(sc.obstacle_radius * s, 3), 0, 2 * Math.PI); c.fill();
     c.fillStyle = "#666"; c.fillText(`o${j + 1}`, px - 6, py + sc.obstacle_radius * s + 12);
   });
-  sc.targets.forEach(([x, y]) => star(c, ...toPx(x, y), 8, "#ffd700"));
+  sc.targets.forEach(([x, y]) => star(c, ...toPx(x, y), 8, sc.target_colour));  // (style.TARGET_COLOUR)
 }
 
 function drawTrails(rect) {

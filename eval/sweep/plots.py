@@ -1,0 +1,189 @@
+"""A finished sweep's plots (``hmrcs sweep report --plots``): :func:`write_plots` draws the
+PNGs that :func:`plot_names` lists, from the report object of
+:func:`~hmrcs_marl.eval.sweep.statistics.build_report`: the interventions per cell, every
+metric against each numeric swept key, and rliable's performance profiles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hmrcs_marl.eval.sweep.report import cell_label
+from hmrcs_marl.eval.sweep.spec import section_types
+from hmrcs_marl.eval.sweep.statistics import PROFILE_METRIC, algorithm_name
+from hmrcs_marl.fileio import check_output
+from hmrcs_marl.metrics import METRIC_KEYS, METRICS
+from hmrcs_marl.style import save_figure, series_colour
+
+__all__ = ["plot_names", "write_plots"]
+
+#: Each metric's unit (``""``: none).
+_UNITS = {m.name: m.unit for m in METRICS}
+
+
+def _field_unit(key: str) -> str:
+    """The unit in a scenario field's description (``"safe distance … (m)"`` → ``m``)."""
+    section, name = key.split(".", 1)
+    cls = section_types().get(section)
+    for f in dataclasses.fields(cls) if cls else ():
+        if f.name == name:
+            found = re.search(r"\(([^()]*?)\)", f.metadata.get("doc", ""))
+            if found and re.fullmatch(r"[A-Za-z/0-9²·]+", found.group(1)):
+                return found.group(1)
+    return ""
+
+
+def _axis_label(metric: str) -> str:
+    unit = _UNITS[metric]
+    return f"{metric} ({unit})" if unit else f"{metric} (count)" if metric in (
+        "switches", "interventions", "reloads", "failed_reloads", "collisions") else metric
+
+
+def plot_names(rep: dict[str, Any]) -> list[str]:
+    """The PNGs :func:`write_plots` draws for this report."""
+    if not rep["cells"]:
+        return []
+    dims = rep.get("dimensions", {"grid": [], "zip": []})
+    names = ["interventions_per_cell.png"]
+    for key in [*dims["grid"], *(g[0] for g in dims["zip"])]:
+        values = {c["params"][key] for c in rep["cells"]}
+        if len(values) >= 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                    for v in values):
+            names.append(f"metrics_vs_{key.replace('.', '_')}.png")
+    names += [f"profile_{axis}.png" for axis, entry in rep.get("rliable", {}).items()
+              if "profile" in entry.get(PROFILE_METRIC, {})]
+    return names
+
+
+def write_plots(rep: dict[str, Any], folder: str | Path, force: bool = False) -> list[Path]:
+    """PNGs in ``folder`` (see docs/sweeps.md): ``interventions_per_cell.png``, for each
+    numeric swept key ``metrics_vs_<key>.png``, for each rliable axis ``profile_<axis>.png``.
+    Returns the files written. Every target is
+    checked before the first is drawn: an existing one is replaced only with ``force``.
+
+    Raises:
+        OutputError: a target exists (without ``force``) or cannot be written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in plot_names(rep):
+        check_output(folder / name, force=force, what="plot")
+    written: list[Path] = []
+    cells = rep["cells"]
+    if not cells:
+        return written
+    eps = sorted({c["episodes"] for c in cells})
+    ep_text = f"{eps[0]} episodes per cell" if len(eps) == 1 else (
+        f"{eps[0]}-{eps[-1]} episodes per cell")
+
+    def save(fig: Any, name: str) -> None:
+        save_figure(fig, folder / name, tight=True, checked=True)
+        plt.close(fig)
+        written.append(folder / name)
+
+    # 1. interventions per cell, coloured by human model (by supervisor if only one human)
+    axis = "human" if len({algorithm_name(c["params"], "human") for c in cells}) > 1 else (
+        "supervisor")
+    humans = list(dict.fromkeys(algorithm_name(c["params"], axis) for c in cells))
+    colors = {h: series_colour(i) for i, h in enumerate(humans)}
+    fig, ax = plt.subplots(figsize=(9, 1.2 + 0.32 * len(cells)))
+    y = np.arange(len(cells))[::-1]
+    for yi, c in zip(y, cells):
+        s = c["metrics"]["interventions"]
+        err = None
+        if s["ci95"] is not None:
+            err = [[s["mean"] - s["ci95"][0]], [s["ci95"][1] - s["mean"]]]
+        ax.barh(yi, s["mean"], xerr=err, capsize=3,
+                color=colors[algorithm_name(c["params"], axis)])
+        top = s["mean"] if s["ci95"] is None else s["ci95"][1]
+        ax.text(top, yi, f" {s['mean']:.2f}", va="center", fontsize=7)
+    ax.set_yticks(y, [cell_label(c["params"]) for c in cells], fontsize=8)
+    ax.set_xlabel("human interventions (HT) per episode, all robots (count)")
+    ax.set_title(f"sweep {rep['sweep']}: interventions per cell, mean and 95% bootstrap CI\n"
+                 f"({ep_text})", fontsize=10)
+    ax.legend(handles=[plt.Rectangle((0, 0), 1, 1, color=colors[h]) for h in humans],
+              labels=humans, title="human model" if axis == "human" else "supervisor",
+              fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_xlim(0, 1.12 * max([1.0, *(c["metrics"]["interventions"]["ci95"][1]
+                                      if c["metrics"]["interventions"]["ci95"] else
+                                      c["metrics"]["interventions"]["mean"] or 0.0
+                                      for c in cells)]))
+    ax.grid(axis="x", alpha=0.3)
+    save(fig, "interventions_per_cell.png")
+
+    # 2. every metric against each numeric swept key, one line per other condition
+    dims = rep.get("dimensions", {"grid": [], "zip": []})
+    partners = {key: [] for key in dims["grid"]}
+    partners.update({g[0]: g[1:] for g in dims["zip"]})
+    for key, along in partners.items():
+        if f"metrics_vs_{key.replace('.', '_')}.png" not in plot_names(rep):
+            continue
+        lines: dict[str, list[dict[str, Any]]] = {}
+        for c in cells:
+            lines.setdefault(cell_label(c["params"], skip=(key, *along)), []).append(c)
+        ncol = 4
+        nrow = math.ceil(len(METRIC_KEYS) / ncol)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(4 * ncol, 3.1 * nrow), squeeze=False)
+        unit = _field_unit(key)
+        for ax, metric in zip(axes.flat, METRIC_KEYS):
+            for i, (name, group) in enumerate(lines.items()):
+                group = sorted(group, key=lambda c: c["params"][key])
+                xs = [c["params"][key] for c in group]
+                st = [c["metrics"][metric] for c in group]
+                ms = [np.nan if s["mean"] is None else s["mean"] for s in st]
+                lo = [np.nan if s["ci95"] is None else s["ci95"][0] for s in st]
+                hi = [np.nan if s["ci95"] is None else s["ci95"][1] for s in st]
+                color = series_colour(i)
+                ax.plot(xs, ms, marker="o", color=color, label=name)
+                ax.fill_between(xs, lo, hi, color=color, alpha=0.2)
+            ax.set_title(metric, fontsize=9)
+            ax.set_ylabel(_axis_label(metric), fontsize=8)
+            with_ = f"\n(with {', '.join(along)})" if along else ""
+            ax.set_xlabel((f"{key} ({unit})" if unit else key) + with_, fontsize=8)
+            ax.grid(alpha=0.3)
+        for ax in list(axes.flat)[len(METRIC_KEYS):]:
+            ax.axis("off")
+        handles, names = axes.flat[0].get_legend_handles_labels()
+        fig.legend(handles, names, loc="lower center", ncol=min(3, len(names)), fontsize=9,
+                   title="condition (line: mean; band: 95% bootstrap CI)")
+        moved = f", {', '.join(along)} moving with it" if along else ""
+        fig.suptitle(f"sweep {rep['sweep']}: per-episode totals against {key}{moved} "
+                     f"({ep_text})", fontsize=12)
+        fig.tight_layout(rect=(0, 0.04 + 0.025 * math.ceil(len(names) / 3), 1, 0.97))
+        save(fig, f"metrics_vs_{key.replace('.', '_')}.png")
+
+    # 3. rliable's performance profiles: the fraction of episodes above each threshold
+    for axis, entry in rep.get("rliable", {}).items():
+        r = entry.get(PROFILE_METRIC, {})
+        if "profile" not in r:
+            continue
+        from rliable import plot_utils
+
+        prof = r["profile"]
+        algs = list(r["iqm"])
+        fig, ax = plt.subplots(figsize=(7, 4.2))
+        plot_utils.plot_performance_profiles(
+            {a: np.array(prof[a]["value"]) for a in algs}, np.array(prof["tau"]),
+            performance_profile_cis={a: np.array(prof[a]["ci95"]) for a in algs}, ax=ax,
+            colors={a: series_colour(i) for i, a in enumerate(algs)},
+            xlabel=r"threshold $\tau$: " + f"{PROFILE_METRIC} per episode (count)",
+            ylabel=r"fraction of episodes with more than $\tau$", labelsize="small",
+            ticklabelsize="small")
+        ax.legend(handles=[plt.Line2D([], [], color=series_colour(i)) for i in
+                           range(len(algs))], labels=algs, title=axis, fontsize=8)
+        ax.set_title(f"sweep {rep['sweep']}: performance profile of {PROFILE_METRIC} by "
+                     f"{axis}\n({len(r['tasks'])} task(s) x {r['seeds']} seeds; band: 95% "
+                     "stratified bootstrap CI; lower is better)", fontsize=9)
+        save(fig, f"profile_{axis}.png")
+    return written
