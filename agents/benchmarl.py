@@ -40,6 +40,7 @@ from benchmarl.models.mlp import MlpConfig  # noqa: E402
 from hmrcs_marl.agents.dqn import DQNConfig  # noqa: E402
 from hmrcs_marl.config import available_scenarios  # noqa: E402
 from hmrcs_marl.envs.benchmarl import HMRCSTask  # noqa: E402
+from hmrcs_marl.validation import check_keys, is_int  # noqa: E402
 
 __all__ = ["ALGORITHMS", "EXPERIMENT_DEFAULTS", "experiment_config", "model_config",
            "make_experiment"]
@@ -71,11 +72,8 @@ def experiment_config(**overrides: Any) -> ExperimentConfig:
     (its field names; an unknown one is a ValueError naming it). ``max_n_iters`` given without
     ``max_n_frames`` replaces BenchMARL's default ``max_n_frames`` (the two are exclusive)."""
     config = ExperimentConfig.get_from_yaml()
-    names = [f.name for f in dataclasses.fields(ExperimentConfig)]
-    unknown = sorted(set(overrides) - set(names))
-    if unknown:
-        raise ValueError(f"BenchMARL experiment: unknown field(s) {', '.join(unknown)} "
-                         f"(expected: {', '.join(names)})")
+    check_keys(overrides, [f.name for f in dataclasses.fields(ExperimentConfig)],
+               "BenchMARL experiment", noun="field")
     if overrides.get("max_n_iters") is not None and "max_n_frames" not in overrides:
         overrides = {**overrides, "max_n_frames": None}
     for key, value in {**EXPERIMENT_DEFAULTS, **overrides}.items():
@@ -112,7 +110,7 @@ def make_experiment(algorithm: str = "mappo", *, task: str = "paper_sim",
     if task not in scenarios:
         raise ValueError(f"BenchMARL experiment: task: unknown scenario {task!r} (expected one "
                          f"of {', '.join(scenarios)})")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+    if not is_int(seed) or seed < 0:
         raise ValueError(f"BenchMARL experiment: seed: expected a non-negative integer, got "
                          f"{seed!r}")
     config = experiment_config(save_folder=str(Path(save_folder).resolve()), **overrides)
@@ -120,4 +118,4 @@ def make_experiment(algorithm: str = "mappo", *, task: str = "paper_sim",
     return Experiment(task=HMRCSTask[task.upper()].get_task(task_config),
                       algorithm_config=ALGORITHMS[algorithm].get_from_yaml(),
                       model_config=model_config(), critic_model_config=model_config(),
-                      seed=seed, config=config, callbacks=callbacks)
+                      seed=int(seed), config=config, callbacks=callbacks)

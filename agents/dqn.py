@@ -54,9 +54,11 @@ from typing import Any
 
 import numpy as np
 import torch
+from gymnasium import spaces
 from rsl_rl.modules import MLP, EmpiricalNormalization
 from torch import nn
 
+from hmrcs_marl import __version__
 from hmrcs_marl.agents.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
@@ -77,6 +79,7 @@ from hmrcs_marl.agents.dqn_fast import (
     with_threads,
 )
 from hmrcs_marl.agents.replay import PrioritizedReplay
+from hmrcs_marl.validation import check_keys, doc, is_int, is_number
 
 __all__ = ["DQNConfig", "DuelingQNetwork", "DQNAgents"]
 
@@ -99,52 +102,45 @@ _RANGES = (
 class DQNConfig:
     """Every RLTS hyperparameter; defaults are the paper's Table 1 where it gives one."""
 
-    hidden_dims: tuple[int, ...] = (128, 128)
-    """Table 1: hidden layers h1, h2 = 128, 128."""
-    buffer_capacity: int = 5000
-    """Table 1: replay capacity N_D."""
-    target_update_interval: int = 50
-    """Table 1: N_C, gradient steps between hard target copies."""
-    epsilon_start: float = 0.8
-    """Table 1: ε0."""
-    epsilon_decay: float = 0.99985
-    """Table 1: γ_ε, per environment step."""
-    epsilon_min: float = 0.01
-    """Floor of ε (not in the paper)."""
-    gamma: float = 0.99
-    """Discount factor (not in the paper)."""
-    learning_rate: float = 1e-3
-    """Adam learning rate (not in the paper)."""
-    batch_size: int = 64
-    """Mini-batch n_m per agent (not in the paper)."""
-    per_alpha: float = 0.6
-    """PER priority exponent α (Schaul et al. 2016)."""
-    per_beta_start: float = 0.4
-    """PER importance exponent β at the start, annealed linearly to 1."""
-    per_beta_steps: int = 100_000
-    """Gradient steps over which β reaches 1."""
-    per_eps: float = 1e-6
-    """Added to |δ| so every transition keeps a non-zero priority."""
-    double_dqn: bool = False
-    """Double-DQN target (off, to match the paper)."""
-    activation: str = "relu"
-    """Activation of the hidden layers."""
-    learning_starts: int = 256
-    """Transitions per agent before the first gradient step."""
-    grad_clip: float = 10.0
-    """Per-agent gradient-norm clip."""
+    hidden_dims: tuple[int, ...] = field(default=(128, 128), metadata=doc(
+        "Table 1: hidden layers h1, h2 = 128, 128."))
+    buffer_capacity: int = field(default=5000, metadata=doc("Table 1: replay capacity N_D."))
+    target_update_interval: int = field(default=50, metadata=doc(
+        "Table 1: N_C, gradient steps between hard target copies."))
+    epsilon_start: float = field(default=0.8, metadata=doc("Table 1: ε0."))
+    epsilon_decay: float = field(default=0.99985, metadata=doc(
+        "Table 1: γ_ε, per environment step."))
+    epsilon_min: float = field(default=0.01, metadata=doc("Floor of ε (not in the paper)."))
+    gamma: float = field(default=0.99, metadata=doc("Discount factor (not in the paper)."))
+    learning_rate: float = field(default=1e-3, metadata=doc(
+        "Adam learning rate (not in the paper)."))
+    batch_size: int = field(default=64, metadata=doc(
+        "Mini-batch n_m per agent (not in the paper)."))
+    per_alpha: float = field(default=0.6, metadata=doc(
+        "PER priority exponent α (Schaul et al. 2016)."))
+    per_beta_start: float = field(default=0.4, metadata=doc(
+        "PER importance exponent β at the start, annealed linearly to 1."))
+    per_beta_steps: int = field(default=100_000, metadata=doc(
+        "Gradient steps over which β reaches 1."))
+    per_eps: float = field(default=1e-6, metadata=doc(
+        "Added to |δ| so every transition keeps a non-zero priority."))
+    double_dqn: bool = field(default=False, metadata=doc(
+        "Double-DQN target (off, to match the paper)."))
+    activation: str = field(default="relu", metadata=doc("Activation of the hidden layers."))
+    learning_starts: int = field(default=256, metadata=doc(
+        "Transitions per agent before the first gradient step."))
+    grad_clip: float = field(default=10.0, metadata=doc("Per-agent gradient-norm clip."))
 
     def __post_init__(self) -> None:
         """Reject values no agent can train with, naming the field (``from_dict`` checks the
         types first; this also guards the CLI and direct construction)."""
         if (not isinstance(self.hidden_dims, (tuple, list)) or not self.hidden_dims
-                or any(isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1
-                       for h in self.hidden_dims)):
+                or any(not is_int(h) or h < 1 for h in self.hidden_dims)):
             raise ValueError(f"DQNConfig: hidden_dims: expected a non-empty list of positive "
                              f"integers, got {self.hidden_dims!r}")
         for name, lo, hi, lo_open in _RANGES:
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            if not is_number(v):
                 continue  # a type error: from_dict names it
             if not math.isfinite(v) or v < lo or v > hi or (lo_open and v == lo):
                 interval = f"{'(' if lo_open else '['}{lo}, {hi}]"
@@ -154,20 +150,14 @@ class DQNConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
         """Build from a dict, rejecting unknown keys (names them) and wrong types."""
-        if not isinstance(data, dict):
-            raise ValueError(f"DQNConfig: expected a table (dict), got {type(data).__name__}")
         names = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - set(names))
-        if unknown:
-            raise ValueError(f"DQNConfig: unknown key(s) {', '.join(unknown)} "
-                             f"(expected: {', '.join(names)})")
+        check_keys(data, names, "DQNConfig")
         kwargs = {}
         for key, value in data.items():
             default = names[key].default
             if isinstance(default, tuple):
                 if (not isinstance(value, (list, tuple)) or not value
-                        or any(isinstance(v, bool) or not isinstance(v, (int, np.integer))
-                               or v < 1 for v in value)):
+                        or any(not is_int(v) or v < 1 for v in value)):
                     raise ValueError(f"DQNConfig: {key}: expected a non-empty list of positive "
                                      f"integers, got {value!r}")
                 value = tuple(int(v) for v in value)
@@ -178,14 +168,14 @@ class DQNConfig:
                 if not isinstance(value, bool):
                     raise ValueError(f"DQNConfig: {key} must be true/false, got {value!r}")
             elif isinstance(default, int):
-                if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                if not is_int(value):
                     raise ValueError(f"DQNConfig: {key} must be an integer, got {value!r}")
                 value = int(value)
                 minimum = 1 if key in _POSITIVE_INTEGERS else 0
                 if value < minimum:
                     raise ValueError(f"DQNConfig: {key} must be >= {minimum}, got {value!r}")
             elif isinstance(default, float):
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                if not is_number(value):
                     raise ValueError(f"DQNConfig: {key} must be a number, got {value!r}")
                 value = float(value)
                 if not math.isfinite(value):
@@ -296,8 +286,6 @@ class DQNAgents:
         ``HMRCSVectorEnv`` (one agent per robot), a PettingZoo parallel env (one per
         ``possible_agents``, in that order: :meth:`act` maps names to agents through it), a
         gymnasium vector env or a gymnasium env (one agent)."""
-        from gymnasium import spaces
-
         names = None
         if hasattr(env, "num_robots") and hasattr(env, "single_observation_space"):  # ours
             obs_space, act_space, k = (env.single_observation_space, env.single_action_space,
@@ -538,8 +526,6 @@ class DQNAgents:
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
-        from hmrcs_marl import __version__
-
         return {
             "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
             "package_version": __version__, "scenario": self.scenario,

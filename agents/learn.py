@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig
+from hmrcs_marl.validation import is_int
 
 __all__ = ["learn"]
 
@@ -57,8 +58,7 @@ def learn(env: Any, total_steps: int, config: DQNConfig | None = None, seed: int
         ValueError: ``total_steps`` is not a non-negative integer.
         TypeError: the env's spaces do not fit a DQN (:meth:`DQNAgents.for_env`).
     """
-    if isinstance(total_steps, bool) or not isinstance(total_steps, (int, np.integer)) \
-            or total_steps < 0:
+    if not is_int(total_steps) or total_steps < 0:
         raise ValueError(f"learn: total_steps: expected a non-negative integer, got "
                          f"{total_steps!r}")
     if agents is None:

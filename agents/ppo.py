@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
+import inspect
 import io
 import math
 import sys
@@ -36,11 +37,24 @@ from typing import Any
 import numpy as np
 import torch
 from rsl_rl.algorithms import PPO
+from rsl_rl.models import MLPModel
 from rsl_rl.modules.distribution import Distribution
+from tensordict import TensorDict
 from torch import nn
 from torch.distributions import Categorical
 
+from hmrcs_marl import __version__
+from hmrcs_marl.agents.checkpoint import read_torch_file
 from hmrcs_marl.agents.dqn_fast import intra_op_threads
+from hmrcs_marl.config import Reward
+from hmrcs_marl.envs.rsl_rl import RslRlVecEnv
+from hmrcs_marl.fileio import OutputError, atomic_write
+from hmrcs_marl.validation import check_keys, doc, is_int, is_number
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python < 3.11
+    import tomli as tomllib
 
 __all__ = ["CategoricalDistribution", "OperatorMaskedPPO", "PPOConfig", "PPOSupervisor",
            "train_ppo", "SUPERVISOR_FORMAT"]
@@ -59,11 +73,10 @@ class CategoricalDistribution(Distribution):
 
     def __init__(self, output_dim: int, num_categories: int) -> None:
         super().__init__(output_dim)
-        if isinstance(num_categories, bool) or not isinstance(num_categories, int) \
-                or num_categories < 2:
+        if not is_int(num_categories) or num_categories < 2:
             raise ValueError(f"CategoricalDistribution: num_categories: expected an integer "
                              f">= 2, got {num_categories!r}")
-        self.num_categories = num_categories
+        self.num_categories = int(num_categories)
         self._distribution: Categorical | None = None
         Categorical.set_default_validate_args(False)
 
@@ -136,58 +149,46 @@ class _ArgmaxOutput(nn.Module):
 class PPOConfig:
     """How to train the PPO supervisor (rsl_rl's PPO and runner settings)."""
 
-    scenario: str = "paper_sim"
-    """Scenario name or path."""
-    human: str = "scripted"
-    """Human model during training."""
-    num_worlds: int = 32
-    """Worlds stepped together (each adds one rsl_rl env per robot)."""
-    max_cycles: int | None = None
-    """Episode length in steps (None: the scenario's horizon)."""
-    iterations: int = 100
-    """rsl_rl learning iterations (each collects num_steps_per_env steps of every env)."""
-    num_steps_per_env: int = 64
-    """Rollout length per iteration (in decisions)."""
-    decision_interval: int = 1
-    """Env steps each sampled order holds (1: a decision every step, 20 Hz); the supervisor
-    holds its orders as long."""
-    hidden_dims: tuple[int, ...] = (64, 64)
-    """Actor and critic MLP hidden layers."""
-    learning_rate: float = 3e-4
-    """Adam learning rate (adapted to desired_kl by rsl_rl's adaptive schedule)."""
-    entropy_coef: float = 0.01
-    """Entropy bonus."""
-    gamma: float = 0.99
-    """Discount factor."""
-    lam: float = 0.95
-    """GAE λ."""
-    num_learning_epochs: int = 4
-    """PPO epochs per iteration."""
-    num_mini_batches: int = 4
-    """Mini-batches per epoch."""
-    desired_kl: float = 0.01
-    """Target KL of the adaptive learning-rate schedule."""
+    scenario: str = field(default="paper_sim", metadata=doc("Scenario name or path."))
+    human: str = field(default="scripted", metadata=doc("Human model during training."))
+    num_worlds: int = field(default=32, metadata=doc(
+        "Worlds stepped together (each adds one rsl_rl env per robot)."))
+    max_cycles: int | None = field(default=None, metadata=doc(
+        "Episode length in steps (None: the scenario's horizon)."))
+    iterations: int = field(default=100, metadata=doc(
+        "rsl_rl learning iterations (each collects num_steps_per_env steps of every env)."))
+    num_steps_per_env: int = field(default=64, metadata=doc(
+        "Rollout length per iteration (in decisions)."))
+    decision_interval: int = field(default=1, metadata=doc(
+        "Env steps each sampled order holds (1: a decision every step, 20 Hz); the supervisor "
+        "holds its orders as long."))
+    hidden_dims: tuple[int, ...] = field(default=(64, 64), metadata=doc(
+        "Actor and critic MLP hidden layers."))
+    learning_rate: float = field(default=3e-4, metadata=doc(
+        "Adam learning rate (adapted to desired_kl by rsl_rl's adaptive schedule)."))
+    entropy_coef: float = field(default=0.01, metadata=doc("Entropy bonus."))
+    gamma: float = field(default=0.99, metadata=doc("Discount factor."))
+    lam: float = field(default=0.95, metadata=doc("GAE λ."))
+    num_learning_epochs: int = field(default=4, metadata=doc("PPO epochs per iteration."))
+    num_mini_batches: int = field(default=4, metadata=doc("Mini-batches per epoch."))
+    desired_kl: float = field(default=0.01, metadata=doc(
+        "Target KL of the adaptive learning-rate schedule."))
     reward: dict[str, float] = field(default_factory=lambda: {
-        "switch_penalty": 1.0, "intervention_penalty": 20.0})
-    """Overrides of the scenario's ``[reward]`` fields during training (extensions such as
-    ``switch_penalty``, ``intervention_penalty``, ``help_penalty``; empty = the paper's
-    reward). Evaluation always uses the scenario's own reward."""
-    save_interval: int = 50
-    """Iterations between rsl_rl checkpoints."""
-    skip_operator_steps: bool = False
-    """Leave the steps an operator drove (HT/KT: the sampled order was ignored) out of the
-    policy loss (:class:`OperatorMaskedPPO`); the critic still learns their values."""
-    seed: int = 0
-    """Seeds the worlds and torch (weights, sampling)."""
-    extra: dict[str, Any] = field(default_factory=dict)
-    """Further rsl_rl ``algorithm`` keys (checked against PPO's arguments)."""
+        "switch_penalty": 1.0, "intervention_penalty": 20.0}, metadata=doc(
+        "Overrides of the scenario's ``[reward]`` fields during training (extensions such as "
+        "``switch_penalty``, ``intervention_penalty``, ``help_penalty``; empty = the paper's "
+        "reward). Evaluation always uses the scenario's own reward."))
+    save_interval: int = field(default=50, metadata=doc("Iterations between rsl_rl checkpoints."))
+    skip_operator_steps: bool = field(default=False, metadata=doc(
+        "Leave the steps an operator drove (HT/KT: the sampled order was ignored) out of the "
+        "policy loss (:class:`OperatorMaskedPPO`); the critic still learns their values."))
+    seed: int = field(default=0, metadata=doc("Seeds the worlds and torch (weights, sampling)."))
+    extra: dict[str, Any] = field(default_factory=dict, metadata=doc(
+        "Further rsl_rl ``algorithm`` keys (checked against PPO's arguments)."))
 
     def __post_init__(self) -> None:
         def fail(name: str, want: str) -> None:
             raise ValueError(f"PPOConfig: {name}: expected {want}, got {getattr(self, name)!r}")
-
-        def is_int(v: Any) -> bool:
-            return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
 
         for name in ("num_worlds", "iterations", "num_steps_per_env", "num_learning_epochs",
                      "num_mini_batches", "save_interval", "decision_interval"):
@@ -205,36 +206,23 @@ class PPOConfig:
         for name, lo, hi in (("learning_rate", 0, math.inf), ("entropy_coef", 0, math.inf),
                              ("gamma", 0, 1), ("lam", 0, 1), ("desired_kl", 0, math.inf)):
             v = getattr(self, name)
-            if (isinstance(v, bool) or not isinstance(v, (int, float))
-                    or not math.isfinite(v) or not lo <= v <= hi
+            if (not is_number(v) or not math.isfinite(v) or not lo <= v <= hi
                     or (name in ("learning_rate", "desired_kl") and v == 0)):
                 fail(name, f"a number in [{lo}, {hi}]")
-        from hmrcs_marl.config import Reward
-
         rewards = {f.name for f in dataclasses.fields(Reward)}
         if not isinstance(self.reward, dict):
             fail("reward", "a table of [reward] fields")
+        check_keys(self.reward, sorted(rewards), "PPOConfig: reward")
         for key, v in self.reward.items():
-            if key not in rewards:
-                raise ValueError(f"PPOConfig: reward: unknown field {key!r} (expected: "
-                                 f"{', '.join(sorted(rewards))})")
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                    or v < 0:
+            if not is_number(v) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"PPOConfig: reward.{key}: expected a number >= 0, got {v!r}")
         known = {p for p in _ppo_arguments()} - set(_ALGORITHM_KEYS)
-        unknown = sorted(set(self.extra) - known)
-        if unknown:
-            raise ValueError(f"PPOConfig: extra: unknown rsl_rl PPO key(s) "
-                             f"{', '.join(unknown)} (expected: {', '.join(sorted(known))})")
+        check_keys(self.extra, sorted(known), "PPOConfig: extra", noun="rsl_rl PPO key")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> PPOConfig:
         """From a table (e.g. a ``ppo.toml``), rejecting unknown keys by name."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"{source}: unknown key(s) {', '.join(unknown)} (expected: "
-                             f"{', '.join(sorted(names))})")
+        check_keys(data, sorted(f.name for f in dataclasses.fields(cls)), source)
         data = dict(data)
         if "hidden_dims" in data and isinstance(data["hidden_dims"], list):
             data["hidden_dims"] = tuple(data["hidden_dims"])
@@ -247,10 +235,6 @@ class PPOConfig:
     def from_toml(cls, path: str | Path) -> PPOConfig:
         """From a TOML file of PPOConfig fields (e.g. ``ppo_paper_sim.toml``); an error names
         the file."""
-        try:
-            import tomllib
-        except ModuleNotFoundError:  # Python < 3.11
-            import tomli as tomllib
         try:
             data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
         except UnicodeDecodeError:
@@ -321,8 +305,6 @@ _ALGORITHM_KEYS = ("learning_rate", "entropy_coef", "gamma", "lam", "num_learnin
 
 
 def _ppo_arguments() -> list[str]:
-    import inspect
-
     skip = {"self", "actor", "critic", "storage", "device", "multi_gpu_cfg"}
     return [p for p in inspect.signature(PPO.__init__).parameters if p not in skip]
 
@@ -339,10 +321,7 @@ def train_ppo(cfg: PPOConfig, out: str | Path, *, force: bool = False,
         OutputError: ``out`` already holds a supervisor and ``force`` is not given, or is a
             file.
     """
-    from rsl_rl.runners import OnPolicyRunner
-
-    from hmrcs_marl.envs.rsl_rl import RslRlVecEnv
-    from hmrcs_marl.fileio import OutputError
+    from rsl_rl.runners import OnPolicyRunner  # imports GitPython: only when training
 
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -371,9 +350,6 @@ def train_ppo(cfg: PPOConfig, out: str | Path, *, force: bool = False,
 
 def save_supervisor(actor: nn.Module, env: Any, cfg: PPOConfig, path: Path) -> Path:
     """``supervisor.pt``: the actor's weights and what rebuilds it, written atomically."""
-    from hmrcs_marl import __version__
-    from hmrcs_marl.fileio import atomic_write
-
     state = {"format": SUPERVISOR_FORMAT, "version": 1, "package_version": __version__,
              "scenario": env.scenario.name,
              "obs_dim": int(env.get_observations()["policy"].shape[1]),
@@ -395,7 +371,7 @@ def _check_supervisor_fields(p: str, state: dict[str, Any]) -> None:
     """A PPO supervisor file's fields are present and of their types (one line naming the
     file and the field otherwise)."""
     def positive(v: Any) -> bool:
-        return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+        return is_int(v) and v >= 1
 
     fields = {"obs_dim": (positive, "a positive integer"),
               "num_orders": (positive, "a positive integer"),
@@ -437,11 +413,6 @@ class PPOSupervisor:
         Raises:
             ValueError: not a PPO supervisor file, or made for another observation layout.
         """
-        from rsl_rl.models import MLPModel
-        from tensordict import TensorDict
-
-        from hmrcs_marl.agents.checkpoint import read_torch_file
-
         p = str(path)
         state = read_torch_file(p, "PPO supervisor")
         if not isinstance(state, dict) or state.get("format") != SUPERVISOR_FORMAT:
@@ -490,8 +461,6 @@ class PPOSupervisor:
         return self._held.copy()
 
     def _decide(self, obs: np.ndarray) -> np.ndarray:
-        from tensordict import TensorDict
-
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
         W, R, D = x.shape
         with torch.inference_mode():

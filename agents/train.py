@@ -21,25 +21,23 @@ replay buffer starts empty again). A folder that already holds a checkpoint is r
 written atomically (temp file in the same folder, then rename).
 
 The ``hmrcs train`` flags are this module's :class:`TrainConfig` and :class:`DQNConfig` fields
-(:func:`config_help` gives their help texts), so a default lives in one place.
+(each documented in its ``metadata=doc(...)``, the flag's help), so a default lives in one place.
 """
 
 from __future__ import annotations
 
-import ast
 import csv
 import dataclasses
-import inspect
 import io
 import json
 import math
-import textwrap
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig
 from hmrcs_marl.agents.fsa import FSASupervisor
@@ -47,67 +45,63 @@ from hmrcs_marl.config import Reward
 from hmrcs_marl.envs.vector import HMRCSVectorEnv
 from hmrcs_marl.fileio import OutputError, atomic_write
 from hmrcs_marl.human_models.base import HUMAN
+from hmrcs_marl.validation import check_keys, doc, is_int, is_number
 
-__all__ = ["TrainConfig", "train", "config_help", "run_label"]
+__all__ = ["TrainConfig", "train", "run_label"]
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     """How to train; ``dqn`` holds the agent's hyperparameters (Table 1 defaults)."""
 
-    scenario: str = "paper_sim"
-    """Scenario name or path (evaluation is always on the full scenario)."""
-    human: str = "scripted"
-    """Human model during training."""
-    num_worlds: int = field(default=16, metadata={"aliases": ("--worlds",)})
-    """Worlds stepped together."""
-    total_steps: int = field(default=30_000, metadata={"aliases": ("--steps",)})
-    """Vector-env steps (each adds num_worlds transitions per agent)."""
-    max_cycles: int | None = None
-    """Episode length in steps (None: the scenario's horizon)."""
-    switch_penalty: float = 1.0
-    """reward.switch_penalty during training (an extension; 0 = the paper's reward)."""
-    intervention_penalty: float = 0.0
-    """reward.intervention_penalty during training (an extension; 0 = the paper's reward)."""
-    safety_penalty: float | None = None
-    """reward.safety_penalty (eq 26) during training only; None = the scenario's (12)."""
-    collision_penalty: float = 0.0
-    """reward.collision_penalty during training (an extension, charged on the step a robot
-    collides; 0 = the paper's reward)."""
-    safety_depth_penalty: float = 0.0
-    """reward.safety_depth_penalty during training (an extension: per step and per metre inside
-    d_safe while the supervisor's order drives the robot, so a slight brush costs little and
-    squeezing through a gap much; 0 = the paper's reward)."""
-    help_penalty: float = 0.0
-    """reward.help_penalty during training (an extension: per step the supervisor's order
-    requests help, so asking where the robot is not stuck costs; 0 = the paper's reward)."""
-    tracking_penalty: float = 0.0
-    """reward.tracking_penalty during training (an extension: per step and per metre of
-    tracking error while the supervisor's order drives the robot; eq 25's tanh hardly tells
-    0.5 m from 1.5 m; 0 = the paper's reward)."""
-    stagger_starts: bool = False
-    """Cut world w's first episode after (w+1)/B of its length, so that the B worlds run at
-    spread-out times of the episode afterwards (else they all meet the same obstacle at the
-    same step and a small replay buffer holds one stretch of the episode only)."""
-    fsa_guidance: float = 0.0
-    """Guided exploration: on a step where an agent explores (probability ε) it takes the FSA
-    baseline's order with this probability instead of a uniformly random one, so the replay
-    holds the rule supervisor's way around obstacles as well; 0 = plain ε-greedy (Algorithm 1).
-    Evaluation and the trained policy are greedy in the agents' Q-values only."""
-    skip_operator_steps: bool = False
-    """Leave the steps an operator drove (HT/KT: the order was ignored, infos' intervention 2
-    or 3) out of the TD loss; off = Algorithm 1, where every step counts."""
-    checkpoint_every: int = 5_000
-    """Steps between checkpoints."""
-    eval_every: int = 5_000
-    """Steps between greedy evaluations on the full scenario (0: never); the best one so far
-    is kept as ``best.pt``."""
-    eval_seeds: tuple[int, ...] = (0,)
-    """Seeds of those evaluations."""
-    seed: int = 0
-    """Seeds the worlds, the human model and the agents."""
-    dqn: DQNConfig = field(default_factory=DQNConfig)
-    """Agent hyperparameters."""
+    scenario: str = field(default="paper_sim", metadata=doc(
+        "Scenario name or path (evaluation is always on the full scenario)."))
+    human: str = field(default="scripted", metadata=doc("Human model during training."))
+    num_worlds: int = field(default=16, metadata=doc(
+        "Worlds stepped together.", aliases=("--worlds",)))
+    total_steps: int = field(default=30_000, metadata=doc(
+        "Vector-env steps (each adds num_worlds transitions per agent).", aliases=("--steps",)))
+    max_cycles: int | None = field(default=None, metadata=doc(
+        "Episode length in steps (None: the scenario's horizon)."))
+    switch_penalty: float = field(default=1.0, metadata=doc(
+        "reward.switch_penalty during training (an extension; 0 = the paper's reward)."))
+    intervention_penalty: float = field(default=0.0, metadata=doc(
+        "reward.intervention_penalty during training (an extension; 0 = the paper's reward)."))
+    safety_penalty: float | None = field(default=None, metadata=doc(
+        "reward.safety_penalty (eq 26) during training only; None = the scenario's (12)."))
+    collision_penalty: float = field(default=0.0, metadata=doc(
+        "reward.collision_penalty during training (an extension, charged on the step a robot "
+        "collides; 0 = the paper's reward)."))
+    safety_depth_penalty: float = field(default=0.0, metadata=doc(
+        "reward.safety_depth_penalty during training (an extension: per step and per metre "
+        "inside d_safe while the supervisor's order drives the robot, so a slight brush costs "
+        "little and squeezing through a gap much; 0 = the paper's reward)."))
+    help_penalty: float = field(default=0.0, metadata=doc(
+        "reward.help_penalty during training (an extension: per step the supervisor's order "
+        "requests help, so asking where the robot is not stuck costs; 0 = the paper's reward)."))
+    tracking_penalty: float = field(default=0.0, metadata=doc(
+        "reward.tracking_penalty during training (an extension: per step and per metre of "
+        "tracking error while the supervisor's order drives the robot; eq 25's tanh hardly tells "
+        "0.5 m from 1.5 m; 0 = the paper's reward)."))
+    stagger_starts: bool = field(default=False, metadata=doc(
+        "Cut world w's first episode after (w+1)/B of its length, so that the B worlds run at "
+        "spread-out times of the episode afterwards (else they all meet the same obstacle at the "
+        "same step and a small replay buffer holds one stretch of the episode only)."))
+    fsa_guidance: float = field(default=0.0, metadata=doc(
+        "Guided exploration: on a step where an agent explores (probability ε) it takes the FSA "
+        "baseline's order with this probability instead of a uniformly random one, so the replay "
+        "holds the rule supervisor's way around obstacles as well; 0 = plain ε-greedy (Algorithm "
+        "1). Evaluation and the trained policy are greedy in the agents' Q-values only."))
+    skip_operator_steps: bool = field(default=False, metadata=doc(
+        "Leave the steps an operator drove (HT/KT: the order was ignored, infos' intervention 2 "
+        "or 3) out of the TD loss; off = Algorithm 1, where every step counts."))
+    checkpoint_every: int = field(default=5_000, metadata=doc("Steps between checkpoints."))
+    eval_every: int = field(default=5_000, metadata=doc(
+        "Steps between greedy evaluations on the full scenario (0: never); the best one so far "
+        "is kept as ``best.pt``."))
+    eval_seeds: tuple[int, ...] = field(default=(0,), metadata=doc("Seeds of those evaluations."))
+    seed: int = field(default=0, metadata=doc("Seeds the worlds, the human model and the agents."))
+    dqn: DQNConfig = field(default_factory=DQNConfig, metadata=doc("Agent hyperparameters."))
 
     def __post_init__(self) -> None:
         """Reject values no training run can use, naming the field."""
@@ -115,12 +109,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: {name}: expected {want}, got "
                              f"{getattr(self, name)!r}")
 
-        def is_int(v: Any) -> bool:
-            return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-
         def is_num(v: Any) -> bool:
-            return (isinstance(v, (int, float, np.integer, np.floating))
-                    and not isinstance(v, bool) and math.isfinite(v))
+            return is_number(v) and math.isfinite(v)
 
         for name in ("num_worlds", "total_steps", "checkpoint_every"):
             if not is_int(getattr(self, name)) or getattr(self, name) < 1:
@@ -145,11 +135,9 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"TrainConfig: unknown key(s) {', '.join(unknown)} "
-                             f"(expected: {', '.join(sorted(names))})")
+        """Build from a dict (a run's ``train_config.json``), rejecting unknown keys by name;
+        a ``dqn`` table becomes a :class:`DQNConfig`."""
+        check_keys(data, sorted(f.name for f in dataclasses.fields(cls)), "TrainConfig")
         data = dict(data)
         if "dqn" in data and isinstance(data["dqn"], dict):
             data["dqn"] = DQNConfig.from_dict(data["dqn"])
@@ -161,24 +149,6 @@ class TrainConfig:
         names = {f.name for f in dataclasses.fields(Reward)}
         return {f"reward__{f.name}": getattr(self, f.name) for f in dataclasses.fields(self)
                 if f.name in names and getattr(self, f.name) is not None}
-
-
-def config_help(cls: type) -> dict[str, str]:
-    """Each field's help text: its ``metadata["help"]``, else the docstring written under it
-    in the class body (as :class:`TrainConfig` and :class:`DQNConfig` document their fields);
-    ``""`` where neither exists (e.g. an install without sources)."""
-    docs: dict[str, str] = {}
-    try:
-        body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
-    except (OSError, TypeError, SyntaxError, IndexError, AttributeError):
-        body = []
-    for stmt, nxt in zip(body, body[1:]):
-        if (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name)
-                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
-                and isinstance(nxt.value.value, str)):
-            docs[stmt.target.id] = " ".join(nxt.value.value.split())
-    return {f.name: f.metadata.get("help", docs.get(f.name, ""))
-            for f in dataclasses.fields(cls)}
 
 
 def _prepare_run_folder(out: Path, resume: bool, force: bool) -> None:
@@ -266,8 +236,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
         agents = DQNAgents(int(obs_dim), int(n_act), venv.num_robots, cfg.dqn, seed=cfg.seed,
                            scenario=venv.scenario.name)
     start = agents.stats.env_steps
-    from torch.utils.tensorboard import SummaryWriter
-    from tqdm import tqdm
+    from torch.utils.tensorboard import SummaryWriter  # the rl extra's tensorboard
 
     writer = SummaryWriter(str(out / "tb"))
     obs, infos = venv.reset(seed=[cfg.seed * 10_007 + start + w for w in range(cfg.num_worlds)])

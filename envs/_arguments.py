@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from hmrcs_marl.config import Scenario, load_scenario
+from hmrcs_marl.validation import is_int
 
 __all__ = ["load_env_scenario", "check_max_cycles", "world_roots"]
 
@@ -25,13 +26,9 @@ def load_env_scenario(scenario: Any, overrides: dict[str, Any]) -> Scenario:
     return sc
 
 
-def _is_int(value: Any) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
-
-
 def check_max_cycles(max_cycles: Any) -> int | None:
     """``max_cycles``: None or a positive integer (not a bool)."""
-    if max_cycles is not None and (not _is_int(max_cycles) or max_cycles < 1):
+    if max_cycles is not None and (not is_int(max_cycles) or max_cycles < 1):
         raise ValueError(f"max_cycles: expected a positive integer, got {max_cycles!r}")
     return None if max_cycles is None else int(max_cycles)
 
@@ -39,7 +36,7 @@ def check_max_cycles(max_cycles: Any) -> int | None:
 def _root(seed: Any, where: str, expected: str) -> np.random.SeedSequence:
     if isinstance(seed, np.random.SeedSequence):
         return seed
-    if not _is_int(seed):
+    if not is_int(seed):
         raise TypeError(f"{where}: expected {expected}, got {seed!r}")
     if seed < 0:
         raise ValueError(f"{where}: expected {expected}, got {seed!r}")

@@ -9,7 +9,7 @@ fixed size (:func:`observe_nearest`: a k-slot insertion per candidate, no sort o
 
 The bounds (:func:`observation_bounds`) are each block's range in the scenario's episodes,
 within a small factor, so that a normalising wrapper that maps the bounds to [0, 1]
-(SuperSuit's ``normalize_obs_v0``) sees every block vary (``tests/test_observation_bounds.py``:
+(SuperSuit's ``normalize_obs_v0``) sees every block vary (``tests/envs/test_observation_bounds.py``:
 over an FSA episode each column of the blocks below spans more than 5 % of its range, the
 position more than 25 %, in every shipped scenario and both layouts). Three blocks are
 saturated (clipped) at their bounds:

@@ -47,7 +47,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -71,6 +71,7 @@ from hmrcs_marl.config import available_scenarios  # noqa: E402
 from hmrcs_marl.envs import hmrcs_v0  # noqa: E402
 from hmrcs_marl.envs._arguments import check_max_cycles  # noqa: E402
 from hmrcs_marl.human_models.base import STATUS_NAMES  # noqa: E402
+from hmrcs_marl.validation import check_keys, doc  # noqa: E402
 
 __all__ = ["GROUP", "HMRCSTaskConfig", "HMRCSClass", "HMRCSTask"]
 
@@ -80,14 +81,15 @@ GROUP = "robot"
 #: Operator states (``infos["intervention"]``) in which the supervisor's order is ignored.
 _DRIVEN = torch.tensor([name in ("human", "memory") for name in STATUS_NAMES])
 
+
 @dataclass(frozen=True)
 class HMRCSTaskConfig:
     """The task's config; BenchMARL holds it as a dict (``TaskClass.config``)."""
 
-    human: str | None = None
-    """A human model name (``scripted``, ``ddm``, ``recorded:FILE``); None: the scenario's."""
-    max_cycles: int | None = None
-    """Steps per episode; None: the scenario's horizon · F (2000 for paper_sim)."""
+    human: str | None = field(default=None, metadata=doc(
+        "A human model name (``scripted``, ``ddm``, ``recorded:FILE``); None: the scenario's."))
+    max_cycles: int | None = field(default=None, metadata=doc(
+        "Steps per episode; None: the scenario's horizon · F (2000 for paper_sim)."))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None, source: str) -> HMRCSTaskConfig:
@@ -97,10 +99,7 @@ class HMRCSTaskConfig:
         if not isinstance(data, Mapping):
             raise ValueError(f"{source}: expected a table of {', '.join(_FIELDS)}, got "
                              f"{type(data).__name__}")
-        unknown = sorted(set(data) - set(_FIELDS))
-        if unknown:
-            raise ValueError(f"{source}: unknown key(s) {', '.join(map(str, unknown))} "
-                             f"(expected: {', '.join(_FIELDS)})")
+        check_keys(data, _FIELDS, source)
         human = data.get("human")
         if human is not None and not isinstance(human, str):
             raise ValueError(f"{source}: human: expected a human model name or null, got "

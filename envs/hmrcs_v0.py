@@ -194,6 +194,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
@@ -204,6 +205,8 @@ from hmrcs_marl.config import Scenario
 from hmrcs_marl.envs._arguments import check_max_cycles, load_env_scenario
 from hmrcs_marl.envs._engine import Engine
 from hmrcs_marl.envs._state import global_state, state_bounds
+from hmrcs_marl.envs.rendering import Renderer
+from hmrcs_marl.envs.trace import TraceRecorder
 from hmrcs_marl.human_models import STATUS_NAMES, HumanOperator, make_human
 from hmrcs_marl.human_models.pool import with_operators
 from hmrcs_marl.human_models.recorded import InterventionRecorder
@@ -271,8 +274,6 @@ class HMRCSParallelEnv(ParallelEnv):
         # the trace recorder (hmrcs_marl.envs.trace); rendering draws from it too
         self._tracer = None
         if record_trace or render_mode is not None:
-            from hmrcs_marl.envs.trace import TraceRecorder
-
             self._tracer = TraceRecorder(self.engine, [0])
 
     # ------------------------------------------------------------------ spaces
@@ -462,13 +463,10 @@ class HMRCSParallelEnv(ParallelEnv):
     # ------------------------------------------------------------------ render
     def render(self):
         if self.render_mode is None:
-            import gymnasium
             gymnasium.logger.warn("hmrcs_v0: render() called without a render_mode")
             return None
         if not self._reset_once:
             raise RuntimeError("hmrcs_v0: call reset() before render()")
-        from hmrcs_marl.envs.rendering import Renderer
-
         trace = self._tracer.trace(view=True)  # (views of the recorder's buffers)
         if self._renderer is None:
             self._renderer = Renderer(trace, self.render_mode)

@@ -51,20 +51,20 @@ class Renderer:
     """
 
     def __init__(self, trace: Any, mode: str = "rgb_array"):
+        # lazy: matplotlib stays off the hmrcs start-up (video.py imports this module)
         import matplotlib
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.collections import LineCollection
+        from matplotlib.figure import Figure
         from matplotlib.lines import Line2D
         from matplotlib.patches import Circle, Patch, Rectangle
 
         size = (FRAME_SIZE[0] / _DPI, FRAME_SIZE[1] / _DPI)
         if mode == "rgb_array":
-            from matplotlib.backends.backend_agg import FigureCanvasAgg
-            from matplotlib.figure import Figure
-
             self.fig = Figure(figsize=size, dpi=_DPI)
             FigureCanvasAgg(self.fig)
         else:
-            import matplotlib.pyplot as plt
+            import matplotlib.pyplot as plt  # lazy: pyplot (a window) only for render_mode human
 
             self.fig = plt.figure(figsize=size, dpi=_DPI)
             self._interactive = matplotlib.get_backend().lower() != "agg"
@@ -235,13 +235,13 @@ class Renderer:
             return np.asarray(canvas.buffer_rgba())[..., :3].copy()
         self.fig.canvas.draw()
         if getattr(self, "_interactive", False):  # pragma: no cover - needs a display
-            import matplotlib.pyplot as plt
+            import matplotlib.pyplot as plt  # lazy: pyplot (a window) only for render_mode human
 
             plt.pause(1e-3)
         return None
 
     def close(self) -> None:
         if self.mode != "rgb_array":
-            import matplotlib.pyplot as plt
+            import matplotlib.pyplot as plt  # lazy: pyplot (a window) only for render_mode human
 
             plt.close(self.fig)

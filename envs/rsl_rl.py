@@ -44,6 +44,7 @@ from tensordict import TensorDict
 from hmrcs_marl.envs._state import global_state, state_bounds
 from hmrcs_marl.envs.vector import HMRCSVectorEnv
 from hmrcs_marl.human_models.base import STATUS_NAMES
+from hmrcs_marl.validation import is_int
 
 __all__ = ["RslRlVecEnv"]
 
@@ -65,11 +66,10 @@ class RslRlVecEnv(VecEnv):
     def __init__(self, num_worlds: int, scenario: Any = "paper_sim", human: Any = None,
                  max_cycles: int | None = None, seed: int = 0, device: str = "cpu",
                  decision_interval: int = 1, **overrides: Any):
-        if (isinstance(decision_interval, bool) or not isinstance(decision_interval, int)
-                or decision_interval < 1):
+        if not is_int(decision_interval) or decision_interval < 1:
             raise ValueError(f"RslRlVecEnv: decision_interval: expected a positive integer, "
                              f"got {decision_interval!r}")
-        self.decision_interval = decision_interval
+        self.decision_interval = int(decision_interval)
         self.venv = HMRCSVectorEnv(num_worlds, scenario=scenario, human=human,
                                    max_cycles=max_cycles, **overrides)
         self.scenario = self.venv.scenario

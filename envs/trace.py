@@ -27,6 +27,7 @@ recorded arrays when the episode ends (edges of ``in_distress``, ``mode``, ``col
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import io
 import json
 import math
@@ -38,7 +39,10 @@ from typing import Any
 
 import numpy as np
 
+from hmrcs_marl import __version__
+from hmrcs_marl.config import scenario_from_dict
 from hmrcs_marl.fileio import NpyHeaderTooLong, atomic_write, check_output, read_npy_header
+from hmrcs_marl.human_models import STATUS_NAMES
 
 __all__ = ["TRACE_VERSION", "TraceVersionError", "TraceError", "Trace", "ArraySpec", "ARRAYS",
            "HEADER_FIELDS", "EVENT_KINDS", "DEFLATE_MAX_RATIO", "MAX_VALUE", "NPY_HEADER_MAX",
@@ -418,8 +422,6 @@ def _check_scenario_config(header: dict[str, Any], where: str) -> None:
     """The header's scenario is a valid scenario (:func:`~hmrcs_marl.config
     .scenario_from_dict`) and the header's copies of its numbers (dt, robots, obstacles,
     radii, ...) are its own."""
-    from hmrcs_marl.config import scenario_from_dict
-
     config = header["scenario_config"]
     try:
         sc = scenario_from_dict(config, source=f"{where}: header field 'scenario_config'")
@@ -620,8 +622,6 @@ def finite_or_none(x: float) -> float | None:
 # --------------------------------------------------------------------------- the header
 def scenario_hash(config: dict[str, Any]) -> str:
     """SHA-256 of a scenario's plain data as canonical JSON (sorted keys)."""
-    import hashlib
-
     return hashlib.sha256(json.dumps(config, sort_keys=True, allow_nan=False)
                           .encode()).hexdigest()
 
@@ -630,9 +630,6 @@ def trace_header(scenario: Any, *, human: str | None = None, ddm_threshold: floa
                  supervisor: str | None = None, seed: int | None = None, world: int = 0,
                  episode: int = 0, steps: int = 0) -> dict[str, Any]:
     """The header of a trace of ``scenario`` (a :class:`~hmrcs_marl.config.Scenario`)."""
-    from hmrcs_marl import __version__
-    from hmrcs_marl.human_models import STATUS_NAMES
-
     sc = scenario
     config = sc.to_dict()
     values = {

@@ -42,6 +42,7 @@ from hmrcs_marl.config import Scenario
 from hmrcs_marl.envs._arguments import check_max_cycles, load_env_scenario
 from hmrcs_marl.envs._engine import Engine
 from hmrcs_marl.envs._state import global_state, state_bounds
+from hmrcs_marl.envs.trace import TraceRecorder
 from hmrcs_marl.human_models import HumanOperator, make_human
 from hmrcs_marl.human_models.pool import with_operators
 
@@ -98,8 +99,6 @@ class HMRCSVectorEnv:
         self._tracer = None
         self.traces: list = []  # the traced worlds' ended episodes (Trace), oldest first
         if trace_worlds is not None:
-            from hmrcs_marl.envs.trace import TraceRecorder
-
             self._tracer = TraceRecorder(self.engine, trace_worlds)
 
     # ------------------------------------------------------------------ api

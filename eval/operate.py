@@ -44,7 +44,6 @@ and the knowledge base are closed cleanly, and the metrics so far are printed.
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import functools
 import logging
 import time
@@ -55,8 +54,19 @@ from typing import Any
 
 import numpy as np
 
+from hmrcs_marl.agents.base import require_rl
+from hmrcs_marl.config import load_scenario
+from hmrcs_marl.envs import hmrcs_v0
+from hmrcs_marl.envs.trace import save_trace
+from hmrcs_marl.eval.metrics import episode_total, summarize
+from hmrcs_marl.eval.runner import make_supervisor, run_inputs, strict_json_data
+from hmrcs_marl.fileio import check_output
 from hmrcs_marl.human_models.recorded import InterventionRecorder, save_recording
-from hmrcs_marl.validation import doc
+from hmrcs_marl.human_models.web.operator import DistressTimes, WebOperator, scene_of
+from hmrcs_marl.human_models.web.protocol import check_speed, state_message
+from hmrcs_marl.human_models.web.server import require_aiohttp
+from hmrcs_marl.metrics import METRICS
+from hmrcs_marl.validation import doc, from_mapping, is_int
 
 __all__ = ["OperateConfig", "OperateSession", "FlushingRecorder", "operate", "DEFAULT_PORT"]
 
@@ -97,28 +107,19 @@ class OperateConfig:
                         "knowledge base)", default=False)
 
     def __post_init__(self) -> None:
-        from hmrcs_marl.human_models.web.protocol import check_speed
-
         check_speed(self.speed)
-        if isinstance(self.port, bool) or not isinstance(self.port, int) or not (
-                0 <= self.port <= 65535):
+        if not is_int(self.port) or not 0 <= self.port <= 65535:
             raise ValueError(f"--port: expected 0 to 65535, got {self.port!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+        if not is_int(self.seed) or self.seed < 0:
             raise ValueError(f"--seed: expected an integer >= 0, got {self.seed!r}")
-        if self.max_cycles is not None and (isinstance(self.max_cycles, bool) or not isinstance(
-                self.max_cycles, int) or self.max_cycles < 1):
+        if self.max_cycles is not None and (not is_int(self.max_cycles) or self.max_cycles < 1):
             raise ValueError(f"--max-cycles: expected a positive number of steps, got "
                              f"{self.max_cycles!r}")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> OperateConfig:
         """Build from a dict, rejecting unknown keys (names them)."""
-        names = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(data) - set(names))
-        if unknown:
-            raise ValueError(f"OperateConfig: unknown key(s) {', '.join(unknown)} (expected: "
-                             f"{', '.join(names)})")
-        return cls(**data)
+        return from_mapping(cls, data)
 
 
 class FlushingRecorder(InterventionRecorder):
@@ -163,13 +164,6 @@ class OperateSession:
     """
 
     def __init__(self, config: OperateConfig, kb_config: Any = None):
-        from hmrcs_marl.config import load_scenario
-        from hmrcs_marl.envs import hmrcs_v0
-        from hmrcs_marl.eval.runner import make_supervisor, run_inputs
-        from hmrcs_marl.fileio import check_output
-        from hmrcs_marl.human_models.web.operator import WebOperator
-        from hmrcs_marl.human_models.web.server import require_aiohttp
-
         require_aiohttp("hmrcs operate")
         c = self.config = config
         sc = load_scenario(c.scenario)
@@ -181,8 +175,6 @@ class OperateSession:
             if c.record is not None and Path(c.trace).resolve() == Path(c.record).resolve():
                 raise ValueError(f"--trace: {c.trace} is the --record file too")
         if c.kb is not None:
-            from hmrcs_marl.agents.base import require_rl
-
             require_rl("the knowledge base", ("torch",))
         self.web = WebOperator(port=c.port, host=c.host, speed=c.speed)
         self.web.paced_externally = True
@@ -192,7 +184,7 @@ class OperateSession:
         human: Any = self.web
         self.kb = None
         if c.kb is not None:
-            from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
+            from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent  # torch
 
             human = self.kb = self.pool.submit(KnowledgeBaseAgent, self.web, store=c.kb,
                                                config=kb_config).result()
@@ -227,8 +219,6 @@ class OperateSession:
                 on_url(self.url)
             await self._episode()
             result = self.result()
-            from hmrcs_marl.metrics import METRICS
-
             self.console.finish({**result, "metrics": [
                 {"name": m.name, "unit": m.unit, "description": m.description}
                 for m in METRICS]})
@@ -238,8 +228,6 @@ class OperateSession:
             await self.close()
 
     async def _episode(self) -> None:
-        from hmrcs_marl.human_models.web.operator import DistressTimes, scene_of
-
         env, c = self.env, self.config
         R = len(env.possible_agents)
         # the scene first: a page may connect while the reset runs in the step thread
@@ -306,8 +294,6 @@ class OperateSession:
 
     def _state(self, step_ms: float) -> dict[str, Any]:
         """The ``state`` message after a step, from the env's infos."""
-        from hmrcs_marl.human_models.web.protocol import state_message
-
         env = self.env
         names = env.scenario.mode_names
         rows = [self._infos[a] for a in env.possible_agents]
@@ -348,9 +334,6 @@ class OperateSession:
         beside the step, a new input's arrival to the step that applied it; also per speed,
         ``at_speed``), each state's send to a page (in the page's writer, outside the tick)
         and the number of rejected messages."""
-        from hmrcs_marl.eval.metrics import episode_total, summarize
-        from hmrcs_marl.eval.runner import strict_json_data
-
         env, c = self.env, self.config
         robots = env.episode_metrics()
         counters = env.engine.counters
@@ -419,8 +402,6 @@ class OperateSession:
 
     def _save_trace(self) -> None:
         if self.config.trace is not None and self._reset:
-            from hmrcs_marl.envs.trace import save_trace
-
             save_trace(self.config.trace, self.env.trace(self.config.supervisor),
                        force=self.config.force)
 

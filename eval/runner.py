@@ -20,12 +20,17 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
 from hmrcs_marl.agents.base import Supervisor, require_rl
 from hmrcs_marl.agents.fsa import FSASupervisor
-from hmrcs_marl.checkpoints import PPO_PAPER_SIM, RLTS_PAPER_SIM
+from hmrcs_marl.checkpoints import PPO_PAPER_SIM, RLTS_PAPER_SIM, shipped_checkpoint
 from hmrcs_marl.config import Scenario, load_scenario
 from hmrcs_marl.envs import hmrcs_v0
+from hmrcs_marl.envs.trace import save_trace
+from hmrcs_marl.eval.figures.video import check_video_path, video_rows, write_video
 from hmrcs_marl.eval.metrics import episode_total, summarize
+from hmrcs_marl.fileio import OutputError, check_output
 from hmrcs_marl.human_models import InterventionRecorder, make_human
 from hmrcs_marl.human_models.pool import find_pool, fleet_episode_metrics, with_operators
 from hmrcs_marl.human_models.recorded import input_files
@@ -61,8 +66,6 @@ def _progress(seeds: Iterable[int], label: str | None) -> Iterator[int]:
     if label is None:
         yield from seeds
         return
-    from tqdm import tqdm
-
     seeds = list(seeds)
     with tqdm(total=len(seeds), desc=label, unit="episode", file=sys.stderr) as bar:
         for s in seeds:
@@ -94,8 +97,6 @@ def _check_trace_outputs(folder: str | Path | None, seeds: Iterable[int], passes
     """Make the trace folder and check every trace file a run will write, before it starts."""
     if folder is None:
         return
-    from hmrcs_marl.fileio import OutputError, check_output
-
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise OutputError(f"{folder}: is a file, expected a folder for the traces (--trace)")
@@ -119,8 +120,6 @@ def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None)
     if name == "fsa":
         return FSASupervisor(scenario)
     if name in _LEARNED:
-        from hmrcs_marl.checkpoints import shipped_checkpoint
-
         name = f"{name}:{shipped_checkpoint(_LEARNED[name])}"
     kind, colon, file = name.partition(":")
     if colon and kind in _LEARNED:
@@ -134,10 +133,10 @@ def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None)
         agent = env.possible_agents[0]
         obs_dim = env.observation_space(agent).shape[0]
         if kind == "ppo":
-            from hmrcs_marl.agents.ppo import PPOSupervisor
+            from hmrcs_marl.agents.ppo import PPOSupervisor  # lazy: torch is the [rl] extra
 
             return PPOSupervisor.load(file, obs_dim)
-        from hmrcs_marl.agents.dqn import DQNAgents
+        from hmrcs_marl.agents.dqn import DQNAgents  # lazy: torch is the [rl] extra
 
         agents = DQNAgents.load(file, obs_dim, env.action_space(agent).n,
                                 len(env.possible_agents))
@@ -166,14 +165,10 @@ def run_episode(
     to this ``.mp4``/``.gif`` at ``speed`` × real time. Both are checked before the episode
     and replace an existing file only with ``force``. ``supervisor_label``: the name the
     trace's header gives the supervisor (default: ``supervisor``'s)."""
-    from hmrcs_marl.fileio import check_output
-
     if record_trace is not None:
         check_output(record_trace, force=force, protect=run_inputs(scenario, supervisor),
                      what="trace")
     if video is not None:
-        from hmrcs_marl.eval.figures.video import check_video_path, video_rows
-
         video_rows(1, speed)  # (checks speed)
         check_video_path(video, force=force, protect=run_inputs(scenario, supervisor))
     sc = load_scenario(scenario)
@@ -199,12 +194,8 @@ def run_episode(
     if pool is not None:  # a pool of operators: the fleet metrics
         out["fleet"] = fleet_episode_metrics(pool, robots)
     if record_trace is not None:
-        from hmrcs_marl.envs.trace import save_trace
-
         save_trace(record_trace, trace, force=force)
     if video is not None:
-        from hmrcs_marl.eval.figures.video import write_video
-
         write_video(trace, video, speed=speed, force=force)  # (a tqdm bar on stderr)
     return strict_json_data(out)
 
@@ -262,14 +253,13 @@ def evaluate(
         recorder = InterventionRecorder(record_humans, sc, force=force, protect=inputs)
     seeds = list(seeds)
     if video is not None:
-        from hmrcs_marl.eval.figures.video import check_video_path, video_rows
-
         video_rows(1, speed)  # (checks speed)
         check_video_path(video, force=force, protect=run_inputs(scenario, supervisor))
     _check_trace_outputs(record_trace, seeds, 1, force, run_inputs(scenario, supervisor))
     if isinstance(supervisor, str) and supervisor.startswith(tuple(_LEARNED)):
         supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
     if kb is not None:
+        # lazy: torch is the [rl] extra
         from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
 
         model = KnowledgeBaseAgent(model, store=kb)
@@ -341,6 +331,7 @@ def evaluate_memory(
         OutputError: a knowledge-base file exists and ``force`` is not given.
     """
     require_rl("the knowledge base", ("torch",))
+    # lazy: torch is the [rl] extra
     from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
 
     sc = load_scenario(scenario)
@@ -386,8 +377,6 @@ def check_fresh_knowledge_bases(files: Iterable[str | Path]) -> None:
     Raises:
         OutputError: naming the first existing file and the flag that replaces it.
     """
-    from hmrcs_marl.fileio import OutputError
-
     for file in files:
         if Path(file).exists():
             raise OutputError(f"{file}: knowledge-base file exists; pass --force to start it "

@@ -32,7 +32,7 @@ trajectory is pinned bit for bit by ``tests/test_step_bit_for_bit.py``).
 
 Each computes exactly what its numpy formula computes, in the same order of operations, so
 results are the same bit for bit (no fast-math: no reassociation, no fused multiply-add);
-``tests/test_kernels.py`` checks each against that formula (:mod:`hmrcs_marl.reference`).
+``tests/core/test_kernels.py`` checks each against that formula (:mod:`hmrcs_marl.reference`).
 The kernels that belong to their owners live there: the observation rows in
 :mod:`hmrcs_marl.envs._observations` (with the observation layout), the decision-waiting
 clock in :mod:`hmrcs_marl.metrics`, the humans' rules in

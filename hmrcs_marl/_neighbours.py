@@ -27,7 +27,7 @@ not depend on the order, the detections latch the same pairs, and each robot's l
 sorted by candidate index (obstacles, then robots), so the potential's sum (numpy's pairwise
 order, :func:`potential_from_list`) and the ties of the avoidance rows
 (:func:`hmrcs_marl._kernels.obstacle_rows_list`) and of the ``nearest`` observation come out
-in the dense order. ``tests/test_spatial_index.py`` checks it on every
+in the dense order. ``tests/core/test_spatial_index.py`` checks it on every
 scene it runs.
 """
 

@@ -43,6 +43,8 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 import numpy as np
 
+from hmrcs_marl.validation import check_int, check_keys, doc
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -78,31 +80,30 @@ class ScenarioError(ValueError):
     """A scenario file or override is invalid; the message names the file and field."""
 
 
-def _pos(doc: str) -> dict:
-    return {"doc": doc, "positive": True}
+def _pos(text: str) -> dict:
+    """A field that must be > 0 (:func:`check_value` reads ``positive``)."""
+    return doc(text, positive=True)
 
 
-def _nonneg(doc: str) -> dict:
-    return {"doc": doc, "nonneg": True}
+def _nonneg(text: str) -> dict:
+    """A field that must be ≥ 0."""
+    return doc(text, nonneg=True)
 
 
-def _extension(doc: str) -> dict:
+def _extension(text: str) -> dict:
     """A reward term not in the paper (≥ 0; 0 = eq 24-26 exactly)."""
-    return _nonneg(f"extension, not in the paper: {doc} (0 = eq 24-26 exactly)")
+    return _nonneg(f"extension, not in the paper: {text} (0 = eq 24-26 exactly)")
 
 
-def _prob(doc: str) -> dict:
-    return {"doc": doc, "probability": True}
-
-
-def _doc(doc: str) -> dict:
-    return {"doc": doc}
+def _prob(text: str) -> dict:
+    """A probability, in [0, 1]."""
+    return doc(text, probability=True)
 
 
 @dataclass(frozen=True)
 class ScenarioInfo:
-    name: str = field(metadata=_doc("scenario name"))
-    description: str = field(default="", metadata=_doc("one-line description"))
+    name: str = field(metadata=doc("scenario name"))
+    description: str = field(default="", metadata=doc("one-line description"))
     sampling_frequency: float = field(default=20.0, metadata=_pos("F (Hz): control/sample rate"))
     horizon: float = field(default=100.0, metadata=_pos("episode length (s)"))
 
@@ -147,7 +148,7 @@ class Sensing:
         default=3.0, metadata=_pos("obstacles are seen (and newly detected) within this (m)")
     )
     index: str = field(
-        default="auto", metadata=_doc("neighbour search: dense (every robot measures every "
+        default="auto", metadata=doc("neighbour search: dense (every robot measures every "
                                       "obstacle and robot) | grid (a uniform grid: only those "
                                       "near it; the same results, bit for bit) | auto (grid "
                                       "with the nearest observation layout where it spares "
@@ -169,7 +170,7 @@ class Dynamics:
 
 @dataclass(frozen=True)
 class UWB:
-    enabled: bool = field(default=False, metadata=_doc("noisy positioning + Kalman filter"))
+    enabled: bool = field(default=False, metadata=doc("noisy positioning + Kalman filter"))
     noise_std: float = field(default=0.05, metadata=_pos("measurement noise std (m)"))
     outlier_rate: float = field(default=0.0, metadata=_prob("probability of an outlier"))
     outlier_std: float = field(default=1.0, metadata=_pos("outlier offset std (m)"))
@@ -220,7 +221,7 @@ class Decision:
 @dataclass(frozen=True)
 class HumanDefaults:
     model: str = field(
-        default="scripted", metadata=_doc("default human model of the env and `hmrcs eval`")
+        default="scripted", metadata=doc("default human model of the env and `hmrcs eval`")
     )
     reaction_delay: float = field(
         default=1.0, metadata=_nonneg("scripted human: delay above threshold before take-over (s)")
@@ -259,7 +260,7 @@ class Operators:
                                     "(0: the human model attends every robot at once)")
     )
     policy: str = field(
-        default="fifo", metadata=_doc("which waiting robot a free operator takes: fifo | random "
+        default="fifo", metadata=doc("which waiting robot a free operator takes: fifo | random "
                                       "| most_urgent | a registered allocation policy")
     )
     min_intervention_time: float = field(
@@ -271,7 +272,7 @@ class Operators:
 @dataclass(frozen=True)
 class Episode:
     terminate_on_collision: bool = field(
-        default=True, metadata=_doc("a robot that collides is terminated (and stops)")
+        default=True, metadata=doc("a robot that collides is terminated (and stops)")
     )
     hard_reset_time: float = field(
         default=0.0, metadata=_nonneg("extension, not in the paper: a robot that collides "
@@ -282,17 +283,17 @@ class Episode:
 
 @dataclass(frozen=True)
 class Robot:
-    start: tuple[float, float] = field(metadata=_doc("initial position (m)"))
-    target: tuple[float, float] = field(metadata=_doc("target position (m)"))
-    motion_offset: tuple[float, float] = field(metadata=_doc("ρ_md(0) (m)"))
-    motion_velocity: tuple[float, float] = field(metadata=_doc("ρ̇_md (m/s)"))
+    start: tuple[float, float] = field(metadata=doc("initial position (m)"))
+    target: tuple[float, float] = field(metadata=doc("target position (m)"))
+    motion_offset: tuple[float, float] = field(metadata=doc("ρ_md(0) (m)"))
+    motion_velocity: tuple[float, float] = field(metadata=doc("ρ̇_md (m/s)"))
 
 
 @dataclass(frozen=True)
 class Obstacle:
-    position: tuple[float, float] = field(metadata=_doc("centre (m)"))
+    position: tuple[float, float] = field(metadata=doc("centre (m)"))
     newly_detected: bool = field(
-        default=False, metadata=_doc("unknown until a robot's sensor sees it")
+        default=False, metadata=doc("unknown until a robot's sensor sees it")
     )
 
 
@@ -314,7 +315,7 @@ class Observation:
     """Which observation each robot gets (layouts: :mod:`hmrcs_marl.envs.hmrcs_v0`)."""
 
     layout: str = field(
-        default="paper", metadata=_doc("paper: the distance to every obstacle and robot (size "
+        default="paper", metadata=doc("paper: the distance to every obstacle and robot (size "
                                        "grows with the scene) | nearest: the k nearest in the "
                                        "robot's frame, with presence masks (fixed size)")
     )
@@ -472,12 +473,10 @@ def check_value(where: str, ftype: Any, value: Any, meta: dict) -> Any:
         if not isinstance(value, str):
             raise ScenarioError(f"{where}: expected a string, got {value!r}")
         return value
-    if ftype is int:
-        # numbers.Integral / Real: numpy's scalars too (np.int64, np.float32, ...); never bool
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-            raise ScenarioError(f"{where}: expected an integer, got {value!r}")
-        out: Any = int(value)
+    if ftype is int:  # numpy's integers too (np.int64, ...); never a bool
+        out: Any = check_int(value, where, error=ScenarioError)
     elif ftype is float:
+        # numbers.Real: numpy's scalars too (np.float32, ...) and fractions; never a bool
         if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
             raise ScenarioError(f"{where}: expected a number, got {value!r}")
         try:
@@ -524,11 +523,7 @@ def _build(cls: type, data: Any, where: str, src: str) -> Any:
     if not isinstance(data, dict):
         raise ScenarioError(f"{src}: {where}: expected a table, got {data!r}")
     hints, fields = _fields(cls)
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ScenarioError(
-            f"{src}: {where}: unknown key(s) {', '.join(unknown)} (expected: {', '.join(fields)})"
-        )
+    check_keys(data, fields, f"{src}: {where}", error=ScenarioError)
     kwargs = {}
     for name, f in fields.items():
         if name not in data:
@@ -566,12 +561,7 @@ def scenario_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Scenario:
     if not isinstance(raw, dict):
         raise ScenarioError(f"{source}: expected a table at top level")
     known = set(SECTIONS) | {"robots", "obstacles", "orders", "operator_stacks", "help_orders"}
-    unknown = sorted(set(raw) - known)
-    if unknown:
-        raise ScenarioError(
-            f"{source}: unknown section(s) {', '.join(unknown)} "
-            f"(expected: {', '.join(sorted(known))})"
-        )
+    check_keys(raw, sorted(known), source, error=ScenarioError, noun="section")
     if "scenario" not in raw:
         raise ScenarioError(f"{source}: scenario: missing section (needs at least name)")
     sections = {

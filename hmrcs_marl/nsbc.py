@@ -18,7 +18,7 @@ Near a singularity the pseudo-inverse and the projector are damped (singular val
 This module is the *reference* formula: readable, general (any stack depth, any task
 dimension) and used by the tests. The env's step runs the compiled kernel
 :func:`hmrcs_marl._kernels.fuse_rows_then_2d` (a stack of 1-D obstacle rows, then one 2-D
-task), which ``tests/test_kernels.py`` checks bit for bit against :func:`fuse_planar` here
+task), which ``tests/core/test_kernels.py`` checks bit for bit against :func:`fuse_planar` here
 (through :func:`hmrcs_marl.reference.fuse_rows_then_2d`).
 """
 

@@ -1,7 +1,7 @@
 """The paper's equations as plain numpy: the readable reference formula of each compiled kernel
 of the world's step (:mod:`hmrcs_marl._kernels`), on ``[worlds, robots, ...]`` arrays.
 
-The step never calls these; ``tests/test_kernels.py`` checks each kernel against its reference
+The step never calls these; ``tests/core/test_kernels.py`` checks each kernel against its reference
 here, bit for bit (the kernels compute the same operations in the same order). Read them to see
 what the step computes; read the kernels to see how it is made fast. Kernel → reference:
 

@@ -99,6 +99,7 @@ def series_colour(i: int) -> str:
 
 def page_colour(colour: str) -> str:
     """A matplotlib colour as ``#rrggbb``, for a web page."""
+    # lazy: matplotlib stays off the hmrcs start-up (the CLI imports this module)
     from matplotlib.colors import to_hex
 
     return to_hex(colour)
@@ -106,6 +107,7 @@ def page_colour(colour: str) -> str:
 
 def page_mode_colours(mode_names: list[str]) -> dict[str, str]:
     """``{mode: "#rrggbb"}`` for a web page, with ``""`` for a robot without a mode."""
+    # lazy: matplotlib stays off the hmrcs start-up (the CLI imports this module)
     from matplotlib.colors import to_hex
 
     return {n: to_hex(mode_colour(n)) for n in mode_names} | {"": to_hex(mode_colour(None))}
@@ -115,7 +117,7 @@ def figure_bytes(fig: Any, fmt: str = "png", *, tight: bool = False) -> bytes:
     """``fig`` encoded as ``png`` or ``svg`` at :data:`FIGURE_DPI`: the same bytes for the same
     figure (no date or software version in the metadata, SVG ids from a fixed salt).
     ``tight`` crops the figure to what it draws (``bbox_inches="tight"``)."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib stays off the hmrcs start-up (the CLI imports this module)
 
     buf = io.BytesIO()
     metadata = {"Date": None, "Creator": None} if fmt == "svg" else {"Software": None}

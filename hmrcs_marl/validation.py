@@ -1,13 +1,15 @@
 """The checks every config and file reader shares, written once.
 
 * :func:`is_int` / :func:`check_int` — an integer (Python or NumPy) that is not a bool;
+  :func:`is_number` — a real number (int or float, Python or NumPy) that is not a bool;
 * :func:`check_keys` / :func:`from_mapping` — build a frozen config dataclass from a mapping
   (a TOML table, a JSON object, a trainer's dict), refusing unknown keys with the valid names;
 * :func:`doc` / :func:`field_doc` — the one convention for a field's documentation: the text in
   its ``metadata["doc"]``, which the command-line flags (``--help``) and the docs read back.
 
 Every error names where the value came from (``where``: a file, a table, a flag), so the
-message says what to fix::
+message says what to fix; ``error`` picks the reader's own ``ValueError`` subclass (a
+``ScenarioError``, a ``RecordingError``, ...)::
 
     >>> from hmrcs_marl.validation import check_int
     >>> check_int(3, "seed", minimum=0)
@@ -34,28 +36,41 @@ def is_int(value: Any) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
+def is_number(value: Any) -> bool:
+    """True for a Python or NumPy int or float (finite or not); False for a bool."""
+    return (isinstance(value, (int, float, np.integer, np.floating))
+            and not isinstance(value, (bool, np.bool_)))
+
+
 def check_int(value: Any, where: str, *, minimum: int | None = None,
-              maximum: int | None = None) -> int:
-    """``value`` as a Python int, or a ValueError naming ``where`` and the range it missed."""
+              maximum: int | None = None, error: type[ValueError] = ValueError) -> int:
+    """``value`` as a Python int, or an ``error`` naming ``where`` and the range it missed."""
     if not is_int(value):
-        raise ValueError(f"{where}: expected an integer, got {value!r}")
+        raise error(f"{where}: expected an integer, got {value!r}")
     if minimum is not None and value < minimum or maximum is not None and value > maximum:
         lo = "" if minimum is None else f"≥ {minimum}"
         hi = "" if maximum is None else f"≤ {maximum}"
-        raise ValueError(f"{where}: expected an integer {' and '.join(filter(None, (lo, hi)))}, "
-                         f"got {value!r}")
+        raise error(f"{where}: expected an integer {' and '.join(filter(None, (lo, hi)))}, "
+                    f"got {value!r}")
     return int(value)
 
 
-def check_keys(raw: Mapping[str, Any], valid: Iterable[str], where: str) -> None:
-    """Refuse a mapping that is not one, or that holds a key outside ``valid`` (all named)."""
+def check_keys(raw: Mapping[str, Any], valid: Iterable[str], where: str, *,
+               error: type[ValueError] = ValueError, noun: str = "key",
+               tail: str | None = None) -> None:
+    """Refuse a mapping that is not one, or that holds a key outside ``valid``.
+
+    The message is ``{where}: unknown {noun}(s) a, b {tail}``, the unknown keys sorted;
+    ``tail`` is ``(expected: <the valid names, in their order>)`` unless given ("" for none).
+    """
     if not isinstance(raw, Mapping):
-        raise ValueError(f"{where}: expected a table of keys, got {type(raw).__name__}")
+        raise error(f"{where}: expected a table of keys, got {type(raw).__name__}")
     valid = tuple(valid)
     unknown = sorted(str(k) for k in raw if k not in valid)
     if unknown:
-        raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)} "
-                         f"(expected: {', '.join(valid)})")
+        tail = f"(expected: {', '.join(valid)})" if tail is None else tail
+        raise error(f"{where}: unknown {noun}(s) {', '.join(unknown)}"
+                    + (f" {tail}" if tail else ""))
 
 
 def from_mapping(cls: type[T], raw: Mapping[str, Any], where: str | None = None,

@@ -38,7 +38,7 @@ over, not their count alone).
 The step runs the compiled kernels of :mod:`hmrcs_marl._kernels` (sensing, rows, fusion,
 kinematics, reward). :func:`potential_field` (eq 10) here, like :mod:`hmrcs_marl.nsbc`
 (eq 7-8) and the rest of :mod:`hmrcs_marl.reference`, is the numpy reference formula the
-kernels are tested against (``tests/test_kernels.py``), not what the step calls.
+kernels are tested against (``tests/core/test_kernels.py``), not what the step calls.
 """
 
 from __future__ import annotations

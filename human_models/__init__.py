@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 from typing import Any
 
 from hmrcs_marl.human_models.base import (
@@ -73,10 +74,8 @@ ENTRY_POINT_GROUP = "hmrcs_marl.human_models"
 
 def registered_humans() -> dict[str, Any]:
     """Built-in models and those registered under the ``hmrcs_marl.human_models`` entry points."""
-    from importlib.metadata import entry_points
-
     found: dict[str, Any] = dict(BUILTIN_HUMANS)
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
         found.setdefault(ep.name, ep)
     return found
 

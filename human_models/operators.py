@@ -34,6 +34,7 @@ class PerRobotOperators(HumanModel):
     name = "per_robot"
 
     def __init__(self, models: list):
+        # lazy: a cycle with hmrcs_marl.human_models (its __init__ imports this module)
         from hmrcs_marl.human_models import make_human
 
         if not models:

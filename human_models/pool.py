@@ -69,6 +69,7 @@ needs help, queues again at the back.
 
 from __future__ import annotations
 
+import importlib.metadata
 from dataclasses import replace
 from typing import Any, Protocol, runtime_checkable
 
@@ -218,10 +219,8 @@ def make_policy(spec: str | AllocationPolicy) -> AllocationPolicy:
             raise TypeError(f"OperatorPool: policy: expected a name or an object with name, "
                             f"reset, reset_worlds and rank; got {type(spec).__name__}")
         return spec
-    from importlib.metadata import entry_points
-
     known: dict[str, Any] = dict(ALLOCATION_POLICIES)
-    for ep in entry_points(group=POLICY_ENTRY_POINT_GROUP):
+    for ep in importlib.metadata.entry_points(group=POLICY_ENTRY_POINT_GROUP):
         known.setdefault(ep.name, ep)
     if spec not in known:
         raise ValueError(f"OperatorPool: policy: unknown {spec!r} (expected one of "
@@ -255,6 +254,7 @@ class OperatorPool(HumanModel):
 
     def __init__(self, k: int = 1, model: Any = "ddm", policy: Any = "fifo",
                  min_intervention_s: float = 0.0):
+        # lazy: a cycle with hmrcs_marl.human_models (its __init__ imports this module)
         from hmrcs_marl.human_models import make_human
 
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:

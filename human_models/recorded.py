@@ -64,6 +64,7 @@ import numpy as np
 from hmrcs_marl.fileio import atomic_write, check_output
 from hmrcs_marl.human_models.base import DECIDING, HUMAN, IDLE, HumanModel, OperatorCommand
 from hmrcs_marl.metrics import DistressClock
+from hmrcs_marl.validation import check_keys, is_int, is_number
 
 __all__ = ["FORMAT", "VERSION", "RecordingError", "RecordingWarning", "Intervention",
            "load_recording", "save_recording", "InterventionRecorder", "RecordedHuman",
@@ -97,7 +98,7 @@ class Intervention(dict):
 
 
 def _num(path: str, line: int, field: str, value: Any, nonneg: bool = True) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if not is_number(value) or not math.isfinite(value):
         raise RecordingError(f"{path}:{line}: {field}: expected a finite number, got {value!r}")
     if nonneg and value < 0:
         raise RecordingError(f"{path}:{line}: {field}: must be >= 0, got {value!r}")
@@ -147,8 +148,7 @@ def _check_header(p: str, n: int, header: Any) -> float:
         raise RecordingError(f"{p}:{n}: scenario: expected a scenario name, got "
                              f"{header['scenario']!r}")
     episodes = header.get("episodes")
-    if episodes is not None and (isinstance(episodes, bool) or not isinstance(episodes, int)
-                                 or episodes < 0):
+    if episodes is not None and (not is_int(episodes) or episodes < 0):
         raise RecordingError(f"{p}:{n}: episodes: expected an integer >= 0, got {episodes!r}")
     return dt
 
@@ -208,11 +208,9 @@ def load_recording(path: str | Path, dt: float | None = None, *, durations: bool
         missing = [f for f in FIELDS if f not in row]
         if missing:
             raise RecordingError(f"{p}:{n}: missing field(s) {', '.join(missing)}")
-        unknown = sorted(set(row) - set(FIELDS))
-        if unknown:
-            raise RecordingError(f"{p}:{n}: unknown field(s) {', '.join(unknown)}")
+        check_keys(row, FIELDS, f"{p}:{n}", error=RecordingError, noun="field", tail="")
         ep = row["episode"]
-        if isinstance(ep, bool) or not isinstance(ep, int) or ep < 0:
+        if not is_int(ep) or ep < 0:
             raise RecordingError(f"{p}:{n}: episode: expected an integer >= 0, got {ep!r}")
         if episodes is not None and ep >= episodes:
             raise RecordingError(f"{p}:{n}: episode: {ep}, but the header says the run had "

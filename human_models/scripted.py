@@ -99,7 +99,7 @@ def detour_velocity(position, desired, visible, obs_x, obs_y, speed, clearance, 
     weight 1 inside the clearance fading to 0 at ``clearance + band``, and inside the
     clearance a push ``push_gain · (clearance − d)`` outwards (both summed over the obstacles
     in index order); then capped at ``speed``. The numpy formula it computes, bit for bit,
-    is in :meth:`DetourControl._velocity`'s comment and in ``tests/test_kernels.py``."""
+    is in :meth:`DetourControl._velocity`'s comment and in ``tests/core/test_kernels.py``."""
     n, O = visible.shape
     outer = clearance + band
     for i in range(n):

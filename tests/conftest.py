@@ -1,6 +1,12 @@
+"""Fixtures that several test files use: ``browser`` (headless Chromium, the console's browser
+tests) and ``trap`` (the trap scene of the console tests as a file). The helpers the tests
+import are in ``tests/helpers/``; the scenes several tests read are in ``tests/data/``."""
+
 import os
+from pathlib import Path
 
 import pytest
+from helpers import scene
 from hypothesis import settings
 
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -26,3 +32,12 @@ def browser():
         b = p.chromium.launch(executable_path=chromium, args=["--no-sandbox", "--disable-gpu"])
         yield b
         b.close()
+
+
+@pytest.fixture
+def trap(tmp_path: Path) -> Path:
+    """``tests/data/trap.toml`` (one robot in distress within a second) copied to the test's
+    folder as ``trap.toml``."""
+    path = tmp_path / "trap.toml"
+    path.write_text(scene("trap"), encoding="utf-8")
+    return path

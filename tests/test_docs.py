@@ -13,9 +13,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+from helpers import ROOT
+
 from hmrcs_marl.metrics import METRICS
 
-ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 # where the package's folders install (setup.cfg's package_dir)
@@ -62,7 +63,7 @@ def _commands(text: str) -> list[str]:
 def test_every_shipped_checkpoint_s_command_is_the_one_the_docs_give():
     """docs/reproduction.md (the README's former "Reproduction" section; docs/trainers.md for
     PPO, the TOML's own header) quotes, verbatim, the command that
-    tests/test_regenerate_checkpoints.py runs to regenerate each shipped checkpoint
+    tests/agents/test_regenerate_checkpoints.py runs to regenerate each shipped checkpoint
     (hmrcs_marl.checkpoints.REGENERATE), and names the run file that is it."""
     from hmrcs_marl.checkpoints import PPO_PAPER_SIM, PPO_PAPER_SIM_CONFIG, REGENERATE
 
@@ -151,6 +152,24 @@ def test_the_benchmark_table_is_one_and_the_same_in_the_readme_and_its_page():
         assert row.split("|")[6].strip() in changelog, row
 
 
+def test_the_benchmark_table_states_the_goals_the_benchmarks_print():
+    """Each row's goals are the ``GOALS`` of its benchmark (the table the printouts read), and
+    every goal is in the table."""
+    from hmrcs_marl.eval.bench.common import GOALS
+
+    header = "| command | ours | peer (same run) | ratio | goal | commit |"
+    stated: dict[str, set[str]] = {}
+    for row in _table(README.read_text(encoding="utf-8"), header)[2:]:
+        bench = re.match(r"`bench (\w+)", row.split("|")[1].strip()).group(1)
+        cells = row.split("|")[5].strip()
+        if cells != "—":
+            stated.setdefault(bench, set()).update(cells.split("; "))
+    goals: dict[str, set[str]] = {}
+    for goal in GOALS.values():
+        goals.setdefault(goal.benchmark, set()).add(goal.cell)
+    assert stated == goals
+
+
 def _modules() -> set[str]:
     """Every module of the package, from its folders (not ``__main__``: ``python -m``)."""
     found = set()
@@ -182,3 +201,15 @@ def test_the_site_s_nav_covers_every_page():
     pages = {str(p.relative_to(DOCS)) for p in DOCS.rglob("*.md")}
     assert nav == pages, (sorted(pages - nav), sorted(nav - pages))
     assert "paths: [build/layers]" in config
+
+
+def test_every_test_file_the_docs_cite_exists():
+    """The README, docs/ and the tests themselves cite test files by path (tests/ mirrors the
+    package's folders): each cited ``tests/….py`` is there."""
+    pages = [README, *sorted(DOCS.rglob("*.md")), *sorted((ROOT / "tests").rglob("*.py"))]
+    missing = []
+    for page in pages:
+        for cited in re.findall(r"\btests/[\w/]+\.py\b", page.read_text(encoding="utf-8")):
+            if not (ROOT / cited).is_file():
+                missing.append(f"{page.relative_to(ROOT)}: {cited}")
+    assert not missing, "\n".join(missing)

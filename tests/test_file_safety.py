@@ -9,6 +9,7 @@ import warnings
 
 import numpy as np
 import pytest
+from helpers.cli import run
 
 from hmrcs_marl.agents.knowledge_base.store import KnowledgeBaseStore, Memory, export_recording
 from hmrcs_marl.config import load_scenario
@@ -342,8 +343,6 @@ def _not_checkpoints(tmp_path) -> dict[str, object]:
 
 @pytest.mark.parametrize("kind", ["rlts", "ppo"])
 def test_a_file_that_is_no_checkpoint_is_named_without_torchs_unsafe_advice(tmp_path, kind):
-    from cli_runner import run
-
     for what, path in _not_checkpoints(tmp_path).items():
         code, out, err = run("eval", "--supervisor", f"{kind}:{path}", "--seeds", "0")
         assert code == 2 and out == "", what
@@ -364,7 +363,6 @@ def test_a_file_that_is_no_checkpoint_is_named_without_torchs_unsafe_advice(tmp_
 def test_a_ppo_supervisor_with_a_bad_field_is_one_line_naming_file_and_field(tmp_path, state,
                                                                             message):
     import torch
-    from cli_runner import run
 
     from hmrcs_marl.checkpoints import shipped_checkpoint
 

@@ -12,11 +12,10 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
+from helpers import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 FENCE = re.compile(r"^```python\n(.*?)^```", flags=re.M | re.S)
 NO_RUN = re.compile(r"<!-- snippet: no-run(?:,\s*(?P<reason>[^>]*?))?\s*-->\s*\n\s*\Z")

@@ -18,9 +18,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_runner import run
-from procs import descendants, traced_peak
-from test_kb_store import memory
+from helpers import ROOT
+from helpers.cli import run
+from helpers.kb import memory
+from helpers.procs import descendants, traced_peak
+from helpers.scenes import write_text
 
 from hmrcs_marl.agents.knowledge_base.store import (
     MAX_ARRAY_BYTES,
@@ -45,9 +47,7 @@ def _one_line(err: str) -> str:
 
 
 def _spec(tmp_path: Path, text: str = TINY, name: str = "spec.toml") -> Path:
-    p = tmp_path / name
-    p.write_text(text)
-    return p
+    return write_text(tmp_path, text, name)
 
 
 def _kb(path: Path) -> Path:
@@ -319,7 +319,7 @@ def test_a_grid_past_the_cell_limit_is_refused_at_once_naming_the_count(tmp_path
 
 
 def test_the_cell_limit_is_the_one_docs_sweeps_md_gives():
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "sweeps.md").read_text()
+    doc = (ROOT / "docs" / "sweeps.md").read_text()
     assert f"**{MAX_CELLS:,} cells** (`MAX_CELLS`".replace(",", " ") in doc
 
 
@@ -383,7 +383,6 @@ def test_hmrcs_kb_list_reads_no_blob(tmp_path):
     large (and valid) allocates far less than the blob; ``kb show`` still reads it."""
     import io
 
-    from cli_runner import run
 
     path = _kb(tmp_path / "kb.sqlite")
     rows = MAX_ARRAY_BYTES // 32

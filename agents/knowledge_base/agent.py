@@ -78,7 +78,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -115,6 +115,7 @@ from hmrcs_marl.human_models.base import (
     with_world_resets,
 )
 from hmrcs_marl.human_models.composed import TrapClearedHandBack
+from hmrcs_marl.validation import doc, from_mapping, is_int, is_number
 
 __all__ = ["KnowledgeBaseConfig", "KnowledgeBaseAgent"]
 
@@ -125,60 +126,59 @@ LSTM_STATE_FORMAT = "hmrcs-kb-lstm"
 class KnowledgeBaseConfig:
     """Every knowledge-base parameter; the LSTM's defaults are the paper's Table 1."""
 
-    window: int = 6
-    """Table 1: sequence input of the LSTM, l_s = 6 samples of Γ."""
-    hidden_units: int = 100
-    """Table 1: hidden units of the bidirectional LSTM, h_b = 100 (per direction)."""
-    learning_rate: float = 1e-3
-    """Table 1: LSTM learning rate Ω = 0.001 (Adam)."""
-    drop_period: int = 125
-    """Table 1: learning-rate drop period T_dp = 125 epochs."""
-    drop_factor: float = 0.2
-    """Table 1: learning-rate drop factor F_dr = 0.2."""
-    epochs: int = 200
-    """Sec 4.3.2 / Fig. 11: 200 training epochs after each human intervention."""
-    batch_size: int = 128
-    """Minibatch size (windows)."""
-    max_training_windows: int = 20_000
-    """Cap on windows per training run: the newest memory's all, the rest sampled."""
-    behind: float = 0.5
-    """Key: obstacles more than this far behind the robot do not count (m)."""
-    corridor_margin: float = 0.0
-    """Key: only obstacles within d_safe + this of the motion task's path count (m, ≥ 0)."""
-    shape_tolerance: float = 0.25
-    """Key match: largest Hausdorff distance between the obstacle sets, each centred on its
-    centroid — the trap's shape (m)."""
-    offset_tolerance: float = 0.8
-    """Key match: largest distance between the two sets' centroids — where the trap lies
-    relative to the robot (m)."""
-    obstacle_tolerance: float = 0.4
-    """Envelope: an obstacle farther than this from every obstacle the memory saw is new (m)."""
-    potential_tolerance: float = 0.02
-    """Key match: largest difference of the potential values (eq 10 units)."""
-    min_confidence: float = 0.6
-    """Key match: smallest LSTM confidence on the memory (1 − RMSE / RMS control)."""
-    path_tolerance: float = 1.0
-    """Envelope: largest distance from the memorized path (m)."""
-    error_margin: float = 1.0
-    """Envelope: allowed tracking error above the memory's largest (m)."""
-    collision_margin: float = 0.2
-    """Envelope: abort when an obstacle is closer than the collision distance + this (m)."""
-    duration_factor: float = 1.5
-    """Envelope: abort a reload lasting longer than this × the stored decision wait +
-    duration."""
-    retry_after: float = 5.0
-    """After a failed reload: seconds out of distress before the robot may be reloaded again
-    (or the human's hand-back)."""
-    path_spacing: float = 0.1
-    """Memorized path (envelope) points are kept at least this far apart (m)."""
+    window: int = field(default=6, metadata=doc(
+        "Table 1: sequence input of the LSTM, l_s = 6 samples of Γ."))
+    hidden_units: int = field(default=100, metadata=doc(
+        "Table 1: hidden units of the bidirectional LSTM, h_b = 100 (per direction)."))
+    learning_rate: float = field(default=1e-3, metadata=doc(
+        "Table 1: LSTM learning rate Ω = 0.001 (Adam)."))
+    drop_period: int = field(default=125, metadata=doc(
+        "Table 1: learning-rate drop period T_dp = 125 epochs."))
+    drop_factor: float = field(default=0.2, metadata=doc(
+        "Table 1: learning-rate drop factor F_dr = 0.2."))
+    epochs: int = field(default=200, metadata=doc(
+        "Sec 4.3.2 / Fig. 11: 200 training epochs after each human intervention."))
+    batch_size: int = field(default=128, metadata=doc("Minibatch size (windows)."))
+    max_training_windows: int = field(default=20_000, metadata=doc(
+        "Cap on windows per training run: the newest memory's all, the rest sampled."))
+    behind: float = field(default=0.5, metadata=doc(
+        "Key: obstacles more than this far behind the robot do not count (m)."))
+    corridor_margin: float = field(default=0.0, metadata=doc(
+        "Key: only obstacles within d_safe + this of the motion task's path count (m, ≥ 0)."))
+    shape_tolerance: float = field(default=0.25, metadata=doc(
+        "Key match: largest Hausdorff distance between the obstacle sets, each centred on its "
+        "centroid — the trap's shape (m)."))
+    offset_tolerance: float = field(default=0.8, metadata=doc(
+        "Key match: largest distance between the two sets' centroids — where the trap lies "
+        "relative to the robot (m)."))
+    obstacle_tolerance: float = field(default=0.4, metadata=doc(
+        "Envelope: an obstacle farther than this from every obstacle the memory saw is new (m)."))
+    potential_tolerance: float = field(default=0.02, metadata=doc(
+        "Key match: largest difference of the potential values (eq 10 units)."))
+    min_confidence: float = field(default=0.6, metadata=doc(
+        "Key match: smallest LSTM confidence on the memory (1 − RMSE / RMS control)."))
+    path_tolerance: float = field(default=1.0, metadata=doc(
+        "Envelope: largest distance from the memorized path (m)."))
+    error_margin: float = field(default=1.0, metadata=doc(
+        "Envelope: allowed tracking error above the memory's largest (m)."))
+    collision_margin: float = field(default=0.2, metadata=doc(
+        "Envelope: abort when an obstacle is closer than the collision distance + this (m)."))
+    duration_factor: float = field(default=1.5, metadata=doc(
+        "Envelope: abort a reload lasting longer than this × the stored decision wait + "
+        "duration."))
+    retry_after: float = field(default=5.0, metadata=doc(
+        "After a failed reload: seconds out of distress before the robot may be reloaded again "
+        "(or the human's hand-back)."))
+    path_spacing: float = field(default=0.1, metadata=doc(
+        "Memorized path (envelope) points are kept at least this far apart (m)."))
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            if not is_number(v) or not math.isfinite(v):
                 raise ValueError(f"KnowledgeBaseConfig: {f.name} must be a finite number, "
                                  f"got {v!r}")
-            if isinstance(f.default, int) and not isinstance(v, int):
+            if isinstance(f.default, int) and not is_int(v):
                 raise ValueError(f"KnowledgeBaseConfig: {f.name} must be an integer, got {v!r}")
             if f.name in ("min_confidence", "corridor_margin"):
                 if v < 0:
@@ -193,12 +193,7 @@ class KnowledgeBaseConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> KnowledgeBaseConfig:
         """Build from a dict, rejecting unknown keys (names them)."""
-        names = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(data) - set(names))
-        if unknown:
-            raise ValueError(f"KnowledgeBaseConfig: unknown key(s) {', '.join(unknown)} "
-                             f"(expected: {', '.join(names)})")
-        return cls(**data)
+        return from_mapping(cls, data)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

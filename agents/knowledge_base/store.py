@@ -70,6 +70,7 @@ from typing import Any
 import numpy as np
 
 from hmrcs_marl.fileio import SQLITE_MAGIC, check_output, read_npy_header
+from hmrcs_marl.human_models.recorded import save_recording
 
 __all__ = ["FORMAT", "SCHEMA_VERSION", "MAX_ARRAY_BYTES", "KnowledgeBaseError", "Memory",
            "Summary", "KnowledgeBaseStore", "export_recording", "fingerprint"]
@@ -782,8 +783,6 @@ def export_recording(store: KnowledgeBaseStore, out: str | Path,
         OutputError: ``out`` must not be written.
         KnowledgeBaseError: nothing to export, or several scenarios without ``scenario``.
     """
-    from hmrcs_marl.human_models.recorded import save_recording
-
     protect = [] if store.path == ":memory:" else [
         store.path + suffix for suffix in ("", "-wal", "-shm", "-journal")]
     check_output(out, force=force, protect=protect, what="export")

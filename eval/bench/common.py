@@ -17,6 +17,7 @@ from hmrcs_marl.agents.base import MissingExtraError, require_rl
 __all__ = ["Goal", "GOALS", "require_peer"]
 
 _OPS = {">=": operator.ge, "<=": operator.le, "<": operator.lt}
+_SYMBOLS = {">=": "≥", "<=": "≤", "<": "<"}
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,14 @@ class Goal:
         sign = "+" if self.unit == "%" else ""
         space = "" if self.unit == "x" else " "
         return f"goal {self.op} {sign}{self.bound:g}{space}{self.unit}"
+
+    @property
+    def cell(self) -> str:
+        """``≥ 3×``, ``< 1 ms``: how the docs' benchmark tables state it (their "goal" column
+        joins a row's goals with "; "; tests/test_docs.py checks each is one of these)."""
+        sign = "+" if self.unit == "%" else ""
+        unit = "×" if self.unit == "x" else f" {self.unit}"
+        return f"{_SYMBOLS[self.op]} {sign}{self.bound:g}{unit}"
 
     def met(self, value: float) -> bool:
         """Whether a measured ``value`` meets the goal."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 
+import gymnasium as gym
 import numpy as np
 
 from hmrcs_marl.eval.bench.common import GOALS, require_peer
@@ -32,6 +33,7 @@ def bench_dqn(steps: int = 300, latency_calls: int = 2000,
     trained on the same replay with the same batch size, loss and per-network gradient clip,
     under the same torch intra-op thread count as the agents. Both are timed in ``rounds``
     interleaved rounds so machine noise hits both alike."""
+    # lazy: torch is the [rl] extra
     import torch
 
     from hmrcs_marl.agents.dqn import DQNAgents, DQNConfig, DuelingQNetwork
@@ -111,6 +113,7 @@ def plain_torch_dqn(env, steps: int, config, seed: int = 0) -> None:
     ``dqn.py`` loop): an MLP of ``config.hidden_dims``, uniform replay of
     ``config.buffer_capacity``, Adam, ε-greedy with ``config``'s schedule, a hard target copy
     every ``target_update_interval`` gradient steps, one gradient step per env step."""
+    # lazy: torch is the [rl] extra
     import torch
     from torch import nn
 
@@ -169,7 +172,7 @@ def bench_dqn_single(steps: int = 5000, rounds: int = 3) -> dict[str, float]:
     one torch intra-op thread, timed in ``rounds`` interleaved rounds of ``steps``. Ours does
     more per step than the peer: prioritized replay, the dueling head, the observation
     normaliser and the gradient clip."""
-    import gymnasium as gym
+    # lazy: torch is the [rl] extra
     import torch
 
     from hmrcs_marl.agents.dqn import DQNConfig

@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from hmrcs_marl.envs import hmrcs_v0
+from hmrcs_marl.envs.vector import HMRCSVectorEnv
 from hmrcs_marl.eval.bench.common import GOALS, require_peer
 
 __all__ = ["bench_env", "bench_vector_env", "run_env", "run_vector", "QUICK"]
@@ -50,9 +52,7 @@ def _steps_per_second(make, steps: int, seed: int) -> float:
 
 def bench_env(steps: int = 2000, rounds: int = 3) -> dict[str, float]:
     """Median steps/s of hmrcs_v0 and of MPE simple_spread_v4 over interleaved rounds."""
-    from mpe2 import simple_spread_v4
-
-    from hmrcs_marl.envs import hmrcs_v0
+    from mpe2 import simple_spread_v4  # lazy: mpe2, the peer, is in [dev] only
 
     ours, mpe = [], []
     for r in range(rounds):
@@ -77,10 +77,9 @@ def bench_vector_env(batch_sizes: tuple[int, ...] = (1, 64, 1024), steps: int | 
     one thread here, which on a shared machine also keeps its thread pool from spinning).
     Also reports CPU-time rates (``*_cpu``), less sensitive to other load on the machine.
     """
+    # lazy: vmas, the peer, is in [dev] only; torch is the [rl] extra
     import torch
     import vmas
-
-    from hmrcs_marl.envs.vector import HMRCSVectorEnv
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)

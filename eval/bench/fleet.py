@@ -82,7 +82,14 @@ from typing import Any
 
 import numpy as np
 
+from hmrcs_marl.config import load_scenario
+from hmrcs_marl.envs.vector import HMRCSVectorEnv
 from hmrcs_marl.eval.bench.common import GOALS, require_peer
+from hmrcs_marl.eval.figures.paper import new_figure
+from hmrcs_marl.eval.runner import strict_json_data
+from hmrcs_marl.fileio import check_output
+from hmrcs_marl.scenarios import generate_scenario
+from hmrcs_marl.style import save_figure
 
 __all__ = ["Point", "FULL", "QUICK", "GOAL_RATIO", "GOAL_SIZES", "FLEET_LAYOUT", "bench_fleet",
            "goal_check", "curve_figure", "run", "tiled_paper", "TILE_PITCH"]
@@ -112,8 +119,6 @@ def tiled_paper(tiles: int, layout: str = FLEET_LAYOUT) -> Any:
     """paper_sim tiled ``tiles`` times: copies :data:`TILE_PITCH` apart, ``ceil(√tiles)`` to a
     row, each with its 3 robots (starts, targets, motion paths) and 8 obstacles, in the
     observation ``layout``."""
-    from hmrcs_marl.config import load_scenario
-
     sc = load_scenario("paper_sim")
     cols = math.ceil(math.sqrt(tiles))
     robots, obstacles = [], []
@@ -208,9 +213,6 @@ class _Ours:
     ``[sensing] index``)."""
 
     def __init__(self, point: Point, seed: int, index: str = "auto"):
-        from hmrcs_marl.envs.vector import HMRCSVectorEnv
-        from hmrcs_marl.scenarios import generate_scenario
-
         t = time.perf_counter()
         if point.kind == "paper_sim":
             scenario = point.kind
@@ -244,6 +246,7 @@ class _Vmas:
     """VMAS navigation with one point's number of agents, reset, its random actions drawn."""
 
     def __init__(self, agents: int, worlds: int, steps: int, seed: int):
+        # lazy: vmas, the peer, is in [dev] only; torch is the [rl] extra
         import torch
         import vmas
 
@@ -290,7 +293,7 @@ def bench_fleet(points: tuple[Point, ...] = FULL, rounds: int = ROUNDS,
                 seed: int = 0) -> dict[str, Any]:
     """Measure every point and its VMAS peer in ``rounds`` interleaved rounds (see the module
     docstring); a JSON-able dict: ``points`` (ours), ``vmas`` (the peer), ``goal``."""
-    import torch
+    import torch  # lazy: torch is the [rl] extra (VMAS's)
 
     if rounds < 1:
         raise ValueError(f"rounds: expected a positive number of rounds, got {rounds}")
@@ -419,8 +422,6 @@ def curve_figure(result: dict[str, Any]) -> Any:
     """The run's curves: µs per world-robot step over the robots (lanes scenes, with the dense
     and grid searches and VMAS) and over the obstacles (3 robots), the goal's line at
     :data:`GOAL_RATIO` × the paper scene."""
-    from hmrcs_marl.eval.figures.paper import new_figure
-
     fig = new_figure(11, 4.2)
     by_robots, by_obstacles = fig.subplots(1, 2)
     ref = next(p for p in result["points"] if p["curve"] == "paper")
@@ -462,11 +463,7 @@ def run(quick: bool = False, steps: int | None = None, as_json: bool = False,
         plot: str | None = None, force: bool = False) -> int:
     """``hmrcs bench fleet``: measure every point and print the table (``as_json``: the
     result as strict JSON); ``plot``: also draw the curves to that file (checked first)."""
-    from hmrcs_marl.eval.runner import strict_json_data
-
     if plot:  # (refused before the run, not after it)
-        from hmrcs_marl.fileio import check_output
-
         check_output(plot, force=force, what="figure")
     require_peer("fleet", "torch", "vmas")
     points = QUICK if quick else FULL
@@ -475,8 +472,6 @@ def run(quick: bool = False, steps: int | None = None, as_json: bool = False,
     result = bench_fleet(points, rounds=QUICK_ROUNDS if quick else ROUNDS)
     result["quick"] = quick
     if plot:
-        from hmrcs_marl.style import save_figure
-
         save_figure(curve_figure(result), plot, force=force)
     print(json.dumps(strict_json_data(result), indent=2, allow_nan=False) if as_json
           else table(result))

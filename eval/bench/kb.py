@@ -24,7 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from hmrcs_marl.agents.knowledge_base.situation import MemoryIndex
+from hmrcs_marl.agents.knowledge_base.store import Memory
 from hmrcs_marl.eval.bench.common import GOALS, require_peer
+from hmrcs_marl.eval.runner import run_episode
+from hmrcs_marl.human_models import make_human
 
 __all__ = ["bench_match", "bench_train", "bench_reload", "run", "QUICK"]
 
@@ -33,8 +37,6 @@ QUICK = {"match": {"n": 200, "queries": 20}, "train": {"windows": 20, "epochs": 
 
 
 def _memories(n: int, seed: int = 0):
-    from hmrcs_marl.agents.knowledge_base.store import Memory
-
     rng = np.random.default_rng(seed)
     out = []
     z = np.zeros((1, 2))
@@ -52,10 +54,10 @@ def _memories(n: int, seed: int = 0):
 
 def bench_match(n: int = 10_000, queries: int = 300) -> dict[str, float]:
     """p50/p99 latency (ms) of one match among ``n`` memories, ours and the loop peer."""
+    # lazy: scipy is the [sweep] extra; the knowledge base's agent imports torch
     from scipy.spatial.distance import directed_hausdorff
 
     from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseConfig
-    from hmrcs_marl.agents.knowledge_base.situation import MemoryIndex
 
     cfg = KnowledgeBaseConfig()
     mems = _memories(n)
@@ -100,6 +102,7 @@ def bench_match(n: int = 10_000, queries: int = 300) -> dict[str, float]:
 
 def bench_train(windows: int = 120, epochs: int = 200) -> dict[str, float]:
     """Wall time (s) of ``epochs`` on one intervention's windows: ours vs ``torch.nn.LSTM``."""
+    # lazy: torch is the [rl] extra
     import torch
 
     from hmrcs_marl.agents.knowledge_base.lstm import PeepholeBiLSTM, single_thread, train_lstm
@@ -143,12 +146,11 @@ def bench_train(windows: int = 120, epochs: int = 200) -> dict[str, float]:
 def bench_reload(seed: int = 0) -> dict[str, float]:
     """The knowledge base's own cost per reload step on paper_sim (a memorized first trap
     replayed at both traps), against a ``torch.nn.LSTM`` forward on one window."""
+    # lazy: torch is the [rl] extra
     import torch
 
     from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
     from hmrcs_marl.agents.knowledge_base.lstm import single_thread
-    from hmrcs_marl.eval.runner import run_episode
-    from hmrcs_marl.human_models import make_human
 
     class Timed(KnowledgeBaseAgent):
         def __init__(self, *a, **k):

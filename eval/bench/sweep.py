@@ -28,7 +28,13 @@ from typing import Any
 
 import numpy as np
 
+from hmrcs_marl.config import load_scenario
 from hmrcs_marl.eval.bench.common import GOALS
+from hmrcs_marl.eval.runner import run_episode
+from hmrcs_marl.eval.sweep.backends import run_sweep
+from hmrcs_marl.eval.sweep.spec import expand_cells, resolve_scenario, spec_from_dict
+from hmrcs_marl.eval.sweep.store import SweepStore
+from hmrcs_marl.extras import require_extra
 
 __all__ = ["run", "bench_spec"]
 
@@ -36,9 +42,6 @@ __all__ = ["run", "bench_spec"]
 def bench_spec(seeds: int, steps: int | None) -> Any:
     """The benchmark's sweep: 2 cells x ``seeds`` (episodes of ``steps`` steps, or the
     scenario's horizon)."""
-    from hmrcs_marl.config import load_scenario
-    from hmrcs_marl.eval.sweep.spec import spec_from_dict
-
     sweep: dict[str, Any] = {"name": "bench", "seeds": f"0-{seeds - 1}",
                              "scenario": "paper_sim", "supervisor": "fsa",
                              "human": ["scripted", "ddm"]}
@@ -50,8 +53,6 @@ def bench_spec(seeds: int, steps: int | None) -> Any:
 
 def _measure(spec: Any, backend: str, workers: int, root: Path, label: str = ""
              ) -> dict[str, Any]:
-    from hmrcs_marl.eval.sweep.backends import run_sweep
-    from hmrcs_marl.eval.sweep.store import SweepStore
 
     label = label or backend
     out = root / f"{label}{workers}"
@@ -80,12 +81,8 @@ def run(quick: bool = False, steps: int | None = None) -> int:
     2 seeds; default: the scenario's horizon, 8 seeds)."""
     steps = steps or (200 if quick else None)
     spec = bench_spec(2 if quick else 8, steps)
-    from hmrcs_marl.eval.runner import run_episode
-    from hmrcs_marl.eval.sweep.spec import expand_cells, resolve_scenario
-    from hmrcs_marl.extras import require_extra
-
     require_extra("hmrcs bench sweep", "ray", ("ray",))
-    import ray
+    import ray  # lazy: ray is the [ray] extra
 
     run_episode(resolve_scenario(expand_cells(spec)[0]), "fsa", "scripted", 0)  # warm-up
     results = []

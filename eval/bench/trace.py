@@ -23,10 +23,14 @@ from __future__ import annotations
 
 import tempfile
 import time
+import timeit
 from pathlib import Path
 
 import numpy as np
 
+from hmrcs_marl.envs import hmrcs_v0
+from hmrcs_marl.envs.trace import save_trace
+from hmrcs_marl.envs.vector import HMRCSVectorEnv
 from hmrcs_marl.eval.bench.common import GOALS
 
 __all__ = ["run", "bench_single", "bench_vector", "bench_record", "QUICK"]
@@ -44,9 +48,6 @@ VECTOR_SIZES = (64, 512)
 def _run_single(traced: bool, actions: np.ndarray, seed: int) -> tuple[float, float, int]:
     """Step hmrcs_v0 through ``actions`` ``[steps, R]``; returns (seconds stepping, seconds
     finishing traces, episodes)."""
-    from hmrcs_marl.envs import hmrcs_v0
-    from hmrcs_marl.envs.trace import save_trace
-
     env = hmrcs_v0.parallel_env(scenario=SCENARIO, human=HUMAN, record_trace=traced)
     names = env.possible_agents
     stepping = finishing = 0.0
@@ -98,8 +99,6 @@ def bench_single(steps: int = 2000, rounds: int = 5, seed: int = 0) -> dict[str,
 
 def _run_vector(trace_worlds: list[int] | None, num_worlds: int, actions: np.ndarray,
                 seed: int) -> float:
-    from hmrcs_marl.envs.vector import HMRCSVectorEnv
-
     env = HMRCSVectorEnv(num_worlds, scenario=SCENARIO, human=HUMAN, trace_worlds=trace_worlds)
     env.reset(seed=seed)
     t0 = time.perf_counter()
@@ -131,10 +130,6 @@ def bench_vector(num_worlds: int = 64, steps: int = 500, rounds: int = 5,
 def bench_record(num_worlds: int, calls: int = 2000) -> float:
     """Microseconds of one ``TraceRecorder.record`` (one traced world of ``num_worlds``), the
     best of 7 repeats of ``calls`` calls on a stepped vector env."""
-    import timeit
-
-    from hmrcs_marl.envs.vector import HMRCSVectorEnv
-
     env = HMRCSVectorEnv(num_worlds, scenario=SCENARIO, human=HUMAN, trace_worlds=[0])
     env.reset(seed=0)
     actions = np.ones((num_worlds, 3), dtype=np.int64)

@@ -6,10 +6,13 @@ same run (DDM human).
 from __future__ import annotations
 
 import dataclasses
+import tempfile
 import time
 from typing import Any
 
+from hmrcs_marl.checkpoints import PPO_PAPER_SIM_CONFIG, shipped_checkpoint
 from hmrcs_marl.eval.bench.common import GOALS, require_peer
+from hmrcs_marl.eval.runner import evaluate
 
 __all__ = ["bench_train", "bench_train_ppo", "run", "SHIPPED_TRAINING", "QUICK_TRAINING"]
 
@@ -37,6 +40,7 @@ def bench_train(seeds: tuple[int, ...] = (0, 1, 2), quick: bool = False) -> dict
     whether the result meets issue 4's goal against the FSA evaluated in the same run (DDM
     human): at most a quarter of the FSA's switches, no collision, tracking no worse, no more
     interventions. ``quick``: :data:`QUICK_TRAINING`, evaluated on the first 200 steps."""
+    # lazy: torch is the [rl] extra
     from hmrcs_marl.agents.dqn import DQNAgents
     from hmrcs_marl.agents.train import TrainConfig, train
 
@@ -56,8 +60,8 @@ def bench_train_ppo(seeds: tuple[int, ...] = (0, 1, 2), quick: bool = False
     ``ppo_paper_sim.toml``) and whether the result meets its goal against the FSA evaluated in
     the same run (DDM human): at most a quarter of the FSA's switches, no collision, no more
     interventions. ``quick``: 2 iterations of 2 worlds, evaluated on the first 200 steps."""
+    # lazy: torch and rsl_rl are the [rl] extra
     from hmrcs_marl.agents.ppo import PPOConfig, PPOSupervisor, train_ppo
-    from hmrcs_marl.checkpoints import PPO_PAPER_SIM_CONFIG, shipped_checkpoint
 
     cfg = PPOConfig.from_toml(shipped_checkpoint(PPO_PAPER_SIM_CONFIG))
     if quick:
@@ -71,10 +75,6 @@ def _against_the_fsa(train_and_load: Any, seeds: tuple[int, ...], quick: bool,
                      tracking_goal: bool) -> dict[str, float]:
     """Time ``train_and_load(folder) -> supervisor``, then evaluate it and the FSA on the same
     seeds (DDM human; ``quick``: the first 200 steps) and check the goal."""
-    import tempfile
-
-    from hmrcs_marl.eval.runner import evaluate
-
     episode = {"max_cycles": QUICK_EVAL_CYCLES} if quick else {}
     with tempfile.TemporaryDirectory() as out:
         t = time.perf_counter()

@@ -21,11 +21,13 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hmrcs_marl.agents.knowledge_base.store import KnowledgeBaseStore
 from hmrcs_marl.eval.figures.paper import new_figure
 from hmrcs_marl.fileio import atomic_write, check_output
 from hmrcs_marl.style import figure_bytes, save_figure
@@ -107,8 +109,6 @@ def td_loss_title(path: str | Path) -> str:
     """The title of a ``td_loss.csv``'s Fig. 12: its run's scenario, supervisor, human and seed
     (``paper_sim, RLTS + scripted, seed 2``), read from the ``train_config.json`` that ``hmrcs
     train`` writes beside it; without one, the CSV's path, saying so."""
-    import json
-
     config = Path(path).parent / "train_config.json"
     try:
         data = json.loads(config.read_text(encoding="utf-8"))
@@ -116,7 +116,7 @@ def td_loss_title(path: str | Path) -> str:
         return f"training run {path} (no readable train_config.json beside it)"
     if not isinstance(data, dict):
         return f"training run {path} (no readable train_config.json beside it)"
-    from hmrcs_marl.agents.train import run_label
+    from hmrcs_marl.agents.train import run_label  # lazy: torch is the [rl] extra (agents.train)
 
     return run_label(data)
 
@@ -180,8 +180,6 @@ def read_lstm_losses(path: str | Path) -> dict[int, list[tuple[int, float, float
     Raises:
         ValueError: the file is not a knowledge base (the store's own error).
     """
-    from hmrcs_marl.agents.knowledge_base.store import KnowledgeBaseStore
-
     if not Path(path).is_file():
         raise ValueError(f"{path}: no such knowledge-base file")
     with KnowledgeBaseStore(path, readonly=True) as store:

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from hmrcs_marl.envs.trace import ARRAYS
 from hmrcs_marl.style import (
     EVENT_STYLE,
     LEVEL_COLOUR,
@@ -47,6 +48,7 @@ from hmrcs_marl.style import (
     mode_colour,
     robot_colour,
 )
+from hmrcs_marl.world import potential_field as eq10
 
 __all__ = ["FIGURES", "FigureSpec", "new_figure", "trace_label", "potential_field",
            "trajectories", "tracking_error", "obstacle_distance", "modes", "snapshots",
@@ -56,6 +58,7 @@ __all__ = ["FIGURES", "FigureSpec", "new_figure", "trace_label", "potential_fiel
 # ---------------------------------------------------------------------------- helpers
 def new_figure(width: float, height: float) -> Any:
     """A matplotlib Figure with its own Agg canvas (no pyplot: nothing global stays alive)."""
+    # lazy: matplotlib stays off the hmrcs start-up (the parser reads FIGURES)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -92,8 +95,6 @@ def _array(trace: Any, name: str) -> np.ndarray:
 
 def _unit(name: str) -> str:
     """An array's unit, from the trace format (:data:`hmrcs_marl.envs.trace.ARRAYS`)."""
-    from hmrcs_marl.envs.trace import ARRAYS
-
     return ARRAYS[name].unit or "dimensionless"
 
 
@@ -111,6 +112,7 @@ def _check_traces(traces: Sequence[Any]) -> None:
 
 def _draw_obstacles(ax: Any, trace: Any, *, d_safe: bool = True, label: bool = True) -> None:
     """Obstacle bodies (filled) and their d_safe circles (dashed)."""
+    # lazy: matplotlib stays off the hmrcs start-up (the parser reads FIGURES)
     from matplotlib.patches import Circle
 
     obstacles = np.asarray(_header(trace, "obstacles"), dtype=float).reshape(-1, 2)  # [O, 2]
@@ -188,9 +190,8 @@ def potential_field(trace: Any, *, resolution: int = 240) -> Any:
     a grid over the scene, with the gain λ and influence radius d_o of the trace's scenario.
     Colour is on a log scale; white is U = 0 (farther than d_o from every obstacle).
     """
+    # lazy: matplotlib stays off the hmrcs start-up (the parser reads FIGURES)
     from matplotlib.colors import LogNorm
-
-    from hmrcs_marl.world import potential_field as eq10
 
     pot = _header(trace, "scenario_config").get("potential", {})
     gain, influence = float(pot.get("gain", 1.0)), float(pot.get("influence_radius", 2.2))
@@ -210,6 +211,7 @@ def potential_field(trace: Any, *, resolution: int = 240) -> Any:
     image.set_gid("potential")
     fig.colorbar(image, ax=ax, label=f"potential U of eq 10 (λ = {gain:g}, log scale)")
     _draw_obstacles(ax, trace, d_safe=False)
+    # lazy: matplotlib stays off the hmrcs start-up (the parser reads FIGURES)
     from matplotlib.patches import Circle
 
     for j, (x, y) in enumerate(obstacles):  # (black on the white beyond d_o and the dark edge)
@@ -293,6 +295,7 @@ def trajectories(*traces: Any) -> Any:
 
 def _legend_extras(ax: Any, noisy: bool) -> None:
     """The legend: the robots' paths plus one entry per line style and segment colour."""
+    # lazy: matplotlib stays off the hmrcs start-up (the parser reads FIGURES)
     from matplotlib.lines import Line2D
 
     handles, labels = ax.get_legend_handles_labels()
@@ -477,6 +480,7 @@ def snapshots(trace: Any, times: Sequence[float] | None = None) -> Any:
 
     Lines: ``trail:ROBOT`` (``position`` rows 0…k); markers ``robot:ROBOT`` at row k.
     """
+    # lazy: matplotlib stays off the hmrcs start-up (the parser reads FIGURES)
     from matplotlib.patches import Patch
 
     times = default_snapshot_times(trace) if times is None else list(times)

@@ -28,7 +28,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
+from hmrcs_marl.envs.rendering import Renderer
 from hmrcs_marl.extras import require_extra
 from hmrcs_marl.fileio import atomic_write, check_output
 
@@ -106,10 +108,7 @@ def write_video(trace: Any, path: str | Path, *, speed: float = 1.0, force: bool
     p = check_video_path(path, force=force, protect=protect)
     rows = video_rows(trace.num_steps + 1, speed)
     fps = video_fps(trace.dt, speed)
-    import imageio.v2 as imageio
-    from tqdm import tqdm
-
-    from hmrcs_marl.envs.rendering import Renderer
+    import imageio.v2 as imageio  # lazy: imageio is the [video] extra
 
     renderer = Renderer(trace, "rgb_array")
     with tempfile.TemporaryDirectory(prefix="hmrcs-video-") as tmp:
@@ -120,7 +119,7 @@ def write_video(trace: Any, path: str | Path, *, speed: float = 1.0, force: bool
                                         macro_block_size=16, ffmpeg_log_level="error")
             frame_args: dict[str, Any] = {}
         else:  # GIF: pillow, each frame quantized to a 256-colour palette
-            import imageio.v3 as iio
+            import imageio.v3 as iio  # lazy: imageio is the [video] extra
 
             writer = iio.imopen(out, "w", plugin="pillow", extension=".gif")
             frame_args = {"duration": 1000.0 / fps, "loop": 0, "bits": 8}

@@ -15,6 +15,8 @@ import html
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hmrcs_marl.fileio import atomic_write, check_output
+
 __all__ = ["Table", "ReportFigure", "Section", "Report", "write_report", "FIGURE_DIR"]
 
 #: The folder, beside ``report.md``, that holds its figures.
@@ -137,8 +139,6 @@ def write_report(report: Report, out: str | Path, *, force: bool = False,
         OutputError: a path must not be written (all are checked before the first write).
         ValueError: two figures with one name.
     """
-    from hmrcs_marl.fileio import atomic_write, check_output
-
     out = Path(out)
     names = [f.name for f in report.figures()]
     twice = sorted({n for n in names if names.count(n) > 1})

@@ -25,12 +25,46 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hmrcs_marl.agents.base import require_rl
+from hmrcs_marl.envs.trace import load_trace
+from hmrcs_marl.eval.figures import paper as plots
+from hmrcs_marl.eval.figures.loss import (
+    lstm_loss_figure,
+    read_lstm_losses,
+    read_td_loss,
+    save_loss_curve,
+    td_loss_figure,
+    td_loss_summary,
+    td_loss_title,
+)
+from hmrcs_marl.eval.figures.paper import FIGURES, trace_label
+from hmrcs_marl.eval.metrics import PAPER_TABLE2
 from hmrcs_marl.eval.metrics import format_value as _fmt
+from hmrcs_marl.eval.reproduce.report import (
+    FIGURE_DIR,
+    Report,
+    ReportFigure,
+    Section,
+    Table,
+    write_report,
+)
+from hmrcs_marl.eval.runner import (
+    check_fresh_knowledge_bases,
+    evaluate,
+    evaluate_memory,
+    parse_seeds,
+    run_episode,
+    trace_file,
+)
+from hmrcs_marl.fileio import check_output
+from hmrcs_marl.human_models import make_human
+from hmrcs_marl.style import figure_bytes
 
 __all__ = ["run_reproduce", "TABLE2_ROWS", "TABLE2_COLUMNS", "table2",
            "spread_table", "differences", "wt_steps", "PAPER_SNAPSHOTS"]
@@ -58,8 +92,6 @@ _SIDE_BY_SIDE = ("trajectories", "tracking_error", "obstacle_distance", "modes")
 def _paper_cell(column: str, key: str) -> str:
     """The paper's value of a row, or a dash where its Table 2 has no such row (failed
     reloads, collisions, the unanswered wait, the tracking error: this package's metrics)."""
-    from hmrcs_marl.eval.metrics import PAPER_TABLE2
-
     return _fmt(PAPER_TABLE2[column.split()[1]].get(key))
 
 
@@ -126,8 +158,6 @@ def _rlts_orders(trace: Any | None) -> str:
     """What the RLTS's orders are at robot_1's traps, from a trace of it (empty: no trace)."""
     if trace is None:
         return ""
-    from hmrcs_marl.eval.figures.paper import trace_label
-
     steps, label = wt_steps(trace), trace_label(trace)
     if steps.get("robot_1", 0) == 0:
         text = (f" In the trace of {label}, robot_1 is never in WT (it does not ask for help): "
@@ -143,8 +173,6 @@ def _rlts_orders(trace: Any | None) -> str:
 def differences(results: dict[str, dict[str, Any]], rlts_trace: Any | None = None) -> list[str]:
     """Where and why our numbers differ from the paper's, each with this run's numbers (and
     what the RLTS's orders are at robot_1's traps, from ``rlts_trace``, a trace of it)."""
-    from hmrcs_marl.eval.metrics import PAPER_TABLE2
-
     fsa, rlts = PAPER_TABLE2["FSA"], PAPER_TABLE2["RLTS"]
 
     def mean(config: str, key: str) -> float:
@@ -187,8 +215,6 @@ def _robot_1_pairs(result: dict[str, Any]) -> list[tuple[int, int]]:
 
 def _memory_difference(results: dict[str, dict[str, Any]]) -> str:
     """The bullet on interventions and reloads with memory, from robot_1's counts."""
-    from hmrcs_marl.eval.metrics import PAPER_TABLE2
-
     rlts = PAPER_TABLE2["RLTS"]
     kb = results["RLTS+ddm+KB"]["summary"]
     text = (f"Interventions and reloads with memory: RLTS + DDM + KB has {kb['interventions']:g}"
@@ -216,10 +242,6 @@ def run_reproduce(args: argparse.Namespace) -> int:
     """``hmrcs reproduce`` (its flags: :mod:`hmrcs_marl.cli.reproduce`): check every output,
     run Table 2's configurations, print the table, write the LSTM loss curves and the
     report."""
-    from hmrcs_marl.agents.base import require_rl
-    from hmrcs_marl.eval.figures.loss import read_td_loss
-    from hmrcs_marl.eval.runner import parse_seeds
-
     require_rl("hmrcs reproduce (the RLTS and the knowledge base)")
     seeds = parse_seeds(args.seeds)
     out = Path(args.out)
@@ -245,9 +267,6 @@ def _check_outputs(out: Path, seeds: list[int], report: bool, with_td: bool,
     Raises:
         OutputError: an output exists and ``force`` is not given.
     """
-    from hmrcs_marl.eval.runner import check_fresh_knowledge_bases
-    from hmrcs_marl.fileio import check_output
-
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: is a file, expected the output folder")
     if not force:
@@ -268,8 +287,6 @@ def _run_table(out: Path, seeds: list[int], report: bool,
                force: bool) -> dict[str, dict[str, Any]]:
     """Table 2's configurations on paper_sim: ``{column: evaluate's result}``. With the
     report, the configurations it draws record their traces into ``OUT/traces``."""
-    from hmrcs_marl.eval.runner import evaluate, evaluate_memory
-
     traced = {c: out / "traces" / folder for c, folder in _TRACED.items()} if report else {}
     results = {"FSA+scripted": evaluate("paper_sim", "fsa", "scripted", seeds,
                                         progress="FSA+scripted"),
@@ -310,8 +327,6 @@ def _save_lstm_losses(out: Path, seeds: list[int], results: dict[str, dict[str, 
                       force: bool) -> dict[str, dict]:
     """Each knowledge base's first-seed LSTM losses (``{label: {run: rows}}``); the first
     training's curve written to ``OUT/lstm_loss_LABEL.{csv,png}``."""
-    from hmrcs_marl.eval.figures.loss import read_lstm_losses, save_loss_curve
-
     lstm = {}
     for label in _SUPERVISORS:
         lstm[label] = losses = read_lstm_losses(results[f"{label}+ddm+KB"]["kb_files"][0])
@@ -328,9 +343,6 @@ def _save_lstm_losses(out: Path, seeds: list[int], results: dict[str, dict[str, 
 # ---------------------------------------------------------------------------- the report
 def _report_outputs(out: Path, seeds: list[int], with_td: bool) -> list[Path]:
     """Every file the report writes (checked before the first episode)."""
-    from hmrcs_marl.eval.reproduce.report import FIGURE_DIR
-    from hmrcs_marl.eval.runner import trace_file
-
     files = [out / "report.html", out / "report.md"]
     files += [out / FIGURE_DIR / f"{name}.png" for name in _report_figure_names(with_td)]
     for config, folder in _TRACED.items():
@@ -348,8 +360,6 @@ _EXPERIMENT = "paper_experiment_rlts_ddm_kb"
 
 
 def _report_figure_names(with_td: bool) -> list[str]:
-    from hmrcs_marl.eval.figures.paper import FIGURES
-
     by_key = {s.key: s for s in FIGURES}
     names = [by_key["potential_field"].stem]
     names += [by_key[k].stem for k in _SIDE_BY_SIDE]
@@ -369,21 +379,8 @@ def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
                   td_loss: np.ndarray | None) -> list[Path]:
     """Load the first seed's traces, run paper_experiment for Fig. 16, draw the figures,
     write the report."""
-    import tempfile
-
+    # lazy: torch is the [rl] extra
     from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
-    from hmrcs_marl.envs.trace import load_trace
-    from hmrcs_marl.eval.figures import paper as plots
-    from hmrcs_marl.eval.figures.loss import (
-        lstm_loss_figure,
-        td_loss_figure,
-        td_loss_summary,
-        td_loss_title,
-    )
-    from hmrcs_marl.eval.reproduce.report import Report, ReportFigure, Section, Table, write_report
-    from hmrcs_marl.eval.runner import run_episode, trace_file
-    from hmrcs_marl.human_models import make_human
-    from hmrcs_marl.style import figure_bytes
 
     seed = seeds[0]
     traces = {config: load_trace(trace_file(out / "traces" / folder, seed))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import ctypes
 import math
 import multiprocessing
 import os
@@ -26,7 +27,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
 from hmrcs_marl.eval.sweep.spec import KB_SUFFIX, SweepError, SweepSpec, expand_cells
+from hmrcs_marl.eval.sweep.store import SweepStore, folder_read_only
 from hmrcs_marl.eval.sweep.tasks import Task, plan_tasks, run_task
 from hmrcs_marl.extras import require_extra
 
@@ -67,8 +71,6 @@ def _die_with_parent() -> None:
     elsewhere nothing (the worker's watcher thread still ends it)."""
     if not sys.platform.startswith("linux"):
         return
-    import ctypes
-
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)
     except (OSError, AttributeError):  # pragma: no cover - no prctl in this libc
@@ -177,7 +179,7 @@ def _ray(tasks: list[Task], workers: int, address: str | None
     ``2 · workers`` tasks are in flight; each result travels back to the driver through
     Ray's object store, and the driver commits it."""
     require_extra("hmrcs sweep run --backend ray", "ray", ("ray",))
-    import ray
+    import ray  # lazy: ray is the [ray] extra
 
     started = not ray.is_initialized()
     if started:
@@ -215,9 +217,7 @@ def _driver_lock(out: Path) -> Iterator[None]:
     driver's pid; the kernel releases it when the driver ends, however it ends. A second
     driver is refused at once, naming the first one's pid. A read-only folder without the
     file is not locked (nothing can write there)."""
-    import fcntl
-
-    from hmrcs_marl.eval.sweep.store import folder_read_only
+    import fcntl  # lazy: fcntl is POSIX-only (this module is imported on any OS)
 
     lock = out / LOCK_FILE
     try:
@@ -278,8 +278,6 @@ def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "local",
             another driver on ``out`` (naming its pid). A read-only store with nothing to run
             is reported, not written.
     """
-    from hmrcs_marl.eval.sweep.store import SweepStore  # (lazy: it imports numba, slow)
-
     if backend not in BACKENDS:
         raise SweepError(f"--backend: unknown {backend!r} (expected one of "
                          f"{', '.join(BACKENDS)})")
@@ -326,8 +324,6 @@ def run_sweep(spec: SweepSpec, out: str | Path, backend: str = "local",
                      f"{len(todo)} to run ({backend}, {workers} worker(s)){ro}")
         bar = None
         if progress:
-            from tqdm import tqdm
-
             bar = tqdm(total=len(tasks), initial=run.skipped, desc=spec.name, unit="task",
                        file=sys.stderr)
         try:

@@ -77,6 +77,7 @@ def export_csv(out: str | Path, path: str | Path, force: bool = False) -> int:
 def export_parquet(out: str | Path, path: str | Path, force: bool = False) -> int:
     """Write the rows as Parquet (pyarrow; atomically, ``force`` as for CSV)."""
     require_extra("hmrcs sweep export --parquet", "sweep", ("pyarrow",))
+    # lazy: pyarrow is the [sweep] extra
     import pyarrow as pa
     import pyarrow.parquet as pq
 

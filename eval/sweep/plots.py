@@ -70,6 +70,7 @@ def write_plots(rep: dict[str, Any], folder: str | Path, force: bool = False) ->
     Raises:
         OutputError: a target exists (without ``force``) or cannot be written.
     """
+    # lazy: matplotlib stays off the hmrcs start-up, and Agg is chosen only when plotting
     import matplotlib
 
     matplotlib.use("Agg")
@@ -168,7 +169,7 @@ def write_plots(rep: dict[str, Any], folder: str | Path, force: bool = False) ->
         r = entry.get(PROFILE_METRIC, {})
         if "profile" not in r:
             continue
-        from rliable import plot_utils
+        from rliable import plot_utils  # lazy: rliable is the [sweep] extra
 
         prof = r["profile"]
         algs = list(r["iqm"])

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hmrcs_marl.agents.base import require_rl
 from hmrcs_marl.config import (
     OBSERVATION_LAYOUTS,
     SPATIAL_INDEXES,
@@ -48,6 +49,9 @@ from hmrcs_marl.config import (
     available_scenarios,
     load_scenario,
 )
+from hmrcs_marl.eval.runner import SUPERVISORS, make_supervisor, parse_seeds
+from hmrcs_marl.human_models import registered_humans
+from hmrcs_marl.validation import check_keys, is_int
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -171,9 +175,9 @@ def _strings(value: Any, where: str) -> tuple[str, ...]:
 
 
 def _positive_int(value: Any, where: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+    if not is_int(value) or value < 1:
         raise SweepError(f"{where}: expected a positive integer, got {value!r}")
-    return value
+    return int(value)
 
 
 def _values(key: str, value: Any, where: str) -> tuple[Any, ...]:
@@ -215,8 +219,6 @@ def _same(value: Any) -> tuple[str, Any]:
 
 def _choices() -> dict[str, tuple[str, ...]]:
     """The scenario fields with a fixed set of values, and those values."""
-    from hmrcs_marl.human_models import registered_humans
-
     return {"human.model": tuple(registered_humans()), "sensing.index": SPATIAL_INDEXES,
             "observation.layout": OBSERVATION_LAYOUTS}
 
@@ -236,17 +238,13 @@ def spec_from_dict(raw: dict[str, Any], source: str = "<dict>") -> SweepSpec:
 
     Checks every key, builds every cell's scenario (so a value the scenario refuses fails
     here, naming the key), and refuses an empty grid."""
-    from hmrcs_marl.eval.runner import parse_seeds
-
     extra = sorted(set(raw) - {"sweep"})
     if extra or "sweep" not in raw or not isinstance(raw["sweep"], dict):
         raise SweepError(f"{source}: expected one [sweep] table"
                          + (f", got unknown table(s) {', '.join(extra)}" if extra else ""))
     t = raw["sweep"]
-    unknown = sorted(set(t) - set(SPEC_KEYS))
-    if unknown:
-        raise SweepError(f"{source}: [sweep]: unknown key(s) {', '.join(unknown)} (valid: "
-                         f"{', '.join(SPEC_KEYS)})")
+    check_keys(t, SPEC_KEYS, f"{source}: [sweep]", error=SweepError,
+               tail=f"(valid: {', '.join(SPEC_KEYS)})")
     for key in ("name", "seeds"):
         if key not in t:
             raise SweepError(f"{source}: sweep.{key}: missing (the sweep's name and its seeds "
@@ -261,8 +259,7 @@ def spec_from_dict(raw: dict[str, Any], source: str = "<dict>") -> SweepSpec:
         if isinstance(seeds_raw, str):
             seeds = parse_seeds(seeds_raw)
         elif (isinstance(seeds_raw, list) and seeds_raw
-              and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
-                      for s in seeds_raw)):
+              and all(is_int(s) and s >= 0 for s in seeds_raw)):
             seeds = list(seeds_raw)
         else:
             raise ValueError(f"expected \"0-29\", \"1,3,5\" or a list of non-negative "
@@ -320,9 +317,6 @@ def spec_from_dict(raw: dict[str, Any], source: str = "<dict>") -> SweepSpec:
 
 def _check_models(spec: SweepSpec) -> None:
     """Scenarios, supervisors and human models exist (and their extras are installed)."""
-    from hmrcs_marl.agents.base import require_rl
-    from hmrcs_marl.human_models import registered_humans
-
     src = spec.source
     for name in spec.scenario:
         try:
@@ -330,8 +324,6 @@ def _check_models(spec: SweepSpec) -> None:
         except ScenarioError as err:
             raise SweepError(f"{src}: sweep.scenario {name!r}: {err} (shipped: "
                              f"{', '.join(available_scenarios())})") from None
-    from hmrcs_marl.eval.runner import SUPERVISORS
-
     # the runner's list is the one source: plain names, and PREFIX:FILE forms
     names = [s for s in SUPERVISORS if ":" not in s]
     prefixes = [s.split(":", 1)[0] + ":" for s in SUPERVISORS if ":" in s]
@@ -364,8 +356,6 @@ def _check_models(spec: SweepSpec) -> None:
 def _check_checkpoint(spec: SweepSpec, supervisor: str, resolved: str) -> None:
     """A ``PREFIX:FILE`` supervisor loads (the runner's loader checks every field and tensor)
     and fits each of the sweep's scenarios."""
-    from hmrcs_marl.eval.runner import make_supervisor
-
     src = spec.source
     for name in spec.scenario:
         try:

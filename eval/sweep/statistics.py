@@ -96,7 +96,7 @@ def bootstrap_mean(values: np.ndarray, rng: np.random.Generator,
                    n_resamples: int = N_RESAMPLES) -> list[dict[str, Any]]:
     """Mean and 95 % BCa interval of each column of ``values [episodes, k]`` (NaN: no value);
     returns ``[{"mean", "ci95", "n"}]`` per column. See the module for the edge cases."""
-    from scipy.stats import bootstrap
+    from scipy.stats import bootstrap  # lazy: scipy.stats is the [sweep] extra
 
     values = np.asarray(values, dtype=float)
     out: list[dict[str, Any]] = [{} for _ in range(values.shape[1])]
@@ -297,7 +297,7 @@ def _score_matrices(data: dict[str, Any], axis: str, metric: str
 def _iqm(*tasks: np.ndarray, axis: int = -1) -> np.ndarray:
     """rliable's ``aggregate_iqm`` (the 25 % trimmed mean of every run of every task),
     vectorized over scipy's resample axis."""
-    from scipy.stats import trim_mean
+    from scipy.stats import trim_mean  # lazy: scipy.stats is the [sweep] extra
 
     return trim_mean(np.concatenate(tasks, axis=axis), 0.25, axis=axis)
 
@@ -321,7 +321,7 @@ def _stratified(columns: list[np.ndarray], statistic: Any, rng: np.random.Genera
                 ) -> list[float]:
     """rliable's stratified bootstrap: each task's runs resampled on their own (one scipy
     sample per task), percentile interval as rliable's default."""
-    from scipy.stats import bootstrap
+    from scipy.stats import bootstrap  # lazy: scipy.stats is the [sweep] extra
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -361,7 +361,7 @@ def _rliable(data: dict[str, Any]) -> dict[str, Any]:
     if not axes:
         return out
     require_extra("hmrcs sweep report (rliable)", "sweep", ("rliable",))
-    from rliable import metrics as rm
+    from rliable import metrics as rm  # lazy: rliable is the [sweep] extra
 
     for ai, axis in enumerate(axes):
         entry: dict[str, Any] = {}

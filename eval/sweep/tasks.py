@@ -30,6 +30,7 @@ from typing import Any
 
 from hmrcs_marl import __version__
 from hmrcs_marl.config import Scenario
+from hmrcs_marl.eval.runner import evaluate
 from hmrcs_marl.eval.sweep.spec import (
     KB_SUFFIX,
     SweepSpec,
@@ -110,7 +111,7 @@ def _one_torch_thread(params: dict[str, Any]) -> Callable[[], None]:
     if not (needs_torch(params["supervisor"]) or params["human"].endswith(KB_SUFFIX)):
         return lambda: None
     try:
-        import torch
+        import torch  # lazy: torch is the [rl] extra (only a task that needs it)
     except ImportError:  # the task's own require_rl names the extra
         return lambda: None
 
@@ -123,8 +124,6 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     """Run one task (``Task.to_dict()``); returns ``{"task_id", "episodes": [{"seed",
     "kb_pass", "total", "robots", "waits"[, "knowledge_base"]}], "wall_s", "worker"}``, or
     ``{"task_id", "error", "traceback", "wall_s", "worker"}`` when the task raises."""
-    from hmrcs_marl.eval.runner import evaluate
-
     t0 = time.perf_counter()
     t = Task(**{**task, "seeds": tuple(task["seeds"])})
     worker = f"{socket.gethostname()}:{os.getpid()}"

@@ -3,7 +3,7 @@
 :data:`REGENERATE` maps each shipped file to the ``hmrcs`` command that regenerates it (its
 documented command: README.md and docs/trainers.md quote these strings, checked by
 ``tests/test_docs.py``) and the file of the run folder it is, tensor for tensor
-(``tests/test_regenerate_checkpoints.py`` runs each command and compares with
+(``tests/agents/test_regenerate_checkpoints.py`` runs each command and compares with
 ``torch.equal``; bit for bit on the machine that made them, a few minutes on 2 cores).
 
 ``rlts_paper_sim.pt`` — the RLTS (three dueling DQNs) for paper_sim: the step-3500 model of

@@ -115,8 +115,7 @@ def parse_ints(text: str) -> tuple[int, ...]:
 
 def add_dataclass_flags(p: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type, *,
                         skip: Iterable[str] = (), unset: bool = False,
-                        metavars: dict[str, str] | None = None,
-                        docs: dict[str, str] | None = None, switches: bool = False) -> None:
+                        metavars: dict[str, str] | None = None, switches: bool = False) -> None:
     """One flag per field of dataclass ``cls``: ``--field-name`` (plus the field's
     ``metadata["aliases"]``), of the field's type, with its documentation
     (:func:`hmrcs_marl.validation.field_doc`) and its default in the help.
@@ -124,8 +123,7 @@ def add_dataclass_flags(p: argparse.ArgumentParser | argparse._ArgumentGroup, cl
     A bool is ``--name`` / ``--no-name``; a tuple of ints is ``--name N,N``; ``X | None`` is
     an ``X``. ``unset``: every flag defaults to None (the caller keeps only what was given,
     e.g. options of several kinds); ``metavars``: a field's placeholder in ``--help``;
-    ``docs``: help texts by field name, over the fields' own; ``switches``: a bool is a
-    switch ``--name`` that is off unless given (no ``--no-name``).
+    ``switches``: a bool is a switch ``--name`` that is off unless given (no ``--no-name``).
     """
     hints = typing.get_type_hints(cls)
     skip = set(skip)
@@ -137,7 +135,7 @@ def add_dataclass_flags(p: argparse.ArgumentParser | argparse._ArgumentGroup, cl
         kind = hints[f.name]
         if typing.get_origin(kind) in (typing.Union, types.UnionType):  # X | None: X
             kind = next(a for a in typing.get_args(kind) if a is not type(None))
-        doc = (docs or {}).get(f.name, field_doc(f)).replace("%", "%%")
+        doc = field_doc(f).replace("%", "%%")
         shown = ",".join(map(str, default)) if isinstance(default, tuple) else str(default)
         text = f"{doc} (default: {shown})"
         value = None if unset else default

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import webbrowser
 
 from hmrcs_marl.cli.common import (
     add_dataclass_flags,
@@ -42,8 +43,6 @@ def run(args: argparse.Namespace) -> int:
         print("hmrcs operate: press Space on the page to start; Ctrl-C here stops the run",
               file=sys.stderr, flush=True)
         if not config.no_browser:
-            import webbrowser
-
             webbrowser.open(url)
 
     result = operate_session.operate(config, on_url)

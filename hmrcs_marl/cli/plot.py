@@ -27,14 +27,17 @@ from pathlib import Path
 from typing import Any
 
 from hmrcs_marl.cli.common import add_force
+from hmrcs_marl.envs.trace import load_trace
+from hmrcs_marl.eval.figures import loss
+from hmrcs_marl.eval.figures.paper import FIGURES, figure_for, snapshot_rows
+from hmrcs_marl.fileio import check_output
+from hmrcs_marl.style import save_figure
 
 __all__ = ["add_parser", "parse_figures", "parse_times", "plot_traces"]
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``hmrcs plot`` on the ``hmrcs`` subparsers."""
-    from hmrcs_marl.eval.figures.paper import FIGURES
-
     numbers = ", ".join(f"{s.numbers} {s.key}" for s in FIGURES)
     p = sub.add_parser("plot", help="the paper's figures from an episode trace (or two, side "
                                     "by side)",
@@ -64,8 +67,6 @@ def parse_figures(text: str, *, kb: bool, td: bool) -> list[Any]:
     Raises:
         ValueError: an unknown number, or Fig. 11 / 12 without its input.
     """
-    from hmrcs_marl.eval.figures.paper import FIGURES, figure_for
-
     if text.strip() == "all":
         return [s for s in FIGURES
                 if s.source == "trace" or (s.source == "kb" and kb) or (s.source == "td" and td)]
@@ -118,11 +119,6 @@ def plot_traces(traces: list[Any], out: str | Path, specs: list[Any], *, svg: bo
         OutputError: an output must not be written.
         ValueError: a snapshot time outside the episode, a missing loss input.
     """
-    from hmrcs_marl.eval.figures import loss
-    from hmrcs_marl.eval.figures.paper import snapshot_rows
-    from hmrcs_marl.fileio import check_output
-    from hmrcs_marl.style import save_figure
-
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: is a file, expected the output folder")
@@ -175,8 +171,6 @@ def plot_traces(traces: list[Any], out: str | Path, specs: list[Any], *, svg: bo
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     """``hmrcs plot``: load the traces, check every output, draw and write each figure."""
-    from hmrcs_marl.envs.trace import load_trace
-
     if len(args.traces) > 2:
         raise ValueError(f"expected one trace or two (side by side), got {len(args.traces)}")
     specs = parse_figures(args.figures, kb=args.kb is not None, td=args.td_loss is not None)

@@ -25,22 +25,29 @@ from pathlib import Path
 from typing import get_type_hints
 
 from hmrcs_marl.cli.common import add_force
+from hmrcs_marl.config import available_scenarios, load_scenario, scenario_from_dict, tomllib
+from hmrcs_marl.fileio import atomic_write, check_output
+from hmrcs_marl.scenarios.figure import draw_scene
+from hmrcs_marl.scenarios.generate import (
+    KINDS,
+    MAX_OBSTACLES,
+    MAX_ROBOTS,
+    check_counts,
+    find_traps,
+    generate,
+)
 from hmrcs_marl.validation import field_doc
 
 __all__ = ["add_parser"]
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
-    from hmrcs_marl.config import available_scenarios
-
     print("\n".join(available_scenarios()))
     return 0
 
 
 def _kind_fields() -> dict[str, tuple[dataclasses.Field, type, list[str]]]:
     """Each option field once: ``name → (field, type, the kinds that take it)``."""
-    from hmrcs_marl.scenarios.generate import KINDS
-
     out: dict[str, tuple[dataclasses.Field, type, list[str]]] = {}
     for kind, cls in KINDS.items():
         hints = get_type_hints(cls)
@@ -50,10 +57,6 @@ def _kind_fields() -> dict[str, tuple[dataclasses.Field, type, list[str]]]:
 
 
 def _cmd_generate(args: argparse.Namespace) -> int:
-    from hmrcs_marl.config import scenario_from_dict, tomllib
-    from hmrcs_marl.fileio import atomic_write, check_output
-    from hmrcs_marl.scenarios.generate import KINDS, check_counts, find_traps, generate
-
     check_counts(args.robots, args.obstacles, args.seed, prefix="--")  # the limits, at once
     out = Path(args.out)
     if out.suffix != ".toml":
@@ -81,10 +84,6 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 
 def _cmd_draw(args: argparse.Namespace) -> int:
-    from hmrcs_marl.config import load_scenario
-    from hmrcs_marl.fileio import check_output
-    from hmrcs_marl.scenarios.figure import draw_scene
-
     out = Path(args.out)
     if out.suffix != ".png":
         raise ValueError(f"--out: expected a .png file, got {args.out}")
@@ -96,8 +95,6 @@ def _cmd_draw(args: argparse.Namespace) -> int:
 
 
 def _add_generate_parser(actions: argparse._SubParsersAction) -> None:
-    from hmrcs_marl.scenarios.generate import KINDS, MAX_OBSTACLES, MAX_ROBOTS
-
     p = actions.add_parser(
         "generate", help="write a generated scene (lanes, warehouse, clutter) as a scenario "
                          "file")

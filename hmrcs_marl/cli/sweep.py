@@ -21,6 +21,13 @@ import sys
 from pathlib import Path
 
 from hmrcs_marl.cli.common import add_force, add_json
+from hmrcs_marl.eval.runner import strict_json_data
+from hmrcs_marl.eval.sweep import export as sr
+from hmrcs_marl.eval.sweep.backends import BACKENDS, run_sweep
+from hmrcs_marl.eval.sweep.plots import write_plots
+from hmrcs_marl.eval.sweep.report import format_report
+from hmrcs_marl.eval.sweep.spec import load_sweep
+from hmrcs_marl.eval.sweep.statistics import build_report
 
 __all__ = ["add_parser"]
 
@@ -31,8 +38,6 @@ _EXPORT_FILES = {"csv": "results.csv", "parquet": "results.parquet",
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``hmrcs sweep`` on the ``hmrcs`` subparsers."""
-    from hmrcs_marl.eval.sweep.backends import BACKENDS
-
     p = sub.add_parser("sweep", help="ablation sweeps: run a grid of conditions x seeds, "
                                      "report and export its results")
     actions = p.add_subparsers(dest="action", required=True)
@@ -68,9 +73,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from hmrcs_marl.eval.sweep.backends import run_sweep
-    from hmrcs_marl.eval.sweep.spec import load_sweep
-
     spec = load_sweep(args.spec)
     run = run_sweep(spec, args.out, backend=args.backend, workers=args.workers,
                     address=args.address, progress=not args.quiet,
@@ -88,11 +90,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from hmrcs_marl.eval.runner import strict_json_data
-    from hmrcs_marl.eval.sweep.plots import write_plots
-    from hmrcs_marl.eval.sweep.report import format_report
-    from hmrcs_marl.eval.sweep.statistics import build_report
-
     rep = build_report(args.dir)
     if args.plots is not None:
         folder = Path(args.plots or Path(args.dir) / "plots")
@@ -104,8 +101,6 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from hmrcs_marl.eval.sweep import export as sr
-
     chosen = [(f, getattr(args, f.replace("-", "_"))) for f in ("csv", "parquet", "marl-eval")]
     chosen = [(f, v) for f, v in chosen if v is not None]
     if len(chosen) != 1:

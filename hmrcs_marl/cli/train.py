@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
+from hmrcs_marl.agents.base import require_rl
 from hmrcs_marl.cli.common import add_dataclass_flags, add_force, field_default
 from hmrcs_marl.eval.figures.loss import write_run_td_loss
 
@@ -39,11 +40,7 @@ def add_parser(sub: argparse._SubParsersAction, with_flags: bool = True) -> None
     p.set_defaults(func=run)
     if not with_flags:
         return
-    from hmrcs_marl.agents.base import require_rl
-
     require_rl("hmrcs train", ("torch", "rsl_rl", "tensorboard"))
-    from hmrcs_marl.agents.train import config_help
-
     train_config, dqn_config = _config_classes()
     clash = ({f.name for f in dataclasses.fields(train_config)}
              & {f.name for f in dataclasses.fields(dqn_config)})
@@ -62,9 +59,8 @@ def add_parser(sub: argparse._SubParsersAction, with_flags: bool = True) -> None
                            help="--algo ppo: a TOML table of PPOConfig fields (default: its "
                                 "defaults)")
     add_dataclass_flags(p.add_argument_group("training (TrainConfig)"), train_config,
-                        skip=("dqn",), docs=config_help(train_config))
-    add_dataclass_flags(p.add_argument_group("agents (DQNConfig, Table 1 defaults)"),
-                        dqn_config, docs=config_help(dqn_config))
+                        skip=("dqn",))
+    add_dataclass_flags(p.add_argument_group("agents (DQNConfig, Table 1 defaults)"), dqn_config)
 
 
 def run(args: argparse.Namespace) -> int:

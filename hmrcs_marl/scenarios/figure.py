@@ -28,6 +28,7 @@ ZOOM_HALF_SIDE = 6.0
 
 def _draw(ax, sc: Scenario, traps: list[tuple[int, int, int]]) -> None:
     """One panel: paths, starts, obstacles (traps red, with their d_safe circles)."""
+    # lazy: matplotlib stays off the hmrcs start-up (the CLI imports this module)
     from matplotlib.collections import LineCollection, PatchCollection
     from matplotlib.patches import Circle
 
@@ -56,6 +57,7 @@ def _draw(ax, sc: Scenario, traps: list[tuple[int, int, int]]) -> None:
 
 def draw_scene(sc: Scenario, path: str | Path) -> None:
     """Draw ``sc`` to the PNG ``path`` (written atomically; the caller checks the path)."""
+    # lazy: matplotlib stays off the hmrcs start-up (the CLI imports this module)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.patches import Rectangle

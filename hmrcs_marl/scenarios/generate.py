@@ -106,6 +106,7 @@ from hmrcs_marl.config import (
     scenario_from_dict,
     tomllib,
 )
+from hmrcs_marl.validation import doc, field_doc, is_int
 
 __all__ = [
     "KINDS",
@@ -166,10 +167,6 @@ class GeneratorError(ValueError):
     """A generator argument is invalid; the message names it and says what was expected."""
 
 
-def _doc(doc: str, **checks: bool) -> dict:
-    return {"doc": doc, **checks}
-
-
 # --------------------------------------------------------------------------- options
 
 
@@ -177,29 +174,29 @@ def _doc(doc: str, **checks: bool) -> dict:
 class SceneOptions:
     """The options of every kind (defaults from the package's physics, :mod:`config`)."""
 
-    name: str = field(default="", metadata=_doc(
+    name: str = field(default="", metadata=doc(
         "scenario name: letters, digits, '_', '.', '-' (default KIND_ROBOTS, e.g. lanes_100; "
         "the CLI's default is the --out file's name)"))
-    trap_rate: float = field(default=0.0, metadata=_doc(
+    trap_rate: float = field(default=0.0, metadata=doc(
         "fraction of the robots whose path crosses one trap", probability=True))
-    trap_gap: float = field(default=3.0, metadata=_doc(
+    trap_gap: float = field(default=3.0, metadata=doc(
         "distance between a trap's two obstacles (m), between 2·(robot_radius + "
         "obstacle_radius) and 2·d_safe; 3 m as paper_sim's o3/o7 and o4/o8", positive=True))
     path_clearance: float = field(
-        default=2 * (_SAFETY.robot_radius + _SAFETY.obstacle_radius), metadata=_doc(
+        default=2 * (_SAFETY.robot_radius + _SAFETY.obstacle_radius), metadata=doc(
             "least distance from an obstacle to any path (m), a trap's obstacles to their "
             "own path excepted; default twice robot_radius + obstacle_radius", nonneg=True))
     endpoint_clearance: float = field(
-        default=2 * (_SAFETY.robot_radius + _SAFETY.obstacle_radius), metadata=_doc(
+        default=2 * (_SAFETY.robot_radius + _SAFETY.obstacle_radius), metadata=doc(
             "least distance from an obstacle to any start or target (m), at least "
             "robot_radius + obstacle_radius; default twice that", positive=True))
-    path_gap: float = field(default=_SAFETY.robot_activation_radius, metadata=_doc(
+    path_gap: float = field(default=_SAFETY.robot_activation_radius, metadata=doc(
         "least distance between two robots' paths (m) unless crossing; default "
         "robot_activation_radius", positive=True))
-    crossing: bool = field(default=False, metadata=_doc(
+    crossing: bool = field(default=False, metadata=doc(
         "let motion tasks cross: lanes alternate +x and +y, warehouse robots use the cross "
         "aisles too, clutter paths are not kept apart"))
-    observation_layout: str = field(default="paper", metadata=_doc(
+    observation_layout: str = field(default="paper", metadata=doc(
         "the scene's [observation] layout: paper (the distance to every obstacle and robot) | "
         "nearest (the k nearest, fixed size; large scenes then take the spatial index)"))
 
@@ -208,12 +205,12 @@ class SceneOptions:
 class LanesOptions(SceneOptions):
     """``lanes``: parallel lanes (the paper's robots drive side by side)."""
 
-    lane_length: float = field(default=30.0, metadata=_doc(
+    lane_length: float = field(default=30.0, metadata=doc(
         "length of every lane (m): 30 m in the 100 s horizon is 0.3 m/s, the paper's robots' "
         "speed", positive=True))
-    lane_spacing: float = field(default=5.0, metadata=_doc(
+    lane_spacing: float = field(default=5.0, metadata=doc(
         "distance between neighbouring parallel lanes (m)", positive=True))
-    lane_groups: int = field(default=1, metadata=_doc(
+    lane_groups: int = field(default=1, metadata=doc(
         "groups of lanes side by side, lane_spacing apart (a big fleet's field is then not one "
         "long strip)", positive=True))
 
@@ -222,15 +219,15 @@ class LanesOptions(SceneOptions):
 class WarehouseOptions(SceneOptions):
     """``warehouse``: shelf blocks in a grid, robots in the aisles."""
 
-    aisle_width: float = field(default=2 * _SAFETY.activation_radius, metadata=_doc(
+    aisle_width: float = field(default=2 * _SAFETY.activation_radius, metadata=doc(
         "distance across an aisle between the shelf obstacles' centres (m), at least "
         "2·d_safe; default 2·activation_radius: a robot in the middle activates no shelf",
         positive=True))
-    shelf_length: int = field(default=5, metadata=_doc(
+    shelf_length: int = field(default=5, metadata=doc(
         "obstacles of a shelf block along its aisle", positive=True))
-    shelf_depth: int = field(default=2, metadata=_doc(
+    shelf_depth: int = field(default=2, metadata=doc(
         "rows of obstacles of a shelf block", positive=True))
-    shelf_pitch: float = field(default=2 * _SAFETY.obstacle_radius, metadata=_doc(
+    shelf_pitch: float = field(default=2 * _SAFETY.obstacle_radius, metadata=doc(
         "distance between neighbouring obstacles of a block (m), at least 2·obstacle_radius "
         "(the default: they touch)", positive=True))
 
@@ -239,9 +236,9 @@ class WarehouseOptions(SceneOptions):
 class ClutterOptions(SceneOptions):
     """``clutter``: random headings, random obstacles."""
 
-    path_length: float = field(default=20.0, metadata=_doc(
+    path_length: float = field(default=20.0, metadata=doc(
         "length of every robot's path (m)", positive=True))
-    side: float = field(default=0.0, metadata=_doc(
+    side: float = field(default=0.0, metadata=doc(
         "side of the square field (m); 0: path_length · max(2, √robots)", nonneg=True))
 
 
@@ -258,7 +255,7 @@ def _options(kind: str, options: dict[str, Any]) -> SceneOptions:
     cls = KINDS[kind]
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(options) - set(fields))
-    if unknown:
+    if unknown:  # (named first, as every generator argument's error is)
         raise GeneratorError(f"{unknown[0]}: not an option of kind {kind} (its options: "
                              f"{', '.join(fields)})")
     hints = get_type_hints(cls)
@@ -278,8 +275,7 @@ def check_counts(robots: Any, obstacles: Any, seed: Any = 0, *, prefix: str = ""
     for name, value, least, most in (("robots", robots, 1, MAX_ROBOTS),
                                      ("obstacles", obstacles, 0, MAX_OBSTACLES),
                                      ("seed", seed, 0, None)):
-        if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer))
-                or value < least):
+        if not is_int(value) or value < least:
             what = "a positive" if least else "a non-negative"
             raise GeneratorError(f"{prefix}{name}: expected {what} integer, got {value!r}")
         if most is not None and value > most:
@@ -788,7 +784,7 @@ def _default_lines(cls: type, instance: Any) -> list[str]:
         value = getattr(instance, f.name)
         assignment = f"{f.name} = {_toml_value(value)}"
         said = "default" if value == f.default else "set by the generator"
-        lines.append(f"{assignment:<30}# {said}: {f.metadata['doc']}")
+        lines.append(f"{assignment:<30}# {said}: {field_doc(f)}")
     return lines
 
 

@@ -39,6 +39,7 @@ One person, one robot at a time
 from __future__ import annotations
 
 import logging
+import webbrowser
 from typing import Any
 
 import numpy as np
@@ -108,8 +109,6 @@ class WebOperator(HumanModel):
                 url = self.console.start_in_thread()
                 print(f"hmrcs operator console: {url}", flush=True)
                 if self.open_browser:
-                    import webbrowser
-
                     webbrowser.open(url)
 
     def latch(self, person: PersonInput) -> None:

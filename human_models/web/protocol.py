@@ -39,6 +39,7 @@ import numpy as np
 
 from hmrcs_marl.human_models.base import DECIDING, STATUS_NAMES
 from hmrcs_marl.style import page_mode_colours
+from hmrcs_marl.validation import check_keys, is_number
 
 __all__ = ["PersonInput", "MessageError", "parse_message", "MESSAGES", "STALE_INPUT_S",
            "INPUT_HZ", "PAD_HZ", "TRAIL_STEP_M", "SPEED_RANGE", "SPEEDS", "RATE_LIMIT_PER_S",
@@ -115,9 +116,7 @@ def parse_message(text: str | bytes, num_robots: int) -> dict[str, Any]:
     if kind not in MESSAGES:
         raise MessageError(f"unknown type {kind!r} (expected one of {', '.join(MESSAGES)})")
     want = MESSAGES[kind]
-    extra = sorted(set(data) - set(want) - {"type"})
-    if extra:
-        raise MessageError(f"{kind}: unknown field(s) {', '.join(extra)}")
+    check_keys(data, ("type", *want), kind, error=MessageError, noun="field", tail="")
     for key, what in want.items():
         if key not in data:
             raise MessageError(f"{kind}: missing field {key!r}")
@@ -159,8 +158,7 @@ class PersonInput:
 
 def check_speed(speed: float) -> float:
     """``speed`` if within :data:`SPEED_RANGE`, else a ValueError naming ``--speed``."""
-    if (isinstance(speed, bool) or not isinstance(speed, (int, float))
-            or not SPEED_RANGE[0] <= speed <= SPEED_RANGE[1]):
+    if not is_number(speed) or not SPEED_RANGE[0] <= speed <= SPEED_RANGE[1]:
         raise ValueError(f"--speed: expected {SPEED_RANGE[0]:g} to {SPEED_RANGE[1]:g} (× real "
                          f"time), got {speed!r}")
     return float(speed)

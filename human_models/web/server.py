@@ -65,6 +65,7 @@ import json
 import logging
 import math
 import secrets
+import socket
 import threading
 import time
 from dataclasses import dataclass, field
@@ -73,6 +74,7 @@ from typing import Any
 
 import numpy as np
 
+from hmrcs_marl.extras import require_extra
 from hmrcs_marl.human_models.web.protocol import (
     ALERT_HOLD_S,
     INPUT_HZ,
@@ -119,8 +121,6 @@ _STATIC = {"index.html": "text/html", "console.js": "text/javascript",
 
 def require_aiohttp(what: str = "the operator console") -> None:
     """Import aiohttp, or raise the one-line ``MissingExtraError`` naming ``[operate]``."""
-    from hmrcs_marl.extras import require_extra
-
     require_extra(what, "operate", ("aiohttp",))
 
 
@@ -338,8 +338,6 @@ class Console:
         self._all_addresses = self.host in ("0.0.0.0", "::", "")
         self._host_names = {*LOOPBACK_NAMES, self.host, f"[{self.host}]"}
         if self._all_addresses:  # (looked up once: getfqdn may wait on a name server)
-            import socket
-
             self._host_names |= {socket.gethostname(), socket.getfqdn()}
         if not _is_loopback(self.host):
             log.warning("listening on %s, not on a loopback address: anyone on the network "
