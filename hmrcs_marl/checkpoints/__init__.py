@@ -1,7 +1,7 @@
 """Trained checkpoints shipped with the package, and the one command that makes each.
 
 :data:`REGENERATE` maps each shipped file to the ``hmrcs`` command that regenerates it (its
-documented command: README.md and docs/trainers.md quote these strings, checked by
+documented command: docs/reproduction.md and docs/trainers.md quote these strings, checked by
 ``tests/test_docs.py``) and the file of the run folder it is, tensor for tensor
 (``tests/agents/test_regenerate_checkpoints.py`` runs each command and compares with
 ``torch.equal``; bit for bit on the machine that made them, a few minutes on 2 cores).
@@ -16,7 +16,7 @@ FSA guidance puts the rule supervisor's way around single obstacles into the rep
 paper_sim, its run's ``supervisor.pt``; ``ppo_paper_sim.toml`` holds its settings (one order
 per 10 steps, training-only reward extensions).
 
-What each gives on paper_sim is README.md's Table 2 (``hmrcs reproduce``).
+What each gives on paper_sim is docs/reproduction.md's Table 2 (``hmrcs reproduce``).
 """
 
 from importlib import resources
