@@ -47,10 +47,8 @@ plugins:
             members_order: source
             heading_level: 2
             show_if_no_docstring: false
-            # Some Args: entries name several parameters on one line ("a, b: ..."): griffe
-            # would warn that no parameter has that name.
+            # The types are in the signatures (annotations), not repeated in the Args: entries.
             docstring_options:
-              warn_unknown_params: false
               warn_missing_types: false
             filters: ["!^_"]
             merge_init_into_class: true

@@ -28,7 +28,9 @@ class FSASupervisor:
 
     Args:
         scenario: scenario (object, name or path) giving d_safe, the order names and defaults.
-        stall_time, stall_distance, stall_min_error: override the scenario's ``[fsa]`` table.
+        stall_time: overrides the scenario's ``[fsa]`` table's value.
+        stall_distance: likewise.
+        stall_min_error: likewise.
     """
 
     def __init__(

@@ -56,7 +56,10 @@ class RslRlVecEnv(VecEnv):
 
     Args:
         num_worlds: worlds stepped together (each adds ``robots`` rsl_rl environments).
-        scenario, human, max_cycles, **overrides: as :class:`HMRCSVectorEnv`.
+        scenario: as :class:`HMRCSVectorEnv`.
+        human: likewise.
+        max_cycles: likewise.
+        **overrides: likewise.
         seed: the worlds' root seed (world w's episodes come from its children).
         device: where the tensors live (``"cpu"``; nothing here assumes CUDA).
         decision_interval: env steps one order holds (1: every step, the paper's 20 Hz; k:

@@ -135,7 +135,9 @@ def save_figure(fig: Any, target: str | Path | BinaryIO, *, fmt: str | None = No
     Args:
         target: a path (its suffix picks png or svg unless ``fmt``) or a writable buffer
             (png unless ``fmt``).
-        force, protect, what: :func:`~hmrcs_marl.fileio.check_output`'s, for a path.
+        force: :func:`~hmrcs_marl.fileio.check_output`'s, for a path.
+        protect: likewise.
+        what: likewise.
         tight: crop to what the figure draws.
         checked: the caller has already checked the path (every output before the first
             figure is drawn): write without checking it again.

@@ -618,7 +618,8 @@ class World:
 
         Args:
             mode: ``[W, R]`` index into ``scenario.mode_names`` per robot.
-            ref_pos, ref_vel: ``[W, R, 2]`` the operator's reference (human / memory task).
+            ref_pos: ``[W, R, 2]`` the operator's reference position (human / memory task).
+            ref_vel: ``[W, R, 2]`` the operator's reference velocity.
         """
         sc = self.scenario
         mode = np.ascontiguousarray(mode, dtype=np.int64)  # [W, R]

@@ -143,7 +143,8 @@ class Point:
         curve: ``paper`` (the reference), ``robots``, ``obstacles`` or ``tiled``.
         kind: ``paper_sim`` (the shipped scenario), ``paper_tiled`` (:func:`tiled_paper`) or a
             generator kind (``lanes``, ``clutter``).
-        robots, obstacles: the scene's size.
+        robots: the scene's robots.
+        obstacles: the scene's obstacles.
         worlds: worlds of the vector env.
         steps: steps per round.
         vmas_worlds: worlds of the VMAS peer with ``robots`` agents (0: no peer at this point).

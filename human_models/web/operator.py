@@ -65,7 +65,8 @@ class WebOperator(HumanModel):
     """A person at a browser as the operator (see the module docstring).
 
     Args:
-        port, host: where the console listens (port 0: a free one).
+        port: the port the console listens on (0: a free one).
+        host: the address it listens on.
         speed: the initial simulation speed (× real time).
         token: the session token (default: random).
         open_browser: open the console in the default browser at the first reset.

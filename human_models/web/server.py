@@ -182,7 +182,8 @@ class Console:
     and :mod:`hmrcs_marl.eval.operate`.
 
     Args:
-        host, port: where to listen (port 0: a free port; :attr:`url` has the real one).
+        host: the address to listen on.
+        port: the port to listen on (0: a free port; :attr:`url` has the real one).
         token: the session token (default: a random one).
         speed: the initial simulation speed (× real time,
             :data:`~hmrcs_marl.human_models.web.protocol.SPEED_RANGE`).
