@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 from hmrcs_marl.agents.base import MissingExtraError, require_rl
 
-__all__ = ["Goal", "GOALS", "require_peer"]
+__all__ = ["Goal", "GOALS", "require_peer", "measurement"]
 
 _OPS = {">=": operator.ge, "<=": operator.le, "<": operator.lt}
 _SYMBOLS = {">=": "≥", "<=": "≤", "<": "<"}
@@ -92,3 +92,9 @@ def require_peer(what: str, *modules: str) -> None:
             raise MissingExtraError(
                 f"hmrcs bench {what} measures against {PEERS[module]}: pip install "
                 f"'hmrcs-marl[dev]'") from err
+
+
+def measurement(quick_kwargs: dict, quick: bool, steps: int | None) -> dict:
+    """A measurement's keyword arguments: its ``--quick`` ones when ``quick``, then ``steps``
+    (``--steps N``) over them when given."""
+    return {**(quick_kwargs if quick else {}), **({"steps": steps} if steps else {})}

@@ -12,7 +12,7 @@ import time
 import gymnasium as gym
 import numpy as np
 
-from hmrcs_marl.eval.bench.common import GOALS, require_peer
+from hmrcs_marl.eval.bench.common import GOALS, measurement, require_peer
 
 __all__ = ["bench_dqn", "bench_dqn_single", "plain_torch_dqn", "run", "CARTPOLE_DQN", "QUICK"]
 
@@ -198,7 +198,7 @@ def bench_dqn_single(steps: int = 5000, rounds: int = 3) -> dict[str, float]:
 def run(quick: bool = False, steps: int | None = None) -> int:
     """``hmrcs bench dqn``: measure both and print."""
     require_peer("dqn", "torch", "rsl_rl")
-    kwargs = {**(QUICK["dqn"] if quick else {}), **({"steps": steps} if steps else {})}
+    kwargs = measurement(QUICK["dqn"], quick, steps)
     res = bench_dqn(**kwargs)
     print(f"batched dueling DQNs (3 agents): {res['batched_grad_steps_per_s']:8.1f} "
           f"gradient steps/s")

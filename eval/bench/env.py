@@ -21,7 +21,7 @@ import numpy as np
 
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.envs.vector import HMRCSVectorEnv
-from hmrcs_marl.eval.bench.common import GOALS, require_peer
+from hmrcs_marl.eval.bench.common import GOALS, measurement, require_peer
 
 __all__ = ["bench_env", "bench_vector_env", "run_env", "run_vector", "QUICK"]
 
@@ -121,7 +121,7 @@ def bench_vector_env(batch_sizes: tuple[int, ...] = (1, 64, 1024), steps: int | 
 def run_env(quick: bool = False, steps: int | None = None) -> int:
     """``hmrcs bench env``: measure and print, then the vector table."""
     require_peer("env", "torch", "mpe2", "vmas")
-    kwargs = {**(QUICK["env"] if quick else {}), **({"steps": steps} if steps else {})}
+    kwargs = measurement(QUICK["env"], quick, steps)
     res = bench_env(**kwargs)
     print(f"hmrcs_v0 (paper_sim, 3 robots): {res['hmrcs_steps_per_s']:9.0f} steps/s  "
           f"{res['hmrcs_robot_steps_per_s']:9.0f} robot-steps/s")
@@ -135,7 +135,7 @@ def run_vector(quick: bool = False, steps: int | None = None, checked: bool = Fa
     """``hmrcs bench vector``: the vector env against VMAS at each B, printed."""
     if not checked:
         require_peer("vector", "torch", "vmas")
-    kwargs = {**(QUICK["vector"] if quick else {}), **({"steps": steps} if steps else {})}
+    kwargs = measurement(QUICK["vector"], quick, steps)
     for row in bench_vector_env(**kwargs):
         print(f"B = {row['worlds']:5d}: HMRCSVectorEnv {row['hmrcs']:10.0f} world-robot-steps/s  "
               f"VMAS navigation {row['vmas']:10.0f} world-agent-steps/s  ratio "

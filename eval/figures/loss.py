@@ -52,12 +52,8 @@ def lstm_loss_figure(runs: dict[int, list[tuple[int, float, float]]], title: str
     for n, (run, rows) in enumerate(sorted(runs.items())):
         ax.plot([r[0] + 1 for r in rows], [r[1] for r in rows], lw=1.2, gid=f"lstm:{run}",
                 label=f"training {n + 1} (run {run}, {len(rows)} epochs)")
-    ax.set_yscale("log")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("training loss (standardised MSE)")
-    ax.set_title(f"{title}\nLSTM knowledge-base training loss (paper Fig. 11)", fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    _loss_axes(ax, "epoch", "training loss (standardised MSE)",
+               f"{title}\nLSTM knowledge-base training loss (paper Fig. 11)")
     return fig
 
 
@@ -79,13 +75,19 @@ def td_loss_figure(losses: np.ndarray, title: str) -> Any:
     ax.plot(steps, y, lw=0.4, alpha=0.4, label="TD loss", gid="td")
     ax.plot(steps[k - 1:], np.convolve(y, np.ones(k) / k, mode="valid"), lw=1.4,
             label=f"running mean of {k} steps", gid="td_mean")
+    _loss_axes(ax, "gradient step", "TD loss (weighted mean squared TD error, eq 3)",
+               f"{title}\nRLTS training loss (paper Fig. 12)")
+    return fig
+
+
+def _loss_axes(ax: Any, xlabel: str, ylabel: str, title: str) -> None:
+    """What both loss curves share: a log loss axis, the labels, the title, a grid, a legend."""
     ax.set_yscale("log")
-    ax.set_xlabel("gradient step")
-    ax.set_ylabel("TD loss (weighted mean squared TD error, eq 3)")
-    ax.set_title(f"{title}\nRLTS training loss (paper Fig. 12)", fontsize=10)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    return fig
 
 
 def write_run_td_loss(run: str | Path) -> Path | None:
