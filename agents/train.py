@@ -21,7 +21,8 @@ replay buffer starts empty again). A folder that already holds a checkpoint is r
 written atomically (temp file in the same folder, then rename).
 
 The ``hmrcs train`` flags are this module's :class:`TrainConfig` and :class:`DQNConfig` fields
-(each documented in its ``metadata=doc(...)``, the flag's help), so a default lives in one place.
+(each documented by ``documented(default, "…")``, which is also the flag's help), so a default
+lives in one place.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ from hmrcs_marl.config import Reward
 from hmrcs_marl.envs.vector import HMRCSVectorEnv
 from hmrcs_marl.fileio import OutputError, atomic_write
 from hmrcs_marl.human_models.base import HUMAN
-from hmrcs_marl.validation import check_keys, doc, is_int, is_number
+from hmrcs_marl.validation import check_keys, doc, documented, is_int, is_number
 
 __all__ = ["TrainConfig", "train", "run_label"]
 
@@ -54,53 +55,52 @@ __all__ = ["TrainConfig", "train", "run_label"]
 class TrainConfig:
     """How to train; ``dqn`` holds the agent's hyperparameters (Table 1 defaults)."""
 
-    scenario: str = field(default="paper_sim", metadata=doc(
-        "Scenario name or path (evaluation is always on the full scenario)."))
-    human: str = field(default="scripted", metadata=doc("Human model during training."))
-    num_worlds: int = field(default=16, metadata=doc(
-        "Worlds stepped together.", aliases=("--worlds",)))
-    total_steps: int = field(default=30_000, metadata=doc(
-        "Vector-env steps (each adds num_worlds transitions per agent).", aliases=("--steps",)))
-    max_cycles: int | None = field(default=None, metadata=doc(
-        "Episode length in steps (None: the scenario's horizon)."))
-    switch_penalty: float = field(default=1.0, metadata=doc(
-        "reward.switch_penalty during training (an extension; 0 = the paper's reward)."))
-    intervention_penalty: float = field(default=0.0, metadata=doc(
-        "reward.intervention_penalty during training (an extension; 0 = the paper's reward)."))
-    safety_penalty: float | None = field(default=None, metadata=doc(
-        "reward.safety_penalty (eq 26) during training only; None = the scenario's (12)."))
-    collision_penalty: float = field(default=0.0, metadata=doc(
+    scenario: str = documented("paper_sim",
+        "Scenario name or path (evaluation is always on the full scenario).")
+    human: str = documented("scripted", "Human model during training.")
+    num_worlds: int = documented(16, "Worlds stepped together.", aliases=("--worlds",))
+    total_steps: int = documented(30_000,
+        "Vector-env steps (each adds num_worlds transitions per agent).", aliases=("--steps",))
+    max_cycles: int | None = documented(None,
+        "Episode length in steps (None: the scenario's horizon).")
+    switch_penalty: float = documented(1.0,
+        "reward.switch_penalty during training (an extension; 0 = the paper's reward).")
+    intervention_penalty: float = documented(0.0,
+        "reward.intervention_penalty during training (an extension; 0 = the paper's reward).")
+    safety_penalty: float | None = documented(None,
+        "reward.safety_penalty (eq 26) during training only; None = the scenario's (12).")
+    collision_penalty: float = documented(0.0,
         "reward.collision_penalty during training (an extension, charged on the step a robot "
-        "collides; 0 = the paper's reward)."))
-    safety_depth_penalty: float = field(default=0.0, metadata=doc(
+        "collides; 0 = the paper's reward).")
+    safety_depth_penalty: float = documented(0.0,
         "reward.safety_depth_penalty during training (an extension: per step and per metre "
         "inside d_safe while the supervisor's order drives the robot, so a slight brush costs "
-        "little and squeezing through a gap much; 0 = the paper's reward)."))
-    help_penalty: float = field(default=0.0, metadata=doc(
+        "little and squeezing through a gap much; 0 = the paper's reward).")
+    help_penalty: float = documented(0.0,
         "reward.help_penalty during training (an extension: per step the supervisor's order "
-        "requests help, so asking where the robot is not stuck costs; 0 = the paper's reward)."))
-    tracking_penalty: float = field(default=0.0, metadata=doc(
+        "requests help, so asking where the robot is not stuck costs; 0 = the paper's reward).")
+    tracking_penalty: float = documented(0.0,
         "reward.tracking_penalty during training (an extension: per step and per metre of "
         "tracking error while the supervisor's order drives the robot; eq 25's tanh hardly tells "
-        "0.5 m from 1.5 m; 0 = the paper's reward)."))
-    stagger_starts: bool = field(default=False, metadata=doc(
+        "0.5 m from 1.5 m; 0 = the paper's reward).")
+    stagger_starts: bool = documented(False,
         "Cut world w's first episode after (w+1)/B of its length, so that the B worlds run at "
         "spread-out times of the episode afterwards (else they all meet the same obstacle at the "
-        "same step and a small replay buffer holds one stretch of the episode only)."))
-    fsa_guidance: float = field(default=0.0, metadata=doc(
+        "same step and a small replay buffer holds one stretch of the episode only).")
+    fsa_guidance: float = documented(0.0,
         "Guided exploration: on a step where an agent explores (probability ε) it takes the FSA "
         "baseline's order with this probability instead of a uniformly random one, so the replay "
         "holds the rule supervisor's way around obstacles as well; 0 = plain ε-greedy (Algorithm "
-        "1). Evaluation and the trained policy are greedy in the agents' Q-values only."))
-    skip_operator_steps: bool = field(default=False, metadata=doc(
+        "1). Evaluation and the trained policy are greedy in the agents' Q-values only.")
+    skip_operator_steps: bool = documented(False,
         "Leave the steps an operator drove (HT/KT: the order was ignored, infos' intervention 2 "
-        "or 3) out of the TD loss; off = Algorithm 1, where every step counts."))
-    checkpoint_every: int = field(default=5_000, metadata=doc("Steps between checkpoints."))
-    eval_every: int = field(default=5_000, metadata=doc(
+        "or 3) out of the TD loss; off = Algorithm 1, where every step counts.")
+    checkpoint_every: int = documented(5_000, "Steps between checkpoints.")
+    eval_every: int = documented(5_000,
         "Steps between greedy evaluations on the full scenario (0: never); the best one so far "
-        "is kept as ``best.pt``."))
-    eval_seeds: tuple[int, ...] = field(default=(0,), metadata=doc("Seeds of those evaluations."))
-    seed: int = field(default=0, metadata=doc("Seeds the worlds, the human model and the agents."))
+        "is kept as ``best.pt``.")
+    eval_seeds: tuple[int, ...] = documented((0,), "Seeds of those evaluations.")
+    seed: int = documented(0, "Seeds the worlds, the human model and the agents.")
     dqn: DQNConfig = field(default_factory=DQNConfig, metadata=doc("Agent hyperparameters."))
 
     def __post_init__(self) -> None:

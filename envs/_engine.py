@@ -237,8 +237,7 @@ class Engine:
         n_started = apply_command(status, HUMAN, MEMORY, actions, self.in_distress,
                                   self.under_control, w.alive, self.prev_mode, w.time, self.ht,
                                   self.kt, failed, self.clock.since, takes, mode, wait, started,
-                                  switched, status_out, c.switches, c.interventions, c.reloads,
-                                  c.failed_reloads, c.takeover_waiting_s, self.last_wait)
+                                  switched, status_out, *c.on_command, self.last_wait)
         if n_started < 0:
             raise ValueError(f"operator {self._operator_name()!r}: status values must be "
                              f"IDLE/DECIDING/HUMAN/MEMORY (0-3), got {np.unique(status)}")
@@ -275,8 +274,7 @@ class Engine:
         after_step(was_alive, was_collided, collided, mode, self.prev_mode, self.crashed,
                    prev_mode, w.min_obstacle_distance, c.min_obstacle_distance,
                    w.true_tracking_error, w.position, w.target, w.time, self.clock.since,
-                   c.collisions, c.tracking_error_sum, c.max_tracking_error, c.steps,
-                   c.time_to_target, c.unanswered_distress_s)
+                   *c.after_step)
         self.prev_mode = prev_mode
         if self.hard_reset and reset_done.any():  # back where it last stood safe, standing
             back = self._with_partners(reset_done)

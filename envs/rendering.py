@@ -51,13 +51,27 @@ class Renderer:
     """
 
     def __init__(self, trace: Any, mode: str = "rgb_array"):
+        h = trace.header
+        self._make_figure(mode)
+        self.mode = mode
+        self._read_header(h)
+        self._draw_title(h)
+        lo, hi = self._scene_limits(h)
+        self._make_scene_axes(lo, hi)
+        self._draw_obstacles(h)
+        self._draw_targets(h)
+        self._make_robot_artists(h["robot_radius"], lo, hi)
+        self._draw_legend(h["d_safe"])
+        self._make_status_lines()
+        self._mark_dynamic()
+
+    # ------------------------------------------------------------------ the artists
+    def _make_figure(self, mode: str) -> None:
+        """The figure: on an Agg canvas (``rgb_array``) or in a pyplot window (``human``)."""
         # lazy: matplotlib stays off the hmrcs start-up (video.py imports this module)
         import matplotlib
         from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.collections import LineCollection
         from matplotlib.figure import Figure
-        from matplotlib.lines import Line2D
-        from matplotlib.patches import Circle, Patch, Rectangle
 
         size = (FRAME_SIZE[0] / _DPI, FRAME_SIZE[1] / _DPI)
         if mode == "rgb_array":
@@ -68,30 +82,38 @@ class Renderer:
 
             self.fig = plt.figure(figsize=size, dpi=_DPI)
             self._interactive = matplotlib.get_backend().lower() != "agg"
-        self.mode = mode
-        h = trace.header
+
+    def _read_header(self, h: dict[str, Any]) -> None:
+        """What every frame needs from the header: names, alert level, ξ, noisy positioning."""
         self.names = list(h["mode_names"])
         self.states = list(h["operator_states"])
         self.robots = list(h["robots"])
-        R = len(self.robots)
-        obstacles = np.asarray(h["obstacles"], dtype=float).reshape(-1, 2)
-        d_safe, r_obs, r_rob = h["d_safe"], h["obstacle_radius"], h["robot_radius"]
         self.alert, self.xi = h["alert_level"], h["ddm_threshold"]
         self.noisy = bool(h["scenario_config"].get("uwb", {}).get("enabled", False))
+
+    def _draw_title(self, h: dict[str, Any]) -> None:
+        """The figure's title: the scenario, supervisor, human and seed."""
         who = (f"{h['scenario']} · supervisor {h['supervisor'] or '-'} · human "
                f"{h['human'] or '-'} · seed {h['seed'] if h['seed'] is not None else '-'}")
         self.title = self.fig.suptitle(who, fontsize=10)
 
-        # the scene: limits from the header alone (the same for a live render and a file):
-        # obstacles, starts, targets and the motion tasks' paths ρ_md(0) → ρ_md(horizon)
+    @staticmethod
+    def _scene_limits(h: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        """The scene's ``(lo, hi)`` corners, from the header alone, padded by d_safe + 0.5 m."""
+        # the same for a live render and a file: obstacles, starts, targets and the motion
+        # tasks' paths ρ_md(0) → ρ_md(horizon)
+        obstacles = np.asarray(h["obstacles"], dtype=float).reshape(-1, 2)
         config = h["scenario_config"]
         offset = np.array([r["motion_offset"] for r in config["robots"]], dtype=float)
         velocity = np.array([r["motion_velocity"] for r in config["robots"]], dtype=float)
         pts = np.concatenate([obstacles, np.asarray(h["starts"]).reshape(-1, 2),
                               np.asarray(h["targets"]).reshape(-1, 2), offset.reshape(-1, 2),
                               (offset + velocity * config["scenario"]["horizon"]).reshape(-1, 2)])
-        pad = d_safe + 0.5
-        lo, hi = pts.min(axis=0) - pad, pts.max(axis=0) + pad
+        pad = h["d_safe"] + 0.5
+        return pts.min(axis=0) - pad, pts.max(axis=0) + pad
+
+    def _make_scene_axes(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """The scene's axes (metres, equal aspect) with the time as their title."""
         ax = self.ax = self.fig.add_axes([0.07, 0.30, 0.62, 0.62])
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
@@ -99,6 +121,14 @@ class Renderer:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         self.time_text = ax.set_title("t = 0.00 s", fontsize=10)
+
+    def _draw_obstacles(self, h: dict[str, Any]) -> None:
+        """Each obstacle: its disc, its d_safe circle (dashed) and its name ``o<j>``."""
+        from matplotlib.patches import Circle  # lazy: see _make_figure
+
+        ax = self.ax
+        obstacles = np.asarray(h["obstacles"], dtype=float).reshape(-1, 2)
+        d_safe, r_obs = h["d_safe"], h["obstacle_radius"]
         self.obstacle_discs, self.safe_circles = [], []
         for j, (x, y) in enumerate(obstacles):
             self.obstacle_discs.append(ax.add_patch(Circle((x, y), r_obs, color="black")))
@@ -106,9 +136,19 @@ class Renderer:
                                                          lw=0.8, color="black")))
             ax.annotate(f"o{j + 1}", (x, y), xytext=(0, -12),
                         textcoords="offset points", ha="center", fontsize=6, color="dimgray")
+
+    def _draw_targets(self, h: dict[str, Any]) -> None:
+        """The robots' targets (stars)."""
         targets = np.asarray(h["targets"]).reshape(-1, 2)
-        ax.plot(targets[:, 0], targets[:, 1], marker="*", color=TARGET_COLOUR, mec="black",
-                mew=0.5, ms=9, ls="")
+        self.ax.plot(targets[:, 0], targets[:, 1], marker="*", color=TARGET_COLOUR,
+                     mec="black", mew=0.5, ms=9, ls="")
+
+    def _make_robot_artists(self, r_rob: float, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Per robot: trail, tracking-error line, ρ_md, estimate p̂, disc, name (set by draw)."""
+        from matplotlib.collections import LineCollection  # lazy: see _make_figure
+        from matplotlib.patches import Circle
+
+        ax, R = self.ax, len(self.robots)
         self.trails = [ax.add_collection(LineCollection([], lw=1.2)) for _ in range(R)]
         self.links = [ax.plot([], [], color="black", lw=0.5, alpha=0.6)[0] for _ in range(R)]
         self.desired = [ax.plot([], [], marker="x", color="black", ms=6, ls="")[0]
@@ -121,16 +161,19 @@ class Renderer:
                                    textcoords="offset points", fontsize=8, zorder=6)
                        for name in self.robots]
 
-        # the legend (right of the scene)
+    def _draw_legend(self, d_safe: float) -> None:
+        """The legend of the modes and symbols, right of the scene."""
+        from matplotlib.lines import Line2D  # lazy: see _make_figure
+        from matplotlib.patches import Patch
+
         handles = [Patch(color=mode_colour(n), label=f"{n} mode") for n in self.names]
         handles.append(Patch(color=mode_colour(None), label="no mode yet (t = 0)"))
         handles += [
             Line2D([], [], marker="x", color="black", ls="", label="desired point ρ_md"),
-            Line2D([], [], color="black", lw=0.5, label="tracking error"),
-            Line2D([], [], marker="o", mfc="none", mec="black", ls="",
-                   label="position estimate p̂")] if self.noisy else [
-            Line2D([], [], marker="x", color="black", ls="", label="desired point ρ_md"),
             Line2D([], [], color="black", lw=0.5, label="tracking error")]
+        if self.noisy:
+            handles.append(Line2D([], [], marker="o", mfc="none", mec="black", ls="",
+                                  label="position estimate p̂"))
         handles += [
             Line2D([], [], color="gray", lw=1.2, label="trail (mode colours)"),
             Patch(color="black", label="obstacle (detected)"),
@@ -142,42 +185,50 @@ class Renderer:
         self.fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.72, 0.92),
                         fontsize=8, frameon=False)
 
-        # the status lines (below the scene): one per robot
+    def _make_status_lines(self) -> None:
+        """The status lines below the scene: the headings, then one row per robot."""
         st = self.status_ax = self.fig.add_axes([0.02, 0.02, 0.96, 0.20])
         st.set_xlim(0, 1)
-        st.set_ylim(R + 0.2, -0.9)
+        st.set_ylim(len(self.robots) + 0.2, -0.9)
         st.axis("off")
         xi_text = f"DDM evidence x (−ξ … +ξ = {self.xi:g} m: take-over)" if self.xi else \
             "DDM evidence (the human is not a DDM)"
         for x, text in ((0.0, "robot"), (0.075, "mode"), (0.13, "operator"),
                         (0.32, f"decision info (alert {self.alert:g} m)"), (0.55, xi_text)):
             st.text(x, -0.5, text, fontsize=8, weight="bold", va="center")
-        self.status = []
-        bar_x, bar_w = 0.55, 0.30
-        for r, name in enumerate(self.robots):
-            row = {"name": st.text(0.0, r + 0.2, name, fontsize=8, va="center"),
-                   "mode": st.text(0.075, r + 0.2, "", fontsize=8, va="center",
-                                   weight="bold"),
-                   "state": st.text(0.13, r + 0.2, "", fontsize=8, va="center"),
-                   "info": st.text(0.32, r + 0.2, "", fontsize=8, va="center")}
-            if self.xi:
-                st.add_patch(Rectangle((bar_x, r - 0.1), bar_w, 0.6, fc="whitesmoke",
-                                       ec="gray", lw=0.5))
-                st.plot([bar_x + bar_w / 2] * 2, [r - 0.1, r + 0.5], color="gray", lw=0.5)
-                row["bar"] = st.add_patch(Rectangle((bar_x + bar_w / 2, r - 0.1), 0, 0.6,
-                                                    fc=EVIDENCE_COLOURS[0]))
-                row["value"] = st.text(bar_x + bar_w + 0.01, r + 0.2, "", fontsize=8,
-                                       va="center")
-            self.status.append(row)
-        self._bar = (bar_x, bar_w)
-        # what changes per frame; in rgb_array mode these are blitted over a background
-        # drawn once (axes, ticks, legend, headings: most of the text)
+        self._bar = (0.55, 0.30)
+        self.status = [self._status_row(r, name) for r, name in enumerate(self.robots)]
+
+    def _status_row(self, r: int, name: str) -> dict[str, Any]:
+        """Robot ``r``'s status line, with the evidence bar (−ξ … +ξ) when the human is a DDM."""
+        from matplotlib.patches import Rectangle  # lazy: see _make_figure
+
+        st = self.status_ax
+        row = {"name": st.text(0.0, r + 0.2, name, fontsize=8, va="center"),
+               "mode": st.text(0.075, r + 0.2, "", fontsize=8, va="center", weight="bold"),
+               "state": st.text(0.13, r + 0.2, "", fontsize=8, va="center"),
+               "info": st.text(0.32, r + 0.2, "", fontsize=8, va="center")}
+        if self.xi:
+            bar_x, bar_w = self._bar
+            st.add_patch(Rectangle((bar_x, r - 0.1), bar_w, 0.6, fc="whitesmoke",
+                                   ec="gray", lw=0.5))
+            st.plot([bar_x + bar_w / 2] * 2, [r - 0.1, r + 0.5], color="gray", lw=0.5)
+            row["bar"] = st.add_patch(Rectangle((bar_x + bar_w / 2, r - 0.1), 0, 0.6,
+                                                fc=EVIDENCE_COLOURS[0]))
+            row["value"] = st.text(bar_x + bar_w + 0.01, r + 0.2, "", fontsize=8,
+                                   va="center")
+        return row
+
+    def _mark_dynamic(self) -> None:
+        """The artists that change per frame (animated: blitted in ``rgb_array`` mode)."""
+        # in rgb_array mode these are blitted over a background drawn once (axes, ticks,
+        # legend, headings: most of the text)
         self._dynamic = [self.time_text, *self.obstacle_discs, *self.safe_circles,
                          *self.trails, *self.links, *self.desired, *self.estimates,
                          *self.discs, *self.labels,
                          *(a for row in self.status for k, a in row.items() if k != "name")]
         self._background = None
-        if mode == "rgb_array":
+        if self.mode == "rgb_array":
             for a in self._dynamic:
                 a.set_animated(True)
 

@@ -112,6 +112,26 @@ class Avoidance(NamedTuple):
     max_rows: int  # k: the nearest rows kept
 
 
+class SensingParams(NamedTuple):
+    """What one sensing pass needs of the scenario (:func:`sense_world`, :func:`sense_geometry`,
+    :func:`hmrcs_marl._neighbours.sense_grid`)."""
+
+    sensor_range: float  # obstacles are seen (and latched as detected) within it (m)
+    gain: float  # λ of eq 10
+    influence_radius: float  # d_o of eq 10 (m)
+    activation_radius: float  # a detected obstacle within it gives an avoidance row (m)
+    robot_activation_radius: float  # another robot within it gives a row (m)
+
+
+class RewardParams(NamedTuple):
+    """Eq 24-26's constants (:func:`tracking_safety_reward`)."""
+
+    tracking_scale: float  # the 15 of eq 25
+    k_r: float  # k_r of eq 25 (Table 1)
+    d_safe: float  # inside it the safety penalty applies (m)
+    safety_penalty: float  # the 12 of eq 26
+
+
 class Kinematics(NamedTuple):
     """The robots' kinematics (:func:`integrate`)."""
 

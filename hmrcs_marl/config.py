@@ -43,7 +43,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 import numpy as np
 
-from hmrcs_marl.validation import check_int, check_keys, doc
+from hmrcs_marl.validation import check_int, check_keys, doc, documented
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -103,7 +103,7 @@ def _prob(text: str) -> dict:
 @dataclass(frozen=True)
 class ScenarioInfo:
     name: str = field(metadata=doc("scenario name"))
-    description: str = field(default="", metadata=doc("one-line description"))
+    description: str = documented("", "one-line description")
     sampling_frequency: float = field(default=20.0, metadata=_pos("F (Hz): control/sample rate"))
     horizon: float = field(default=100.0, metadata=_pos("episode length (s)"))
 
@@ -147,14 +147,12 @@ class Sensing:
     sensor_range: float = field(
         default=3.0, metadata=_pos("obstacles are seen (and newly detected) within this (m)")
     )
-    index: str = field(
-        default="auto", metadata=doc("neighbour search: dense (every robot measures every "
+    index: str = documented("auto", "neighbour search: dense (every robot measures every "
                                       "obstacle and robot) | grid (a uniform grid: only those "
                                       "near it; the same results, bit for bit) | auto (grid "
                                       "with the nearest observation layout where it spares "
                                       "each robot 100 or more of the obstacles and robots, "
                                       "else dense)")
-    )
 
 
 @dataclass(frozen=True)
@@ -170,7 +168,7 @@ class Dynamics:
 
 @dataclass(frozen=True)
 class UWB:
-    enabled: bool = field(default=False, metadata=doc("noisy positioning + Kalman filter"))
+    enabled: bool = documented(False, "noisy positioning + Kalman filter")
     noise_std: float = field(default=0.05, metadata=_pos("measurement noise std (m)"))
     outlier_rate: float = field(default=0.0, metadata=_prob("probability of an outlier"))
     outlier_std: float = field(default=1.0, metadata=_pos("outlier offset std (m)"))
@@ -220,9 +218,7 @@ class Decision:
 
 @dataclass(frozen=True)
 class HumanDefaults:
-    model: str = field(
-        default="scripted", metadata=doc("default human model of the env and `hmrcs eval`")
-    )
+    model: str = documented("scripted", "default human model of the env and `hmrcs eval`")
     reaction_delay: float = field(
         default=1.0, metadata=_nonneg("scripted human: delay above threshold before take-over (s)")
     )
@@ -259,10 +255,8 @@ class Operators:
         default=0, metadata=_nonneg("operators per world, each attending one robot at a time "
                                     "(0: the human model attends every robot at once)")
     )
-    policy: str = field(
-        default="fifo", metadata=doc("which waiting robot a free operator takes: fifo | random "
+    policy: str = documented("fifo", "which waiting robot a free operator takes: fifo | random "
                                       "| most_urgent | a registered allocation policy")
-    )
     min_intervention_time: float = field(
         default=0.0, metadata=_nonneg("an operator is busy at least this long after a "
                                       "take-over (s)")
@@ -271,9 +265,8 @@ class Operators:
 
 @dataclass(frozen=True)
 class Episode:
-    terminate_on_collision: bool = field(
-        default=True, metadata=doc("a robot that collides is terminated (and stops)")
-    )
+    terminate_on_collision: bool = documented(
+        True, "a robot that collides is terminated (and stops)")
     hard_reset_time: float = field(
         default=0.0, metadata=_nonneg("extension, not in the paper: a robot that collides "
                                       "stops and waits for an operator, who resets it in this "
@@ -292,9 +285,7 @@ class Robot:
 @dataclass(frozen=True)
 class Obstacle:
     position: tuple[float, float] = field(metadata=doc("centre (m)"))
-    newly_detected: bool = field(
-        default=False, metadata=doc("unknown until a robot's sensor sees it")
-    )
+    newly_detected: bool = documented(False, "unknown until a robot's sensor sees it")
 
 
 #: The neighbour searches of the world's sensing (:mod:`hmrcs_marl._neighbours`). ``auto``
@@ -314,11 +305,9 @@ OBSERVATION_LAYOUTS = ("paper", "nearest")
 class Observation:
     """Which observation each robot gets (layouts: :mod:`hmrcs_marl.envs.hmrcs_v0`)."""
 
-    layout: str = field(
-        default="paper", metadata=doc("paper: the distance to every obstacle and robot (size "
+    layout: str = documented("paper", "paper: the distance to every obstacle and robot (size "
                                        "grows with the scene) | nearest: the k nearest in the "
                                        "robot's frame, with presence masks (fixed size)")
-    )
     nearest_obstacles: int = field(
         default=8, metadata=_nonneg("nearest layout: how many visible obstacles it lists")
     )

@@ -114,6 +114,29 @@ class DistressClock:
         return wait
 
 
+class CommandCounters(NamedTuple):
+    """The counters the operator's answer adds to
+    (:func:`hmrcs_marl._kernels.apply_command`), ``[W, R]`` each."""
+
+    switches: np.ndarray  # mode changes
+    interventions: np.ndarray  # take-overs by the human (HT)
+    reloads: np.ndarray  # take-overs by the knowledge base (KT)
+    failed_reloads: np.ndarray  # reloads the knowledge base aborted
+    takeover_waiting_s: np.ndarray  # Σ decision waits a take-over ended (s)
+
+
+class StepCounters(NamedTuple):
+    """The counters the engine's bookkeeping after a step adds to
+    (:func:`hmrcs_marl._kernels.after_step`), ``[W, R]`` each."""
+
+    collisions: np.ndarray
+    tracking_error_sum: np.ndarray  # Σ ‖e‖ (m)
+    max_tracking_error: np.ndarray  # max ‖e‖ (m)
+    steps: np.ndarray  # steps alive
+    time_to_target: np.ndarray  # first arrival within 0.5 m of the target (s; NaN: none)
+    unanswered_distress_s: np.ndarray  # the decision wait no take-over ended (s)
+
+
 class EpisodeCounters:
     """Counters for W worlds × R robots, reset per world."""
 
@@ -134,6 +157,12 @@ class EpisodeCounters:
         self.max_tracking_error = np.zeros(shape)
         self.steps = np.zeros(shape, dtype=np.int64)
         self.time_to_target = np.full(shape, np.nan)
+        # the same arrays, bundled as the step's kernels take them (written in place)
+        self.on_command = CommandCounters(self.switches, self.interventions, self.reloads,
+                                          self.failed_reloads, self.takeover_waiting_s)
+        self.after_step = StepCounters(self.collisions, self.tracking_error_sum,
+                                       self.max_tracking_error, self.steps, self.time_to_target,
+                                       self.unanswered_distress_s)
 
     @property
     def waiting_s(self) -> np.ndarray:

@@ -4,8 +4,9 @@
   :func:`is_number` — a real number (int or float, Python or NumPy) that is not a bool;
 * :func:`check_keys` / :func:`from_mapping` — build a frozen config dataclass from a mapping
   (a TOML table, a JSON object, a trainer's dict), refusing unknown keys with the valid names;
-* :func:`doc` / :func:`field_doc` — the one convention for a field's documentation: the text in
-  its ``metadata["doc"]``, which the command-line flags (``--help``) and the docs read back.
+* :func:`doc` / :func:`documented` / :func:`field_doc` — the one convention for a field's
+  documentation: the text in its ``metadata["doc"]``, which the command-line flags (``--help``)
+  and the docs read back.
 
 Every error names where the value came from (``where``: a file, a table, a flag), so the
 message says what to fix; ``error`` picks the reader's own ``ValueError`` subclass (a
@@ -87,6 +88,13 @@ def from_mapping(cls: type[T], raw: Mapping[str, Any], where: str | None = None,
 def doc(text: str, **metadata: Any) -> dict[str, Any]:
     """A field's metadata with its documentation: ``field(default=1, metadata=doc("…"))``."""
     return {"doc": text, **metadata}
+
+
+def documented(default: Any, text: str, **metadata: Any) -> Any:
+    """A dataclass field with a default and its documentation, in one line:
+    ``window: int = documented(6, "Table 1: l_s = 6 samples.")`` is
+    ``field(default=6, metadata=doc("Table 1: l_s = 6 samples."))``."""
+    return dataclasses.field(default=default, metadata=doc(text, **metadata))
 
 
 def field_doc(f: dataclasses.Field) -> str:

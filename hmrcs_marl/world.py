@@ -52,7 +52,9 @@ from hmrcs_marl._kernels import (
     Avoidance,
     Kinematics,
     ModeTable,
+    RewardParams,
     Sensed,
+    SensingParams,
     TaskGains,
     advance,
     collide,
@@ -231,12 +233,13 @@ class World:
                                     g.obstacle, self._max_rows)  # eq 19-20
         self._kinematics = Kinematics(sc.dynamics.max_speed, self.speed_alpha, self.dt)
         self._exact = not sc.uwb.enabled
-        self._reward_params = (sc.reward.tracking_scale, sc.reward.k_r, sc.safety.d_safe,
-                               sc.reward.safety_penalty)  # eq 24-26
+        self._reward_params = RewardParams(sc.reward.tracking_scale, sc.reward.k_r,
+                                           sc.safety.d_safe, sc.reward.safety_penalty)
         self._horizon = sc.scenario.horizon
-        self._sense_params = (sc.sensing.sensor_range, sc.potential.gain,
-                              sc.potential.influence_radius, sc.safety.activation_radius,
-                              sc.safety.robot_activation_radius)
+        self._sense_params = SensingParams(sc.sensing.sensor_range, sc.potential.gain,
+                                           sc.potential.influence_radius,
+                                           sc.safety.activation_radius,
+                                           sc.safety.robot_activation_radius)
         self._no_disturbance = np.empty((0, 0, 2))
         self._hard_reset = sc.hard_reset_steps > 0  # (restore(): the engine's call)
         # the neighbour search (module hmrcs_marl._neighbours): "auto" takes the grid for the
@@ -409,7 +412,6 @@ class World:
         ``[·, W, R]`` geometry, and the dense views as :class:`PairView` objects."""
         exact = self._exact
         W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
-        sc = self.scenario
         self._time = self.step_count * self.dt  # [W]
         distances = np.empty((6, W, R))  # [W, R] each, as in the dense sense
         (self.potential, self.min_obstacle_distance, self.nearest_detected_distance,
@@ -438,9 +440,7 @@ class World:
             visible = np.empty((W * R, K), dtype=bool)
             longest = sense_grid(ex, ey, px, py, R, self._obs_x, self._obs_y, self._o_grid,
                                  self._o_start, self._o_items, self._detected.reshape(O, W * R),
-                                 self._known_count.reshape(-1), sc.sensing.sensor_range,
-                                 sc.potential.gain, sc.potential.influence_radius,
-                                 sc.safety.activation_radius, sc.safety.robot_activation_radius,
+                                 self._known_count.reshape(-1), *self._sense_params,
                                  self._search_radius, exact,
                                  d[0], d[1], d[2], self.near_obstacle.reshape(-1),
                                  self._row_candidates.reshape(-1), d[3], true_robot.reshape(-1),
@@ -518,7 +518,7 @@ class World:
         paper observation (:meth:`dense_geometry`)."""
         if self._dense_cache is None:
             W, R, O = self.num_worlds, self.num_robots, self.num_obstacles
-            WR, sc = W * R, self.scenario
+            WR = W * R
             exact = self._exact
             geometry = np.empty((3, O + R, W, R))
             true_d = geometry[2] if exact else np.empty((O, W, R))
@@ -530,11 +530,9 @@ class World:
             px, py = (ex, ey) if exact else (np.ascontiguousarray(pos[:, 0]),
                                              np.ascontiguousarray(pos[:, 1]))
             g = geometry.reshape(3, O + R, WR)
-            sense_geometry(ex, ey, px, py, self._obs_x, self._obs_y,
-                           self._detected.reshape(O, WR).copy(), sc.sensing.sensor_range,
-                           sc.potential.gain, sc.potential.influence_radius,
-                           sc.safety.activation_radius, sc.safety.robot_activation_radius,
-                           exact, g[0], g[1], g[2], true_d.reshape(true_d.shape[0], WR),
+            sense_geometry(ex, ey, px, py, self._obs_x, self._obs_y,  # p̂, p [WR]; obstacles [O]
+                           self._detected.reshape(O, WR).copy(), *self._sense_params, exact,
+                           g[0], g[1], g[2], true_d.reshape(true_d.shape[0], WR),
                            visible.reshape(O, WR), scratch[0], scratch[1], scratch[2],
                            np.empty(WR, dtype=bool), np.empty(WR, dtype=np.int64), scratch[3],
                            scratch[4])

@@ -78,7 +78,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -115,7 +115,7 @@ from hmrcs_marl.human_models.base import (
     with_world_resets,
 )
 from hmrcs_marl.human_models.composed import TrapClearedHandBack
-from hmrcs_marl.validation import doc, from_mapping, is_int, is_number
+from hmrcs_marl.validation import documented, from_mapping, is_int, is_number
 
 __all__ = ["KnowledgeBaseConfig", "KnowledgeBaseAgent"]
 
@@ -126,51 +126,47 @@ LSTM_STATE_FORMAT = "hmrcs-kb-lstm"
 class KnowledgeBaseConfig:
     """Every knowledge-base parameter; the LSTM's defaults are the paper's Table 1."""
 
-    window: int = field(default=6, metadata=doc(
-        "Table 1: sequence input of the LSTM, l_s = 6 samples of Γ."))
-    hidden_units: int = field(default=100, metadata=doc(
-        "Table 1: hidden units of the bidirectional LSTM, h_b = 100 (per direction)."))
-    learning_rate: float = field(default=1e-3, metadata=doc(
-        "Table 1: LSTM learning rate Ω = 0.001 (Adam)."))
-    drop_period: int = field(default=125, metadata=doc(
-        "Table 1: learning-rate drop period T_dp = 125 epochs."))
-    drop_factor: float = field(default=0.2, metadata=doc(
-        "Table 1: learning-rate drop factor F_dr = 0.2."))
-    epochs: int = field(default=200, metadata=doc(
-        "Sec 4.3.2 / Fig. 11: 200 training epochs after each human intervention."))
-    batch_size: int = field(default=128, metadata=doc("Minibatch size (windows)."))
-    max_training_windows: int = field(default=20_000, metadata=doc(
-        "Cap on windows per training run: the newest memory's all, the rest sampled."))
-    behind: float = field(default=0.5, metadata=doc(
-        "Key: obstacles more than this far behind the robot do not count (m)."))
-    corridor_margin: float = field(default=0.0, metadata=doc(
-        "Key: only obstacles within d_safe + this of the motion task's path count (m, ≥ 0)."))
-    shape_tolerance: float = field(default=0.25, metadata=doc(
+    window: int = documented(6, "Table 1: sequence input of the LSTM, l_s = 6 samples of Γ.")
+    hidden_units: int = documented(100,
+        "Table 1: hidden units of the bidirectional LSTM, h_b = 100 (per direction).")
+    learning_rate: float = documented(1e-3, "Table 1: LSTM learning rate Ω = 0.001 (Adam).")
+    drop_period: int = documented(125, "Table 1: learning-rate drop period T_dp = 125 epochs.")
+    drop_factor: float = documented(0.2, "Table 1: learning-rate drop factor F_dr = 0.2.")
+    epochs: int = documented(200,
+        "Sec 4.3.2 / Fig. 11: 200 training epochs after each human intervention.")
+    batch_size: int = documented(128, "Minibatch size (windows).")
+    max_training_windows: int = documented(20_000,
+        "Cap on windows per training run: the newest memory's all, the rest sampled.")
+    behind: float = documented(0.5,
+        "Key: obstacles more than this far behind the robot do not count (m).")
+    corridor_margin: float = documented(0.0,
+        "Key: only obstacles within d_safe + this of the motion task's path count (m, ≥ 0).")
+    shape_tolerance: float = documented(0.25,
         "Key match: largest Hausdorff distance between the obstacle sets, each centred on its "
-        "centroid — the trap's shape (m)."))
-    offset_tolerance: float = field(default=0.8, metadata=doc(
+        "centroid — the trap's shape (m).")
+    offset_tolerance: float = documented(0.8,
         "Key match: largest distance between the two sets' centroids — where the trap lies "
-        "relative to the robot (m)."))
-    obstacle_tolerance: float = field(default=0.4, metadata=doc(
-        "Envelope: an obstacle farther than this from every obstacle the memory saw is new (m)."))
-    potential_tolerance: float = field(default=0.02, metadata=doc(
-        "Key match: largest difference of the potential values (eq 10 units)."))
-    min_confidence: float = field(default=0.6, metadata=doc(
-        "Key match: smallest LSTM confidence on the memory (1 − RMSE / RMS control)."))
-    path_tolerance: float = field(default=1.0, metadata=doc(
-        "Envelope: largest distance from the memorized path (m)."))
-    error_margin: float = field(default=1.0, metadata=doc(
-        "Envelope: allowed tracking error above the memory's largest (m)."))
-    collision_margin: float = field(default=0.2, metadata=doc(
-        "Envelope: abort when an obstacle is closer than the collision distance + this (m)."))
-    duration_factor: float = field(default=1.5, metadata=doc(
+        "relative to the robot (m).")
+    obstacle_tolerance: float = documented(0.4,
+        "Envelope: an obstacle farther than this from every obstacle the memory saw is new (m).")
+    potential_tolerance: float = documented(0.02,
+        "Key match: largest difference of the potential values (eq 10 units).")
+    min_confidence: float = documented(0.6,
+        "Key match: smallest LSTM confidence on the memory (1 − RMSE / RMS control).")
+    path_tolerance: float = documented(1.0,
+        "Envelope: largest distance from the memorized path (m).")
+    error_margin: float = documented(1.0,
+        "Envelope: allowed tracking error above the memory's largest (m).")
+    collision_margin: float = documented(0.2,
+        "Envelope: abort when an obstacle is closer than the collision distance + this (m).")
+    duration_factor: float = documented(1.5,
         "Envelope: abort a reload lasting longer than this × the stored decision wait + "
-        "duration."))
-    retry_after: float = field(default=5.0, metadata=doc(
+        "duration.")
+    retry_after: float = documented(5.0,
         "After a failed reload: seconds out of distress before the robot may be reloaded again "
-        "(or the human's hand-back)."))
-    path_spacing: float = field(default=0.1, metadata=doc(
-        "Memorized path (envelope) points are kept at least this far apart (m)."))
+        "(or the human's hand-back).")
+    path_spacing: float = documented(0.1,
+        "Memorized path (envelope) points are kept at least this far apart (m).")
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -449,101 +445,164 @@ class KnowledgeBaseAgent:
                             "time_s": round(float(t), 10), "event": kind, **data})
 
     def step(self, s: Situation) -> OperatorCommand:
-        cfg, W, R = self.config, self.num_worlds, self.num_robots
-        alive = s.alive
-        # 1. the newest sample of every robot into its history window  # [W, R, L, 5]
+        """One step of the knowledge base (the module docstring; the paper's Sec. 4.3): keep
+        the robots' samples, recognise the situations of those in distress, drive the reloads,
+        pass the rest to the wrapped human, memorize what the human does."""
+        onset = self._keep_samples(s)
+        self._recognise(s, onset)
+        ref_pos, ref_vel, failed = self._drive_reloads(s)
+        cmd, h_status = self._pass_to_human(s)
+        self._memorize_human(s, cmd, h_status)
+        return self._answer(cmd, h_status, ref_pos, ref_vel, failed)
+
+    def _keep_samples(self, s: Situation) -> np.ndarray:
+        """The bookkeeping of every step: the newest raw sample of Γ (eq 16) into each robot's
+        history window and, from each distress onset on, what a memory of it would hold.
+        Returns the ``[W, R]`` mask of distress onsets."""
         sample = np.concatenate([s.position, s.velocity, s.potential[..., None]], axis=-1)
         fresh = ~self.history_filled
         if fresh.any():
             self.history[fresh] = sample[fresh][:, None, :]  # first sample fills the window
             self.history_filled[:] = True
-        self.history[:, :, :-1] = self.history[:, :, 1:]
+        self.history[:, :, :-1] = self.history[:, :, 1:]  # [W, R, L, 5]
         self.history[:, :, -1] = sample
+        onset = self._mark_onsets(s)
+        self._track_since_onset(s)
+        return onset
 
-        # 2. distress onsets start the bookkeeping of a possible intervention
-        onset = s.in_distress & ~self.prev_distress & ~s.under_control & alive
+    def _mark_onsets(self, s: Situation) -> np.ndarray:
+        """Distress onsets start the bookkeeping of a possible intervention (its onset time,
+        path, obstacles seen and largest error). Returns the ``[W, R]`` onset mask."""
+        onset = s.in_distress & ~self.prev_distress & ~s.under_control & s.alive
         self.prev_distress = s.in_distress.copy()
         if onset.any():
             self.onset_time = np.where(onset, s.time[:, None], self.onset_time)
             self.path_len[onset] = 0
             self.seen[onset] = False
             self.max_error[onset] = 0.0
-        # 3. since onset: spaced path points, obstacles seen, largest tracking error
-        tracking = s.in_distress & alive
-        if tracking.any():
-            w_i, r_i = np.nonzero(tracking)  # [n]
-            n_pts = self.path_len[w_i, r_i]
-            last = self.path[w_i, r_i, np.maximum(n_pts - 1, 0)]  # [n, 2]
-            step_away = np.sqrt(((s.position[w_i, r_i] - last) ** 2).sum(-1))
-            add = ((n_pts == 0) | (step_away >= cfg.path_spacing)) & (n_pts < self.path_cap)
-            w_a, r_a = w_i[add], r_i[add]
-            self.path[w_a, r_a, n_pts[add]] = s.position[w_a, r_a]
-            self.path_len[w_a, r_a] += 1
-            self.seen[w_i, r_i] |= s.obstacle_visible[w_i, r_i]
-            self.max_error[w_i, r_i] = np.maximum(self.max_error[w_i, r_i],
-                                                  s.decision_information[w_i, r_i])
+        return onset
 
-        # 4. recognise: every step, the robots in distress that nobody drives (events: rare)
-        failed = np.zeros((W, R), dtype=bool)
+    def _track_since_onset(self, s: Situation) -> None:
+        """Since the onset, per robot in distress: its path (points at least
+        ``path_spacing`` apart), the obstacles it has seen and its largest tracking error
+        (the memory's envelope)."""
+        tracking = s.in_distress & s.alive
+        if not tracking.any():
+            return
+        w_i, r_i = np.nonzero(tracking)  # [n]
+        n_pts = self.path_len[w_i, r_i]
+        last = self.path[w_i, r_i, np.maximum(n_pts - 1, 0)]  # [n, 2]
+        step_away = np.sqrt(((s.position[w_i, r_i] - last) ** 2).sum(-1))
+        add = ((n_pts == 0) | (step_away >= self.config.path_spacing)) & (n_pts < self.path_cap)
+        w_a, r_a = w_i[add], r_i[add]
+        self.path[w_a, r_a, n_pts[add]] = s.position[w_a, r_a]
+        self.path_len[w_a, r_a] += 1
+        self.seen[w_i, r_i] |= s.obstacle_visible[w_i, r_i]
+        self.max_error[w_i, r_i] = np.maximum(self.max_error[w_i, r_i],
+                                              s.decision_information[w_i, r_i])
+
+    def _recognise(self, s: Situation, onset: np.ndarray) -> None:
+        """Recognise (the paper's Sec. 4.3): match the situation of every robot in distress
+        that nobody drives to the stored memories; the matched ones start their reload."""
+        ask = self._robots_to_recognise(s)
+        if not ask.any():
+            return
+        heading = situation_frame(s)  # [W, R, 2]
+        started, shift = self._match_memories(s, ask, onset, heading)
+        if started.any():
+            self._start_reloads(s, started, shift, heading)
+
+    def _robots_to_recognise(self, s: Situation) -> np.ndarray:
+        """The ``[W, R]`` mask of robots to look up: in distress, alive, driven by nobody,
+        not waiting for a hard reset (a person's job) and not blocked by a failed reload
+        (``retry_after`` seconds out of distress, or the human's hand-back, unblock it)."""
         self.calm_steps = np.where(s.in_distress, 0, self.calm_steps + 1)
-        self.blocked &= self.calm_steps * s.dt < cfg.retry_after
-        ask = (s.in_distress & alive & ~self.reloading & ~self.human_driving & ~s.under_control
-               & ~self.blocked)
+        self.blocked &= self.calm_steps * s.dt < self.config.retry_after
+        ask = (s.in_distress & s.alive & ~self.reloading & ~self.human_driving
+               & ~s.under_control & ~self.blocked)
         if s.awaiting_reset is not None:  # a robot waiting for its hard reset: a person's job
             ask &= ~s.awaiting_reset
-        heading = None
-        if ask.any():
-            heading = situation_frame(s)  # [W, R, 2]
-            # [W, R, O, 2], [W, R, O]
-            obstacles, ahead = situation_key(s, heading, cfg.behind, self.corridor)
-            started = np.zeros((W, R), dtype=bool)
-            shift = np.zeros((W, R, 2))
-            for w, r in zip(*np.nonzero(ask)):
-                row, dist, conf = self.index.match(obstacles[w, r][ahead[w, r]],
-                                                   float(s.potential[w, r]), cfg)
-                if row >= 0:
-                    shift[w, r] = self.index.offset(row, obstacles[w, r][ahead[w, r]])
-                self.match_distance[w, r], self.match_confidence[w, r] = dist, conf
-                if row < 0 and not onset[w, r]:
-                    continue  # one no_match event per distress onset
-                self._event("reload" if row >= 0 else "no_match", w, r, s.time[w],
-                            distance=None if math.isnan(dist) else dist,
-                            confidence=None if math.isnan(conf) else conf,
-                            memory=int(self.index.ids[row]) if row >= 0 else None)
-                if row >= 0:
-                    started[w, r] = True
-                    self.reload_row[w, r] = row
-                    self.reload_steps[w, r] = 0
-            if started.any():  # the reload's situation frame: here and now, its origin moved
-                m = started[..., None]  # so that the trap sits where it sat in the memory
-                self.origin = np.where(m, s.position + from_frame(shift, heading), self.origin)
-                self.heading = np.where(m, heading, self.heading)
-                self.reloading |= started
-                self.release.remember_trap(s, started)
-                self._fix_reload_frame(s, started)
+        return ask
 
-        # 5. reloads in progress: hand back, or abort on leaving the envelope; the control
+    def _match_memories(self, s: Situation, ask: np.ndarray, onset: np.ndarray,
+                        heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each asked robot's situation key against the stored memories (D ≤ 1 and the LSTM's
+        confidence at least ``min_confidence``; events: rare). Returns the ``[W, R]`` mask of
+        matches and the ``[W, R, 2]`` shift of the trap from the memory's (situation frame)."""
+        cfg, W, R = self.config, self.num_worlds, self.num_robots
+        # [W, R, O, 2], [W, R, O]
+        obstacles, ahead = situation_key(s, heading, cfg.behind, self.corridor)
+        started = np.zeros((W, R), dtype=bool)
+        shift = np.zeros((W, R, 2))
+        for w, r in zip(*np.nonzero(ask)):
+            row, dist, conf = self.index.match(obstacles[w, r][ahead[w, r]],
+                                               float(s.potential[w, r]), cfg)
+            if row >= 0:
+                shift[w, r] = self.index.offset(row, obstacles[w, r][ahead[w, r]])
+            self.match_distance[w, r], self.match_confidence[w, r] = dist, conf
+            if row < 0 and not onset[w, r]:
+                continue  # one no_match event per distress onset
+            self._event("reload" if row >= 0 else "no_match", w, r, s.time[w],
+                        distance=None if math.isnan(dist) else dist,
+                        confidence=None if math.isnan(conf) else conf,
+                        memory=int(self.index.ids[row]) if row >= 0 else None)
+            if row >= 0:
+                started[w, r] = True
+                self.reload_row[w, r] = row
+                self.reload_steps[w, r] = 0
+        return started, shift
+
+    def _start_reloads(self, s: Situation, started: np.ndarray, shift: np.ndarray,
+                       heading: np.ndarray) -> None:
+        """Start the matched reloads (KT): their situation frame is here and now, its origin
+        moved by Δcentroid so that the trap sits where it sat in the memory."""
+        m = started[..., None]
+        self.origin = np.where(m, s.position + from_frame(shift, heading), self.origin)
+        self.heading = np.where(m, heading, self.heading)
+        self.reloading |= started
+        self.release.remember_trap(s, started)
+        self._fix_reload_frame(s, started)
+
+    def _drive_reloads(self, s: Situation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Reload (KT, the paper's Sec. 4.3): hand back the reloads in progress, or abort
+        them on leaving their envelope (a failed reload blocks the robot), and give the others
+        the memory task's reference. Returns ``ref_pos``, ``ref_vel`` ``[W, R, 2]`` and the
+        ``[W, R]`` mask of failed reloads."""
+        W, R = self.num_worlds, self.num_robots
+        failed = np.zeros((W, R), dtype=bool)
         ref_pos = np.zeros((W, R, 2))
         ref_vel = np.zeros((W, R, 2))
         if self.reloading.any():
             failed = self._reload_control(s, ref_pos, ref_vel)
             self.blocked |= failed
+        return ref_pos, ref_vel, failed
 
-        # 6. the human, blind to the robots the knowledge base drives
+    def _pass_to_human(self, s: Situation) -> tuple[OperatorCommand, np.ndarray]:
+        """The wrapped human's step, blind to the robots the knowledge base drives (it runs
+        every step: its random streams stay aligned). Returns its command and its status,
+        0 where the knowledge base drives."""
         human_view = dataclasses.replace(
             s, in_distress=s.in_distress & ~self.reloading,
             under_control=s.under_control & self.human_driving)
         cmd = self.human.step(human_view)
         h_status = np.asarray(cmd.status)
         h_status = np.where(self.reloading, 0, h_status)
+        return cmd, h_status
 
-        # 7. memorize what the human does
+    def _memorize_human(self, s: Situation, cmd: OperatorCommand, h_status: np.ndarray
+                        ) -> None:
+        """Memorize (the paper's sec 3.3.2) what the human does, when learning, and note who
+        the human drives: a hand-back unblocks a robot whose reload failed."""
         if self.learn:
             self._record(s, h_status, np.asarray(cmd.reference_position, dtype=float),
                          np.asarray(cmd.reference_velocity, dtype=float))
         self.blocked &= ~(self.human_driving & (h_status != HUMAN))  # the human handed back
         self.human_driving = h_status == HUMAN
 
+    def _answer(self, cmd: OperatorCommand, h_status: np.ndarray, ref_pos: np.ndarray,
+                ref_vel: np.ndarray, failed: np.ndarray) -> OperatorCommand:
+        """The step's command: MEMORY and the memory task's reference where the knowledge
+        base drives, the human's command elsewhere; its info with the knowledge base's keys."""
         status = np.where(self.reloading, MEMORY, h_status).astype(np.int8)
         m = self.reloading[..., None]
         info = dict(cmd.info)

@@ -379,12 +379,35 @@ def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
                   td_loss: np.ndarray | None) -> list[Path]:
     """Load the first seed's traces, run paper_experiment for Fig. 16, draw the figures,
     write the report."""
-    # lazy: torch is the [rl] extra
-    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
-
     seed = seeds[0]
     traces = {config: load_trace(trace_file(out / "traces" / folder, seed))
               for config, folder in _TRACED.items()}
+    traces["experiment"] = _run_experiment(args, out, seed)
+    fsa, rlts = traces["FSA+ddm"], traces["RLTS+ddm+KB"]
+    figure = _figure_counter(len(_report_figure_names(td_loss is not None)))
+    # the figures in the report's order (the progress lines count them)
+    scene = _scene_section(figure, fsa)
+    side_by_side = _side_by_side_section(figure, fsa, rlts, seed)
+    losses = _loss_section(figure, args, lstm, td_loss, seed)
+    snapshots = _snapshots_section(figure, traces["experiment"], seed)
+    report = Report(
+        title="hmrcs-marl: reproduction of Huang et al. (FITEE 2022)",
+        intro=[f"hmrcs reproduce --seeds {args.seeds}: Table 2 on paper_sim with the paper's "
+               "columns beside ours, then the paper's figures drawn from this run's traces. "
+               "RLTS is the shipped checkpoint; +KB is the DDM human wrapped by the knowledge "
+               "base, every seed from an empty file; 2nd is the same seed again on that file. "
+               f"The traces are in {out / 'traces'} (hmrcs plot draws them again)."],
+        sections=[*_table_sections(args, results, rlts), scene, side_by_side, losses,
+                  snapshots])
+    return write_report(report, out, force=args.force)
+
+
+def _run_experiment(args: argparse.Namespace, out: Path, seed: int) -> Any:
+    """Fig. 16's episode: paper_experiment, RLTS + DDM + KB from an empty knowledge base, its
+    trace recorded into ``OUT/traces`` and loaded back."""
+    # lazy: torch is the [rl] extra
+    from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
+
     _progress(f"paper_experiment RLTS + ddm + KB, seed {seed} (Fig. 16)")
     experiment = out / "traces" / f"{_EXPERIMENT}_seed{seed}.npz"
     with tempfile.TemporaryDirectory(prefix="hmrcs_reproduce_kb_") as tmp:
@@ -392,24 +415,74 @@ def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
         run_episode("paper_experiment", "rlts", model, seed, record_trace=experiment,
                     force=args.force)
         model.close()
-    traces["experiment"] = load_trace(experiment)
-    fsa, rlts = traces["FSA+ddm"], traces["RLTS+ddm+KB"]
-    by_key = {s.key: s for s in plots.FIGURES}
-    names = _report_figure_names(td_loss is not None)
+    return load_trace(experiment)
+
+
+def _figure_counter(total: int) -> Any:
+    """A maker of the report's figures, ``figure(name, caption, fig)``, that reports each
+    on stderr as ``figure N/total``."""
     done = 0
 
     def figure(name: str, caption: str, fig: Any) -> ReportFigure:
         nonlocal done
         done += 1
-        _progress(f"figure {done}/{len(names)}: {name}")
+        _progress(f"figure {done}/{total}: {name}")
         return ReportFigure(name, caption, figure_bytes(fig))
 
+    return figure
+
+
+def _figure_specs() -> dict[str, Any]:
+    """The paper's figures (:data:`~hmrcs_marl.eval.figures.paper.FIGURES`) by key."""
+    return {s.key: s for s in plots.FIGURES}
+
+
+def _table_sections(args: argparse.Namespace, results: dict[str, dict[str, Any]],
+                    rlts: Any) -> list[Section]:
+    """The report's tables: Table 2 beside the paper's, the per-seed spread of our cells,
+    and where and why our numbers differ from the paper's."""
+    cols = [c for c in TABLE2_COLUMNS if not c.startswith("paper")]
+    return [
+        Section("Table 2", [f"Mean over seeds {args.seeds}; a dash: not in the paper."],
+                tables=[Table(("metric", *TABLE2_COLUMNS),
+                              tuple((label.strip(), *cells)
+                                    for label, cells in table2(results)))]),
+        Section("Per-seed spread of our cells",
+                ["mean ± standard deviation [min–max] over the seeds; 'every seed': each "
+                 "seed gives that value."],
+                tables=[Table(("metric", *cols),
+                              tuple((label, *cells) for label, cells
+                                    in spread_table(results)))]),
+        Section("Where and why our numbers differ from the paper's",
+                bullets=differences(results, rlts)),
+    ]
+
+
+def _scene_section(figure: Any, fsa: Any) -> Section:
+    """Fig. 2: the potential field of paper_sim's obstacles."""
+    spec = _figure_specs()["potential_field"]
+    return Section("The scene (Fig. 2)", figures=[figure(
+        spec.stem, "Fig. 2: the potential field (eq 10) of paper_sim's obstacles.",
+        plots.potential_field(fsa))])
+
+
+def _side_by_side_section(figure: Any, fsa: Any, rlts: Any, seed: int) -> Section:
+    """Figs. 3-10: FSA + DDM (left) beside RLTS + DDM + KB (right) on the first seed."""
+    by_key = _figure_specs()
     side = f"FSA + DDM (left) and RLTS + DDM + KB (right), paper_sim, seed {seed}"
-    scene = [figure(by_key["potential_field"].stem,
-                    "Fig. 2: the potential field (eq 10) of paper_sim's obstacles.",
-                    plots.potential_field(fsa))]
     paired = [figure(by_key[k].stem, f"{by_key[k].numbers}: {by_key[k].what}; {side}.",
                      by_key[k].draw(fsa, rlts)) for k in _SIDE_BY_SIDE]
+    return Section(f"FSA + DDM beside RLTS + DDM + KB, seed {seed} (Figs. 3-10)",
+                   ["The paper draws the FSA in Figs. 3, 5, 7, 8 and the RLTS with memory in "
+                    "Figs. 4, 6, 9, 10; here each figure holds both, FSA on the left."],
+                   figures=paired)
+
+
+def _loss_section(figure: Any, args: argparse.Namespace, lstm: dict[str, dict],
+                  td_loss: np.ndarray | None, seed: int) -> Section:
+    """The loss curves: Fig. 11 (each knowledge base's LSTM) and, from ``--td-loss``,
+    Fig. 12 (the TD loss)."""
+    by_key = _figure_specs()
     losses = []
     for label, runs in lstm.items():
         if runs:
@@ -423,45 +496,20 @@ def _write_report(args: argparse.Namespace, out: Path, seeds: list[int],
         losses.append(figure(by_key["td_loss"].stem,
                              f"Fig. 12: the TD loss of the training run {run} "
                              f"({args.td_loss}).", td_loss_figure(td_loss, run)))
-    exp = traces["experiment"]
-    snaps = [figure(by_key["snapshots"].stem,
+    return Section("Loss curves (Figs. 11, 12)",
+                   [f"Fig. 12, {td_loss_title(args.td_loss)}: {td_loss_summary(td_loss)}"]
+                   if td_loss is not None else [
+                       "Fig. 12 (the RLTS's TD loss) is not drawn: the shipped checkpoint holds "
+                       "no loss history. hmrcs train --out runs/NAME writes "
+                       "runs/NAME/td_loss.csv; hmrcs reproduce --td-loss runs/NAME/td_loss.csv "
+                       "adds its figure here."],
+                   figures=losses)
+
+
+def _snapshots_section(figure: Any, experiment: Any, seed: int) -> Section:
+    """Fig. 16: paper_experiment's snapshots at the paper's times (RLTS + DDM + KB)."""
+    snaps = [figure(_figure_specs()["snapshots"].stem,
                     f"Fig. 16: paper_experiment, RLTS + DDM + KB, seed {seed}, at "
                     f"{', '.join(f'{t:g}' for t in PAPER_SNAPSHOTS)} s.",
-                    plots.snapshots(exp, PAPER_SNAPSHOTS))]
-    cols = [c for c in TABLE2_COLUMNS if not c.startswith("paper")]
-    report = Report(
-        title="hmrcs-marl: reproduction of Huang et al. (FITEE 2022)",
-        intro=[f"hmrcs reproduce --seeds {args.seeds}: Table 2 on paper_sim with the paper's "
-               "columns beside ours, then the paper's figures drawn from this run's traces. "
-               "RLTS is the shipped checkpoint; +KB is the DDM human wrapped by the knowledge "
-               "base, every seed from an empty file; 2nd is the same seed again on that file. "
-               f"The traces are in {out / 'traces'} (hmrcs plot draws them again)."],
-        sections=[
-            Section("Table 2", [f"Mean over seeds {args.seeds}; a dash: not in the paper."],
-                    tables=[Table(("metric", *TABLE2_COLUMNS),
-                                  tuple((label.strip(), *cells)
-                                        for label, cells in table2(results)))]),
-            Section("Per-seed spread of our cells",
-                    ["mean ± standard deviation [min–max] over the seeds; 'every seed': each "
-                     "seed gives that value."],
-                    tables=[Table(("metric", *cols),
-                                  tuple((label, *cells) for label, cells
-                                        in spread_table(results)))]),
-            Section("Where and why our numbers differ from the paper's",
-                    bullets=differences(results, rlts)),
-            Section("The scene (Fig. 2)", figures=scene),
-            Section(f"FSA + DDM beside RLTS + DDM + KB, seed {seed} (Figs. 3-10)",
-                    ["The paper draws the FSA in Figs. 3, 5, 7, 8 and the RLTS with memory in "
-                     "Figs. 4, 6, 9, 10; here each figure holds both, FSA on the left."],
-                    figures=paired),
-            Section("Loss curves (Figs. 11, 12)",
-                    [f"Fig. 12, {td_loss_title(args.td_loss)}: {td_loss_summary(td_loss)}"]
-                    if td_loss is not None else [
-                        "Fig. 12 (the RLTS's TD loss) is not drawn: the shipped checkpoint holds "
-                        "no loss history. hmrcs train --out runs/NAME writes "
-                        "runs/NAME/td_loss.csv; hmrcs reproduce --td-loss runs/NAME/td_loss.csv "
-                        "adds its figure here."],
-                    figures=losses),
-            Section("paper_experiment snapshots (Fig. 16)", figures=snaps),
-        ])
-    return write_report(report, out, force=args.force)
+                    plots.snapshots(experiment, PAPER_SNAPSHOTS))]
+    return Section("paper_experiment snapshots (Fig. 16)", figures=snaps)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -81,19 +82,42 @@ def write_plots(rep: dict[str, Any], folder: str | Path, force: bool = False) ->
     for name in plot_names(rep):
         check_output(folder / name, force=force, what="plot")
     written: list[Path] = []
-    cells = rep["cells"]
-    if not cells:
+    if not rep["cells"]:
         return written
-    eps = sorted({c["episodes"] for c in cells})
-    ep_text = f"{eps[0]} episodes per cell" if len(eps) == 1 else (
-        f"{eps[0]}-{eps[-1]} episodes per cell")
-
-    def save(fig: Any, name: str) -> None:
+    for name, fig in _figures(rep):  # each drawn, saved and closed before the next
         save_figure(fig, folder / name, tight=True, checked=True)
         plt.close(fig)
         written.append(folder / name)
+    return written
 
-    # 1. interventions per cell, coloured by human model (by supervisor if only one human)
+
+def _figures(rep: dict[str, Any]) -> Iterator[tuple[str, Any]]:
+    """``(file name, figure)`` of every plot of :func:`plot_names`, in its order, each drawn
+    when the previous one has been taken."""
+    cells = rep["cells"]
+    eps = sorted({c["episodes"] for c in cells})
+    ep_text = f"{eps[0]} episodes per cell" if len(eps) == 1 else (
+        f"{eps[0]}-{eps[-1]} episodes per cell")
+    names = plot_names(rep)
+    yield "interventions_per_cell.png", _interventions_per_cell(rep, ep_text)
+    dims = rep.get("dimensions", {"grid": [], "zip": []})
+    partners = {key: [] for key in dims["grid"]}
+    partners.update({g[0]: g[1:] for g in dims["zip"]})
+    for key, along in partners.items():
+        name = f"metrics_vs_{key.replace('.', '_')}.png"
+        if name in names:
+            yield name, _metrics_vs(rep, key, along, ep_text)
+    for axis, entry in rep.get("rliable", {}).items():
+        if "profile" in entry.get(PROFILE_METRIC, {}):
+            yield f"profile_{axis}.png", _performance_profile(rep, axis, entry[PROFILE_METRIC])
+
+
+def _interventions_per_cell(rep: dict[str, Any], ep_text: str) -> Any:
+    """Plot 1: the interventions per cell, mean and 95% bootstrap CI, coloured by human
+    model (by supervisor if only one human)."""
+    import matplotlib.pyplot as plt  # lazy: write_plots chose Agg
+
+    cells = rep["cells"]
     axis = "human" if len({algorithm_name(c["params"], "human") for c in cells}) > 1 else (
         "supervisor")
     humans = list(dict.fromkeys(algorithm_name(c["params"], axis) for c in cells))
@@ -121,70 +145,74 @@ def write_plots(rep: dict[str, Any], folder: str | Path, force: bool = False) ->
                                       c["metrics"]["interventions"]["mean"] or 0.0
                                       for c in cells)]))
     ax.grid(axis="x", alpha=0.3)
-    save(fig, "interventions_per_cell.png")
+    return fig
 
-    # 2. every metric against each numeric swept key, one line per other condition
-    dims = rep.get("dimensions", {"grid": [], "zip": []})
-    partners = {key: [] for key in dims["grid"]}
-    partners.update({g[0]: g[1:] for g in dims["zip"]})
-    for key, along in partners.items():
-        if f"metrics_vs_{key.replace('.', '_')}.png" not in plot_names(rep):
-            continue
-        lines: dict[str, list[dict[str, Any]]] = {}
-        for c in cells:
-            lines.setdefault(cell_label(c["params"], skip=(key, *along)), []).append(c)
-        ncol = 4
-        nrow = math.ceil(len(METRIC_KEYS) / ncol)
-        fig, axes = plt.subplots(nrow, ncol, figsize=(4 * ncol, 3.1 * nrow), squeeze=False)
-        unit = _field_unit(key)
-        for ax, metric in zip(axes.flat, METRIC_KEYS):
-            for i, (name, group) in enumerate(lines.items()):
-                group = sorted(group, key=lambda c: c["params"][key])
-                xs = [c["params"][key] for c in group]
-                st = [c["metrics"][metric] for c in group]
-                ms = [np.nan if s["mean"] is None else s["mean"] for s in st]
-                lo = [np.nan if s["ci95"] is None else s["ci95"][0] for s in st]
-                hi = [np.nan if s["ci95"] is None else s["ci95"][1] for s in st]
-                color = series_colour(i)
-                ax.plot(xs, ms, marker="o", color=color, label=name)
-                ax.fill_between(xs, lo, hi, color=color, alpha=0.2)
-            ax.set_title(metric, fontsize=9)
-            ax.set_ylabel(_axis_label(metric), fontsize=8)
-            with_ = f"\n(with {', '.join(along)})" if along else ""
-            ax.set_xlabel((f"{key} ({unit})" if unit else key) + with_, fontsize=8)
-            ax.grid(alpha=0.3)
-        for ax in list(axes.flat)[len(METRIC_KEYS):]:
-            ax.axis("off")
-        handles, names = axes.flat[0].get_legend_handles_labels()
-        fig.legend(handles, names, loc="lower center", ncol=min(3, len(names)), fontsize=9,
-                   title="condition (line: mean; band: 95% bootstrap CI)")
-        moved = f", {', '.join(along)} moving with it" if along else ""
-        fig.suptitle(f"sweep {rep['sweep']}: per-episode totals against {key}{moved} "
-                     f"({ep_text})", fontsize=12)
-        fig.tight_layout(rect=(0, 0.04 + 0.025 * math.ceil(len(names) / 3), 1, 0.97))
-        save(fig, f"metrics_vs_{key.replace('.', '_')}.png")
 
-    # 3. rliable's performance profiles: the fraction of episodes above each threshold
-    for axis, entry in rep.get("rliable", {}).items():
-        r = entry.get(PROFILE_METRIC, {})
-        if "profile" not in r:
-            continue
-        from rliable import plot_utils  # lazy: rliable is the [sweep] extra
+def _metrics_vs(rep: dict[str, Any], key: str, along: list[str], ep_text: str) -> Any:
+    """Plot 2: every metric against the numeric swept ``key`` (with the zip keys ``along``
+    moving with it), one line per other condition."""
+    import matplotlib.pyplot as plt  # lazy: write_plots chose Agg
 
-        prof = r["profile"]
-        algs = list(r["iqm"])
-        fig, ax = plt.subplots(figsize=(7, 4.2))
-        plot_utils.plot_performance_profiles(
-            {a: np.array(prof[a]["value"]) for a in algs}, np.array(prof["tau"]),
-            performance_profile_cis={a: np.array(prof[a]["ci95"]) for a in algs}, ax=ax,
-            colors={a: series_colour(i) for i, a in enumerate(algs)},
-            xlabel=r"threshold $\tau$: " + f"{PROFILE_METRIC} per episode (count)",
-            ylabel=r"fraction of episodes with more than $\tau$", labelsize="small",
-            ticklabelsize="small")
-        ax.legend(handles=[plt.Line2D([], [], color=series_colour(i)) for i in
-                           range(len(algs))], labels=algs, title=axis, fontsize=8)
-        ax.set_title(f"sweep {rep['sweep']}: performance profile of {PROFILE_METRIC} by "
-                     f"{axis}\n({len(r['tasks'])} task(s) x {r['seeds']} seeds; band: 95% "
-                     "stratified bootstrap CI; lower is better)", fontsize=9)
-        save(fig, f"profile_{axis}.png")
-    return written
+    lines: dict[str, list[dict[str, Any]]] = {}
+    for c in rep["cells"]:
+        lines.setdefault(cell_label(c["params"], skip=(key, *along)), []).append(c)
+    ncol = 4
+    nrow = math.ceil(len(METRIC_KEYS) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4 * ncol, 3.1 * nrow), squeeze=False)
+    unit = _field_unit(key)
+    for ax, metric in zip(axes.flat, METRIC_KEYS):
+        for i, (name, group) in enumerate(lines.items()):
+            _metric_line(ax, sorted(group, key=lambda c: c["params"][key]), key, metric,
+                         name, series_colour(i))
+        ax.set_title(metric, fontsize=9)
+        ax.set_ylabel(_axis_label(metric), fontsize=8)
+        with_ = f"\n(with {', '.join(along)})" if along else ""
+        ax.set_xlabel((f"{key} ({unit})" if unit else key) + with_, fontsize=8)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(METRIC_KEYS):]:
+        ax.axis("off")
+    handles, names = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=min(3, len(names)), fontsize=9,
+               title="condition (line: mean; band: 95% bootstrap CI)")
+    moved = f", {', '.join(along)} moving with it" if along else ""
+    fig.suptitle(f"sweep {rep['sweep']}: per-episode totals against {key}{moved} "
+                 f"({ep_text})", fontsize=12)
+    fig.tight_layout(rect=(0, 0.04 + 0.025 * math.ceil(len(names) / 3), 1, 0.97))
+    return fig
+
+
+def _metric_line(ax: Any, group: list[dict[str, Any]], key: str, metric: str, name: str,
+                 color: Any) -> None:
+    """One condition's line in a panel of plot 2: the metric's mean against ``key``, with
+    its 95% bootstrap CI as a band."""
+    xs = [c["params"][key] for c in group]
+    st = [c["metrics"][metric] for c in group]
+    ms = [np.nan if s["mean"] is None else s["mean"] for s in st]
+    lo = [np.nan if s["ci95"] is None else s["ci95"][0] for s in st]
+    hi = [np.nan if s["ci95"] is None else s["ci95"][1] for s in st]
+    ax.plot(xs, ms, marker="o", color=color, label=name)
+    ax.fill_between(xs, lo, hi, color=color, alpha=0.2)
+
+
+def _performance_profile(rep: dict[str, Any], axis: str, r: dict[str, Any]) -> Any:
+    """Plot 3: rliable's performance profile along ``axis``, the fraction of episodes above
+    each threshold τ (``r``: the axis's statistics of :data:`PROFILE_METRIC`)."""
+    import matplotlib.pyplot as plt  # lazy: write_plots chose Agg
+    from rliable import plot_utils  # lazy: rliable is the [sweep] extra
+
+    prof = r["profile"]
+    algs = list(r["iqm"])
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    plot_utils.plot_performance_profiles(
+        {a: np.array(prof[a]["value"]) for a in algs}, np.array(prof["tau"]),
+        performance_profile_cis={a: np.array(prof[a]["ci95"]) for a in algs}, ax=ax,
+        colors={a: series_colour(i) for i, a in enumerate(algs)},
+        xlabel=r"threshold $\tau$: " + f"{PROFILE_METRIC} per episode (count)",
+        ylabel=r"fraction of episodes with more than $\tau$", labelsize="small",
+        ticklabelsize="small")
+    ax.legend(handles=[plt.Line2D([], [], color=series_colour(i)) for i in
+                       range(len(algs))], labels=algs, title=axis, fontsize=8)
+    ax.set_title(f"sweep {rep['sweep']}: performance profile of {PROFILE_METRIC} by "
+                 f"{axis}\n({len(r['tasks'])} task(s) x {r['seeds']} seeds; band: 95% "
+                 "stratified bootstrap CI; lower is better)", fontsize=9)
+    return fig

@@ -86,7 +86,7 @@ import dataclasses
 import json
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple, get_type_hints
 
 import numpy as np
@@ -106,7 +106,7 @@ from hmrcs_marl.config import (
     scenario_from_dict,
     tomllib,
 )
-from hmrcs_marl.validation import doc, field_doc, is_int
+from hmrcs_marl.validation import documented, field_doc, is_int
 
 __all__ = [
     "KINDS",
@@ -174,72 +174,67 @@ class GeneratorError(ValueError):
 class SceneOptions:
     """The options of every kind (defaults from the package's physics, :mod:`config`)."""
 
-    name: str = field(default="", metadata=doc(
+    name: str = documented("",
         "scenario name: letters, digits, '_', '.', '-' (default KIND_ROBOTS, e.g. lanes_100; "
-        "the CLI's default is the --out file's name)"))
-    trap_rate: float = field(default=0.0, metadata=doc(
-        "fraction of the robots whose path crosses one trap", probability=True))
-    trap_gap: float = field(default=3.0, metadata=doc(
+        "the CLI's default is the --out file's name)")
+    trap_rate: float = documented(0.0,
+        "fraction of the robots whose path crosses one trap", probability=True)
+    trap_gap: float = documented(3.0,
         "distance between a trap's two obstacles (m), between 2·(robot_radius + "
-        "obstacle_radius) and 2·d_safe; 3 m as paper_sim's o3/o7 and o4/o8", positive=True))
-    path_clearance: float = field(
-        default=2 * (_SAFETY.robot_radius + _SAFETY.obstacle_radius), metadata=doc(
+        "obstacle_radius) and 2·d_safe; 3 m as paper_sim's o3/o7 and o4/o8", positive=True)
+    path_clearance: float = documented(2 * (_SAFETY.robot_radius + _SAFETY.obstacle_radius),
             "least distance from an obstacle to any path (m), a trap's obstacles to their "
-            "own path excepted; default twice robot_radius + obstacle_radius", nonneg=True))
-    endpoint_clearance: float = field(
-        default=2 * (_SAFETY.robot_radius + _SAFETY.obstacle_radius), metadata=doc(
+            "own path excepted; default twice robot_radius + obstacle_radius", nonneg=True)
+    endpoint_clearance: float = documented(2 * (_SAFETY.robot_radius + _SAFETY.obstacle_radius),
             "least distance from an obstacle to any start or target (m), at least "
-            "robot_radius + obstacle_radius; default twice that", positive=True))
-    path_gap: float = field(default=_SAFETY.robot_activation_radius, metadata=doc(
+            "robot_radius + obstacle_radius; default twice that", positive=True)
+    path_gap: float = documented(_SAFETY.robot_activation_radius,
         "least distance between two robots' paths (m) unless crossing; default "
-        "robot_activation_radius", positive=True))
-    crossing: bool = field(default=False, metadata=doc(
+        "robot_activation_radius", positive=True)
+    crossing: bool = documented(False,
         "let motion tasks cross: lanes alternate +x and +y, warehouse robots use the cross "
-        "aisles too, clutter paths are not kept apart"))
-    observation_layout: str = field(default="paper", metadata=doc(
+        "aisles too, clutter paths are not kept apart")
+    observation_layout: str = documented("paper",
         "the scene's [observation] layout: paper (the distance to every obstacle and robot) | "
-        "nearest (the k nearest, fixed size; large scenes then take the spatial index)"))
+        "nearest (the k nearest, fixed size; large scenes then take the spatial index)")
 
 
 @dataclass(frozen=True)
 class LanesOptions(SceneOptions):
     """``lanes``: parallel lanes (the paper's robots drive side by side)."""
 
-    lane_length: float = field(default=30.0, metadata=doc(
+    lane_length: float = documented(30.0,
         "length of every lane (m): 30 m in the 100 s horizon is 0.3 m/s, the paper's robots' "
-        "speed", positive=True))
-    lane_spacing: float = field(default=5.0, metadata=doc(
-        "distance between neighbouring parallel lanes (m)", positive=True))
-    lane_groups: int = field(default=1, metadata=doc(
+        "speed", positive=True)
+    lane_spacing: float = documented(5.0,
+        "distance between neighbouring parallel lanes (m)", positive=True)
+    lane_groups: int = documented(1,
         "groups of lanes side by side, lane_spacing apart (a big fleet's field is then not one "
-        "long strip)", positive=True))
+        "long strip)", positive=True)
 
 
 @dataclass(frozen=True)
 class WarehouseOptions(SceneOptions):
     """``warehouse``: shelf blocks in a grid, robots in the aisles."""
 
-    aisle_width: float = field(default=2 * _SAFETY.activation_radius, metadata=doc(
+    aisle_width: float = documented(2 * _SAFETY.activation_radius,
         "distance across an aisle between the shelf obstacles' centres (m), at least "
         "2·d_safe; default 2·activation_radius: a robot in the middle activates no shelf",
-        positive=True))
-    shelf_length: int = field(default=5, metadata=doc(
-        "obstacles of a shelf block along its aisle", positive=True))
-    shelf_depth: int = field(default=2, metadata=doc(
-        "rows of obstacles of a shelf block", positive=True))
-    shelf_pitch: float = field(default=2 * _SAFETY.obstacle_radius, metadata=doc(
+        positive=True)
+    shelf_length: int = documented(5, "obstacles of a shelf block along its aisle", positive=True)
+    shelf_depth: int = documented(2, "rows of obstacles of a shelf block", positive=True)
+    shelf_pitch: float = documented(2 * _SAFETY.obstacle_radius,
         "distance between neighbouring obstacles of a block (m), at least 2·obstacle_radius "
-        "(the default: they touch)", positive=True))
+        "(the default: they touch)", positive=True)
 
 
 @dataclass(frozen=True)
 class ClutterOptions(SceneOptions):
     """``clutter``: random headings, random obstacles."""
 
-    path_length: float = field(default=20.0, metadata=doc(
-        "length of every robot's path (m)", positive=True))
-    side: float = field(default=0.0, metadata=doc(
-        "side of the square field (m); 0: path_length · max(2, √robots)", nonneg=True))
+    path_length: float = documented(20.0, "length of every robot's path (m)", positive=True)
+    side: float = documented(0.0,
+        "side of the square field (m); 0: path_length · max(2, √robots)", nonneg=True)
 
 
 #: The kinds and their options' dataclasses.
