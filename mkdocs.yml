@@ -72,6 +72,8 @@ nav:
   - Training:
       - hmrcs train (RLTS): training.md
       - Other trainers: trainers.md
+      - Gymnasium vector env: gymnasium.md
+      - Supervisors from any trainer: supervisors.md
   - Results:
       - Reproduction (Table 2): reproduction.md
       - Figures: figures.md

@@ -79,7 +79,7 @@ from hmrcs_marl.agents.dqn_fast import (
     with_threads,
 )
 from hmrcs_marl.agents.replay import PrioritizedReplay
-from hmrcs_marl.validation import check_keys, doc, is_int, is_number
+from hmrcs_marl.validation import check_keys, documented, is_int, is_number
 
 __all__ = ["DQNConfig", "DuelingQNetwork", "DQNAgents"]
 
@@ -102,34 +102,26 @@ _RANGES = (
 class DQNConfig:
     """Every RLTS hyperparameter; defaults are the paper's Table 1 where it gives one."""
 
-    hidden_dims: tuple[int, ...] = field(default=(128, 128), metadata=doc(
-        "Table 1: hidden layers h1, h2 = 128, 128."))
-    buffer_capacity: int = field(default=5000, metadata=doc("Table 1: replay capacity N_D."))
-    target_update_interval: int = field(default=50, metadata=doc(
-        "Table 1: N_C, gradient steps between hard target copies."))
-    epsilon_start: float = field(default=0.8, metadata=doc("Table 1: ε0."))
-    epsilon_decay: float = field(default=0.99985, metadata=doc(
-        "Table 1: γ_ε, per environment step."))
-    epsilon_min: float = field(default=0.01, metadata=doc("Floor of ε (not in the paper)."))
-    gamma: float = field(default=0.99, metadata=doc("Discount factor (not in the paper)."))
-    learning_rate: float = field(default=1e-3, metadata=doc(
-        "Adam learning rate (not in the paper)."))
-    batch_size: int = field(default=64, metadata=doc(
-        "Mini-batch n_m per agent (not in the paper)."))
-    per_alpha: float = field(default=0.6, metadata=doc(
-        "PER priority exponent α (Schaul et al. 2016)."))
-    per_beta_start: float = field(default=0.4, metadata=doc(
-        "PER importance exponent β at the start, annealed linearly to 1."))
-    per_beta_steps: int = field(default=100_000, metadata=doc(
-        "Gradient steps over which β reaches 1."))
-    per_eps: float = field(default=1e-6, metadata=doc(
-        "Added to |δ| so every transition keeps a non-zero priority."))
-    double_dqn: bool = field(default=False, metadata=doc(
-        "Double-DQN target (off, to match the paper)."))
-    activation: str = field(default="relu", metadata=doc("Activation of the hidden layers."))
-    learning_starts: int = field(default=256, metadata=doc(
-        "Transitions per agent before the first gradient step."))
-    grad_clip: float = field(default=10.0, metadata=doc("Per-agent gradient-norm clip."))
+    hidden_dims: tuple[int, ...] = documented((128, 128),
+        "Table 1: hidden layers h1, h2 = 128, 128.")
+    buffer_capacity: int = documented(5000, "Table 1: replay capacity N_D.")
+    target_update_interval: int = documented(50,
+        "Table 1: N_C, gradient steps between hard target copies.")
+    epsilon_start: float = documented(0.8, "Table 1: ε0.")
+    epsilon_decay: float = documented(0.99985, "Table 1: γ_ε, per environment step.")
+    epsilon_min: float = documented(0.01, "Floor of ε (not in the paper).")
+    gamma: float = documented(0.99, "Discount factor (not in the paper).")
+    learning_rate: float = documented(1e-3, "Adam learning rate (not in the paper).")
+    batch_size: int = documented(64, "Mini-batch n_m per agent (not in the paper).")
+    per_alpha: float = documented(0.6, "PER priority exponent α (Schaul et al. 2016).")
+    per_beta_start: float = documented(0.4,
+        "PER importance exponent β at the start, annealed linearly to 1.")
+    per_beta_steps: int = documented(100_000, "Gradient steps over which β reaches 1.")
+    per_eps: float = documented(1e-6, "Added to |δ| so every transition keeps a non-zero priority.")
+    double_dqn: bool = documented(False, "Double-DQN target (off, to match the paper).")
+    activation: str = documented("relu", "Activation of the hidden layers.")
+    learning_starts: int = documented(256, "Transitions per agent before the first gradient step.")
+    grad_clip: float = documented(10.0, "Per-agent gradient-norm clip.")
 
     def __post_init__(self) -> None:
         """Reject values no agent can train with, naming the field (``from_dict`` checks the
@@ -361,6 +353,13 @@ class DQNAgents:
     # ------------------------------------------------------------------ acting
     def reset(self) -> None:
         """Supervisor protocol: nothing to clear between episodes."""
+
+    def reset_worlds(self, worlds: np.ndarray | None) -> None:
+        """The batched protocol (:mod:`hmrcs_marl.agents.base`): nothing to clear."""
+
+    def act_worlds(self, observations: np.ndarray, infos: Any = None) -> np.ndarray:
+        """The batched protocol: :meth:`act_batch` (the infos are not read)."""
+        return self.act_batch(observations)
 
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
         """Orders ``[W, K]``; ε-greedy per agent while ``explore`` is set, greedy otherwise."""

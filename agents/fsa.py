@@ -14,6 +14,7 @@ it back out, and the FSA chatters — this is the baseline the paper counts 28 s
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -63,10 +64,19 @@ class FSASupervisor:
         self._filled: np.ndarray | None = None  # [W] samples since each world's reset
         self._agents: list[str] | None = None
 
-    def reset_worlds(self, worlds: np.ndarray) -> None:
-        """Forget the stall history of some worlds (after their auto-reset)."""
-        if self._filled is not None:
+    def reset_worlds(self, worlds: np.ndarray | None) -> None:
+        """Forget the stall history of some worlds (after their auto-reset; ``None``: all)."""
+        if worlds is None:
+            self.reset()
+        elif self._filled is not None:
             self._filled[worlds] = 0
+
+    def act_worlds(self, observations: np.ndarray,
+                   infos: Mapping[str, np.ndarray]) -> np.ndarray:
+        """The batched protocol (:mod:`hmrcs_marl.agents.base`): orders ``[W, R]`` from the
+        vector env's infos (the FSA reads no observation)."""
+        return self.act_batch(infos["estimated_position"], infos["nearest_detected_obstacle"],
+                              infos["decision_information"])
 
     def act_batch(
         self, position: np.ndarray, nearest_obstacle: np.ndarray, tracking_error: np.ndarray

@@ -49,7 +49,7 @@ from hmrcs_marl.agents.dqn_fast import intra_op_threads
 from hmrcs_marl.config import Reward
 from hmrcs_marl.envs.rsl_rl import RslRlVecEnv
 from hmrcs_marl.fileio import OutputError, atomic_write
-from hmrcs_marl.validation import check_keys, doc, is_int, is_number
+from hmrcs_marl.validation import check_keys, doc, documented, is_int, is_number
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -149,40 +149,37 @@ class _ArgmaxOutput(nn.Module):
 class PPOConfig:
     """How to train the PPO supervisor (rsl_rl's PPO and runner settings)."""
 
-    scenario: str = field(default="paper_sim", metadata=doc("Scenario name or path."))
-    human: str = field(default="scripted", metadata=doc("Human model during training."))
-    num_worlds: int = field(default=32, metadata=doc(
-        "Worlds stepped together (each adds one rsl_rl env per robot)."))
-    max_cycles: int | None = field(default=None, metadata=doc(
-        "Episode length in steps (None: the scenario's horizon)."))
-    iterations: int = field(default=100, metadata=doc(
-        "rsl_rl learning iterations (each collects num_steps_per_env steps of every env)."))
-    num_steps_per_env: int = field(default=64, metadata=doc(
-        "Rollout length per iteration (in decisions)."))
-    decision_interval: int = field(default=1, metadata=doc(
+    scenario: str = documented("paper_sim", "Scenario name or path.")
+    human: str = documented("scripted", "Human model during training.")
+    num_worlds: int = documented(32,
+        "Worlds stepped together (each adds one rsl_rl env per robot).")
+    max_cycles: int | None = documented(None,
+        "Episode length in steps (None: the scenario's horizon).")
+    iterations: int = documented(100,
+        "rsl_rl learning iterations (each collects num_steps_per_env steps of every env).")
+    num_steps_per_env: int = documented(64, "Rollout length per iteration (in decisions).")
+    decision_interval: int = documented(1,
         "Env steps each sampled order holds (1: a decision every step, 20 Hz); the supervisor "
-        "holds its orders as long."))
-    hidden_dims: tuple[int, ...] = field(default=(64, 64), metadata=doc(
-        "Actor and critic MLP hidden layers."))
-    learning_rate: float = field(default=3e-4, metadata=doc(
-        "Adam learning rate (adapted to desired_kl by rsl_rl's adaptive schedule)."))
-    entropy_coef: float = field(default=0.01, metadata=doc("Entropy bonus."))
-    gamma: float = field(default=0.99, metadata=doc("Discount factor."))
-    lam: float = field(default=0.95, metadata=doc("GAE λ."))
-    num_learning_epochs: int = field(default=4, metadata=doc("PPO epochs per iteration."))
-    num_mini_batches: int = field(default=4, metadata=doc("Mini-batches per epoch."))
-    desired_kl: float = field(default=0.01, metadata=doc(
-        "Target KL of the adaptive learning-rate schedule."))
+        "holds its orders as long.")
+    hidden_dims: tuple[int, ...] = documented((64, 64), "Actor and critic MLP hidden layers.")
+    learning_rate: float = documented(3e-4,
+        "Adam learning rate (adapted to desired_kl by rsl_rl's adaptive schedule).")
+    entropy_coef: float = documented(0.01, "Entropy bonus.")
+    gamma: float = documented(0.99, "Discount factor.")
+    lam: float = documented(0.95, "GAE λ.")
+    num_learning_epochs: int = documented(4, "PPO epochs per iteration.")
+    num_mini_batches: int = documented(4, "Mini-batches per epoch.")
+    desired_kl: float = documented(0.01, "Target KL of the adaptive learning-rate schedule.")
     reward: dict[str, float] = field(default_factory=lambda: {
         "switch_penalty": 1.0, "intervention_penalty": 20.0}, metadata=doc(
         "Overrides of the scenario's ``[reward]`` fields during training (extensions such as "
         "``switch_penalty``, ``intervention_penalty``, ``help_penalty``; empty = the paper's "
         "reward). Evaluation always uses the scenario's own reward."))
-    save_interval: int = field(default=50, metadata=doc("Iterations between rsl_rl checkpoints."))
-    skip_operator_steps: bool = field(default=False, metadata=doc(
+    save_interval: int = documented(50, "Iterations between rsl_rl checkpoints.")
+    skip_operator_steps: bool = documented(False,
         "Leave the steps an operator drove (HT/KT: the sampled order was ignored) out of the "
-        "policy loss (:class:`OperatorMaskedPPO`); the critic still learns their values."))
-    seed: int = field(default=0, metadata=doc("Seeds the worlds and torch (weights, sampling)."))
+        "policy loss (:class:`OperatorMaskedPPO`); the critic still learns their values.")
+    seed: int = documented(0, "Seeds the worlds and torch (weights, sampling).")
     extra: dict[str, Any] = field(default_factory=dict, metadata=doc(
         "Further rsl_rl ``algorithm`` keys (checked against PPO's arguments)."))
 
@@ -451,6 +448,16 @@ class PPOSupervisor:
     def reset(self) -> None:
         """Supervisor protocol: a new episode (the decision count starts again)."""
         self._step, self._held = 0, None
+
+    def reset_worlds(self, worlds: np.ndarray | None) -> None:
+        """The batched protocol (:mod:`hmrcs_marl.agents.base`): ``None`` starts the decision
+        count again; the count is shared by the worlds, so a world's own reset keeps it."""
+        if worlds is None:
+            self.reset()
+
+    def act_worlds(self, observations: np.ndarray, infos: Any = None) -> np.ndarray:
+        """The batched protocol: :meth:`act_batch` (the infos are not read)."""
+        return self.act_batch(observations)
 
     def act_batch(self, obs: np.ndarray) -> np.ndarray:
         """Orders ``[W, R]`` for observations ``[W, R, D]`` (held between decisions)."""

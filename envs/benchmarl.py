@@ -14,20 +14,24 @@ page's defaults (:mod:`hmrcs_marl.agents.benchmarl`, the experiment factory)::
 
 The env
 -------
-Each copy is ``torchrl.envs.PettingZooWrapper(hmrcs_v0.parallel_env(...), use_mask=True,
-return_state=True, done_on_any=False)``: one agent group ``"robot"`` of the scenario's robots
-(``robot_0`` …), ``("robot", "observation")`` (the robot's observation), ``"state"`` (the global
-state: MAPPO's critic and QMIX's mixer read it), ``("robot", "info", KEY)`` (every info, numeric),
-``("robot", "mask")`` (False once a robot has collided and left the episode, which goes on for
-the others until every robot is done). The discrete action is the priority order's index.
+``get_env_fun`` returns one :class:`~hmrcs_marl.envs.torchrl.HMRCSTorchRLEnv` of ``num_envs``
+worlds: a native batched TorchRL env (``batch_size = [num_envs]``) over
+:class:`~hmrcs_marl.envs.vector.HMRCSVectorEnv`, every world stepped in one numpy call (the
+``SerialEnv`` of ``PettingZooWrapper`` copies it replaces collected ~180x fewer frames per
+second at 64 copies: ``hmrcs bench torchrl``). One agent group ``"robot"`` of the scenario's
+robots (``robot_0`` …): ``("robot", "observation")`` (the robot's observation), ``"state"``
+(the global state: MAPPO's critic and QMIX's mixer read it), ``("robot", "info", KEY)`` (every
+info, float32), ``("robot", "mask")`` (False once a robot has collided and left the episode,
+which goes on for the others until every robot is done), ``("robot", "operator_driven")`` (an
+operator or the knowledge base drove the robot on that step), done/terminated/truncated per
+robot and per world. The discrete action is the priority order's index (categorical).
 
-``get_env_fun`` returns ``num_envs`` copies in a ``torchrl.envs.SerialEnv``, copy k seeded from
-child k of ``np.random.SeedSequence(seed)``, and every reset of a copy (TorchRL seeds only the
-first) from the next child of that copy's own sequence: the same seed gives the same episodes,
-and no two copies share one. (So BenchMARL's ``parallel_collection`` does not apply: the copies
-step in one process.) TorchRL fixes its info spec at the first reset; hmrcs_v0's infos have the
-same keys at the reset and at every step, the operator's own (the DDM human's ``ddm_evidence``,
-a pool's ``queued``, ...) included.
+Seeds: world k starts from child k of ``np.random.SeedSequence(seed)``, and each later episode
+of a world (TorchRL resets only the worlds that are done) from the next child of that world's
+own sequence: the same seed gives the same episodes, and no two worlds share one. BenchMARL
+sees a vectorized env, so its ``parallel_collection`` does not apply. TorchRL fixes its info
+spec once; the infos have the same keys at the reset and at every step, the operator's own (the
+DDM human's ``ddm_evidence``, a pool's ``queued``, ...) included.
 
 Task config
 -----------
@@ -38,8 +42,8 @@ length). The same keys can come from a YAML file: ``HMRCSTask.PAPER_SIM.get_from
 
 :func:`HMRCSClass.log_info` adds ``collection/operator_driven`` to BenchMARL's logs: the
 fraction of robot-steps an operator (HT) or the knowledge base (KT) drove, on which the
-supervisor's order was ignored. BenchMARL's losses have no per-sample mask, so those steps stay
-in them.
+supervisor's order was ignored (``("robot", "operator_driven")``). BenchMARL's losses have no
+per-sample mask, so those steps stay in them.
 """
 
 from __future__ import annotations
@@ -47,49 +51,39 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from hmrcs_marl.extras import require_extra
 
 require_extra("the BenchMARL task (hmrcs_marl.envs.benchmarl)", "benchmarl",
               ["torch", "torchrl", "benchmarl"])
 
-import torch  # noqa: E402
 import yaml  # noqa: E402  (hydra-core's dependency, so BenchMARL's)
 from benchmarl.environments import Task, TaskClass  # noqa: E402
-from pettingzoo.utils.wrappers import BaseParallelWrapper  # noqa: E402
 from tensordict import TensorDictBase  # noqa: E402
 from torchrl.data import Composite  # noqa: E402
-from torchrl.envs import EnvBase, PettingZooWrapper, SerialEnv  # noqa: E402
+from torchrl.envs import EnvBase  # noqa: E402
 
 from hmrcs_marl.config import available_scenarios  # noqa: E402
 from hmrcs_marl.envs import hmrcs_v0  # noqa: E402
 from hmrcs_marl.envs._arguments import check_max_cycles  # noqa: E402
-from hmrcs_marl.human_models.base import STATUS_NAMES  # noqa: E402
-from hmrcs_marl.validation import check_keys, doc  # noqa: E402
+from hmrcs_marl.envs.torchrl import GROUP, HMRCSTorchRLEnv  # noqa: E402
+from hmrcs_marl.validation import check_keys, documented  # noqa: E402
 
 __all__ = ["GROUP", "HMRCSTaskConfig", "HMRCSClass", "HMRCSTask"]
-
-#: The one agent group: every robot of the scenario.
-GROUP = "robot"
-
-#: Operator states (``infos["intervention"]``) in which the supervisor's order is ignored.
-_DRIVEN = torch.tensor([name in ("human", "memory") for name in STATUS_NAMES])
 
 
 @dataclass(frozen=True)
 class HMRCSTaskConfig:
     """The task's config; BenchMARL holds it as a dict (``TaskClass.config``)."""
 
-    human: str | None = field(default=None, metadata=doc(
-        "A human model name (``scripted``, ``ddm``, ``recorded:FILE``); None: the scenario's."))
-    max_cycles: int | None = field(default=None, metadata=doc(
-        "Steps per episode; None: the scenario's horizon · F (2000 for paper_sim)."))
+    human: str | None = documented(None,
+        "A human model name (``scripted``, ``ddm``, ``recorded:FILE``); None: the scenario's.")
+    max_cycles: int | None = documented(None,
+        "Steps per episode; None: the scenario's horizon · F (2000 for paper_sim).")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None, source: str) -> HMRCSTaskConfig:
@@ -114,43 +108,17 @@ class HMRCSTaskConfig:
 _FIELDS = tuple(f.name for f in dataclasses.fields(HMRCSTaskConfig))
 
 
-class _Copy(BaseParallelWrapper):
-    """One copy's hmrcs_v0 as TorchRL needs it.
-
-    Every reset draws its seed from the copy's own SeedSequence (an explicit integer seed, as
-    TorchRL's ``set_seed`` gives, restarts the sequence from it). (hmrcs_v0's infos have the
-    reset's keys at every step, as TorchRL's info spec, fixed at the first reset, needs.)
-    """
-
-    def __init__(self, env: hmrcs_v0.HMRCSParallelEnv, root: np.random.SeedSequence):
-        super().__init__(env)
-        self.root = root
-
-    def reset(self, seed: int | None = None, options: dict | None = None):
-        if seed is not None:
-            self.root = np.random.SeedSequence(seed)
-        return self.env.reset(seed=self.root.spawn(1)[0], options=options)
-
-
 def _hmrcs_env(scenario: str, config: HMRCSTaskConfig) -> hmrcs_v0.HMRCSParallelEnv:
     return hmrcs_v0.parallel_env(scenario=scenario, human=config.human,
                                  max_cycles=config.max_cycles)
 
 
-def _make_copy(scenario: str, config: HMRCSTaskConfig, root: np.random.SeedSequence,
-               device: Any) -> PettingZooWrapper:
-    """One TorchRL env over one hmrcs_v0 (a module function, so that it pickles)."""
-    env = _hmrcs_env(scenario, config)
-    return PettingZooWrapper(_Copy(env, root), group_map={GROUP: env.possible_agents},
-                             use_mask=True, return_state=True, categorical_actions=True,
-                             done_on_any=False, device=device)
-
-
-def _make_copies(scenario: str, config: HMRCSTaskConfig, num_envs: int, seed: int | None,
-                 device: Any) -> SerialEnv:
-    roots = np.random.SeedSequence(seed).spawn(num_envs)
-    return SerialEnv(num_envs, [functools.partial(_make_copy, scenario, config, root, device)
-                                for root in roots], device=device)
+def _make_env(scenario: str, config: HMRCSTaskConfig, num_envs: int, seed: int | None,
+              device: Any) -> HMRCSTorchRLEnv:
+    """The task's env: ``num_envs`` worlds in one batched TorchRL env (a module function, so
+    that it pickles)."""
+    return HMRCSTorchRLEnv(num_envs, scenario=scenario, human=config.human,
+                           max_cycles=config.max_cycles, seed=seed, device=device)
 
 
 def _only(env: EnvBase, key: str) -> Composite:
@@ -183,8 +151,8 @@ class HMRCSClass(TaskClass):
         if continuous_actions:
             raise ValueError("hmrcs_v0: the priority order is a discrete action; "
                              "continuous_actions must be False")
-        return functools.partial(_make_copies, self.scenario, self.task_config, num_envs,
-                                 seed, device)
+        return functools.partial(_make_env, self.scenario, self.task_config, num_envs, seed,
+                                 device)
 
     def supports_continuous_actions(self) -> bool:
         return False
@@ -224,8 +192,7 @@ class HMRCSClass(TaskClass):
 
     @staticmethod
     def log_info(batch: TensorDictBase) -> dict[str, float]:
-        status = batch.get(("next", GROUP, "info", "intervention")).long()
-        driven = _DRIVEN.to(status.device)[status.clamp(0, len(STATUS_NAMES) - 1)]
+        driven = batch.get(("next", GROUP, "operator_driven"))
         return {"collection/operator_driven": driven.float().mean().item()}
 
 

@@ -48,25 +48,26 @@ import functools
 import logging
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hmrcs_marl.agents.base import require_rl
+from hmrcs_marl.agents.registry import SUPERVISOR_FORMS, make_supervisor
 from hmrcs_marl.config import load_scenario
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.envs.trace import save_trace
 from hmrcs_marl.eval.metrics import episode_total, summarize
-from hmrcs_marl.eval.runner import make_supervisor, run_inputs, strict_json_data
+from hmrcs_marl.eval.runner import run_inputs, strict_json_data
 from hmrcs_marl.fileio import check_output
 from hmrcs_marl.human_models.recorded import InterventionRecorder, save_recording
 from hmrcs_marl.human_models.web.operator import DistressTimes, WebOperator, scene_of
 from hmrcs_marl.human_models.web.protocol import check_speed, state_message
 from hmrcs_marl.human_models.web.server import require_aiohttp
 from hmrcs_marl.metrics import METRICS
-from hmrcs_marl.validation import doc, from_mapping, is_int
+from hmrcs_marl.validation import documented, from_mapping, is_int
 
 __all__ = ["OperateConfig", "OperateSession", "FlushingRecorder", "operate", "DEFAULT_PORT"]
 
@@ -76,35 +77,30 @@ log = logging.getLogger("hmrcs_marl.operate")
 DEFAULT_PORT = 8765
 
 
-def _flag(help_text: str, **kw: Any) -> Any:
-    return field(metadata=doc(help_text), **kw)
-
-
 @dataclass(frozen=True)
 class OperateConfig:
     """Everything ``hmrcs operate`` takes; each field is one flag (``--field-name``)."""
 
-    scenario: str = _flag("name or path of a scenario TOML", default="paper_sim")
-    supervisor: str = _flag("task supervisor: fsa | rlts | rlts:CHECKPOINT | ppo | "
-                            "ppo:SUPERVISOR", default="fsa")
-    kb: str | None = _flag("wrap the person in a knowledge base stored in FILE (SQLite; "
-                           "created if missing)", default=None)
-    record: str | None = _flag("write every human intervention to FILE (JSON Lines, flushed "
-                               "per intervention; replay with --human recorded:FILE)",
-                               default=None)
-    trace: str | None = _flag("write the episode's trace to FILE (.npz)", default=None)
-    seed: int = _flag("the episode's seed", default=0)
-    speed: float = _flag("simulation speed, 0.25 to 2 (× real time)", default=1.0)
-    port: int = _flag("port to listen on (0: any free port)", default=DEFAULT_PORT)
-    host: str = _flag("address to listen on (other than 127.0.0.1 lets other machines in, "
-                      "with the token)", default="127.0.0.1")
-    max_cycles: int | None = _flag("end the episode after N steps (default: the scenario's "
-                                   "horizon)", default=None)
-    no_browser: bool = _flag("only print the URL; do not open a browser", default=False)
-    json: bool = _flag("print one JSON object at the end (strict: a missing number is null)",
-                       default=False)
-    force: bool = _flag("replace an existing --record or --trace FILE (never an input or a "
-                        "knowledge base)", default=False)
+    scenario: str = documented("paper_sim", "name or path of a scenario TOML")
+    supervisor: str = documented("fsa", f"task supervisor: {SUPERVISOR_FORMS}")
+    kb: str | None = documented(None, "wrap the person in a knowledge base stored in FILE "
+                                "(SQLite; created if missing)")
+    record: str | None = documented(None, "write every human intervention to FILE (JSON Lines, "
+                                    "flushed per intervention; replay with --human "
+                                    "recorded:FILE)")
+    trace: str | None = documented(None, "write the episode's trace to FILE (.npz)")
+    seed: int = documented(0, "the episode's seed")
+    speed: float = documented(1.0, "simulation speed, 0.25 to 2 (× real time)")
+    port: int = documented(DEFAULT_PORT, "port to listen on (0: any free port)")
+    host: str = documented("127.0.0.1", "address to listen on (other than 127.0.0.1 lets other "
+                           "machines in, with the token)")
+    max_cycles: int | None = documented(None, "end the episode after N steps (default: the "
+                                        "scenario's horizon)")
+    no_browser: bool = documented(False, "only print the URL; do not open a browser")
+    json: bool = documented(False, "print one JSON object at the end (strict: a missing number "
+                            "is null)")
+    force: bool = documented(False, "replace an existing --record or --trace FILE (never an "
+                             "input or a knowledge base)")
 
     def __post_init__(self) -> None:
         check_speed(self.speed)

@@ -23,8 +23,7 @@ from typing import Any
 from tqdm import tqdm
 
 from hmrcs_marl.agents.base import Supervisor, require_rl
-from hmrcs_marl.agents.fsa import FSASupervisor
-from hmrcs_marl.checkpoints import PPO_PAPER_SIM, RLTS_PAPER_SIM, shipped_checkpoint
+from hmrcs_marl.agents.registry import make_supervisor, needs_torch, supervisor_inputs
 from hmrcs_marl.config import Scenario, load_scenario
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.envs.trace import save_trace
@@ -35,15 +34,8 @@ from hmrcs_marl.human_models import InterventionRecorder, make_human
 from hmrcs_marl.human_models.pool import find_pool, fleet_episode_metrics, with_operators
 from hmrcs_marl.human_models.recorded import input_files
 
-__all__ = ["make_supervisor", "run_episode", "evaluate", "evaluate_memory", "parse_seeds",
-           "strict_json_data", "check_fresh_knowledge_bases", "trace_file", "SUPERVISORS"]
-
-SUPERVISORS = ("fsa", "rlts", "rlts:CHECKPOINT", "ppo", "ppo:SUPERVISOR_FILE")
-
-#: The learned supervisors: ``NAME`` is the shipped one (its file in hmrcs_marl/checkpoints),
-#: ``NAME:FILE`` one loaded from a file (which no output of a run may replace).
-_LEARNED = {"rlts": RLTS_PAPER_SIM, "ppo": PPO_PAPER_SIM}
-_FILE_SUPERVISORS = tuple(f"{kind}:" for kind in _LEARNED)
+__all__ = ["run_episode", "evaluate", "evaluate_memory", "parse_seeds",
+           "strict_json_data", "check_fresh_knowledge_bases", "trace_file"]
 
 #: The most episodes one ``--seeds`` may ask for (one run's results are kept in memory).
 MAX_SEEDS = 1_000_000
@@ -76,13 +68,12 @@ def _progress(seeds: Iterable[int], label: str | None) -> Iterator[int]:
 
 def run_inputs(scenario: Any, supervisor: Any) -> list[Path]:
     """The files a run reads besides its human model's: the scenario file (when given by
-    path) and the RLTS checkpoint (``rlts:FILE``), which an output must never replace."""
+    path) and the supervisor's (``rlts:FILE``, ``benchmarl:PATH``, ...), which an output must
+    never replace."""
     files = []
     if isinstance(scenario, (str, Path)) and Path(scenario).is_file():
         files.append(Path(scenario))
-    if isinstance(supervisor, str) and supervisor.startswith(_FILE_SUPERVISORS):
-        files.append(Path(supervisor.split(":", 1)[1]))
-    return files
+    return files + supervisor_inputs(supervisor)
 
 
 def trace_file(folder: str | Path, seed: int, run_pass: int = 1) -> Path:
@@ -108,41 +99,6 @@ def _check_trace_outputs(folder: str | Path | None, seeds: Iterable[int], passes
 
 def _label(supervisor: Any) -> str:
     return supervisor if isinstance(supervisor, str) else type(supervisor).__name__
-
-
-def make_supervisor(name: str | Supervisor, scenario: Scenario, env: Any = None) -> Supervisor:
-    """A supervisor from a name (``"fsa"``, ``"rlts"`` = the shipped paper_sim checkpoint,
-    ``"rlts:CHECKPOINT"``, ``"ppo"`` = the shipped paper_sim PPO supervisor, ``"ppo:FILE"`` =
-    a PPO supervisor's ``supervisor.pt`` from ``hmrcs train --algo ppo``) or a ready
-    object."""
-    if not isinstance(name, str):
-        return name
-    if name == "fsa":
-        return FSASupervisor(scenario)
-    if name in _LEARNED:
-        name = f"{name}:{shipped_checkpoint(_LEARNED[name])}"
-    kind, colon, file = name.partition(":")
-    if colon and kind in _LEARNED:
-        if not file:
-            what = "checkpoint" if kind == "rlts" else "supervisor"
-            raise ValueError(f"--supervisor: expected a {what} file after '{kind}:' "
-                             f"({kind}:runs/NAME/{what}.pt), or plain '{kind}'")
-        require_rl(f"the {kind.upper()} supervisor")
-        if env is None:
-            env = hmrcs_v0.parallel_env(scenario=scenario)
-        agent = env.possible_agents[0]
-        obs_dim = env.observation_space(agent).shape[0]
-        if kind == "ppo":
-            from hmrcs_marl.agents.ppo import PPOSupervisor  # lazy: torch is the [rl] extra
-
-            return PPOSupervisor.load(file, obs_dim)
-        from hmrcs_marl.agents.dqn import DQNAgents  # lazy: torch is the [rl] extra
-
-        agents = DQNAgents.load(file, obs_dim, env.action_space(agent).n,
-                                len(env.possible_agents))
-        agents.explore = False
-        return agents
-    raise ValueError(f"supervisor: unknown {name!r} (expected one of {', '.join(SUPERVISORS)})")
 
 
 def run_episode(
@@ -202,7 +158,7 @@ def run_episode(
 
 def evaluate(
     scenario: str | Scenario = "paper_sim",
-    supervisor: str = "fsa",
+    supervisor: str | Supervisor = "fsa",
     human: Any = None,
     seeds: list[int] | range = range(10),
     record_humans: str | Path | None = None,
@@ -256,8 +212,8 @@ def evaluate(
         video_rows(1, speed)  # (checks speed)
         check_video_path(video, force=force, protect=run_inputs(scenario, supervisor))
     _check_trace_outputs(record_trace, seeds, 1, force, run_inputs(scenario, supervisor))
-    if isinstance(supervisor, str) and supervisor.startswith(tuple(_LEARNED)):
-        supervisor = make_supervisor(supervisor, sc)  # load the checkpoint once
+    if needs_torch(supervisor):
+        supervisor = make_supervisor(supervisor, sc)  # load the network once
     if kb is not None:
         # lazy: torch is the [rl] extra
         from hmrcs_marl.agents.knowledge_base.agent import KnowledgeBaseAgent
@@ -342,7 +298,7 @@ def evaluate_memory(
     _check_trace_outputs(record_trace, seeds, passes, force, run_inputs(scenario, supervisor))
     kb_dir.mkdir(parents=True, exist_ok=True)
     sup_label = supervisor if isinstance(supervisor, str) else type(supervisor).__name__
-    if isinstance(supervisor, str) and supervisor.startswith(tuple(_LEARNED)):
+    if needs_torch(supervisor):
         supervisor = make_supervisor(supervisor, sc)
     name = sc.human.model if human is None else human
     for file in files.values():

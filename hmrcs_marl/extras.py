@@ -7,9 +7,12 @@ rl        the RLTS, its training, the knowledge base       torch, rsl_rl, tensor
 sweep     ``hmrcs sweep report`` / ``export --parquet``    scipy, rliable, pyarrow
 ray       ``hmrcs sweep run --backend ray``                ray
 video     ``--video`` (MP4 through ffmpeg; GIF)            imageio, imageio_ffmpeg
-rllib     RLlib's PettingZoo wrapper and PPO (recipe)      ray.rllib
-torchrl   TorchRL's ``PettingZooWrapper``                  torchrl
-benchmarl ``hmrcs_marl.envs.benchmarl`` (BenchMARL task)   torch, torchrl, benchmarl
+rllib     RLlib's PettingZoo wrapper and PPO (recipe);     ray.rllib
+          ``--supervisor rllib:CHECKPOINT``
+torchrl   TorchRL's env; ``--supervisor torchrl:FILE``     torchrl
+benchmarl ``hmrcs_marl.envs.benchmarl`` (BenchMARL task);  torch, torchrl, benchmarl
+          ``--supervisor benchmarl:PATH``
+sb3       ``--supervisor sb3:FILE`` (Stable-Baselines3)    torch, stable_baselines3
 operate   ``hmrcs operate`` (the browser console)          aiohttp
 ========  ==============================================  ===================================
 """
@@ -25,7 +28,8 @@ __all__ = ["MissingExtraError", "require_extra", "install_line"]
 _NAMES = {"torch": "PyTorch", "rsl_rl": "rsl-rl-lib", "tensorboard": "TensorBoard",
           "scipy": "SciPy", "rliable": "rliable", "pyarrow": "pyarrow", "ray": "Ray",
           "imageio": "imageio", "imageio_ffmpeg": "imageio-ffmpeg", "torchrl": "TorchRL",
-          "benchmarl": "BenchMARL", "aiohttp": "aiohttp"}
+          "benchmarl": "BenchMARL", "aiohttp": "aiohttp",
+          "stable_baselines3": "Stable-Baselines3"}
 
 
 class MissingExtraError(ImportError):

@@ -9,9 +9,15 @@ import pytest
 
 @pytest.mark.slow
 def test_wheel_contains_subpackages_and_data(tmp_path):
+    import shutil
+
     root = __file__.rsplit("/tests/", 1)[0]
+    # from a copy without build/: setuptools would put a stale build/lib's files in the wheel
+    src = tmp_path / "src"
+    shutil.copytree(root, src, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "build", "runs", "__pycache__", "*.egg-info", ".pytest_cache"))
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-                    "-q", "-w", str(tmp_path), root], check=True)
+                    "-q", "-w", str(tmp_path), str(src)], check=True)
     (wheel,) = tmp_path.glob("hmrcs_marl-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     for module in ("hmrcs_marl/__init__.py", "hmrcs_marl/world.py", "hmrcs_marl/nsbc.py",
@@ -22,6 +28,15 @@ def test_wheel_contains_subpackages_and_data(tmp_path):
                    "hmrcs_marl/agents/dqn.py", "hmrcs_marl/envs/vector.py",
                    "hmrcs_marl/checkpoints/rlts_paper_sim.pt"):
         assert module in names, module
+    # every package of the tree is in the wheel (setup.cfg lists them one by one)
+    from pathlib import Path
+
+    for folder, prefix in (("hmrcs_marl", "hmrcs_marl"), ("agents", "hmrcs_marl/agents"),
+                           ("envs", "hmrcs_marl/envs"), ("eval", "hmrcs_marl/eval"),
+                           ("human_models", "hmrcs_marl/human_models")):
+        for init in (Path(root) / folder).rglob("__init__.py"):
+            inside = init.relative_to(Path(root) / folder).as_posix()
+            assert f"{prefix}/{inside}" in names, f"{prefix}/{inside}: not in the wheel"
     # no generic top-level names leak into site-packages
     tops = {n.split("/", 1)[0] for n in names}
     assert not tops & {"envs", "agents", "eval", "human_models", "tests"}

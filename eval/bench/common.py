@@ -55,6 +55,10 @@ GOALS: dict[str, Goal] = {
     "env": Goal("env", "hmrcs_v0 / MPE simple_spread_v4, steps per second", ">=", 3, "x"),
     "vector": Goal("vector", "HMRCSVectorEnv / VMAS navigation, world-robot steps/s at "
                    "B = 1024", ">=", 10, "x"),
+    "torchrl": Goal("torchrl", "HMRCSTorchRLEnv through a TorchRL collector / the raw "
+                    "HMRCSVectorEnv, frames/s at B = 64", ">=", 0.5, "x"),
+    "torchrl_vmas": Goal("torchrl", "HMRCSTorchRLEnv / VMAS navigation's VmasEnv, the same "
+                         "collector, frames/s at B = 64", ">=", 1, "x"),
     "dqn": Goal("dqn", "batched dueling DQNs / 3 networks in a loop, gradient steps/s", ">=",
                 2, "x"),
     "dqn_act": Goal("dqn", "act() for all robots, p99", "<", 1, "ms"),

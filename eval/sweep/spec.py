@@ -41,6 +41,13 @@ from pathlib import Path
 from typing import Any
 
 from hmrcs_marl.agents.base import require_rl
+from hmrcs_marl.agents.registry import (
+    SUPERVISOR_FORMS,
+    make_supervisor,
+    needs_torch,
+    supervisor_inputs,
+    supervisor_kind,
+)
 from hmrcs_marl.config import (
     OBSERVATION_LAYOUTS,
     SPATIAL_INDEXES,
@@ -49,7 +56,7 @@ from hmrcs_marl.config import (
     available_scenarios,
     load_scenario,
 )
-from hmrcs_marl.eval.runner import SUPERVISORS, make_supervisor, parse_seeds
+from hmrcs_marl.eval.runner import parse_seeds
 from hmrcs_marl.human_models import registered_humans
 from hmrcs_marl.validation import check_keys, is_int
 
@@ -61,7 +68,7 @@ else:  # pragma: no cover
 __all__ = ["SweepError", "SweepSpec", "SPEC_KEYS", "load_sweep", "spec_from_dict",
            "expand_cells", "resolve_scenario", "KB_SUFFIX", "grid_keys", "section_types",
            "cell_id", "scenario_hash", "stable_hash", "count_cells", "MAX_CELLS",
-           "needs_torch", "resolve_supervisor"]
+           "resolve_supervisor"]
 
 #: The suffix of a human model wrapped by the knowledge base (``"ddm+kb"``).
 KB_SUFFIX = "+kb"
@@ -91,8 +98,8 @@ class SweepSpec:
         default=("paper_sim",),
         metadata=_doc("scenario names or .toml paths (one or a list)"))
     supervisor: tuple[str, ...] = field(
-        default=("fsa",), metadata=_doc("a supervisor of hmrcs eval --supervisor (fsa | rlts | "
-                                        "rlts:CHECKPOINT; one or a list)"))
+        default=("fsa",), metadata=_doc(f"supervisors of hmrcs eval --supervisor ("
+                                        f"{SUPERVISOR_FORMS}; one or a list)"))
     human: tuple[str, ...] = field(
         default=("scripted",),
         metadata=_doc("human models: scripted | ddm | a registered name, each optionally "
@@ -324,23 +331,20 @@ def _check_models(spec: SweepSpec) -> None:
         except ScenarioError as err:
             raise SweepError(f"{src}: sweep.scenario {name!r}: {err} (shipped: "
                              f"{', '.join(available_scenarios())})") from None
-    # the runner's list is the one source: plain names, and PREFIX:FILE forms
-    names = [s for s in SUPERVISORS if ":" not in s]
-    prefixes = [s.split(":", 1)[0] + ":" for s in SUPERVISORS if ":" in s]
+    # the registry is the one source of the names (hmrcs_marl.agents.registry)
     for sup in spec.supervisor:
-        prefix = next((p for p in prefixes if sup.startswith(p)), None)
-        if prefix is not None:
-            file = Path(_relative(sup[len(prefix):], src))
-            if not sup[len(prefix):] or not file.is_file():
-                raise SweepError(f"{src}: sweep.supervisor {sup!r}: no file {file} (expected "
-                                 f"one of {', '.join(SUPERVISORS)})")
-        elif sup not in names:
-            raise SweepError(f"{src}: sweep.supervisor: unknown {sup!r} (expected one of "
-                             f"{', '.join(SUPERVISORS)})")
+        try:
+            supervisor_kind(sup)
+        except ValueError as err:  # "supervisor: ..." / "supervisor 'x': ..."
+            raise SweepError(f"{src}: sweep.{err}") from None
+        resolved = resolve_supervisor(sup, src)
+        for file in supervisor_inputs(resolved):
+            if not file.exists():
+                raise SweepError(f"{src}: sweep.supervisor {sup!r}: no file {file}")
         if needs_torch(sup):
             require_rl(f"{src}: supervisor {sup!r}", ("torch",))
-        if prefix is not None:
-            _check_checkpoint(spec, sup, f"{prefix}{file}")
+        if resolved != "fsa":
+            _check_checkpoint(spec, sup, resolved)
     known = list(registered_humans())
     for human in spec.human:
         base = human.removesuffix(KB_SUFFIX)
@@ -365,15 +369,14 @@ def _check_checkpoint(spec: SweepSpec, supervisor: str, resolved: str) -> None:
                              f"{err}") from None
 
 
-def needs_torch(supervisor: str) -> bool:
-    """Every supervisor but the FSA is a torch network."""
-    return supervisor != "fsa"
-
-
 def resolve_supervisor(supervisor: str, source: str) -> str:
-    """``PREFIX:FILE`` with FILE relative to the sweep file's folder; a name as it is."""
+    """``PREFIX:FILE`` with FILE relative to the sweep file's folder (a supervisor that reads a
+    file); any other name as it is."""
     prefix, colon, file = supervisor.partition(":")
-    return f"{prefix}:{_relative(file, source)}" if colon else supervisor
+    if colon and supervisor_inputs(supervisor) and not Path(file).is_absolute() and not (
+            source.startswith("<")):
+        return f"{prefix}:{Path(source).parent / file}"
+    return supervisor
 
 
 def _relative(name: str, source: str) -> str:

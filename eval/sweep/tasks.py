@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from hmrcs_marl import __version__
+from hmrcs_marl.agents.registry import needs_torch
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.eval.runner import evaluate
 from hmrcs_marl.eval.sweep.spec import (
@@ -36,7 +37,6 @@ from hmrcs_marl.eval.sweep.spec import (
     SweepSpec,
     cell_id,
     expand_cells,
-    needs_torch,
     resolve_scenario,
     resolve_supervisor,
     scenario_hash,

@@ -4,7 +4,7 @@ against a peer measured in the same run, beside its goal
 
 ::
 
-    hmrcs bench env|vector|dqn|train|kb|trace|sweep [--quick] [--steps N]
+    hmrcs bench env|vector|torchrl|dqn|train|kb|trace|sweep [--quick] [--steps N]
     hmrcs bench train --algo ppo                 # the PPO supervisor's training
     hmrcs bench fleet [--quick] [--json] [--plot F] [--force]  # cost per robot-step, 3 to 1 000
 
@@ -18,6 +18,7 @@ import argparse
 
 from hmrcs_marl.cli.common import add_force, add_json, add_quick, add_steps
 from hmrcs_marl.eval.bench import dqn, env, fleet, kb, sweep, trace
+from hmrcs_marl.eval.bench import torchrl as bench_torchrl
 from hmrcs_marl.eval.bench import train as bench_train
 
 __all__ = ["add_parser", "run", "BENCHMARKS"]
@@ -26,6 +27,7 @@ __all__ = ["add_parser", "run", "BENCHMARKS"]
 BENCHMARKS = {
     "env": lambda a: env.run_env(a.quick, a.steps),
     "vector": lambda a: env.run_vector(a.quick, a.steps),
+    "torchrl": lambda a: bench_torchrl.run(a.quick, a.steps),
     "dqn": lambda a: dqn.run(a.quick, a.steps),
     "train": lambda a: bench_train.run(a.quick, a.algo),
     "kb": lambda a: kb.run(a.quick),
@@ -36,7 +38,7 @@ BENCHMARKS = {
 
 #: The flags that only some benchmarks take, and which.
 ONLY = {"json": ("fleet",), "plot": ("fleet",), "force": ("fleet",), "algo": ("train",),
-        "steps": ("env", "vector", "dqn", "sweep", "trace", "fleet")}
+        "steps": ("env", "vector", "torchrl", "dqn", "sweep", "trace", "fleet")}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

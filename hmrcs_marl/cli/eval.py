@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 
+from hmrcs_marl.agents.registry import SUPERVISOR_FORMS
 from hmrcs_marl.cli.common import add_force, add_json, add_seeds, metric_table, strict_json
 from hmrcs_marl.eval.runner import evaluate, parse_seeds
 
@@ -32,9 +33,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="paper_sim", help="name or path of a scenario TOML")
     p.add_argument("--supervisor", default="fsa",
-                   help="task supervisor: fsa | rlts (the shipped checkpoint) | rlts:CHECKPOINT "
-                        "| ppo (the shipped PPO supervisor) | ppo:SUPERVISOR (hmrcs train "
-                        "--algo ppo's supervisor.pt)")
+                   help=f"task supervisor: {SUPERVISOR_FORMS} | a registered name (see "
+                        "docs/supervisors.md)")
     p.add_argument("--human", default=None,
                    help="human model: scripted | ddm | recorded:FILE | a registered name "
                         "(default: the scenario's human.model)")

@@ -23,6 +23,7 @@ from hmrcs_marl.agents.dqn import DQNConfig
 from hmrcs_marl.agents.dqn_fast import intra_op_threads
 from hmrcs_marl.config import available_scenarios
 from hmrcs_marl.envs.benchmarl import GROUP, HMRCSTask
+from hmrcs_marl.envs.torchrl import HMRCSTorchRLEnv
 
 pytestmark = pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested",
                                         "ignore::DeprecationWarning",
@@ -59,7 +60,7 @@ def test_one_task_per_shipped_scenario_with_the_task_config_defaults():
 def test_task_specs_are_the_robots_observation_state_and_infos():
     task, env = _env(seed=0)
     check_env_specs(env)
-    assert env.batch_size == (2,)
+    assert isinstance(env, HMRCSTorchRLEnv) and env.batch_size == (2,)  # one batched env
     assert task.group_map(env) == {GROUP: ROBOTS}
     assert task.max_steps(env) == 20
     assert HMRCSTask.PAPER_SIM.get_task().max_steps(env) == 2000  # the paper's 100 s at 20 Hz

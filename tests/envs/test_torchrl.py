@@ -4,7 +4,7 @@ pool and the knowledge base, and a collector gathers frames."""
 
 import pytest
 import torch
-from helpers.operators import CONFIGS, make_config
+from helpers.operators import CONFIGS, assert_operator_keys, make_config
 from torchrl.collectors import Collector
 from torchrl.envs import PettingZooWrapper
 from torchrl.envs.utils import check_env_specs
@@ -55,11 +55,4 @@ def test_check_env_specs_passes_with_every_human_model(config, tmp_path):
                             use_mask=True, return_state=True, seed=0)
     check_env_specs(env)
     keys = set(env.observation_spec["robot", "info"].keys())
-    if config in ("ddm", "composed", "per_robot", "shared", "pool", "kb", "kb_pool"):
-        assert "ddm_evidence" in keys
-    if config in ("shared", "pool", "kb_pool", "pool_hard_reset"):
-        assert "queued" in keys
-    if config.startswith("kb"):
-        assert {"kb_match_distance", "kb_confidence", "kb_memory", "failed_reload"} <= keys
-    if config == "recorded":
-        assert "recording_exhausted" in keys
+    assert_operator_keys(config, keys)

@@ -59,3 +59,16 @@ def make_config(name: str, tmp_path: Path) -> tuple[Any, dict[str, Any]]:
     if name == "pool_hard_reset":
         return "ddm", {"operators__count": 1, "episode__hard_reset_time": 1.0}
     raise ValueError(name)
+
+
+def assert_operator_keys(name: str, keys: set) -> None:
+    """The info keys configuration ``name``'s operators add are in ``keys`` (a TorchRL info
+    spec's, which must hold them from the reset on)."""
+    if name in ("ddm", "composed", "per_robot", "shared", "pool", "kb", "kb_pool"):
+        assert "ddm_evidence" in keys
+    if name in ("shared", "pool", "kb_pool", "pool_hard_reset"):
+        assert "queued" in keys
+    if name.startswith("kb"):
+        assert {"kb_match_distance", "kb_confidence", "kb_memory", "failed_reload"} <= keys
+    if name == "recorded":
+        assert "recording_exhausted" in keys

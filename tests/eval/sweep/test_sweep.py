@@ -44,7 +44,7 @@ from hmrcs_marl.metrics import METRIC_KEYS
                                                 "scripted, ddm"]),
     ('name = "x"\nseeds = "0"\nhuman = "recorded:run.jsonl"', ["replay a recording"]),
     ('name = "x"\nseeds = "0"\nsupervisor = "qlearn"', ["sweep.supervisor: unknown 'qlearn'",
-                                                        "fsa, rlts"]),
+                                                        "fsa | rlts[:CHECKPOINT]"]),
     ('name = "x"\nseeds = "0"\nsupervisor = "rlts:nope.pt"',
      ["sweep.supervisor 'rlts:nope.pt': no file", "nope.pt"]),
     ('name = "x"\nseeds = "0"\nscenario = "paper_simm"', ["sweep.scenario 'paper_simm'",
