@@ -214,7 +214,7 @@ class HMRCSGymVectorEnv(gymnasium.vector.VectorEnv):
             self._robot_term[worlds] = False
             if is_int(seed):
                 super().reset(seed=int(seed))
-            infos = self._fresh_infos(worlds, self.venv._infos())
+            infos = self._fresh_infos(worlds, self.venv.infos())
             infos["robot_terminated"] = self._robot_term.copy()
             infos["padding"] = np.zeros_like(self._robot_term)
             return self._flat(self.venv.engine.observations()), self._rows(infos)
@@ -280,19 +280,14 @@ class HMRCSGymVectorEnv(gymnasium.vector.VectorEnv):
     def _reset_worlds(self, worlds: np.ndarray,
                       roots: list[np.random.SeedSequence] | None = None) -> None:
         """Start the next episode of ``worlds``: each from ``roots`` or, without them, from
-        the next child of its episode's root — as ``HMRCSVectorEnv``'s own auto-reset does
-        (its ``_episode_roots``; the same seeds, so the same episodes)."""
-        v = self.venv
-        if roots is None:
-            roots = [v._episode_roots[i].spawn(1)[0] for i in worlds]
-        for i, r in zip(worlds, roots):
-            v._episode_roots[i] = r
-        v.engine.reset_worlds(worlds, roots)
+        the next child of its episode's root — ``HMRCSVectorEnv``'s own auto-reset (the same
+        seeds, so the same episodes)."""
+        self.venv.reset_worlds(worlds, roots)
         self._pending[worlds] = False
 
     def _fresh_infos(self, worlds: np.ndarray,
                      infos: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """``infos`` (``HMRCSVectorEnv._infos()`` read after ``worlds`` were reset) with the
+        """``infos`` (``HMRCSVectorEnv.infos()`` read after ``worlds`` were reset) with the
         operator's keys of those worlds as a reset gives them (its ``initial_info()``; the
         engine keeps the last step's answer until the next step)."""
         fresh = initial_info(self.venv.engine.operator)
@@ -329,7 +324,7 @@ class HMRCSGymVectorEnv(gymnasium.vector.VectorEnv):
             worlds = np.flatnonzero(pending)
             self._reset_worlds(worlds)
             obs[worlds] = self.venv.engine.observations()[worlds]
-            after = self._fresh_infos(worlds, self.venv._infos())
+            after = self._fresh_infos(worlds, self.venv.infos())
             for key, arr in infos.items():
                 arr[worlds] = after[key][worlds]
             rewards[worlds] = 0.0

@@ -176,16 +176,13 @@ class HMRCSTorchRLEnv(EnvBase):
         elif worlds is None:
             vec.reset()  # each world from the next child of its last root
         elif len(worlds):  # as the vector env's auto-reset does
-            nxt = [vec._episode_roots[i].spawn(1)[0] for i in worlds]
-            for i, r in zip(worlds, nxt):
-                vec._episode_roots[i] = r
-            vec.engine.reset_worlds(worlds, nxt)
+            vec.reset_worlds(worlds)
         w = vec.engine.world
         terminated = ~w.alive
         truncated = np.empty(self._shape, dtype=bool)
         truncated[:] = (w.step_count >= self.max_cycles)[:, None]
         return self._output(vec.engine.observations(), None, terminated, truncated,
-                            vec._infos())
+                            vec.infos())
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get((GROUP, "action")).cpu()  # (a no-op on the CPU)

@@ -15,7 +15,8 @@ of the physics), with arrays shaped ``(B, robots, ...)``:
 * Auto-reset: a world whose robots are all terminated or truncated is reset at the end of the
   step; ``infos["final_observation"]`` ``[B, R, D]`` holds its last observation and
   ``infos["_final"]`` ``[B]`` marks such worlds. Its next episode uses the next child of its
-  root seed.
+  root seed. Wrappers that reset worlds themselves (``auto_reset=False``: the gymnasium and
+  TorchRL views) call ``reset_worlds(worlds)``, the same step, and read ``infos()``.
 
 Observation and action spaces are those of one robot in ``hmrcs_v0`` (``single_observation_space``,
 ``single_action_space``); ``state()`` ``[B, S]`` is every world's global state, in
@@ -137,15 +138,29 @@ class HMRCSVectorEnv:
                 self._finish_traces(done)
         if self.auto_reset and done.any():
             infos["final_observation"] = obs.copy()
-            worlds = np.flatnonzero(done)
-            nxt = [self._episode_roots[i].spawn(1)[0] for i in worlds]
-            for i, r in zip(worlds, nxt):
-                self._episode_roots[i] = r
-            eng.reset_worlds(worlds, nxt)
-            if self._tracer is not None:
-                self._tracer.start(worlds, seeds=[self._world_seeds[i] for i in worlds])
+            self.reset_worlds(np.flatnonzero(done))
             obs = eng.observations()
         return obs, rewards, terminated, truncated, infos
+
+    def reset_worlds(self, worlds: np.ndarray,
+                     roots: list[np.random.SeedSequence] | None = None) -> None:
+        """Start the next episode of ``worlds [n]`` only (the auto-reset's step, for wrappers
+        that reset worlds themselves): each from the next child of its episode's root, or
+        from ``roots`` (one per world). Read the new observations and :meth:`infos` after."""
+        if self._roots is None:
+            raise RuntimeError("HMRCSVectorEnv: call reset() before reset_worlds()")
+        worlds = np.asarray(worlds, dtype=np.int64)
+        if roots is None:
+            roots = [self._episode_roots[i].spawn(1)[0] for i in worlds]
+        for i, r in zip(worlds, roots):
+            self._episode_roots[i] = r
+        self.engine.reset_worlds(worlds, roots)
+        if self._tracer is not None:
+            self._tracer.start(worlds, seeds=[self._world_seeds[i] for i in worlds])
+
+    def infos(self) -> dict[str, np.ndarray]:
+        """The infos of the worlds' current state (``reset``'s and ``step``'s, new arrays)."""
+        return self._infos()
 
     # ------------------------------------------------------------------ traces
     def _finish_traces(self, done: np.ndarray) -> None:

@@ -92,3 +92,25 @@ def test_bad_actions_are_named():
         venv.step(bad)
     with pytest.raises(ValueError, match="num_worlds"):
         HMRCSVectorEnv(0)
+
+
+def test_reset_worlds_starts_the_episode_the_auto_reset_would():
+    """reset_worlds([w]) is the auto-reset's step: world w's next episode from the next child
+    of its root, the other worlds untouched; infos() reads the state after it."""
+    auto = HMRCSVectorEnv(2, max_cycles=5)
+    by_hand = HMRCSVectorEnv(2, max_cycles=5, auto_reset=False)
+    with pytest.raises(RuntimeError, match="call reset\\(\\) before reset_worlds"):
+        by_hand.reset_worlds([0])
+    auto.reset(seed=4)
+    by_hand.reset(seed=4)
+    zeros = np.zeros((2, 3), dtype=np.int64)
+    for _ in range(5):
+        obs_a, *_ = auto.step(zeros)  # the 5th step ends both worlds and resets them
+        by_hand.step(zeros)
+    by_hand.reset_worlds([0, 1])
+    assert np.array_equal(obs_a, by_hand.engine.observations())
+    assert all(np.array_equal(v, by_hand.infos()[k]) for k, v in auto.infos().items())
+    for _ in range(3):
+        a, *_ = auto.step(zeros)
+        b, *_ = by_hand.step(zeros)
+        assert np.array_equal(a, b)
