@@ -244,3 +244,25 @@ def test_an_rllib_checkpoint_is_a_supervisor(rllib_checkpoint):
     result = evaluate("paper_sim", f"rllib:{rllib_checkpoint}", seeds=[0], max_cycles=200)
     assert result["supervisor"] == f"rllib:{rllib_checkpoint}"
     assert _tree(rllib_checkpoint) == before
+
+
+def test_hmrcs_operate_takes_a_trainer_s_supervisor_and_protects_its_file(sb3_models):
+    """The console session resolves --supervisor through the same registry; the model file
+    is an input its --record may not replace."""
+    import asyncio
+
+    pytest.importorskip("aiohttp")
+    from hmrcs_marl.agents.adapters.sb3 import SB3Supervisor
+    from hmrcs_marl.eval.operate import OperateConfig, OperateSession
+    from hmrcs_marl.fileio import OutputError
+
+    file = sb3_models["ppo"]
+    cfg = dict(scenario="paper_sim", supervisor=f"sb3:{file}", port=0, no_browser=True,
+               max_cycles=20)
+    session = OperateSession(OperateConfig(**cfg))
+    try:
+        assert isinstance(session.supervisor, SB3Supervisor)
+    finally:
+        asyncio.run(session.close())
+    with pytest.raises(OutputError, match="input"):
+        OperateSession(OperateConfig(**cfg, record=str(file), force=True))
