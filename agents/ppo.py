@@ -46,7 +46,7 @@ from torch.distributions import Categorical
 from hmrcs_marl import __version__
 from hmrcs_marl.agents.checkpoint import read_torch_file
 from hmrcs_marl.agents.dqn_fast import intra_op_threads
-from hmrcs_marl.config import Reward
+from hmrcs_marl.config import OBSERVATION_LAYOUTS, Observation, Reward
 from hmrcs_marl.envs.rsl_rl import RslRlVecEnv
 from hmrcs_marl.fileio import OutputError, atomic_write
 from hmrcs_marl.validation import check_keys, doc, documented, is_int, is_number
@@ -352,6 +352,7 @@ def save_supervisor(actor: nn.Module, env: Any, cfg: PPOConfig, path: Path) -> P
              "obs_dim": int(env.get_observations()["policy"].shape[1]),
              "num_orders": env.num_orders, "hidden_dims": list(cfg.hidden_dims),
              "decision_interval": int(cfg.decision_interval),
+             "observation": dataclasses.asdict(env.scenario.observation),
              "config": {k: (list(v) if isinstance(v, tuple) else v)
                         for k, v in dataclasses.asdict(cfg).items()},
              "actor": {k: v.detach().clone() for k, v in actor.state_dict().items()}}
@@ -376,15 +377,40 @@ def _check_supervisor_fields(p: str, state: dict[str, Any]) -> None:
                               "a list of positive integers"),
               "actor": (lambda v: isinstance(v, dict), "a table (dict) of tensors"),
               "decision_interval": (positive, "a positive integer")}
+    fields["observation"] = (_is_observation, "a table of [observation] fields ("
+                             + ", ".join(f.name for f in dataclasses.fields(Observation)) + ")")
     for name, (ok, expected) in fields.items():
         if name not in state:
-            if name == "decision_interval":  # (optional: 1)
+            if name in ("decision_interval", "observation"):  # (optional: 1, the scenario's)
                 continue
             raise ValueError(f"{p}: missing field {name!r}")
         if not ok(state[name]):
             value = state[name]
             shown = repr(value) if len(repr(value)) <= 40 else type(value).__name__
             raise ValueError(f"{p}: {name}: expected {expected}, got {shown}")
+
+
+def _is_observation(v: Any) -> bool:
+    """An [observation] section as plain data (what :func:`save_supervisor` writes)."""
+    if not isinstance(v, dict) or set(v) != {f.name for f in dataclasses.fields(Observation)}:
+        return False
+    try:
+        Observation(**v)
+    except (TypeError, ValueError):
+        return False
+    return v["layout"] in OBSERVATION_LAYOUTS and all(
+        is_int(v[k]) and v[k] >= 0 for k in ("nearest_obstacles", "nearest_robots"))
+
+
+def supervisor_observation(path: str | Path) -> dict[str, Any] | None:
+    """The ``[observation]`` section the PPO supervisor file ``path`` was trained with (None:
+    a file from before it was recorded, which runs with the scenario's own)."""
+    p = str(path)
+    state = read_torch_file(p, "PPO supervisor")
+    if not isinstance(state, dict) or state.get("format") != SUPERVISOR_FORMAT:
+        raise ValueError(f"{p}: format: not an {SUPERVISOR_FORMAT} file")
+    _check_supervisor_fields(p, state)
+    return state.get("observation")
 
 
 class PPOSupervisor:
@@ -400,6 +426,9 @@ class PPOSupervisor:
                  decision_interval: int = 1):
         self.actor, self.obs_dim, self.num_orders = actor.eval(), obs_dim, num_orders
         self.decision_interval = decision_interval
+        #: the [observation] section it was trained with (None: the scenario's); the runners
+        #: build its env with it (:func:`hmrcs_marl.agents.registry.scenario_for`)
+        self.observation: dict[str, Any] | None = None
         self._step = 0
         self._held: np.ndarray | None = None
 
@@ -443,7 +472,9 @@ class PPOSupervisor:
             raise ValueError(f"{p}: actor: unknown tensor(s) {', '.join(map(str, extra[:3]))}")
         actor = build()
         actor.load_state_dict(weights)
-        return cls(actor, d, k, state.get("decision_interval", 1))
+        sup = cls(actor, d, k, state.get("decision_interval", 1))
+        sup.observation = state.get("observation")
+        return sup
 
     def reset(self) -> None:
         """Supervisor protocol: a new episode (the decision count starts again)."""

@@ -7,6 +7,7 @@ it here, with :func:`make_supervisor`:
 * ``fsa``: the paper's rule baseline (:class:`~hmrcs_marl.agents.fsa.FSASupervisor`);
 * ``rlts[:CHECKPOINT]``: the RLTS (one dueling DQN per robot); plain: the shipped checkpoint;
 * ``ppo[:SUPERVISOR]``: the PPO supervisor (``hmrcs train --algo ppo``); plain: the shipped one;
+* ``ppo_any``: the shipped any-scene PPO supervisor (the ``nearest`` layout: any scene);
 * ``benchmarl:PATH``: a BenchMARL experiment, its folder (the newest checkpoint) or a
   ``checkpoints/checkpoint_*.pt`` file in it;
 * ``torchrl:FILE``: a TorchRL policy module saved whole with ``torch.save``;
@@ -34,6 +35,7 @@ Every file a supervisor reads is an input a run never overwrites (:func:`supervi
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import importlib.metadata
 import re
@@ -44,14 +46,20 @@ from typing import Any
 
 from hmrcs_marl.agents.base import Supervisor, require_rl
 from hmrcs_marl.agents.fsa import FSASupervisor
-from hmrcs_marl.checkpoints import PPO_PAPER_SIM, RLTS_PAPER_SIM, shipped_checkpoint
+from hmrcs_marl.checkpoints import (
+    PPO_ANY_SCENE,
+    PPO_PAPER_SIM,
+    RLTS_PAPER_SIM,
+    shipped_checkpoint,
+)
 from hmrcs_marl.config import Scenario
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.extras import require_extra
 
 __all__ = ["SupervisorKind", "BUILTIN_SUPERVISORS", "SUPERVISOR_FORMS", "ENTRY_POINT_GROUP",
            "make_supervisor",
-           "supervisor_kind", "supervisor_inputs", "supervisor_usage", "needs_torch"]
+           "supervisor_kind", "supervisor_inputs", "supervisor_usage", "needs_torch",
+           "scenario_for"]
 
 #: Entry-point group through which third-party packages register supervisors.
 ENTRY_POINT_GROUP = "hmrcs_marl.supervisors"
@@ -118,11 +126,32 @@ def _rlts(scenario: Scenario, env: Any, argument: str | None) -> Supervisor:
 
 def _ppo(scenario: Scenario, env: Any, argument: str | None) -> Supervisor:
     require_rl("the PPO supervisor")
-    from hmrcs_marl.agents.ppo import PPOSupervisor  # lazy: torch is the [rl] extra
+    from hmrcs_marl.agents.ppo import PPOSupervisor, supervisor_observation  # lazy: torch
 
-    env = _env_for(scenario, env)
+    file = argument or shipped_checkpoint(PPO_PAPER_SIM)
+    own = _with_observation(scenario, supervisor_observation(file))
+    env = _env_for(own, env if own is scenario else None)  # (its spaces in its layout)
     obs_dim = env.observation_space(env.possible_agents[0]).shape[0]
-    return PPOSupervisor.load(argument or shipped_checkpoint(PPO_PAPER_SIM), obs_dim)
+    return PPOSupervisor.load(file, obs_dim)
+
+
+def _ppo_any(scenario: Scenario, env: Any, argument: str | None) -> Supervisor:
+    return _ppo(scenario, env, str(shipped_checkpoint(PPO_ANY_SCENE)))
+
+
+def _with_observation(scenario: Scenario, observation: dict[str, Any] | None) -> Scenario:
+    """``scenario`` with the ``[observation]`` section ``observation`` (itself if None or the
+    same)."""
+    if observation is None or dataclasses.asdict(scenario.observation) == observation:
+        return scenario
+    return scenario.replace(observation=dict(observation))
+
+
+def scenario_for(supervisor: Any, scenario: Scenario) -> Scenario:
+    """The scenario a supervisor object runs on: ``scenario`` with the ``[observation]``
+    section it was trained with, where it carries one (``supervisor.observation``: a PPO
+    supervisor trained on the fixed-size ``nearest`` layout runs on any scene in it)."""
+    return _with_observation(scenario, getattr(supervisor, "observation", None))
 
 
 def _benchmarl(scenario: Scenario, env: Any, argument: str | None) -> Supervisor:
@@ -162,6 +191,9 @@ BUILTIN_SUPERVISORS: dict[str, SupervisorKind] = {k.name: k for k in (
                    doc="the PPO supervisor (plain: the shipped one; else hmrcs train --algo ppo's "
                        "supervisor.pt)",
                    what="a supervisor file", example="ppo:runs/NAME/supervisor.pt"),
+    SupervisorKind("ppo_any", _ppo_any,
+                   doc="the shipped any-scene PPO supervisor (the nearest layout, trained on a "
+                       "generated scene)"),
     SupervisorKind("benchmarl", _benchmarl, "PATH", required=True,
                    doc="a BenchMARL experiment folder or checkpoint .pt",
                    what="an experiment folder or its checkpoints/checkpoint_<frames>.pt",

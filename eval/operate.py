@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 
 from hmrcs_marl.agents.base import require_rl
-from hmrcs_marl.agents.registry import SUPERVISOR_FORMS, make_supervisor
+from hmrcs_marl.agents.registry import SUPERVISOR_FORMS, make_supervisor, scenario_for
 from hmrcs_marl.config import load_scenario
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.envs.trace import save_trace
@@ -187,9 +187,10 @@ class OperateSession:
         self.human_label = getattr(human, "name", "web")
         recorder = (FlushingRecorder(c.record, sc, force=c.force, protect=inputs)
                     if c.record is not None else None)
+        self.supervisor = make_supervisor(c.supervisor, sc)
+        sc = scenario_for(self.supervisor, sc)  # (its own observation layout, if it has one)
         self.env = hmrcs_v0.parallel_env(scenario=sc, human=human, record_humans=recorder,
                                          record_trace=True, max_cycles=c.max_cycles)
-        self.supervisor = make_supervisor(c.supervisor, self.env.scenario, self.env)
         # per tick (ms): the step itself (the supervisor and env.step); the state message
         # (built from the infos, json.dumps, queued for every page: sending is the pages'
         # writers' work, outside the tick); the whole tick but the step (latching the input

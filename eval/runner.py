@@ -23,7 +23,12 @@ from typing import Any
 from tqdm import tqdm
 
 from hmrcs_marl.agents.base import Supervisor, require_rl
-from hmrcs_marl.agents.registry import make_supervisor, needs_torch, supervisor_inputs
+from hmrcs_marl.agents.registry import (
+    make_supervisor,
+    needs_torch,
+    scenario_for,
+    supervisor_inputs,
+)
 from hmrcs_marl.config import Scenario, load_scenario
 from hmrcs_marl.envs import hmrcs_v0
 from hmrcs_marl.envs.trace import save_trace
@@ -131,6 +136,11 @@ def run_episode(
     tracing = record_trace is not None or video is not None
     env = hmrcs_v0.parallel_env(scenario=sc, human=human, record_trace=tracing, **env_kwargs)
     sup = make_supervisor(supervisor, env.scenario, env)
+    own = scenario_for(sup, env.scenario)  # a supervisor trained in another observation layout
+    if own is not env.scenario:
+        env.close()
+        env = hmrcs_v0.parallel_env(scenario=own, human=human, record_trace=tracing,
+                                    **env_kwargs)
     sup.reset()
     obs, infos = env.reset(seed=seed)
     while env.agents:

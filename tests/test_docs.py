@@ -75,7 +75,8 @@ def test_every_shipped_checkpoint_s_command_is_the_one_the_docs_give():
         # no other command there trains into the same run folder
         folder = command.split("--out ", 1)[1].split()[0]
         others = [c for c in _commands(reproduction) if c.startswith("hmrcs train")
-                  and f"--out {folder}" in c and c != command]
+                  and "--out " in c and c.split("--out ", 1)[1].split()[0] == folder
+                  and c != command]
         assert not others, others
     trainers = (DOCS / "trainers.md").read_text(encoding="utf-8")
     pages["docs/trainers.md"] = trainers

@@ -359,6 +359,9 @@ def test_a_file_that_is_no_checkpoint_is_named_without_torchs_unsafe_advice(tmp_
     ({"actor": {}}, "actor.obs_normalizer._mean: expected a tensor of shape [1, 21]"),
     ({"obs_dim": 10**9, "hidden_dims": [10**9]}, "obs_dim: the supervisor was made for "
                                                  "1000000000, the env has 21"),
+    ({"observation": {"layout": "hex", "nearest_obstacles": 8, "nearest_robots": 4}},
+     "observation: expected a table of [observation] fields"),
+    ({"observation": {"layout": "nearest"}}, "observation: expected a table of [observation]"),
 ])
 def test_a_ppo_supervisor_with_a_bad_field_is_one_line_naming_file_and_field(tmp_path, state,
                                                                             message):

@@ -16,18 +16,26 @@ FSA guidance puts the rule supervisor's way around single obstacles into the rep
 paper_sim, its run's ``supervisor.pt``; ``ppo_paper_sim.toml`` holds its settings (one order
 per 10 steps, training-only reward extensions).
 
+``ppo_any_scene.pt`` — a PPO supervisor for any scene: trained on a generated scene
+(``lanes_training.toml``, 12 robots in lanes with traps; its header gives the command that
+writes it) in the fixed-size ``nearest`` observation layout, which the file records, so it runs
+on paper_sim, paper_experiment and fleet_100 alike (the runners build its env in that
+layout); ``ppo_any_scene.toml`` holds its settings. ``--supervisor ppo_any``.
+
 What each gives on paper_sim is docs/reproduction.md's Table 2 (``hmrcs reproduce``).
 """
 
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["RLTS_PAPER_SIM", "PPO_PAPER_SIM", "PPO_PAPER_SIM_CONFIG", "REGENERATE",
-           "shipped_checkpoint"]
+__all__ = ["RLTS_PAPER_SIM", "PPO_PAPER_SIM", "PPO_PAPER_SIM_CONFIG", "PPO_ANY_SCENE",
+           "PPO_ANY_SCENE_CONFIG", "REGENERATE", "shipped_checkpoint"]
 
 RLTS_PAPER_SIM = "rlts_paper_sim.pt"
 PPO_PAPER_SIM = "ppo_paper_sim.pt"
 PPO_PAPER_SIM_CONFIG = "ppo_paper_sim.toml"
+PPO_ANY_SCENE = "ppo_any_scene.pt"
+PPO_ANY_SCENE_CONFIG = "ppo_any_scene.toml"
 
 #: Each shipped checkpoint → (the command that regenerates it, run from the repository root;
 #: the file of its run folder that is the checkpoint).
@@ -42,6 +50,10 @@ REGENERATE: dict[str, tuple[str, str]] = {
         "hmrcs train --algo ppo --config hmrcs_marl/checkpoints/ppo_paper_sim.toml "
         "--out runs/ppo",
         "runs/ppo/supervisor.pt"),
+    PPO_ANY_SCENE: (
+        "hmrcs train --algo ppo --config hmrcs_marl/checkpoints/ppo_any_scene.toml "
+        "--out runs/ppo_any_scene",
+        "runs/ppo_any_scene/supervisor.pt"),
 }
 
 

@@ -309,14 +309,19 @@ def _fleet_text():
     return (resources.files("hmrcs_marl.scenarios") / "fleet_100.toml").read_text("utf-8")
 
 
-def test_fleet_100_regenerates_byte_for_byte_from_its_header(tmp_path):
-    text = _fleet_text()
+@pytest.mark.parametrize("package, name", [
+    ("hmrcs_marl.scenarios", "fleet_100.toml"),
+    ("hmrcs_marl.checkpoints", "lanes_training.toml"),  # the any-scene PPO's training scene
+])
+def test_a_shipped_generated_scene_regenerates_byte_for_byte_from_its_header(tmp_path, package,
+                                                                           name):
+    text = (resources.files(package) / name).read_text("utf-8")
     (command,) = [line[4:] for line in text.splitlines()[:6] if line.startswith("#   hmrcs ")]
     argv = shlex.split(command)[1:]  # without "hmrcs"
-    assert argv[-2:] == ["--out", "fleet_100.toml"]
-    code, _, err = run(*argv[:-1], tmp_path / "fleet_100.toml")
+    assert argv[-2:] == ["--out", name]
+    code, _, err = run(*argv[:-1], tmp_path / name)
     assert code == 0, err
-    assert (tmp_path / "fleet_100.toml").read_bytes() == text.encode("utf-8")
+    assert (tmp_path / name).read_bytes() == text.encode("utf-8")
 
 
 def test_fleet_100_has_the_documented_size_and_traps():
