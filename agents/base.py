@@ -89,6 +89,9 @@ class ArraySupervisor:
     between steps (``None``: every world)."""
 
     _robots = 0  # rows of the per-step path: the most robots one reset's step saw
+    #: The infos :meth:`act_worlds` reads (``None``: every numeric one); the per-step path
+    #: stacks only these, so a policy of observations alone pays nothing for the infos.
+    info_keys: tuple[str, ...] | None = None
 
     def reset(self) -> None:
         """A new episode (every world)."""
@@ -115,8 +118,9 @@ class ArraySupervisor:
         for a, i in rows.items():
             obs[0, i] = observations[a]
         batched: dict[str, np.ndarray] = {}
-        for key, value in (infos.get(first) or {}).items():
-            value = np.asarray(value)
+        own = infos.get(first) or {}
+        for key in own if self.info_keys is None else self.info_keys:
+            value = np.asarray(own[key])
             if value.dtype.kind not in "biuf":  # (numbers only: the vector env's infos)
                 continue
             arr = np.zeros((1, n, *value.shape), dtype=value.dtype)

@@ -38,6 +38,8 @@ class RLlibSupervisor(ArraySupervisor):
         name: the label traces and results give the supervisor.
     """
 
+    info_keys = ()  # (observations only)
+
     def __init__(self, modules: list[Any], name: str = "rllib"):
         self.modules = list(modules)
         self.name = name

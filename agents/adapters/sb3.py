@@ -43,6 +43,8 @@ class SB3Supervisor(ArraySupervisor):
         name: the label traces and results give the supervisor.
     """
 
+    info_keys = ()  # (observations only)
+
     def __init__(self, model: Any, name: str = "sb3"):
         if not isinstance(model.action_space, spaces.Discrete):
             raise ValueError(f"{name}: expected a Discrete action space (the priority "

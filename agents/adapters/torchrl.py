@@ -79,6 +79,7 @@ class TorchRLSupervisor(ArraySupervisor):
             raise ValueError(f"{name}: the policy reads {', '.join(unknown)}; a supervisor "
                              f"gives it {', '.join(map(str, sorted(known)))}")
         self._wants_mask = (group, "mask") in wanted
+        self.info_keys = ("collided",) if self._wants_mask else ()  # (what the mask needs)
 
     def act_worlds(self, observations: np.ndarray,
                    infos: Mapping[str, np.ndarray]) -> np.ndarray:

@@ -178,3 +178,21 @@ def test_robot_index_refuses_other_names():
     assert sup.act({}, {}) == {}
     with pytest.raises(ValueError, match="robot_<index>"):
         sup.act({"pilot": np.zeros(21)}, {"pilot": {}})
+
+
+def test_the_per_step_path_stacks_only_the_infos_a_supervisor_reads():
+    seen = []
+
+    class Reads(ArraySupervisor):
+        def __init__(self, keys):
+            self.info_keys = keys
+
+        def act_worlds(self, observations, infos):
+            seen.append(sorted(infos))
+            return np.zeros(observations.shape[:2], dtype=np.int64)
+
+    evaluate("paper_sim", Reads(()), seeds=[0], max_cycles=3)
+    evaluate("paper_sim", Reads(("collided",)), seeds=[0], max_cycles=3)
+    evaluate("paper_sim", Reads(None), seeds=[0], max_cycles=3)
+    assert seen[:3] == [[]] * 3 and seen[3:6] == [["collided"]] * 3
+    assert {"collided", "estimated_position", "nearest_detected_obstacle"} <= set(seen[6])
